@@ -1,0 +1,1 @@
+"""pytest plugin of the HIL suite (filled in by the HIL-suite issue)."""

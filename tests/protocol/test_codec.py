@@ -1,0 +1,216 @@
+"""The codec against the DBC itself: round trips over every signal's range, errors, E2E."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import can
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from protocol import codec
+from protocol.errors import DecodeError, E2EError, EncodeError, UnknownFrameError
+
+DB = codec.load()
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _signal_strategy(signal) -> st.SearchStrategy:
+    if signal.choices:
+        return st.sampled_from([str(v) for v in signal.choices.values()])
+    scale = signal.conversion.scale
+    offset = signal.conversion.offset
+    lo = round((signal.minimum - offset) / scale)
+    hi = round((signal.maximum - offset) / scale)
+    return st.integers(min_value=int(lo), max_value=int(hi)).map(lambda raw: raw * scale + offset)
+
+
+@st.composite
+def frames(draw, name: str):
+    """Physical values for one frame of ``name``: every plain signal, and one mux group."""
+    message = DB.message(name)
+    values = {}
+    for mux in (s for s in message.signals if s.is_multiplexer):
+        values[mux.name] = draw(st.sampled_from(sorted(mux.choices)))
+    for signal in message.signals:
+        if signal.name in (codec.CRC_SIGNAL, codec.COUNTER_SIGNAL) and DB.info[name].protected:
+            continue
+        if signal.is_multiplexer:
+            continue
+        if signal.multiplexer_ids is not None:
+            mux_value = values[signal.multiplexer_signal]
+            if mux_value not in signal.multiplexer_ids:
+                continue
+        values[signal.name] = draw(_signal_strategy(signal))
+    for mux in (s for s in message.signals if s.is_multiplexer):
+        values[mux.name] = str(mux.choices[values[mux.name]])
+    return values
+
+
+@pytest.mark.parametrize("name", DB.names)
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_every_message_round_trips_over_its_range(name: str, data) -> None:
+    values = data.draw(frames(name))
+    tx = codec.Transmitter(DB)
+    msg = tx.message(name, values)
+    assert msg.dlc == 8 and not msg.is_extended_id
+    decoded = codec.Receiver(DB, names={name}).accept(msg)
+    assert decoded is not None, name
+    for key, value in values.items():
+        got = decoded.signals[key]
+        if isinstance(value, str):
+            assert got == value
+        else:
+            scale = DB.message(name).get_signal_by_name(key).conversion.scale
+            assert got == pytest.approx(value, abs=scale * 1e-3), key
+
+
+@pytest.mark.parametrize(
+    ("name", "signal", "value"),
+    [
+        ("ThrustCmd", "ThrustPressure", 40.5),
+        ("ThrustCmd", "ThrustPressure", -0.1),
+        ("RigFeedback", "EncoderPosition", 50_000.0),
+        ("LoadCmd", "LoadForce", -1.0),
+        ("OperatorSetpoint", "DesiredSpeed", 40.0),
+    ],
+)
+def test_out_of_range_encode_names_signal_value_and_range(name, signal, value) -> None:
+    values = _valid(name)
+    values[signal] = value
+    with pytest.raises(EncodeError) as err:
+        DB.encode(name, values)
+    text = str(err.value)
+    assert f"{name}.{signal}" in text and repr(float(value)) in text
+    assert re.search(r"range \[-?[\d.]+, [\d.]+\]", text)
+
+
+def _valid(name: str) -> dict:
+    return {
+        "ThrustCmd": {"ThrustEnable": 1, "Step": 1, "ThrustPressure": 10.0, "GroupMask": 1},
+        "RigFeedback": {"RigState": "Running", "Step": 1, "EncoderPosition": 1.0,
+                        "EndStopRetracted": 0, "EndStopExtended": 0, "ThrustActive": 1},
+        "LoadCmd": {"LoadEnable": 1, "Step": 1, "LoadForce": 300.0},
+        "OperatorSetpoint": {"RunRequest": 1, "DesiredSpeed": 1.0, "StartPosition": 205.0},
+    }[name]
+
+
+def test_missing_unknown_and_bad_choice_signals_are_clear_errors() -> None:
+    values = _valid("ThrustCmd")
+    del values["ThrustPressure"]
+    with pytest.raises(EncodeError, match=r"ThrustCmd\.ThrustPressure is required"):
+        DB.encode("ThrustCmd", values)
+    with pytest.raises(EncodeError, match="has no signal 'Pressure'"):
+        DB.encode("ThrustCmd", {**_valid("ThrustCmd"), "Pressure": 1.0})
+    with pytest.raises(EncodeError, match="'Sleeping' is not one of"):
+        DB.encode("RigFeedback", {**_valid("RigFeedback"), "RigState": "Sleeping"})
+    with pytest.raises(EncodeError, match="set by the codec"):
+        DB.encode("ThrustCmd", {**_valid("ThrustCmd"), "E2E_Counter": 3})
+    with pytest.raises(UnknownFrameError, match="unknown message 'Thrust'"):
+        DB.encode("Thrust", {})
+
+
+def test_decode_errors_are_the_projects_own() -> None:
+    with pytest.raises(UnknownFrameError, match="0x7FF"):
+        DB.decode(0x7FF, bytes(8))
+    frame_id, data = codec.Transmitter(DB).encode("ThrustCmd", _valid("ThrustCmd"))
+    with pytest.raises(DecodeError, match="must have 8 data bytes, got 4"):
+        DB.decode(frame_id, data[:4])
+    # a raw pressure above 40 MPa decodes in cantools silently; the codec refuses it
+    raw = bytearray(data)
+    raw[4:6] = (45_000).to_bytes(2, "little")
+    raw[0] = DB._crc(raw, DB.info["ThrustCmd"].data_id_list)
+    with pytest.raises(DecodeError, match=r"ThrustPressure = 45\.0 MPa is outside its range"):
+        DB.decode(frame_id, raw)
+
+
+@pytest.mark.parametrize("name", [n for n in DB.names if DB.info[n].protected])
+def test_e2e_catches_every_single_bit_corruption(name: str) -> None:
+    tx = codec.Transmitter(DB)
+    for _ in range(16):  # every counter value, so every Data ID of the list
+        frame_id, data = tx.encode(name, _any_valid(name))
+        DB.decode(frame_id, data)  # the clean frame passes
+        for bit in range(64):
+            bad = bytearray(data)
+            bad[bit // 8] ^= 1 << (bit % 8)
+            with pytest.raises(E2EError):
+                DB.decode(frame_id, bytes(bad))
+
+
+def _any_valid(name: str) -> dict:
+    extra = {
+        "BenchSync": {"RunMode": "Lockstep", "SyncCommand": "Run", "Step": 12, "Period": 80.0},
+        "RigPressures": {"Step": 3, "ThrustPressure": 12.3, "LoadPressure": 4.5},
+    }
+    return extra[name] if name in extra else _valid(name)
+
+
+def test_masquerade_as_another_message_fails_the_crc() -> None:
+    """The Data ID differs per message: a ThrustCmd payload sent under LoadCmd's id is caught."""
+    _, data = codec.Transmitter(DB).encode("ThrustCmd", _valid("ThrustCmd"))
+    with pytest.raises(E2EError):
+        DB.decode(DB.frame_id("LoadCmd"), data)
+
+
+def _msg(frame_id: int, data: bytes, *, extended: bool = False) -> can.Message:
+    return can.Message(arbitration_id=frame_id, data=data, is_extended_id=extended)
+
+
+def test_receiver_drops_repeated_and_skipped_counters_and_counts_them() -> None:
+    tx = codec.Transmitter(DB)
+    rx = codec.Receiver(DB, names={"ThrustCmd"})
+    first = tx.message("ThrustCmd", _valid("ThrustCmd"))
+    assert rx.accept(first) is not None
+    assert rx.accept(first) is None  # replayed: same counter
+    assert rx.stats.counter_repeats == 1
+    tx.message("ThrustCmd", _valid("ThrustCmd"))  # lost on the way
+    third = tx.message("ThrustCmd", _valid("ThrustCmd"))
+    assert rx.accept(third) is None  # counter jumped by 2
+    assert rx.stats.counter_jumps == 1
+    assert rx.accept(tx.message("ThrustCmd", _valid("ThrustCmd"))) is not None  # resynchronised
+    assert rx.stats.counter_errors == 2 and rx.stats.accepted == 2
+
+
+def test_counter_wraps_from_15_to_0_without_error() -> None:
+    tx = codec.Transmitter(DB)
+    rx = codec.Receiver(DB, names={"RigFeedback"})
+    for _ in range(40):
+        assert rx.accept(tx.message("RigFeedback", _valid("RigFeedback"))) is not None
+    assert rx.stats.dropped == 0
+
+
+def test_garbage_never_stops_a_receiver() -> None:
+    tx = codec.Transmitter(DB)
+    rx = codec.Receiver(DB)
+    good = tx.message("ThrustCmd", _valid("ThrustCmd"))
+    garbage = [
+        _msg(0x7FF, bytes(8)),  # unknown id
+        _msg(0x1ABCDEF, bytes(8), extended=True),  # extended id
+        _msg(good.arbitration_id, bytes(good.data[:3])),  # short frame
+        _msg(good.arbitration_id, bytes([good.data[0] ^ 0xFF]) + bytes(good.data[1:])),  # bad CRC
+        _msg(DB.frame_id("ControllerDiag"), bytes([9]) + bytes(7)),  # unknown multiplexer value
+        _msg(DB.frame_id("Heartbeat_Rig"), bytes([0x0F]) + bytes(7)),  # NodeState 15: no such state
+    ]
+    for msg in garbage:
+        assert rx.accept(msg) is None
+    assert rx.accept(good) is not None
+    s = rx.stats
+    assert (s.unknown_id, s.malformed, s.crc_errors, s.out_of_range) == (2, 2, 1, 1)
+
+
+def test_no_can_id_or_byte_layout_outside_the_protocol() -> None:
+    """One protocol source: ids and struct packing only in protocol/ (style rule 2)."""
+    ids = {f"0x{DB.frame_id(n):03x}" for n in DB.names} | {
+        f"0x{DB.frame_id(n):x}" for n in DB.names
+    }
+    offenders = []
+    for pkg in ("bench", "rig_emulator", "controller"):
+        for path in (REPO / pkg).rglob("*.py"):
+            text = path.read_text().lower()
+            if "import struct" in text or "struct.pack" in text:
+                offenders.append(f"{path}: struct")
+            offenders += [f"{path}: {i}" for i in ids if re.search(rf"\b{i}\b", text)]
+    assert offenders == []
