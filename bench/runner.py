@@ -1,0 +1,538 @@
+"""One bench run: start the rig and the controller, drive the clock and the scenario, record, judge.
+
+The bench is the clock master (DESIGN.md). Each step ``k`` it sends the soil load (``LoadCmd``),
+the operator set-point, ``BenchSync(k)`` and its heartbeat, then waits:
+
+- **lockstep**: until ``ThrustCmd(k)`` has arrived (or ``step_timeout_s`` of wall clock passed:
+  the step counts as missed and the rig's watchdog, which counts steps, does the rest);
+- **realtime**: until the next multiple of the period on the wall clock; latency of every command
+  and jitter of every sync are measured.
+
+Whatever happens — a node dies, the user presses Ctrl-C — the run folder ends with every file
+readable and ``summary.json`` saying what happened.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from bench import nodes as nodes_mod
+from bench.metrics import compute_metrics, judge
+from bench.recorder import Recorder, full_step
+from bench.scenario import Scenario
+from protocol import bus as bus_mod
+from protocol import codec
+from protocol.errors import ConfigError
+
+CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
+MODES = ("lockstep", "realtime")
+RIGS = ("emulated", "external")
+REPO_RECORDINGS = Path.cwd() / "recordings"
+POST_FAULT_STEPS = 10  # steps the bench keeps running after a node died, to see the interlocks act
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How to run a scenario (the ``bench run`` options)."""
+
+    controller: str = "lugre"
+    rig: str = "emulated"
+    bus: str = "virtual"
+    mode: str = "lockstep"
+    out: Path | None = None
+    seed: int = 0
+    arm: bool = False
+    record_rrd: bool = True
+    step_timeout_s: float = 5.0
+    startup_timeout_s: float = 60.0
+    command_latency_s: float = 0.0
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"--mode {self.mode!r} is not one of {list(MODES)}")
+        if self.rig not in RIGS:
+            raise ConfigError(f"--rig {self.rig!r} is not one of {list(RIGS)}")
+        if self.controller not in (*CONTROLLERS, "external") and ":" not in self.controller:
+            raise ConfigError(
+                f"--controller {self.controller!r} is not one of "
+                f"{[*CONTROLLERS, 'external']} or module:Class"
+            )
+        if self.step_timeout_s <= 0:
+            raise ConfigError(f"step_timeout_s = {self.step_timeout_s} must be > 0")
+        if self.command_latency_s < 0:
+            raise ConfigError(f"command_latency_s = {self.command_latency_s} must be >= 0")
+        bus_mod.parse_bus_spec(self.bus)  # raises ConfigError on a bad spec
+
+
+@dataclass
+class RunResult:
+    folder: Path
+    summary: dict[str, Any]
+
+    @property
+    def verdict(self) -> str:
+        return str(self.summary["verdict"])
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.verdict == "pass" else 1
+
+
+@dataclass
+class _Live:
+    """What the bench knows during the run."""
+
+    step: int = 0
+    last_thrust_step: int = -1
+    last_feedback_step: int = -1
+    last_position_mm: float | None = None
+    peers: dict[str, str] = field(default_factory=dict)  # node -> last NodeState
+    sync_sent_at: dict[int, float] = field(default_factory=dict)
+    latency_ms: dict[int, float] = field(default_factory=dict)
+    jitter_ms: dict[int, float] = field(default_factory=dict)
+    missed_steps: int = 0
+    safe_stop_step: int | None = None
+    safe_stop_reason: str | None = None
+    deaths: list[nodes_mod.Death] = field(default_factory=list)
+    sent: int = 0
+    received: int = 0
+
+
+def _resolve_bus(spec: str) -> str:
+    parsed = bus_mod.parse_bus_spec(spec)
+    if parsed.interface == "virtual" and spec.strip() in ("virtual", "virtual:"):
+        return f"virtual:shield_hil_{uuid.uuid4().hex[:8]}"  # private to this run
+    return str(parsed)
+
+
+def _run_folder(scenario: Scenario, options: RunOptions) -> Path:
+    if options.out is not None:
+        folder = Path(options.out)
+    else:
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        law = options.controller.replace(":", "_").replace("/", "_")
+        folder = REPO_RECORDINGS / f"{stamp}_{scenario.name}_{law}"
+        n = 1
+        while folder.exists():
+            n += 1
+            folder = REPO_RECORDINGS / f"{stamp}_{scenario.name}_{law}_{n}"
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def _rig_arg(scenario: Scenario) -> str:
+    """The rig parameter set: a name, or a path (relative to the scenario file)."""
+    if scenario.rig in ("lab", "machine") or not scenario.source:
+        return scenario.rig
+    candidate = Path(scenario.source).parent / scenario.rig
+    return str(candidate.resolve()) if candidate.is_file() else scenario.rig
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
+    os.replace(tmp, path)
+
+
+class BenchRun:
+    """Runs ``scenario`` with ``options``; :meth:`execute` returns the :class:`RunResult`."""
+
+    def __init__(self, scenario: Scenario, options: RunOptions) -> None:
+        self.scenario = scenario
+        self.options = options
+        self.bus_spec = _resolve_bus(options.bus)
+        self.folder = _run_folder(scenario, options)
+        self.live = _Live()
+        self.db = codec.load()
+        self.tx = codec.Transmitter(self.db)
+        self.nodes: list[nodes_mod.Node] = []
+        self.problems: list[str] = []
+        self.interrupted = False
+        self._rig_faults_path: Path | None = None
+
+    # -- set-up -------------------------------------------------------------------------------
+
+    def _node_args(self) -> tuple[list[str], list[str]]:
+        s = self.scenario
+        rig_args = ["--rig", _rig_arg(s), "--bus", self.bus_spec,
+                    "--start-position-mm", repr(s.start_position_mm),
+                    "--seed", str(self.options.seed),
+                    "--latency-s", repr(self.options.command_latency_s), "--exit-on-stop"]
+        rig_faults = s.faults.get("rig")
+        if rig_faults:
+            self._rig_faults_path = self.folder / "rig_faults.toml"
+            from bench.scenario import _faults_toml
+
+            self._rig_faults_path.write_text("\n".join(_faults_toml(rig_faults, "faults")) + "\n")
+            rig_args += ["--faults", str(self._rig_faults_path)]
+        ctl_args = ["--law", self.options.controller, "--rig", _rig_arg(s),
+                    "--bus", self.bus_spec, "--exit-on-stop"]
+        return rig_args, ctl_args
+
+    def _make_nodes(self) -> list[nodes_mod.Node]:
+        rig_args, ctl_args = self._node_args()
+        in_process = bus_mod.parse_bus_spec(self.bus_spec).interface == "virtual"
+        made: list[nodes_mod.Node] = []
+        if self.options.rig == "emulated":
+            if in_process:
+                from rig_emulator.cli import main as rig_main
+
+                made.append(nodes_mod.ThreadNode("rig", rig_main, rig_args))
+            else:
+                made.append(nodes_mod.ProcessNode(
+                    "rig", nodes_mod.python_module("rig_emulator", rig_args),
+                    self.folder / "rig.log"))
+        if self.options.controller != "external":
+            if in_process:
+                from controller.cli import main as ctl_main
+
+                made.append(nodes_mod.ThreadNode("controller", ctl_main, ctl_args))
+            else:
+                made.append(nodes_mod.ProcessNode(
+                    "controller", nodes_mod.python_module("controller", ctl_args),
+                    self.folder / "controller.log"))
+        return made
+
+    # -- bus ----------------------------------------------------------------------------------
+
+    def _send(self, name: str, signals: dict[str, Any]) -> None:
+        msg = self.tx.message(name, signals, timestamp=time.time())
+        self.bus.send(msg)
+        self.live.sent += 1
+        self.recorder.frame(msg)
+
+    def _on_frame(self, msg: can.Message) -> None:
+        self.live.received += 1
+        now = time.perf_counter()
+        decoded = self.recorder.frame(msg)
+        if decoded is None:
+            return
+        sig = decoded.signals
+        live = self.live
+        if decoded.name == "ThrustCmd":
+            step = full_step(int(sig["Step"]), live.step)
+            if step > live.last_thrust_step:
+                live.last_thrust_step = step
+                if step in live.sync_sent_at:
+                    live.latency_ms[step] = (now - live.sync_sent_at[step]) * 1e3
+        elif decoded.name == "RigFeedback":
+            step = full_step(int(sig["Step"]), live.step)
+            live.last_feedback_step = max(live.last_feedback_step, step)
+            live.last_position_mm = float(sig["EncoderPosition"])
+            if sig["RigState"] == "SafeStop" and live.safe_stop_step is None:
+                live.safe_stop_step = step
+                self.recorder.event(step, f"rig entered safe-stop at step {step}")
+        elif decoded.name.startswith("Heartbeat_"):
+            node = decoded.name.removeprefix("Heartbeat_").lower()
+            live.peers[node] = str(sig["NodeState"])
+            if node == "rig" and live.safe_stop_step is not None \
+                    and live.safe_stop_reason is None and sig["NodeState"] == "SafeStop":
+                live.safe_stop_reason = str(sig["Reason"])
+
+    def _pump(self, until: float, done: Any = None) -> None:
+        """Receive frames until wall time ``until`` (perf_counter) or ``done()`` is true."""
+        while True:
+            if done is not None and done():
+                return
+            remaining = until - time.perf_counter()
+            if remaining <= 0:
+                return
+            msg = self.bus.recv(timeout=min(remaining, 0.05))
+            if msg is not None:
+                self._on_frame(msg)
+            else:
+                self._check_nodes()
+
+    def _check_nodes(self) -> None:
+        for node in self.nodes:
+            if any(d.node == node.name for d in self.live.deaths):
+                continue
+            code = node.poll()
+            if code is not None:
+                death = nodes_mod.Death(node.name, code, self.live.step, time.perf_counter())
+                self.live.deaths.append(death)
+                at_s = self.live.step * self.scenario.period_s
+                text = (f"the {node.name} process died (exit code {code}) at step "
+                        f"{self.live.step} (t = {at_s:.2f} s)")
+                self.problems.append(text)
+                self.recorder.event(self.live.step, text, "ERROR")
+
+    def _dead(self, name: str) -> bool:
+        return any(d.node == name for d in self.live.deaths)
+
+    # -- the run ------------------------------------------------------------------------------
+
+    def _wait_for_peers(self) -> bool:
+        wanted = {"rig", "controller"}  # an external node must send its heartbeat too
+        deadline = time.perf_counter() + self.options.startup_timeout_s
+        while time.perf_counter() < deadline:
+            self._send("Heartbeat_Bench", self._heartbeat("Ready"))
+            self._pump(time.perf_counter() + 0.1, lambda: wanted <= set(self.live.peers))
+            self._check_nodes()
+            if wanted <= set(self.live.peers):
+                return True
+            if self.live.deaths:
+                return False
+        missing = sorted(wanted - set(self.live.peers))
+        self.problems.append(
+            f"no heartbeat from {', '.join(missing)} within {self.options.startup_timeout_s} s"
+        )
+        return False
+
+    def _heartbeat(self, state: str, reason: str = "None") -> dict[str, Any]:
+        self._hb_alive = (getattr(self, "_hb_alive", -1) + 1) % 16
+        st = self.recorder.receiver.stats
+        return {"NodeState": state, "AliveCounter": self._hb_alive, "Reason": reason,
+                "CrcErrors": min(st.crc_errors, 65535),
+                "CounterErrors": min(st.counter_errors, 65535),
+                "RejectedFrames": min(st.rejected, 65535)}
+
+    def _load_kN(self, k: int) -> float:
+        """Soil load for step ``k``: time- or position-triggered changes, optionally ramped."""
+        t_s = k * self.scenario.period_s
+        force = 0.0
+        prev = 0.0
+        started_at: float | None = None
+        for change in self.scenario.loads:
+            if change.at_s is not None:
+                active = t_s + 1e-9 >= change.at_s
+                begin = change.at_s
+            else:
+                pos = self.live.last_position_mm
+                key = id(change)
+                if key not in self._triggered and pos is not None and pos >= change.from_mm:
+                    self._triggered[key] = t_s
+                active = key in self._triggered
+                begin = self._triggered.get(key, 0.0)
+            if active:
+                prev, force, started_at = force, change.force_kN, begin
+                if change.ramp_s > 0 and t_s < begin + change.ramp_s:
+                    force = prev + (change.force_kN - prev) * (t_s - begin) / change.ramp_s
+        del started_at
+        return force
+
+    def _step(self, k: int, mode: str) -> None:
+        s = self.scenario
+        live = self.live
+        live.step = k
+        self.recorder.current_step = k
+        t_s = k * s.period_s
+        self._send("LoadCmd", {"LoadEnable": 1, "Step": codec.step16(k),
+                               "LoadForce": self._load_kN(k)})
+        self._send("OperatorSetpoint", {"RunRequest": 1, "DesiredSpeed": s.speed_at(t_s),
+                                        "StartPosition": s.trajectory_start_mm})
+        now = time.perf_counter()
+        live.sync_sent_at[k] = now
+        if mode == "realtime":
+            live.jitter_ms[k] = (now - (self._t0 + t_s)) * 1e3
+        self._send("BenchSync", {"RunMode": "Realtime" if mode == "realtime" else "Lockstep",
+                                 "SyncCommand": "Run", "Step": k, "Period": s.period_s * 1e3})
+        self._send("Heartbeat_Bench", self._heartbeat("Running"))
+        if mode == "lockstep":
+            grace = self.options.step_timeout_s
+            if self._dead("controller") or self._dead("rig"):
+                grace = 0.05
+            self._pump(time.perf_counter() + grace, lambda: live.last_thrust_step >= k)
+            if live.last_thrust_step < k:
+                live.missed_steps += 1
+        else:
+            self._pump(self._t0 + t_s + s.period_s)
+        self._check_nodes()
+        self.recorder.step_done(k)
+
+    def _progress(self, k: int) -> None:
+        if not self.options.progress or k % 6:
+            return
+        s = self.scenario
+        t_s = k * s.period_s
+        frac = k / max(1, s.steps)
+        bar = "#" * int(30 * frac)
+        err = "" if self.live.last_position_mm is None else \
+            f"e = {self.live.last_position_mm - s.reference_mm(t_s):+8.3f} mm"
+        print(f"\r[{bar:<30}] {t_s:6.1f}/{s.duration_s:.1f} s  {err}", end="", flush=True,
+              file=sys.stderr)
+
+    def execute(self) -> RunResult:
+        s = self.scenario
+        opts = self.options
+        (self.folder / "scenario.toml").write_text(s.to_toml())
+        self._triggered: dict[int, float] = {}
+        summary = self._summary_base()
+        summary.update(verdict="running", failures=[])
+        _write_json(self.folder / "summary.json", summary)
+        self.nodes = self._make_nodes()
+        started = time.perf_counter()
+        for node in self.nodes:  # processes before this process opens zenoh or rerun threads
+            node.start()
+        self.bus = bus_mod.open_bus(self.bus_spec, arm=opts.arm, role="bench")
+        self.recorder = Recorder(self.folder, run_name=f"{s.name} / {opts.controller}",
+                                 recording_id=uuid.uuid4().hex, period_s=s.period_s,
+                                 rrd=opts.record_rrd, db=self.db)
+        last_step = -1
+        try:
+            if self._wait_for_peers():
+                self._t0 = time.perf_counter()
+                loop_started = self._t0
+                end_at: int | None = None
+                for k in range(s.steps + 1):
+                    self._step(k, opts.mode)
+                    last_step = k
+                    self._progress(k)
+                    if end_at is None and (self._dead("controller") or self._dead("rig")):
+                        end_at = k + POST_FAULT_STEPS
+                    if end_at is not None and k >= end_at:
+                        self.problems.append(
+                            f"run ended early at step {k} after a node died")
+                        break
+                self._pump(time.perf_counter() + 0.1)  # diagnostics of the last step
+                self._loop_wall_s = time.perf_counter() - loop_started
+        except KeyboardInterrupt:
+            self.interrupted = True
+            self.problems.append(f"interrupted by the user at step {self.live.step}")
+        finally:
+            self._finish()
+        wall_s = time.perf_counter() - started
+        summary = self._summary(last_step, wall_s)
+        _write_json(self.folder / "summary.json", summary)
+        if opts.progress:
+            print(file=sys.stderr)
+        return RunResult(self.folder, summary)
+
+    def _finish(self) -> None:
+        """Stop the nodes, close the bus and the recorder; never raises past a KeyboardInterrupt."""
+        try:
+            for _ in range(2):
+                self._send("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Stop",
+                                         "Step": self.live.step + 1,
+                                         "Period": self.scenario.period_s * 1e3})
+            self._send("Heartbeat_Bench", self._heartbeat("Ready", "Stopped"))
+            deadline = time.perf_counter() + 3.0
+            while time.perf_counter() < deadline and any(n.poll() is None for n in self.nodes):
+                self._pump(time.perf_counter() + 0.05)
+        except KeyboardInterrupt:
+            self.interrupted = True
+        finally:
+            nodes_mod.wait_all(self.nodes, 2.0)
+            self._check_nodes_final()
+            self.bus.shutdown()
+
+    def _check_nodes_final(self) -> None:
+        self.exit_codes = {n.name: n.poll() for n in self.nodes}
+
+    # -- results ------------------------------------------------------------------------------
+
+    def _summary_base(self) -> dict[str, Any]:
+        s, o = self.scenario, self.options
+        return {"scenario": s.name, "description": s.description, "controller": o.controller,
+                "rig": s.rig, "rig_source": o.rig, "bus": self.bus_spec, "mode": o.mode,
+                "seed": o.seed, "period_s": s.period_s, "duration_s": s.duration_s,
+                "folder": str(self.folder)}
+
+    def _series(self, last_step: int) -> dict[str, np.ndarray]:
+        n = max(last_step, 0)
+        rec = self.recorder
+        t = np.arange(n + 1) * self.scenario.period_s
+        position = rec.array("RigFeedback.EncoderPosition", n)
+        desired = rec.array("ControllerDiag.DesiredPosition", n)
+        reference = np.array([self.scenario.reference_mm(x) for x in t])
+        use = np.where(np.isfinite(desired), desired, reference)
+        error = position - use
+        for k in range(n + 1):
+            rec.derived("reference_mm", k, float(reference[k]))
+            if np.isfinite(error[k]):
+                rec.derived("error_mm", k, float(error[k]))
+        for k, v in self.live.latency_ms.items():
+            rec.derived("command_latency_ms", k, v)
+        for k, v in self.live.jitter_ms.items():
+            rec.derived("sync_jitter_ms", k, v)
+        return {"t": t, "position": position, "error": error,
+                "thrust": rec.array("ControllerDiag.ThrustForce", n),
+                "saturation": rec.array("ControllerDiag.ThrustSaturation", n),
+                "offset": desired - reference}
+
+    def _summary(self, last_step: int, wall_s: float) -> dict[str, Any]:
+        s = self.scenario
+        series = self._series(last_step)
+        self.recorder.close()
+        metrics = compute_metrics(series["t"], series["error"], position_mm=series["position"],
+                                  thrust_kN=series["thrust"], saturation=series["saturation"],
+                                  reference_offset_mm=series["offset"])
+        live = self.live
+        problems = list(self.problems)
+        if last_step >= 0 and live.last_feedback_step < 0:
+            problems.append("no rig feedback arrived")
+        safe_stop = live.safe_stop_step is not None
+        verdict, failures = judge(metrics, s.expect, safe_stop=safe_stop, problems=problems)
+        steps_run = last_step + 1
+        sim_s = max(0, last_step) * s.period_s
+        loop_wall = getattr(self, "_loop_wall_s", wall_s)
+        rx = self.recorder.receiver.stats
+        node_drops = {}
+        for node in ("Rig", "Controller"):
+            node_drops[node.lower()] = {
+                key: int(self.recorder.array(f"Heartbeat_{node}.{key}", max(last_step, 0))[
+                    np.isfinite(self.recorder.array(f"Heartbeat_{node}.{key}",
+                                                    max(last_step, 0)))].max(initial=0))
+                for key in ("CrcErrors", "CounterErrors", "RejectedFrames")
+            }
+        summary = self._summary_base()
+        summary.update({
+            "steps": steps_run,
+            "wall_s": round(wall_s, 4),
+            "loop_wall_s": round(loop_wall, 4),
+            "realtime_factor": round(sim_s / loop_wall, 2) if loop_wall > 0 else None,
+            "metrics": metrics.as_dict(),
+            "frames": {
+                "sent": live.sent, "received": live.received,
+                "logged": self.recorder.can_log.count,
+                "by_message": dict(self.recorder.frames_by_message),
+                "dropped": {"bench": rx.as_dict(), **node_drops},
+                "missed_steps": live.missed_steps,
+            },
+            "timing": {"command_latency_ms": _stats(live.latency_ms.values()),
+                       "sync_jitter_ms": _stats(live.jitter_ms.values())},
+            "safety": {
+                "safe_stop": safe_stop,
+                "at_s": None if live.safe_stop_step is None
+                else round(live.safe_stop_step * s.period_s, 4),
+                "at_step": live.safe_stop_step,
+                "reason": live.safe_stop_reason,
+            },
+            "processes": {
+                n.name: {"pid": n.pid, "exit_code": self.exit_codes.get(n.name),
+                         "died_at_step": next((d.step for d in live.deaths if d.node == n.name),
+                                              None)}
+                for n in self.nodes
+            },
+            "interrupted": self.interrupted,
+            "files": sorted(p.name for p in self.folder.iterdir()),
+            "verdict": verdict,
+            "failures": failures,
+        })
+        return summary
+
+
+def _stats(values: Any) -> dict[str, float | None]:
+    arr = np.asarray(list(values), dtype=float)
+    if arr.size == 0:
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    return {"p50": round(float(np.percentile(arr, 50)), 4),
+            "p99": round(float(np.percentile(arr, 99)), 4),
+            "max": round(float(arr.max()), 4), "n": int(arr.size)}
+
+
+def run_scenario(scenario: Scenario, options: RunOptions) -> RunResult:
+    """Run ``scenario`` and return where it landed and its summary."""
+    return BenchRun(scenario, options).execute()

@@ -1,0 +1,349 @@
+"""Scenarios: the public TOML format, validated into frozen dataclasses.
+
+A scenario says which rig runs, for how long, where it starts, the operator's speed set-points,
+the soil load on the load cylinders or cutter head, optional faults and the verdict thresholds.
+The format is documented in ``docs/scenarios.md``. Every error names the key and, where the key
+is in the file, its line.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from protocol.errors import ConfigError
+
+BUILTIN_DIR = Path(__file__).with_name("scenarios")
+DEFAULT_PERIOD_S = 0.08
+
+
+class ScenarioError(ConfigError):
+    """A scenario file or value is invalid; the message names the key and its line."""
+
+
+@dataclass(frozen=True)
+class SpeedChange:
+    """Desired advance speed ``mm_per_s`` from ``at_s`` on."""
+
+    at_s: float
+    mm_per_s: float
+
+
+@dataclass(frozen=True)
+class LoadChange:
+    """Soil load ``force_kN`` from time ``at_s`` or from the moment the rig reaches ``from_mm``.
+
+    ``ramp_s`` > 0 ramps linearly from the previous load over that time instead of stepping.
+    """
+
+    force_kN: float
+    at_s: float | None = None
+    from_mm: float | None = None
+    ramp_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Expect:
+    """Verdict thresholds; ``None`` means not judged."""
+
+    settle_time_s_max: float | None = None
+    final_error_mm_max: float | None = None
+    max_error_after_settle_mm_max: float | None = None
+    rms_error_mm_max: float | None = None
+    saturated_fraction_max: float | None = None
+    safe_stop: bool = False
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One validated scenario."""
+
+    name: str
+    description: str
+    rig: str
+    duration_s: float
+    period_s: float
+    start_position_mm: float
+    trajectory_start_mm: float
+    speeds: tuple[SpeedChange, ...]
+    loads: tuple[LoadChange, ...]
+    expect: Expect = field(default_factory=Expect)
+    faults: dict[str, Any] = field(default_factory=dict)
+    source: str = ""
+
+    @property
+    def steps(self) -> int:
+        """Number of periods of the run (``BenchSync`` goes out for 0..steps)."""
+        return round(self.duration_s / self.period_s)
+
+    def speed_at(self, t_s: float) -> float:
+        """The operator's desired speed (mm/s) at ``t_s``, unsmoothed."""
+        speed = self.speeds[0].mm_per_s
+        for change in self.speeds:
+            if change.at_s <= t_s + 1e-9:
+                speed = change.mm_per_s
+        return speed
+
+    def reference_mm(self, t_s: float) -> float:
+        """The operator's desired position (mm) at ``t_s``: piecewise linear, unsmoothed."""
+        x = self.trajectory_start_mm
+        for this, nxt in zip(self.speeds, (*self.speeds[1:], None), strict=True):
+            end = t_s if nxt is None else min(t_s, nxt.at_s)
+            if end > this.at_s:
+                x += this.mm_per_s * (end - this.at_s)
+        return x
+
+    def to_toml(self) -> str:
+        """The resolved scenario as TOML (written to the run folder as ``scenario.toml``)."""
+        lines = [
+            f"name = {_q(self.name)}",
+            f"description = {_q(self.description)}",
+            f"rig = {_q(self.rig)}",
+            f"duration_s = {self.duration_s!r}",
+            f"period_s = {self.period_s!r}",
+            "",
+            "[start]",
+            f"position_mm = {self.start_position_mm!r}",
+            "",
+            "[trajectory]",
+            f"start_mm = {self.trajectory_start_mm!r}",
+        ]
+        for s in self.speeds:
+            lines += ["", "[[trajectory.speed]]", f"at_s = {s.at_s!r}", f"mm_per_s = {s.mm_per_s!r}"]
+        for load in self.loads:
+            lines += ["", "[[load]]"]
+            if load.at_s is not None:
+                lines.append(f"at_s = {load.at_s!r}")
+            if load.from_mm is not None:
+                lines.append(f"from_mm = {load.from_mm!r}")
+            lines.append(f"force_kN = {load.force_kN!r}")
+            if load.ramp_s:
+                lines.append(f"ramp_s = {load.ramp_s!r}")
+        expect = {f.name: getattr(self.expect, f.name) for f in fields(Expect)}
+        lines += ["", "[expect]"]
+        for key, value in expect.items():
+            if value is not None:
+                lines.append(f"{key} = {_toml_value(value)}")
+        if self.faults:
+            lines += ["", *_faults_toml(self.faults)]
+        return "\n".join(lines) + "\n"
+
+
+def _q(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return _q(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return repr(value)
+
+
+def _faults_toml(faults: dict[str, Any], prefix: str = "faults") -> list[str]:
+    plain = {k: v for k, v in faults.items() if not isinstance(v, dict | list)}
+    lines = [f"[{prefix}]"] + [f"{k} = {_toml_value(v)}" for k, v in plain.items()]
+    for key, value in faults.items():
+        if isinstance(value, dict):
+            lines += ["", *_faults_toml(value, f"{prefix}.{key}")]
+        elif isinstance(value, list):
+            for item in value:
+                lines += ["", f"[[{prefix}.{key}]]"]
+                lines += [f"{k} = {_toml_value(v)}" for k, v in item.items()]
+    return lines
+
+
+# -- parsing ----------------------------------------------------------------------------------
+
+
+class _Source:
+    """The raw text, to say on which line a key stands."""
+
+    def __init__(self, text: str, origin: str) -> None:
+        self.lines = text.splitlines()
+        self.origin = origin
+
+    def where(self, key: str, table: str | None = None) -> str:
+        leaf = key.split(".")[-1].split("[")[0]
+        in_table = table is None
+        for number, line in enumerate(self.lines, start=1):
+            stripped = line.strip()
+            if stripped.startswith("["):
+                name = stripped.strip("[]").strip()
+                in_table = table is None or name == table
+                continue
+            if in_table and re.match(rf"{re.escape(leaf)}\s*=", stripped):
+                return f"{self.origin}:{number}"
+        return self.origin
+
+    def error(self, key: str, message: str, table: str | None = None) -> ScenarioError:
+        return ScenarioError(f"{self.where(key, table)}: {key}: {message}")
+
+
+_TOP_KEYS = {"name", "description", "rig", "duration_s", "period_s", "start", "trajectory",
+             "load", "expect", "faults"}
+
+
+def _number(src: _Source, table: dict[str, Any], key: str, path: str, *, tbl: str | None,
+            lo: float | None = None, hi: float | None = None, required: bool = True,
+            default: float | None = None, lo_open: bool = False) -> float | None:
+    if key not in table:
+        if required:
+            raise ScenarioError(f"{src.origin}: {path}: missing (required)")
+        return default
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise src.error(path, f"{value!r} is not a number", tbl)
+    value = float(value)
+    rng = f"[{'' if lo is None else lo}, {'' if hi is None else hi}]"
+    if not math.isfinite(value) or (lo is not None and (value <= lo if lo_open else value < lo)) \
+            or (hi is not None and value > hi):
+        bound = f"> {lo}" if lo_open else f"in {rng}"
+        raise src.error(path, f"{value!r} is out of range; valid: {bound}", tbl)
+    return value
+
+
+def _check_keys(src: _Source, table: dict[str, Any], allowed: set[str], path: str,
+                tbl: str | None) -> None:
+    for key in table:
+        if key not in allowed:
+            full = f"{path}.{key}" if path else key
+            raise src.error(full, f"unknown key; valid keys: {sorted(allowed)}", tbl)
+
+
+def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
+    """Validate scenario TOML ``text``; ``origin`` names it in error messages.
+
+    :raises ScenarioError: a syntax error, unknown or missing key, or a value out of range.
+    """
+    src = _Source(text, origin)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{origin}: not valid TOML: {err}") from err
+    _check_keys(src, data, _TOP_KEYS, "", None)
+    name = data.get("name")
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name or ""):
+        raise src.error("name", f"{name!r} must be a word of letters, digits, _ . -")
+    description = data.get("description", "")
+    rig = data.get("rig")
+    if not isinstance(rig, str) or not rig:
+        raise src.error("rig", f"{rig!r} must name a rig parameter set (lab, machine) or a TOML")
+    duration_s = _number(src, data, "duration_s", "duration_s", tbl=None, lo=0.0, hi=86400.0,
+                         lo_open=True)
+    period_s = _number(src, data, "period_s", "period_s", tbl=None, lo=0.001, hi=1.0,
+                       required=False, default=DEFAULT_PERIOD_S)
+    assert duration_s is not None and period_s is not None
+    if duration_s < period_s:
+        raise src.error("duration_s", f"{duration_s} is shorter than one period ({period_s} s)")
+
+    start = data.get("start")
+    if not isinstance(start, dict):
+        raise ScenarioError(f"{origin}: start: missing table [start] with position_mm")
+    _check_keys(src, start, {"position_mm"}, "start", "start")
+    start_mm = _number(src, start, "position_mm", "start.position_mm", tbl="start",
+                       lo=-40000.0, hi=40000.0)
+
+    trajectory = data.get("trajectory")
+    if not isinstance(trajectory, dict):
+        raise ScenarioError(f"{origin}: trajectory: missing table [trajectory]")
+    _check_keys(src, trajectory, {"start_mm", "speed"}, "trajectory", "trajectory")
+    traj_start = _number(src, trajectory, "start_mm", "trajectory.start_mm", tbl="trajectory",
+                         lo=-40000.0, hi=40000.0)
+    raw_speeds = trajectory.get("speed")
+    if not isinstance(raw_speeds, list) or not raw_speeds:
+        raise ScenarioError(
+            f"{origin}: trajectory.speed: missing; give at least one [[trajectory.speed]]"
+        )
+    speeds = []
+    for i, item in enumerate(raw_speeds):
+        path = f"trajectory.speed[{i}]"
+        _check_keys(src, item, {"at_s", "mm_per_s"}, path, "trajectory.speed")
+        at_s = _number(src, item, "at_s", f"{path}.at_s", tbl="trajectory.speed", lo=0.0,
+                       hi=duration_s)
+        v = _number(src, item, "mm_per_s", f"{path}.mm_per_s", tbl="trajectory.speed",
+                    lo=-30.0, hi=30.0)
+        assert at_s is not None and v is not None
+        if speeds and at_s <= speeds[-1].at_s:
+            raise src.error(f"{path}.at_s", f"{at_s} must be later than the previous "
+                            f"change at {speeds[-1].at_s}", "trajectory.speed")
+        speeds.append(SpeedChange(at_s, v))
+    if speeds[0].at_s != 0.0:
+        raise src.error("trajectory.speed[0].at_s", f"{speeds[0].at_s} must be 0.0",
+                        "trajectory.speed")
+
+    loads = []
+    for i, item in enumerate(data.get("load", [])):
+        path = f"load[{i}]"
+        if not isinstance(item, dict):
+            raise src.error("load", "must be an array of tables [[load]]")
+        _check_keys(src, item, {"at_s", "from_mm", "force_kN", "ramp_s"}, path, "load")
+        force = _number(src, item, "force_kN", f"{path}.force_kN", tbl="load", lo=0.0,
+                        hi=100000.0)
+        at_s = _number(src, item, "at_s", f"{path}.at_s", tbl="load", lo=0.0, hi=duration_s,
+                       required=False)
+        from_mm = _number(src, item, "from_mm", f"{path}.from_mm", tbl="load", lo=-40000.0,
+                          hi=40000.0, required=False)
+        ramp_s = _number(src, item, "ramp_s", f"{path}.ramp_s", tbl="load", lo=0.0, hi=3600.0,
+                         required=False, default=0.0)
+        if (at_s is None) == (from_mm is None):
+            raise src.error(f"{path}.force_kN", "give exactly one of at_s or from_mm", "load")
+        assert force is not None and ramp_s is not None
+        loads.append(LoadChange(force, at_s, from_mm, ramp_s))
+
+    expect_raw = data.get("expect", {})
+    allowed = {f.name for f in fields(Expect)}
+    _check_keys(src, expect_raw, allowed, "expect", "expect")
+    expect_values: dict[str, Any] = {}
+    for key, value in expect_raw.items():
+        if key == "safe_stop":
+            if not isinstance(value, bool):
+                raise src.error(f"expect.{key}", f"{value!r} must be true or false", "expect")
+            expect_values[key] = value
+        else:
+            hi = 1.0 if key == "saturated_fraction_max" else None
+            expect_values[key] = _number(src, expect_raw, key, f"expect.{key}", tbl="expect",
+                                         lo=0.0, hi=hi)
+    faults = data.get("faults", {})
+    if not isinstance(faults, dict):
+        raise src.error("faults", "must be a table [faults]")
+    return Scenario(
+        name=name, description=str(description), rig=rig, duration_s=duration_s,
+        period_s=period_s, start_position_mm=float(start_mm), trajectory_start_mm=float(traj_start),
+        speeds=tuple(speeds), loads=tuple(loads), expect=Expect(**expect_values),
+        faults=faults, source=origin,
+    )
+
+
+def builtin_names() -> list[str]:
+    """Names of the scenarios shipped with the bench."""
+    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A built-in scenario by name, or a scenario TOML file by path.
+
+    :raises ScenarioError: unknown name (lists the built-in ones), unreadable file, bad content.
+    """
+    path = Path(name_or_path)
+    if not path.suffix and (BUILTIN_DIR / f"{name_or_path}.toml").is_file():
+        path = BUILTIN_DIR / f"{name_or_path}.toml"
+    if not path.is_file():
+        raise ScenarioError(
+            f"scenario {name_or_path!r}: no such built-in scenario or file; built-in: "
+            f"{', '.join(builtin_names())}"
+        )
+    return parse_scenario(path.read_text(encoding="utf-8"), str(path))
+
+
+def with_faults(scenario: Scenario, faults: dict[str, Any]) -> Scenario:
+    """``scenario`` with ``faults`` merged over its own ``[faults]`` table."""
+    merged = {**scenario.faults, **faults}
+    return replace(scenario, faults=merged)
