@@ -172,12 +172,19 @@ class _Source:
 
     def where(self, key: str, table: str | None = None) -> str:
         leaf = key.split(".")[-1].split("[")[0]
+        index = re.search(r"\[(\d+)\]", key)
+        wanted = int(index.group(1)) if index else None  # which [[table]] of an array
+        seen = -1
         in_table = table is None
         for number, line in enumerate(self.lines, start=1):
             stripped = line.strip()
             if stripped.startswith("["):
                 name = stripped.strip("[]").strip()
-                in_table = table is None or name == table
+                if table is not None and name == table:
+                    seen += 1
+                    in_table = wanted is None or seen == wanted
+                else:
+                    in_table = table is None
                 continue
             if in_table and re.match(rf"{re.escape(leaf)}\s*=", stripped):
                 return f"{self.origin}:{number}"
