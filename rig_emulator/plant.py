@@ -2,20 +2,12 @@
 
 Pure: no I/O, no bus, no clock. ``advance`` integrates one interval with the method below.
 
-Integrator ("frozen-a exponential" with Picard correction of a). Write a(v) = |v|/g(v). Then
-
-    z' = v - a z
-    m v' = u - F - (sigma0 - sigma1 a) z - (sigma1 + sigma2) v,     x' = v
-
-so the plant is *linear with constant coefficients* whenever a is held constant; the only nonlinearity
-is a(v). The valve pressures are first-order lags, so u(t) - F(t) is a constant plus two decaying
-exponentials over an interval. For a frozen a the 2x2 system (v, z) and the position are solved in
-closed form (eigen-decomposition of the 2x2 matrix, expm1-based integrals, exponential particular
-solutions): the stiff mode (m/(sigma1+sigma2), 40-50 us) is integrated exactly, whatever the substep.
-The value of a for a substep is the mean of a(v(t)) over the substep (2-point Gauss), computed on the
-trajectory of the previous guess (one Picard iteration); the change between guess and corrected
-solution is the error estimate that sets the next substep. In steady sliding or sticking a is
-constant and one substep covers the whole interval.
+Integrator: ``rig_emulator.integrator.step`` (exponential Rosenbrock exprb32, closed form for the
+2x2 linear part, so the 40-50 us stiff mode of m/(sigma1+sigma2) is exact at any substep) with
+adaptive substeps inside each interval; in steady sliding or sticking one substep covers the whole
+80 ms. The valve pressures are first-order lags, integrated exactly (decaying exponentials). The
+accuracy is checked against scipy Radau (rtol 1e-10) in tests/rig_emulator/test_integrator.py and
+benchmarks/plant.py.
 
 End stops and the SafeStop lock are one-sided hard stops: on contact x is clamped, v = 0, the bristle
 is frozen; the plant leaves the stop when the net force (u - F - sigma0 z) pulls away.
@@ -23,14 +15,15 @@ is frozen; the plant leaves the stop when the net force (u - F - sigma0 z) pulls
 
 from __future__ import annotations
 
-import cmath
 import math
 from dataclasses import dataclass, replace
 
+from rig_emulator.integrator import PlantConstants
+from rig_emulator.integrator import step as _step
 from rig_emulator.params import RigParams
 
 #: Default local error target per substep (m, on x and z; on v via the slow time constant).
-DEFAULT_TOLERANCE_M = 2e-10
+DEFAULT_TOLERANCE_M = 1e-10
 _GAUSS_LO = 0.5 - 0.5 / math.sqrt(3.0)
 _GAUSS_HI = 0.5 + 0.5 / math.sqrt(3.0)
 _MIN_SUBSTEP_S = 1e-7
@@ -130,109 +123,6 @@ def derivatives(
     return v, (thrust_force_N - f - load_force_N) / params.mass_kg, dz
 
 
-# ---- the frozen-a closed-form solution ------------------------------------------------------------
-
-
-class _Linear:
-    """Closed-form solution over one substep of the plant with a frozen a.
-
-    y = (v, z); y' = A y + e_v b(s), A = [[-c/m, -k/m], [1, -a]], k = sigma0 - sigma1 a,
-    c = sigma1 + sigma2, b(s) = b0 + b1 exp(-r1 s) + b2 exp(-r2 s)  (valve lags).
-    """
-
-    __slots__ = ("complex_", "l1", "l2", "p1v", "p1z", "p2v", "p2z", "r1", "r2", "vs", "w1v", "w1z",
-                 "w2v", "w2z", "x0", "zs")
-
-    def __init__(self, a: float, cm: float, sigma0_m: float, sigma1_m: float, sigma2_m: float,
-                 x0: float, v0: float, z0: float, b0: float, b1: float, r1: float, b2: float,
-                 r2: float) -> None:
-        km = sigma0_m - sigma1_m * a  # k/m
-        det = sigma0_m + sigma2_m * a  # = c a / m + k / m  (> 0)
-        zs = b0 / det
-        vs = a * zs
-        self.x0 = x0
-        self.zs = zs
-        self.vs = vs
-        # exponential particular solutions w e^{-r s}: (A + r I) w = -e_v b
-        w1v = w1z = w2v = w2z = 0.0
-        if b1 != 0.0:
-            d = (r1 - cm) * (r1 - a) + km
-            if abs(d) < 1e-12 * (r1 * r1 + det):
-                r1 *= 1.0 + 1e-7
-                d = (r1 - cm) * (r1 - a) + km
-            w1z = b1 / d
-            w1v = -(r1 - a) * w1z
-        if b2 != 0.0:
-            d = (r2 - cm) * (r2 - a) + km
-            if abs(d) < 1e-12 * (r2 * r2 + det):
-                r2 *= 1.0 + 1e-7
-                d = (r2 - cm) * (r2 - a) + km
-            w2z = b2 / d
-            w2v = -(r2 - a) * w2z
-        self.r1, self.r2 = r1, r2
-        self.w1v, self.w1z, self.w2v, self.w2z = w1v, w1z, w2v, w2z
-        dv = v0 - vs - w1v - w2v
-        dz = z0 - zs - w1z - w2z
-        mu = -0.5 * (cm + a)
-        q = mu * mu - det
-        if abs(q) < 1e-14 * mu * mu:  # (near) double eigenvalue: split it a hair
-            q = 1e-14 * mu * mu
-        if q > 0.0:
-            l1 = mu - math.sqrt(q)  # fast
-            l2 = det / l1  # slow, without cancellation
-            self.complex_ = False
-        else:
-            sq = cmath.sqrt(q)
-            l1 = mu - sq
-            l2 = mu + sq
-            self.complex_ = True
-        inv = 1.0 / (l1 - l2)
-        # E(s) dy = e^{l1 s} P1 + e^{l2 s} P2 with P1 = (A - l2) dy / (l1 - l2), P2 = dy - P1
-        p1v = ((-cm - l2) * dv - km * dz) * inv
-        p1z = (dv - (a + l2) * dz) * inv
-        self.l1, self.l2 = l1, l2
-        self.p1v, self.p1z = p1v, p1z
-        self.p2v, self.p2z = dv - p1v, dz - p1z
-
-    def at(self, s: float) -> tuple[float, float, float]:
-        """(x, v, z) at ``s`` seconds into the substep."""
-        e1 = math.exp(-self.r1 * s) if self.w1v or self.w1z else 0.0
-        e2 = math.exp(-self.r2 * s) if self.w2v or self.w2z else 0.0
-        x = self.x0 + self.vs * s
-        if e1:
-            x -= self.w1v * math.expm1(-self.r1 * s) / self.r1
-        if e2:
-            x -= self.w2v * math.expm1(-self.r2 * s) / self.r2
-        v = self.vs + self.w1v * e1 + self.w2v * e2
-        z = self.zs + self.w1z * e1 + self.w2z * e2
-        if self.complex_:
-            q1 = cmath.exp(self.l1 * s)
-            f1 = (q1 - 1.0) / self.l1
-            x += 2.0 * (f1 * self.p1v).real
-            v += 2.0 * (q1 * self.p1v).real
-            z += 2.0 * (q1 * self.p1z).real
-            return x, v, z
-        l1 = self.l1
-        l2 = self.l2
-        q1 = math.exp(l1 * s)
-        m2 = math.expm1(l2 * s)
-        x += (q1 - 1.0) / l1 * self.p1v + m2 / l2 * self.p2v
-        v += q1 * self.p1v + (m2 + 1.0) * self.p2v
-        z += q1 * self.p1z + (m2 + 1.0) * self.p2z
-        return x, v, z
-
-    def v_at(self, s: float) -> float:
-        """Velocity at ``s`` (cheaper than :meth:`at`)."""
-        v = self.vs
-        if self.w1v:
-            v += self.w1v * math.exp(-self.r1 * s)
-        if self.w2v:
-            v += self.w2v * math.exp(-self.r2 * s)
-        if self.complex_:
-            return v + 2.0 * (cmath.exp(self.l1 * s) * self.p1v).real
-        return v + math.exp(self.l1 * s) * self.p1v + math.exp(self.l2 * s) * self.p2v
-
-
 # ---- advance --------------------------------------------------------------------------------------
 
 
@@ -276,18 +166,8 @@ def advance(
     pl = state.load_pressure_Pa if tau_l > 0.0 else pl_set
     lower = p.stroke_min_m if retract_lock_m is None else max(p.stroke_min_m, retract_lock_m)
     upper = p.stroke_max_m
-    cm = (p.sigma1_N_s_per_m + p.sigma2_N_s_per_m) / m
-    s0m = p.sigma0_N_per_m / m
-    s1m = p.sigma1_N_s_per_m / m
-    s2m = p.sigma2_N_s_per_m / m
-    fc = p.coulomb_force_N
-    dfs = p.stiction_force_N - p.coulomb_force_N
-    inv_vs = 1.0 / p.stribeck_velocity_m_per_s
+    k = _constants(p)
     sigma0 = p.sigma0_N_per_m
-
-    def a_of(v: float) -> float:
-        r = v * inv_vs
-        return abs(v) * sigma0 / (fc + dfs * math.exp(-r * r))
 
     x, v, z = state.position_m, state.velocity_m_per_s, state.bristle_m
     stop = state.end_stop
@@ -299,7 +179,6 @@ def advance(
     elif stop == -1 and x > lower:  # released lock / moved limit: free again
         stop = 0
     h = state.step_hint_s if state.step_hint_s > 0.0 else dt_s
-    a_guess = a_of(v)
     s = 0.0
     n = 0
     while s < dt_s:
@@ -342,30 +221,22 @@ def advance(
         b2 = -kl * (pl - pl_set) / m if r2 else 0.0
         h = min(h, rest)
         while True:
-            sol0 = _Linear(a_guess, cm, s0m, s1m, s2m, x, v, z, b0, b1, r1, b2, r2)
-            a1 = 0.5 * (a_of(sol0.v_at(_GAUSS_LO * h)) + a_of(sol0.v_at(_GAUSS_HI * h)))
-            sol1 = _Linear(a1, cm, s0m, s1m, s2m, x, v, z, b0, b1, r1, b2, r2)
-            x0_, v0_, z0_ = sol0.at(h)
-            x1_, v1_, z1_ = sol1.at(h)
-            slow = abs(sol1.l2) if not sol1.complex_ else abs(sol1.l2.real)
-            err = max(abs(x1_ - x0_), abs(z1_ - z0_), abs(v1_ - v0_) / slow)
+            x1, v1, z1, err = _step(k, x, v, z, h, b0, b1, r1, b2, r2)
             if err <= tolerance_m or h <= _MIN_SUBSTEP_S:
                 break
-            h *= max(0.1, 0.8 * math.sqrt(tolerance_m / err))
-            a_guess = a1
-        # crossing of an end stop inside the substep: find it, clamp, hold
-        if x1_ < lower or x1_ > upper:
-            limit = lower if x1_ < lower else upper
+            h *= max(0.1, 0.8 * (tolerance_m / err) ** (1.0 / 3.0))
+        if x1 < lower or x1 > upper:  # an end stop inside the substep: find it, clamp, hold
+            limit = lower if x1 < lower else upper
             lo_, hi_ = 0.0, h
             for _ in range(50):
                 mid = 0.5 * (lo_ + hi_)
-                xm = sol1.at(mid)[0]
+                xm = _step(k, x, v, z, mid, b0, b1, r1, b2, r2)[0]
                 if (xm < lower) if limit == lower else (xm > upper):
                     hi_ = mid
                 else:
                     lo_ = mid
-            _, _, z1_ = sol1.at(hi_)
-            x1_, v1_ = limit, 0.0
+            z1 = _step(k, x, v, z, hi_, b0, b1, r1, b2, r2)[2]
+            x1, v1 = limit, 0.0
             stop = -1 if limit == lower else 1
             h_used = hi_
         else:
@@ -374,12 +245,11 @@ def advance(
         q2 = math.exp(-r2 * h_used) if r2 else 1.0
         pt = p_set + (pt - p_set) * q1
         pl = pl_set + (pl - pl_set) * q2
-        x, v, z = x1_, v1_, z1_
+        x, v, z = x1, v1, z1
         s += h_used
-        a_guess = a1
-        # grow the next substep when the error was small (order ~2 in the a-variation)
-        h = h_used * (4.0 if err <= 1e-3 * tolerance_m
-                      else min(4.0, 0.9 * math.sqrt(tolerance_m / err)))
+        # next substep from the third-order error estimate of the second-order stage
+        h = h_used * (5.0 if err <= 1e-4 * tolerance_m
+                      else min(5.0, 0.9 * (tolerance_m / err) ** (1.0 / 3.0)))
     if r1 == 0.0:
         pt = p_set
     if r2 == 0.0:
@@ -395,6 +265,22 @@ def advance(
         end_stop=stop,
         step_hint_s=min(h, dt_s) if h > 0 else 0.0,
     )
+
+
+_CONSTANTS: dict[int, tuple[RigParams, PlantConstants]] = {}
+
+
+def _constants(p: RigParams) -> PlantConstants:
+    """The integrator's constants of ``p`` (cached per parameter object)."""
+    hit = _CONSTANTS.get(id(p))
+    if hit is not None and hit[0] is p:
+        return hit[1]
+    k = PlantConstants(p.mass_kg, p.sigma0_N_per_m, p.sigma1_N_s_per_m, p.sigma2_N_s_per_m,
+                       p.coulomb_force_N, p.stiction_force_N, p.stribeck_velocity_m_per_s)
+    if len(_CONSTANTS) > 64:
+        _CONSTANTS.clear()
+    _CONSTANTS[id(p)] = (p, k)
+    return k
 
 
 def with_time(state: PlantState, t_s: float) -> PlantState:
