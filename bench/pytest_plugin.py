@@ -1,1 +1,154 @@
-"""pytest plugin of the HIL suite (filled in by the HIL-suite issue)."""
+"""The HIL suite's pytest plugin (entry point ``pytest11: shield_hil``).
+
+One suite for the emulated rig in CI and the real rig later. A test says what the bench's users
+think — run this scenario with this controller and these faults, expect this verdict::
+
+    def test_lugre_holds_the_site_tolerance_with_frame_loss(hil):
+        run = hil.run("exp1", controller="lugre",
+                      faults={"bus": {"rule": [{"message": "ThrustCmd", "drop_rate": 0.05}]}})
+        assert run.verdict == "pass"
+        assert run.metrics["max_error_after_settle_mm"] < 2.0
+
+Options: ``--hil-bus virtual|zenoh|<interface>:<channel>`` (default ``virtual``),
+``--hil-mode lockstep|realtime``, ``--hil-arm`` (required before anything is sent on a real
+interface), ``--hil-out DIR`` (keep every run folder there; default: pytest's tmp_path).
+Markers: ``realtime`` (runs against the wall clock; skipped unless ``--hil-mode realtime`` or
+``--hil-realtime``), ``hardware`` (needs a real interface and ``--hil-arm``; skipped otherwise).
+"""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from bench.runner import RunOptions, RunResult, run_scenario
+from bench.scenario import Expect, Scenario, load_scenario, with_faults
+from protocol.bus import is_real_interface, parse_bus_spec
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("shield_hil", "Shield HIL bench")
+    group.addoption("--hil-bus", default="virtual",
+                    help="bus of the HIL runs: virtual | zenoh | <interface>:<channel>")
+    group.addoption("--hil-mode", default="lockstep", choices=["lockstep", "realtime"],
+                    help="lockstep (deterministic, fast) or realtime (80 ms of wall clock)")
+    group.addoption("--hil-arm", action="store_true",
+                    help="allow sending on a real CAN interface (nothing is sent without it)")
+    group.addoption("--hil-realtime", action="store_true",
+                    help="also run the tests marked realtime in a lockstep session")
+    group.addoption("--hil-out", default=None, help="keep every run folder under this directory")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "realtime: runs against the wall clock")
+    config.addinivalue_line("markers", "hardware: needs a real CAN interface and --hil-arm")
+    config.addinivalue_line("markers", "slow: longer end-to-end runs")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    bus = config.getoption("--hil-bus")
+    realtime = config.getoption("--hil-mode") == "realtime" or config.getoption("--hil-realtime")
+    real = is_real_interface(bus)
+    armed = config.getoption("--hil-arm")
+    for item in items:
+        if "realtime" in item.keywords and not realtime:
+            item.add_marker(pytest.mark.skip(
+                reason="needs the wall clock: run with --hil-mode realtime or --hil-realtime"))
+        if "hardware" in item.keywords and not (real and armed):
+            why = "needs --hil-bus <interface>:<channel> of a real CAN interface" if not real \
+                else "needs --hil-arm to send on the real interface"
+            item.add_marker(pytest.mark.skip(reason=why))
+
+
+@dataclass(frozen=True)
+class HilRun:
+    """A finished run as a test sees it."""
+
+    result: RunResult
+
+    @property
+    def verdict(self) -> str:
+        return self.result.verdict
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        return self.result.summary
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        return self.result.summary["metrics"]
+
+    @property
+    def safety(self) -> dict[str, Any]:
+        return self.result.summary["safety"]
+
+    @property
+    def folder(self) -> Path:
+        return self.result.folder
+
+    @property
+    def failures(self) -> list[str]:
+        return list(self.result.summary["failures"])
+
+
+class Hil:
+    """Runs scenarios on the session's bus, in the session's mode, each in its own folder."""
+
+    def __init__(self, *, bus: str, mode: str, arm: bool, out: Path, seed: int = 0) -> None:
+        self.bus = bus
+        self.mode = mode
+        self.arm = arm
+        self.out = out
+        self.seed = seed
+
+    def _bus_for_run(self) -> str:
+        spec = parse_bus_spec(self.bus)
+        if spec.interface == "zenoh" and self.bus.strip() in ("zenoh", "zenoh:"):
+            return f"zenoh:hil_{uuid.uuid4().hex[:8]}"  # one channel per run: runs never mix
+        return self.bus
+
+    def scenario(self, name_or_path: str, **changes: Any) -> Scenario:
+        """A scenario with fields replaced (``duration_s=20``, ``expect=Expect(...)``)."""
+        scenario = load_scenario(name_or_path)
+        if "expect" in changes and isinstance(changes["expect"], dict):
+            changes["expect"] = Expect(**changes["expect"])
+        return replace(scenario, **changes)
+
+    def run(self, scenario: str | Scenario, *, controller: str = "lugre",
+            faults: dict[str, Any] | None = None, mode: str | None = None,
+            seed: int | None = None, expect: dict[str, Any] | None = None,
+            **options: Any) -> HilRun:
+        """Run ``scenario`` (name, path or :class:`Scenario`) and return the :class:`HilRun`."""
+        if isinstance(scenario, str):
+            scenario = load_scenario(scenario)
+        if faults:
+            scenario = with_faults(scenario, faults)
+        if expect is not None:
+            scenario = replace(scenario, expect=Expect(**expect))
+        law = controller.replace(":", "_").replace(".", "_")
+        folder = self.out / f"{scenario.name}_{law}_{uuid.uuid4().hex[:6]}"
+        run_options = RunOptions(controller=controller, bus=self._bus_for_run(),
+                                 mode=mode or self.mode, out=folder, arm=self.arm,
+                                 seed=self.seed if seed is None else seed, **options)
+        return HilRun(run_scenario(scenario, run_options))
+
+
+@pytest.fixture
+def hil(request: pytest.FixtureRequest, tmp_path: Path) -> Hil:
+    """Runs scenarios against the rig on the session's bus (``--hil-bus``)."""
+    config = request.config
+    out_opt = config.getoption("--hil-out")
+    out = Path(out_opt) / request.node.name if out_opt else tmp_path
+    out.mkdir(parents=True, exist_ok=True)
+    return Hil(bus=config.getoption("--hil-bus"), mode=config.getoption("--hil-mode"),
+               arm=config.getoption("--hil-arm"), out=out)
+
+
+@pytest.fixture
+def hil_bus(request: pytest.FixtureRequest) -> str:
+    """The bus spec of the session (``--hil-bus``)."""
+    return str(request.config.getoption("--hil-bus"))
