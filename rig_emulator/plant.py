@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from protocol.errors import ConfigError
 from rig_emulator.integrator import PlantConstants
 from rig_emulator.integrator import step as _step
 from rig_emulator.params import RigParams
@@ -48,11 +49,9 @@ class PlantState:
 def initial_state(params: RigParams, position_m: float) -> PlantState:
     """The plant at rest at ``position_m``: no speed, relaxed bristles, zero pressures.
 
-    :raises ValueError: ``position_m`` outside the stroke.
+    :raises ConfigError: ``position_m`` outside the stroke.
     """
     if not params.stroke_min_m <= position_m <= params.stroke_max_m:
-        from protocol.errors import ConfigError
-
         raise ConfigError(
             f"position_m: {position_m!r} is outside the stroke "
             f"[{params.stroke_min_m:g}, {params.stroke_max_m:g}] m of rig {params.name!r}"
@@ -104,23 +103,6 @@ def friction_force_N(params: RigParams, state: PlantState) -> float:
 def load_force_N(params: RigParams, state: PlantState) -> float:
     """F = load pressure x load area (earth pressure on the cutter head / load cylinders)."""
     return state.load_pressure_Pa * params.load_area_m2
-
-
-def thrust_pressure_bounds_Pa(params: RigParams) -> tuple[float, float]:
-    """The set-point range the valve can realise (Assumption 1): [0, relief maximum]."""
-    return 0.0, params.thrust_pressure_max_Pa
-
-
-def derivatives(
-    params: RigParams, position_m: float, velocity_m_per_s: float, bristle_m: float,
-    thrust_force_N: float, load_force_N: float,
-) -> tuple[float, float, float]:
-    """(x', v', z') of eq. (4) for a free (not stopped) plant; used by tests and the reference."""
-    v = velocity_m_per_s
-    z = bristle_m
-    dz = v - abs(v) / g_function_m(params, v) * z
-    f = params.sigma0_N_per_m * z + params.sigma1_N_s_per_m * dz + params.sigma2_N_s_per_m * v
-    return v, (thrust_force_N - f - load_force_N) / params.mass_kg, dz
 
 
 # ---- advance --------------------------------------------------------------------------------------
@@ -186,8 +168,6 @@ def advance(
         if n > _MAX_SUBSTEPS:
             raise RuntimeError(f"plant integrator: more than {_MAX_SUBSTEPS} substeps in {dt_s} s")
         rest = dt_s - s
-        e1 = math.exp(-r1 * rest) if r1 else 1.0
-        e2 = math.exp(-r2 * rest) if r2 else 1.0
         if stop:
             # held at a stop: only the pressures move; leave when the net force pulls away
             def press(ds: float) -> float:
@@ -197,16 +177,17 @@ def advance(
                 f_load = kl * (pl_set + (pl - pl_set) * q2)
                 return stop * (u - f_load - sigma0 * z)  # > 0: pressing into the stop
 
-            if press(0.0) > 0.0 and press(rest) > 0.0:
-                pt = p_set + (pt - p_set) * e1
-                pl = pl_set + (pl - pl_set) * e2
+            margin = -1e-9 * (ku * p.thrust_pressure_max_Pa + kl * p.load_pressure_max_Pa + 1.0)
+            if press(0.0) > margin and press(rest) > margin:
+                pt = p_set + (pt - p_set) * (math.exp(-r1 * rest) if r1 else 1.0)
+                pl = pl_set + (pl - pl_set) * (math.exp(-r2 * rest) if r2 else 1.0)
                 s = dt_s
                 break
-            if press(0.0) > 0.0:  # releases inside the rest of the interval: bisect
+            if press(0.0) > margin:  # releases inside the rest of the interval: bisect
                 lo_, hi_ = 0.0, rest
                 for _ in range(40):
                     mid = 0.5 * (lo_ + hi_)
-                    if press(mid) > 0.0:
+                    if press(mid) > margin:
                         lo_ = mid
                     else:
                         hi_ = mid
