@@ -104,10 +104,11 @@ class ProcessNode(Node):
 class ThreadNode(Node):
     """A node running ``main(argv)`` in a thread of this process (the ``virtual`` bus)."""
 
-    def __init__(self, name: str, main: Callable[[list[str]], int], argv: Sequence[str]) -> None:
+    def __init__(self, name: str, main: Callable[..., int], argv: Sequence[str]) -> None:
         self.name = name
         self._main = main
         self.argv = list(argv)
+        self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.returncode: int | None = None
         self.error: BaseException | None = None
@@ -115,7 +116,7 @@ class ThreadNode(Node):
     def start(self) -> None:
         def target() -> None:
             try:
-                self.returncode = int(self._main(self.argv) or 0)
+                self.returncode = int(self._main(self.argv, stop_event=self._stop) or 0)
             except BaseException as err:  # reported as the node's death, never swallowed silently
                 self.error = err
                 self.returncode = 1
@@ -129,8 +130,12 @@ class ThreadNode(Node):
         return self.returncode if self.returncode is not None else 0
 
     def stop(self, timeout_s: float) -> int | None:
+        """Wait for the node to end by itself, then ask it to stop."""
         if self._thread is not None:
             self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                self._stop.set()
+                self._thread.join(timeout_s)
         return self.poll()
 
 
