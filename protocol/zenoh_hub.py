@@ -1,0 +1,99 @@
+"""``python -m protocol.zenoh_hub``: a zenoh router that CAN-over-zenoh buses can meet at.
+
+One responsibility: run a zenoh router session (loopback by default, multicast scouting off)
+until SIGINT/SIGTERM. Buses in ``mode=client`` need one (or a listening peer); peers do not, but
+a hub that outlives every bench process keeps the rendezvous endpoint stable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+
+import zenoh
+
+from protocol.errors import HilError
+from protocol.zenoh_bus import (
+    DEFAULT_ENDPOINT,
+    PRESENCE_PREFIX,
+    ROSTER_PREFIX,
+    build_config,
+    check_endpoints,
+    parse_endpoints,
+)
+
+
+class _Roster:
+    """Which buses are on which channel, as the hub sees them; answers buses opening."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._zid = str(session.zid())
+        self._lock = threading.Lock()
+        self._by_channel: dict[str, set[str]] = {}
+        self._sub = session.liveliness().declare_subscriber(
+            f"{PRESENCE_PREFIX}/*/*", zenoh.handlers.Callback(self._on_presence, indirect=False),
+            history=True,
+        )
+        self._queryable = session.declare_queryable(
+            f"{ROSTER_PREFIX}/*/*", zenoh.handlers.Callback(self._on_query, indirect=False)
+        )
+
+    def _on_presence(self, sample: zenoh.Sample) -> None:
+        *_, channel, zid = str(sample.key_expr).split("/")
+        with self._lock:
+            buses = self._by_channel.setdefault(channel, set())
+            if sample.kind == zenoh.SampleKind.PUT:
+                buses.add(zid)
+            else:
+                buses.discard(zid)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        channel = str(query.key_expr).split("/")[-2]
+        with self._lock:
+            roster = sorted(self._by_channel.get(channel, set()))
+        query.reply(f"{ROSTER_PREFIX}/{channel}/{self._zid}", json.dumps(roster))
+
+    def close(self) -> None:
+        self._queryable.undeclare()
+        self._sub.undeclare()
+
+
+def run_hub(listen: Sequence[str], connect: Sequence[str], config_path: str | None,
+            allow_remote: bool, stop: threading.Event) -> None:
+    """Open the router and block until ``stop`` is set."""
+    check_endpoints(listen, "listen", allow_remote)
+    check_endpoints(connect, "connect", allow_remote)
+    cfg = build_config(mode="router", listen=listen, connect=connect, config_path=config_path)
+    with zenoh.open(cfg) as session:
+        roster = _Roster(session)
+        print(f"zenoh hub {session.zid()} listening on {','.join(listen)}", flush=True)
+        stop.wait()
+        roster.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m protocol.zenoh_hub", description=__doc__)
+    parser.add_argument("--listen", default=DEFAULT_ENDPOINT, help="endpoint(s), comma-separated")
+    parser.add_argument("--connect", default="none", help="endpoint(s) of other routers")
+    parser.add_argument("--config", default=None, help="zenoh JSON5 config file (TLS, ACL)")
+    parser.add_argument("--allow-remote", action="store_true", help="permit non-loopback endpoints")
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        run_hub(parse_endpoints(args.listen, "listen"), parse_endpoints(args.connect, "connect"),
+                args.config, args.allow_remote, stop)
+    except (HilError, zenoh.ZError) as exc:
+        hint = " (for the hub: --allow-remote)" if "allow_remote" in str(exc) else ""
+        print(f"zenoh hub: {exc}{hint}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
