@@ -160,6 +160,7 @@ class BenchRun:
         self.nodes: list[nodes_mod.Node] = []
         self.problems: list[str] = []
         self.interrupted = False
+        self._stopping = False
         self._rig_faults_path: Path | None = None
 
     # -- set-up -------------------------------------------------------------------------------
@@ -209,6 +210,7 @@ class BenchRun:
 
     def _send(self, name: str, signals: dict[str, Any]) -> None:
         msg = self.tx.message(name, signals, timestamp=time.time())
+        msg.channel = self._channel
         self.bus.send(msg)
         self.live.sent += 1
         self.recorder.frame(msg)
@@ -256,6 +258,8 @@ class BenchRun:
                 self._check_nodes()
 
     def _check_nodes(self) -> None:
+        if self._stopping:
+            return  # after BenchSync Stop, nodes are expected to exit
         for node in self.nodes:
             if any(d.node == node.name for d in self.live.deaths):
                 continue
@@ -377,6 +381,7 @@ class BenchRun:
         for node in self.nodes:  # processes before this process opens zenoh or rerun threads
             node.start()
         self.bus = bus_mod.open_bus(self.bus_spec, arm=opts.arm, role="bench")
+        self._channel = bus_mod.parse_bus_spec(self.bus_spec).channel
         self.recorder = Recorder(self.folder, run_name=f"{s.name} / {opts.controller}",
                                  recording_id=uuid.uuid4().hex, period_s=s.period_s,
                                  rrd=opts.record_rrd, db=self.db)
@@ -412,6 +417,7 @@ class BenchRun:
 
     def _finish(self) -> None:
         """Stop the nodes, close the bus and the recorder; never raises past a KeyboardInterrupt."""
+        self._stopping = True
         try:
             for _ in range(2):
                 self._send("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Stop",

@@ -77,6 +77,11 @@ class RigNode:
     :param seed: seed of the gauge noise and of the fault injection.
     :param faults: rig-side fault injection (default: none).
     :param heartbeat_period_s: wall-clock period of heartbeats while no BenchSync arrives.
+    :param lockstep_hold_s: lockstep only: how long a BenchSync(k) is held back for the
+        ThrustCmd(k-1) still on its way (frames of different senders are not ordered with respect
+        to each other on zenoh or behind a gateway, so the bench's BenchSync(k), sent when *it*
+        received ThrustCmd(k-1), may overtake that command on its way to the rig). Held only while
+        the controller kept up (ThrustCmd(k-2) arrived), so a dead controller costs one hold.
     """
 
     def __init__(
@@ -89,6 +94,7 @@ class RigNode:
         faults: RigFaults | None = None,
         db: codec.ProtocolDatabase | None = None,
         heartbeat_period_s: float = 0.08,
+        lockstep_hold_s: float = 0.5,
     ) -> None:
         if not (latency_s >= 0.0 and math.isfinite(latency_s)):
             from protocol.errors import ConfigError
@@ -118,6 +124,7 @@ class RigNode:
         self.stopped = False  # a BenchSync Stop has arrived
         self.sync_count = 0
         self.last_error = ""
+        self.last_rejected = ""
         self._cmd = _Command(0.0, params.thrust_pressure_safe_Pa, params.all_groups_mask, False)
         self._pending_cmds: list[_Command] = []
         self._load_N = 0.0
@@ -130,6 +137,8 @@ class RigNode:
         self._thrust_active = False
         self._hb_alive = 0
         self._last_hb_wall_s = -math.inf
+        self.lockstep_hold_s = lockstep_hold_s
+        self._held_sync: tuple[dict[str, Any], float] | None = None
 
     # ---- public -------------------------------------------------------------------------------
 
@@ -145,9 +154,16 @@ class RigNode:
         try:
             name = decoded.name
             if name == "BenchSync":
-                return self._on_sync(decoded.signals, now_s)
+                if self._should_hold(decoded.signals):
+                    out = self._release_held(now_s) if self._held_sync is not None else []
+                    self._held_sync = (decoded.signals, now_s)
+                    return out
+                return self._release_held(now_s) + self._on_sync(decoded.signals, now_s)
             if name == "ThrustCmd":
                 self._on_thrust(decoded.signals, now_s)
+                if self._held_sync is not None and self.cmd_step >= int(
+                        self._held_sync[0]["Step"]) - 1:
+                    return self._release_held(now_s)
             elif name == "LoadCmd":
                 self._on_load(decoded.signals, now_s)
             elif name == "Heartbeat_Controller":
@@ -160,8 +176,25 @@ class RigNode:
             self.last_error = f"{type(err).__name__}: {err}"
             return [self._heartbeat(now_s)]
 
+    def _should_hold(self, sig: dict[str, Any]) -> bool:
+        """Lockstep: hold BenchSync(k) while ThrustCmd(k-1) of a live controller is in flight."""
+        if sig["SyncCommand"] != "Run" or sig["RunMode"] != "Lockstep" or not self.running \
+                or self.k_last is None or self.lockstep_hold_s <= 0:
+            return False
+        k = int(sig["Step"])
+        return k == self.k_last + 1 and self.cmd_step == self.k_last - 1
+
+    def _release_held(self, now_s: float) -> list[can.Message]:
+        if self._held_sync is None:
+            return []
+        sig, _ = self._held_sync
+        self._held_sync = None
+        return self._on_sync(sig, now_s)
+
     def on_idle(self, now_s: float) -> list[can.Message]:
         """Called when nothing arrived for a while: a heartbeat once per heartbeat period."""
+        if self._held_sync is not None and now_s - self._held_sync[1] >= self.lockstep_hold_s:
+            return self._release_held(now_s)  # the command is lost: step without it
         if self.state == "Init":
             self.state = "Ready"
         if now_s - self._last_hb_wall_s >= self.heartbeat_period_s:
@@ -188,7 +221,7 @@ class RigNode:
         else:
             assert self.k_last is not None
             if k <= self.k_last:
-                self.rejected_extra += 1  # a BenchSync for a step already done
+                self._reject(f"BenchSync({k}) for a step already done (last {self.k_last})")
                 return []
             self.period_s = period
             t_k = self.t_last_s + (k - self.k_last) * period
@@ -228,11 +261,13 @@ class RigNode:
         j = _full_step(int(sig["Step"]), self.k_last)
         lowest = self.k_last - 1 if self.mode == "Realtime" else self.k_last
         if not lowest <= j <= self.k_last or j <= self.cmd_step:
-            self.rejected_extra += 1  # old (or repeated) step, or a step not yet synced
+            self._reject(f"ThrustCmd({j}) outside the accepted steps [{lowest}, {self.k_last}] "
+                         f"or not after the last one ({self.cmd_step})")
             return
         mask = int(sig["GroupMask"])
         if mask & ~self.params.all_groups_mask:
-            self.rejected_extra += 1  # drives a group this rig does not have
+            self._reject(f"ThrustCmd({j}) GroupMask {mask} drives a group rig "
+                         f"{self.params.name!r} does not have (valid bits {self.params.all_groups_mask})")
             return
         enabled = int(sig["ThrustEnable"]) == 1
         if self.mode == "Realtime":
@@ -259,13 +294,19 @@ class RigNode:
             return
         j = _full_step(int(sig["Step"]), self.k_last)
         if j < self.k_last:
-            self.rejected_extra += 1  # for a step already done
+            self._reject(f"LoadCmd({j}) for a step already done (last {self.k_last})")
             return
         apply_t = self.t_last_s + (j - self.k_last) * self.period_s
         if self.mode == "Realtime":
             apply_t = max(apply_t, self.t_last_s + max(0.0, now_s - self.sync_wall_s))
         self._pending_loads.append((apply_t, force))
         self._pending_loads.sort(key=lambda p: p[0])
+
+    def _reject(self, why: str) -> None:
+        """Drop a decoded frame that must not reach the plant; counted as RejectedFrames."""
+        self.rejected_extra += 1
+        self.last_rejected = why
+        LOG.info("rejected: %s", why)
 
     # ---- plant --------------------------------------------------------------------------------
 

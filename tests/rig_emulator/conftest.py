@@ -33,7 +33,10 @@ class Peers:
     def sync(self, k: int, offset_s: float = 0.0) -> dict[str, dict[str, Any]]:
         msg = self.bench.message("BenchSync", {"RunMode": self.mode, "SyncCommand": "Run",
                                                "Step": k, "Period": self.period_ms})
-        return self.decode(self.node.on_frame(msg, self.now(k, offset_s)))
+        out = self.node.on_frame(msg, self.now(k, offset_s))
+        if not out:  # lockstep: held for a ThrustCmd still in flight; let the hold expire
+            out = self.node.on_idle(self.now(k, offset_s) + self.node.lockstep_hold_s)
+        return self.decode(out)
 
     def stop(self) -> dict[str, dict[str, Any]]:
         msg = self.bench.message("BenchSync", {"RunMode": self.mode, "SyncCommand": "Stop",

@@ -247,3 +247,16 @@ def test_no_can_id_or_byte_layout_in_the_emulator() -> None:
         text = path.read_text()
         for banned in ("arbitration_id=", "struct.pack", "struct.unpack", "0x0", "0x1", "0x7"):
             assert banned not in text, f"{path.name} contains {banned!r}"
+
+
+def test_lockstep_holds_a_sync_that_overtook_the_command_it_follows(peers: Peers) -> None:
+    """On zenoh, BenchSync(k) may reach the rig before ThrustCmd(k-1): the rig waits for it."""
+    _run_healthy(peers, 5)
+    peers.sync(6)
+    peers.heartbeat(6)
+    sync7 = peers.bench.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Run",
+                                              "Step": 7, "Period": peers.period_ms})
+    assert peers.node.on_frame(sync7, peers.now(7)) == []  # held: ThrustCmd(6) is in flight
+    out = peers.decode(peers.node.on_frame(peers.thrust_msg(6, 16.0), peers.now(7) + 0.001))
+    assert out["RigFeedback"]["Step"] == 7  # released by the command, which reached the plant
+    assert peers.node.cmd_step == 6 and peers.node.rejected_extra == 0
