@@ -134,4 +134,6 @@ def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = 
     print(f"rig_emulator: exit ({reason}); state {node.state}, {node.sync_count} syncs, "
           f"dropped crc={drops['crc_errors']} counter={drops['counter_errors']} "
           f"rejected={drops['rejected']}", file=sys.stderr)
+    if node.last_rejected:
+        print(f"rig_emulator: last rejected frame: {node.last_rejected}", file=sys.stderr)
     return status
