@@ -92,8 +92,9 @@ def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = 
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2); keep it an int for threads
         return int(exc.code or 0)
-    logging.basicConfig(level=args.log_level, stream=sys.stderr,
-                        format="rig_emulator %(levelname)s %(message)s")
+    if threading.current_thread() is threading.main_thread():  # in a bench thread: not our logs
+        logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                            format="rig_emulator %(levelname)s %(message)s")
     from protocol.bus import open_bus
     from rig_emulator.faults import load_faults
     from rig_emulator.node import RigNode, run
