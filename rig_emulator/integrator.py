@@ -137,6 +137,8 @@ def step(k: PlantConstants, x0: float, v0: float, z0: float, h: float, b0: float
         l2 = mu + sq
         slow = abs(mu)
         cplx = True
+    if h * (l1.real if cplx else l1) > 40.0 or h * (l2.real if cplx else l2) > 40.0:
+        return x0, v0, z0, math.inf  # a growing mode (break-away) too long for this substep
     inv = 1.0 / (l1 - l2)
     # phi(hA) q = phi(h l1) Q1 + phi(h l2) (q - Q1),  Q1 = (A - l2) q / (l1 - l2)
     p11, p21, p31, p41 = phis(h * l1)

@@ -207,18 +207,19 @@ def advance(
                 break
             h *= max(0.1, 0.8 * (tolerance_m / err) ** (1.0 / 3.0))
         if x1 < lower or x1 > upper:  # an end stop inside the substep: find it, clamp, hold
-            limit = lower if x1 < lower else upper
+            below = x1 < lower
+            limit = lower if below else upper
             lo_, hi_ = 0.0, h
             for _ in range(50):
                 mid = 0.5 * (lo_ + hi_)
                 xm = _step(k, x, v, z, mid, b0, b1, r1, b2, r2)[0]
-                if (xm < lower) if limit == lower else (xm > upper):
+                if (xm < lower) if below else (xm > upper):
                     hi_ = mid
                 else:
                     lo_ = mid
             z1 = _step(k, x, v, z, hi_, b0, b1, r1, b2, r2)[2]
             x1, v1 = limit, 0.0
-            stop = -1 if limit == lower else 1
+            stop = -1 if below else 1
             h_used = hi_
         else:
             h_used = h

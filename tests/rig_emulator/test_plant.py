@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from rig_emulator import plant
 from rig_emulator.params import RigParams, load_rig
@@ -171,3 +173,23 @@ def test_start_outside_the_stroke_is_refused() -> None:
 
     with pytest.raises(ConfigError, match="position_m"):
         plant.initial_state(LAB, 0.6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(rig=st.sampled_from(["lab", "machine"]),
+       steps=st.lists(st.tuples(st.floats(0.0, 40e6), st.floats(0.0, 2e7),
+                                st.integers(0, 15), st.floats(1e-4, 0.2)),
+                      min_size=1, max_size=25),
+       x0=st.floats(0.0, 1.0), lock=st.booleans())
+def test_any_command_sequence_stays_finite_and_inside_the_stroke(
+        rig: str, steps: list[tuple[float, float, int, float]], x0: float, lock: bool) -> None:
+    p = LAB if rig == "lab" else MACHINE
+    s = plant.initial_state(p, p.stroke_min_m + x0 * (p.stroke_max_m - p.stroke_min_m))
+    for pressure, load, mask, dt in steps:
+        mask &= p.all_groups_mask
+        s = plant.advance(p, s, thrust_pressure_setpoint_Pa=pressure, load_force_N=load,
+                          group_mask=mask, dt_s=dt, retract_lock_m=s.position_m if lock else None)
+        assert math.isfinite(s.position_m + s.velocity_m_per_s + s.bristle_m)
+        assert p.stroke_min_m <= s.position_m <= p.stroke_max_m
+        assert 0.0 <= s.thrust_pressure_Pa <= p.thrust_pressure_max_Pa
+        assert abs(s.bristle_m) <= p.stiction_force_N / p.sigma0_N_per_m * (1 + 1e-9)
