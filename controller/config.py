@@ -1,0 +1,232 @@
+"""The controller's configuration: its datasheet view of the rig and the gains of each law.
+
+One TOML file per rig (``controller/configs/lab.toml``, ``machine.toml``) with three parts::
+
+    [plant]          mass, thrust cylinders, pressure bound, period, encoder, friction datasheet
+    [trajectory]     smoothing of speed changes
+    [laws.<name>]    one table per law configuration (lugre, lugre-tuned, baseline, pid, ...)
+
+The controller never imports the rig emulator: these are the values a control engineer would take
+from the rig's datasheet. As a convenience ``--rig FILE`` also accepts a rig file in the emulator's
+format (sections ``[rig] [thrust] [friction] [sensors]``): the plant values are read from it, the
+law tables from the shipped config of the same name (or, failing that, of the nearest mass).
+Unknown keys are errors that name the key and the file.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from controller.api import PlantSpec, check_nonnegative, check_positive
+from controller.trajectory import TrajectoryParams
+from protocol.errors import ConfigError
+
+CONFIGS_DIR = Path(__file__).resolve().parent / "configs"
+#: The DBC's range of ThrustPressure (0-40 MPa).
+DBC_PRESSURE_MAX_PA = 40e6
+
+PLANT_KEYS: dict[str, bool] = {  # key -> required
+    "name": True, "mass_kg": True, "piston_diameter_m": True, "cylinder_groups": True,
+    "group_mask": True, "thrust_pressure_max_Pa": True, "thrust_min_N": False, "period_s": True,
+    "encoder_resolution_m": True, "viscous_N_s_per_m": False, "sigma0_N_per_m": False,
+    "coulomb_N": False, "stiction_N": False, "stribeck_m_per_s": False, "top_speed_m_per_s": False,
+}
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """The controller's view of one rig plus its law tables (SI)."""
+
+    name: str
+    mass_kg: float
+    piston_diameter_m: float
+    cylinder_groups: tuple[int, ...]
+    group_mask: int
+    thrust_pressure_max_Pa: float
+    period_s: float
+    encoder_resolution_m: float
+    thrust_min_N: float = 0.0
+    viscous_N_s_per_m: float = 0.0
+    sigma0_N_per_m: float = 0.0
+    coulomb_N: float = 0.0
+    stiction_N: float = 0.0
+    stribeck_m_per_s: float = 0.0
+    top_speed_m_per_s: float = 0.0
+    trajectory: TrajectoryParams = TrajectoryParams()
+    laws: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    source: str = "<built>"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError(f"plant.name: expected a non-empty string, got {self.name!r}")
+        groups = tuple(self.cylinder_groups) if isinstance(self.cylinder_groups, list | tuple) \
+            else None
+        if (not groups or len(groups) > 4
+                or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1
+                           for n in groups)):
+            raise ConfigError(
+                f"plant.cylinder_groups: expected 1-4 positive cylinder counts (GroupMask has 4 "
+                f"bits), got {self.cylinder_groups!r}"
+            )
+        object.__setattr__(self, "cylinder_groups", groups)
+        mask = self.group_mask
+        if (isinstance(mask, bool) or not isinstance(mask, int)
+                or not 1 <= mask < (1 << len(groups))):
+            raise ConfigError(
+                f"plant.group_mask: {mask!r} must select at least one of the {len(groups)} "
+                f"group(s): 1..{(1 << len(groups)) - 1}"
+            )
+        for key in ("mass_kg", "piston_diameter_m", "thrust_pressure_max_Pa", "period_s",
+                    "encoder_resolution_m"):
+            check_positive(f"plant.{key}", getattr(self, key))
+        for key in ("thrust_min_N", "viscous_N_s_per_m", "sigma0_N_per_m", "coulomb_N",
+                    "stiction_N", "stribeck_m_per_s", "top_speed_m_per_s"):
+            check_nonnegative(f"plant.{key}", getattr(self, key))
+        if self.thrust_pressure_max_Pa > DBC_PRESSURE_MAX_PA:
+            raise ConfigError(
+                f"plant.thrust_pressure_max_Pa = {self.thrust_pressure_max_Pa!r} exceeds the DBC "
+                f"range of ThrustPressure (0-40 MPa)"
+            )
+        if self.thrust_min_N >= self.thrust_max_N:
+            raise ConfigError(
+                f"plant.thrust_min_N = {self.thrust_min_N!r} must be below the upper thrust bound "
+                f"{self.thrust_max_N:.6g} N (inverted bounds)"
+            )
+
+    # ---- derived ----------------------------------------------------------------------------
+    @property
+    def piston_area_m2(self) -> float:
+        return math.pi * 0.25 * self.piston_diameter_m**2
+
+    @property
+    def driven_cylinders(self) -> int:
+        """Cylinders in the groups of :attr:`group_mask`."""
+        return sum(n for i, n in enumerate(self.cylinder_groups) if self.group_mask >> i & 1)
+
+    @property
+    def thrust_area_m2(self) -> float:
+        """Piston area that turns the valve pressure into thrust: u = p * area."""
+        return self.piston_area_m2 * self.driven_cylinders
+
+    @property
+    def thrust_max_N(self) -> float:
+        """Upper bound of Assumption 1: the relief-valve maximum on every driven cylinder."""
+        return self.thrust_pressure_max_Pa * self.thrust_area_m2
+
+    def plant_spec(self) -> PlantSpec:
+        return PlantSpec(
+            mass_kg=self.mass_kg, thrust_min_N=self.thrust_min_N, thrust_max_N=self.thrust_max_N,
+            period_s=self.period_s, encoder_resolution_m=self.encoder_resolution_m,
+            viscous_N_s_per_m=self.viscous_N_s_per_m, sigma0_N_per_m=self.sigma0_N_per_m,
+            coulomb_N=self.coulomb_N, stiction_N=self.stiction_N,
+            stribeck_m_per_s=self.stribeck_m_per_s,
+        )
+
+    def law_table(self, name: str) -> dict[str, Any]:
+        """A copy of ``[laws.<name>]`` (empty if the config has none)."""
+        return dict(self.laws.get(name, {}))
+
+
+def _check_keys(section: str, table: Mapping[str, Any], valid: Mapping[str, bool],
+                source: str) -> None:
+    unknown = sorted(set(table) - set(valid))
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown key {section}.{unknown[0]} (valid: {', '.join(valid)})"
+        )
+    missing = [k for k, required in valid.items() if required and k not in table]
+    if missing:
+        raise ConfigError(f"{source}: missing key {section}.{missing[0]}")
+
+
+def parse_config(text: str, source: str = "<string>") -> RigConfig:
+    """Parse a controller config (or a rig file in the emulator's format, see the module doc).
+
+    :raises ConfigError: TOML syntax, an unknown or missing key, or a bad value (key named).
+    """
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{source}: not valid TOML: {err}") from err
+    if "rig" in doc and "plant" not in doc:
+        return _from_rig_file(doc, source)
+    unknown = sorted(set(doc) - {"plant", "trajectory", "laws"})
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown section [{unknown[0]}] (valid: [plant], [trajectory], [laws.*])"
+        )
+    plant = doc.get("plant")
+    if not isinstance(plant, dict):
+        raise ConfigError(f"{source}: missing section [plant]")
+    _check_keys("plant", plant, PLANT_KEYS, source)
+    trajectory = doc.get("trajectory", {})
+    _check_keys("trajectory", trajectory, {"speed_ramp_s": False}, source)
+    laws = doc.get("laws", {})
+    if not isinstance(laws, dict) or not all(isinstance(v, dict) for v in laws.values()):
+        raise ConfigError(f"{source}: [laws] must hold tables [laws.<name>]")
+    try:
+        return RigConfig(**plant, trajectory=TrajectoryParams(**trajectory), laws=laws,
+                         source=source)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from err
+    except TypeError as err:
+        raise ConfigError(f"{source}: {err}") from err
+
+
+def _from_rig_file(doc: Mapping[str, Any], source: str) -> RigConfig:
+    """The datasheet view of a rig file in the emulator's format (no import of the emulator)."""
+    try:
+        rig, thrust, friction, sensors = doc["rig"], doc["thrust"], doc["friction"], doc["sensors"]
+        groups = tuple(thrust["cylinder_groups"])
+        mass = float(rig["mass_kg"])
+        name = str(rig["name"])
+        viscous = float(friction["sigma1_N_s_per_m"]) + float(friction["sigma2_N_s_per_m"])
+        values: dict[str, Any] = {
+            "name": name, "mass_kg": mass,
+            "piston_diameter_m": float(thrust["piston_diameter_m"]), "cylinder_groups": groups,
+            "group_mask": (1 << len(groups)) - 1,
+            "thrust_pressure_max_Pa": float(thrust["thrust_pressure_max_Pa"]),
+            "period_s": 0.08, "encoder_resolution_m": float(sensors["encoder_resolution_m"]),
+            "viscous_N_s_per_m": viscous, "sigma0_N_per_m": float(friction["sigma0_N_per_m"]),
+            "coulomb_N": float(friction["coulomb_force_N"]),
+            "stiction_N": float(friction["stiction_force_N"]),
+            "stribeck_m_per_s": float(friction["stribeck_velocity_m_per_s"]),
+        }
+    except (KeyError, TypeError, ValueError) as err:
+        raise ConfigError(f"{source}: not a usable rig file ({type(err).__name__}: {err})") from err
+    shipped = _nearest_shipped(name, mass)
+    values["top_speed_m_per_s"] = 0.0
+    return RigConfig(**values, trajectory=shipped.trajectory, laws=shipped.laws, source=source)
+
+
+def _nearest_shipped(name: str, mass_kg: float) -> RigConfig:
+    configs = [load_config(p.stem) for p in sorted(CONFIGS_DIR.glob("*.toml"))]
+    for cfg in configs:
+        if cfg.name == name:
+            return cfg
+    return min(configs, key=lambda c: abs(math.log(c.mass_kg / mass_kg)))
+
+
+def load_config(name_or_path: str | Path) -> RigConfig:
+    """``"lab"``, ``"machine"`` (shipped configs) or a path to a TOML file.
+
+    :raises ConfigError: unknown name, unreadable or invalid file.
+    """
+    text_name = str(name_or_path)
+    shipped = CONFIGS_DIR / f"{text_name}.toml"
+    path = shipped if "/" not in text_name and shipped.is_file() else Path(text_name)
+    if not path.is_file():
+        names = sorted(p.stem for p in CONFIGS_DIR.glob("*.toml"))
+        raise ConfigError(
+            f"--rig {text_name!r} is neither a shipped config ({', '.join(names)}) nor a file"
+        )
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"cannot read {path}: {err}") from err
+    return parse_config(text, source=str(path))

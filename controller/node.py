@@ -1,0 +1,309 @@
+"""The controller's CAN node: set-points and feedback in, thrust command and diagnostics out.
+
+:class:`ControllerNode` holds all the logic and never touches a bus: ``on_frame(msg, now_s)``
+returns the frames to send, ``poll(now_s)`` the frames due when nothing arrived. :func:`run` is
+the thin loop between a ``can.BusABC`` and the node. Frames are encoded and decoded only through
+:mod:`protocol.codec`; DBC units on the wire (mm, mm/s, MPa, kN), SI inside.
+
+Protocol (DESIGN.md "Time"):
+
+* ``OperatorSetpoint``: ``RunRequest`` 1 starts a run at the next ``RigFeedback`` (t0 = its
+  step time, x_d(t0) = ``StartPosition``); ``DesiredSpeed`` applies from the next step on
+  (smoothed, :mod:`controller.trajectory`); ``RunRequest`` 0 stops commanding (Ready).
+* ``RigFeedback(k)`` -> ``ThrustCmd(k)`` (enable 1, pressure, group mask), then the six
+  ``ControllerDiag`` frames of step k. While not running it answers ``ThrustCmd`` enable 0,
+  pressure 0, so that a lockstep bench keeps its clock and the rig stays disabled.
+* ``BenchSync(k)`` -> ``Heartbeat_Controller`` (one per period; before the first sync, and in
+  realtime when syncs stop, ``poll`` sends it on the wall clock).
+
+Safety:
+
+* Feedback stale: at ``BenchSync(k)`` with no ``RigFeedback`` since step j and (k - 1) - j >= 3
+  (three periods missed, the rig's own watchdog rule), or in realtime 3 periods of wall clock,
+  the node stops commanding and reports ``Fault``/``FeedbackStale``.
+* Rig safe-stop: ``RigState`` SafeStop or Fault while the node commands (after at least one
+  enabled command of this run) -> ``SafeStop``/``RigSafeStop``; it answers enable 0 from then on.
+* Both latch: commanding resumes only after the operator sends ``RunRequest`` 0 and then 1 (the
+  0 also arms the rig's own re-enable, which needs ThrustEnable 0 then 1). The run then restarts
+  from the operator's current ``StartPosition`` and speed, with fresh law and estimator states.
+* A law that raises or returns a non-finite thrust: ``Fault``/``InternalError``, same latch.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from typing import Any
+
+import can
+
+from controller.loop import ControlLoop, LoopState, StepOutput
+from protocol import codec
+
+LOG = logging.getLogger(__name__)
+
+STALE_PERIODS = 3
+RECEIVES = ("BenchSync", "RigFeedback", "RigPressures", "OperatorSetpoint", "Heartbeat_Rig",
+            "Heartbeat_Bench")
+_MM = 1e-3
+
+
+def full_step(step16: int, reference: int) -> int:
+    """The full step nearest ``reference`` whose 16-bit wire form is ``step16``."""
+    d = (step16 - reference) % codec.STEP16_MODULO
+    if d >= codec.STEP16_MODULO // 2:
+        d -= codec.STEP16_MODULO
+    return reference + d
+
+
+class ControllerNode:
+    """The controller as a CAN node (no bus inside; see the module docstring).
+
+    :param loop: the control loop (law, estimator, trajectory, force-to-pressure).
+    :param group_mask: ThrustCmd.GroupMask (lab 1, machine 15).
+    :param period_s: period until a BenchSync tells otherwise.
+    """
+
+    def __init__(self, loop: ControlLoop, group_mask: int, *, period_s: float = 0.08,
+                 db: codec.ProtocolDatabase | None = None) -> None:
+        self.loop = loop
+        self.group_mask = int(group_mask)
+        self.db = db or codec.load()
+        self.tx = codec.Transmitter(self.db)
+        self.rx = codec.Receiver(self.db, names=RECEIVES)
+        self.period_s = float(period_s)
+        self.state = "Init"
+        self.reason = "Startup"
+        self.mode = "Lockstep"
+        self.stopped = False  # a BenchSync Stop arrived
+        self.last_error = ""
+        # operator
+        self.run_request = False
+        self.require_release = False  # after a latch: RunRequest must go to 0 first
+        self.desired_speed_m_per_s: float | None = None
+        self.start_position_m: float | None = None
+        # clock and feedback
+        self.sync_step: int | None = None
+        self.last_feedback_step: int | None = None
+        self.last_feedback_wall_s: float | None = None
+        self.last_sync_wall_s: float | None = None
+        self._last_hb_wall_s = -math.inf
+        self._hb_alive = 0
+        self.rejected_extra = 0
+        # the run
+        self.loop_state: LoopState | None = None
+        self.enabled_steps = 0
+        self.last_output: StepOutput | None = None
+        self.rig_state = "Init"
+        self.clipped_diagnostics = 0
+        self._ranges = self._diag_ranges()
+
+    # ---- public -------------------------------------------------------------------------------
+
+    @property
+    def running(self) -> bool:
+        return self.state == "Running"
+
+    def on_frame(self, msg: can.Message, now_s: float) -> list[can.Message]:
+        """Handle one received frame at wall time ``now_s`` (monotonic s); frames to send."""
+        decoded = self.rx.accept(msg)
+        if decoded is None:
+            return []
+        sig = decoded.signals
+        if decoded.name == "BenchSync":
+            return self._on_sync(sig, now_s)
+        if decoded.name == "RigFeedback":
+            return self._on_feedback(sig, now_s)
+        if decoded.name == "OperatorSetpoint":
+            self._on_setpoint(sig)
+        return []
+
+    def poll(self, now_s: float) -> list[can.Message]:
+        """Wall-clock duties: the heartbeat while no BenchSync drives it, realtime staleness."""
+        if self.state == "Init":
+            self._set("Ready", "None")
+        out: list[can.Message] = []
+        if (self.running and self.mode == "Realtime" and self.last_feedback_wall_s is not None
+                and now_s - self.last_feedback_wall_s > STALE_PERIODS * self.period_s):
+            self._latch("Fault", "FeedbackStale",
+                        f"no RigFeedback for {now_s - self.last_feedback_wall_s:.3f} s (realtime)")
+        sync_quiet = (self.last_sync_wall_s is None
+                      or now_s - self.last_sync_wall_s > 1.5 * self.period_s)
+        if sync_quiet and now_s - self._last_hb_wall_s >= self.period_s:
+            out.append(self._heartbeat(now_s))
+        return out
+
+    # ---- handlers -----------------------------------------------------------------------------
+
+    def _on_setpoint(self, sig: dict[str, Any]) -> None:
+        self.desired_speed_m_per_s = float(sig["DesiredSpeed"]) * _MM
+        self.start_position_m = float(sig["StartPosition"]) * _MM
+        request = int(sig["RunRequest"]) == 1
+        self.run_request = request
+        if not request:
+            self.require_release = False  # the operator acknowledged: a later 1 restarts
+            if self.state in ("Running", "SafeStop", "Fault"):
+                self._end_run("Ready", "None")
+
+    def _on_sync(self, sig: dict[str, Any], now_s: float) -> list[can.Message]:
+        if self.state == "Init":
+            self._set("Ready", "None")
+        self.last_sync_wall_s = now_s
+        if sig["SyncCommand"] == "Stop":
+            self.stopped = True
+            self.sync_step = self.last_feedback_step = None  # a new run may count from 0 again
+            if self.state != "Fault":
+                self._end_run("Ready", "Stopped")
+            return [self._heartbeat(now_s)]
+        self.stopped = False
+        self.mode = str(sig["RunMode"])
+        self.period_s = float(sig["Period"]) * 1e-3
+        k = int(sig["Step"])
+        if self.sync_step is not None and k <= self.sync_step:
+            self.rejected_extra += 1  # a sync for a step already seen
+            return []
+        self.sync_step = k
+        if self.running:
+            last = self.last_feedback_step if self.last_feedback_step is not None else k - 1
+            if (k - 1) - last >= STALE_PERIODS:
+                self._latch("Fault", "FeedbackStale",
+                            f"no RigFeedback since step {last} at BenchSync({k})")
+        return [self._heartbeat(now_s)]
+
+    def _on_feedback(self, sig: dict[str, Any], now_s: float) -> list[can.Message]:
+        reference = self.sync_step if self.sync_step is not None else int(sig["Step"])
+        k = full_step(int(sig["Step"]), reference)
+        if self.last_feedback_step is not None and k <= self.last_feedback_step \
+                and self.sync_step is not None:
+            self.rejected_extra += 1  # old or repeated feedback
+            return []
+        if self.sync_step is not None and k > self.sync_step + 1:
+            self.rejected_extra += 1  # feedback for a step not synced yet
+            return []
+        # k == sync_step + 1 is legitimate: frames of different senders are not ordered with
+        # respect to each other (zenoh, a CAN gateway), so RigFeedback(k) may overtake the
+        # BenchSync(k) it answers on its way to this node.
+        self.last_feedback_step = k
+        self.last_feedback_wall_s = now_s
+        self.rig_state = str(sig["RigState"])
+        if self.state == "Init":
+            self._set("Ready", "None")
+        t_s = k * self.period_s
+        if self.running and self.rig_state in ("SafeStop", "Fault") and self.enabled_steps > 0:
+            self._latch("SafeStop", "RigSafeStop", f"the rig reports {self.rig_state} at step {k}")
+        if (not self.running and self.run_request and not self.require_release
+                and self.state in ("Ready", "Init") and self.start_position_m is not None
+                and self.desired_speed_m_per_s is not None):
+            self.loop_state = self.loop.start(t_s, self.start_position_m,
+                                              self.desired_speed_m_per_s)
+            self.enabled_steps = 0
+            self._set("Running", "None")
+        if not self.running or self.loop_state is None:
+            return [self._thrust(k, enable=False, pressure_Pa=0.0)]
+        position_m = float(sig["EncoderPosition"]) * _MM
+        try:
+            state = self.loop_state
+            if self.desired_speed_m_per_s is not None:
+                state = self.loop.set_speed(state, t_s, self.desired_speed_m_per_s)
+            state, out = self.loop.step(state, t_s, position_m)
+        except Exception as err:  # a law's bug must stop the thrust, never the node
+            LOG.exception("control step failed at step %d", k)
+            self._latch("Fault", "InternalError", f"{type(err).__name__}: {err}")
+            return [self._thrust(k, enable=False, pressure_Pa=0.0)]
+        self.loop_state = state
+        self.last_output = out
+        self.enabled_steps += 1
+        return [self._thrust(k, enable=True, pressure_Pa=out.pressure_Pa), *self._diagnostics(out)]
+
+    # ---- state --------------------------------------------------------------------------------
+
+    def _set(self, state: str, reason: str) -> None:
+        self.state, self.reason = state, reason
+
+    def _end_run(self, state: str, reason: str) -> None:
+        self.loop_state = None
+        self._set(state, reason)
+
+    def _latch(self, state: str, reason: str, why: str) -> None:
+        LOG.warning("controller stops commanding: %s (%s)", reason, why)
+        self.last_error = why
+        self.require_release = True
+        self._end_run(state, reason)
+
+    # ---- frames -------------------------------------------------------------------------------
+
+    def _thrust(self, k: int, *, enable: bool, pressure_Pa: float) -> can.Message:
+        mpa = min(max(pressure_Pa * 1e-6, 0.0), 40.0) if enable else 0.0
+        return self.tx.message("ThrustCmd", {"ThrustEnable": int(enable), "Step": codec.step16(k),
+                                             "ThrustPressure": mpa, "GroupMask": self.group_mask})
+
+    def _diag_ranges(self) -> dict[str, tuple[float, float]]:
+        message = self.db.message("ControllerDiag")
+        return {s.name: (s.minimum if s.minimum is not None else -math.inf,
+                         s.maximum if s.maximum is not None else math.inf)
+                for s in message.signals}
+
+    def _value(self, name: str, value: float) -> float:
+        lo, hi = self._ranges[name]
+        if not math.isfinite(value) or not lo <= value <= hi:
+            self.clipped_diagnostics += 1
+            return 0.0 if math.isnan(value) else min(max(value, lo), hi)
+        return value
+
+    def _diagnostics(self, out: StepOutput) -> list[can.Message]:
+        d = out.command.diagnostics
+        r = out.reference
+        v = self._value
+        groups: tuple[tuple[str, dict[str, Any]], ...] = (
+            ("Trajectory", {"DesiredPosition": v("DesiredPosition", r.x_d_m / _MM),
+                            "DesiredSpeed": v("DesiredSpeed", r.v_d_m_per_s / _MM)}),
+            ("Errors", {"PositionError": v("PositionError",
+                                           (out.measurement.position_m - r.x_d_m) / _MM),
+                        "SpeedError": v("SpeedError", d.speed_error_m_per_s / _MM)}),
+            ("Forces", {"ThrustForce": v("ThrustForce", out.thrust_N * 1e-3),
+                        "LoadEstimate": v("LoadEstimate", d.load_estimate_N * 1e-3)}),
+            ("Friction", {"FrictionEstimate": v("FrictionEstimate", d.friction_estimate_N * 1e-3),
+                          "BristleEstimate": v("BristleEstimate", d.bristle_estimate_m * 1e6)}),
+            ("Parameters", {"J1Estimate": v("J1Estimate", d.j1_estimate_N_per_m * 1e-6),
+                            "J2Estimate": v("J2Estimate", d.j2_estimate_N_s_per_m * 1e-6)}),
+            ("State", {"VelocityEstimate": v("VelocityEstimate",
+                                             out.measurement.velocity_m_per_s / _MM),
+                       "ThrustSaturation": out.saturation,
+                       "AdaptationFrozen": int(bool(d.adaptation_frozen))}),
+        )
+        return [self.tx.message("ControllerDiag", {"DiagMux": mux, **signals})
+                for mux, signals in groups]
+
+    def _heartbeat(self, now_s: float) -> can.Message:
+        st = self.rx.stats
+        msg = self.tx.message("Heartbeat_Controller", {
+            "NodeState": self.state, "AliveCounter": self._hb_alive, "Reason": self.reason,
+            "CrcErrors": min(st.crc_errors, 65535),
+            "CounterErrors": min(st.counter_errors, 65535),
+            "RejectedFrames": min(st.rejected + self.rejected_extra, 65535),
+        })
+        self._hb_alive = (self._hb_alive + 1) % 16
+        self._last_hb_wall_s = now_s
+        return msg
+
+
+def run(bus: can.BusABC, node: ControllerNode, stop_event: threading.Event, *,
+        exit_on_stop: bool = False, poll_s: float = 0.02) -> str:
+    """Move frames between ``bus`` and ``node`` until ``stop_event`` is set, or a BenchSync Stop
+    arrives with ``exit_on_stop``. Returns why it ended. It never sleeps on the wall clock: it
+    blocks in ``bus.recv`` for at most ``poll_s``.
+    """
+    for m in node.poll(time.monotonic()):
+        bus.send(m)
+    while not stop_event.is_set():
+        msg = bus.recv(timeout=poll_s)
+        now = time.monotonic()
+        out = node.on_frame(msg, now) if msg is not None else []
+        out += node.poll(now)
+        for m in out:
+            bus.send(m)
+        if exit_on_stop and node.stopped:
+            return "stopped by the bench"
+    return "stop requested"

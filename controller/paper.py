@@ -1,0 +1,92 @@
+"""The paper's numbers (Table 2, section 5) and the reading of eq. 16/20 that makes them work.
+
+Units of Table 2 (the project's reading, docs/HELPERS.md): lengths are millimetres, forces newtons.
+
+Adaptation scaling. Eq. 16 prints dF_hat/dt = -(lambda_1/m) e2 with lambda "unit 1". In SI with the
+lab's lambda = 1000 and m = 970 kg that is 1.03 N/s per m/s of speed error: F_hat moves by 1 mN
+per second at 1 mm/s of error, nothing next to a 300 kN load or the paper's F0 = 4.5 MN. No
+consistent unit system rescues it: the printed law is dimensionally consistent only with lambda_1
+in kg^2/s^2, and Table 2's values are then simply far too small (section "adaptation scaling" of
+docs/controller.md has the numbers). The reading that works, and that reproduces the paper's
+figures (convergence within seconds, thrust at its bound at the start, ripples in the lab), is
+
+    lambda_i * m instead of lambda_i / m, in the paper's working units (N, mm, s):
+    dF_hat/dt [N/s]           = -lambda_1 m e2 [mm/s]
+    dJ1_hat/dt [N/mm/s]       = -lambda_2 m z_hat [mm] e2 [mm/s]
+    dJ2_hat/dt [N/(mm/s)/s]   = -lambda_3 m x2 [mm/s] e2 [mm/s]
+    h [mm/s]                  = -(lambda_4 / m) e2 [mm/s]      (as printed: unit-free)
+
+i.e. the parameter laws adapt the per-unit-mass parameters F/m, J1/m, J2/m (the weights of V3 read
+as 1/(2 lambda_i m^2)), while the observer injection h is dimensionally sound as printed (its V3
+weight J1/(2 lambda_4) already carries J1; lambda_4 m would be 2e5 on the lab, absurd). In SI the
+effective gains are below; :func:`adaptation_gains` computes them.
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+MM: Final = 1e-3
+
+#: Table 2, in SI under the project's unit reading (lengths in mm).
+TABLE2: Final[dict[str, float]] = {
+    "mass_kg": 3e5,
+    "k1_per_s": 1.5,
+    "k2_per_s": 3.0,
+    "load_N": 4e6,
+    "stiction_N": 8e6,
+    "coulomb_N": 6e6,
+    "stribeck_m_per_s": 0.3 * MM,
+    "sigma0_N_per_m": 5e7 / MM,
+    "sigma1_N_s_per_m": 200 / MM,
+    "sigma2_N_s_per_m": 8e6 / MM,
+    "b_N_s_per_m": 8e6 / MM,
+    "lambda1": 5000.0,
+    "lambda2": 5000.0,
+    "lambda3": 5000.0,
+    "lambda4": 200.0,
+    "lambda5": 5000.0,
+    "lambda6": 5000.0,
+    "J10_N_per_m": 4e7 / MM,
+    "J20_N_s_per_m": 6e6 / MM,
+    "F0_N": 4.5e6,
+}
+
+#: Section 5: the lab rig's controller settings ("the other parameters ... as in simulations").
+LAB: Final[dict[str, float]] = {
+    "mass_kg": 970.0,
+    "lambda": 1000.0,  # "the adaptation gain was set as 1000": lambda_1-3 and lambda_5-6
+    "J10_N_per_m": 4e6 / MM,  # "J1 was set to 4e6", N/mm
+    "period_s": 0.08,
+}
+
+
+def adaptation_gains(
+    mass_kg: float, lambda_F: float, lambda_J1: float, lambda_J2: float, lambda_z: float
+) -> dict[str, float]:
+    """Effective SI gains of :class:`controller.lugre.LuGreParams` from the paper's lambda_1-4.
+
+    The reading: lambda_i * m in N, mm, s for the parameter laws, lambda_4 / m for h.
+    """
+    return {
+        "gain_F_N_per_m": lambda_F * mass_kg / MM,
+        "gain_J1_N_per_m3": lambda_J1 * mass_kg / MM**3,
+        "gain_J2_N_s2_per_m3": lambda_J2 * mass_kg / MM**3,
+        "gain_z": lambda_z / mass_kg,
+    }
+
+
+def baseline_gains(mass_kg: float, lambda_F2: float, lambda_b: float) -> dict[str, float]:
+    """Effective SI gains of :class:`controller.baseline.BaselineParams` from lambda_5, lambda_6."""
+    return {
+        "gain_F2_N_per_m": lambda_F2 * mass_kg / MM,
+        "gain_b_N_s2_per_m3": lambda_b * mass_kg / MM**3,
+    }
+
+
+def printed_gains(mass_kg: float, lambda_F: float) -> dict[str, float]:
+    """Eq. 16 as printed (lambda / m) in SI and in (N, mm): the effective g_F in N/s per m/s."""
+    return {
+        "si_N_per_m": lambda_F / mass_kg,
+        "n_mm_N_per_m": lambda_F / mass_kg / MM,
+    }

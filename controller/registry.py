@@ -1,0 +1,107 @@
+"""Law names to law objects: the built-in configurations and a user's ``module:Class``.
+
+Built-in names are configurations, not just classes: ``lugre`` and ``lugre-tuned`` are the same
+class with different tables of the controller config. A user's law is any importable class with
+``from_config(plant, gains)``, ``initial_state`` and ``step`` (:mod:`controller.api`); its gains
+come from the config's ``[laws.<module:Class>]`` table, or from ``--gains FILE`` (a TOML table).
+Every table may carry ``velocity`` (an estimator name or table, :mod:`controller.estimators`),
+which the loop uses and the law never sees.
+"""
+
+from __future__ import annotations
+
+import importlib
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from controller.api import ControlLaw
+from controller.baseline import BaselineLaw
+from controller.config import RigConfig
+from controller.estimators import make_estimator
+from controller.loop import ControlLoop
+from controller.lugre import LuGreLaw
+from controller.pid import PidLaw
+from protocol.errors import ConfigError
+
+BUILTIN: dict[str, type[Any]] = {
+    "lugre": LuGreLaw,
+    "lugre-tuned": LuGreLaw,
+    "baseline": BaselineLaw,
+    "pid": PidLaw,
+}
+_REQUIRED = ("from_config", "initial_state", "step")
+
+
+def resolve(spec: str) -> type[Any]:
+    """The law class for a built-in name or ``package.module:Class``.
+
+    :raises ConfigError: unknown name, module that does not import, missing class or method.
+    """
+    if spec in BUILTIN:
+        return BUILTIN[spec]
+    module_name, sep, class_name = spec.partition(":")
+    if not sep or not module_name or not class_name:
+        raise ConfigError(
+            f"--law {spec!r}: expected one of {', '.join(BUILTIN)} or module:Class"
+        )
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise ConfigError(f"--law {spec!r}: cannot import {module_name!r}: {err}") from err
+    cls = getattr(module, class_name, None)
+    if cls is None:
+        raise ConfigError(f"--law {spec!r}: module {module_name!r} has no {class_name!r}")
+    missing = [m for m in _REQUIRED if not callable(getattr(cls, m, None))]
+    if missing:
+        raise ConfigError(
+            f"--law {spec!r}: {class_name} lacks {', '.join(missing)} (the interface is in "
+            "controller/api.py: from_config(plant, gains), initial_state(m, r), step(s, m, r))"
+        )
+    return cls
+
+
+def read_gains(path: str | Path) -> dict[str, Any]:
+    """A TOML file of gains (top-level keys) for ``--gains``."""
+    try:
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"--gains {path}: cannot read: {err}") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"--gains {path}: not valid TOML: {err}") from err
+
+
+def build_loop(
+    spec: str,
+    config: RigConfig,
+    *,
+    gains: Mapping[str, Any] | None = None,
+    velocity: str | Mapping[str, Any] | None = None,
+) -> ControlLoop:
+    """The control loop of law ``spec`` on ``config``'s rig.
+
+    :param gains: replaces the config's ``[laws.<spec>]`` table.
+    :param velocity: overrides the table's velocity estimator.
+    :raises ConfigError: unknown law, bad gains (the key and valid values named).
+    """
+    cls = resolve(spec)
+    table = dict(gains) if gains is not None else config.law_table(spec)
+    if spec in BUILTIN and not table and gains is None:
+        raise ConfigError(f"{config.source}: has no [laws.{spec}] table")
+    table_velocity = table.pop("velocity", None)
+    estimator = make_estimator(velocity if velocity is not None else table_velocity,
+                               resolution_m=config.encoder_resolution_m)
+    plant = config.plant_spec()
+    try:
+        law: ControlLaw[Any] = cls.from_config(plant, table)
+    except ConfigError as err:
+        raise ConfigError(f"law {spec!r} on {config.source}: {err}") from err
+    except TypeError as err:
+        raise ConfigError(f"law {spec!r} on {config.source}: bad gains: {err}") from err
+    if not getattr(law, "name", None) or spec in BUILTIN:
+        try:
+            law.name = spec  # type: ignore[misc]
+        except AttributeError:
+            pass
+    return ControlLoop(law, estimator, plant, config.thrust_area_m2, config.trajectory)

@@ -1,0 +1,99 @@
+"""Each law closes the loop on the in-process plant (lockstep) on the paper's experiments."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.config import load_config
+from controller.registry import build_loop
+from tests.controller.closed_loop import EXP1, EXP2, SIM1, SIM2, SIM3, Trace, run
+
+LAWS = ("lugre", "lugre-tuned", "baseline", "pid")
+
+
+@pytest.fixture(scope="module")
+def lab_runs() -> dict[tuple[str, str], Trace]:
+    return {(law, sc.name): run(law, sc) for law in LAWS for sc in (EXP1, EXP2)}
+
+
+@pytest.mark.parametrize("law", LAWS)
+@pytest.mark.parametrize("exp", ["exp1", "exp2"])
+def test_error_converges_on_the_paper_experiments(lab_runs, law: str, exp: str) -> None:
+    tr = lab_runs[(law, exp)]
+    assert abs(tr.error_m[0]) > 4e-3  # it really starts 4.5-5.5 mm behind
+    assert tr.settle_time_s is not None and tr.settle_time_s <= 20.0  # the paper: about 20 s
+    assert tr.final_error_m < 0.2e-3  # the paper: below 0.2 mm in the end
+
+
+@pytest.mark.parametrize("law", LAWS)
+@pytest.mark.parametrize("exp", ["exp1", "exp2"])
+def test_thrust_stays_within_assumption_1(lab_runs, law: str, exp: str) -> None:
+    tr = lab_runs[(law, exp)]
+    u_max = load_config("lab").thrust_max_N
+    assert np.all(tr.thrust_N >= 0.0)
+    assert np.all(tr.thrust_N <= u_max + 1e-6)
+    assert all(o.pressure_Pa <= 31.5e6 + 1e-3 for o in tr.outputs)
+
+
+@pytest.mark.parametrize("law", ["lugre", "lugre-tuned", "baseline"])
+def test_estimates_stay_bounded_inside_their_boxes(lab_runs, law: str) -> None:
+    loop = build_loop(law, load_config("lab"))
+    for exp in ("exp1", "exp2"):
+        tr = lab_runs[(law, exp)]
+        assert np.all(np.isfinite(tr.load_estimate_N))
+        box_f = loop.law.box_F if law != "baseline" else loop.law.box_F2
+        assert np.all((tr.load_estimate_N >= box_f[0]) & (tr.load_estimate_N <= box_f[1]))
+        box_j2 = loop.law.box_J2 if law != "baseline" else loop.law.box_b
+        assert np.all((tr.j2_estimate >= box_j2[0]) & (tr.j2_estimate <= box_j2[1]))
+        # the sampled-loop bound |J2_hat - m(k1+k2)| < J2 holds at every step
+        p = loop.law.params
+        centre = 970.0 * (p.k1_per_s + p.k2_per_s)
+        assert np.all(np.abs(tr.j2_estimate - centre) < 2.02e7)
+        if law != "baseline":
+            assert np.all(np.abs(tr.bristle_m) <= p.z_bound_m)
+
+
+@pytest.mark.parametrize("exp", ["exp1", "exp2"])
+def test_lugre_tuned_beats_the_paper(lab_runs, exp: str) -> None:
+    """|e| < 0.5 mm for good within 10 s (paper ~20 s), final <= 0.02 mm (paper < 0.2 mm),
+    never chattering between the thrust bounds."""
+    tr = lab_runs[("lugre-tuned", exp)]
+    assert tr.settle_time_s is not None and tr.settle_time_s <= 10.0
+    assert tr.final_error_m <= 0.02e-3
+    assert tr.bound_switches == 0
+    settled = tr.t_s >= tr.settle_time_s
+    assert not any(s != "None" for s, ok in zip(tr.saturation, settled, strict=True) if ok)
+
+
+def test_lugre_tuned_is_smoother_than_the_paper_gains(lab_runs) -> None:
+    for exp in ("exp1", "exp2"):
+        tuned, paper = lab_runs[("lugre-tuned", exp)], lab_runs[("lugre", exp)]
+        assert tuned.ripple_N() < paper.ripple_N()
+        assert tuned.final_error_m < paper.final_error_m
+
+
+@pytest.mark.parametrize("scenario", [SIM1, SIM2, SIM3], ids=lambda s: s.name)
+def test_lugre_tuned_converges_on_the_machine(scenario) -> None:
+    tr = run("lugre-tuned", scenario)
+    assert tr.settle_time_s is not None and tr.settle_time_s <= 20.0
+    assert tr.final_error_m < 0.02e-3
+    assert tr.bound_switches == 0
+
+
+def test_paper_gains_chatter_on_the_machine_at_80_ms() -> None:
+    """The documented discrete-time limit: Table 2's lambda = 5000 (read as lambda*m) gives
+    g_F T / J2 = 15 at T = 80 ms; the thrust switches between its bounds (docs/controller.md)."""
+    loop = build_loop("lugre", load_config("machine"))
+    assert loop.law.params.gain_F_N_per_m * 0.08 / 8.0002e9 > 10
+    tr = run("lugre", SIM1)
+    assert tr.bound_switches > 10
+    assert math.isfinite(tr.final_error_m)
+
+
+def test_a_user_law_from_module_class_closes_the_loop() -> None:
+    tr = run("tests.controller.user_law_example:FeedForwardPI", EXP1)
+    assert tr.settle_time_s is not None and tr.settle_time_s <= 20.0
+    assert tr.final_error_m < 0.05e-3

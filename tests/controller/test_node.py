@@ -1,0 +1,264 @@
+"""The CAN node, frame by frame (no bus): commands, diagnostics, heartbeat and interlocks."""
+
+from __future__ import annotations
+
+import threading
+
+import can
+import pytest
+
+from controller.api import Command, Diagnostics
+from controller.config import load_config
+from controller.node import ControllerNode, full_step, run
+from controller.registry import build_loop
+from protocol import codec
+
+T = 0.08
+
+
+class Peer:
+    """The bench and the rig as seen by the controller: encodes their frames, decodes replies."""
+
+    def __init__(self) -> None:
+        self.tx = codec.Transmitter()
+        self.rx = codec.Receiver(names={"ThrustCmd", "ControllerDiag", "Heartbeat_Controller"})
+
+    def setpoint(self, run: int = 1, speed_mm_s: float = 1.0, start_mm: float = 205.0):
+        return self.tx.message("OperatorSetpoint", {"RunRequest": run, "DesiredSpeed": speed_mm_s,
+                                                    "StartPosition": start_mm})
+
+    def sync(self, k: int, mode: str = "Lockstep", command: str = "Run"):
+        return self.tx.message("BenchSync", {"RunMode": mode, "SyncCommand": command, "Step": k,
+                                             "Period": T * 1e3})
+
+    def feedback(self, k: int, pos_mm: float, state: str = "Running"):
+        return self.tx.message("RigFeedback", {
+            "RigState": state, "Step": codec.step16(k), "EncoderPosition": pos_mm,
+            "EndStopRetracted": 0, "EndStopExtended": 0, "ThrustActive": 1})
+
+    def decode(self, msgs: list[can.Message]) -> list[codec.Decoded]:
+        out = [self.rx.accept(m) for m in msgs]
+        assert all(d is not None for d in out)
+        return out  # type: ignore[return-value]
+
+
+def _node(law: str = "lugre-tuned", rig: str = "lab") -> ControllerNode:
+    cfg = load_config(rig)
+    return ControllerNode(build_loop(law, cfg), cfg.group_mask, period_s=cfg.period_s)
+
+
+def _step(node: ControllerNode, peer: Peer, k: int, pos_mm: float, state: str = "Running",
+          now: float | None = None) -> tuple[list[codec.Decoded], list[codec.Decoded]]:
+    now = k * T if now is None else now
+    on_sync = peer.decode(node.on_frame(peer.sync(k), now))
+    on_fb = peer.decode(node.on_frame(peer.feedback(k, pos_mm, state), now + 1e-3))
+    return on_sync, on_fb
+
+
+def _thrust(frames: list[codec.Decoded]) -> dict:
+    (cmd,) = [f for f in frames if f.name == "ThrustCmd"]
+    return cmd.signals
+
+
+def test_heartbeat_before_any_sync() -> None:
+    node, peer = _node(), Peer()
+    (hb,) = peer.decode(node.poll(0.0))
+    assert hb.name == "Heartbeat_Controller" and hb.signals["NodeState"] == "Ready"
+    assert node.poll(0.01) == []  # once per period
+    assert len(node.poll(0.1)) == 1
+
+
+def test_feedback_k_gets_thrust_k_then_the_six_diagnostics() -> None:
+    node, peer = _node(), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    on_sync, on_fb = _step(node, peer, 0, 199.5)
+    assert [f.name for f in on_sync] == ["Heartbeat_Controller"]
+    assert [f.name for f in on_fb] == ["ThrustCmd"] + ["ControllerDiag"] * 6
+    cmd = on_fb[0].signals
+    assert cmd["ThrustEnable"] == 1 and cmd["Step"] == 0 and cmd["GroupMask"] == 1
+    assert 0.0 < cmd["ThrustPressure"] <= 31.5
+    muxes = [f.signals["DiagMux"] for f in on_fb[1:]]
+    assert muxes == ["Trajectory", "Errors", "Forces", "Friction", "Parameters", "State"]
+    diag = {k: v for f in on_fb[1:] for k, v in f.signals.items()}
+    assert diag["DesiredPosition"] == pytest.approx(205.0)
+    assert diag["PositionError"] == pytest.approx(-5.5)
+    # thrust (kN) and pressure (MPa) agree through the piston area
+    area = load_config("lab").thrust_area_m2
+    assert diag["ThrustForce"] * 1e3 == pytest.approx(cmd["ThrustPressure"] * 1e6 * area, rel=1e-3)
+    assert node.state == "Running"
+
+
+def test_machine_commands_all_four_groups() -> None:
+    node, peer = _node("lugre-tuned", "machine"), Peer()
+    node.on_frame(peer.setpoint(start_mm=10.0), 0.0)
+    _, on_fb = _step(node, peer, 0, 0.0)
+    assert _thrust(on_fb)["GroupMask"] == 15
+
+
+def test_not_running_answers_enable_0() -> None:
+    node, peer = _node(), Peer()
+    _, on_fb = _step(node, peer, 0, 199.5)  # no set-point yet
+    cmd = _thrust(on_fb)
+    assert (cmd["ThrustEnable"], cmd["ThrustPressure"]) == (0, 0.0)
+    assert len(on_fb) == 1
+
+
+def test_stale_feedback_stops_commanding_after_3_periods() -> None:
+    node, peer = _node(), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    _step(node, peer, 0, 199.5)
+    for k in (1, 2, 3):  # feedback 1, 2 missing: still within 3 periods
+        (hb,) = peer.decode(node.on_frame(peer.sync(k), k * T))
+        assert hb.signals["NodeState"] == "Running"
+    (hb,) = peer.decode(node.on_frame(peer.sync(4), 4 * T))  # feedback 1-3 missing
+    assert (hb.signals["NodeState"], hb.signals["Reason"]) == ("Fault", "FeedbackStale")
+    _, on_fb = _step(node, peer, 5, 200.0)  # feedback comes back: still no command
+    assert _thrust(on_fb)["ThrustEnable"] == 0
+    node.on_frame(peer.setpoint(run=1), 6 * T)  # RunRequest still 1: latched
+    _, on_fb = _step(node, peer, 6, 200.0)
+    assert _thrust(on_fb)["ThrustEnable"] == 0
+    node.on_frame(peer.setpoint(run=0), 7 * T)
+    node.on_frame(peer.setpoint(run=1), 7 * T)
+    _, on_fb = _step(node, peer, 7, 200.0)
+    assert _thrust(on_fb)["ThrustEnable"] == 1 and node.state == "Running"
+
+
+def test_rig_safe_stop_latches_until_the_operator_asks_again() -> None:
+    node, peer = _node(), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    for k in range(3):
+        _step(node, peer, k, 199.5 + 0.1 * k)
+    on_sync, on_fb = _step(node, peer, 3, 199.8, state="SafeStop")
+    assert _thrust(on_fb)["ThrustEnable"] == 0
+    (hb,) = peer.decode(node.on_frame(peer.sync(4), 4 * T))
+    assert (hb.signals["NodeState"], hb.signals["Reason"]) == ("SafeStop", "RigSafeStop")
+    _, on_fb = _step(node, peer, 5, 199.8, state="SafeStop")
+    assert _thrust(on_fb)["ThrustEnable"] == 0
+    node.on_frame(peer.setpoint(run=0), 6 * T)
+    _, on_fb = _step(node, peer, 6, 199.8, state="SafeStop")
+    assert _thrust(on_fb)["ThrustEnable"] == 0  # RunRequest 0: enable 0 (arms the rig's release)
+    node.on_frame(peer.setpoint(run=1), 7 * T)
+    _, on_fb = _step(node, peer, 7, 199.8, state="SafeStop")
+    assert _thrust(on_fb)["ThrustEnable"] == 1  # the rig leaves safe-stop on this 0 -> 1
+
+
+def test_safe_stop_before_the_first_enabled_command_does_not_latch() -> None:
+    node, peer = _node(), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    _, on_fb = _step(node, peer, 0, 199.5, state="SafeStop")
+    assert _thrust(on_fb)["ThrustEnable"] == 1
+
+
+def test_steps_wrap_at_16_bits() -> None:
+    assert full_step(1, 65537) == 65537
+    assert full_step(65535, 65537) == 65535
+    node, peer = _node(), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    _, on_fb = _step(node, peer, 65537, 199.5)
+    assert _thrust(on_fb)["Step"] == 1
+    assert node.last_output is not None
+    assert node.last_output.measurement.t_s == pytest.approx(65537 * T)
+
+
+def test_old_or_repeated_feedback_is_dropped() -> None:
+    node, peer = _node(), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    _step(node, peer, 0, 199.5)
+    node.on_frame(peer.sync(1), T)
+    node.on_frame(peer.feedback(1, 199.5), T)
+    assert node.on_frame(peer.feedback(0, 199.5), T) == []  # old step: dropped and counted
+    assert node.rejected_extra == 1
+
+
+def test_corrupt_frames_are_dropped_and_counted_in_the_heartbeat() -> None:
+    node, peer = _node(), Peer()
+    bad = peer.setpoint()
+    bad.data = bytearray(bad.data)
+    bad.data[0] ^= 0xFF
+    assert node.on_frame(bad, 0.0) == []
+    (hb,) = peer.decode(node.on_frame(peer.sync(0), 0.0))
+    assert hb.signals["CrcErrors"] == 1
+
+
+def test_speed_change_applies_from_the_next_step_smoothly() -> None:
+    node, peer = _node(), Peer()
+    node.on_frame(peer.setpoint(speed_mm_s=1.0), 0.0)
+    for k in range(376):
+        if k == 375:
+            node.on_frame(peer.setpoint(speed_mm_s=0.33), k * T)
+        _, on_fb = _step(node, peer, k, 205.0 + k * T)
+    diag = {k: v for f in on_fb[1:] for k, v in f.signals.items()}
+    assert diag["DesiredPosition"] == pytest.approx(235.0, abs=1e-4)  # 30 s: the blend starts
+    assert diag["DesiredSpeed"] == pytest.approx(1.0, abs=1e-4)
+
+
+def test_realtime_wall_clock_fallback() -> None:
+    node, peer = _node(), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    node.on_frame(peer.sync(0, mode="Realtime"), 0.0)
+    node.on_frame(peer.feedback(0, 199.5), 0.001)
+    node.poll(0.2)
+    assert node.state == "Running"
+    out = peer.decode(node.poll(0.3))  # no sync, no feedback for > 3 periods of wall clock
+    assert node.state == "Fault" and node.reason == "FeedbackStale"
+    assert out and out[0].signals["NodeState"] == "Fault"
+
+
+class _Broken:
+    name = "broken"
+
+    def initial_state(self, m, r):
+        return 0
+
+    def step(self, s, m, r):
+        if s >= 2:
+            raise ZeroDivisionError("boom")
+        return s + 1, Command(1e5, Diagnostics(load_estimate_N=1e30))
+
+
+def test_a_failing_law_faults_the_node_and_stops_the_thrust() -> None:
+    cfg = load_config("lab")
+    loop = build_loop("pid", cfg)
+    loop.law = _Broken()
+    node, peer = ControllerNode(loop, 1), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    _, on_fb = _step(node, peer, 0, 199.5)
+    assert _thrust(on_fb)["ThrustEnable"] == 1
+    assert node.clipped_diagnostics == 1  # 1e30 N does not fit the DBC: clipped, counted
+    _step(node, peer, 1, 199.5)
+    _, on_fb = _step(node, peer, 2, 199.5)
+    assert _thrust(on_fb)["ThrustEnable"] == 0
+    assert (node.state, node.reason) == ("Fault", "InternalError")
+    assert "boom" in node.last_error
+
+
+def test_bench_stop_ends_the_run_and_run_returns() -> None:
+    peer = Peer()
+    node = _node()
+    bus_ctl = can.Bus(interface="virtual", channel="ctl_node_test", receive_own_messages=False)
+    bus_peer = can.Bus(interface="virtual", channel="ctl_node_test", receive_own_messages=False)
+    stop = threading.Event()
+    result: list[str] = []
+    thread = threading.Thread(target=lambda: result.append(
+        run(bus_ctl, node, stop, exit_on_stop=True, poll_s=0.01)))
+    thread.start()
+    try:
+        bus_peer.send(peer.setpoint())
+        bus_peer.send(peer.sync(0))
+        bus_peer.send(peer.feedback(0, 199.5))
+        got = []
+        while not any(d.name == "ThrustCmd" for d in got):
+            msg = bus_peer.recv(timeout=5.0)
+            assert msg is not None, "no ThrustCmd from the node"
+            d = peer.rx.accept(msg)
+            if d is not None:
+                got.append(d)
+        bus_peer.send(peer.sync(1, command="Stop"))
+        thread.join(timeout=5.0)
+        assert not thread.is_alive() and result == ["stopped by the bench"]
+        assert node.state == "Ready" and node.reason == "Stopped"
+    finally:
+        stop.set()
+        thread.join(timeout=5.0)
+        bus_ctl.shutdown()
+        bus_peer.shutdown()
