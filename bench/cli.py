@@ -37,9 +37,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
     p.add_argument("--latency-s", type=float, default=0.0,
                    help="lockstep: delay of the thrust command at the rig (default 0)")
-    p.add_argument("--step-timeout-s", type=float, default=5.0,
+    p.add_argument("--step-timeout-s", type=float, default=2.0,
                    help="lockstep: wall-clock wait for a thrust command before the step counts "
-                   "as missed (default 5)")
+                   "as missed (default 2)")
     p.add_argument("--faults", type=Path, help="TOML with a [faults] table, merged over the "
                    "scenario's own")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -99,6 +99,11 @@ class Recorder:
             step = int(decoded.signals["Step"])
         elif sender == "Bench":
             step = self.current_step
+        elif sender == "Controller":
+            # the controller answers RigFeedback(k): its frames belong to k even if ThrustCmd(k)
+            # was lost on the way
+            step = max(self._sender_step.get("Controller", -1), self._sender_step.get("Rig", -1),
+                       0)
         else:
             step = self._sender_step.get(sender, self.current_step)
         self._keep(sender, decoded, step)

@@ -30,7 +30,9 @@ import numpy as np
 from bench import nodes as nodes_mod
 from bench.metrics import compute_metrics, judge
 from bench.recorder import Recorder, full_step
-from bench.scenario import Scenario
+from bench.faults import check_faults
+from bench.scenario import Scenario, _faults_toml
+from protocol.faults import parse_bus_faults
 from protocol import bus as bus_mod
 from protocol import codec
 from protocol.errors import ConfigError
@@ -39,7 +41,9 @@ CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
 MODES = ("lockstep", "realtime")
 RIGS = ("emulated", "external")
 REPO_RECORDINGS = Path.cwd() / "recordings"
-POST_FAULT_STEPS = 10  # steps the bench keeps running after a node died, to see the interlocks act
+POST_FAULT_STEPS = 10
+SYNC_ECHO_S = 0.05  # the bus echoes our own frame at once; none by then: it was lost
+SHORT_GRACE_S = 0.3  # lockstep wait once the controller stopped answering (> the rig's hold)  # steps the bench keeps running after a node died, to see the interlocks act
 
 
 @dataclass(frozen=True)
@@ -54,7 +58,7 @@ class RunOptions:
     seed: int = 0
     arm: bool = False
     record_rrd: bool = True
-    step_timeout_s: float = 5.0
+    step_timeout_s: float = 2.0
     startup_timeout_s: float = 60.0
     command_latency_s: float = 0.0
     progress: bool = False
@@ -103,6 +107,10 @@ class _Live:
     latency_ms: dict[int, float] = field(default_factory=dict)
     jitter_ms: dict[int, float] = field(default_factory=dict)
     missed_steps: int = 0
+    missed_steps_in_row: int = 0
+    sync_on_bus: int = -1  # last BenchSync the bus echoed back (a lost one never echoes)
+    rig_answered: int = -1  # last step whose RigPressures arrived
+    controller_answered: int = -1  # last step whose diagnostics arrived (its ThrustCmd maybe lost)
     safe_stop_step: int | None = None
     safe_stop_reason: str | None = None
     deaths: list[nodes_mod.Death] = field(default_factory=list)
@@ -162,6 +170,7 @@ class BenchRun:
         self.interrupted = False
         self._stopping = False
         self._rig_faults_path: Path | None = None
+        self._bus_faults_path: Path | None = None
 
     # -- set-up -------------------------------------------------------------------------------
 
@@ -174,13 +183,37 @@ class BenchRun:
         rig_faults = s.faults.get("rig")
         if rig_faults:
             self._rig_faults_path = self.folder / "rig_faults.toml"
-            from bench.scenario import _faults_toml
-
             self._rig_faults_path.write_text("\n".join(_faults_toml(rig_faults, "faults")) + "\n")
             rig_args += ["--faults", str(self._rig_faults_path)]
-        ctl_args = ["--law", self.options.controller, "--rig", _rig_arg(s),
-                    "--bus", self.bus_spec, "--exit-on-stop"]
+        ctl_args = ["--law", self.options.controller, "--rig", s.controller_rig or _rig_arg(s),
+                    "--bus", self._node_bus("controller"), "--exit-on-stop"]
+        rig_args[rig_args.index("--bus") + 1] = self._node_bus("rig")
         return rig_args, ctl_args
+
+    def _write_faults(self) -> None:
+        """Record the faults of the run; the bus table goes to every node's bus factory."""
+        faults = self.scenario.faults
+        if not faults:
+            return
+        check_faults(faults, self.scenario.source or "faults")
+        path = self.folder / "faults.toml"
+        path.write_text("\n".join(_faults_toml(faults, "faults")) + "\n")
+        if faults.get("bus"):
+            bus_faults = parse_bus_faults(faults["bus"], default_seed=self.options.seed)
+            in_process = bus_mod.parse_bus_spec(self.bus_spec).interface == "virtual"
+            if in_process and any(n.crash_after_frames >= 0 for n in bus_faults.nodes):
+                raise ConfigError("faults.bus.node.crash_after_frames kills a process: it needs "
+                                  "a bus between processes (--bus zenoh), not virtual")
+            self._bus_faults_path = path
+
+    def _node_bus(self, role: str) -> str:
+        """The bus spec for ``role``: the run's bus, plus the fault table when there is one."""
+        if self._bus_faults_path is None:
+            return self.bus_spec
+        p = bus_mod.parse_bus_spec(self.bus_spec)
+        extra = (("faults", str(self._bus_faults_path)), ("fault_role", role),
+                 ("fault_seed", str(self.options.seed)))
+        return str(bus_mod.BusSpec(p.interface, p.channel, p.options + extra))
 
     def _make_nodes(self) -> list[nodes_mod.Node]:
         rig_args, ctl_args = self._node_args()
@@ -211,18 +244,25 @@ class BenchRun:
     def _send(self, name: str, signals: dict[str, Any]) -> None:
         msg = self.tx.message(name, signals, timestamp=time.time())
         msg.channel = self._channel
-        self.bus.send(msg)
+        self.bus.send(msg)  # the bus echoes what really went out (after any injected fault)
         self.live.sent += 1
-        self.recorder.frame(msg)
 
     def _on_frame(self, msg: can.Message) -> None:
-        self.live.received += 1
         now = time.perf_counter()
         decoded = self.recorder.frame(msg)
+        own = getattr(msg, "is_rx", True) is False
+        if not own:
+            self.live.received += 1
         if decoded is None:
             return
         sig = decoded.signals
         live = self.live
+        if own and decoded.name == "BenchSync":
+            live.sync_on_bus = max(live.sync_on_bus, int(sig["Step"]))
+        if decoded.name == "RigPressures":
+            live.rig_answered = max(live.rig_answered, full_step(int(sig["Step"]), live.step))
+        elif decoded.name == "ControllerDiag" and sig["DiagMux"] == "State":
+            live.controller_answered = max(live.controller_answered, live.last_feedback_step)
         if decoded.name == "ThrustCmd":
             step = full_step(int(sig["Step"]), live.step)
             if step > live.last_thrust_step:
@@ -346,15 +386,33 @@ class BenchRun:
         self._send("Heartbeat_Bench", self._heartbeat("Running"))
         if mode == "lockstep":
             grace = self.options.step_timeout_s
-            if self._dead("controller") or self._dead("rig"):
-                grace = 0.05
-            self._pump(time.perf_counter() + grace, lambda: live.last_thrust_step >= k)
+            if self._dead("controller") or self._dead("rig") or live.missed_steps_in_row \
+                    or live.peers.get("controller") in ("SafeStop", "Fault"):
+                grace = SHORT_GRACE_S  # the controller is not answering: count steps, fast
+            self._pump(time.perf_counter() + grace, lambda: self._answered(k))
             if live.last_thrust_step < k:
                 live.missed_steps += 1
+                live.missed_steps_in_row += 1
+            else:
+                live.missed_steps_in_row = 0
         else:
             self._pump(self._t0 + t_s + s.period_s)
         self._check_nodes()
         self.recorder.step_done(k)
+
+    def _answered(self, k: int) -> bool:
+        """Lockstep: step ``k`` is over — its command came, or it is known to be lost.
+
+        Frames of one sender keep their order, so the controller's diagnostics without its
+        ThrustCmd(k), or the rig's RigPressures(k) without its RigFeedback(k), mean the frame was
+        lost on the way; waiting longer would only slow the run.
+        """
+        live = self.live
+        if live.last_thrust_step >= k or live.controller_answered >= k:
+            return True
+        if live.sync_on_bus < k and time.perf_counter() - live.sync_sent_at[k] > SYNC_ECHO_S:
+            return True  # BenchSync(k) itself was lost: nobody will answer
+        return live.rig_answered >= k and live.last_feedback_step < k
 
     def _progress(self, k: int) -> None:
         if not self.options.progress or k % 6:
@@ -372,6 +430,7 @@ class BenchRun:
         s = self.scenario
         opts = self.options
         (self.folder / "scenario.toml").write_text(s.to_toml())
+        self._write_faults()
         self._triggered: dict[int, float] = {}
         summary = self._summary_base()
         summary.update(verdict="running", failures=[])
@@ -380,7 +439,8 @@ class BenchRun:
         started = time.perf_counter()
         for node in self.nodes:  # processes before this process opens zenoh or rerun threads
             node.start()
-        self.bus = bus_mod.open_bus(self.bus_spec, arm=opts.arm, role="bench")
+        self.bus = bus_mod.open_bus(self._node_bus("bench"), arm=opts.arm, role="bench",
+                                    receive_own_messages=True)
         self._channel = bus_mod.parse_bus_spec(self.bus_spec).channel
         self.recorder = Recorder(self.folder, run_name=f"{s.name} / {opts.controller}",
                                  recording_id=uuid.uuid4().hex, period_s=s.period_s,

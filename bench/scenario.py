@@ -74,6 +74,7 @@ class Scenario:
     expect: Expect = field(default_factory=Expect)
     faults: dict[str, Any] = field(default_factory=dict)
     source: str = ""
+    controller_rig: str | None = None
 
     @property
     def steps(self) -> int:
@@ -103,6 +104,7 @@ class Scenario:
             f"name = {_q(self.name)}",
             f"description = {_q(self.description)}",
             f"rig = {_q(self.rig)}",
+            *([f"controller_rig = {_q(self.controller_rig)}"] if self.controller_rig else []),
             f"duration_s = {self.duration_s!r}",
             f"period_s = {self.period_s!r}",
             "",
@@ -194,8 +196,8 @@ class _Source:
         return ScenarioError(f"{self.where(key, table)}: {key}: {message}")
 
 
-_TOP_KEYS = {"name", "description", "rig", "duration_s", "period_s", "start", "trajectory",
-             "load", "expect", "faults"}
+_TOP_KEYS = {"name", "description", "rig", "controller_rig", "duration_s", "period_s", "start",
+             "trajectory", "load", "expect", "faults"}
 
 
 def _number(src: _Source, table: dict[str, Any], key: str, path: str, *, tbl: str | None,
@@ -240,6 +242,10 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name or ""):
         raise src.error("name", f"{name!r} must be a word of letters, digits, _ . -")
     description = data.get("description", "")
+    controller_rig = data.get("controller_rig")
+    if controller_rig is not None and (not isinstance(controller_rig, str) or not controller_rig):
+        raise src.error("controller_rig", f"{controller_rig!r} must name a controller config "
+                        "(lab, machine) or a TOML path")
     rig = data.get("rig")
     if not isinstance(rig, str) or not rig:
         raise src.error("rig", f"{rig!r} must name a rig parameter set (lab, machine) or a TOML")
@@ -325,7 +331,7 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
         name=name, description=str(description), rig=rig, duration_s=duration_s,
         period_s=period_s, start_position_mm=float(start_mm), trajectory_start_mm=float(traj_start),
         speeds=tuple(speeds), loads=tuple(loads), expect=Expect(**expect_values),
-        faults=faults, source=origin,
+        faults=faults, source=origin, controller_rig=controller_rig,
     )
 
 

@@ -11,6 +11,11 @@ Spec grammar (``BusSpec``)::
     socketcan:can0?bitrate=500000
     pcan:PCAN_USBBUS1?bitrate=500000
 
+Three options belong to the factory and are not passed on: ``faults=<path>`` wraps the bus in
+:class:`protocol.faults.FaultInjectingBus` with the ``[faults.bus]`` table of that TOML file,
+``fault_role=<bench|rig|controller>`` says whose frames these are (default: ``role``), and
+``fault_seed=<n>`` seeds it unless the table has its own seed.
+
 Option values are cast like python-can's ``--bus-kwargs`` (ints, floats, true/false) and passed
 to ``can.Bus``. ``virtual`` and ``zenoh`` are emulated buses; every other interface reaches real
 hardware and, unless opened with ``arm=True``, is wrapped so that it can receive but never send.
@@ -184,6 +189,9 @@ def open_bus(
             f"{sorted(set(valid) - set(FORBIDDEN_INTERFACES))}"
         )
     kwargs = parsed.kwargs
+    faults_path = kwargs.pop("faults", None)
+    fault_role = str(kwargs.pop("fault_role", role or "bench"))
+    fault_seed = int(kwargs.pop("fault_seed", 0))
     if "receive_own_messages" in kwargs:
         raise ConfigError(f"bus spec {parsed}: pass receive_own_messages to open_bus, not the spec")
     if receive_own_messages:
@@ -200,5 +208,10 @@ def open_bus(
     LOG.info("%s opened %s (%s)", role or "process", parsed,
              "armed" if arm and real else "receive-only" if real else "emulated")
     if real and not arm:
-        return ReceiveOnlyBus(bus, parsed, role)
+        bus = ReceiveOnlyBus(bus, parsed, role)
+    if faults_path is not None:
+        from protocol.faults import FaultInjectingBus, load_bus_faults
+
+        bus = FaultInjectingBus(bus, load_bus_faults(str(faults_path), default_seed=fault_seed),
+                                fault_role)
     return bus

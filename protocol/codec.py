@@ -38,6 +38,7 @@ CRC_SIGNAL = "E2E_CRC"
 COUNTER_SIGNAL = "E2E_Counter"
 COUNTER_MODULO = 16
 STEP16_MODULO = 1 << 16
+DEFAULT_MAX_COUNTER_JUMP = 3
 
 SignalValue = float | int | str
 
@@ -324,6 +325,8 @@ class ReceiveStats:
     crc_errors: int = 0
     counter_repeats: int = 0
     counter_jumps: int = 0
+    counter_sequence_errors: int = 0
+    frames_lost: int = 0
     unknown_id: int = 0
     malformed: int = 0
     out_of_range: int = 0
@@ -332,7 +335,8 @@ class ReceiveStats:
 
     @property
     def counter_errors(self) -> int:
-        return self.counter_repeats + self.counter_jumps
+        """Frames dropped by the alive-counter check (repeated, or jumped too far)."""
+        return self.counter_repeats + self.counter_sequence_errors
 
     @property
     def rejected(self) -> int:
@@ -351,6 +355,8 @@ class ReceiveStats:
             "crc_errors": self.crc_errors,
             "counter_repeats": self.counter_repeats,
             "counter_jumps": self.counter_jumps,
+            "counter_sequence_errors": self.counter_sequence_errors,
+            "frames_lost": self.frames_lost,
             "unknown_id": self.unknown_id,
             "malformed": self.malformed,
             "out_of_range": self.out_of_range,
@@ -361,15 +367,19 @@ class ReceiveStats:
 class Receiver:
     """Decodes frames for one receiving node, checking E2E CRC and alive counters.
 
-    A frame whose CRC fails, whose counter repeats, or whose counter jumps by more than
-    ``max_counter_jump`` is dropped and counted; so is a frame with an unknown id, a wrong length or
-    an out-of-range value. Nothing raises: a garbage frame never stops a receiver.
+    The alive counter is checked as AUTOSAR E2E profile 2 does: an increment of 1 is OK; an
+    increment up to ``max_counter_jump`` (MaxDeltaCounter) means frames were lost but this one is
+    fresh: it is accepted and the loss counted (``counter_jumps``, ``frames_lost``); a repeated
+    counter (a replay, a duplicate) or a larger jump (wrong sequence) drops the frame, counted. A
+    frame whose CRC fails, or with an unknown id, a wrong length or an out-of-range value is
+    dropped and counted. Nothing raises: a garbage frame never stops a receiver.
 
     :param db: the protocol database (default: :func:`load`).
     :param names: the messages this node listens to; others are ignored (not counted as drops).
         ``None`` accepts every message of the DBC.
-    :param max_counter_jump: largest accepted counter increment (AUTOSAR's MaxDeltaCounter); 1
-        drops a frame after any lost one, as DESIGN.md asks.
+    :param max_counter_jump: largest accepted counter increment (AUTOSAR's MaxDeltaCounter).
+        The default 3 accepts a fresh frame after up to two lost ones — three lost periods in a
+        row trip the rig's watchdog anyway; 1 drops the frame after any loss.
     """
 
     def __init__(
@@ -377,7 +387,7 @@ class Receiver:
         db: ProtocolDatabase | None = None,
         names: Iterable[str] | None = None,
         *,
-        max_counter_jump: int = 1,
+        max_counter_jump: int = DEFAULT_MAX_COUNTER_JUMP,
     ) -> None:
         self.db = db or load()
         if names is not None:
@@ -449,9 +459,13 @@ class Receiver:
             self.stats.last_error = f"{decoded.name}: alive counter {counter} repeated"
             return False
         if delta > self.max_counter_jump:
-            self.stats.counter_jumps += 1
+            self.stats.counter_sequence_errors += 1
             self.stats.last_error = (
-                f"{decoded.name}: alive counter jumped from {last} to {counter}"
+                f"{decoded.name}: alive counter jumped from {last} to {counter} "
+                f"(more than {self.max_counter_jump})"
             )
             return False
+        if delta > 1:
+            self.stats.counter_jumps += 1
+            self.stats.frames_lost += delta - 1
         return True

@@ -21,6 +21,7 @@ bus). The table is the ``[faults.bus]`` of a scenario::
     babble_message = "ThrustCmd"  # a babbling node: floods the bus with garbage under this id
     babble_rate_hz = 2000.0
     babble_after_frames = 100
+    crash_after_frames = 300      # the node's process dies (SIGKILL) when it sends this frame
 
 Every decision comes from one ``numpy`` generator seeded by ``(seed, node)``, so a lockstep run
 with the same seed injects the same faults. What was injected is counted in :attr:`counts`.
@@ -29,6 +30,8 @@ with the same seed injects the same faults. What was injected is counted in :att
 from __future__ import annotations
 
 import heapq
+import os
+import signal
 import threading
 import time
 from collections import defaultdict
@@ -79,6 +82,7 @@ class NodeRule:
     babble_message: str | None = None
     babble_rate_hz: float = 1000.0
     babble_after_frames: int = 0
+    crash_after_frames: int = -1
 
     def __post_init__(self) -> None:
         if self.node not in NODES:
@@ -126,6 +130,19 @@ def parse_bus_faults(table: dict[str, Any], *, default_seed: int = 0) -> BusFaul
     return BusFaults(rules, nodes, int(table.get("seed", default_seed)))
 
 
+def load_bus_faults(path: str, *, default_seed: int = 0) -> BusFaults:
+    """The ``[faults.bus]`` table of TOML file ``path`` (or its top-level ``[bus]`` table)."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"bus faults file {path}: {err}") from err
+    table = data.get("faults", data).get("bus", {})
+    return parse_bus_faults(table, default_seed=default_seed)
+
+
 class FaultInjectingBus(can.BusABC):
     """Wraps ``inner`` and applies ``faults`` to what node ``role`` sends.
 
@@ -162,6 +179,8 @@ class FaultInjectingBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         node = self._node
         self._frames_sent += 1
+        if node is not None and 0 <= node.crash_after_frames < self._frames_sent:
+            os.kill(os.getpid(), signal.SIGKILL)  # a real crash: no clean-up, no goodbye
         if node is not None and 0 <= node.silent_after_frames < self._frames_sent:
             self.counts["silenced"] += 1
             return

@@ -94,7 +94,7 @@ class RigNode:
         faults: RigFaults | None = None,
         db: codec.ProtocolDatabase | None = None,
         heartbeat_period_s: float = 0.08,
-        lockstep_hold_s: float = 0.5,
+        lockstep_hold_s: float = 0.2,
     ) -> None:
         if not (latency_s >= 0.0 and math.isfinite(latency_s)):
             from protocol.errors import ConfigError

@@ -161,7 +161,7 @@ def _msg(frame_id: int, data: bytes, *, extended: bool = False) -> can.Message:
 
 def test_receiver_drops_repeated_and_skipped_counters_and_counts_them() -> None:
     tx = codec.Transmitter(DB)
-    rx = codec.Receiver(DB, names={"ThrustCmd"})
+    rx = codec.Receiver(DB, names={"ThrustCmd"}, max_counter_jump=1)
     first = tx.message("ThrustCmd", _valid("ThrustCmd"))
     assert rx.accept(first) is not None
     assert rx.accept(first) is None  # replayed: same counter
@@ -169,7 +169,7 @@ def test_receiver_drops_repeated_and_skipped_counters_and_counts_them() -> None:
     tx.message("ThrustCmd", _valid("ThrustCmd"))  # lost on the way
     third = tx.message("ThrustCmd", _valid("ThrustCmd"))
     assert rx.accept(third) is None  # counter jumped by 2
-    assert rx.stats.counter_jumps == 1
+    assert rx.stats.counter_sequence_errors == 1
     assert rx.accept(tx.message("ThrustCmd", _valid("ThrustCmd"))) is not None  # resynchronised
     assert rx.stats.counter_errors == 2 and rx.stats.accepted == 2
 
@@ -214,3 +214,18 @@ def test_no_can_id_or_byte_layout_outside_the_protocol() -> None:
                 offenders.append(f"{path}: struct")
             offenders += [f"{path}: {i}" for i in ids if re.search(rf"\b{i}\b", text)]
     assert offenders == []
+
+
+def test_default_receiver_accepts_a_fresh_frame_after_lost_ones_like_e2e_profile_2() -> None:
+    tx = codec.Transmitter(DB)
+    rx = codec.Receiver(DB, names={"ThrustCmd"})  # MaxDeltaCounter 3
+    assert rx.accept(tx.message("ThrustCmd", _valid("ThrustCmd"))) is not None
+    for lost in (1, 2):
+        for _ in range(lost):
+            tx.message("ThrustCmd", _valid("ThrustCmd"))  # lost on the way
+        assert rx.accept(tx.message("ThrustCmd", _valid("ThrustCmd"))) is not None  # OK, some lost
+    assert (rx.stats.counter_jumps, rx.stats.frames_lost, rx.stats.dropped) == (2, 3, 0)
+    for _ in range(3):
+        tx.message("ThrustCmd", _valid("ThrustCmd"))
+    assert rx.accept(tx.message("ThrustCmd", _valid("ThrustCmd"))) is None  # wrong sequence
+    assert rx.stats.counter_sequence_errors == 1 and rx.stats.counter_errors == 1
