@@ -215,7 +215,7 @@ class ControllerNode:
         self.loop_state = state
         self.last_output = out
         self.enabled_steps += 1
-        return [self._thrust(k, enable=True, pressure_Pa=out.pressure_Pa), *self._diagnostics(out)]
+        return [self._thrust(k, enable=True, pressure_Pa=out.pressure_Pa), *self._diagnostics(out, k)]
 
     # ---- state --------------------------------------------------------------------------------
 
@@ -252,7 +252,7 @@ class ControllerNode:
             return 0.0 if math.isnan(value) else min(max(value, lo), hi)
         return value
 
-    def _diagnostics(self, out: StepOutput) -> list[can.Message]:
+    def _diagnostics(self, out: StepOutput, k: int) -> list[can.Message]:
         d = out.command.diagnostics
         r = out.reference
         v = self._value
@@ -273,7 +273,8 @@ class ControllerNode:
                        "ThrustSaturation": out.saturation,
                        "AdaptationFrozen": int(bool(d.adaptation_frozen))}),
         )
-        return [self.tx.message("ControllerDiag", {"DiagMux": mux, **signals})
+        step4 = k % 16  # lets the bench tell the step even when ThrustCmd(k) was lost
+        return [self.tx.message("ControllerDiag", {"DiagMux": mux, "DiagStep": step4, **signals})
                 for mux, signals in groups]
 
     def _heartbeat(self, now_s: float) -> can.Message:

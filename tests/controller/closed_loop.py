@@ -137,3 +137,84 @@ def summary(laws: Sequence[str], scenarios: Sequence[Scenario]) -> list[tuple]:
             out.append((law, sc.name, tr.settle_time_s, tr.final_error_m * 1e3,
                         tr.bound_switches, tr.ripple_N() / 1e3))
     return out
+
+
+# ---- the figures of docs/controller.md: python -m tests.controller.closed_loop -------------------
+
+def perturbed_rigs(base: RigParams) -> dict[str, RigParams]:
+    """The rig variants of the robustness table (the controller keeps the nominal datasheet)."""
+    from dataclasses import replace
+
+    b = base
+    return {
+        "nominal": b,
+        "friction +30 %": replace(b, coulomb_force_N=1.3 * b.coulomb_force_N,
+                                  stiction_force_N=1.3 * b.stiction_force_N),
+        "friction -30 %": replace(b, coulomb_force_N=0.7 * b.coulomb_force_N,
+                                  stiction_force_N=0.7 * b.stiction_force_N),
+        "sigma2 x2": replace(b, sigma2_N_s_per_m=2 * b.sigma2_N_s_per_m),
+        "sigma2 / 2": replace(b, sigma2_N_s_per_m=0.5 * b.sigma2_N_s_per_m),
+        "sigma0 / 2": replace(b, sigma0_N_per_m=0.5 * b.sigma0_N_per_m),
+        "v_s x2": replace(b, stribeck_velocity_m_per_s=2 * b.stribeck_velocity_m_per_s),
+        "F_S = 2 F_C": replace(b, stiction_force_N=2 * b.coulomb_force_N),
+        "80 ms valve": replace(b, thrust_valve_time_constant_s=0.08),
+    }
+
+
+def _fmt(tr: Trace) -> str:
+    settle = "never" if tr.settle_time_s is None else f"{tr.settle_time_s:.2f} s"
+    return (f"{settle:>8s} {tr.final_error_m * 1e3:8.4f} mm {tr.bound_switches:4d} sw "
+            f"{tr.ripple_N() / 1e3:7.2f} kN")
+
+
+def report() -> None:  # pragma: no cover - prints the documentation's tables
+    laws = ("lugre", "baseline", "pid", "lugre-tuned")
+    print("nominal: settle, final (mean |e| last 5 s), bound switches, thrust ripple")
+    for law in laws:
+        for sc in (EXP1, EXP2, SIM1, SIM2, SIM3):
+            print(f"  {law:12s} {sc.name}  {_fmt(run(law, sc))}")
+    print("reading of eq. 16 (lugre, lab)")
+    table = load_config("lab").law_table("lugre")
+    table.pop("velocity")
+    base = {k: v for k, v in table.items() if not k.startswith("lambda")}
+    m = 970.0
+    readings = {
+        "lambda/m SI": (1000 / m, 1000 / m, 200 / m),
+        "lambda/m N-mm": (1000 / m * 1e3, 1000 / m * 1e9, 200 / m),
+        "lambda*m SI": (1000 * m, 1000 * m, 200 / m),
+        "lambda*m N-mm": (1000 * m * 1e3, 1000 * m * 1e9, 200 / m),
+    }
+    for name, (g_f, g_j, g_z) in readings.items():
+        gains = dict(base, gain_F_N_per_m=g_f, gain_J1_N_per_m3=g_j, gain_J2_N_s2_per_m3=g_j,
+                     gain_z=g_z)
+        print(f"  {name:14s}", " | ".join(_fmt(run("lugre", sc, gains=gains))
+                                          for sc in (EXP1, EXP2)))
+    import math
+
+    no_boxes = dict(table, F_min_N=-math.inf, F_max_N=math.inf, J2_min_N_s_per_m=-math.inf,
+                    stability_margin=0.0)
+    print("  no boxes      ", " | ".join(_fmt(run("lugre", sc, gains=no_boxes))
+                                       for sc in (EXP1, EXP2)))
+    print("velocity estimators (exp1 | exp2)")
+    for law in ("lugre", "lugre-tuned"):
+        for vel in ("finite-difference", "kalman", "alpha-beta"):
+            print(f"  {law:12s} {vel:18s}", " | ".join(_fmt(run(law, sc, velocity=vel))
+                                                     for sc in (EXP1, EXP2)))
+    print("robustness (lab, exp1 and exp2 on each variant)")
+    rigs = perturbed_rigs(load_rig("lab"))
+    for law in laws:
+        worst_settle, worst_final, switches, where = 0.0, 0.0, 0, ""
+        for name, rp in rigs.items():
+            for sc in (EXP1, EXP2):
+                tr = run(law, sc, rig=rp)
+                s = math.inf if tr.settle_time_s is None else tr.settle_time_s
+                worst_settle = max(worst_settle, s)
+                if tr.final_error_m > worst_final:
+                    worst_final, where = tr.final_error_m, f"{name}, {sc.name}"
+                switches += tr.bound_switches
+        print(f"  {law:12s} worst settle {worst_settle:6.2f} s, worst final "
+              f"{worst_final * 1e3:.4f} mm ({where}), {switches} switches")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    report()

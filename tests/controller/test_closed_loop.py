@@ -51,7 +51,7 @@ def test_estimates_stay_bounded_inside_their_boxes(lab_runs, law: str) -> None:
         # the sampled-loop bound |J2_hat - m(k1+k2)| < J2 holds at every step
         p = loop.law.params
         centre = 970.0 * (p.k1_per_s + p.k2_per_s)
-        assert np.all(np.abs(tr.j2_estimate - centre) < 2.02e7)
+        assert np.all(np.abs(tr.j2_estimate - centre) < load_config("lab").viscous_N_s_per_m)
         if law != "baseline":
             assert np.all(np.abs(tr.bristle_m) <= p.z_bound_m)
 

@@ -138,7 +138,7 @@ def test_the_paper_j20_is_projected_into_the_stable_box() -> None:
     s = law.initial_state(Measurement(0.0, 0.2, 0.0, 0.0), Reference(0.205, 1e-3))
     centre = 970 * (1.5 + 3.0)
     assert law.params.J20_N_s_per_m == 6e9
-    assert abs(s.J2_hat_N_s_per_m - centre) <= 0.5 * 2.02e7 + 1e-6
+    assert abs(s.J2_hat_N_s_per_m - centre) <= 0.5 * LAB.viscous_N_s_per_m + 1e-6
     assert s.F_hat_N == SPEC.thrust_max_N  # the paper's F0 = 4.5 MN, projected onto [0, u_max]
 
 

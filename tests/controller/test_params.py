@@ -17,7 +17,7 @@ from controller.registry import build_loop, resolve
 from controller.trajectory import TrajectoryParams
 from protocol.errors import ConfigError
 
-LAB = PlantSpec(970.0, 0.0, 801.6e3, 0.08, viscous_N_s_per_m=2.02e7)
+LAB = PlantSpec(970.0, 0.0, 801.6e3, 0.08, viscous_N_s_per_m=5.02e7)
 
 
 @pytest.mark.parametrize(("kwargs", "match"), [
@@ -198,3 +198,35 @@ def test_shipped_configs_load_and_agree_with_the_paper() -> None:
         for law in ("lugre", "lugre-tuned", "baseline", "pid"):
             build_loop(law, cfg)
     assert build_loop("lugre", lab).law.params.J10_N_per_m == 4e9  # "J1 was set to 4e6" N/mm
+
+
+@pytest.mark.parametrize("rig", ["lab", "machine"])
+def test_a_rig_file_in_the_emulators_format_gives_the_same_datasheet(rig: str) -> None:
+    """``--rig FILE`` with the emulator's TOML: plant values read, law tables of the same rig.
+    Also keeps the shipped datasheets in step with the emulated rigs."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "rig_emulator" / "rigs" / f"{rig}.toml"
+    from_rig, shipped = load_config(str(path)), load_config(rig)
+    for key in ("mass_kg", "piston_diameter_m", "cylinder_groups", "group_mask",
+                "thrust_pressure_max_Pa", "encoder_resolution_m", "viscous_N_s_per_m",
+                "sigma0_N_per_m", "coulomb_N", "stiction_N", "stribeck_m_per_s"):
+        assert getattr(from_rig, key) == pytest.approx(getattr(shipped, key)), key
+    assert from_rig.laws == shipped.laws
+    build_loop("lugre-tuned", from_rig)
+
+
+def test_gains_and_velocity_can_be_overridden(tmp_path) -> None:
+    from controller.estimators import Kalman
+    from controller.registry import read_gains
+
+    gains = tmp_path / "g.toml"
+    gains.write_text('kp_N_per_m = 1e7\nki_N_per_m_s = 0.0\nvelocity = "alpha-beta"\n')
+    loop = build_loop("pid", load_config("lab"), gains=read_gains(gains))
+    assert loop.law.params.kp_N_per_m == 1e7 and isinstance(loop.estimator, AlphaBeta)
+    loop = build_loop("pid", load_config("lab"), gains=read_gains(gains), velocity="kalman")
+    assert isinstance(loop.estimator, Kalman)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("kp = [")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        read_gains(bad)
