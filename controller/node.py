@@ -11,8 +11,9 @@ Protocol (DESIGN.md "Time"):
   step time, x_d(t0) = ``StartPosition``); ``DesiredSpeed`` applies from the next step on
   (smoothed, :mod:`controller.trajectory`); ``RunRequest`` 0 stops commanding (Ready).
 * ``RigFeedback(k)`` -> ``ThrustCmd(k)`` (enable 1, pressure, group mask), then the six
-  ``ControllerDiag`` frames of step k. While not running it answers ``ThrustCmd`` enable 0,
-  pressure 0, so that a lockstep bench keeps its clock and the rig stays disabled.
+  ``ControllerDiag`` frames of step k (``DiagStep`` = k mod 16). While not running it answers
+  ``ThrustCmd`` enable 0, pressure 0, so that a lockstep bench keeps its clock and the rig stays
+  disabled.
 * ``BenchSync(k)`` -> ``Heartbeat_Controller`` (one per period; before the first sync, and in
   realtime when syncs stop, ``poll`` sends it on the wall clock).
 
@@ -215,7 +216,8 @@ class ControllerNode:
         self.loop_state = state
         self.last_output = out
         self.enabled_steps += 1
-        return [self._thrust(k, enable=True, pressure_Pa=out.pressure_Pa), *self._diagnostics(out, k)]
+        return [self._thrust(k, enable=True, pressure_Pa=out.pressure_Pa),
+                *self._diagnostics(out, k)]
 
     # ---- state --------------------------------------------------------------------------------
 

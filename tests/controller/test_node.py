@@ -156,6 +156,7 @@ def test_steps_wrap_at_16_bits() -> None:
     node.on_frame(peer.setpoint(), 0.0)
     _, on_fb = _step(node, peer, 65537, 199.5)
     assert _thrust(on_fb)["Step"] == 1
+    assert {f.signals["DiagStep"] for f in on_fb[1:]} == {65537 % 16}
     assert node.last_output is not None
     assert node.last_output.measurement.t_s == pytest.approx(65537 * T)
 
