@@ -34,6 +34,7 @@ class Metrics:
     bound_switches: int
     final_position_mm: float | None
     reference_offset_mm_max: float | None
+    site_tolerance_time_s: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -41,6 +42,14 @@ class Metrics:
 
 def _f(x: float | np.floating | None) -> float | None:
     return None if x is None else float(x)
+
+
+def _stays_inside(e: np.ndarray, band_mm: float) -> int | None:
+    """Index from which |e| < band to the end; None if the last sample is outside."""
+    outside = np.flatnonzero(np.abs(e) >= band_mm)
+    if outside.size == 0:
+        return 0
+    return int(outside[-1] + 1) if outside[-1] + 1 < e.size else None
 
 
 def compute_metrics(
@@ -63,15 +72,11 @@ def compute_metrics(
     ok = np.isfinite(e)
     t, e = t_s[ok], e[ok]
     if e.size == 0:
-        return Metrics(None, None, None, None, None, None, None, 0, None, None)
-    outside = np.flatnonzero(np.abs(e) >= SETTLE_BAND_MM)
-    if outside.size == 0:
-        settle_idx: int | None = 0
-    elif outside[-1] + 1 < e.size:
-        settle_idx = int(outside[-1] + 1)
-    else:
-        settle_idx = None
+        return Metrics(None, None, None, None, None, None, None, 0, None, None, None)
+    settle_idx = _stays_inside(e, SETTLE_BAND_MM)
     settle_time = None if settle_idx is None else float(t[settle_idx])
+    site_idx = _stays_inside(e, SITE_TOLERANCE_MM)
+    site_time = None if site_idx is None else float(t[site_idx])
     window = t >= t[-1] - FINAL_WINDOW_S + 1e-9
     final = float(np.mean(np.abs(e[window])))
     after = e[settle_idx:] if settle_idx is not None else None
@@ -110,6 +115,7 @@ def compute_metrics(
         bound_switches=switches,
         final_position_mm=final_pos,
         reference_offset_mm_max=offset,
+        site_tolerance_time_s=site_time,
     )
 
 

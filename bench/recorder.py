@@ -99,11 +99,9 @@ class Recorder:
             step = int(decoded.signals["Step"])
         elif sender == "Bench":
             step = self.current_step
-        elif sender == "Controller":
-            # the controller answers RigFeedback(k): its frames belong to k even if ThrustCmd(k)
-            # was lost on the way
-            step = max(self._sender_step.get("Controller", -1), self._sender_step.get("Rig", -1),
-                       0)
+        elif "DiagStep" in decoded.signals:  # the step modulo 16, nearest the bench's step
+            d = (int(decoded.signals["DiagStep"]) - self.current_step) % 16
+            step = self.current_step + (d - 16 if d >= 8 else d)
         else:
             step = self._sender_step.get(sender, self.current_step)
         self._keep(sender, decoded, step)
@@ -112,7 +110,7 @@ class Recorder:
     def _keep(self, sender: str, decoded: codec.Decoded, step: int) -> None:
         t_s = step * self.period_s
         for name, value in decoded.signals.items():
-            if name in (codec.CRC_SIGNAL, codec.COUNTER_SIGNAL, "Step"):
+            if name in (codec.CRC_SIGNAL, codec.COUNTER_SIGNAL, "Step", "DiagStep"):
                 continue
             if isinstance(value, str):
                 signal = self.db.message(decoded.name).get_signal_by_name(name)

@@ -262,7 +262,9 @@ class BenchRun:
         if decoded.name == "RigPressures":
             live.rig_answered = max(live.rig_answered, full_step(int(sig["Step"]), live.step))
         elif decoded.name == "ControllerDiag" and sig["DiagMux"] == "State":
-            live.controller_answered = max(live.controller_answered, live.last_feedback_step)
+            d = (int(sig["DiagStep"]) - live.step) % 16
+            live.controller_answered = max(live.controller_answered,
+                                           live.step + (d - 16 if d >= 8 else d))
         if decoded.name == "ThrustCmd":
             step = full_step(int(sig["Step"]), live.step)
             if step > live.last_thrust_step:
@@ -513,7 +515,8 @@ class BenchRun:
         position = rec.array("RigFeedback.EncoderPosition", n)
         desired = rec.array("ControllerDiag.DesiredPosition", n)
         reference = np.array([self.scenario.reference_mm(x) for x in t])
-        use = np.where(np.isfinite(desired), desired, reference)
+        # the controller's own trajectory where it reports one; the operator's otherwise
+        use = desired if np.isfinite(desired).any() else reference
         error = position - use
         for k in range(n + 1):
             rec.derived("reference_mm", k, float(reference[k]))

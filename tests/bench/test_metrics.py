@@ -19,6 +19,7 @@ def test_settle_time_final_error_and_rms() -> None:
     after = e[t >= 12.0]
     assert m.rms_error_mm == pytest.approx(np.sqrt(np.mean(after**2)))
     assert m.max_error_mm == pytest.approx(5.6)
+    assert m.site_tolerance_time_s == pytest.approx(t[-5.0 * (1 - t / 12.0) - 0.6 > -2.0][0])
 
 
 def test_never_settled_is_null_and_fails_the_verdict() -> None:

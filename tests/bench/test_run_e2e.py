@@ -1,0 +1,168 @@
+"""`bench run` end to end: real processes, real zenoh sessions, real files read by their own tools."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import uuid
+from dataclasses import replace
+from pathlib import Path
+
+import can
+import pytest
+
+from bench.runner import RunOptions, run_scenario
+from bench.scenario import load_scenario, with_faults
+from protocol import codec
+
+ENV = {**os.environ, "CI": "1"}
+DB = codec.load()
+
+
+def _bench(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "bench", *args], capture_output=True, text=True,
+                          timeout=timeout, env=ENV, stdin=subprocess.DEVNULL)
+
+
+def _frames(path: Path) -> list[can.Message]:
+    with can.LogReader(str(path)) as reader:
+        return list(reader)
+
+
+def _last_encoder_mm(path: Path) -> float:
+    fid = DB.frame_id("RigFeedback")
+    last = [m for m in _frames(path) if m.arbitration_id == fid][-1]
+    return float(DB.decode(fid, last.data).signals["EncoderPosition"])
+
+
+def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = _bench("run", "exp1", "--bus", f"zenoh:e2e_{uuid.uuid4().hex[:8]}", "--out", str(out),
+                  "--controller", "lugre-tuned")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "verdict: pass" in proc.stdout and f"folder: {out}" in proc.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("scenario", "controller", "bus", "mode", "period_s", "duration_s", "steps",
+                "wall_s", "realtime_factor", "metrics", "frames", "safety", "verdict",
+                "failures"):
+        assert key in summary, key
+    assert summary["steps"] == 751 and summary["mode"] == "lockstep"
+    assert summary["processes"]["rig"]["pid"] != summary["processes"]["controller"]["pid"]
+    verify = subprocess.run(["rerun", "rrd", "verify", str(out / "run.rrd")], capture_output=True,
+                            text=True, env=ENV, timeout=120)
+    assert verify.returncode == 0, verify.stderr
+    assert _last_encoder_mm(out / "can.log") == pytest.approx(
+        summary["metrics"]["final_position_mm"], abs=1e-9)
+    # every frame of the log decodes with the project's DBC
+    for msg in _frames(out / "can.log"):
+        DB.decode(msg.arbitration_id, msg.data)
+    assert (out / "scenario.toml").read_text().startswith('name = "exp1"')
+
+
+def _payloads(path: Path) -> dict[int, list[bytes]]:
+    by_id: dict[int, list[bytes]] = {}
+    for msg in _frames(path):
+        by_id.setdefault(msg.arbitration_id, []).append(bytes(msg.data))
+    return by_id
+
+
+def test_lockstep_is_deterministic_for_a_seed(tmp_path: Path) -> None:
+    scenario = with_faults(load_scenario("exp2"),
+                           {"bus": {"rule": [{"message": "ThrustCmd", "drop_rate": 0.03}]},
+                            "rig": {"gauge": [{"gauge": "thrust", "bias_MPa": 0.2}]}})
+    runs = [run_scenario(scenario, RunOptions(out=tmp_path / f"r{i}", seed=7, record_rrd=False))
+            for i in range(2)]
+    first, second = (_payloads(r.folder / "can.log") for r in runs)
+    heartbeats = {DB.frame_id(n) for n in DB.names if n.startswith("Heartbeat_")}
+    for fid in set(first) | set(second):
+        if fid not in heartbeats:  # idle heartbeats before the first sync follow the wall clock
+            assert first[fid] == second[fid], DB.message_by_id(fid).name
+    other = run_scenario(scenario, RunOptions(out=tmp_path / "r3", seed=8, record_rrd=False))
+    assert _payloads(other.folder / "can.log")[DB.frame_id("RigFeedback")] != \
+        first[DB.frame_id("RigFeedback")]
+
+
+def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> None:
+    """Realtime applies each command when it arrives (a few ms after the sync); lockstep given the
+    same latency must then give the same positions, to a few counts of 0.005 mm."""
+    scenario = replace(load_scenario("exp1"), duration_s=8.0)
+    real = run_scenario(scenario, RunOptions(out=tmp_path / "real", mode="realtime",
+                                             record_rrd=False, controller="lugre-tuned"))
+    latency_s = real.summary["timing"]["command_latency_ms"]["p50"] * 1e-3
+    lock = run_scenario(scenario, RunOptions(out=tmp_path / "lock", record_rrd=False,
+                                             controller="lugre-tuned",
+                                             command_latency_s=latency_s))
+    fid = DB.frame_id("RigFeedback")
+
+    def positions(folder: Path) -> dict[int, float]:
+        out = {}
+        for m in _frames(folder / "can.log"):
+            if m.arbitration_id == fid:
+                sig = DB.decode(fid, m.data).signals
+                out[int(sig["Step"])] = float(sig["EncoderPosition"])
+        return out
+
+    a, b = positions(lock.folder), positions(real.folder)
+    common = sorted(set(a) & set(b))
+    assert len(common) >= 95
+    diffs = [abs(a[k] - b[k]) / 0.005 for k in common]  # in encoder counts
+    # the feedback loop amplifies the latency's jitter while the error is large (start-up);
+    # once settled (t >= 3 s) the two agree to a few counts
+    settled = [d for k, d in zip(common, diffs, strict=True) if k * 0.08 >= 3.0]
+    assert sorted(diffs)[len(diffs) // 2] <= 1.0 + 1e-6, diffs
+    assert max(settled) <= 4.0 + 1e-6, f"lockstep and realtime differ by {max(settled)} counts"
+    assert real.summary["timing"]["sync_jitter_ms"]["n"] == 101
+    assert real.summary["timing"]["command_latency_ms"]["p50"] is not None
+
+
+def test_killed_controller_trips_the_rig_and_fails_the_run_naming_it(tmp_path: Path) -> None:
+    scenario = with_faults(load_scenario("exp1"),
+                           {"bus": {"node": [{"node": "controller", "crash_after_frames": 1500}]}})
+    result = run_scenario(scenario, RunOptions(bus=f"zenoh:kill_{uuid.uuid4().hex[:8]}",
+                                               out=tmp_path / "kill"))
+    s = result.summary
+    assert result.exit_code == 1 and s["verdict"] == "fail"
+    assert any("the controller process died" in f for f in s["failures"]), s["failures"]
+    died = s["processes"]["controller"]["died_at_step"]
+    assert s["processes"]["controller"]["exit_code"] == -9  # SIGKILL
+    assert s["safety"]["safe_stop"] and s["safety"]["reason"] in ("CommandTimeout",
+                                                                  "ControllerHeartbeatLost")
+    # the controller's last command answered the step before it died: safe-stop <= 3 periods on
+    last_cmd = max(int(DB.decode(m.arbitration_id, m.data).signals["Step"])
+                   for m in _frames(result.folder / "can.log")
+                   if m.arbitration_id == DB.frame_id("ThrustCmd"))
+    assert s["safety"]["at_step"] - last_cmd <= 3 + 1, (s["safety"], last_cmd, died)
+    verify = subprocess.run(["rerun", "rrd", "verify", str(result.folder / "run.rrd")],
+                            capture_output=True, text=True, env=ENV, timeout=120)
+    assert verify.returncode == 0, verify.stderr
+    assert json.loads((result.folder / "summary.json").read_text())["verdict"] == "fail"
+
+
+@pytest.mark.parametrize(
+    ("edit", "named"),
+    [
+        (lambda t: t.replace("duration_s = 60.0", "duration_s = -5.0"), "duration_s"),
+        (lambda t: t.replace("[start]", "[start]\nspeed = 1"), "start.speed"),
+        (lambda t: t.split("[trajectory]")[0], "trajectory"),
+    ],
+)
+def test_malformed_scenario_exits_2_naming_the_key(tmp_path: Path, edit, named: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(edit((Path(__file__).parents[2] / "bench/scenarios/exp1.toml").read_text()))
+    proc = _bench("run", str(path), "--out", str(tmp_path / "never"), timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert named in proc.stderr and "bad.toml" in proc.stderr
+    assert not (tmp_path / "never").exists()
+
+
+def test_usage_errors_exit_2_and_scenarios_are_listed() -> None:
+    proc = _bench("run", "exp1", "--mode", "fast", timeout=60)
+    assert proc.returncode == 2 and "lockstep" in proc.stderr
+    proc = _bench("run", "exp1", "--controller", "magic", timeout=60)
+    assert proc.returncode == 2 and "module:Class" in proc.stderr
+    listed = _bench("scenarios", timeout=60)
+    assert listed.returncode == 0
+    assert [line.split()[0] for line in listed.stdout.splitlines()] == \
+        ["exp1", "exp2", "sim1", "sim2", "sim3"]
