@@ -105,11 +105,20 @@ class Hil:
         self.out = out
         self.seed = seed
 
-    def _bus_for_run(self) -> str:
-        spec = parse_bus_spec(self.bus)
-        if spec.interface == "zenoh" and self.bus.strip() in ("zenoh", "zenoh:"):
+    def _bus_for_run(self, bus: str | None) -> str:
+        bus = bus or self.bus
+        spec = parse_bus_spec(bus)
+        if spec.interface == "zenoh" and bus.strip() in ("zenoh", "zenoh:"):
             return f"zenoh:hil_{uuid.uuid4().hex[:8]}"  # one channel per run: runs never mix
-        return self.bus
+        return bus
+
+    @property
+    def processes_bus(self) -> str:
+        """A bus between OS processes: the session's, or zenoh when the session is virtual.
+
+        Tests that kill a process need one (on ``virtual`` every node is a thread of pytest).
+        """
+        return "zenoh" if parse_bus_spec(self.bus).interface == "virtual" else self.bus
 
     def scenario(self, name_or_path: str, **changes: Any) -> Scenario:
         """A scenario with fields replaced (``duration_s=20``, ``expect=Expect(...)``)."""
@@ -121,7 +130,7 @@ class Hil:
     def run(self, scenario: str | Scenario, *, controller: str = "lugre",
             faults: dict[str, Any] | None = None, mode: str | None = None,
             seed: int | None = None, expect: dict[str, Any] | None = None,
-            **options: Any) -> HilRun:
+            bus: str | None = None, **options: Any) -> HilRun:
         """Run ``scenario`` (name, path or :class:`Scenario`) and return the :class:`HilRun`."""
         if isinstance(scenario, str):
             scenario = load_scenario(scenario)
@@ -131,7 +140,7 @@ class Hil:
             scenario = replace(scenario, expect=Expect(**expect))
         law = controller.replace(":", "_").replace(".", "_")
         folder = self.out / f"{scenario.name}_{law}_{uuid.uuid4().hex[:6]}"
-        run_options = RunOptions(controller=controller, bus=self._bus_for_run(),
+        run_options = RunOptions(controller=controller, bus=self._bus_for_run(bus),
                                  mode=mode or self.mode, out=folder, arm=self.arm,
                                  seed=self.seed if seed is None else seed, **options)
         return HilRun(run_scenario(scenario, run_options))

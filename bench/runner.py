@@ -168,6 +168,7 @@ class BenchRun:
         self.nodes: list[nodes_mod.Node] = []
         self.problems: list[str] = []
         self.interrupted = False
+        self.ended_early: str | None = None
         self._stopping = False
         self._rig_faults_path: Path | None = None
         self._bus_faults_path: Path | None = None
@@ -459,9 +460,15 @@ class BenchRun:
                     self._progress(k)
                     if end_at is None and (self._dead("controller") or self._dead("rig")):
                         end_at = k + POST_FAULT_STEPS
+                    if end_at is None and self.live.safe_stop_step is not None:
+                        end_at = k + POST_FAULT_STEPS  # latched: only an operator re-enables
+                        self.ended_early = (f"the rig is in safe-stop since step "
+                                            f"{self.live.safe_stop_step}; the run ended "
+                                            f"{POST_FAULT_STEPS} steps later")
                     if end_at is not None and k >= end_at:
-                        self.problems.append(
-                            f"run ended early at step {k} after a node died")
+                        if self.ended_early is None:
+                            self.ended_early = f"a node died; the run ended at step {k}"
+                            self.problems.append(self.ended_early)
                         break
                 self._pump(time.perf_counter() + 0.1)  # diagnostics of the last step
                 self._loop_wall_s = time.perf_counter() - loop_started
@@ -586,6 +593,7 @@ class BenchRun:
                 for n in self.nodes
             },
             "interrupted": self.interrupted,
+            "ended_early": self.ended_early,
             "files": sorted(p.name for p in self.folder.iterdir()),
             "verdict": verdict,
             "failures": failures,

@@ -23,8 +23,8 @@ bus). The table is the ``[faults.bus]`` of a scenario::
     babble_after_frames = 100
     crash_after_frames = 300      # the node's process dies (SIGKILL) when it sends this frame
 
-Every decision comes from one ``numpy`` generator seeded by ``(seed, node)``, so a lockstep run
-with the same seed injects the same faults. What was injected is counted in :attr:`counts`.
+Every decision comes from a ``numpy`` generator per message seeded by ``(seed, node, id)``, so a
+lockstep run with the same seed injects the same faults into the same frames. What was injected is counted in :attr:`counts`.
 """
 
 from __future__ import annotations
@@ -155,7 +155,11 @@ class FaultInjectingBus(can.BusABC):
         self.inner = inner
         self.faults = faults
         self.role = role
-        self._rng = np.random.default_rng([faults.seed, NODES.index(role)])
+        self._seed = faults.seed
+        self._rng = np.random.default_rng([faults.seed, NODES.index(role)])  # babble data
+        # one generator per message: what is injected into ThrustCmd depends only on how many
+        # ThrustCmd went before, not on wall-clock heartbeats sent while the nodes start up
+        self._rngs: dict[int, np.random.Generator] = {}
         self._db = codec.load()
         self._sent_per_message: dict[int, int] = defaultdict(int)
         self._frames_sent = 0
@@ -186,29 +190,33 @@ class FaultInjectingBus(can.BusABC):
             return
         n = self._sent_per_message[msg.arbitration_id]
         self._sent_per_message[msg.arbitration_id] = n + 1
+        rng = self._rngs.get(msg.arbitration_id)
+        if rng is None:
+            rng = np.random.default_rng([self._seed, NODES.index(self.role), msg.arbitration_id])
+            self._rngs[msg.arbitration_id] = rng
         out = [msg]
         delay = 0.0
         for rule in self._rules_for(msg.arbitration_id):
             if not rule.active(n):
                 continue
-            if rule.drop_rate and self._rng.random() < rule.drop_rate:
+            if rule.drop_rate and rng.random() < rule.drop_rate:
                 self.counts["dropped"] += 1
                 return
-            if rule.corrupt_rate and self._rng.random() < rule.corrupt_rate:
+            if rule.corrupt_rate and rng.random() < rule.corrupt_rate:
                 data = bytearray(msg.data)
-                bit = int(self._rng.integers(0, 8 * len(data)))
+                bit = int(rng.integers(0, 8 * len(data)))
                 data[bit // 8] ^= 1 << (bit % 8)
                 out = [_copy(msg, bytes(data))]
                 self.counts["corrupted"] += 1
-            if rule.duplicate_rate and self._rng.random() < rule.duplicate_rate:
+            if rule.duplicate_rate and rng.random() < rule.duplicate_rate:
                 out = out + [_copy(out[0], bytes(out[0].data))]
                 self.counts["duplicated"] += 1
             if rule.reorder_rate and msg.arbitration_id not in self._held \
-                    and self._rng.random() < rule.reorder_rate:
+                    and rng.random() < rule.reorder_rate:
                 self._held[msg.arbitration_id] = out[0]
                 self.counts["reordered"] += 1
                 return
-            delay += rule.delay_s + (self._rng.random() * rule.jitter_s if rule.jitter_s else 0)
+            delay += rule.delay_s + (rng.random() * rule.jitter_s if rule.jitter_s else 0)
         held = self._held.pop(msg.arbitration_id, None)
         if held is not None:
             out.append(held)  # the held frame goes out after the one that overtook it

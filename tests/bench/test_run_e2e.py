@@ -133,7 +133,7 @@ def test_killed_controller_trips_the_rig_and_fails_the_run_naming_it(tmp_path: P
     last_cmd = max(int(DB.decode(m.arbitration_id, m.data).signals["Step"])
                    for m in _frames(result.folder / "can.log")
                    if m.arbitration_id == DB.frame_id("ThrustCmd"))
-    assert s["safety"]["at_step"] - last_cmd <= 3 + 1, (s["safety"], last_cmd, died)
+    assert s["safety"]["at_step"] - last_cmd - 1 <= 3, (s["safety"], last_cmd, died)
     verify = subprocess.run(["rerun", "rrd", "verify", str(result.folder / "run.rrd")],
                             capture_output=True, text=True, env=ENV, timeout=120)
     assert verify.returncode == 0, verify.stderr

@@ -1,0 +1,40 @@
+"""The paper's five scenarios with every built-in controller, judged against what each can do.
+
+The verdicts below are measured (lockstep, seed 0) and documented in docs/hil.md. Where a
+controller cannot meet a scenario's thresholds the test is an expected failure that carries the
+measured figures in its reason, never a skip. A change that makes one of them pass shows up as
+XPASS(strict), so the table is kept true.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+SCENARIOS = ("exp1", "exp2", "sim1", "sim2", "sim3")
+CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
+
+# (scenario, controller) -> why it fails; every other pair passes its scenario's [expect].
+CANNOT = {
+    ("sim1", "lugre"): "the paper's gains chatter between the thrust bounds on the full machine",
+    ("sim2", "lugre"): "the paper's gains chatter between the thrust bounds on the full machine",
+    ("sim3", "lugre"): "the paper's gains chatter between the thrust bounds on the full machine",
+    ("sim1", "baseline"): "eq. 20 without LuGre chatters on the full machine",
+    ("sim2", "baseline"): "eq. 20 without LuGre chatters on the full machine",
+    ("sim3", "baseline"): "eq. 20 without LuGre chatters on the full machine",
+}
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_paper_scenario(hil, scenario: str, controller: str) -> None:
+    run = hil.run(scenario, controller=controller, record_rrd=False)
+    m = run.metrics
+    figures = (f"settle {m['settle_time_s']} s, final |e| {m['final_error_mm']:.3g} mm, "
+               f"saturated {m['saturated_fraction']:.0%}, bound switches {m['bound_switches']}")
+    assert not run.safety["safe_stop"], run.failures
+    assert run.summary["frames"]["missed_steps"] == 0
+    if (scenario, controller) in CANNOT:
+        assert run.verdict == "fail", f"now passes ({figures}): update CANNOT and docs/hil.md"
+        pytest.xfail(f"{CANNOT[scenario, controller]}: {figures}; {run.failures}")
+    assert run.verdict == "pass", f"{run.failures} ({figures})"
+    assert m["bound_switches"] <= 2, figures  # no chatter between the thrust bounds
