@@ -77,7 +77,10 @@ class RunOptions:
             raise ConfigError(f"step_timeout_s = {self.step_timeout_s} must be > 0")
         if self.command_latency_s < 0:
             raise ConfigError(f"command_latency_s = {self.command_latency_s} must be >= 0")
-        bus_mod.parse_bus_spec(self.bus)  # raises ConfigError on a bad spec
+        if bus_mod.is_real_interface(self.bus) and not self.arm:  # also rejects a bad spec
+            raise ConfigError(
+                f"--bus {self.bus} is a real CAN interface: nothing is sent to it without --arm "
+                "(pass --arm once the rig is ready; in pytest, --hil-arm)")
 
 
 @dataclass

@@ -1,0 +1,121 @@
+"""The safety interlocks, proven with real OS processes and real kills, timed in periods."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import can
+import psutil
+import pytest
+
+from protocol import codec
+
+DB = codec.load()
+ENV = {**os.environ, "CI": "1"}
+
+
+def _decoded(folder: Path, name: str) -> list[dict]:
+    fid = DB.frame_id(name)
+    with can.LogReader(str(folder / "can.log")) as reader:
+        return [DB.decode(fid, m.data).signals for m in reader if m.arbitration_id == fid]
+
+
+def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -> None:
+    run = hil.run("exp1", controller="lugre", bus=hil.processes_bus,
+                  faults={"bus": {"node": [{"node": "controller", "crash_after_frames": 2000}]}})
+    assert run.summary["processes"]["controller"]["exit_code"] == -signal.SIGKILL
+    last_cmd = max(int(c["Step"]) for c in _decoded(run.folder, "ThrustCmd"))
+    assert run.safety["safe_stop"]
+    assert run.safety["at_step"] - last_cmd - 1 <= 3  # periods without a command
+    after = [p for p in _decoded(run.folder, "RigPressures") if p["Step"] >= run.safety["at_step"] + 5]
+    assert after and max(p["ThrustPressure"] for p in after) < 0.5  # thrust at its safe value
+    assert any("controller process died" in f for f in run.failures)
+
+
+def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hil) -> None:
+    run = hil.run("exp1", controller="lugre", bus=hil.processes_bus,
+                  faults={"bus": {"node": [{"node": "rig", "crash_after_frames": 3000}]}})
+    assert run.summary["processes"]["rig"]["exit_code"] == -signal.SIGKILL
+    last_feedback = max(int(f["Step"]) for f in _decoded(run.folder, "RigFeedback"))
+    # the controller's heartbeats after the rig died: Fault, FeedbackStale, no more commands
+    beats = _decoded(run.folder, "Heartbeat_Controller")
+    assert beats[-1]["NodeState"] == "Fault" and beats[-1]["Reason"] == "FeedbackStale"
+    commands = [int(c["Step"]) for c in _decoded(run.folder, "ThrustCmd")]
+    assert max(commands) == last_feedback  # it answered the last feedback, nothing after
+    fid = DB.frame_id("Heartbeat_Controller")
+    sync_id = DB.frame_id("BenchSync")
+    with can.LogReader(str(run.folder / "can.log")) as reader:
+        frames = list(reader)
+    step, fault_at = None, None
+    for m in frames:  # the step of the BenchSync that made the controller report the fault
+        if m.arbitration_id == sync_id:
+            step = DB.decode(sync_id, m.data).signals["Step"]
+        elif m.arbitration_id == fid and DB.decode(fid, m.data).signals["Reason"] == \
+                "FeedbackStale" and fault_at is None:
+            fault_at = step
+    assert fault_at is not None and fault_at - last_feedback - 1 <= 3
+    assert any("rig process died" in f for f in run.failures)
+
+
+def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    bench = subprocess.Popen(
+        [sys.executable, "-m", "bench", "run", "exp1", "--bus", f"zenoh:bk_{uuid.uuid4().hex[:8]}",
+         "--out", str(out), "--mode", "realtime", "--quiet"],
+        env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        children: list[psutil.Process] = []
+        while time.monotonic() < deadline:  # wait for the run to be under way
+            children = psutil.Process(bench.pid).children(recursive=True)
+            log = out / "can.log"
+            if len(children) >= 2 and log.exists() and log.stat().st_size > 20_000:
+                break
+            time.sleep(0.2)
+        assert len(children) >= 2, "rig and controller never started"
+        bench.send_signal(signal.SIGKILL)
+        bench.wait(10)
+        gone, alive = psutil.wait_procs(children, timeout=10)
+        assert alive == [], f"orphans left: {[p.pid for p in alive]}"
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+    with can.LogReader(str(out / "can.log")) as reader:
+        frames = list(reader)
+    assert len(frames) > 100
+    for m in frames:
+        DB.decode(m.arbitration_id, m.data)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verdict"] == "running"  # the bench never got to judge: it says so
+    assert (out / "scenario.toml").read_text().startswith('name = "exp1"')
+    printed = subprocess.run(["rerun", "rrd", "print", str(out / "run.rrd")],
+                             capture_output=True, text=True, env=ENV, timeout=120)
+    assert printed.returncode == 0, printed.stderr  # readable, though it has no footer
+
+
+@pytest.mark.hardware
+def test_an_armed_session_reaches_the_real_interface(hil_bus: str) -> None:
+    """Runs only with --hil-bus <interface>:<channel> --hil-arm: the armed session may send."""
+    from protocol.bus import open_bus
+
+    with open_bus(hil_bus, arm=True, role="bench") as bus:
+        bus.send(codec.Transmitter().message("Heartbeat_Bench", {
+            "NodeState": "Ready", "AliveCounter": 0, "Reason": "None", "CrcErrors": 0,
+            "CounterErrors": 0, "RejectedFrames": 0}))
+
+
+def test_a_real_interface_without_arming_sends_nothing_and_says_how(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench", "run", "exp1", "--bus", "socketcan:can9",
+         "--rig", "external", "--controller", "external", "--out", str(tmp_path / "r")],
+        capture_output=True, text=True, env=ENV, timeout=60, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 2
+    assert "--arm" in proc.stderr and "socketcan:can9" in proc.stderr
+    assert not (tmp_path / "r").exists()  # refused before anything was opened or written
