@@ -161,3 +161,51 @@ def hil(request: pytest.FixtureRequest, tmp_path: Path) -> Hil:
 def hil_bus(request: pytest.FixtureRequest) -> str:
     """The bus spec of the session (``--hil-bus``)."""
     return str(request.config.getoption("--hil-bus"))
+
+
+@dataclass
+class NodeUnderTest:
+    """A rig emulator or controller started alone, for a test that plays the other parts."""
+
+    bus: str
+    node: Any
+
+    @property
+    def alive(self) -> bool:
+        return self.node.poll() is None
+
+
+def _node_fixture(request: pytest.FixtureRequest, tmp_path: Path, module: str,
+                  args: list[str]) -> Any:
+    from bench.nodes import ProcessNode, python_module
+
+    bus = request.config.getoption("--hil-bus")
+    if parse_bus_spec(bus).interface == "virtual":  # a node of its own needs a real bus
+        bus = f"zenoh:hil_{uuid.uuid4().hex[:8]}"
+    arm = ["--arm"] if request.config.getoption("--hil-arm") and is_real_interface(bus) else []
+    node = ProcessNode(module, python_module(module, [*args, "--bus", bus, *arm]),
+                       tmp_path / f"{module}.log")
+    node.start()
+    return NodeUnderTest(bus, node)
+
+
+@pytest.fixture
+def hil_rig(request: pytest.FixtureRequest, tmp_path: Path):
+    """The lab rig emulator as its own OS process; the test is the bench and the controller.
+
+    Parametrise the rig with ``@pytest.mark.parametrize("hil_rig", ["machine"], indirect=True)``.
+    """
+    rig = getattr(request, "param", "lab")
+    handle = _node_fixture(request, tmp_path, "rig_emulator", ["--rig", rig, "--exit-on-stop"])
+    yield handle
+    handle.node.stop(5.0)
+
+
+@pytest.fixture
+def hil_controller(request: pytest.FixtureRequest, tmp_path: Path):
+    """A controller (``lugre`` unless parametrised) as its own OS process; the test is the rest."""
+    law = getattr(request, "param", "lugre")
+    handle = _node_fixture(request, tmp_path, "controller",
+                           ["--law", law, "--rig", "lab", "--exit-on-stop"])
+    yield handle
+    handle.node.stop(5.0)

@@ -451,6 +451,9 @@ class BenchRun:
         self.recorder = Recorder(self.folder, run_name=f"{s.name} / {opts.controller}",
                                  recording_id=uuid.uuid4().hex, period_s=s.period_s,
                                  rrd=opts.record_rrd, db=self.db)
+        if s.faults:
+            self.recorder.event(0, f"faults injected in this run (seed {opts.seed}): "
+                                f"{json.dumps(s.faults, sort_keys=True)}", "WARN")
         last_step = -1
         try:
             if self._wait_for_peers():

@@ -166,3 +166,38 @@ def test_usage_errors_exit_2_and_scenarios_are_listed() -> None:
     assert listed.returncode == 0
     assert [line.split()[0] for line in listed.stdout.splitlines()] == \
         ["exp1", "exp2", "sim1", "sim2", "sim3"]
+
+
+def test_ctrl_c_stops_the_run_cleanly_and_still_writes_everything(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    bench = subprocess.Popen(
+        [sys.executable, "-m", "bench", "run", "exp1", "--bus", f"zenoh:int_{uuid.uuid4().hex[:8]}",
+         "--out", str(out), "--mode", "realtime", "--quiet"],
+        env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdin=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        log = out / "can.log"
+        if log.exists() and log.stat().st_size > 20_000:
+            break
+        time.sleep(0.2)
+    bench.send_signal(signal.SIGINT)
+    stdout, stderr = bench.communicate(timeout=60)
+    assert bench.returncode == 1, stdout + stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and summary["verdict"] == "fail"
+    assert any("interrupted by the user" in f for f in summary["failures"])
+    assert all(p["exit_code"] is not None for p in summary["processes"].values())
+    verify = subprocess.run(["rerun", "rrd", "verify", str(out / "run.rrd")], capture_output=True,
+                            text=True, env=ENV, timeout=120)
+    assert verify.returncode == 0, verify.stderr
+    assert len(_frames(out / "can.log")) > 100
+
+
+def test_bench_starts_one_part_alone() -> None:
+    for part, words in (("rig", "--start-position-mm"), ("controller", "--law")):
+        proc = _bench(part, "--help", timeout=60)
+        assert proc.returncode == 0 and words in proc.stdout, proc.stderr
