@@ -24,8 +24,10 @@ _PR_SET_PDEATHSIG = 1
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec: keep it tiny
+    # SIGKILL, not SIGTERM: with its bench gone a node has nobody to report to, and a clean
+    # zenoh shutdown whose peers vanished was seen to hang past 10 s (an orphan)
     with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
 @dataclass
