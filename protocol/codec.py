@@ -59,6 +59,24 @@ class Decoded:
 
 
 @dataclass(frozen=True)
+class _Spec:
+    lo: float
+    hi: float
+    unit: str
+    choices: frozenset[str] | None
+    lo_text: str
+    hi_text: str
+
+
+def _spec(signal: Signal) -> _Spec:
+    slack = abs(signal.conversion.scale) / 2 if signal.conversion.scale else 0.0
+    lo = -math.inf if signal.minimum is None else signal.minimum - slack
+    hi = math.inf if signal.maximum is None else signal.maximum + slack
+    choices = frozenset(str(c) for c in signal.choices.values()) if signal.choices else None
+    return _Spec(lo, hi, signal.unit or "", choices, str(signal.minimum), str(signal.maximum))
+
+
+@dataclass(frozen=True)
 class MessageInfo:
     """What the DBC says of one message, in the form the codec needs it."""
 
@@ -88,6 +106,9 @@ class ProtocolDatabase:
         self._by_name: dict[str, Message] = {m.name: m for m in self.db.messages}
         self._by_id: dict[int, Message] = {m.frame_id: m for m in self.db.messages}
         self.info: dict[str, MessageInfo] = {m.name: self._info(m) for m in self.db.messages}
+        # per signal: (min, max, slack of half a scale step, unit, choice names or None)
+        self._specs: dict[str, dict[str, _Spec]] = {
+            m.name: {sig.name: _spec(sig) for sig in m.signals} for m in self.db.messages}
 
     @staticmethod
     def _attribute(message: Message, name: str) -> Any:
@@ -159,7 +180,7 @@ class ProtocolDatabase:
             values[COUNTER_SIGNAL] = counter % COUNTER_MODULO
         self._check_encode_values(message, values)
         try:
-            data = bytearray(message.encode(values, strict=True, padding=False))
+            data = bytearray(message.encode(values, strict=False, padding=False))
         except (CantoolsEncodeError, OverflowError, ValueError, KeyError) as err:
             raise EncodeError(f"cannot encode {name}: {err}") from err
         if info.protected:
@@ -175,37 +196,40 @@ class ProtocolDatabase:
             raise EncodeError(
                 f"{message.name} has no signal {unknown[0]!r}; its signals are {sorted(known)}"
             )
+        specs = self._specs[message.name]
         for signal in active:
             if signal.name not in values:
                 raise EncodeError(f"{message.name}.{signal.name} is required for encoding")
             value = values[signal.name]
-            if signal.choices and isinstance(value, str):
-                names = [str(c) for c in signal.choices.values()]
-                if value not in names:
+            spec = specs[signal.name]
+            if spec.choices is not None and isinstance(value, str):
+                if value not in spec.choices:
                     raise EncodeError(
-                        f"{message.name}.{signal.name} = {value!r} is not one of {names}"
+                        f"{message.name}.{signal.name} = {value!r} is not one of "
+                        f"{[str(c) for c in signal.choices.values()]}"
                     )
                 continue
             if not isinstance(value, int | float):
                 raise EncodeError(
                     f"{message.name}.{signal.name} = {value!r} is not a number"
                 )
-            if not math.isfinite(float(value)):
-                raise EncodeError(f"{message.name}.{signal.name} = {value!r} is not finite")
-            self._check_range(message.name, signal, float(value), EncodeError)
+            if not spec.lo <= value <= spec.hi:  # also false for NaN
+                if not math.isfinite(float(value)):
+                    raise EncodeError(f"{message.name}.{signal.name} = {value!r} is not finite")
+                self._range_error(message.name, signal.name, spec, float(value), EncodeError)
+            elif spec.choices is not None and int(value) not in signal.choices:
+                raise EncodeError(
+                    f"{message.name}.{signal.name} = {value!r} is not one of "
+                    f"{sorted(signal.choices)}")
 
     @staticmethod
-    def _check_range(
-        name: str, signal: Signal, value: float, error: type[EncodeError] | type[DecodeError]
-    ) -> None:
-        lo, hi = signal.minimum, signal.maximum
-        slack = abs(signal.conversion.scale) / 2 if signal.conversion.scale else 0.0
-        if (lo is not None and value < lo - slack) or (hi is not None and value > hi + slack):
-            unit = f" {signal.unit}" if signal.unit else ""
-            raise error(
-                f"{name}.{signal.name} = {value!r}{unit} is outside its range "
-                f"[{lo}, {hi}]{unit}"
-            )
+    def _range_error(name: str, signal: str, spec: _Spec, value: float,
+                     error: type[EncodeError] | type[DecodeError]) -> None:
+        unit = f" {spec.unit}" if spec.unit else ""
+        raise error(
+            f"{name}.{signal} = {value!r}{unit} is outside its range "
+            f"[{spec.lo_text}, {spec.hi_text}]{unit}"
+        )
 
     @staticmethod
     def _active_signals(message: Message, values: Mapping[str, SignalValue]) -> list[Signal]:
@@ -266,18 +290,20 @@ class ProtocolDatabase:
         except (CantoolsDecodeError, ValueError, KeyError) as err:
             raise DecodeError(f"cannot decode {message.name} (0x{frame_id:03X}): {err}") from err
         signals: dict[str, SignalValue] = {}
+        specs = self._specs[message.name]
         for signal_name, value in raw.items():
-            signal = message.get_signal_by_name(signal_name)
-            if signal.choices:
+            spec = specs[signal_name]
+            if spec.choices is not None:
                 if isinstance(value, int | float):
-                    valid = [str(c) for c in signal.choices.values()]
                     raise DecodeError(
-                        f"{message.name}.{signal_name} = {value!r} is not one of {valid}"
+                        f"{message.name}.{signal_name} = {value!r} is not one of "
+                        f"{sorted(spec.choices)}"
                     )
                 signals[signal_name] = str(value)
                 continue
             assert isinstance(value, int | float)
-            self._check_range(message.name, signal, float(value), DecodeError)
+            if not spec.lo <= value <= spec.hi:
+                self._range_error(message.name, signal_name, spec, float(value), DecodeError)
             signals[signal_name] = value
         return Decoded(message.name, signals, timestamp, frame_id)
 
