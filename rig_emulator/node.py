@@ -48,7 +48,7 @@ LOG = logging.getLogger(__name__)
 
 WATCHDOG_PERIODS = 3
 _STEP_MOD = codec.STEP16_MODULO
-_RECEIVES = ("BenchSync", "ThrustCmd", "LoadCmd", "Heartbeat_Controller")
+_RECEIVES = ("BenchSync", "ThrustCmd", "LoadCmd", "Heartbeat_Controller", "ControllerDiag")
 _EPS_S = 1e-12
 
 
@@ -166,6 +166,12 @@ class RigNode:
                     return self._release_held(now_s)
             elif name == "LoadCmd":
                 self._on_load(decoded.signals, now_s)
+            elif name == "ControllerDiag":
+                # the controller sends its diagnostics of step j right after ThrustCmd(j): seeing
+                # them while holding BenchSync(j+1) without ThrustCmd(j) means it was lost
+                if self._held_sync is not None and int(decoded.signals["DiagStep"]) == (
+                        int(self._held_sync[0]["Step"]) - 1) % 16:
+                    return self._release_held(now_s)
             elif name == "Heartbeat_Controller":
                 self.hb_step = self.k_last if self.k_last is not None else -1
             return []

@@ -260,3 +260,17 @@ def test_lockstep_holds_a_sync_that_overtook_the_command_it_follows(peers: Peers
     out = peers.decode(peers.node.on_frame(peers.thrust_msg(6, 16.0), peers.now(7) + 0.001))
     assert out["RigFeedback"]["Step"] == 7  # released by the command, which reached the plant
     assert peers.node.cmd_step == 6 and peers.node.rejected_extra == 0
+
+
+def test_a_held_sync_is_released_by_the_diagnostics_of_a_lost_command(peers: Peers) -> None:
+    _run_healthy(peers, 5)
+    peers.sync(6)
+    peers.heartbeat(6)
+    sync7 = peers.bench.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Run",
+                                              "Step": 7, "Period": peers.period_ms})
+    assert peers.node.on_frame(sync7, peers.now(7)) == []  # held for ThrustCmd(6)
+    diag = peers.ctl.message("ControllerDiag", {"DiagMux": "State", "DiagStep": 6,
+                                                "VelocityEstimate": 0.0, "ThrustSaturation": "None",
+                                                "AdaptationFrozen": 0})
+    out = peers.decode(peers.node.on_frame(diag, peers.now(7) + 0.001))  # ThrustCmd(6) was lost
+    assert out["RigFeedback"]["Step"] == 7 and peers.node.cmd_step == 5
