@@ -23,6 +23,13 @@ from bench.viz import RerunRecording, derived, entity
 from protocol import codec
 
 STEP_BY_SENDER_MESSAGE = {"Rig": "RigFeedback", "Controller": "ThrustCmd"}
+# what the metrics and the summary need per step; everything else goes to rerun only, so that the
+# bench's memory does not grow with every signal of a long (soak) run
+KEPT_SERIES = frozenset({
+    "RigFeedback.EncoderPosition", "ControllerDiag.DesiredPosition",
+    "ControllerDiag.ThrustForce", "ControllerDiag.ThrustSaturation",
+})
+LAST_VALUE_MESSAGES = ("Heartbeat_Rig", "Heartbeat_Controller", "Heartbeat_Bench")
 
 
 def full_step(step16: int, current: int) -> int:
@@ -75,6 +82,7 @@ class Recorder:
         )
         self.receiver = codec.Receiver(self.db, max_counter_jump=codec.COUNTER_MODULO - 2)
         self.series: dict[str, dict[int, float]] = defaultdict(dict)
+        self.last: dict[str, float] = {}  # last value of the heartbeats' counters
         self._sender_step: dict[str, int] = {}
         self.current_step = 0
         self.frames_by_message: dict[str, int] = defaultdict(int)
@@ -117,7 +125,11 @@ class Recorder:
                 if signal.is_multiplexer:
                     continue
                 value = next(k for k, v in signal.choices.items() if str(v) == value)
-            self.series[f"{decoded.name}.{name}"][step] = float(value)
+            key = f"{decoded.name}.{name}"
+            if key in KEPT_SERIES:
+                self.series[key][step] = float(value)
+            elif decoded.name in LAST_VALUE_MESSAGES:
+                self.last[key] = float(value)
             if self.rerun is not None:
                 self.rerun.scalar(entity(sender, decoded.name, name), step, t_s, float(value))
 

@@ -402,9 +402,14 @@ class BenchRun:
             else:
                 live.missed_steps_in_row = 0
         else:
+            # the command first; then the recorder's batch (~10-20 ms) in the slack of the period,
+            # never between the tick and the next BenchSync
+            self._pump(self._t0 + t_s + s.period_s, lambda: live.last_thrust_step >= k)
+            self.recorder.step_done(k)
             self._pump(self._t0 + t_s + s.period_s)
         self._check_nodes()
-        self.recorder.step_done(k)
+        if mode == "lockstep":
+            self.recorder.step_done(k)
 
     def _answered(self, k: int) -> bool:
         """Lockstep: step ``k`` is over — its command came, or it is known to be lost.
@@ -561,14 +566,11 @@ class BenchRun:
         sim_s = max(0, last_step) * s.period_s
         loop_wall = getattr(self, "_loop_wall_s", wall_s)
         rx = self.recorder.receiver.stats
-        node_drops = {}
-        for node in ("Rig", "Controller"):
-            node_drops[node.lower()] = {
-                key: int(self.recorder.array(f"Heartbeat_{node}.{key}", max(last_step, 0))[
-                    np.isfinite(self.recorder.array(f"Heartbeat_{node}.{key}",
-                                                    max(last_step, 0)))].max(initial=0))
-                for key in ("CrcErrors", "CounterErrors", "RejectedFrames")
-            }
+        node_drops = {  # the nodes' own counts, from their last heartbeat
+            node.lower(): {key: int(self.recorder.last.get(f"Heartbeat_{node}.{key}", 0))
+                           for key in ("CrcErrors", "CounterErrors", "RejectedFrames")}
+            for node in ("Rig", "Controller")
+        }
         summary = self._summary_base()
         summary.update({
             "steps": steps_run,
