@@ -25,6 +25,7 @@ from typing import Any
 from controller.api import PlantSpec, check_nonnegative, check_positive
 from controller.trajectory import TrajectoryParams
 from protocol.errors import ConfigError
+from protocol.files import read_text, shipped_or_path
 
 CONFIGS_DIR = Path(__file__).resolve().parent / "configs"
 #: The DBC's range of ThrustPressure (0-40 MPa).
@@ -217,16 +218,6 @@ def load_config(name_or_path: str | Path) -> RigConfig:
 
     :raises ConfigError: unknown name, unreadable or invalid file.
     """
-    text_name = str(name_or_path)
-    shipped = CONFIGS_DIR / f"{text_name}.toml"
-    path = shipped if "/" not in text_name and shipped.is_file() else Path(text_name)
-    if not path.is_file():
-        names = sorted(p.stem for p in CONFIGS_DIR.glob("*.toml"))
-        raise ConfigError(
-            f"--rig {text_name!r} is neither a shipped config ({', '.join(names)}) nor a file"
-        )
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"cannot read {path}: {err}") from err
+    path = shipped_or_path(name_or_path, CONFIGS_DIR, "config", "--rig")
+    text = read_text(path, "--rig")
     return parse_config(text, source=str(path))

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from protocol.errors import ConfigError
+from protocol.files import read_text, shipped_or_path
 
 RIGS_DIR = Path(__file__).resolve().parent / "rigs"
 
@@ -239,15 +240,6 @@ def load_rig(name_or_path: str) -> RigParams:
 
     :raises ConfigError: unknown rig name, unreadable file, or an invalid file (key named).
     """
-    shipped = RIGS_DIR / f"{name_or_path}.toml"
-    path = shipped if "/" not in name_or_path and shipped.is_file() else Path(name_or_path)
-    if not path.is_file():
-        names = sorted(p.stem for p in RIGS_DIR.glob("*.toml"))
-        raise ConfigError(
-            f"rig: {name_or_path!r} is neither a shipped rig ({', '.join(names)}) nor a TOML file"
-        )
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"rig: cannot read {path}: {err}") from err
+    path = shipped_or_path(name_or_path, RIGS_DIR, "rig")
+    text = read_text(path, "rig")
     return parse_rig(text, source=str(path))
