@@ -53,6 +53,11 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
     verify = subprocess.run(["rerun", "rrd", "verify", str(out / "run.rrd")], capture_output=True,
                             text=True, env=ENV, timeout=120)
     assert verify.returncode == 0, verify.stderr
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(out / "run.rrd"))  # the blueprint travels inside the recording
+    assert [b.application_id for b in reader.blueprints()] == ["shield_hil_bench"]
+    assert [r.application_id for r in reader.recordings()] == ["shield_hil_bench"]
     assert _last_encoder_mm(out / "can.log") == pytest.approx(
         summary["metrics"]["final_position_mm"], abs=1e-9)
     # every frame of the log decodes with the project's DBC
