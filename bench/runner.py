@@ -350,28 +350,9 @@ class BenchRun:
                 "RejectedFrames": min(st.rejected, 65535)}
 
     def _load_kN(self, k: int) -> float:
-        """Soil load for step ``k``: time- or position-triggered changes, optionally ramped."""
-        t_s = k * self.scenario.period_s
-        force = 0.0
-        prev = 0.0
-        started_at: float | None = None
-        for change in self.scenario.loads:
-            if change.at_s is not None:
-                active = t_s + 1e-9 >= change.at_s
-                begin = change.at_s
-            else:
-                pos = self.live.last_position_mm
-                key = id(change)
-                if key not in self._triggered and pos is not None and pos >= change.from_mm:
-                    self._triggered[key] = t_s
-                active = key in self._triggered
-                begin = self._triggered.get(key, 0.0)
-            if active:
-                prev, force, started_at = force, change.force_kN, begin
-                if change.ramp_s > 0 and t_s < begin + change.ramp_s:
-                    force = prev + (change.force_kN - prev) * (t_s - begin) / change.ramp_s
-        del started_at
-        return force
+        """Soil load for step ``k`` (position triggers use the last encoder reading)."""
+        return self.scenario.load_kN(k * self.scenario.period_s, self.live.last_position_mm,
+                                     self._triggered)
 
     def _step(self, k: int, mode: str) -> None:
         s = self.scenario

@@ -98,6 +98,28 @@ class Scenario:
                 x += this.mm_per_s * (end - this.at_s)
         return x
 
+    def load_kN(self, t_s: float, position_mm: float | None,
+                triggered: dict[int, float]) -> float:
+        """The soil load (kN) at ``t_s``: changes by time, or from the moment the rig reached a
+        position (``triggered`` keeps when each position trigger fired; the caller keeps it
+        between calls); a later ``[[load]]`` overrides an earlier one once active; a ramp goes
+        linearly from the load before it."""
+        force = 0.0
+        for i, change in enumerate(self.loads):
+            if change.at_s is not None:
+                begin: float | None = change.at_s if t_s + 1e-9 >= change.at_s else None
+            else:
+                if i not in triggered and position_mm is not None \
+                        and position_mm >= change.from_mm:
+                    triggered[i] = t_s
+                begin = triggered.get(i)
+            if begin is None:
+                continue
+            before, force = force, change.force_kN
+            if change.ramp_s > 0 and t_s < begin + change.ramp_s:
+                force = before + (change.force_kN - before) * (t_s - begin) / change.ramp_s
+        return force
+
     def to_toml(self) -> str:
         """The resolved scenario as TOML (written to the run folder as ``scenario.toml``)."""
         lines = [

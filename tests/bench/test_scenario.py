@@ -89,3 +89,13 @@ def test_malformed_scenarios_name_the_key(edit, match) -> None:
 def test_unknown_builtin_lists_the_valid_ones() -> None:
     with pytest.raises(ScenarioError, match="built-in: exp1, exp2, sim1, sim2, sim3"):
         load_scenario("exp3")
+
+
+def test_loads_by_time_and_by_position_with_a_ramp() -> None:
+    s = parse_scenario(GOOD, "good.toml")  # 300 kN from 0 s; 400 kN ramped over 2 s from 210 mm
+    fired: dict[int, float] = {}
+    assert s.load_kN(0.0, 199.5, fired) == 300.0
+    assert s.load_kN(3.0, 209.9, fired) == 300.0 and fired == {}
+    assert s.load_kN(4.0, 210.0, fired) == 300.0 and fired == {1: 4.0}  # the ramp starts
+    assert s.load_kN(5.0, 208.0, fired) == pytest.approx(350.0)  # stays fired if it falls back
+    assert s.load_kN(6.0, 211.0, fired) == 400.0
