@@ -31,7 +31,7 @@ from bench import nodes as nodes_mod
 from bench.metrics import compute_metrics, judge
 from bench.recorder import Recorder, full_step
 from bench.faults import check_faults
-from bench.scenario import Scenario, _faults_toml
+from bench.scenario import Scenario, faults_to_toml
 from protocol.faults import parse_bus_faults
 from protocol import bus as bus_mod
 from protocol import codec
@@ -187,7 +187,7 @@ class BenchRun:
         rig_faults = s.faults.get("rig")
         if rig_faults:
             self._rig_faults_path = self.folder / "rig_faults.toml"
-            self._rig_faults_path.write_text("\n".join(_faults_toml(rig_faults, "faults")) + "\n")
+            self._rig_faults_path.write_text("\n".join(faults_to_toml(rig_faults, "faults")) + "\n")
             rig_args += ["--faults", str(self._rig_faults_path)]
         ctl_args = ["--law", self.options.controller, "--rig", s.controller_rig or _rig_arg(s),
                     "--bus", self._node_bus("controller"), "--exit-on-stop"]
@@ -201,7 +201,7 @@ class BenchRun:
             return
         check_faults(faults, self.scenario.source or "faults")
         path = self.folder / "faults.toml"
-        path.write_text("\n".join(_faults_toml(faults, "faults")) + "\n")
+        path.write_text("\n".join(faults_to_toml(faults, "faults")) + "\n")
         if faults.get("bus"):
             bus_faults = parse_bus_faults(faults["bus"], default_seed=self.options.seed)
             in_process = bus_mod.parse_bus_spec(self.bus_spec).interface == "virtual"

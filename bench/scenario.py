@@ -153,7 +153,7 @@ class Scenario:
             if value is not None:
                 lines.append(f"{key} = {_toml_value(value)}")
         if self.faults:
-            lines += ["", *_faults_toml(self.faults)]
+            lines += ["", *faults_to_toml(self.faults)]
         return "\n".join(lines) + "\n"
 
 
@@ -171,12 +171,12 @@ def _toml_value(value: Any) -> str:
     return repr(value)
 
 
-def _faults_toml(faults: dict[str, Any], prefix: str = "faults") -> list[str]:
+def faults_to_toml(faults: dict[str, Any], prefix: str = "faults") -> list[str]:
     plain = {k: v for k, v in faults.items() if not isinstance(v, dict | list)}
     lines = [f"[{prefix}]"] + [f"{k} = {_toml_value(v)}" for k, v in plain.items()]
     for key, value in faults.items():
         if isinstance(value, dict):
-            lines += ["", *_faults_toml(value, f"{prefix}.{key}")]
+            lines += ["", *faults_to_toml(value, f"{prefix}.{key}")]
         elif isinstance(value, list):
             for item in value:
                 lines += ["", f"[[{prefix}.{key}]]"]
