@@ -100,6 +100,7 @@ class ControllerNode:
         self.rig_state = "Init"
         self.clipped_diagnostics = 0
         self._ranges = self._diag_ranges()
+        self._held_feedback: tuple[dict[str, Any], float] | None = None
 
     # ---- public -------------------------------------------------------------------------------
 
@@ -155,6 +156,7 @@ class ControllerNode:
         if sig["SyncCommand"] == "Stop":
             self.stopped = True
             self.sync_step = self.last_feedback_step = None  # a new run may count from 0 again
+            self._held_feedback = None
             if self.state != "Fault":
                 self._end_run("Ready", "Stopped")
             return [self._heartbeat(now_s)]
@@ -171,7 +173,11 @@ class ControllerNode:
             if (k - 1) - last >= STALE_PERIODS:
                 self._latch("Fault", "FeedbackStale",
                             f"no RigFeedback since step {last} at BenchSync({k})")
-        return [self._heartbeat(now_s)]
+        out = [self._heartbeat(now_s)]
+        held, self._held_feedback = self._held_feedback, None
+        if held is not None:  # a RigFeedback that overtook this sync
+            out += self._on_feedback(*held)
+        return out
 
     def _on_feedback(self, sig: dict[str, Any], now_s: float) -> list[can.Message]:
         reference = self.sync_step if self.sync_step is not None else int(sig["Step"])
@@ -183,9 +189,13 @@ class ControllerNode:
         if self.sync_step is not None and k > self.sync_step + 1:
             self.rejected_extra += 1  # feedback for a step not synced yet
             return []
-        # k == sync_step + 1 is legitimate: frames of different senders are not ordered with
-        # respect to each other (zenoh, a CAN gateway), so RigFeedback(k) may overtake the
-        # BenchSync(k) it answers on its way to this node.
+        if self.sync_step is None or k == self.sync_step + 1:
+            # Frames of different senders are not ordered with respect to each other (zenoh, a
+            # CAN gateway): RigFeedback(k) may overtake the BenchSync(k) it answers. Answer it
+            # when that sync arrives: the bench sends the operator set-point for step k before
+            # BenchSync(k), so the answer then uses the right set-point, as on an ordered bus.
+            self._held_feedback = (sig, now_s)
+            return []
         self.last_feedback_step = k
         self.last_feedback_wall_s = now_s
         self.rig_state = str(sig["RigState"])

@@ -263,3 +263,18 @@ def test_bench_stop_ends_the_run_and_run_returns() -> None:
         thread.join(timeout=5.0)
         bus_ctl.shutdown()
         bus_peer.shutdown()
+
+
+def test_feedback_that_overtakes_its_sync_is_answered_on_the_sync_with_its_setpoint() -> None:
+    """On zenoh RigFeedback(k) can arrive before BenchSync(k) and the set-point sent before it."""
+    (ordered, a), (overtaken, b) = (_node(), Peer()), (_node(), Peer())
+    for node, peer in ((ordered, a), (overtaken, b)):
+        node.on_frame(peer.setpoint(speed_mm_s=1.0), 0.0)
+        for k in range(3):
+            _step(node, peer, k, 199.5 + 0.1 * k)
+    _, expected = _step(ordered, a, 3, 199.8)
+    assert overtaken.on_frame(b.feedback(3, 199.8), 3 * T) == []  # held: its sync is not here
+    answer = b.decode(overtaken.on_frame(b.sync(3), 3 * T + 1e-3))
+    assert answer[0].name == "Heartbeat_Controller"
+    assert _thrust(answer)["ThrustPressure"] == _thrust(expected)["ThrustPressure"]
+    assert _thrust(answer)["Step"] == 3 and overtaken.rejected_extra == 0
