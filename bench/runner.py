@@ -43,7 +43,7 @@ RIGS = ("emulated", "external")
 REPO_RECORDINGS = Path.cwd() / "recordings"
 POST_FAULT_STEPS = 10
 SYNC_ECHO_S = 0.05  # the bus echoes our own frame at once; none by then: it was lost
-SHORT_GRACE_S = 0.3  # lockstep wait once the controller stopped answering (> the rig's hold)  # steps the bench keeps running after a node died, to see the interlocks act
+SHORT_GRACE_S = 0.6  # lockstep wait once the controller stopped answering (> the rig's hold)
 
 
 @dataclass(frozen=True)

@@ -94,7 +94,7 @@ class RigNode:
         faults: RigFaults | None = None,
         db: codec.ProtocolDatabase | None = None,
         heartbeat_period_s: float = 0.08,
-        lockstep_hold_s: float = 0.2,
+        lockstep_hold_s: float = 0.5,
     ) -> None:
         if not (latency_s >= 0.0 and math.isfinite(latency_s)):
             from protocol.errors import ConfigError
@@ -139,6 +139,7 @@ class RigNode:
         self._last_hb_wall_s = -math.inf
         self.lockstep_hold_s = lockstep_hold_s
         self._held_sync: tuple[dict[str, Any], float] | None = None
+        self._answered = -1  # last step the controller answered (a command, or diagnostics)
 
     # ---- public -------------------------------------------------------------------------------
 
@@ -168,9 +169,12 @@ class RigNode:
                 self._on_load(decoded.signals, now_s)
             elif name == "ControllerDiag":
                 # the controller sends its diagnostics of step j right after ThrustCmd(j): seeing
-                # them while holding BenchSync(j+1) without ThrustCmd(j) means it was lost
-                if self._held_sync is not None and int(decoded.signals["DiagStep"]) == (
-                        int(self._held_sync[0]["Step"]) - 1) % 16:
+                # them without ThrustCmd(j) means that command was lost
+                if self.k_last is not None:
+                    d = (int(decoded.signals["DiagStep"]) - self.k_last) % 16
+                    self._answered = max(self._answered, self.k_last + (d - 16 if d >= 8 else d))
+                if self._held_sync is not None and \
+                        self._answered >= int(self._held_sync[0]["Step"]) - 1:
                     return self._release_held(now_s)
             elif name == "Heartbeat_Controller":
                 self.hb_step = self.k_last if self.k_last is not None else -1
@@ -188,7 +192,8 @@ class RigNode:
                 or self.k_last is None or self.lockstep_hold_s <= 0:
             return False
         k = int(sig["Step"])
-        return k == self.k_last + 1 and self.cmd_step == self.k_last - 1
+        # hold while the controller answered step k-2 (it keeps up) but not yet step k-1
+        return k == self.k_last + 1 and self._answered == self.k_last - 1
 
     def _release_held(self, now_s: float) -> list[can.Message]:
         if self._held_sync is None:
@@ -248,6 +253,7 @@ class RigNode:
         self.t_last_s = k * period
         self.plant = with_time(self.plant, self.t_last_s)
         self.cmd_step = k - 1
+        self._answered = k - 1
         self.hb_step = k - 1  # the first periods of a run count from here
         self._latched = False
         self._release_t_s = None
@@ -281,6 +287,7 @@ class RigNode:
         else:
             apply_t = self.t_last_s + (j - self.k_last) * self.period_s + self.latency_s
         self.cmd_step = j
+        self._answered = max(self._answered, j)
         cmd = _Command(max(apply_t, self.t_last_s), float(sig["ThrustPressure"]) * 1e6, mask,
                        enabled)
         self._pending_cmds.append(cmd)

@@ -274,3 +274,17 @@ def test_a_held_sync_is_released_by_the_diagnostics_of_a_lost_command(peers: Pee
                                                 "AdaptationFrozen": 0})
     out = peers.decode(peers.node.on_frame(diag, peers.now(7) + 0.001))  # ThrustCmd(6) was lost
     assert out["RigFeedback"]["Step"] == 7 and peers.node.cmd_step == 5
+
+
+def test_no_hold_when_the_diagnostics_already_told_the_command_was_lost(peers: Peers) -> None:
+    _run_healthy(peers, 5)
+    peers.sync(6)
+    peers.heartbeat(6)
+    diag = peers.ctl.message("ControllerDiag", {"DiagMux": "State", "DiagStep": 6,
+                                                "VelocityEstimate": 0.0, "ThrustSaturation": "None",
+                                                "AdaptationFrozen": 0})
+    assert peers.node.on_frame(diag, peers.now(6) + 0.01) == []  # ThrustCmd(6) never came
+    sync7 = peers.bench.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Run",
+                                              "Step": 7, "Period": peers.period_ms})
+    out = peers.decode(peers.node.on_frame(sync7, peers.now(7)))
+    assert out["RigFeedback"]["Step"] == 7  # answered at once, no hold
