@@ -14,6 +14,7 @@ readable and ``summary.json`` saying what happened.
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import sys
@@ -172,6 +173,7 @@ class BenchRun:
         self.problems: list[str] = []
         self.interrupted = False
         self.ended_early: str | None = None
+        self._hb_alive = -1
         self._stopping = False
         self._rig_faults_path: Path | None = None
         self._bus_faults_path: Path | None = None
@@ -220,27 +222,21 @@ class BenchRun:
         return str(bus_mod.BusSpec(p.interface, p.channel, p.options + extra))
 
     def _make_nodes(self) -> list[nodes_mod.Node]:
+        """The nodes this run starts: threads on the virtual bus, OS processes otherwise."""
         rig_args, ctl_args = self._node_args()
         in_process = bus_mod.parse_bus_spec(self.bus_spec).interface == "virtual"
+        wanted = [("rig", "rig_emulator", rig_args, self.options.rig == "emulated"),
+                  ("controller", "controller", ctl_args, self.options.controller != "external")]
         made: list[nodes_mod.Node] = []
-        if self.options.rig == "emulated":
+        for name, module, args, start in wanted:
+            if not start:
+                continue
             if in_process:
-                from rig_emulator.cli import main as rig_main
-
-                made.append(nodes_mod.ThreadNode("rig", rig_main, rig_args))
+                main = importlib.import_module(f"{module}.cli").main
+                made.append(nodes_mod.ThreadNode(name, main, args))
             else:
-                made.append(nodes_mod.ProcessNode(
-                    "rig", nodes_mod.python_module("rig_emulator", rig_args),
-                    self.folder / "rig.log"))
-        if self.options.controller != "external":
-            if in_process:
-                from controller.cli import main as ctl_main
-
-                made.append(nodes_mod.ThreadNode("controller", ctl_main, ctl_args))
-            else:
-                made.append(nodes_mod.ProcessNode(
-                    "controller", nodes_mod.python_module("controller", ctl_args),
-                    self.folder / "controller.log"))
+                made.append(nodes_mod.ProcessNode(name, nodes_mod.python_module(module, args),
+                                                  self.folder / f"{name}.log"))
         return made
 
     # -- bus ----------------------------------------------------------------------------------
@@ -342,7 +338,7 @@ class BenchRun:
         return False
 
     def _heartbeat(self, state: str, reason: str = "None") -> dict[str, Any]:
-        self._hb_alive = (getattr(self, "_hb_alive", -1) + 1) % 16
+        self._hb_alive = (self._hb_alive + 1) % 16
         st = self.recorder.receiver.stats
         return {"NodeState": state, "AliveCounter": self._hb_alive, "Reason": reason,
                 "CrcErrors": min(st.crc_errors, 65535),
@@ -492,11 +488,8 @@ class BenchRun:
             self.interrupted = True
         finally:
             nodes_mod.wait_all(self.nodes, 2.0)
-            self._check_nodes_final()
+            self.exit_codes = {n.name: n.poll() for n in self.nodes}
             self.bus.shutdown()
-
-    def _check_nodes_final(self) -> None:
-        self.exit_codes = {n.name: n.poll() for n in self.nodes}
 
     # -- results ------------------------------------------------------------------------------
 
