@@ -32,9 +32,6 @@ KEPT_SERIES = frozenset({
 LAST_VALUE_MESSAGES = ("Heartbeat_Rig", "Heartbeat_Controller", "Heartbeat_Bench")
 
 
-def full_step(step16: int, current: int) -> int:
-    """The full step whose 16-bit wire form is ``step16``, nearest at or before ``current``."""
-    return current - ((current - step16) % codec.STEP16_MODULO)
 
 
 class CanLog:
@@ -99,8 +96,9 @@ class Recorder:
         info = self.db.info[decoded.name]
         sender = info.senders[0] if info.senders else "Bench"
         if "Step" in decoded.signals and decoded.name != "BenchSync":
-            step = full_step(int(decoded.signals["Step"]), max(self.current_step,
-                                                               int(decoded.signals["Step"])))
+            step = codec.nearest_step(int(decoded.signals["Step"]), self.current_step)
+            if step > self.current_step:
+                return decoded  # logged, but an answer to a step not run yet is not kept
             if STEP_BY_SENDER_MESSAGE.get(sender) == decoded.name:
                 self._sender_step[sender] = step
         elif decoded.name == "BenchSync":
@@ -108,8 +106,7 @@ class Recorder:
         elif sender == "Bench":
             step = self.current_step
         elif "DiagStep" in decoded.signals:  # the step modulo 16, nearest the bench's step
-            d = (int(decoded.signals["DiagStep"]) - self.current_step) % 16
-            step = self.current_step + (d - 16 if d >= 8 else d)
+            step = codec.nearest_step(int(decoded.signals["DiagStep"]), self.current_step, 16)
         else:
             step = self._sender_step.get(sender, self.current_step)
         self._keep(sender, decoded, step)

@@ -30,7 +30,7 @@ import numpy as np
 
 from bench import nodes as nodes_mod
 from bench.metrics import compute_metrics, judge
-from bench.recorder import Recorder, full_step
+from bench.recorder import Recorder
 from bench.faults import check_faults
 from bench.scenario import Scenario, faults_to_toml
 from protocol.faults import parse_bus_faults
@@ -257,22 +257,25 @@ class BenchRun:
             return
         sig = decoded.signals
         live = self.live
+        if "Step" in sig and decoded.name != "BenchSync" \
+                and codec.nearest_step(int(sig["Step"]), live.step) > live.step:
+            return  # an answer to a step not run yet: garbage that passed the CRC by chance
         if own and decoded.name == "BenchSync":
             live.sync_on_bus = max(live.sync_on_bus, int(sig["Step"]))
         if decoded.name == "RigPressures":
-            live.rig_answered = max(live.rig_answered, full_step(int(sig["Step"]), live.step))
+            step = codec.nearest_step(int(sig["Step"]), live.step)
+            live.rig_answered = max(live.rig_answered, step)
         elif decoded.name == "ControllerDiag" and sig["DiagMux"] == "State":
-            d = (int(sig["DiagStep"]) - live.step) % 16
-            live.controller_answered = max(live.controller_answered,
-                                           live.step + (d - 16 if d >= 8 else d))
+            live.controller_answered = max(
+                live.controller_answered, codec.nearest_step(int(sig["DiagStep"]), live.step, 16))
         if decoded.name == "ThrustCmd":
-            step = full_step(int(sig["Step"]), live.step)
+            step = codec.nearest_step(int(sig["Step"]), live.step)
             if step > live.last_thrust_step:
                 live.last_thrust_step = step
                 if step in live.sync_sent_at:
                     live.latency_ms[step] = (now - live.sync_sent_at[step]) * 1e3
         elif decoded.name == "RigFeedback":
-            step = full_step(int(sig["Step"]), live.step)
+            step = codec.nearest_step(int(sig["Step"]), live.step)
             live.last_feedback_step = max(live.last_feedback_step, step)
             live.last_position_mm = float(sig["EncoderPosition"])
             if sig["RigState"] == "SafeStop" and live.safe_stop_step is None:

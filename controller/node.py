@@ -53,10 +53,7 @@ _MM = 1e-3
 
 def full_step(step16: int, reference: int) -> int:
     """The full step nearest ``reference`` whose 16-bit wire form is ``step16``."""
-    d = (step16 - reference) % codec.STEP16_MODULO
-    if d >= codec.STEP16_MODULO // 2:
-        d -= codec.STEP16_MODULO
-    return reference + d
+    return codec.nearest_step(step16, reference)
 
 
 class ControllerNode:

@@ -48,6 +48,17 @@ def step16(step: int) -> int:
     return step % STEP16_MODULO
 
 
+def nearest_step(wire: int, reference: int, modulo: int = STEP16_MODULO) -> int:
+    """The full step nearest ``reference`` whose wire form (step modulo ``modulo``) is ``wire``.
+
+    Used for the 16-bit ``Step`` signals and the 4-bit ``ControllerDiag.DiagStep``.
+    """
+    d = (wire - reference) % modulo
+    if d >= modulo // 2:
+        d -= modulo
+    return reference + d
+
+
 @dataclass(frozen=True)
 class Decoded:
     """A decoded frame: message name, physical signal values (choices as names), receive time."""

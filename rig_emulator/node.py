@@ -47,7 +47,6 @@ from rig_emulator.plant import (
 LOG = logging.getLogger(__name__)
 
 WATCHDOG_PERIODS = 3
-_STEP_MOD = codec.STEP16_MODULO
 _RECEIVES = ("BenchSync", "ThrustCmd", "LoadCmd", "Heartbeat_Controller", "ControllerDiag")
 _EPS_S = 1e-12
 
@@ -60,12 +59,6 @@ class _Command:
     enabled: bool
 
 
-def _full_step(step16: int, reference: int) -> int:
-    """The full step nearest ``reference`` whose 16-bit wire form is ``step16``."""
-    d = (step16 - reference) % _STEP_MOD
-    if d >= _STEP_MOD // 2:
-        d -= _STEP_MOD
-    return reference + d
 
 
 class RigNode:
@@ -171,8 +164,8 @@ class RigNode:
                 # the controller sends its diagnostics of step j right after ThrustCmd(j): seeing
                 # them without ThrustCmd(j) means that command was lost
                 if self.k_last is not None:
-                    d = (int(decoded.signals["DiagStep"]) - self.k_last) % 16
-                    self._answered = max(self._answered, self.k_last + (d - 16 if d >= 8 else d))
+                    j = codec.nearest_step(int(decoded.signals["DiagStep"]), self.k_last, 16)
+                    self._answered = max(self._answered, j)
                 if self._held_sync is not None and \
                         self._answered >= int(self._held_sync[0]["Step"]) - 1:
                     return self._release_held(now_s)
@@ -270,7 +263,7 @@ class RigNode:
         if not self.running or self.k_last is None:
             self.rx.stats.ignored += 1  # no run yet: nothing to answer
             return
-        j = _full_step(int(sig["Step"]), self.k_last)
+        j = codec.nearest_step(int(sig["Step"]), self.k_last)
         lowest = self.k_last - 1 if self.mode == "Realtime" else self.k_last
         if not lowest <= j <= self.k_last or j <= self.cmd_step:
             self._reject(f"ThrustCmd({j}) outside the accepted steps [{lowest}, {self.k_last}] "
@@ -305,7 +298,7 @@ class RigNode:
         if not self.running or self.k_last is None:
             self._prerun_loads.append((int(sig["Step"]), force))
             return
-        j = _full_step(int(sig["Step"]), self.k_last)
+        j = codec.nearest_step(int(sig["Step"]), self.k_last)
         if j < self.k_last:
             self._reject(f"LoadCmd({j}) for a step already done (last {self.k_last})")
             return
