@@ -3,13 +3,14 @@
 On the ``virtual`` bus both run in this process, each in a thread calling its package's public
 ``main(argv)``; on every other bus each is its own OS process (``python -m rig_emulator``,
 ``python -m controller``), started with ``subprocess`` (never ``fork``: zenoh and rerun do not
-survive it) and tied to the bench with ``PR_SET_PDEATHSIG`` so that a killed bench leaves no orphan.
+survive it) through :mod:`bench.child`, which ties it to the bench with ``PR_SET_PDEATHSIG`` so that
+a killed bench leaves no orphan. :func:`node_args` builds each node's command line.
 """
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
+import importlib
 import os
 import signal
 import subprocess
@@ -19,15 +20,9 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-_PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:  # runs in the child between fork and exec: keep it tiny
-    # SIGKILL, not SIGTERM: with its bench gone a node has nobody to report to, and a clean
-    # zenoh shutdown whose peers vanished was seen to hang past 10 s (an orphan)
-    with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+EXIT_USAGE = 2  # a node that finds a bad input exits 2 with one line on stderr
 
 
 @dataclass
@@ -74,7 +69,7 @@ class ProcessNode(Node):
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self._proc = subprocess.Popen(
             self.argv, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            env=env, preexec_fn=_die_with_parent if sys.platform == "linux" else None,
+            env=env,
         )
 
     @property
@@ -141,11 +136,59 @@ class ThreadNode(Node):
         return self.poll()
 
 
+    def last_line(self) -> str:
+        """The last line the node wrote (its reason, when it exits 2)."""
+        try:
+            lines = self.log_path.read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return lines[-1] if lines else ""
+
+
 def python_module(module: str, args: Sequence[str]) -> list[str]:
-    return [sys.executable, "-m", module, *args]
+    """``python -m bench.child <this pid> module args``: the node dies with this process."""
+    return [sys.executable, "-m", "bench.child", str(os.getpid()), module, *args]
 
 
 def wait_all(nodes: Sequence[Node], timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     for node in nodes:
         node.stop(max(0.1, deadline - time.monotonic()))
+
+
+def _rig_arg(rig: str, scenario_source: str) -> str:
+    """The rig parameter set: a name, or a path (relative to the scenario file)."""
+    if rig in ("lab", "machine") or not scenario_source:
+        return rig
+    candidate = Path(scenario_source).parent / rig
+    return str(candidate.resolve()) if candidate.is_file() else rig
+
+
+def rig_args(scenario: Any, rig_file: str, bus: str, *, seed: int, latency_s: float,
+             faults_file: Path | None = None) -> list[str]:
+    """Command line of the rig emulator for ``scenario``."""
+    args = ["--rig", rig_file, "--bus", bus, "--start-position-mm",
+            repr(scenario.start_position_mm), "--seed", str(seed), "--latency-s", repr(latency_s),
+            "--exit-on-stop"]
+    if faults_file is not None:
+        args += ["--faults", str(faults_file)]
+    return args
+
+
+def controller_args(scenario: Any, law: str, bus: str) -> list[str]:
+    """Command line of the controller for ``scenario``: its own datasheet, never the rig file."""
+    datasheet = scenario.controller_rig or _rig_arg(scenario.rig, scenario.source)
+    return ["--law", law, "--rig", datasheet, "--bus", bus, "--exit-on-stop"]
+
+
+def make_nodes(plans: Sequence[tuple[str, str, list[str]]], *, in_process: bool,
+               folder: Path) -> list[Node]:
+    """``(name, module, argv)`` each as a thread (virtual bus) or an OS process (logs in folder)."""
+    made: list[Node] = []
+    for name, module, args in plans:
+        if in_process:
+            main = importlib.import_module(f"{module}.cli").main
+            made.append(ThreadNode(name, main, args))
+        else:
+            made.append(ProcessNode(name, python_module(module, args), folder / f"{name}.log"))
+    return made

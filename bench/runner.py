@@ -1,50 +1,53 @@
 """One bench run: start the rig and the controller, drive the clock and the scenario, record, judge.
 
-The bench is the clock master (DESIGN.md). Each step ``k`` it sends the soil load (``LoadCmd``),
-the operator set-point, ``BenchSync(k)`` and its heartbeat, then waits:
-
-- **lockstep**: until ``ThrustCmd(k)`` has arrived (or ``step_timeout_s`` of wall clock passed:
-  the step counts as missed and the rig's watchdog, which counts steps, does the rest);
-- **realtime**: until the next multiple of the period on the wall clock; latency of every command
-  and jitter of every sync are measured.
-
-Whatever happens — a node dies, the user presses Ctrl-C — the run folder ends with every file
-readable and ``summary.json`` saying what happened.
+The jobs live in their own modules: :mod:`bench.loop` (the clock, lockstep by evidence, realtime),
+:mod:`bench.evidence` (what the frames prove), :mod:`bench.series` and :mod:`bench.metrics` (the
+bench's own judgement), :mod:`bench.summary`, :mod:`bench.folder` (run folder, channel) and
+:mod:`bench.nodes` (the node processes). This module ties them together so that every exit path —
+a bad input, a dead or silent node, Ctrl-C, SIGTERM, a full disk, a bug — ends with an outcome in
+``summary.json``, every file readable and no node left running.
 """
 
 from __future__ import annotations
 
-import importlib
+import contextlib
 import json
-import os
+import logging
+import math
+import signal
 import sys
+import threading
 import time
+import traceback
 import uuid
-from dataclasses import dataclass, field
-from datetime import datetime
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import can
-import numpy as np
 
+from bench import folder as folder_mod
 from bench import nodes as nodes_mod
-from bench.metrics import compute_metrics, judge
-from bench.recorder import Recorder
+from bench import series as series_mod
 from bench.faults import check_faults
+from bench.loop import BenchLoop, RunAborted
+from bench.metrics import EXIT_CODES, Findings, compute_metrics, judge, stuck_encoder
+from bench.recorder import Recorder
+from bench.rigfile import load_bounds, rig_path
 from bench.scenario import Scenario, faults_to_toml
-from protocol.faults import parse_bus_faults
+from bench.summary import frames_section, safety_section, stats, with_outcome
 from protocol import bus as bus_mod
 from protocol import codec
 from protocol.errors import ConfigError
+from protocol.faults import parse_bus_faults
+
+LOG = logging.getLogger(__name__)
 
 CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
 MODES = ("lockstep", "realtime")
 RIGS = ("emulated", "external")
-REPO_RECORDINGS = Path.cwd() / "recordings"
-POST_FAULT_STEPS = 10
-SYNC_ECHO_S = 0.05  # the bus echoes our own frame at once; none by then: it was lost
-SHORT_GRACE_S = 0.6  # lockstep wait once the controller stopped answering (> the rig's hold)
+START_TOLERANCE_MM = 0.5  # --rig external: how far from the scenario's start the rig may be
 
 
 @dataclass(frozen=True)
@@ -59,10 +62,11 @@ class RunOptions:
     seed: int = 0
     arm: bool = False
     record_rrd: bool = True
-    step_timeout_s: float = 2.0
+    peer_timeout_s: float = 10.0
     startup_timeout_s: float = 60.0
     command_latency_s: float = 0.0
     progress: bool = False
+    overwrite: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -74,10 +78,15 @@ class RunOptions:
                 f"--controller {self.controller!r} is not one of "
                 f"{[*CONTROLLERS, 'external']} or module:Class"
             )
-        if self.step_timeout_s <= 0:
-            raise ConfigError(f"step_timeout_s = {self.step_timeout_s} must be > 0")
-        if self.command_latency_s < 0:
-            raise ConfigError(f"command_latency_s = {self.command_latency_s} must be >= 0")
+        for name in ("peer_timeout_s", "startup_timeout_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not math.isfinite(value) or not 0 < value <= 3600:
+                raise ConfigError(f"--{name.replace('_', '-')} {value!r}: expected seconds "
+                                  "in (0, 3600]")
+        if not (math.isfinite(self.command_latency_s) and 0 <= self.command_latency_s <= 10):
+            raise ConfigError(f"--latency-s {self.command_latency_s!r}: expected seconds in "
+                              "[0, 10]")
         if bus_mod.is_real_interface(self.bus) and not self.arm:  # also rejects a bad spec
             raise ConfigError(
                 f"--bus {self.bus} is a real CAN interface: nothing is sent to it without --arm "
@@ -90,72 +99,39 @@ class RunResult:
     summary: dict[str, Any]
 
     @property
+    def outcome(self) -> str:
+        return str(self.summary["outcome"])
+
+    @property
     def verdict(self) -> str:
-        return str(self.summary["verdict"])
+        return self.outcome
 
     @property
     def exit_code(self) -> int:
-        return 0 if self.verdict == "pass" else 1
+        return EXIT_CODES.get(self.outcome, 3)
 
 
-@dataclass
-class _Live:
-    """What the bench knows during the run."""
-
-    step: int = 0
-    last_thrust_step: int = -1
-    last_feedback_step: int = -1
-    last_position_mm: float | None = None
-    peers: dict[str, str] = field(default_factory=dict)  # node -> last NodeState
-    sync_sent_at: dict[int, float] = field(default_factory=dict)
-    latency_ms: dict[int, float] = field(default_factory=dict)
-    jitter_ms: dict[int, float] = field(default_factory=dict)
-    missed_steps: int = 0
-    missed_steps_in_row: int = 0
-    sync_on_bus: int = -1  # last BenchSync the bus echoed back (a lost one never echoes)
-    rig_answered: int = -1  # last step whose RigPressures arrived
-    controller_answered: int = -1  # last step whose diagnostics arrived (its ThrustCmd maybe lost)
-    safe_stop_step: int | None = None
-    safe_stop_reason: str | None = None
-    deaths: list[nodes_mod.Death] = field(default_factory=list)
-    sent: int = 0
-    received: int = 0
+class Terminated(BaseException):
+    """SIGTERM arrived (a BaseException, so that no ``except Exception`` swallows it)."""
 
 
-def _resolve_bus(spec: str) -> str:
-    parsed = bus_mod.parse_bus_spec(spec)
-    if parsed.interface == "virtual" and spec.strip() in ("virtual", "virtual:"):
-        return f"virtual:shield_hil_{uuid.uuid4().hex[:8]}"  # private to this run
-    return str(parsed)
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired: list[int] = []
 
+    def handler(signum: int, _frame: object) -> None:
+        if not fired:  # once: the clean-up after it must not be interrupted again
+            fired.append(signum)
+            raise Terminated()
 
-def _run_folder(scenario: Scenario, options: RunOptions) -> Path:
-    if options.out is not None:
-        folder = Path(options.out)
-    else:
-        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-        law = options.controller.replace(":", "_").replace("/", "_")
-        folder = REPO_RECORDINGS / f"{stamp}_{scenario.name}_{law}"
-        n = 1
-        while folder.exists():
-            n += 1
-            folder = REPO_RECORDINGS / f"{stamp}_{scenario.name}_{law}_{n}"
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder
-
-
-def _rig_arg(scenario: Scenario) -> str:
-    """The rig parameter set: a name, or a path (relative to the scenario file)."""
-    if scenario.rig in ("lab", "machine") or not scenario.source:
-        return scenario.rig
-    candidate = Path(scenario.source).parent / scenario.rig
-    return str(candidate.resolve()) if candidate.is_file() else scenario.rig
-
-
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
-    os.replace(tmp, path)
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 class BenchRun:
@@ -164,53 +140,47 @@ class BenchRun:
     def __init__(self, scenario: Scenario, options: RunOptions) -> None:
         self.scenario = scenario
         self.options = options
-        self.bus_spec = _resolve_bus(options.bus)
-        self.folder = _run_folder(scenario, options)
-        self.live = _Live()
+        self.run_id = folder_mod.new_run_id()
+        self.bus_spec = folder_mod.resolve_bus(options.bus, self.run_id)
+        if scenario.faults:
+            check_faults(scenario.faults, scenario.source or "faults")
+        self.folder = folder_mod.run_folder(scenario.name, options.controller, options.out,
+                                            overwrite=options.overwrite)
+        self.summary_file = folder_mod.SummaryFile(self.folder)
         self.db = codec.load()
-        self.tx = codec.Transmitter(self.db)
         self.nodes: list[nodes_mod.Node] = []
-        self.problems: list[str] = []
+        self.problems: list[tuple[str, str]] = []
         self.interrupted = False
-        self.ended_early: str | None = None
-        self._hb_alive = -1
-        self._stopping = False
-        self._rig_faults_path: Path | None = None
+        self.bus: can.BusABC | None = None
+        self.recorder: Recorder | None = None
+        self.loop: BenchLoop | None = None
+        self.exit_codes: dict[str, int | None] = {}
         self._bus_faults_path: Path | None = None
+        self._last_step = -1
+        self._loop_wall_s: float | None = None
 
     # -- set-up -------------------------------------------------------------------------------
 
-    def _node_args(self) -> tuple[list[str], list[str]]:
+    def _write_inputs(self) -> Path:
+        """scenario.toml and faults.toml of the run; returns the rig file the emulator gets."""
         s = self.scenario
-        rig_args = ["--rig", _rig_arg(s), "--bus", self.bus_spec,
-                    "--start-position-mm", repr(s.start_position_mm),
-                    "--seed", str(self.options.seed),
-                    "--latency-s", repr(self.options.command_latency_s), "--exit-on-stop"]
-        rig_faults = s.faults.get("rig")
-        if rig_faults:
-            self._rig_faults_path = self.folder / "rig_faults.toml"
-            self._rig_faults_path.write_text("\n".join(faults_to_toml(rig_faults, "faults")) + "\n")
-            rig_args += ["--faults", str(self._rig_faults_path)]
-        ctl_args = ["--law", self.options.controller, "--rig", s.controller_rig or _rig_arg(s),
-                    "--bus", self._node_bus("controller"), "--exit-on-stop"]
-        rig_args[rig_args.index("--bus") + 1] = self._node_bus("rig")
-        return rig_args, ctl_args
+        (self.folder / "scenario.toml").write_text(s.to_toml())
+        faults = s.faults
+        if faults:
+            path = self.folder / "faults.toml"
+            path.write_text("\n".join(faults_to_toml(faults, "faults")) + "\n")
+            if faults.get("bus"):
+                bus_faults = parse_bus_faults(faults["bus"], default_seed=self.options.seed)
+                if self._in_process and any(n.crash_after_frames >= 0 for n in bus_faults.nodes):
+                    raise ConfigError("faults.bus.node.crash_after_frames kills a process: it "
+                                      "needs a bus between processes (--bus zenoh), not virtual")
+                self._bus_faults_path = path
+        written = self.folder / "rig.toml"  # a perturbed rig, when the scenario asks for one
+        return written if written.is_file() else rig_path(s.rig, s.source)
 
-    def _write_faults(self) -> None:
-        """Record the faults of the run; the bus table goes to every node's bus factory."""
-        faults = self.scenario.faults
-        if not faults:
-            return
-        check_faults(faults, self.scenario.source or "faults")
-        path = self.folder / "faults.toml"
-        path.write_text("\n".join(faults_to_toml(faults, "faults")) + "\n")
-        if faults.get("bus"):
-            bus_faults = parse_bus_faults(faults["bus"], default_seed=self.options.seed)
-            in_process = bus_mod.parse_bus_spec(self.bus_spec).interface == "virtual"
-            if in_process and any(n.crash_after_frames >= 0 for n in bus_faults.nodes):
-                raise ConfigError("faults.bus.node.crash_after_frames kills a process: it needs "
-                                  "a bus between processes (--bus zenoh), not virtual")
-            self._bus_faults_path = path
+    @property
+    def _in_process(self) -> bool:
+        return bus_mod.parse_bus_spec(self.bus_spec).interface == "virtual"
 
     def _node_bus(self, role: str) -> str:
         """The bus spec for ``role``: the run's bus, plus the fault table when there is one."""
@@ -221,278 +191,133 @@ class BenchRun:
                  ("fault_seed", str(self.options.seed)))
         return str(bus_mod.BusSpec(p.interface, p.channel, p.options + extra))
 
-    def _make_nodes(self) -> list[nodes_mod.Node]:
-        """The nodes this run starts: threads on the virtual bus, OS processes otherwise."""
-        rig_args, ctl_args = self._node_args()
-        in_process = bus_mod.parse_bus_spec(self.bus_spec).interface == "virtual"
-        wanted = [("rig", "rig_emulator", rig_args, self.options.rig == "emulated"),
-                  ("controller", "controller", ctl_args, self.options.controller != "external")]
-        made: list[nodes_mod.Node] = []
-        for name, module, args, start in wanted:
-            if not start:
-                continue
-            if in_process:
-                main = importlib.import_module(f"{module}.cli").main
-                made.append(nodes_mod.ThreadNode(name, main, args))
-            else:
-                made.append(nodes_mod.ProcessNode(name, nodes_mod.python_module(module, args),
-                                                  self.folder / f"{name}.log"))
-        return made
+    def _make_nodes(self, rig_file: Path) -> list[nodes_mod.Node]:
+        o = self.options
+        plans = []
+        if o.rig == "emulated":
+            rig_faults = self.scenario.faults.get("rig")
+            faults_file = None
+            if rig_faults:
+                faults_file = self.folder / "rig_faults.toml"
+                faults_file.write_text("\n".join(faults_to_toml(rig_faults, "faults")) + "\n")
+            plans.append(("rig", "rig_emulator", nodes_mod.rig_args(
+                self.scenario, str(rig_file), self._node_bus("rig"), seed=o.seed,
+                latency_s=o.command_latency_s, faults_file=faults_file)))
+        if o.controller != "external":
+            plans.append(("controller", "controller", nodes_mod.controller_args(
+                self.scenario, o.controller, self._node_bus("controller"))))
+        return nodes_mod.make_nodes(plans, in_process=self._in_process, folder=self.folder)
 
-    # -- bus ----------------------------------------------------------------------------------
-
-    def _send(self, name: str, signals: dict[str, Any]) -> None:
-        msg = self.tx.message(name, signals, timestamp=time.time())
-        msg.channel = self._channel
-        self.bus.send(msg)  # the bus echoes what really went out (after any injected fault)
-        self.live.sent += 1
-
-    def _on_frame(self, msg: can.Message) -> None:
-        now = time.perf_counter()
-        decoded = self.recorder.frame(msg)
-        own = getattr(msg, "is_rx", True) is False
-        if not own:
-            self.live.received += 1
-        if decoded is None:
-            return
-        sig = decoded.signals
-        live = self.live
-        if "Step" in sig and decoded.name != "BenchSync" \
-                and codec.nearest_step(int(sig["Step"]), live.step) > live.step:
-            return  # an answer to a step not run yet: garbage that passed the CRC by chance
-        if own and decoded.name == "BenchSync":
-            live.sync_on_bus = max(live.sync_on_bus, int(sig["Step"]))
-        if decoded.name == "RigPressures":
-            step = codec.nearest_step(int(sig["Step"]), live.step)
-            live.rig_answered = max(live.rig_answered, step)
-        elif decoded.name == "ControllerDiag" and sig["DiagMux"] == "State":
-            live.controller_answered = max(
-                live.controller_answered, codec.nearest_step(int(sig["DiagStep"]), live.step, 16))
-        if decoded.name == "ThrustCmd":
-            step = codec.nearest_step(int(sig["Step"]), live.step)
-            if step > live.last_thrust_step:
-                live.last_thrust_step = step
-                if step in live.sync_sent_at:
-                    live.latency_ms[step] = (now - live.sync_sent_at[step]) * 1e3
-        elif decoded.name == "RigFeedback":
-            step = codec.nearest_step(int(sig["Step"]), live.step)
-            live.last_feedback_step = max(live.last_feedback_step, step)
-            live.last_position_mm = float(sig["EncoderPosition"])
-            if sig["RigState"] == "SafeStop" and live.safe_stop_step is None:
-                live.safe_stop_step = step
-                self.recorder.event(step, f"rig entered safe-stop at step {step}")
-        elif decoded.name.startswith("Heartbeat_"):
-            node = decoded.name.removeprefix("Heartbeat_").lower()
-            live.peers[node] = str(sig["NodeState"])
-            if node == "rig" and live.safe_stop_step is not None \
-                    and live.safe_stop_reason is None and sig["NodeState"] == "SafeStop":
-                live.safe_stop_reason = str(sig["Reason"])
-
-    def _pump(self, until: float, done: Any = None) -> None:
-        """Receive frames until wall time ``until`` (perf_counter) or ``done()`` is true."""
-        while True:
-            if done is not None and done():
-                return
-            remaining = until - time.perf_counter()
-            if remaining <= 0:
-                return
-            msg = self.bus.recv(timeout=min(remaining, 0.05))
-            if msg is not None:
-                self._on_frame(msg)
-            else:
-                self._check_nodes()
-
-    def _check_nodes(self) -> None:
-        if self._stopping:
-            return  # after BenchSync Stop, nodes are expected to exit
-        for node in self.nodes:
-            if any(d.node == node.name for d in self.live.deaths):
-                continue
-            code = node.poll()
-            if code is not None:
-                death = nodes_mod.Death(node.name, code, self.live.step, time.perf_counter())
-                self.live.deaths.append(death)
-                at_s = self.live.step * self.scenario.period_s
-                text = (f"the {node.name} process died (exit code {code}) at step "
-                        f"{self.live.step} (t = {at_s:.2f} s)")
-                self.problems.append(text)
-                self.recorder.event(self.live.step, text, "ERROR")
-
-    def _dead(self, name: str) -> bool:
-        return any(d.node == name for d in self.live.deaths)
+    def _preflight(self) -> str | None:
+        """``--rig external``: what is missing before step 0 (None: ready)."""
+        assert self.loop is not None
+        ev = self.loop.ev
+        if self.options.rig != "external":
+            return None
+        if ev.peers.get("rig") != "Ready":
+            return f"rig in state Ready (it reports {ev.peers.get('rig')})"
+        status = ev.rig_status
+        if status is None:
+            return "Status_Rig from the rig (its position is unknown)"
+        at = float(status["EncoderPosition"])
+        start = self.scenario.start_position_mm
+        if abs(at - start) > START_TOLERANCE_MM:
+            return (f"rig at the start position: it is at {at:.3f} mm, the scenario starts at "
+                    f"{start:.3f} mm (tolerance {START_TOLERANCE_MM} mm); move it there first "
+                    f"(an emulated rig: bench rig --start-position-mm {start})")
+        return None
 
     # -- the run ------------------------------------------------------------------------------
 
-    def _wait_for_peers(self) -> bool:
-        wanted = {"rig", "controller"}  # an external node must send its heartbeat too
-        deadline = time.perf_counter() + self.options.startup_timeout_s
-        while time.perf_counter() < deadline:
-            self._send("Heartbeat_Bench", self._heartbeat("Ready"))
-            self._pump(time.perf_counter() + 0.1, lambda: wanted <= set(self.live.peers))
-            self._check_nodes()
-            if wanted <= set(self.live.peers):
-                return True
-            if self.live.deaths:
-                return False
-        missing = sorted(wanted - set(self.live.peers))
-        self.problems.append(
-            f"no heartbeat from {', '.join(missing)} within {self.options.startup_timeout_s} s"
-        )
-        return False
-
-    def _heartbeat(self, state: str, reason: str = "None") -> dict[str, Any]:
-        self._hb_alive = (self._hb_alive + 1) % 16
-        st = self.recorder.receiver.stats
-        return {"NodeState": state, "AliveCounter": self._hb_alive, "Reason": reason,
-                "CrcErrors": min(st.crc_errors, 65535),
-                "CounterErrors": min(st.counter_errors, 65535),
-                "RejectedFrames": min(st.rejected, 65535)}
-
-    def _load_kN(self, k: int) -> float:
-        """Soil load for step ``k`` (position triggers use the last encoder reading)."""
-        return self.scenario.load_kN(k * self.scenario.period_s, self.live.last_position_mm,
-                                     self._triggered)
-
-    def _step(self, k: int, mode: str) -> None:
-        s = self.scenario
-        live = self.live
-        live.step = k
-        self.recorder.current_step = k
-        t_s = k * s.period_s
-        self._send("LoadCmd", {"LoadEnable": 1, "Step": codec.step16(k),
-                               "LoadForce": self._load_kN(k)})
-        self._send("OperatorSetpoint", {"RunRequest": 1, "DesiredSpeed": s.speed_at(t_s),
-                                        "StartPosition": s.trajectory_start_mm})
-        now = time.perf_counter()
-        live.sync_sent_at[k] = now
-        if mode == "realtime":
-            live.jitter_ms[k] = (now - (self._t0 + t_s)) * 1e3
-        self._send("BenchSync", {"RunMode": "Realtime" if mode == "realtime" else "Lockstep",
-                                 "SyncCommand": "Run", "Step": k, "Period": s.period_s * 1e3})
-        self._send("Heartbeat_Bench", self._heartbeat("Running"))
-        if mode == "lockstep":
-            grace = self.options.step_timeout_s
-            if self._dead("controller") or self._dead("rig") or live.missed_steps_in_row \
-                    or live.peers.get("controller") in ("SafeStop", "Fault"):
-                grace = SHORT_GRACE_S  # the controller is not answering: count steps, fast
-            self._pump(time.perf_counter() + grace, lambda: self._answered(k))
-            if live.last_thrust_step < k:
-                live.missed_steps += 1
-                live.missed_steps_in_row += 1
-            else:
-                live.missed_steps_in_row = 0
-        else:
-            # the command first; then the recorder's batch (~10-20 ms) in the slack of the period,
-            # never between the tick and the next BenchSync
-            self._pump(self._t0 + t_s + s.period_s, lambda: live.last_thrust_step >= k)
-            self.recorder.step_done(k)
-            self._pump(self._t0 + t_s + s.period_s)
-        self._check_nodes()
-        if mode == "lockstep":
-            self.recorder.step_done(k)
-
-    def _answered(self, k: int) -> bool:
-        """Lockstep: step ``k`` is over — its command came, or it is known to be lost.
-
-        Frames of one sender keep their order, so the controller's diagnostics without its
-        ThrustCmd(k), or the rig's RigPressures(k) without its RigFeedback(k), mean the frame was
-        lost on the way; waiting longer would only slow the run.
-        """
-        live = self.live
-        if live.last_thrust_step >= k or live.controller_answered >= k:
-            return True
-        if live.sync_on_bus < k and time.perf_counter() - live.sync_sent_at[k] > SYNC_ECHO_S:
-            return True  # BenchSync(k) itself was lost: nobody will answer
-        return live.rig_answered >= k and live.last_feedback_step < k
-
-    def _progress(self, k: int) -> None:
-        if not self.options.progress or k % 6:
-            return
-        s = self.scenario
-        t_s = k * s.period_s
-        frac = k / max(1, s.steps)
-        bar = "#" * int(30 * frac)
-        err = "" if self.live.last_position_mm is None else \
-            f"e = {self.live.last_position_mm - s.reference_mm(t_s):+8.3f} mm"
-        print(f"\r[{bar:<30}] {t_s:6.1f}/{s.duration_s:.1f} s  {err}", end="", flush=True,
-              file=sys.stderr)
-
     def execute(self) -> RunResult:
-        s = self.scenario
-        opts = self.options
-        (self.folder / "scenario.toml").write_text(s.to_toml())
-        self._write_faults()
-        self._triggered: dict[int, float] = {}
-        summary = self._summary_base()
-        summary.update(verdict="running", failures=[])
-        _write_json(self.folder / "summary.json", summary)
-        self.nodes = self._make_nodes()
+        s, o = self.scenario, self.options
         started = time.perf_counter()
-        for node in self.nodes:  # processes before this process opens zenoh or rerun threads
-            node.start()
-        self.bus = bus_mod.open_bus(self._node_bus("bench"), arm=opts.arm, role="bench",
-                                    receive_own_messages=True)
-        self._channel = bus_mod.parse_bus_spec(self.bus_spec).channel
-        self.recorder = Recorder(self.folder, run_name=f"{s.name} / {opts.controller}",
-                                 recording_id=uuid.uuid4().hex, period_s=s.period_s,
-                                 rrd=opts.record_rrd, db=self.db)
-        if s.faults:
-            self.recorder.event(0, f"faults injected in this run (seed {opts.seed}): "
-                                f"{json.dumps(s.faults, sort_keys=True)}", "WARN")
-        last_step = -1
-        try:
-            if self._wait_for_peers():
-                self._t0 = time.perf_counter()
-                loop_started = self._t0
-                end_at: int | None = None
-                for k in range(s.steps + 1):
-                    self._step(k, opts.mode)
-                    last_step = k
-                    self._progress(k)
-                    if end_at is None and (self._dead("controller") or self._dead("rig")):
-                        end_at = k + POST_FAULT_STEPS
-                    if end_at is None and self.live.safe_stop_step is not None:
-                        end_at = k + POST_FAULT_STEPS  # latched: only an operator re-enables
-                        self.ended_early = (f"the rig is in safe-stop since step "
-                                            f"{self.live.safe_stop_step}; the run ended "
-                                            f"{POST_FAULT_STEPS} steps later")
-                    if end_at is not None and k >= end_at:
-                        if self.ended_early is None:
-                            self.ended_early = f"a node died; the run ended at step {k}"
-                            self.problems.append(self.ended_early)
-                        break
-                self._pump(time.perf_counter() + 0.1)  # diagnostics of the last step
-                self._loop_wall_s = time.perf_counter() - loop_started
-        except KeyboardInterrupt:
-            self.interrupted = True
-            self.problems.append(f"interrupted by the user at step {self.live.step}")
-        finally:
-            self._finish()
-        wall_s = time.perf_counter() - started
-        summary = self._summary(last_step, wall_s)
-        _write_json(self.folder / "summary.json", summary)
-        if opts.progress:
+        self.summary_file.reserve(with_outcome(self._summary_base(), "running", []))
+        with _sigterm_raises():
+            try:
+                self._run()
+            except RunAborted as err:
+                self.problems.append((err.outcome, err.reason))
+            except ConfigError as err:
+                self.problems.append(("config-error", str(err)))
+            except KeyboardInterrupt:
+                self.interrupted = True
+                self.problems.append(("error", f"interrupted by the user (SIGINT) at step "
+                                      f"{self._step_now()}"))
+            except Terminated:
+                self.interrupted = True
+                self.problems.append(("error", f"terminated (SIGTERM) at step {self._step_now()}"))
+            except OSError as err:
+                self.problems.append(("error", f"the bench cannot write the run: {err}"))
+            except Exception as err:  # a bug of the bench: the run is invalid, and says why
+                LOG.error("bench internal error\n%s", traceback.format_exc())
+                self.problems.append(("error", f"bench internal error: {type(err).__name__}: "
+                                      f"{err}"))
+            finally:
+                self._finish()
+            summary = self._summary(time.perf_counter() - started)
+            with contextlib.suppress(OSError):
+                self.summary_file.write(summary)
+        if o.progress:
             print(file=sys.stderr)
         return RunResult(self.folder, summary)
 
+    def _step_now(self) -> int:
+        return self.loop.ev.step if self.loop is not None else 0
+
+    def _run(self) -> None:
+        s, o = self.scenario, self.options
+        rig_file = self._write_inputs()
+        self.bounds = load_bounds(rig_file)
+        self.bus = bus_mod.open_bus(self._node_bus("bench"), arm=o.arm, role="bench",
+                                    receive_own_messages=True)
+        self.recorder = Recorder(self.folder, run_name=f"{s.name} / {o.controller}",
+                                 recording_id=uuid.uuid4().hex, period_s=s.period_s,
+                                 rrd=o.record_rrd, db=self.db)
+        if s.faults:
+            self.recorder.event(0, f"faults injected in this run (seed {o.seed}): "
+                                f"{json.dumps(s.faults, sort_keys=True)}", "WARN")
+        self.loop = BenchLoop(s, self.bus, self.recorder, mode=o.mode, nodes=[],
+                              peer_timeout_s=o.peer_timeout_s, on_step=self._progress)
+        self.loop.listen_for_other_bench()  # before anything is sent or started
+        self.nodes = self._make_nodes(rig_file)
+        self.loop.nodes = self.nodes
+        for node in self.nodes:
+            node.start()
+        self.loop.wait_for_peers({"rig", "controller"}, o.startup_timeout_s, self._preflight)
+        loop_started = time.perf_counter()
+        self._last_step = self.loop.run()
+        if o.mode == "realtime":
+            self.loop.wait_last_answers()
+        self._loop_wall_s = time.perf_counter() - loop_started
+
+    def _progress(self, k: int) -> None:
+        self._last_step = k
+        if not self.options.progress or k % 6 or self.loop is None:
+            return
+        s = self.scenario
+        t_s = k * s.period_s
+        bar = "#" * int(30 * k / max(1, s.steps))
+        x = self.loop.ev.data.position_mm.get(k)
+        err = "" if x is None else f"e = {x - s.reference_mm(t_s):+8.3f} mm"
+        print(f"\r[{bar:<30}] {t_s:6.1f}/{s.duration_s:.1f} s  {err}", end="", flush=True,
+              file=sys.stderr)
+
     def _finish(self) -> None:
-        """Stop the nodes, close the bus and the recorder; never raises past a KeyboardInterrupt."""
-        self._stopping = True
+        """Stop the nodes, close the bus; never raises (a second Ctrl-C is recorded)."""
         try:
-            for _ in range(2):
-                self._send("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Stop",
-                                         "Step": self.live.step + 1,
-                                         "Period": self.scenario.period_s * 1e3})
-            self._send("Heartbeat_Bench", self._heartbeat("Ready", "Stopped"))
-            deadline = time.perf_counter() + 3.0
-            while time.perf_counter() < deadline and any(n.poll() is None for n in self.nodes):
-                self._pump(time.perf_counter() + 0.05)
+            if self.loop is not None and self.bus is not None:
+                self.loop.stop()
         except KeyboardInterrupt:
             self.interrupted = True
+        except Exception as err:  # the bus may be what failed
+            LOG.warning("stopping the run: %s", err)
         finally:
             nodes_mod.wait_all(self.nodes, 2.0)
             self.exit_codes = {n.name: n.poll() for n in self.nodes}
-            self.bus.shutdown()
+            if self.bus is not None:
+                with contextlib.suppress(Exception):
+                    self.bus.shutdown()
 
     # -- results ------------------------------------------------------------------------------
 
@@ -501,98 +326,97 @@ class BenchRun:
         return {"scenario": s.name, "description": s.description, "controller": o.controller,
                 "rig": s.rig, "rig_source": o.rig, "bus": self.bus_spec, "mode": o.mode,
                 "seed": o.seed, "period_s": s.period_s, "duration_s": s.duration_s,
-                "folder": str(self.folder)}
+                "folder": str(self.folder), "metrics": {}}
 
-    def _series(self, last_step: int) -> dict[str, np.ndarray]:
-        n = max(last_step, 0)
-        rec = self.recorder
-        t = np.arange(n + 1) * self.scenario.period_s
-        position = rec.array("RigFeedback.EncoderPosition", n)
-        desired = rec.array("ControllerDiag.DesiredPosition", n)
-        reference = np.array([self.scenario.reference_mm(x) for x in t])
-        # the controller's own trajectory where it reports one; the operator's otherwise
-        use = desired if np.isfinite(desired).any() else reference
-        error = position - use
-        for k in range(n + 1):
-            rec.derived("reference_mm", k, float(reference[k]))
-            if np.isfinite(error[k]):
-                rec.derived("error_mm", k, float(error[k]))
-        for k, v in self.live.latency_ms.items():
-            rec.derived("command_latency_ms", k, v)
-        for k, v in self.live.jitter_ms.items():
-            rec.derived("sync_jitter_ms", k, v)
-        return {"t": t, "position": position, "error": error,
-                "thrust": rec.array("ControllerDiag.ThrustForce", n),
-                "saturation": rec.array("ControllerDiag.ThrustSaturation", n),
-                "offset": desired - reference}
-
-    def _summary(self, last_step: int, wall_s: float) -> dict[str, Any]:
-        s = self.scenario
-        series = self._series(last_step)
-        self.recorder.close()
-        metrics = compute_metrics(series["t"], series["error"], position_mm=series["position"],
-                                  thrust_kN=series["thrust"], saturation=series["saturation"],
-                                  reference_offset_mm=series["offset"])
-        live = self.live
+    def _judge(self) -> tuple[dict[str, Any], str, list[str], dict[str, Any]]:
+        """Metrics, outcome, reasons and the extra sections, from what the loop measured."""
+        loop, s = self.loop, self.scenario
         problems = list(self.problems)
-        if last_step >= 0 and live.last_feedback_step < 0:
-            problems.append("no rig feedback arrived")
-        safe_stop = live.safe_stop_step is not None
-        verdict, failures = judge(metrics, s.expect, safe_stop=safe_stop, problems=problems)
-        steps_run = last_step + 1
-        sim_s = max(0, last_step) * s.period_s
-        loop_wall = getattr(self, "_loop_wall_s", wall_s)
-        rx = self.recorder.receiver.stats
-        node_drops = {  # the nodes' own counts, from their last heartbeat
-            node.lower(): {key: int(self.recorder.last.get(f"Heartbeat_{node}.{key}", 0))
-                           for key in ("CrcErrors", "CounterErrors", "RejectedFrames")}
-            for node in ("Rig", "Controller")
+        if loop is None or self.recorder is None:
+            outcome, reasons = judge(compute_metrics([], []), s.expect,
+                                     Findings(problems=tuple(problems)))
+            if not problems:
+                outcome, reasons = "error", ["the run never started"]
+            return {}, outcome, reasons, {}
+        ev = loop.ev
+        problems = list(loop.problems) + problems
+        series = series_mod.build(s, ev.data, self.bounds, self._last_step,
+                                  loop.clock.latency_ms, loop.clock.jitter_ms)
+        for k in range(len(series["step"])):
+            for name in ("reference_mm", "error_mm", "thrust_kN"):
+                value = float(series[name][k])
+                if math.isfinite(value):
+                    self.recorder.derived(name, k, value)
+        for name, values in (("command_latency_ms", loop.clock.latency_ms),
+                             ("sync_jitter_ms", loop.clock.jitter_ms)):
+            for k, v in values.items():
+                self.recorder.derived(name, k, v)
+        try:
+            series_mod.write(self.folder, series)
+        except OSError as err:
+            problems.append(("error", f"the bench cannot write the run: {err}"))
+        realtime = self.options.mode == "realtime"
+        metrics = compute_metrics(
+            series["t_s"], series["error_mm"], position_mm=series["position_mm"],
+            thrust_kN=series["thrust_kN"], saturation=series["saturation"],
+            dut_reference_offset_mm=series["dut_desired_mm"] - series["reference_mm"],
+            latency_ms=series["command_latency_ms"] if realtime else None,
+            jitter_ms=series["sync_jitter_ms"] if realtime else None)
+        if self._last_step >= 0 and ev.last_feedback_step < 0 and not problems:
+            problems.append(("error", "no rig feedback arrived"))
+        thrust = {k: float(v) for k, v in enumerate(series["thrust_kN"]) if math.isfinite(v)}
+        sensor = stuck_encoder(ev.data.position_mm, ev.data.thrust_active, ev.data.end_stop,
+                               thrust, ev.data.load_kN, self.bounds.stiction_force_N * 1e-3)
+        findings = Findings(safe_stop=ev.safe_stop_step is not None, dut_fault=ev.dut_fault,
+                            sensor_fault=sensor, problems=tuple(problems), realtime=realtime,
+                            period_s=s.period_s)
+        outcome, reasons = judge(metrics, s.expect, findings)
+        sections = {
+            "frames": frames_section(loop.sent, loop.received, self.recorder,
+                                     loop.clock.missed_steps),
+            "timing": {"command_latency_ms": stats(loop.clock.latency_ms.values()),
+                       "sync_jitter_ms": stats(loop.clock.jitter_ms.values())},
+            "safety": safety_section(ev.safe_stop_step, ev.safe_stop_reason, s.period_s),
+            "dut": {"last_state": ev.peers.get("controller"),
+                    "last_reason": ev.peer_reason.get("controller"), "fault": ev.dut_fault},
+            "ended_early": loop.ended_early,
         }
+        return metrics.as_dict(), outcome, reasons, sections
+
+    def _summary(self, wall_s: float) -> dict[str, Any]:
+        s = self.scenario
+        try:
+            metrics, outcome, reasons, sections = self._judge()
+        except Exception as err:  # judging must never lose the outcome
+            LOG.error("judging the run failed\n%s", traceback.format_exc())
+            metrics, outcome, sections = {}, "error", {}
+            reasons = [text for _, text in self.problems] + [
+                f"bench internal error while judging: {type(err).__name__}: {err}"]
+        if self.recorder is not None:
+            with contextlib.suppress(Exception):
+                self.recorder.close()
+        steps_run = self._last_step + 1
+        sim_s = max(0, self._last_step) * s.period_s
+        loop_wall = self._loop_wall_s or wall_s
         summary = self._summary_base()
         summary.update({
             "steps": steps_run,
             "wall_s": round(wall_s, 4),
             "loop_wall_s": round(loop_wall, 4),
             "realtime_factor": round(sim_s / loop_wall, 2) if loop_wall > 0 else None,
-            "metrics": metrics.as_dict(),
-            "frames": {
-                "sent": live.sent, "received": live.received,
-                "logged": self.recorder.can_log.count,
-                "by_message": dict(self.recorder.frames_by_message),
-                "dropped": {"bench": rx.as_dict(), **node_drops},
-                "missed_steps": live.missed_steps,
-            },
-            "timing": {"command_latency_ms": _stats(live.latency_ms.values()),
-                       "sync_jitter_ms": _stats(live.jitter_ms.values())},
-            "safety": {
-                "safe_stop": safe_stop,
-                "at_s": None if live.safe_stop_step is None
-                else round(live.safe_stop_step * s.period_s, 4),
-                "at_step": live.safe_stop_step,
-                "reason": live.safe_stop_reason,
-            },
+            "metrics": metrics,
+            **sections,
             "processes": {
                 n.name: {"pid": n.pid, "exit_code": self.exit_codes.get(n.name),
-                         "died_at_step": next((d.step for d in live.deaths if d.node == n.name),
-                                              None)}
+                         "died_at_step": next((d.step for d in self.loop.deaths
+                                               if d.node == n.name), None)
+                         if self.loop is not None else None}
                 for n in self.nodes
             },
             "interrupted": self.interrupted,
-            "ended_early": self.ended_early,
-            "files": sorted(p.name for p in self.folder.iterdir()),
-            "verdict": verdict,
-            "failures": failures,
+            "files": sorted(p.name for p in self.folder.iterdir() if p.suffix != ".tmp"),
         })
-        return summary
-
-
-def _stats(values: Any) -> dict[str, float | None]:
-    arr = np.asarray(list(values), dtype=float)
-    if arr.size == 0:
-        return {"p50": None, "p99": None, "max": None, "n": 0}
-    return {"p50": round(float(np.percentile(arr, 50)), 4),
-            "p99": round(float(np.percentile(arr, 99)), 4),
-            "max": round(float(arr.max()), 4), "n": int(arr.size)}
+        return with_outcome(summary, outcome, reasons)
 
 
 def run_scenario(scenario: Scenario, options: RunOptions) -> RunResult:

@@ -56,6 +56,8 @@ class Expect:
     rms_error_mm_max: float | None = None
     saturated_fraction_max: float | None = None
     safe_stop: bool = False
+    command_latency_ms_p99_max: float | None = None  # realtime only
+    sync_jitter_ms_max: float | None = None  # realtime only: beyond it the bench overran (error)
 
 
 @dataclass(frozen=True)
@@ -90,13 +92,12 @@ class Scenario:
         return speed
 
     def reference_mm(self, t_s: float) -> float:
-        """The operator's desired position (mm) at ``t_s``: piecewise linear, unsmoothed."""
-        x = self.trajectory_start_mm
-        for this, nxt in zip(self.speeds, (*self.speeds[1:], None), strict=True):
-            end = t_s if nxt is None else min(t_s, nxt.at_s)
-            if end > this.at_s:
-                x += this.mm_per_s * (end - this.at_s)
-        return x
+        """The bench's reference r(t_s) (mm) of the operator's set-points: the formula of
+        :mod:`bench.reference` (docs/hil.md), what the bench judges the controller against."""
+        from bench.reference import Reference
+
+        return Reference(self.trajectory_start_mm, [(s.at_s, s.mm_per_s) for s in self.speeds],
+                         self.period_s).mm(t_s)
 
     def load_kN(self, t_s: float, position_mm: float | None,
                 triggered: dict[int, float]) -> float:

@@ -16,6 +16,11 @@ Protocol (DESIGN.md "Time"):
   disabled.
 * ``BenchSync(k)`` -> ``Heartbeat_Controller`` (one per period; before the first sync, and in
   realtime when syncs stop, ``poll`` sends it on the wall clock).
+* Lockstep evidence: a ``RigPressures(k)`` or ``Status_Rig`` "answered k" without ``RigFeedback(k)``
+  proves that feedback lost (frames of one sender keep their order): the node marks step k
+  answered without a command and says so in ``Status_Controller`` at once. While it waits for the
+  next feedback it repeats ``Status_Controller`` (the last step it answered) once per period of
+  wall clock; repeats change timing, never a control frame.
 
 Safety:
 
@@ -47,7 +52,7 @@ LOG = logging.getLogger(__name__)
 
 STALE_PERIODS = 3
 RECEIVES = ("BenchSync", "RigFeedback", "RigPressures", "OperatorSetpoint", "Heartbeat_Rig",
-            "Heartbeat_Bench")
+            "Heartbeat_Bench", "Status_Rig")
 _MM = 1e-3
 
 
@@ -98,6 +103,8 @@ class ControllerNode:
         self.clipped_diagnostics = 0
         self._ranges = self._diag_ranges()
         self._held_feedback: tuple[dict[str, Any], float] | None = None
+        self.answered: int | None = None  # the last step answered in this run
+        self._last_status_wall_s = -math.inf
 
     # ---- public -------------------------------------------------------------------------------
 
@@ -117,7 +124,35 @@ class ControllerNode:
             return self._on_feedback(sig, now_s)
         if decoded.name == "OperatorSetpoint":
             self._on_setpoint(sig)
+        elif decoded.name == "RigPressures" or (decoded.name == "Status_Rig"
+                                                and int(sig["Answered"]) == 1):
+            return self._on_rig_answered(int(sig["Step"]), now_s)
         return []
+
+    def _on_rig_answered(self, step16: int, now_s: float) -> list[can.Message]:
+        """The rig says it answered step j: without RigFeedback(j) here, that feedback is lost."""
+        reference = self.answered if self.answered is not None else self.sync_step
+        if reference is None:
+            return []
+        j = full_step(step16, reference)
+        held = self._held_feedback
+        if held is not None and full_step(int(held[0]["Step"]), reference) >= j:
+            return []  # it arrived before its sync: not lost
+        if (self.answered is not None and j <= self.answered) or \
+                (self.last_feedback_step is not None and j <= self.last_feedback_step):
+            return []
+        if self.sync_step is not None and j > self.sync_step + 1:
+            return []  # a step this node has not seen synced: nothing to prove yet
+        self.answered = j
+        return [self.status(now_s)]
+
+    def status(self, now_s: float) -> can.Message:
+        """``Status_Controller``: the last step this node answered in the run."""
+        self._last_status_wall_s = now_s
+        answered = self.answered is not None
+        return self.tx.message("Status_Controller", {
+            "NodeState": self.state, "Step": codec.step16(self.answered or 0),
+            "Answered": int(answered)})
 
     def poll(self, now_s: float) -> list[can.Message]:
         """Wall-clock duties: the heartbeat while no BenchSync drives it, realtime staleness."""
@@ -132,6 +167,9 @@ class ControllerNode:
                       or now_s - self.last_sync_wall_s > 1.5 * self.period_s)
         if sync_quiet and now_s - self._last_hb_wall_s >= self.period_s:
             out.append(self._heartbeat(now_s))
+        if self.mode == "Lockstep" and self.answered is not None \
+                and now_s - self._last_status_wall_s >= self.period_s:
+            out.append(self.status(now_s))  # waiting: repeat the proof (timing only)
         return out
 
     # ---- handlers -----------------------------------------------------------------------------
@@ -153,6 +191,7 @@ class ControllerNode:
         if sig["SyncCommand"] == "Stop":
             self.stopped = True
             self.sync_step = self.last_feedback_step = None  # a new run may count from 0 again
+            self.answered = None
             self._held_feedback = None
             if self.state != "Fault":
                 self._end_run("Ready", "Stopped")
@@ -179,9 +218,10 @@ class ControllerNode:
     def _on_feedback(self, sig: dict[str, Any], now_s: float) -> list[can.Message]:
         reference = self.sync_step if self.sync_step is not None else int(sig["Step"])
         k = full_step(int(sig["Step"]), reference)
-        if self.last_feedback_step is not None and k <= self.last_feedback_step \
-                and self.sync_step is not None:
-            self.rejected_extra += 1  # old or repeated feedback
+        if self.sync_step is not None and (
+                (self.last_feedback_step is not None and k <= self.last_feedback_step)
+                or (self.answered is not None and k <= self.answered)):
+            self.rejected_extra += 1  # old or repeated feedback, or one already proven lost
             return []
         if self.sync_step is not None and k > self.sync_step + 1:
             self.rejected_extra += 1  # feedback for a step not synced yet
@@ -194,6 +234,8 @@ class ControllerNode:
             self._held_feedback = (sig, now_s)
             return []
         self.last_feedback_step = k
+        self.answered = k
+        self._last_status_wall_s = now_s  # the answer itself is the freshest proof
         self.last_feedback_wall_s = now_s
         self.rig_state = str(sig["RigState"])
         if self.state == "Init":

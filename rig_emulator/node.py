@@ -6,7 +6,13 @@ frames between a ``can.BusABC`` and the node. Frames are encoded and decoded onl
 :mod:`protocol.codec`; values are in DBC units on the wire and SI inside.
 
 Timing (DESIGN.md "Time"): on ``BenchSync(k)`` (Run) the plant advances to t_k = k*Period with the
-commands received. ``ThrustCmd(j)`` answers ``RigFeedback(j)`` and applies from t_j + latency in
+commands received. In lockstep, ``SyncCommand`` Run says the bench has received ``ThrustCmd(k-1)``:
+if it has not reached the rig yet (frames of different senders are not ordered with respect to each
+other on zenoh or behind a gateway), the rig holds the sync until that command arrives, or until a
+later frame of the controller (its diagnostics or its ``Status_Controller``) proves it lost.
+``RunNoCommand`` says no command answers step k-1: the rig advances at once. No wall-clock
+threshold decides anything: while it waits for the next sync the rig repeats its
+``Status_Rig`` (the last step it answered) with its idle heartbeat, which changes timing only. ``ThrustCmd(j)`` answers ``RigFeedback(j)`` and applies from t_j + latency in
 lockstep (``--latency-s``, default 0), or from its arrival in realtime (arrival measured from the
 arrival of the last BenchSync). ``LoadCmd(j)`` applies from t_j (or from its arrival if later).
 
@@ -47,7 +53,8 @@ from rig_emulator.plant import (
 LOG = logging.getLogger(__name__)
 
 WATCHDOG_PERIODS = 3
-_RECEIVES = ("BenchSync", "ThrustCmd", "LoadCmd", "Heartbeat_Controller", "ControllerDiag")
+_RECEIVES = ("BenchSync", "ThrustCmd", "LoadCmd", "Heartbeat_Controller", "ControllerDiag",
+             "Status_Controller")
 _EPS_S = 1e-12
 
 
@@ -69,12 +76,8 @@ class RigNode:
     :param latency_s: lockstep command latency (a command for step j applies from t_j + latency).
     :param seed: seed of the gauge noise and of the fault injection.
     :param faults: rig-side fault injection (default: none).
-    :param heartbeat_period_s: wall-clock period of heartbeats while no BenchSync arrives.
-    :param lockstep_hold_s: lockstep only: how long a BenchSync(k) is held back for the
-        ThrustCmd(k-1) still on its way (frames of different senders are not ordered with respect
-        to each other on zenoh or behind a gateway, so the bench's BenchSync(k), sent when *it*
-        received ThrustCmd(k-1), may overtake that command on its way to the rig). Held only while
-        the controller kept up (ThrustCmd(k-2) arrived), so a dead controller costs one hold.
+    :param heartbeat_period_s: wall-clock period of the heartbeat and status while no BenchSync
+        arrives (timing only: a repeat never changes a control frame).
     """
 
     def __init__(
@@ -87,7 +90,6 @@ class RigNode:
         faults: RigFaults | None = None,
         db: codec.ProtocolDatabase | None = None,
         heartbeat_period_s: float = 0.08,
-        lockstep_hold_s: float = 0.5,
     ) -> None:
         if not (latency_s >= 0.0 and math.isfinite(latency_s)):
             from protocol.errors import ConfigError
@@ -130,9 +132,9 @@ class RigNode:
         self._thrust_active = False
         self._hb_alive = 0
         self._last_hb_wall_s = -math.inf
-        self.lockstep_hold_s = lockstep_hold_s
         self._held_sync: tuple[dict[str, Any], float] | None = None
-        self._answered = -1  # last step the controller answered (a command, or diagnostics)
+        self._answered = -1  # last step the controller answered (a command, diagnostics, status)
+        self._encoder_mm: float | None = None  # the last encoder reading sent
 
     # ---- public -------------------------------------------------------------------------------
 
@@ -154,21 +156,27 @@ class RigNode:
                     return out
                 return self._release_held(now_s) + self._on_sync(decoded.signals, now_s)
             if name == "ThrustCmd":
+                if self.k_last is not None:  # received, even if rejected: step j is answered
+                    j = codec.nearest_step(int(decoded.signals["Step"]), self.k_last)
+                    self._answered = max(self._answered, min(j, self.k_last))
                 self._on_thrust(decoded.signals, now_s)
-                if self._held_sync is not None and self.cmd_step >= int(
-                        self._held_sync[0]["Step"]) - 1:
-                    return self._release_held(now_s)
-            elif name == "LoadCmd":
+                return self._release_if_answered(now_s)
+            if name == "LoadCmd":
                 self._on_load(decoded.signals, now_s)
-            elif name == "ControllerDiag":
-                # the controller sends its diagnostics of step j right after ThrustCmd(j): seeing
-                # them without ThrustCmd(j) means that command was lost
+            elif name in ("ControllerDiag", "Status_Controller"):
+                # frames of one sender keep their order: the controller's diagnostics of step j
+                # (sent right after ThrustCmd(j)) or its status "answered j" without ThrustCmd(j)
+                # prove that command lost
                 if self.k_last is not None:
-                    j = codec.nearest_step(int(decoded.signals["DiagStep"]), self.k_last, 16)
-                    self._answered = max(self._answered, j)
-                if self._held_sync is not None and \
-                        self._answered >= int(self._held_sync[0]["Step"]) - 1:
-                    return self._release_held(now_s)
+                    sig = decoded.signals
+                    if name == "ControllerDiag":
+                        j = codec.nearest_step(int(sig["DiagStep"]), self.k_last, 16)
+                    elif int(sig["Answered"]) == 1:
+                        j = codec.nearest_step(int(sig["Step"]), self.k_last)
+                    else:
+                        j = -1
+                    self._answered = max(self._answered, min(j, self.k_last))
+                return self._release_if_answered(now_s)
             elif name == "Heartbeat_Controller":
                 self.hb_step = self.k_last if self.k_last is not None else -1
             return []
@@ -180,13 +188,18 @@ class RigNode:
             return [self._heartbeat(now_s)]
 
     def _should_hold(self, sig: dict[str, Any]) -> bool:
-        """Lockstep: hold BenchSync(k) while ThrustCmd(k-1) of a live controller is in flight."""
+        """Lockstep: hold BenchSync(k) Run while the ThrustCmd(k-1) the bench has is in flight."""
         if sig["SyncCommand"] != "Run" or sig["RunMode"] != "Lockstep" or not self.running \
-                or self.k_last is None or self.lockstep_hold_s <= 0:
+                or self.k_last is None:
             return False
         k = int(sig["Step"])
-        # hold while the controller answered step k-2 (it keeps up) but not yet step k-1
-        return k == self.k_last + 1 and self._answered == self.k_last - 1
+        return k > self.k_last and self._answered < k - 1
+
+    def _release_if_answered(self, now_s: float) -> list[can.Message]:
+        if self._held_sync is not None and \
+                self._answered >= int(self._held_sync[0]["Step"]) - 1:
+            return self._release_held(now_s)
+        return []
 
     def _release_held(self, now_s: float) -> list[can.Message]:
         if self._held_sync is None:
@@ -196,14 +209,24 @@ class RigNode:
         return self._on_sync(sig, now_s)
 
     def on_idle(self, now_s: float) -> list[can.Message]:
-        """Called when nothing arrived for a while: a heartbeat once per heartbeat period."""
-        if self._held_sync is not None and now_s - self._held_sync[1] >= self.lockstep_hold_s:
-            return self._release_held(now_s)  # the command is lost: step without it
+        """Called when nothing arrived for a while: the heartbeat and the status (the last step
+        answered) once per heartbeat period. Timing only: nothing here changes the plant."""
         if self.state == "Init":
             self.state = "Ready"
         if now_s - self._last_hb_wall_s >= self.heartbeat_period_s:
-            return [self._heartbeat(now_s)]
+            return [self._heartbeat(now_s), self.status()]
         return []
+
+    def status(self) -> can.Message:
+        """``Status_Rig``: the last step answered in this run, and the encoder position."""
+        if self._encoder_mm is None:
+            self._encoder_mm = sensors.encoder_count(self.params, self.plant.position_m) \
+                * self.params.encoder_resolution_m * 1e3
+        answered = self.running and self.k_last is not None
+        return self.tx.message("Status_Rig", {
+            "RigState": self.state, "Step": codec.step16(self.k_last or 0) if answered else 0,
+            "EncoderPosition": self._clip("Status_Rig", "EncoderPosition", self._encoder_mm),
+            "Answered": int(answered)})
 
     # ---- handlers -----------------------------------------------------------------------------
 
@@ -398,11 +421,12 @@ class RigNode:
         r = sensors.sample(p, st, rng=self.rng, position_m=seen_x, thrust_bias_Pa=thrust_bias,
                            load_bias_Pa=load_bias)
         step = codec.step16(k)
+        self._encoder_mm = self._clip("RigFeedback", "EncoderPosition",
+                                      r.encoder_position_m(p) * 1e3)
         out = [
             self.tx.message("RigFeedback", {
                 "RigState": self.state, "Step": step,
-                "EncoderPosition": self._clip("RigFeedback", "EncoderPosition",
-                                              r.encoder_position_m(p) * 1e3),
+                "EncoderPosition": self._encoder_mm,
                 "EndStopRetracted": int(r.end_stop_retracted),
                 "EndStopExtended": int(r.end_stop_extended),
                 "ThrustActive": int(self._thrust_active and self.state == "Running"),

@@ -55,7 +55,8 @@ def test_good_scenario_defaults_and_reference() -> None:
     s = parse_scenario(GOOD, "good.toml")
     assert s.period_s == 0.08 and s.steps == 125
     assert s.speed_at(4.99) == 1.0 and s.speed_at(5.0) == 0.5
-    assert s.reference_mm(7.0) == pytest.approx(205.0 + 5.0 + 1.0)
+    # the speed change at 5 s blends over 2 s (bench.reference): + 2 s x (1 + 0.5) / 2 mm/s
+    assert s.reference_mm(7.0) == pytest.approx(205.0 + 5.0 + 1.5)
     assert s.loads[1].ramp_s == 2.0
 
 

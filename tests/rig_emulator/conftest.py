@@ -26,17 +26,17 @@ class Peers:
         self.bench = codec.Transmitter(self.db)
         self.ctl = codec.Transmitter(self.db)
         self.rx = codec.Receiver(self.db)
+        self.last_thrust = -1  # the last step whose ThrustCmd this fake controller delivered
 
     def now(self, k: int, offset_s: float = 0.0) -> float:
         return 1000.0 + k * self.period_ms * 1e-3 + offset_s
 
     def sync(self, k: int, offset_s: float = 0.0) -> dict[str, dict[str, Any]]:
-        msg = self.bench.message("BenchSync", {"RunMode": self.mode, "SyncCommand": "Run",
+        """BenchSync(k) as the bench sends it: Run when it has ThrustCmd(k-1), else RunNoCommand."""
+        command = "Run" if self.last_thrust >= k - 1 else "RunNoCommand"
+        msg = self.bench.message("BenchSync", {"RunMode": self.mode, "SyncCommand": command,
                                                "Step": k, "Period": self.period_ms})
-        out = self.node.on_frame(msg, self.now(k, offset_s))
-        if not out:  # lockstep: held for a ThrustCmd still in flight; let the hold expire
-            out = self.node.on_idle(self.now(k, offset_s) + self.node.lockstep_hold_s)
-        return self.decode(out)
+        return self.decode(self.node.on_frame(msg, self.now(k, offset_s)))
 
     def stop(self) -> dict[str, dict[str, Any]]:
         msg = self.bench.message("BenchSync", {"RunMode": self.mode, "SyncCommand": "Stop",
@@ -51,6 +51,7 @@ class Peers:
                offset_s: float = 0.0) -> None:
         assert self.node.on_frame(self.thrust_msg(k, mpa, enable, mask),
                                   self.now(k, offset_s)) == []
+        self.last_thrust = max(self.last_thrust, k)
 
     def heartbeat(self, k: int = 0) -> None:
         msg = self.ctl.message("Heartbeat_Controller", {

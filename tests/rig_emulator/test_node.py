@@ -225,8 +225,20 @@ def test_idle_heartbeat_once_per_period() -> None:
     peers = Peers(node)
     first = peers.decode(node.on_idle(5.0))
     assert first["Heartbeat_Rig"]["NodeState"] == "Ready"
+    assert first["Status_Rig"]["Answered"] == 0  # no step answered yet
+    assert first["Status_Rig"]["EncoderPosition"] == pytest.approx(LAB.start_position_m * 1e3)
     assert node.on_idle(5.05) == []
-    assert len(node.on_idle(5.081)) == 1
+    assert first["_order"]["names"] == ["Heartbeat_Rig", "Status_Rig"]
+    assert len(node.on_idle(5.081)) == 2
+
+
+def test_a_waiting_rig_repeats_the_last_step_it_answered(peers: Peers) -> None:
+    _run_healthy(peers, 5)
+    for now in (1.0e4, 1.0e4 + 0.1):  # however long it waits: the same proof, nothing else
+        out = peers.decode(peers.node.on_idle(now))
+        assert out["_order"]["names"] == ["Heartbeat_Rig", "Status_Rig"]
+        assert out["Status_Rig"]["Step"] == 5 and out["Status_Rig"]["Answered"] == 1
+    assert peers.node.k_last == 5
 
 
 def test_a_machine_command_may_drive_any_group_subset() -> None:
@@ -288,3 +300,27 @@ def test_no_hold_when_the_diagnostics_already_told_the_command_was_lost(peers: P
                                               "Step": 7, "Period": peers.period_ms})
     out = peers.decode(peers.node.on_frame(sync7, peers.now(7)))
     assert out["RigFeedback"]["Step"] == 7  # answered at once, no hold
+
+
+def test_a_held_sync_waits_for_ever_on_the_wall_clock_and_a_status_releases_it(
+        peers: Peers) -> None:
+    _run_healthy(peers, 5)
+    peers.sync(6)
+    peers.heartbeat(6)
+    sync7 = peers.bench.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Run",
+                                              "Step": 7, "Period": peers.period_ms})
+    assert peers.node.on_frame(sync7, peers.now(7)) == []
+    idle = peers.decode(peers.node.on_idle(peers.now(7) + 60.0))  # a minute later: still held
+    assert "RigFeedback" not in idle and peers.node.k_last == 6
+    status = peers.ctl.message("Status_Controller", {"NodeState": "Running", "Step": 6,
+                                                     "Answered": 1})
+    out = peers.decode(peers.node.on_frame(status, peers.now(7) + 61.0))
+    assert out["RigFeedback"]["Step"] == 7 and peers.node.cmd_step == 5
+
+
+def test_run_without_command_advances_at_once(peers: Peers) -> None:
+    _run_healthy(peers, 5)
+    peers.sync(6)
+    peers.heartbeat(6)
+    out = peers.sync(7)  # the fake bench never got ThrustCmd(6): RunNoCommand
+    assert out["RigFeedback"]["Step"] == 7 and peers.node.cmd_step == 5

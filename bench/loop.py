@@ -1,0 +1,302 @@
+"""The bench's clock: it sends each step and decides from evidence alone when the step is over.
+
+Each step k the bench sends the soil load (``LoadCmd(k)``, decided from the encoder position of the
+latest feedback of a step before k, so identically in every run), the operator set-point,
+``BenchSync(k)`` and its heartbeat. Then:
+
+- **lockstep**: it waits until every answer to step k arrived or is proven lost
+  (:meth:`bench.evidence.Evidence.step_over`). ``BenchSync(k+1)`` says ``Run`` when the bench has
+  ``ThrustCmd(k)`` (the rig applies it, waiting for it if needed) and ``RunNoCommand`` when it is
+  proven lost or cannot come. While it waits, the bench repeats its heartbeat once per period
+  (timing only). The wall clock only guards liveness: a step not over after ``peer_timeout_s``
+  ends the run as an ``error`` that names who did not answer.
+- **realtime**: until the next multiple of the period on the wall clock; the latency of every
+  command and the jitter of every sync are measured.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+
+from bench import nodes as nodes_mod
+from bench.evidence import Evidence
+from bench.recorder import Recorder
+from bench.scenario import Scenario
+from protocol import codec
+
+POST_FAULT_STEPS = 10
+LISTEN_S = 0.5  # before sending anything: longer than any bench's heartbeat period
+
+
+class RunAborted(Exception):
+    """The run cannot go on; ``outcome`` is ``error``, ``fail`` or ``config-error``."""
+
+    def __init__(self, outcome: str, reason: str) -> None:
+        super().__init__(reason)
+        self.outcome = outcome
+        self.reason = reason
+
+
+@dataclass
+class Clock:
+    """Timing figures of the run (wall clock: reported, never deciding a lockstep result)."""
+
+    sync_sent_at: dict[int, float] = field(default_factory=dict)
+    latency_ms: dict[int, float] = field(default_factory=dict)
+    jitter_ms: dict[int, float] = field(default_factory=dict)
+    missed_steps: int = 0
+    t0: float = 0.0
+
+
+class BenchLoop:
+    """Drives one run on ``bus``; frames go through ``recorder`` and into ``evidence``."""
+
+    def __init__(self, scenario: Scenario, bus: can.BusABC, recorder: Recorder, *, mode: str,
+                 nodes: Sequence[nodes_mod.Node], peer_timeout_s: float,
+                 on_step: Callable[[int], None] | None = None) -> None:
+        self.scenario = scenario
+        self.bus = bus
+        self.recorder = recorder
+        self.mode = mode
+        self.nodes = list(nodes)
+        self.peer_timeout_s = peer_timeout_s
+        self.on_step = on_step
+        self.tx = codec.Transmitter(recorder.db)
+        self.ev = Evidence()
+        self.clock = Clock()
+        self.channel = getattr(bus, "channel", None)
+        self.deaths: list[nodes_mod.Death] = []
+        self.problems: list[tuple[str, str]] = []  # (outcome, reason)
+        self.sent = 0
+        self.received = 0
+        self.stopping = False
+        self.ended_early: str | None = None
+        self._hb_alive = -1
+        self._triggered: dict[int, float] = {}
+        self._last_hb_sent = -float("inf")
+
+    # -- bus ----------------------------------------------------------------------------------
+
+    def send(self, name: str, signals: dict[str, Any], sync_step: int | None = None) -> None:
+        msg = self.tx.message(name, signals, timestamp=time.time())
+        msg.channel = self.channel
+        self.ev.sent(msg, sync_step)
+        self.bus.send(msg)  # the bus gives back what really went out (after injected faults)
+        self.sent += 1
+        if name == "Heartbeat_Bench":
+            self._last_hb_sent = time.perf_counter()
+
+    def heartbeat(self, state: str, reason: str = "None") -> None:
+        self._hb_alive = (self._hb_alive + 1) % 16
+        st = self.recorder.receiver.stats
+        self.send("Heartbeat_Bench", {
+            "NodeState": state, "AliveCounter": self._hb_alive, "Reason": reason,
+            "CrcErrors": min(st.crc_errors, 65535), "CounterErrors": min(st.counter_errors, 65535),
+            "RejectedFrames": min(st.rejected, 65535)})
+
+    def pump(self, until: float, done: Callable[[], bool] | None = None,
+             repeat_heartbeat: bool = False) -> None:
+        """Receive frames until wall time ``until`` (perf_counter) or ``done()``."""
+        while not (done is not None and done()):
+            now = time.perf_counter()
+            if now >= until:
+                return
+            if repeat_heartbeat and now - self._last_hb_sent >= self.scenario.period_s:
+                self.heartbeat("Running")  # a waiting bench repeats its status: timing only
+            msg = self.bus.recv(timeout=min(until - now, 0.05))
+            if msg is None:
+                self.check_nodes()
+                continue
+            self.on_frame(msg)
+
+    def on_frame(self, msg: can.Message) -> None:
+        decoded = self.recorder.frame(msg)
+        if getattr(msg, "is_rx", True) is not False:
+            self.received += 1
+        self.ev.frame(msg, decoded, time.perf_counter())
+
+    def check_nodes(self) -> None:
+        if self.stopping:
+            return  # after BenchSync Stop, nodes are expected to exit
+        for node in self.nodes:
+            if any(d.node == node.name for d in self.deaths):
+                continue
+            code = node.poll()
+            if code is None:
+                continue
+            k = self.ev.step
+            self.deaths.append(nodes_mod.Death(node.name, code, k, time.perf_counter()))
+            if node.name == "rig":
+                self.ev.rig_gone = True
+            else:
+                self.ev.controller_gone = True
+            if code == nodes_mod.EXIT_USAGE:
+                line = node.last_line() if hasattr(node, "last_line") else ""
+                raise RunAborted("config-error", f"the {node.name} refused its input (exit code "
+                                 f"2){': ' + line if line else ''}")
+            text = (f"the {node.name} process died (exit code {code}) at step {k} "
+                    f"(t = {k * self.scenario.period_s:.2f} s)")
+            outcome = "fail" if node.name == "controller" else "error"
+            self.problems.append((outcome, text))
+            self.recorder.event(k, text, "ERROR")
+
+    def dead(self, name: str) -> bool:
+        return any(d.node == name for d in self.deaths)
+
+    # -- start-up -----------------------------------------------------------------------------
+
+    def listen_for_other_bench(self) -> None:
+        """Before sending anything: a bench heartbeat on the channel means another run is on it."""
+        deadline = time.perf_counter() + LISTEN_S
+        self.pump(deadline, lambda: self.ev.foreign_bench)
+        if self.ev.foreign_bench:
+            raise RunAborted("error", f"another bench is running on the bus {self.channel!r} "
+                             "(its heartbeat was heard before this run sent anything); this run "
+                             "refuses, so that one goes on undisturbed: use another channel")
+
+    def wait_for_peers(self, wanted: set[str], timeout_s: float,
+                       ready: Callable[[], str | None] | None = None) -> None:
+        """Until each of ``wanted`` sent a heartbeat (and ``ready()`` says nothing is missing)."""
+        deadline = time.perf_counter() + timeout_s
+        missing: list[str] = sorted(wanted)
+        while time.perf_counter() < deadline:
+            self.heartbeat("Ready")
+            self.pump(time.perf_counter() + 0.1, lambda: wanted <= set(self.ev.peers))
+            self.check_nodes()
+            if self.ev.foreign_bench:
+                raise RunAborted("error", f"another bench started on the bus {self.channel!r}")
+            if self.deaths:
+                raise RunAborted(*self.problems[0])
+            missing = [f"a heartbeat of the {n}" for n in sorted(wanted - set(self.ev.peers))]
+            if not missing and ready is not None:
+                why = ready()
+                missing = [why] if why else []
+            if not missing:
+                return
+        raise RunAborted("error", f"start-up: no {', no '.join(missing)} within {timeout_s:g} s "
+                         "(--startup-timeout-s)")
+
+    # -- the run ------------------------------------------------------------------------------
+
+    def run(self) -> int:
+        """Run every step; returns the last step run."""
+        s = self.scenario
+        self.clock.t0 = time.perf_counter()
+        end_at: int | None = None
+        last = -1
+        for k in range(s.steps + 1):
+            self._step(k)
+            last = k
+            self._abort_checks()
+            if self.on_step is not None:
+                self.on_step(k)
+            if end_at is None and (self.dead("controller") or self.dead("rig")):
+                end_at = k + POST_FAULT_STEPS
+            if end_at is None and self.ev.safe_stop_step is not None:
+                end_at = k + POST_FAULT_STEPS  # latched: only an operator re-enables
+                self.ended_early = (f"the rig is in safe-stop since step {self.ev.safe_stop_step};"
+                                    f" the run ended {POST_FAULT_STEPS} steps later")
+            if end_at is not None and k >= end_at:
+                if self.ended_early is None:
+                    self.ended_early = f"a node died; the run ended at step {k}"
+                break
+        return last
+
+    def _abort_checks(self) -> None:
+        if self.ev.foreign_bench:
+            raise RunAborted("error", f"another bench sends on the bus {self.channel!r}: the "
+                             "run is invalid")
+        if self.ev.rig_fault:
+            raise RunAborted("error", self.ev.rig_fault)
+
+    def _step(self, k: int) -> None:
+        s = self.scenario
+        ev = self.ev
+        ev.step = k
+        self.recorder.current_step = k
+        t_s = k * s.period_s
+        position = ev.position_for_load(k) if self.mode == "lockstep" else \
+            ev.data.position_mm.get(ev.last_feedback_step)
+        load = s.load_kN(t_s, position, self._triggered)
+        ev.data.load_kN[k] = load
+        self.send("LoadCmd", {"LoadEnable": 1, "Step": codec.step16(k), "LoadForce": load})
+        self.send("OperatorSetpoint", {"RunRequest": 1, "DesiredSpeed": s.speed_at(t_s),
+                                       "StartPosition": s.trajectory_start_mm})
+        now = time.perf_counter()
+        self.clock.sync_sent_at[k] = now
+        realtime = self.mode == "realtime"
+        if realtime:
+            self.clock.jitter_ms[k] = (now - (self.clock.t0 + t_s)) * 1e3
+        command = "Run" if realtime or k == 0 or (k - 1) in ev.data.command else "RunNoCommand"
+        self.send("BenchSync", {"RunMode": "Realtime" if realtime else "Lockstep",
+                                "SyncCommand": command, "Step": k, "Period": s.period_s * 1e3},
+                  sync_step=k)
+        self.heartbeat("Running")
+        if realtime:
+            # the command first; then the recorder's batch in the slack of the period
+            end = self.clock.t0 + t_s + s.period_s
+            self.pump(end, lambda: ev.last_thrust_step >= k)
+            self.recorder.step_done(k)
+            self.pump(end)
+            self._check_silence()
+        else:
+            self._wait_lockstep(k)
+            self.recorder.step_done(k)
+        self.check_nodes()
+        if k in ev.thrust_at and k in self.clock.sync_sent_at:
+            self.clock.latency_ms[k] = (ev.thrust_at[k] - self.clock.sync_sent_at[k]) * 1e3
+        if k not in ev.data.command:
+            self.clock.missed_steps += 1
+        for step, text, level in ev.events:
+            self.recorder.event(step, text, level)
+        ev.events.clear()
+
+    def _wait_lockstep(self, k: int) -> None:
+        started = time.perf_counter()
+        while not self.ev.step_over(k):
+            self.pump(started + self.peer_timeout_s, lambda: self.ev.step_over(k),
+                      repeat_heartbeat=True)
+            self.check_nodes()
+            if self.ev.step_over(k):
+                return
+            if time.perf_counter() - started >= self.peer_timeout_s:
+                raise RunAborted("error", self._silence_text(k, started))
+
+    def _silence_text(self, k: int, started: float) -> str:
+        now = time.perf_counter()
+        parts = []
+        for who in self.ev.waiting_for(k):
+            heard = self.ev.heard_at.get(who)
+            last = "never heard" if heard is None else f"last frame {now - heard:.1f} s ago"
+            parts.append(f"{who} ({last})")
+        return (f"no answer to step {k} within {self.peer_timeout_s:g} s (--peer-timeout-s) "
+                f"from: {', '.join(parts)}")
+
+    def _check_silence(self) -> None:
+        now = time.perf_counter()
+        for node in ("rig", "controller"):
+            heard = self.ev.heard_at.get(node)
+            if heard is not None and now - heard > self.peer_timeout_s and not self.dead(node):
+                raise RunAborted("error", f"the {node} is silent for {now - heard:.1f} s "
+                                 f"(--peer-timeout-s {self.peer_timeout_s:g})")
+
+    def wait_last_answers(self) -> None:
+        """Realtime: the answers to the last step, within one period (timing only)."""
+        self.pump(time.perf_counter() + self.scenario.period_s)
+
+    def stop(self) -> None:
+        """BenchSync Stop, then let the nodes exit (they do on Stop)."""
+        self.stopping = True
+        for _ in range(2):
+            self.send("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Stop",
+                                    "Step": self.ev.step + 1,
+                                    "Period": self.scenario.period_s * 1e3})
+        self.heartbeat("Ready", "Stopped")
+        deadline = time.perf_counter() + 3.0
+        while time.perf_counter() < deadline and any(n.poll() is None for n in self.nodes):
+            self.pump(time.perf_counter() + 0.05)
