@@ -1,6 +1,6 @@
 """The paper's numbers (Table 2, section 5) and the reading of eq. 16/20 that makes them work.
 
-Units of Table 2 (the project's reading, docs/HELPERS.md): lengths are millimetres, forces newtons.
+Units of Table 2 (the project's reading, docs/rig.md "Units"): lengths are mm, forces newtons.
 
 Adaptation scaling. Eq. 16 prints dF_hat/dt = -(lambda_1/m) e2 with lambda "unit 1". In SI with the
 lab's lambda = 1000 and m = 970 kg that is 1.03 N/s per m/s of speed error: F_hat moves by 1 mN
