@@ -398,7 +398,7 @@ def test_non_loopback_endpoint_refused_without_allow_remote(option: str, value: 
 
 def test_endpoint_policy_helpers() -> None:
     for ep in ["tcp/127.0.0.1:7458", "tcp/localhost:1", "tcp/[::1]:7458", "tcp/127.8.0.1:1",
-               "unixsock-stream//tmp/x.sock", "tls/localhost:7447?x=1#iface=lo"]:
+               "unixsock-stream//run/shield-hil/x.sock", "tls/localhost:7447?x=1#iface=lo"]:
         assert is_loopback_endpoint(ep), ep
     for ep in ["tcp/0.0.0.0:7458", "tcp/[::]:0", "tcp/192.168.1.2:1", "quic/rig.lab:7447"]:
         assert not is_loopback_endpoint(ep), ep
