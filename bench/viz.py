@@ -6,16 +6,25 @@ derived series go to ``/bench/derived/<name>``. Rows are buffered and sent with
 ``send_columns`` every ``flush_every`` steps (one ``rr.log`` call costs ~40 us; a column batch is
 two orders of magnitude cheaper per row), and the stream is flushed to disk at each batch so that a
 crash loses at most one batch.
+
+The blueprint also shows the run's events (``/bench/events``, a text log), the tolerance bands
+(``/bench/tolerance/<band>/<upper|lower>``) and the verdict with its metrics and scenario
+(``/bench/summary``, markdown): :meth:`RerunRecording.log_tolerance_bands` and
+:meth:`RerunRecording.log_summary` write the last two before the recording is closed.
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.blueprint.api import VisualizerLike
+from rerun.encodings import EntityPathLike
 
 APPLICATION_ID = "shield_hil_bench"
 STEP_TIMELINE = "step"
@@ -32,43 +41,186 @@ def derived(name: str) -> str:
     return f"/bench/derived/{name}"
 
 
+EVENTS_ENTITY = "/bench/events"
+SUMMARY_ENTITY = "/bench/summary"
+TOLERANCE_ROOT = "/bench/tolerance"
+# the zoomed error view spans 1.2 times the settle band (|e| < 0.5 mm) either side of zero
+SETTLE_BAND_MM = 0.5
+ERROR_ZOOM_MM = 1.2 * SETTLE_BAND_MM
+
+Rgb = tuple[int, int, int]
+# One colour per role, the same in every view (Okabe-Ito, readable with colour-blindness).
+COLOURS: dict[str, Rgb] = {
+    "measured": (0, 114, 178),  # blue: what the rig's sensors report
+    "measured2": (86, 180, 233),  # sky blue: a second sensor in the same view
+    "commanded": (230, 159, 0),  # orange: what the controller (or the bench) asks for
+    "truth": (0, 158, 115),  # green: the emulator's hidden truth
+    "estimate": (213, 94, 0),  # vermillion: the controller's estimate
+    "reference": (204, 121, 167),  # purple: the operator's reference
+    "bench": (0, 0, 0),  # black: what the bench computes itself
+    "settle_band": (150, 150, 150),  # grey: the settle band
+    "final_band": (204, 121, 167),  # purple: the final-error tolerance
+}
+COMMANDED_WIDTH = 3.0  # drawn wider, so a commanded line stays visible under the measured one
+
+
+def tolerance(name: str, side: str) -> str:
+    """Entity path of one edge (``upper``/``lower``) of a tolerance band (``settle``, ``final``)."""
+    return f"{TOLERANCE_ROOT}/{name}/{side}"
+
+
+def _series_view(
+    name: str, *series: tuple[str, str, str], axis_y: rrb.ScalarAxis | None = None
+) -> rrb.TimeSeriesView:
+    """A time series view of ``(entity path, legend label, colour role)``, one colour a label."""
+    label_of: dict[Rgb, str] = {}
+    role_of: dict[str, str] = {}
+    overrides: dict[EntityPathLike, VisualizerLike] = {}
+    for path, label, role in series:
+        colour = COLOURS[role]
+        same_colour_other_label = label_of.setdefault(colour, label) != label
+        same_label_other_colour = COLOURS[role_of.setdefault(label, role)] != colour
+        if same_colour_other_label or same_label_other_colour:
+            raise ValueError(f"view {name!r}: {label!r} does not have a colour of its own")
+        width = COMMANDED_WIDTH if role == "commanded" else 1.5
+        lines = rr.SeriesLines(colors=[colour], names=[label], widths=[width])
+        overrides[path] = lines.visualizer()
+    return rrb.TimeSeriesView(
+        name=name,
+        origin="/",
+        contents=[path for path, _, _ in series],
+        overrides=overrides,
+        axis_y=axis_y,
+        plot_legend=rrb.PlotLegend(visible=True),
+    )
+
+
 def generate_blueprint() -> rrb.Blueprint:
-    """The layout a control engineer opens first: tracking, forces, pressures, friction, timing."""
+    """The layout a control engineer opens first.
 
-    def view(name: str, *paths: str) -> rrb.TimeSeriesView:
-        return rrb.TimeSeriesView(name=name, origin="/", contents=list(paths))
-
-    return rrb.Blueprint(
-        rrb.Grid(
-            view("Displacement vs desired (mm)", entity("rig", "RigFeedback", "EncoderPosition"),
-                 entity("controller", "ControllerDiag", "DesiredPosition"),
-                 derived("reference_mm")),
-            view("Tracking error e = x - x_d (mm)", derived("error_mm"),
-                 entity("controller", "ControllerDiag", "PositionError")),
-            view("Thrust force (kN)", entity("controller", "ControllerDiag", "ThrustForce"),
-                 entity("rig", "RigTruth", "ThrustForce")),
-            view("Pressures (MPa)", entity("rig", "RigPressures", "ThrustPressure"),
-                 entity("rig", "RigPressures", "LoadPressure"),
-                 entity("controller", "ThrustCmd", "ThrustPressure")),
-            view("Friction: estimate vs truth (kN)",
-                 entity("controller", "ControllerDiag", "FrictionEstimate"),
-                 entity("rig", "RigTruth", "FrictionForce")),
-            view("Load: estimate vs truth (kN)",
-                 entity("controller", "ControllerDiag", "LoadEstimate"),
-                 entity("rig", "RigTruth", "LoadForce"), entity("bench", "LoadCmd", "LoadForce")),
-            view("Bristle state: estimate vs truth (um)",
-                 entity("controller", "ControllerDiag", "BristleEstimate"),
-                 entity("rig", "RigTruth", "BristleDeflection")),
-            view("Speed (mm/s)", entity("rig", "RigTruth", "TrueVelocity"),
-                 entity("controller", "ControllerDiag", "VelocityEstimate"),
-                 entity("controller", "ControllerDiag", "DesiredSpeed")),
-            view("Latency and jitter (ms)", derived("command_latency_ms"),
-                 derived("sync_jitter_ms")),
-            grid_columns=3,
+    Top: the verdict with its metrics and scenario (markdown, ``/bench/summary``) beside the
+    run's events (``/bench/events``). Below: tracking, the error zoomed onto the tolerance bands
+    (``/bench/tolerance/...``), forces, commanded and measured pressures, friction, load, bristle
+    state, speed and timing. Every series in a view has its own colour and legend label.
+    """
+    rig, ctl, bench = "rig", "controller", "bench"
+    zoom = rrb.ScalarAxis(range=(-ERROR_ZOOM_MM, ERROR_ZOOM_MM), zoom_lock=False)
+    plots = rrb.Grid(
+        _series_view(
+            "Displacement vs desired (mm)",
+            (entity(rig, "RigFeedback", "EncoderPosition"), "encoder position", "measured"),
+            (entity(ctl, "ControllerDiag", "DesiredPosition"), "desired (controller)", "commanded"),
+            (derived("reference_mm"), "operator reference", "reference"),
         ),
+        _series_view(
+            "Tracking error e = x - x_d (mm)",
+            (derived("error_mm"), "error (bench)", "bench"),
+            (entity(ctl, "ControllerDiag", "PositionError"), "error (controller)", "commanded"),
+        ),
+        _series_view(
+            "Tracking error, zoomed, with tolerance bands (mm)",
+            (derived("error_mm"), "error (bench)", "bench"),
+            (tolerance("settle", "upper"), "settle band", "settle_band"),
+            (tolerance("settle", "lower"), "settle band", "settle_band"),
+            (tolerance("final", "upper"), "final-error tolerance", "final_band"),
+            (tolerance("final", "lower"), "final-error tolerance", "final_band"),
+            axis_y=zoom,
+        ),
+        _series_view(
+            "Thrust force (kN)",
+            (entity(ctl, "ControllerDiag", "ThrustForce"), "commanded (controller)", "commanded"),
+            (entity(rig, "RigTruth", "ThrustForce"), "true (rig)", "truth"),
+        ),
+        _series_view(
+            "Pressures: commanded and measured (MPa)",
+            (entity(ctl, "ThrustCmd", "ThrustPressure"), "thrust, commanded", "commanded"),
+            (entity(rig, "RigPressures", "ThrustPressure"), "thrust, measured", "measured"),
+            (entity(rig, "RigPressures", "LoadPressure"), "load, measured", "measured2"),
+        ),
+        _series_view(
+            "Friction: estimate vs truth (kN)",
+            (entity(ctl, "ControllerDiag", "FrictionEstimate"), "estimate", "estimate"),
+            (entity(rig, "RigTruth", "FrictionForce"), "true (rig)", "truth"),
+        ),
+        _series_view(
+            "Load: commanded, estimate, truth (kN)",
+            (entity(bench, "LoadCmd", "LoadForce"), "commanded (bench)", "commanded"),
+            (entity(ctl, "ControllerDiag", "LoadEstimate"), "estimate", "estimate"),
+            (entity(rig, "RigTruth", "LoadForce"), "true (rig)", "truth"),
+        ),
+        _series_view(
+            "Bristle state: estimate vs truth (um)",
+            (entity(ctl, "ControllerDiag", "BristleEstimate"), "estimate", "estimate"),
+            (entity(rig, "RigTruth", "BristleDeflection"), "true (rig)", "truth"),
+        ),
+        _series_view(
+            "Speed (mm/s)",
+            (entity(ctl, "ControllerDiag", "DesiredSpeed"), "desired", "commanded"),
+            (entity(ctl, "ControllerDiag", "VelocityEstimate"), "estimate", "estimate"),
+            (entity(rig, "RigTruth", "TrueVelocity"), "true (rig)", "truth"),
+        ),
+        _series_view(
+            "Latency and jitter (ms)",
+            (derived("command_latency_ms"), "command latency", "bench"),
+            (derived("sync_jitter_ms"), "sync jitter", "reference"),
+        ),
+        grid_columns=3,
+    )
+    header = rrb.Horizontal(
+        rrb.TextDocumentView(name="Verdict", origin=SUMMARY_ENTITY),
+        rrb.TextLogView(name="Events", origin=EVENTS_ENTITY),
+        column_shares=[1, 2],
+    )
+    return rrb.Blueprint(
+        rrb.Vertical(header, plots, row_shares=[1, 4]),
         rrb.TimePanel(timeline=TIME_TIMELINE),
         collapse_panels=True,
     )
+
+
+def _number(value: object) -> str:
+    if isinstance(value, bool) or value is None:
+        return "—" if value is None else str(value).lower()
+    if isinstance(value, int | float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def summary_markdown(summary: Mapping[str, Any]) -> str:
+    """The verdict panel's text: outcome and reasons, scenario, metrics, provenance.
+
+    Reads a ``summary.json`` dictionary defensively: ``outcome``/``reasons`` or the older
+    ``verdict``/``failures``; missing keys are left out.
+    """
+    outcome = summary.get("outcome", summary.get("verdict", "unknown"))
+    reasons = summary.get("reasons", summary.get("failures")) or []
+    lines = [
+        f"# {str(outcome).upper()}",
+        "",
+        f"**{summary.get('scenario', '?')}** with **{summary.get('controller', '?')}**",
+        "",
+    ]
+    lines += [f"- {reason}" for reason in reasons] or ["- every judged metric within its limit"]
+    if summary.get("description"):
+        lines += ["", str(summary["description"])]
+    run = [
+        (key, summary[key])
+        for key in ("rig", "bus", "mode", "seed", "period_s", "duration_s", "steps")
+        if key in summary
+    ]
+    if run:
+        lines += ["", "| run | |", "|---|---|"]
+        lines += [f"| {key} | {_number(value)} |" for key, value in run]
+    metrics = summary.get("metrics")
+    if isinstance(metrics, Mapping) and metrics:
+        lines += ["", "| metric | value |", "|---|---|"]
+        lines += [f"| {key} | {_number(value)} |" for key, value in metrics.items()]
+    provenance = [
+        (key, summary[key]) for key in ("started_at", "version", "git_commit") if summary.get(key)
+    ]
+    if provenance:
+        lines += [""] + [f"{key}: `{value}`" for key, value in provenance]
+    return "\n".join(lines) + "\n"
 
 
 class RerunRecording:
@@ -103,6 +255,34 @@ class RerunRecording:
         self._rec.set_time(STEP_TIMELINE, sequence=step)
         self._rec.set_time(TIME_TIMELINE, duration=t_s)
         self._rec.log(path, rr.TextLog(text, level=level))
+
+    def log_summary(self, summary: Mapping[str, Any]) -> None:
+        """The verdict panel: ``summary`` (as in ``summary.json``) as markdown, static."""
+        text = summary_markdown(summary)
+        self._rec.log(
+            SUMMARY_ENTITY, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True
+        )
+
+    def log_tolerance_bands(
+        self, bands_mm: Mapping[str, float | None], last_step: int, period_s: float
+    ) -> None:
+        """Each band ``name -> half-width (mm)`` as two flat lines over steps 0..last_step.
+
+        ``settle`` and ``final`` are the bands the zoomed error view shows; ``None`` skips one.
+        """
+        steps = np.array([0, max(last_step, 0)])
+        for name, half_width in bands_mm.items():
+            if half_width is None:
+                continue
+            for side, sign in (("upper", 1.0), ("lower", -1.0)):
+                self._rec.send_columns(
+                    tolerance(name, side),
+                    indexes=[
+                        rr.TimeColumn(STEP_TIMELINE, sequence=steps),
+                        rr.TimeColumn(TIME_TIMELINE, duration=steps * period_s),
+                    ],
+                    columns=rr.Scalars.columns(scalars=np.full(2, sign * half_width)),
+                )
 
     def step_done(self, step: int) -> None:
         if step - self._last_flush_step >= self.flush_every:

@@ -1,0 +1,206 @@
+"""The viewer's blueprint, read back from the stored recording (`rerun.chunk.RrdReader`).
+
+What a control engineer must find when opening `run.rrd`: every series of a plot in its own
+colour, the commanded and the measured thrust pressure side by side, the tracking error zoomed
+onto its tolerance bands, the run's events as a text log, the verdict with its metrics and
+scenario as markdown.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+from rerun.chunk import RrdReader
+
+from bench.viz import (
+    COLOURS,
+    ERROR_ZOOM_MM,
+    EVENTS_ENTITY,
+    SUMMARY_ENTITY,
+    RerunRecording,
+    _series_view,
+    derived,
+    entity,
+    summary_markdown,
+    tolerance,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+_OVERRIDE = re.compile(r"^/view/([^/]+)/ViewContents/overrides(/.+)/visualizers/[^/]+$")
+_VIEW_PART = re.compile(r"^/view/([^/]+)(?:/(ViewContents|ScalarAxis))?$")
+COMMANDED_PRESSURE = entity("controller", "ThrustCmd", "ThrustPressure")
+MEASURED_PRESSURE = entity("rig", "RigPressures", "ThrustPressure")
+
+
+@dataclass
+class View:
+    kind: str = ""
+    name: str = ""
+    origin: str = ""
+    contents: list[str] = field(default_factory=list)
+    y_range: tuple[float, float] | None = None
+    lines: dict[str, tuple[int, str]] = field(default_factory=dict)  # entity -> (colour, label)
+
+
+def _rows(chunk: Any) -> dict[str, Any]:
+    """The last row of a blueprint chunk: component name -> its instances (a list)."""
+    batch = chunk.to_record_batch()
+    return {
+        f.name: batch.column(i).to_pylist()[-1]
+        for i, f in enumerate(batch.schema)
+        if ":" in f.name  # component columns; the time and row-id columns are left out
+    }
+
+
+def stored_views(rrd: Path) -> dict[str, View]:
+    """The views of the blueprint stored in ``rrd``, by view id."""
+    reader = RrdReader(rrd)
+    (store,) = reader.blueprints()
+    views: dict[str, View] = {}
+    for chunk in reader.store(store=store).stream().to_chunks():
+        path, row = str(chunk.entity_path), _rows(chunk)
+        if match := _OVERRIDE.match(path):
+            if "SeriesLines:colors" in row:
+                view = views.setdefault(match.group(1), View())
+                view.lines[match.group(2)] = (
+                    row["SeriesLines:colors"][0],
+                    row["SeriesLines:names"][0],
+                )
+        elif match := _VIEW_PART.match(path):
+            view = views.setdefault(match.group(1), View())
+            if match.group(2) is None:
+                view.kind = row["ViewBlueprint:class_identifier"][0]
+                view.name = row["ViewBlueprint:display_name"][0]
+                view.origin = row["ViewBlueprint:space_origin"][0]
+            elif match.group(2) == "ViewContents":
+                view.contents = row["ViewContents:query"]
+            elif row.get("ScalarAxis:range"):
+                low, high = row["ScalarAxis:range"][0]
+                view.y_range = (low, high)
+    return views
+
+
+def stored_texts(rrd: Path, path: str) -> list[str]:
+    """Every text logged at ``path`` in the recording (TextLog or TextDocument)."""
+    texts = []
+    for chunk in RrdReader(rrd).store().stream().filter(content=path).to_chunks():
+        batch = chunk.to_record_batch()
+        for i, f in enumerate(batch.schema):
+            if f.name.endswith(":text"):
+                texts += batch.column(i).to_pylist()
+    return [t[0] if isinstance(t, list) else t for t in texts]
+
+
+def _rgba(rgb: tuple[int, int, int]) -> int:
+    r, g, b = rgb
+    return (r << 24) | (g << 16) | (b << 8) | 0xFF
+
+
+def check_blueprint(views: dict[str, View]) -> None:
+    """The assertions every stored blueprint of a run must satisfy."""
+    by_kind: dict[str, list[View]] = {}
+    for view in views.values():
+        by_kind.setdefault(view.kind, []).append(view)
+    assert [v.origin for v in by_kind.get("TextDocument", [])] == [SUMMARY_ENTITY]
+    assert [v.origin for v in by_kind.get("TextLog", [])] == [EVENTS_ENTITY]
+
+    series = by_kind["TimeSeries"]
+    for view in series:
+        assert set(view.contents) == set(view.lines), f"{view.name}: a series has no colour"
+        label_of: dict[int, str] = {}
+        for colour, label in view.lines.values():
+            assert label_of.setdefault(colour, label) == label, (
+                f"{view.name}: {label!r} and {label_of[colour]!r} share a colour"
+            )
+
+    pressures = [v for v in series if {COMMANDED_PRESSURE, MEASURED_PRESSURE} <= set(v.contents)]
+    assert len(pressures) == 1, "no view shows commanded and measured thrust pressure together"
+    commanded, measured = (
+        pressures[0].lines[p][0] for p in (COMMANDED_PRESSURE, MEASURED_PRESSURE)
+    )
+    assert commanded == _rgba(COLOURS["commanded"]) and measured == _rgba(COLOURS["measured"])
+
+    zoomed = [v for v in series if v.y_range is not None and derived("error_mm") in v.contents]
+    assert len(zoomed) == 1, "no zoomed error view"
+    low, high = zoomed[0].y_range or (0.0, 0.0)
+    assert low == pytest.approx(-ERROR_ZOOM_MM) and high == pytest.approx(ERROR_ZOOM_MM)
+    assert high < 1.0, "the zoom must show an error well under a millimetre"
+    for band in ("settle", "final"):
+        for side in ("upper", "lower"):
+            assert tolerance(band, side) in zoomed[0].contents
+
+
+SUMMARY = {
+    "outcome": "fail",
+    "reasons": ["final_error_mm 0.031 > 0.02"],
+    "scenario": "exp1",
+    "controller": "lugre",
+    "description": "the paper's experiment 1",
+    "seed": 7,
+    "metrics": {"settle_time_s": 1.44, "final_error_mm": 0.031, "bound_switches": 0},
+    "started_at": "2026-12-16T08:00:00Z",
+}
+
+
+def test_a_recording_stores_the_blueprint_events_summary_and_bands(tmp_path: Path) -> None:
+    rrd = tmp_path / "run.rrd"
+    rec = RerunRecording(rrd, recording_id="test-viz", run_name="exp1 / lugre")
+    for k in range(20):
+        rec.scalar(derived("error_mm"), k, 0.08 * k, 1.0 / (k + 1))
+        rec.scalar(COMMANDED_PRESSURE, k, 0.08 * k, 15.0)
+        rec.scalar(MEASURED_PRESSURE, k, 0.08 * k, 14.9)
+    rec.event(EVENTS_ENTITY, 5, 0.4, "rig entered safe-stop at step 5")
+    rec.log_tolerance_bands({"settle": 0.5, "final": 0.02, "unjudged": None}, 19, 0.08)
+    rec.log_summary(SUMMARY)
+    rec.close()
+
+    verify = subprocess.run(
+        ["rerun", "rrd", "verify", str(rrd)], capture_output=True, text=True, check=False
+    )
+    assert verify.returncode == 0, verify.stderr
+    check_blueprint(stored_views(rrd))
+    assert stored_texts(rrd, EVENTS_ENTITY) == ["rig entered safe-stop at step 5"]
+    (markdown,) = stored_texts(rrd, SUMMARY_ENTITY)
+    assert markdown == summary_markdown(SUMMARY)
+    assert stored_texts(rrd, tolerance("unjudged", "upper")) == []
+
+
+def test_summary_markdown_names_verdict_reasons_metrics_and_scenario() -> None:
+    text = summary_markdown(SUMMARY)
+    assert text.startswith("# FAIL\n")
+    assert "**exp1** with **lugre**" in text
+    assert "- final_error_mm 0.031 > 0.02" in text
+    assert "| settle_time_s | 1.44 |" in text and "| bound_switches | 0 |" in text
+    assert "| seed | 7 |" in text and "the paper's experiment 1" in text
+    assert "started_at: `2026-12-16T08:00:00Z`" in text
+
+
+def test_summary_markdown_reads_the_older_keys_and_missing_ones() -> None:
+    text = summary_markdown({"verdict": "pass", "failures": [], "metrics": {"x": None}})
+    assert text.startswith("# PASS\n")
+    assert "every judged metric within its limit" in text and "| x | — |" in text
+    assert summary_markdown({}).startswith("# UNKNOWN\n")
+
+
+def test_a_view_refuses_two_series_in_one_colour() -> None:
+    with pytest.raises(ValueError, match="colour of its own"):
+        _series_view("x", ("/a", "first", "measured"), ("/b", "second", "measured"))
+
+
+def test_bench_run_stores_this_blueprint(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    env = {**os.environ, "CI": "1", "PYTHONPATH": str(REPO)}
+    done = subprocess.run(
+        [sys.executable, "-m", "bench", "run", "exp1", "--controller", "baseline", "--out",
+         str(out)],
+        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300, check=False,
+    )  # fmt: skip
+    assert done.returncode in (0, 1), done.stderr
+    check_blueprint(stored_views(out / "run.rrd"))
