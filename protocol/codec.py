@@ -407,8 +407,13 @@ class Receiver:
     The alive counter is checked as AUTOSAR E2E profile 2 does: an increment of 1 is OK; an
     increment up to ``max_counter_jump`` (MaxDeltaCounter) means frames were lost but this one is
     fresh: it is accepted and the loss counted (``counter_jumps``, ``frames_lost``); a repeated
-    counter (a replay, a duplicate) or a larger jump (wrong sequence) drops the frame, counted. A
-    frame whose CRC fails, or with an unknown id, a wrong length or an out-of-range value is
+    counter (a replay, a duplicate) or a larger jump (wrong sequence, a stale frame) drops the
+    frame, counted. The counter state moves only on an accepted frame: a dropped frame never makes
+    the next genuine one look out of sequence. After an outage longer than the window, the sender's
+    stream is accepted again as soon as its counter re-enters the window (within 16 frames);
+    :meth:`reset_counters` forgets the state at once. A replay older than 16 - MaxDeltaCounter
+    frames can land in the window of the 4-bit counter; the nodes' ``Step`` check is what rejects
+    it. A frame whose CRC fails, or with an unknown id, a wrong length or an out-of-range value is
     dropped and counted. Nothing raises: a garbage frame never stops a receiver.
 
     :param db: the protocol database (default: :func:`load`).
@@ -485,10 +490,16 @@ class Receiver:
         return decoded
 
     def _counter_ok(self, decoded: Decoded) -> bool:
+        """AUTOSAR E2E profile 2's counter check; the state moves only when the frame is accepted.
+
+        A repeated counter (delta 0) or one outside the window (delta > MaxDeltaCounter, e.g. a
+        stale frame) is dropped without touching the last accepted counter, so a replayed, stale
+        or flooded frame can never make the next genuine frame look out of sequence.
+        """
         counter = int(decoded.signals[COUNTER_SIGNAL])
         last = self._last_counter.get(decoded.frame_id)
-        self._last_counter[decoded.frame_id] = counter
         if last is None:
+            self._last_counter[decoded.frame_id] = counter
             return True
         delta = (counter - last) % COUNTER_MODULO
         if delta == 0:
@@ -505,4 +516,5 @@ class Receiver:
         if delta > 1:
             self.stats.counter_jumps += 1
             self.stats.frames_lost += delta - 1
+        self._last_counter[decoded.frame_id] = counter
         return True

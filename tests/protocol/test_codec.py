@@ -91,8 +91,14 @@ def test_out_of_range_encode_names_signal_value_and_range(name, signal, value) -
 def _valid(name: str) -> dict:
     return {
         "ThrustCmd": {"ThrustEnable": 1, "Step": 1, "ThrustPressure": 10.0, "GroupMask": 1},
-        "RigFeedback": {"RigState": "Running", "Step": 1, "EncoderPosition": 1.0,
-                        "EndStopRetracted": 0, "EndStopExtended": 0, "ThrustActive": 1},
+        "RigFeedback": {
+            "RigState": "Running",
+            "Step": 1,
+            "EncoderPosition": 1.0,
+            "EndStopRetracted": 0,
+            "EndStopExtended": 0,
+            "ThrustActive": 1,
+        },
         "LoadCmd": {"LoadEnable": 1, "Step": 1, "LoadForce": 300.0},
         "OperatorSetpoint": {"RunRequest": 1, "DesiredSpeed": 1.0, "StartPosition": 205.0},
     }[name]
@@ -170,8 +176,13 @@ def test_receiver_drops_repeated_and_skipped_counters_and_counts_them() -> None:
     third = tx.message("ThrustCmd", _valid("ThrustCmd"))
     assert rx.accept(third) is None  # counter jumped by 2
     assert rx.stats.counter_sequence_errors == 1
-    assert rx.accept(tx.message("ThrustCmd", _valid("ThrustCmd"))) is not None  # resynchronised
-    assert rx.stats.counter_errors == 2 and rx.stats.accepted == 2
+    # the dropped frame did not move the state: the next frames stay out of the window until the
+    # sender's counter comes round to last + 1 (14 frames later), then the stream is accepted again
+    late = [rx.accept(tx.message("ThrustCmd", _valid("ThrustCmd"))) is not None for _ in range(15)]
+    assert late == [False] * 14 + [True]
+    assert rx.stats.counter_errors == 16 and rx.stats.accepted == 2
+    rx.reset_counters()
+    assert rx.accept(third) is not None  # after a reset any counter is the first
 
 
 def test_counter_wraps_from_15_to_0_without_error() -> None:
@@ -229,3 +240,72 @@ def test_default_receiver_accepts_a_fresh_frame_after_lost_ones_like_e2e_profile
         tx.message("ThrustCmd", _valid("ThrustCmd"))
     assert rx.accept(tx.message("ThrustCmd", _valid("ThrustCmd"))) is None  # wrong sequence
     assert rx.stats.counter_sequence_errors == 1 and rx.stats.counter_errors == 1
+
+
+def _thrust(counter: int, step: int, pressure: float = 10.0) -> can.Message:
+    values = {"ThrustEnable": 1, "Step": step, "ThrustPressure": pressure, "GroupMask": 1}
+    return _msg(DB.frame_id("ThrustCmd"), DB.encode("ThrustCmd", values, counter=counter))
+
+
+def test_a_stale_frame_does_not_make_the_next_genuine_one_drop() -> None:
+    rx = codec.Receiver(DB, names={"ThrustCmd"})
+    frames = [_thrust(5, 100), _thrust(6, 101), _thrust(0, 90), _thrust(7, 102)]
+    assert [rx.accept(m) is not None for m in frames] == [True, True, False, True]
+    assert rx.stats.counter_sequence_errors == 1 and rx.stats.accepted == 3
+
+
+MAX_DELTA = codec.DEFAULT_MAX_COUNTER_JUMP
+#: a replay of a frame sent up to REACH counts before the last accepted one lands outside the
+#: window of the 4-bit counter (an older one is the nodes' Step check's to reject)
+REACH = codec.COUNTER_MODULO - MAX_DELTA - 1
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=st.data(), first=st.integers(0, 15), n=st.integers(1, 40))
+def test_no_interleaving_of_replays_stale_and_random_frames_drops_a_genuine_frame(
+    data, first: int, n: int
+) -> None:
+    """A genuine stream (losses of up to MaxDeltaCounter - 1 frames in a row) interleaved with
+    replays of its own recent frames, valid frames with a counter outside the window, and random
+    bytes: every genuine frame is accepted, every injected one dropped."""
+    rx = codec.Receiver(DB, names={"ThrustCmd"})
+    counter, step = first, 1000
+    delivered: list[tuple[int, can.Message]] = []
+    for i in range(n):
+        if i:
+            gap = data.draw(st.integers(1, MAX_DELTA), label="gap")  # gap - 1 frames lost
+            counter, step = (counter + gap) % 16, step + gap
+        pressure = data.draw(st.integers(0, 40_000), label="pressure") / 1000
+        genuine = _thrust(counter, step, pressure)
+        assert rx.accept(genuine) is not None, (i, rx.stats.last_error)
+        delivered.append((step, genuine))
+        for _ in range(data.draw(st.integers(0, 4), label="injected")):
+            kind = data.draw(st.sampled_from(["replay", "out-of-window", "random"]), label="kind")
+            if kind == "replay":
+                recent = [m for k, m in delivered if step - k <= REACH]
+                bad = data.draw(st.sampled_from(recent), label="replayed")
+            elif kind == "out-of-window":
+                delta = data.draw(st.sampled_from([0, *range(MAX_DELTA + 1, 16)]), label="delta")
+                old = step - data.draw(st.integers(0, 500), label="age")
+                bad = _thrust((counter + delta) % 16, old % 65536)
+            else:
+                raw = bytearray(data.draw(st.binary(min_size=8, max_size=8), label="bytes"))
+                crc = DB._crc(raw, DB.info["ThrustCmd"].data_id_list)
+                if raw[0] == crc:
+                    raw[0] ^= 0x01  # a random frame, not a forgery that happens to pass the CRC
+                bad = _msg(DB.frame_id("ThrustCmd"), bytes(raw))
+            accepted = rx.accept(bad)
+            assert accepted is None, (kind, bytes(bad.data).hex())
+    assert rx.stats.accepted == n
+
+
+@settings(max_examples=60, deadline=None)
+@given(first=st.integers(0, 15), n=st.integers(2, 40), copies=st.integers(1, 3))
+def test_every_duplicate_is_dropped_and_counted(first: int, n: int, copies: int) -> None:
+    rx = codec.Receiver(DB, names={"ThrustCmd"})
+    for i in range(n):
+        msg = _thrust((first + i) % 16, i)
+        assert rx.accept(msg) is not None
+        for _ in range(copies):
+            assert rx.accept(msg) is None
+    assert rx.stats.counter_repeats == n * copies and rx.stats.accepted == n
