@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import random
 import re
 from pathlib import Path
 
 import can
 import pytest
+from cantools.autosar.end_to_end import compute_profile2_crc
+from cantools.database.errors import DecodeError as CantoolsDecodeError
+from cantools.database.namedsignalvalue import NamedSignalValue
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -309,3 +313,85 @@ def test_every_duplicate_is_dropped_and_counted(first: int, n: int, copies: int)
         for _ in range(copies):
             assert rx.accept(msg) is None
     assert rx.stats.counter_repeats == n * copies and rx.stats.accepted == n
+
+
+# -- the compiled codec against cantools, the reference ------------------------------------------
+
+
+def _cantools_frame(name: str, values: dict, counter: int) -> bytes:
+    """The frame as cantools alone encodes it (strict), E2E CRC by cantools' own profile 2 code."""
+    message = DB.message(name)
+    full = dict(values)
+    ids = DB.info[name].data_id_list
+    if ids is not None:
+        full.update({codec.CRC_SIGNAL: 0, codec.COUNTER_SIGNAL: counter})
+    data = bytearray(message.encode(full, strict=True))
+    if ids is not None:
+        data[0] = compute_profile2_crc(bytes(data), ids[counter])
+    return bytes(data)
+
+
+def _named(decoded: dict) -> dict:
+    return {k: (str(v) if isinstance(v, NamedSignalValue) else v) for k, v in decoded.items()}
+
+
+@pytest.mark.parametrize("name", DB.names)
+@settings(max_examples=150, deadline=None)
+@given(data=st.data(), counter=st.integers(0, 15))
+def test_compiled_codec_equals_cantools_on_every_message(name: str, data, counter: int) -> None:
+    values = data.draw(frames(name))
+    frame = DB.encode(name, values, counter=counter)
+    assert frame == _cantools_frame(name, values, counter)
+    decoded = DB.decode(DB.frame_id(name), frame).signals
+    reference = _named(DB.message(name).decode(frame, decode_choices=True, scaling=True))
+    assert decoded == reference
+    assert all(type(decoded[k]) is type(reference[k]) for k in reference)
+
+
+def _in_dbc_range(name: str, decoded: dict) -> bool:
+    for key, value in decoded.items():
+        signal = DB.message(name).get_signal_by_name(key)
+        if signal.choices:
+            if not isinstance(value, NamedSignalValue):
+                return False
+        elif not signal.minimum - 1e-9 <= value <= signal.maximum + 1e-9:
+            return False
+    return True
+
+
+@pytest.mark.parametrize("name", DB.names)
+@settings(max_examples=150, deadline=None)
+@given(payload=st.binary(min_size=8, max_size=8))
+def test_compiled_decode_of_any_payload_equals_cantools_or_refuses_what_is_out_of_range(
+    name: str, payload: bytes
+) -> None:
+    layout = DB.layouts[name]
+    got = layout.unpack(int.from_bytes(payload, "little"))
+    try:
+        reference = DB.message(name).decode(payload, decode_choices=True, scaling=True)
+    except CantoolsDecodeError:  # cantools refuses an unknown multiplexer value
+        assert got is None
+        return
+    if _in_dbc_range(name, reference):
+        assert got == _named(reference)
+    else:
+        assert got is None
+        assert re.search("outside its range|is not one of", str(layout.explain(payload, 0)))
+
+
+def test_table_crc_equals_autosar_e2e_c_code_and_cantools() -> None:
+    e2e_crc = pytest.importorskip("e2e.crc")
+    e2e_p02 = pytest.importorskip("e2e.p02")
+    from protocol import crc
+
+    assert crc.crc8h2f(b"123456789") == e2e_crc.calculate_crc8_h2f(b"123456789") == 0xDF
+    rng = random.Random(7)
+    for name in (n for n in DB.names if DB.info[n].protected):
+        ids = DB.info[name].data_id_list
+        for _ in range(200):
+            data = bytearray(rng.randbytes(8))
+            data[0] = crc.profile2_crc(data, ids[data[1] & 0xF])
+            word = int.from_bytes(data, "little")
+            assert data[0] == crc.profile2_crc_word(word, ids[data[1] & 0xF])
+            assert data[0] == compute_profile2_crc(bytes(data), ids[data[1] & 0xF])
+            assert e2e_p02.e2e_p02_check(bytes(data), bytes(ids), length=8)
