@@ -62,19 +62,22 @@ class Node:
 class ProcessNode(Node):
     """A node as its own OS process; its stdout and stderr go to ``log_path``."""
 
-    def __init__(self, name: str, argv: Sequence[str], log_path: Path) -> None:
+    def __init__(self, name: str, argv: Sequence[str], log_path: Path,
+                 env: dict[str, str] | None = None, pass_fds: Sequence[int] = ()) -> None:
         self.name = name
         self.argv = list(argv)
         self.log_path = Path(log_path)
+        self.env = dict(env or {})  # added to this process's environment
+        self.pass_fds = tuple(pass_fds)  # inherited by the child (e.g. its bus credential)
         self._proc: subprocess.Popen[bytes] | None = None
         self._log = None
 
     def start(self) -> None:
         self._log = open(self.log_path, "ab")  # noqa: SIM115 - closed in stop()
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", **self.env}
         self._proc = subprocess.Popen(
             self.argv, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            env=env, preexec_fn=_die_with_parent if sys.platform == "linux" else None,
+            env=env, pass_fds=self.pass_fds, preexec_fn=_die_with_parent if sys.platform == "linux" else None,
         )
 
     @property

@@ -177,6 +177,7 @@ class BenchRun:
         self._stopping = False
         self._rig_faults_path: Path | None = None
         self._bus_faults_path: Path | None = None
+        self.mesh: Any = None  # the run's private zenoh mesh (protocol.bus.make_run_mesh)
 
     # -- set-up -------------------------------------------------------------------------------
 
@@ -428,8 +429,17 @@ class BenchRun:
         _write_json(self.folder / "summary.json", summary)
         self.nodes = self._make_nodes()
         started = time.perf_counter()
+        # a zenoh run gets its own authenticated mesh; the bench's bus is its hub
+        self.mesh = bus_mod.make_run_mesh(self.bus_spec, roster=("bench", "rig", "controller"),
+                                          started=[n.name for n in self.nodes])
         for node in self.nodes:  # processes before this process opens zenoh or rerun threads
+            fd = None
+            if self.mesh is not None and isinstance(node, nodes_mod.ProcessNode):
+                node.env, fd = self.mesh.child_secret(node.name)
+                node.pass_fds = (fd,)
             node.start()
+            if fd is not None:
+                os.close(fd)
         self.bus = bus_mod.open_bus(self._node_bus("bench"), arm=opts.arm, role="bench",
                                     receive_own_messages=True)
         self._channel = bus_mod.parse_bus_spec(self.bus_spec).channel
@@ -492,7 +502,10 @@ class BenchRun:
         finally:
             nodes_mod.wait_all(self.nodes, 2.0)
             self.exit_codes = {n.name: n.poll() for n in self.nodes}
+            self.bus_report = bus_mod.bus_report(self.bus)
             self.bus.shutdown()
+            if self.mesh is not None:
+                self.mesh.close()
 
     # -- results ------------------------------------------------------------------------------
 
@@ -535,6 +548,14 @@ class BenchRun:
                                   reference_offset_mm=series["offset"])
         live = self.live
         problems = list(self.problems)
+        security = getattr(self, "bus_report", bus_mod.bus_report(self.bus))
+        for name, count in sorted(security["foreign_frames"].items()):
+            problems.append(f"foreign frames on {name} from session "
+                            f"{', '.join(security['foreign_sources'].get(name, ['?']))} "
+                            f"({count} dropped)")
+        if security["shed_frames"]:
+            problems.append(f"the bench's receive queue overflowed: {security['shed_frames']} "
+                            "frames shed")
         if last_step >= 0 and live.last_feedback_step < 0:
             problems.append("no rig feedback arrived")
         safe_stop = live.safe_stop_step is not None
@@ -564,6 +585,7 @@ class BenchRun:
             },
             "timing": {"command_latency_ms": _stats(live.latency_ms.values()),
                        "sync_jitter_ms": _stats(live.jitter_ms.values())},
+            "security": security,
             "safety": {
                 "safe_stop": safe_stop,
                 "at_s": None if live.safe_stop_step is None

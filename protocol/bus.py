@@ -25,15 +25,21 @@ from __future__ import annotations
 
 import logging
 import urllib.parse
+from collections.abc import Sequence
+from pathlib import Path
 from dataclasses import dataclass, field
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import can
 import can.broadcastmanager
+import cantools
 import can.interfaces
 import can.util
 
 from protocol.errors import ConfigError, NotArmedError
+
+if TYPE_CHECKING:
+    from protocol.interfaces.zenoh.mesh import RunMesh
 
 LOG = logging.getLogger(__name__)
 
@@ -198,6 +204,8 @@ def open_bus(
         kwargs["receive_own_messages"] = True
     if parsed.channel is not None:
         kwargs["channel"] = parsed.channel
+    if parsed.interface == "zenoh" and role is not None:
+        kwargs.setdefault("node", role)
     try:
         bus = can.Bus(interface=parsed.interface, ignore_config=True, **kwargs)
     except ConfigError:
@@ -215,3 +223,42 @@ def open_bus(
         bus = FaultInjectingBus(bus, load_bus_faults(str(faults_path), default_seed=fault_seed),
                                 fault_role)
     return bus
+
+
+def make_run_mesh(spec: str | BusSpec, *, roster: Sequence[str], started: Sequence[str],
+                  db: Any = None) -> RunMesh | None:
+    """The private mesh of one run, for a ``zenoh`` spec that names no endpoint (else None).
+
+    Call it before starting the nodes; the bus this process then opens on the channel is the
+    mesh's hub, and each node started gets its credential from :meth:`RunMesh.child_secret`.
+    Close it at the end of the run (it removes the channel's descriptor).
+
+    :param roster: every node of the run, e.g. ``("bench", "rig", "controller")``.
+    :param started: the nodes this process starts (the others are external).
+    :param db: a cantools database (default: the project's DBC); a message id is owned by its
+        DBC sender.
+    """
+    parsed = spec if isinstance(spec, BusSpec) else parse_bus_spec(spec)
+    if parsed.interface != "zenoh" or any(k in ("connect", "listen", "config", "mode")
+                                          for k, _ in parsed.options):
+        return None
+    from protocol.interfaces.zenoh.binding import owners_from_dbc
+    from protocol.interfaces.zenoh.mesh import RunMesh
+
+    if db is None:
+        db = cantools.database.load_file(str(Path(__file__).with_name("shield_hil.dbc")))
+
+    return RunMesh(parsed.channel or DEFAULT_CHANNEL, roster, started,
+                   owners_from_dbc(db, roster))
+
+
+def bus_report(bus: can.BusABC) -> dict[str, Any]:
+    """What the bus (or the bus inside a wrapper) refused: ``foreign_frames`` (per message),
+    ``foreign_sources`` (sessions per message) and ``shed_frames`` (receive queue full)."""
+    inner: Any = bus
+    while not hasattr(inner, "foreign_frames") and hasattr(inner, "inner"):
+        inner = inner.inner
+    if not hasattr(inner, "foreign_frames"):
+        return {"foreign_frames": {}, "foreign_sources": {}, "shed_frames": 0}
+    return {"foreign_frames": inner.foreign_frames(), "foreign_sources": inner.foreign_sources(),
+            "shed_frames": inner.shed_frames()}

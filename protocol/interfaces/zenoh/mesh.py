@@ -1,0 +1,276 @@
+"""One private, authenticated zenoh mesh per channel: where it is, and who may join it.
+
+A *mesh* is a zenoh router (the *hub*) on an ephemeral loopback port, with user/password
+authentication and credentials made when the mesh is made. Everything a process of the same OS
+user needs to join the channel is a *descriptor*, one JSON file (mode 0600) in the per-user
+runtime directory (:func:`runtime_dir`, mode 0700), removed when the hub closes:
+
+``{"channel", "endpoint", "hub_pid", "user", "password", "roles", "owners"}``
+
+- ``user``/``password``: the *tool* credential (``python -m can.logger -i zenoh -c NAME``,
+  ``cantools monitor``, ``can.player``). A tool publishes only under its own key, so on a bench
+  mesh its frames on an owned id are recognised as foreign (``binding.py``).
+- ``roles``: credentials of roster nodes the bench did *not* start itself (``--rig external``).
+- ``owners``: ``{frame id: [node, message]}`` on a bench mesh; absent on an ad-hoc mesh.
+
+A bench run makes its mesh with :class:`RunMesh` before it starts its nodes: the bench's own bus
+is the hub, and each node it starts gets its credential through an inherited pipe (never argv,
+never the environment, never a file), read once by the node's bus (:func:`node_secret`).
+Without a bench, the first bus to open a channel makes an ad-hoc mesh (tool credential only).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import secrets
+import socket
+import stat
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+from protocol.errors import BusError, ConfigError
+from protocol.interfaces.zenoh.wire import KEY_PREFIX
+
+#: environment variable naming the inherited pipe fd that carries a node's credential
+SECRET_FD_ENV: Final = "SHIELD_HIL_ZENOH_SECRET_FD"
+TOOL_USER: Final = "tool"
+HUB_USER: Final = "bench"
+
+
+@dataclass(frozen=True)
+class Credential:
+    user: str
+    password: str
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """A channel's mesh as its descriptor says (``owners`` is None on an ad-hoc mesh)."""
+
+    channel: str
+    endpoint: str
+    hub_pid: int
+    tool: Credential
+    roles: Mapping[str, Credential] = field(default_factory=dict)
+    owners: Mapping[int, tuple[str, str]] | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"channel": self.channel, "endpoint": self.endpoint, "hub_pid": self.hub_pid,
+                "user": self.tool.user, "password": self.tool.password,
+                "roles": {k: [c.user, c.password] for k, c in self.roles.items()},
+                "owners": None if self.owners is None
+                else {str(k): list(v) for k, v in self.owners.items()}}
+
+    @classmethod
+    def from_json(cls, doc: Mapping[str, Any]) -> Mesh:
+        owners = doc.get("owners")
+        return cls(
+            channel=str(doc["channel"]), endpoint=str(doc["endpoint"]),
+            hub_pid=int(doc["hub_pid"]), tool=Credential(str(doc["user"]), str(doc["password"])),
+            roles={k: Credential(str(u), str(p)) for k, (u, p) in doc.get("roles", {}).items()},
+            owners=None if owners is None
+            else {int(k): (str(n), str(m)) for k, (n, m) in owners.items()})
+
+
+@dataclass(frozen=True)
+class Hub:
+    """What the hub of a mesh needs: every user's password, and the access control."""
+
+    mesh: Mesh
+    users: Mapping[str, str]
+    access_control: Mapping[str, Any] | None
+
+
+@dataclass(frozen=True)
+class NodeSecret:
+    """A node's way into its bench's mesh (never written to disk)."""
+
+    channel: str
+    endpoint: str
+    credential: Credential
+    owners: Mapping[int, tuple[str, str]] | None
+
+
+_HUBS: dict[str, Hub] = {}  # channel -> the hub this process holds
+_NODE_SECRETS: dict[str, NodeSecret] = {}
+_fd_read = False
+
+
+def runtime_dir() -> Path:
+    """The per-user runtime directory (``$XDG_RUNTIME_DIR/shield_hil``, else
+    ``<tmp>/shield_hil-<uid>``), created 0700; refused if another user owns it or it is open."""
+    base = os.environ.get("XDG_RUNTIME_DIR", "")
+    uid = os.getuid()
+    if base and os.path.isdir(base) and os.stat(base).st_uid == uid:
+        path = Path(base) / "shield_hil"
+    else:
+        path = Path(tempfile.gettempdir()) / f"shield_hil-{uid}"
+    with contextlib.suppress(FileExistsError):
+        path.mkdir(mode=0o700)
+    info = os.lstat(path)
+    if not stat.S_ISDIR(info.st_mode) or info.st_uid != uid or info.st_mode & 0o077:
+        raise BusError(f"runtime directory {path} must be a directory of uid {uid} with mode "
+                       f"0700 (found mode {stat.S_IMODE(info.st_mode):o}, uid {info.st_uid})")
+    return path
+
+
+def descriptor_path(channel: str) -> Path:
+    return runtime_dir() / f"zenoh-{channel}.json"
+
+
+@contextlib.contextmanager
+def channel_lock(channel: str) -> Iterator[None]:
+    """Serialise looking up / making the mesh of ``channel`` among this user's processes."""
+    fd = os.open(runtime_dir() / f"zenoh-{channel}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def load(channel: str) -> Mesh | None:
+    """The live mesh of ``channel``, or None (a descriptor whose hub died is removed)."""
+    path = descriptor_path(channel)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise BusError(f"mesh descriptor {path}: {exc}") from exc
+    with os.fdopen(fd) as handle:
+        info = os.fstat(handle.fileno())
+        if info.st_uid != os.getuid() or info.st_mode & 0o077:
+            raise BusError(f"mesh descriptor {path}: must belong to uid {os.getuid()}, mode 0600")
+        try:
+            mesh = Mesh.from_json(json.load(handle))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise BusError(f"mesh descriptor {path} is malformed: {exc}") from exc
+    if not _alive(mesh.hub_pid):
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+        return None
+    return mesh
+
+
+def publish(mesh: Mesh) -> None:
+    """Write the descriptor (0600); fails if a live mesh of the channel exists."""
+    if load(mesh.channel) is not None:
+        raise ConfigError(f"zenoh channel {mesh.channel!r} is already in use by a run of this "
+                          f"user ({descriptor_path(mesh.channel)}); pick another channel")
+    path = descriptor_path(mesh.channel)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".zenoh-")  # mode 0600
+    with os.fdopen(fd, "w") as handle:
+        json.dump(mesh.to_json(), handle)
+    os.replace(tmp, path)
+
+
+def withdraw(mesh: Mesh) -> None:
+    """Remove the descriptor if it still describes ``mesh``."""
+    with contextlib.suppress(BusError):
+        current = load(mesh.channel)
+        if current is not None and current.endpoint == mesh.endpoint \
+                and current.hub_pid == mesh.hub_pid:
+            descriptor_path(mesh.channel).unlink(missing_ok=True)
+
+
+def free_loopback_endpoint() -> str:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+
+
+def new_password() -> str:
+    return secrets.token_urlsafe(24)
+
+
+def access_control(channel: str, users: Sequence[str]) -> dict[str, Any]:
+    """The hub's ACL: only the session authenticated as ``u`` may publish frames under
+    ``shield_hil/can/<channel>/<u>/**``."""
+    base = f"{KEY_PREFIX}/{channel}"
+    return {
+        "enabled": True, "default_permission": "allow",
+        "rules": [{"id": f"frames_of_{u}", "messages": ["put", "delete"], "flows": ["ingress"],
+                   "permission": "deny", "key_exprs": [f"{base}/{u}", f"{base}/{u}/**"]}
+                  for u in users],
+        "subjects": [{"id": f"not_{u}", "usernames": [o for o in users if o != u]}
+                     for u in users],
+        "policies": [{"id": f"only_{u}", "rules": [f"frames_of_{u}"], "subjects": [f"not_{u}"]}
+                     for u in users],
+    }
+
+
+def hub_for(channel: str) -> Hub | None:
+    """The hub this process is to hold for ``channel`` (registered by :class:`RunMesh`)."""
+    return _HUBS.get(channel)
+
+
+def node_secret(channel: str) -> NodeSecret | None:
+    """This node's credential for ``channel``, read once from the pipe its bench gave it."""
+    global _fd_read
+    if not _fd_read and SECRET_FD_ENV in os.environ:
+        _fd_read = True
+        try:
+            fd = int(os.environ.pop(SECRET_FD_ENV))
+            with os.fdopen(fd, "r") as pipe:
+                doc = json.load(pipe)
+            secret = NodeSecret(channel=str(doc["channel"]), endpoint=str(doc["endpoint"]),
+                                credential=Credential(str(doc["user"]), str(doc["password"])),
+                                owners=Mesh.from_json({**doc, "hub_pid": 0, "roles": {}}).owners)
+            _NODE_SECRETS[secret.channel] = secret
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise BusError(f"cannot read the mesh credential from {SECRET_FD_ENV}: {exc}") from exc
+    return _NODE_SECRETS.get(channel)
+
+
+class RunMesh:
+    """The mesh of one bench run: made before the nodes start, removed at the end.
+
+    :param roster: every node of the run (``bench`` is the hub and always in it).
+    :param started: the nodes the bench starts itself; the others (external) get their
+        credential in the descriptor.
+    :param owners: ``{frame id: (node, message)}`` (``binding.owners_from_dbc``).
+    """
+
+    def __init__(self, channel: str, roster: Sequence[str], started: Sequence[str],
+                 owners: Mapping[int, tuple[str, str]]) -> None:
+        users = {name: new_password() for name in {HUB_USER, *roster, TOOL_USER}}
+        external = {n: Credential(n, users[n]) for n in roster if n not in (*started, HUB_USER)}
+        self.mesh = Mesh(channel=channel, endpoint=free_loopback_endpoint(), hub_pid=os.getpid(),
+                         tool=Credential(TOOL_USER, users[TOOL_USER]), roles=external,
+                         owners=dict(owners))
+        self._users = users
+        with channel_lock(channel):
+            publish(self.mesh)
+        _HUBS[channel] = Hub(self.mesh, users, access_control(channel, sorted(users)))
+
+    def child_secret(self, node: str) -> tuple[dict[str, str], int]:
+        """``(environment additions, fd to inherit)`` carrying ``node``'s credential.
+        Close the fd (:func:`os.close`) once the child has started."""
+        read_fd, write_fd = os.pipe()
+        doc = {**self.mesh.to_json(), "user": node, "password": self._users[node]}
+        doc.pop("roles")
+        with os.fdopen(write_fd, "w") as pipe:
+            json.dump(doc, pipe)  # far below the pipe's buffer: never blocks
+        os.set_inheritable(read_fd, True)
+        return {SECRET_FD_ENV: str(read_fd)}, read_fd
+
+    def close(self) -> None:
+        _HUBS.pop(self.mesh.channel, None)
+        withdraw(self.mesh)
