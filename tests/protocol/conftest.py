@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import threading
+import uuid
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -28,6 +29,12 @@ def free_loopback_port() -> int:
 def endpoint() -> str:
     """A fresh ``tcp/127.0.0.1:<port>`` rendezvous endpoint, so tests never meet each other."""
     return f"tcp/127.0.0.1:{free_loopback_port()}"
+
+
+@pytest.fixture
+def channel() -> str:
+    """A channel name of this test alone (its private mesh is found by name)."""
+    return f"t_{uuid.uuid4().hex[:10]}"
 
 
 def child_env() -> dict[str, str]:

@@ -33,7 +33,8 @@ from .conftest import Child, child_env
 DBC_PATH = Path(__file__).resolve().parents[2] / "protocol" / "shield_hil.dbc"
 
 #: A bus node in its own OS process. argv[1] is a JSON file:
-#: {endpoint, channel, peers, frames: [[id, hex, extended]], expect, pad}. It opens the bus,
+#: {endpoint, channel, peers, frames: [[id, hex, extended]], expect, pad}. It opens the bus
+#: (on the channel's private mesh when endpoint is null),
 #: prints READY, waits for `peers` other buses, sends `frames`, receives `expect` frames, prints
 #: RESULT <json>, then waits for a line on stdin before it shuts down; with `pad` it sends
 #: PAD_ID frames at about 1 kHz while it waits.
@@ -43,7 +44,8 @@ import json, sys, threading, time, can
 cfg = json.load(open(sys.argv[1]))
 stop = threading.Event()
 threading.Thread(target=lambda: (sys.stdin.readline(), stop.set()), daemon=True).start()
-bus = can.Bus(interface="zenoh", channel=cfg["channel"], connect=cfg["endpoint"])
+kw = {} if cfg["endpoint"] is None else {"connect": cfg["endpoint"]}
+bus = can.Bus(interface="zenoh", channel=cfg["channel"], **kw)
 print("READY", bus.zid, flush=True)
 if not bus.wait_for_peers(cfg["peers"], 20.0):
     print("NOPEERS", bus.peers(), flush=True)
@@ -71,10 +73,11 @@ def start_node(
     counter = iter(range(1000))
 
     def _start(
-        frames: list[list[object]], expect: int, peers: int, channel: str = "t", pad: bool = False
+        frames: list[list[object]], expect: int, peers: int, channel: str = "t", pad: bool = False,
+        mesh: bool = False,
     ) -> Child:
         cfg_path = tmp_path / f"node{next(counter)}.json"
-        cfg = {"endpoint": endpoint, "channel": channel, "peers": peers,
+        cfg = {"endpoint": None if mesh else endpoint, "channel": channel, "peers": peers,
                "frames": frames, "expect": expect, "pad": pad}
         cfg_path.write_text(json.dumps(cfg))
         child = spawn([python, "-c", NODE, str(cfg_path)])
@@ -160,9 +163,9 @@ def _logged_non_pad_lines(path: Path) -> int:
                if "#" in line and f" {PAD_ID:03X}#" not in line)
 
 
-def test_logger_records_and_dbc_decodes(
+def test_logger_joins_a_live_channel_by_name_records_and_dbc_decodes(
     spawn: Callable[..., Child], python: str, start_node: Callable[..., Child],
-    endpoint: str, tmp_path: Path,
+    channel: str, tmp_path: Path,
 ) -> None:
     db = cantools.database.load_file(str(DBC_PATH))
     plain = [m for m in db.messages if not m.is_multiplexed()]
@@ -176,10 +179,12 @@ def test_logger_records_and_dbc_decodes(
             frames.append([message.frame_id, data.hex(), message.is_extended_frame])
             sent_values.append(values)
     log_path = tmp_path / "run.log"
-    logger = spawn([python, "-m", "can.logger", "-i", "zenoh", "-c", "t",
-                    "--bus-kwargs", f"connect={endpoint}", "-f", str(log_path)])
+    hub = spawn([python, "-m", "protocol.zenoh_hub", "--channel", channel])  # a live channel
+    hub.expect("zenoh hub")
+    logger = spawn([python, "-m", "can.logger", "-i", "zenoh", "-c", channel, "-f",
+                    str(log_path)])  # joins by name: the mesh is found in the runtime directory
     logger.expect("Connected to ZenohBus")
-    sender = start_node(frames=frames, expect=0, peers=1, pad=True)
+    sender = start_node(frames=frames, expect=0, peers=2, pad=True, channel=channel, mesh=True)
     result(sender)
     # The sender pads after the frames; once the logger's buffered writer has flushed every
     # frame to disk, the logger has certainly processed them, and SIGINT loses nothing we need.
@@ -201,8 +206,8 @@ def test_logger_records_and_dbc_decodes(
                                                            abs=signal_.scale / 2)
 
 
-def test_player_replays_a_log_to_another_process(
-    python: str, start_node: Callable[..., Child], endpoint: str, tmp_path: Path
+def test_player_replays_a_log_to_another_process_by_channel_name(
+    python: str, start_node: Callable[..., Child], channel: str, tmp_path: Path
 ) -> None:
     log_path = tmp_path / "replay.asc"
     start = time.time()
@@ -215,10 +220,9 @@ def test_player_replays_a_log_to_another_process(
     with can.Logger(str(log_path)) as writer:
         for msg in originals:
             writer(msg)
-    receiver = start_node(frames=[], expect=len(originals), peers=0)
+    receiver = start_node(frames=[], expect=len(originals), peers=0, channel=channel, mesh=True)
     played = subprocess.run(
-        [python, "-m", "can.player", "-i", "zenoh", "-c", "t",
-         "--bus-kwargs", f"connect={endpoint}", "--", str(log_path)],
+        [python, "-m", "can.player", "-i", "zenoh", "-c", channel, "--", str(log_path)],
         capture_output=True, text=True, timeout=60, env=child_env(),
     )
     assert played.returncode == 0, played.stderr
@@ -302,20 +306,21 @@ def test_filters_extended_ids_and_timestamps(open_bus_here: Callable[..., ZenohB
         assert msg.channel == "t"
 
 
-def test_survivors_reach_a_bus_that_joins_after_the_first_left(
+def test_clients_reconnect_to_the_successor_of_a_hub_that_left(
     open_bus_here: Callable[..., ZenohBus], endpoint: str
 ) -> None:
     first = open_bus_here()
     b, c = open_bus_here(), open_bus_here()
-    assert first.listen_endpoints == [endpoint]  # the first bus holds the rendezvous endpoint
+    assert first.mode == "router" and first.listen_endpoints == [endpoint]  # the hub
+    assert b.mode == c.mode == "client" and b.listen_endpoints == []
     assert b.wait_for_peers(2, 20) and c.wait_for_peers(2, 20)
-    first.shutdown()
-    b.send(can.Message(arbitration_id=0x1, is_extended_id=False))  # the mesh survives
+    b.send(can.Message(arbitration_id=0x1, is_extended_id=False))
     got = c.recv(20)
-    assert got is not None and got.arbitration_id == 0x1
+    assert got is not None and got.arbitration_id == 0x1  # client to client through the hub
+    first.shutdown()
     late = open_bus_here()
-    assert late.listen_endpoints == [endpoint]  # it claims the freed rendezvous endpoint
-    assert late.wait_for_peers(2, 20), "survivors did not reconnect to the new holder"
+    assert late.mode == "router" and late.listen_endpoints == [endpoint]  # claims the endpoint
+    assert late.wait_for_peers(2, 20), "the clients did not reconnect to the new hub"
     assert b.wait_for_peers(2, 20) and c.wait_for_peers(2, 20)
     late.send(can.Message(arbitration_id=0x2, is_extended_id=False))
     for bus in (b, c):
@@ -344,14 +349,14 @@ def test_client_mode_retries_until_someone_listens(
     assert msg is not None and msg.arbitration_id == 0x5
 
 
-def test_hub_router_serves_clients_and_peers(
+def test_hub_router_serves_every_bus(
     spawn: Callable[..., Child], python: str, open_bus_here: Callable[..., ZenohBus],
     endpoint: str,
 ) -> None:
     hub = spawn([python, "-m", "protocol.zenoh_hub", "--listen", endpoint])
     hub.expect("zenoh hub")
     peer_a = open_bus_here()
-    assert peer_a.listen_endpoints == ["tcp/127.0.0.1:0"]  # the hub holds the endpoint
+    assert peer_a.mode == "client" and peer_a.listen_endpoints == []  # the hub holds it
     peer_b = open_bus_here()
     client = open_bus_here(mode="client")
     for bus in (peer_a, peer_b, client):
