@@ -14,6 +14,7 @@ import contextlib
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -158,6 +159,8 @@ class BenchRun:
         self._bus_faults_path: Path | None = None
         self._last_step = -1
         self._loop_wall_s: float | None = None
+        self.mesh: Any = None  # the run's private zenoh mesh (protocol.bus.make_run_mesh)
+        self.bus_report: dict[str, Any] | None = None
 
     # -- set-up -------------------------------------------------------------------------------
 
@@ -269,6 +272,13 @@ class BenchRun:
         s, o = self.scenario, self.options
         rig_file = self._write_inputs()
         self.bounds = load_bounds(rig_file)
+        self.nodes = self._make_nodes(rig_file)
+        try:  # a zenoh run gets its own authenticated mesh; the bench's bus is its hub
+            self.mesh = bus_mod.make_run_mesh(self.bus_spec,
+                                              roster=("bench", "rig", "controller"),
+                                              started=[n.name for n in self.nodes])
+        except ConfigError as err:  # the channel is taken: the run already there goes on
+            raise RunAborted("error", f"another run is on the bus: {err}") from err
         self.bus = bus_mod.open_bus(self._node_bus("bench"), arm=o.arm, role="bench",
                                     receive_own_messages=True)
         self.recorder = Recorder(self.folder, run_name=f"{s.name} / {o.controller}",
@@ -280,10 +290,15 @@ class BenchRun:
         self.loop = BenchLoop(s, self.bus, self.recorder, mode=o.mode, nodes=[],
                               peer_timeout_s=o.peer_timeout_s, on_step=self._progress)
         self.loop.listen_for_other_bench()  # before anything is sent or started
-        self.nodes = self._make_nodes(rig_file)
         self.loop.nodes = self.nodes
         for node in self.nodes:
+            fd = None
+            if self.mesh is not None and isinstance(node, nodes_mod.ProcessNode):
+                node.env, fd = self.mesh.child_secret(node.name)
+                node.pass_fds = (fd,)
             node.start()
+            if fd is not None:
+                os.close(fd)
         self.loop.wait_for_peers({"rig", "controller"}, o.startup_timeout_s, self._preflight)
         loop_started = time.perf_counter()
         self._last_step = self.loop.run()
@@ -317,7 +332,12 @@ class BenchRun:
             self.exit_codes = {n.name: n.poll() for n in self.nodes}
             if self.bus is not None:
                 with contextlib.suppress(Exception):
+                    self.bus_report = bus_mod.bus_report(self.bus)
+                with contextlib.suppress(Exception):
                     self.bus.shutdown()
+            if self.mesh is not None:
+                with contextlib.suppress(Exception):
+                    self.mesh.close()
 
     # -- results ------------------------------------------------------------------------------
 
@@ -362,6 +382,15 @@ class BenchRun:
             dut_reference_offset_mm=series["dut_desired_mm"] - series["reference_mm"],
             latency_ms=series["command_latency_ms"] if realtime else None,
             jitter_ms=series["sync_jitter_ms"] if realtime else None)
+        security = self.bus_report or {"foreign_frames": {}, "foreign_sources": {},
+                                       "shed_frames": 0}
+        for name, count in sorted(security["foreign_frames"].items()):
+            sources = ", ".join(security["foreign_sources"].get(name, ["?"]))
+            problems.append(("error", f"foreign frames on {name} from session {sources} "
+                             f"({count} dropped): the run is invalid"))
+        if security["shed_frames"]:
+            problems.append(("error", f"the bench's receive queue overflowed: "
+                             f"{security['shed_frames']} frames shed"))
         if self._last_step >= 0 and ev.last_feedback_step < 0 and not problems:
             problems.append(("error", "no rig feedback arrived"))
         thrust = {k: float(v) for k, v in enumerate(series["thrust_kN"]) if math.isfinite(v)}
@@ -376,6 +405,7 @@ class BenchRun:
                                      loop.clock.missed_steps),
             "timing": {"command_latency_ms": stats(loop.clock.latency_ms.values()),
                        "sync_jitter_ms": stats(loop.clock.jitter_ms.values())},
+            "security": security,
             "safety": safety_section(ev.safe_stop_step, ev.safe_stop_reason, s.period_s),
             "dut": {"last_state": ev.peers.get("controller"),
                     "last_reason": ev.peer_reason.get("controller"), "fault": ev.dut_fault},
