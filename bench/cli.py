@@ -1,7 +1,7 @@
 """The ``bench`` command: ``run``, ``scenarios``, ``rig``, ``controller``.
 
-Exit codes: 0 the verdict passed, 1 it failed, 2 a usage or configuration error (the message says
-what is wrong and what is valid).
+Exit codes: 0 pass, 1 fail (the controller's fault), 2 a usage or configuration error (the message
+says what is wrong and what is valid), 3 error (the run is invalid, not the controller's fault).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 from protocol.errors import ConfigError, HilError
 
-EXIT_PASS, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+EXIT_PASS, EXIT_FAIL, EXIT_USAGE, EXIT_ERROR = 0, 1, 2, 3
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
@@ -37,9 +37,13 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
     p.add_argument("--latency-s", type=float, default=0.0,
                    help="lockstep: delay of the thrust command at the rig (default 0)")
-    p.add_argument("--step-timeout-s", type=float, default=2.0,
-                   help="lockstep: wall-clock wait for a thrust command before the step counts "
-                   "as missed (default 2)")
+    p.add_argument("--peer-timeout-s", type=float, default=10.0,
+                   help="liveness guard: a step no peer answered for this long ends the run as "
+                   "an error naming who was silent (default 10; never decides a result)")
+    p.add_argument("--startup-timeout-s", type=float, default=60.0,
+                   help="wait this long for the rig and the controller to be ready (default 60)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run already in the --out folder")
     p.add_argument("--faults", type=Path, help="TOML with a [faults] table, merged over the "
                    "scenario's own")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -57,7 +61,8 @@ def _do_run(args: argparse.Namespace) -> int:
     options = RunOptions(
         controller=args.controller, rig=args.rig, bus=args.bus, mode=args.mode, out=args.out,
         seed=args.seed, arm=args.arm, record_rrd=not args.no_rrd,
-        command_latency_s=args.latency_s, step_timeout_s=args.step_timeout_s,
+        command_latency_s=args.latency_s, peer_timeout_s=args.peer_timeout_s,
+        startup_timeout_s=args.startup_timeout_s, overwrite=args.overwrite,
         progress=not args.quiet and sys.stderr.isatty(),
     )
     print(f"bench: running {scenario.name} with {options.controller} on {options.bus} "
@@ -65,12 +70,16 @@ def _do_run(args: argparse.Namespace) -> int:
     result = run_scenario(scenario, options)
     s = result.summary
     m = s["metrics"]
-    print(f"verdict: {s['verdict']}")
-    for failure in s["failures"]:
+    print(f"outcome: {s['outcome']}")
+    for failure in s["reasons"]:
         print(f"  - {failure}")
-    print(f"  settle_time_s={m['settle_time_s']} final_error_mm={_fmt(m['final_error_mm'])} "
-          f"max_error_mm={_fmt(m['max_error_mm'])} peak_thrust_kN={_fmt(m['peak_thrust_kN'])} "
-          f"realtime_factor={s['realtime_factor']}")
+        if s["outcome"] in ("config-error", "error"):
+            print(f"bench: {s['outcome']}: {failure}", file=sys.stderr)
+    print(f"  settle_time_s={m.get('settle_time_s')} "
+          f"final_error_mm={_fmt(m.get('final_error_mm'))} "
+          f"max_error_mm={_fmt(m.get('max_error_mm'))} "
+          f"peak_thrust_kN={_fmt(m.get('peak_thrust_kN'))} "
+          f"realtime_factor={s.get('realtime_factor')}")
     print(f"folder: {result.folder}")
     return result.exit_code
 

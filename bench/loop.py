@@ -33,7 +33,7 @@ POST_FAULT_STEPS = 10
 LISTEN_S = 0.5  # before sending anything: longer than any bench's heartbeat period
 
 
-class RunAborted(Exception):
+class RunAbortError(Exception):
     """The run cannot go on; ``outcome`` is ``error``, ``fail`` or ``config-error``."""
 
     def __init__(self, outcome: str, reason: str) -> None:
@@ -57,7 +57,7 @@ class BenchLoop:
     """Drives one run on ``bus``; frames go through ``recorder`` and into ``evidence``."""
 
     def __init__(self, scenario: Scenario, bus: can.BusABC, recorder: Recorder, *, mode: str,
-                 nodes: Sequence[nodes_mod.Node], peer_timeout_s: float,
+                 nodes: Sequence[nodes_mod.Node], peer_timeout_s: float, channel: str | None,
                  on_step: Callable[[int], None] | None = None) -> None:
         self.scenario = scenario
         self.bus = bus
@@ -69,7 +69,7 @@ class BenchLoop:
         self.tx = codec.Transmitter(recorder.db)
         self.ev = Evidence()
         self.clock = Clock()
-        self.channel = getattr(bus, "channel", None)
+        self.channel = channel
         self.deaths: list[nodes_mod.Death] = []
         self.problems: list[tuple[str, str]] = []  # (outcome, reason)
         self.sent = 0
@@ -137,7 +137,7 @@ class BenchLoop:
                 self.ev.controller_gone = True
             if code == nodes_mod.EXIT_USAGE:
                 line = node.last_line() if hasattr(node, "last_line") else ""
-                raise RunAborted("config-error", f"the {node.name} refused its input (exit code "
+                raise RunAbortError("config-error", f"the {node.name} refused its input (exit code "
                                  f"2){': ' + line if line else ''}")
             text = (f"the {node.name} process died (exit code {code}) at step {k} "
                     f"(t = {k * self.scenario.period_s:.2f} s)")
@@ -155,7 +155,7 @@ class BenchLoop:
         deadline = time.perf_counter() + LISTEN_S
         self.pump(deadline, lambda: self.ev.foreign_bench)
         if self.ev.foreign_bench:
-            raise RunAborted("error", f"another bench is running on the bus {self.channel!r} "
+            raise RunAbortError("error", f"another bench is running on the bus {self.channel!r} "
                              "(its heartbeat was heard before this run sent anything); this run "
                              "refuses, so that one goes on undisturbed: use another channel")
 
@@ -169,16 +169,16 @@ class BenchLoop:
             self.pump(time.perf_counter() + 0.1, lambda: wanted <= set(self.ev.peers))
             self.check_nodes()
             if self.ev.foreign_bench:
-                raise RunAborted("error", f"another bench started on the bus {self.channel!r}")
+                raise RunAbortError("error", f"another bench started on the bus {self.channel!r}")
             if self.deaths:
-                raise RunAborted(*self.problems[0])
+                raise RunAbortError(*self.problems[0])
             missing = [f"a heartbeat of the {n}" for n in sorted(wanted - set(self.ev.peers))]
             if not missing and ready is not None:
                 why = ready()
                 missing = [why] if why else []
             if not missing:
                 return
-        raise RunAborted("error", f"start-up: no {', no '.join(missing)} within {timeout_s:g} s "
+        raise RunAbortError("error", f"start-up: no {', no '.join(missing)} within {timeout_s:g} s "
                          "(--startup-timeout-s)")
 
     # -- the run ------------------------------------------------------------------------------
@@ -209,10 +209,10 @@ class BenchLoop:
 
     def _abort_checks(self) -> None:
         if self.ev.foreign_bench:
-            raise RunAborted("error", f"another bench sends on the bus {self.channel!r}: the "
+            raise RunAbortError("error", f"another bench sends on the bus {self.channel!r}: the "
                              "run is invalid")
         if self.ev.rig_fault:
-            raise RunAborted("error", self.ev.rig_fault)
+            raise RunAbortError("error", self.ev.rig_fault)
 
     def _step(self, k: int) -> None:
         s = self.scenario
@@ -265,7 +265,7 @@ class BenchLoop:
             if self.ev.step_over(k):
                 return
             if time.perf_counter() - started >= self.peer_timeout_s:
-                raise RunAborted("error", self._silence_text(k, started))
+                raise RunAbortError("error", self._silence_text(k, started))
 
     def _silence_text(self, k: int, started: float) -> str:
         now = time.perf_counter()
@@ -282,7 +282,7 @@ class BenchLoop:
         for node in ("rig", "controller"):
             heard = self.ev.heard_at.get(node)
             if heard is not None and now - heard > self.peer_timeout_s and not self.dead(node):
-                raise RunAborted("error", f"the {node} is silent for {now - heard:.1f} s "
+                raise RunAbortError("error", f"the {node} is silent for {now - heard:.1f} s "
                                  f"(--peer-timeout-s {self.peer_timeout_s:g})")
 
     def wait_last_answers(self) -> None:

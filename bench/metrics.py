@@ -58,7 +58,7 @@ class Metrics:
 def _round(x: float | np.floating | None, step: float) -> float | None:
     if x is None or not np.isfinite(x):
         return None
-    digits = max(0, int(round(-np.log10(step))))
+    digits = max(0, round(-np.log10(step)))
     value = round(round(float(x) / step) * step, digits)
     return 0.0 if value == 0 else value  # no -0.0
 
@@ -174,6 +174,8 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
     is the bench's overrun: ``error``, and the timing expectations are then not judged.
     """
     reasons: list[tuple[str, str]] = list(findings.problems)
+    if any(kind in ("error", "config-error") for kind, _ in reasons):
+        return _worst(reasons)  # an invalid run: its figures judge nobody
 
     def fail(text: str) -> None:
         reasons.append(("fail", text))
@@ -219,6 +221,10 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
         else:
             check("command_latency_ms_p99", metrics.command_latency_ms_p99,
                   expect.command_latency_ms_p99_max, "ms")
+    return _worst(reasons)
+
+
+def _worst(reasons: list[tuple[str, str]]) -> tuple[str, list[str]]:
     outcome = "pass"
     for kind, _ in reasons:
         if _RANK[kind] > _RANK[outcome]:

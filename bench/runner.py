@@ -32,7 +32,7 @@ from bench import folder as folder_mod
 from bench import nodes as nodes_mod
 from bench import series as series_mod
 from bench.faults import check_faults
-from bench.loop import BenchLoop, RunAborted
+from bench.loop import BenchLoop, RunAbortError
 from bench.metrics import EXIT_CODES, Findings, compute_metrics, judge, stuck_encoder
 from bench.recorder import Recorder
 from bench.rigfile import load_bounds, rig_path
@@ -233,13 +233,13 @@ class BenchRun:
     # -- the run ------------------------------------------------------------------------------
 
     def execute(self) -> RunResult:
-        s, o = self.scenario, self.options
+        o = self.options
         started = time.perf_counter()
         self.summary_file.reserve(with_outcome(self._summary_base(), "running", []))
         with _sigterm_raises():
             try:
                 self._run()
-            except RunAborted as err:
+            except RunAbortError as err:
                 self.problems.append((err.outcome, err.reason))
             except ConfigError as err:
                 self.problems.append(("config-error", str(err)))
@@ -278,7 +278,7 @@ class BenchRun:
                                               roster=("bench", "rig", "controller"),
                                               started=[n.name for n in self.nodes])
         except ConfigError as err:  # the channel is taken: the run already there goes on
-            raise RunAborted("error", f"another run is on the bus: {err}") from err
+            raise RunAbortError("error", f"another run is on the bus: {err}") from err
         self.bus = bus_mod.open_bus(self._node_bus("bench"), arm=o.arm, role="bench",
                                     receive_own_messages=True)
         self.recorder = Recorder(self.folder, run_name=f"{s.name} / {o.controller}",
@@ -288,7 +288,8 @@ class BenchRun:
             self.recorder.event(0, f"faults injected in this run (seed {o.seed}): "
                                 f"{json.dumps(s.faults, sort_keys=True)}", "WARN")
         self.loop = BenchLoop(s, self.bus, self.recorder, mode=o.mode, nodes=[],
-                              peer_timeout_s=o.peer_timeout_s, on_step=self._progress)
+                              peer_timeout_s=o.peer_timeout_s, on_step=self._progress,
+                              channel=bus_mod.parse_bus_spec(self.bus_spec).channel)
         self.loop.listen_for_other_bench()  # before anything is sent or started
         self.loop.nodes = self.nodes
         for node in self.nodes:

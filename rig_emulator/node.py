@@ -12,7 +12,8 @@ other on zenoh or behind a gateway), the rig holds the sync until that command a
 later frame of the controller (its diagnostics or its ``Status_Controller``) proves it lost.
 ``RunNoCommand`` says no command answers step k-1: the rig advances at once. No wall-clock
 threshold decides anything: while it waits for the next sync the rig repeats its
-``Status_Rig`` (the last step it answered) with its idle heartbeat, which changes timing only. ``ThrustCmd(j)`` answers ``RigFeedback(j)`` and applies from t_j + latency in
+``Status_Rig`` (the last step it answered) with its idle heartbeat, which changes timing only.
+``ThrustCmd(j)`` answers ``RigFeedback(j)`` and applies from t_j + latency in
 lockstep (``--latency-s``, default 0), or from its arrival in realtime (arrival measured from the
 arrival of the last BenchSync). ``LoadCmd(j)`` applies from t_j (or from its arrival if later).
 
@@ -295,7 +296,8 @@ class RigNode:
         mask = int(sig["GroupMask"])
         if mask & ~self.params.all_groups_mask:
             self._reject(f"ThrustCmd({j}) GroupMask {mask} drives a group rig "
-                         f"{self.params.name!r} does not have (valid bits {self.params.all_groups_mask})")
+                         f"{self.params.name!r} does not have "
+                         f"(valid bits {self.params.all_groups_mask})")
             return
         enabled = int(sig["ThrustEnable"]) == 1
         if self.mode == "Realtime":
