@@ -178,7 +178,7 @@ class BenchLoop:
                 missing = [why] if why else []
             if not missing:
                 return
-        raise RunAbortError("error", f"start-up: no {', no '.join(missing)} within {timeout_s:g} s "
+        raise RunAbortError("error", f"start-up: still missing {'; '.join(missing)} after {timeout_s:g} s "
                          "(--startup-timeout-s)")
 
     # -- the run ------------------------------------------------------------------------------

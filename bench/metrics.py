@@ -174,6 +174,14 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
     is the bench's overrun: ``error``, and the timing expectations are then not judged.
     """
     reasons: list[tuple[str, str]] = list(findings.problems)
+    if findings.realtime:
+        limit = expect.sync_jitter_ms_max
+        limit = findings.period_s * 1e3 if limit is None else limit
+        jitter = metrics.sync_jitter_ms_max
+        if jitter is not None and jitter > limit:
+            reasons.append(("error", f"the bench overran: a sync went out {jitter:.4g} ms late, "
+                            f"beyond its limit {limit:g} ms (sync_jitter_ms_max); the realtime "
+                            "run is invalid"))
     if any(kind in ("error", "config-error") for kind, _ in reasons):
         return _worst(reasons)  # an invalid run: its figures judge nobody
 
@@ -210,17 +218,8 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
             fail(f"|e| reached {metrics.max_error_after_first_settle_mm:.4g} mm after it first "
                  f"settled, beyond the {SITE_TOLERANCE_MM} mm site tolerance")
     if findings.realtime:
-        jitter_limit = expect.sync_jitter_ms_max
-        if jitter_limit is None:
-            jitter_limit = findings.period_s * 1e3
-        jitter = metrics.sync_jitter_ms_max
-        if jitter is not None and jitter > jitter_limit:
-            reasons.append(("error", f"the bench overran: a sync went out {jitter:.4g} ms late, "
-                            f"beyond its limit {jitter_limit:g} ms (sync_jitter_ms_max); the "
-                            "realtime run is invalid"))
-        else:
-            check("command_latency_ms_p99", metrics.command_latency_ms_p99,
-                  expect.command_latency_ms_p99_max, "ms")
+        check("command_latency_ms_p99", metrics.command_latency_ms_p99,
+              expect.command_latency_ms_p99_max, "ms")
     return _worst(reasons)
 
 

@@ -1,33 +1,56 @@
-"""Metrics and verdicts against series whose answers are known by hand."""
+"""Metrics, outcomes and the bench's reference against answers known by hand."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from bench.metrics import compute_metrics, judge
-from bench.scenario import Expect
+from bench.metrics import Findings, compute_metrics, judge, stuck_encoder
+from bench.reference import Reference
+from bench.rigfile import load_bounds, rig_path
+from bench.scenario import Expect, load_scenario
 
 
-def test_settle_time_final_error_and_rms() -> None:
+def test_settle_time_final_error_and_rms_at_sensor_resolution() -> None:
     t = np.arange(0, 60.01, 0.08)
     e = np.where(t < 12.0, -5.0 * (1 - t / 12.0) - 0.6, 0.1 * np.sin(t))
     m = compute_metrics(t, e)
-    assert m.settle_time_s == pytest.approx(t[t >= 12.0][0])
+    assert m.settle_time_s == pytest.approx(t[t >= 12.0][0], abs=1e-3)
     last = t >= t[-1] - 5.0 + 1e-9
-    assert m.final_error_mm == pytest.approx(np.mean(np.abs(e[last])))
+    assert m.final_error_mm == pytest.approx(np.mean(np.abs(e[last])), abs=5e-4)
     after = e[t >= 12.0]
-    assert m.rms_error_mm == pytest.approx(np.sqrt(np.mean(after**2)))
-    assert m.max_error_mm == pytest.approx(5.6)
-    assert m.site_tolerance_time_s == pytest.approx(t[-5.0 * (1 - t / 12.0) - 0.6 > -2.0][0])
+    assert m.rms_error_mm == pytest.approx(np.sqrt(np.mean(after**2)), abs=5e-4)
+    assert m.max_error_mm == 5.6
+    assert m.site_tolerance_time_s == pytest.approx(t[-5.0 * (1 - t / 12.0) - 0.6 > -2.0][0],
+                                                    abs=1e-3)
+    for value in (m.final_error_mm, m.rms_error_mm, m.max_error_mm):
+        assert value is not None and round(value, 3) == value  # no 1.8e-15 mm
 
 
-def test_never_settled_is_null_and_fails_the_verdict() -> None:
+def test_a_perfect_track_reports_zero_not_float_noise() -> None:
+    t = np.arange(0, 10, 0.08)
+    m = compute_metrics(t, np.full(t.size, 1.8e-15))
+    assert m.final_error_mm == 0.0 and m.max_error_mm == 0.0
+
+
+def test_never_settled_is_null_and_fails_by_default() -> None:
     t = np.arange(0, 10, 0.08)
     m = compute_metrics(t, np.full(t.size, 1.0))
     assert m.settle_time_s is None and m.rms_error_mm is None
-    verdict, failures = judge(m, Expect(settle_time_s_max=5.0), safe_stop=False)
-    assert verdict == "fail" and "settle_time_s never reached" in failures[0]
+    outcome, reasons = judge(m, Expect(settle_time_s_max=5.0), Findings())
+    assert outcome == "fail" and "settle_time_s never reached" in reasons[0]
+    outcome, reasons = judge(m, Expect(), Findings())  # no [expect]: still a fail
+    assert outcome == "fail" and "settle band" in reasons[0]
+
+
+def test_without_expect_the_site_tolerance_after_the_first_settle_still_judges() -> None:
+    t = np.arange(0, 20, 0.08)
+    e = np.where((t > 10) & (t < 11), 2.5, 0.1)
+    m = compute_metrics(t, e)
+    assert m.max_error_after_first_settle_mm == 2.5
+    outcome, reasons = judge(m, Expect(), Findings())
+    assert outcome == "fail" and "2.0 mm site tolerance" in reasons[0]
+    assert judge(compute_metrics(t, np.full(t.size, 0.1)), Expect(), Findings()) == ("pass", [])
 
 
 def test_missing_samples_are_ignored_and_saturation_counted() -> None:
@@ -41,14 +64,69 @@ def test_missing_samples_are_ignored_and_saturation_counted() -> None:
     assert m.peak_thrust_kN == pytest.approx(900)
 
 
-def test_verdict_thresholds_and_safe_stop() -> None:
+def test_outcomes_rank_and_safe_stop() -> None:
     t = np.arange(0, 20, 0.08)
     m = compute_metrics(t, np.full(t.size, 0.1))
-    assert judge(m, Expect(final_error_mm_max=0.2), safe_stop=False) == ("pass", [])
-    verdict, failures = judge(m, Expect(final_error_mm_max=0.05), safe_stop=True,
-                              problems=["the controller process died"])
-    assert verdict == "fail"
-    assert failures[0] == "the controller process died"
-    assert any("final_error_mm = 0.1 mm exceeds 0.05 mm" in f for f in failures)
-    assert "the rig entered safe-stop" in failures
-    assert judge(m, Expect(safe_stop=True), safe_stop=True)[0] == "pass"
+    assert judge(m, Expect(final_error_mm_max=0.2), Findings()) == ("pass", [])
+    outcome, reasons = judge(m, Expect(final_error_mm_max=0.05), Findings(
+        safe_stop=True, problems=(("fail", "the controller process died"),)))
+    assert outcome == "fail" and reasons[0] == "the controller process died"
+    assert any("final_error_mm = 0.1 mm exceeds 0.05 mm" in f for f in reasons)
+    assert "the rig entered safe-stop" in reasons
+    assert judge(m, Expect(safe_stop=True), Findings(safe_stop=True))[0] == "pass"
+    invalid = judge(m, Expect(final_error_mm_max=0.05),
+                    Findings(problems=(("fail", "x"), ("error", "terminated (SIGTERM)"))))
+    assert invalid == ("error", ["x", "terminated (SIGTERM)"])  # an invalid run judges nobody
+    assert judge(m, Expect(), Findings(dut_fault="the controller latched Fault"))[0] == "fail"
+
+
+def test_realtime_overrun_of_the_bench_is_an_error_and_slow_commands_a_fail() -> None:
+    t = np.arange(0, 20, 0.08)
+    e = np.full(t.size, 0.1)
+    late = compute_metrics(t, e, jitter_ms=np.r_[np.zeros(t.size - 1), 358.0],
+                           latency_ms=np.full(t.size, 5.0))
+    outcome, reasons = judge(late, Expect(), Findings(realtime=True))
+    assert outcome == "error" and "the bench overran" in reasons[0] and "358" in reasons[0]
+    slow = compute_metrics(t, e, jitter_ms=np.full(t.size, 2.0),
+                           latency_ms=np.full(t.size, 30.0))
+    assert judge(slow, Expect(command_latency_ms_p99_max=40.0), Findings(realtime=True))[0] \
+        == "pass"
+    outcome, reasons = judge(slow, Expect(command_latency_ms_p99_max=20.0),
+                             Findings(realtime=True))
+    assert outcome == "fail" and "command_latency_ms_p99 = 30 ms" in reasons[0]
+    strict = judge(slow, Expect(sync_jitter_ms_max=1.0), Findings(realtime=True))
+    assert strict[0] == "error"
+
+
+def test_a_frozen_encoder_under_a_thrust_no_friction_holds_is_a_sensor_fault() -> None:
+    steps = range(40)
+    position = {k: 200.0 + 0.03 * min(k, 20) for k in steps}  # moves, then frozen from step 20
+    active = dict.fromkeys(steps, 1)
+    end = dict.fromkeys(steps, False)
+    load = dict.fromkeys(steps, 300.0)
+    held = stuck_encoder(position, active, end, dict.fromkeys(steps, 340.0), load, 60.0)
+    assert held is None  # 40 kN over the load: friction (60 kN) can hold the machine
+    pushed = stuck_encoder(position, active, end, dict.fromkeys(steps, 500.0), load, 60.0)
+    assert pushed is not None and "stuck" in pushed and "from step 20 to 31" in pushed
+    stopped = stuck_encoder(position, active, dict.fromkeys(steps, True),
+                            dict.fromkeys(steps, 500.0), load, 60.0)
+    assert stopped is None  # at an end stop the machine cannot move
+
+
+def test_the_reference_blends_speed_changes_on_the_step_grid() -> None:
+    r = Reference(205.0, [(0.0, 1.0), (4.8, 0.5)], 0.08)
+    assert r.mm(4.8) == pytest.approx(209.8)
+    assert r.mm(6.8) == pytest.approx(211.3)  # + 2 s x (1 + 0.5) / 2 mm/s
+    assert r.mm(8.8) == pytest.approx(212.3)
+    late = Reference(205.0, [(0.0, 1.0), (5.01, 0.5)], 0.08)  # takes effect at step 63
+    assert late.mm(63 * 0.08) == pytest.approx(205.0 + 63 * 0.08)
+    exp1 = load_scenario("exp1")
+    assert exp1.reference_mm(30.0) == pytest.approx(235.0)  # the paper: 235 mm at 30 s
+
+
+def test_the_rig_bounds_come_from_the_rig_file() -> None:
+    lab = load_bounds(rig_path("lab"))
+    assert lab.thrust_kN(31.5, 1) == pytest.approx(801.6, abs=0.1)
+    assert (lab.saturation(0.0), lab.saturation(10.0), lab.saturation(31.5)) == (1, 0, 2)
+    machine = load_bounds(rig_path("machine"))
+    assert machine.thrust_kN(35.0, 0b1001) == pytest.approx(35e3 * machine.piston_area_m2 * 8)

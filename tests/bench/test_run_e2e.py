@@ -42,12 +42,13 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
     proc = _bench("run", "exp1", "--bus", f"zenoh:e2e_{uuid.uuid4().hex[:8]}", "--out", str(out),
                   "--controller", "lugre-tuned")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "verdict: pass" in proc.stdout and f"folder: {out}" in proc.stdout
+    assert "outcome: pass" in proc.stdout and f"folder: {out}" in proc.stdout
     summary = json.loads((out / "summary.json").read_text())
-    for key in ("scenario", "controller", "bus", "mode", "period_s", "duration_s", "steps",
-                "wall_s", "realtime_factor", "metrics", "frames", "safety", "verdict",
-                "failures"):
+    for key in ("scenario", "controller", "seed", "bus", "mode", "period_s", "duration_s",
+                "steps", "wall_s", "realtime_factor", "metrics", "frames", "safety", "outcome",
+                "reasons"):
         assert key in summary, key
+    assert summary["outcome"] == "pass" and summary["reasons"] == []
     assert summary["steps"] == 751 and summary["mode"] == "lockstep"
     assert summary["processes"]["rig"]["pid"] != summary["processes"]["controller"]["pid"]
     verify = subprocess.run(["rerun", "rrd", "verify", str(out / "run.rrd")], capture_output=True,
@@ -64,6 +65,20 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
     for msg in _frames(out / "can.log"):
         DB.decode(msg.arbitration_id, msg.data)
     assert (out / "scenario.toml").read_text().startswith('name = "exp1"')
+    # the bench's own judgement: e_k = encoder position - r(t_k), r from the scenario file
+    from bench.scenario import parse_scenario
+    from bench.series import load_series
+
+    series = load_series(out)
+    resolved = parse_scenario((out / "scenario.toml").read_text(), "scenario.toml")
+    reference = [resolved.reference_mm(t) for t in series["t_s"]]
+    assert series["reference_mm"].tolist() == reference
+    assert (series["error_mm"] == series["position_mm"] - series["reference_mm"]).all()
+    positions = [float(DB.decode(m.arbitration_id, m.data).signals["EncoderPosition"])
+                 for m in _frames(out / "can.log")
+                 if m.arbitration_id == DB.frame_id("RigFeedback")]
+    assert series["position_mm"].tolist() == positions
+    assert summary["metrics"]["dut_reference_offset_mm_max"] == 0.0  # it reports r, too
 
 
 def _payloads(path: Path) -> dict[int, list[bytes]]:
@@ -80,9 +95,9 @@ def test_lockstep_is_deterministic_for_a_seed(tmp_path: Path) -> None:
     runs = [run_scenario(scenario, RunOptions(out=tmp_path / f"r{i}", seed=7, record_rrd=False))
             for i in range(2)]
     first, second = (_payloads(r.folder / "can.log") for r in runs)
-    heartbeats = {DB.frame_id(n) for n in DB.names if n.startswith("Heartbeat_")}
+    heartbeats = {DB.frame_id(n) for n in DB.names if n.startswith(("Heartbeat_", "Status_"))}
     for fid in set(first) | set(second):
-        if fid not in heartbeats:  # idle heartbeats before the first sync follow the wall clock
+        if fid not in heartbeats:  # heartbeats and status repeats follow the wall clock
             assert first[fid] == second[fid], DB.message_by_id(fid).name
     other = run_scenario(scenario, RunOptions(out=tmp_path / "r3", seed=8, record_rrd=False))
     assert _payloads(other.folder / "can.log")[DB.frame_id("RigFeedback")] != \
@@ -95,6 +110,8 @@ def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> No
     scenario = replace(load_scenario("exp1"), duration_s=8.0)
     real = run_scenario(scenario, RunOptions(out=tmp_path / "real", mode="realtime",
                                              record_rrd=False, controller="lugre-tuned"))
+    if real.outcome == "error":  # the bench itself says its realtime run is invalid
+        pytest.skip(f"no realtime reference on this machine now: {real.summary['reasons']}")
     latency_s = real.summary["timing"]["command_latency_ms"]["p50"] * 1e-3
     lock = run_scenario(scenario, RunOptions(out=tmp_path / "lock", record_rrd=False,
                                              controller="lugre-tuned",
@@ -128,8 +145,8 @@ def test_killed_controller_trips_the_rig_and_fails_the_run_naming_it(tmp_path: P
     result = run_scenario(scenario, RunOptions(bus=f"zenoh:kill_{uuid.uuid4().hex[:8]}",
                                                out=tmp_path / "kill"))
     s = result.summary
-    assert result.exit_code == 1 and s["verdict"] == "fail"
-    assert any("the controller process died" in f for f in s["failures"]), s["failures"]
+    assert result.exit_code == 1 and s["outcome"] == "fail"
+    assert any("the controller process died" in f for f in s["reasons"]), s["reasons"]
     died = s["processes"]["controller"]["died_at_step"]
     assert s["processes"]["controller"]["exit_code"] == -9  # SIGKILL
     assert s["safety"]["safe_stop"] and s["safety"]["reason"] in ("CommandTimeout",
@@ -142,7 +159,7 @@ def test_killed_controller_trips_the_rig_and_fails_the_run_naming_it(tmp_path: P
     verify = subprocess.run(["rerun", "rrd", "verify", str(result.folder / "run.rrd")],
                             capture_output=True, text=True, env=ENV, timeout=120)
     assert verify.returncode == 0, verify.stderr
-    assert json.loads((result.folder / "summary.json").read_text())["verdict"] == "fail"
+    assert json.loads((result.folder / "summary.json").read_text())["outcome"] == "fail"
 
 
 @pytest.mark.parametrize(
@@ -191,10 +208,10 @@ def test_ctrl_c_stops_the_run_cleanly_and_still_writes_everything(tmp_path: Path
         time.sleep(0.2)
     bench.send_signal(signal.SIGINT)
     stdout, stderr = bench.communicate(timeout=60)
-    assert bench.returncode == 1, stdout + stderr
+    assert bench.returncode == 3, stdout + stderr  # the run is invalid, not the DUT's fault
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["interrupted"] is True and summary["verdict"] == "fail"
-    assert any("interrupted by the user" in f for f in summary["failures"])
+    assert summary["interrupted"] is True and summary["outcome"] == "error"
+    assert any("interrupted by the user" in f for f in summary["reasons"])
     assert all(p["exit_code"] is not None for p in summary["processes"].values())
     verify = subprocess.run(["rerun", "rrd", "verify", str(out / "run.rrd")], capture_output=True,
                             text=True, env=ENV, timeout=120)
