@@ -104,3 +104,20 @@ class SummaryFile:
 
 def _dumps(data: dict[str, Any]) -> str:
     return json.dumps(data, indent=2, default=str) + "\n"
+
+
+def trim_partial_line(path: Path) -> None:
+    """Cut a text log back to its last whole line (a full disk may leave half of one)."""
+    try:
+        with open(path, "rb+") as f:
+            size = f.seek(0, os.SEEK_END)
+            if size == 0:
+                return
+            f.seek(max(0, size - 4096))
+            tail = f.read()
+            if tail.endswith(b"\n"):
+                return
+            cut = tail.rfind(b"\n")
+            f.truncate(size - len(tail) + cut + 1 if cut >= 0 else max(0, size - len(tail)))
+    except OSError:
+        pass

@@ -53,6 +53,9 @@ class Node:
     def pid(self) -> int | None:
         return None
 
+    def last_line(self) -> str:
+        return ""
+
 
 class ProcessNode(Node):
     """A node as its own OS process; its stdout and stderr go to ``log_path``."""
@@ -78,6 +81,14 @@ class ProcessNode(Node):
     @property
     def pid(self) -> int | None:
         return None if self._proc is None else self._proc.pid
+
+    def last_line(self) -> str:
+        """The last line the node wrote (its reason, when it exits 2)."""
+        try:
+            lines = self.log_path.read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return lines[-1] if lines else ""
 
     def poll(self) -> int | None:
         return None if self._proc is None else self._proc.poll()
@@ -140,12 +151,7 @@ class ThreadNode(Node):
 
 
     def last_line(self) -> str:
-        """The last line the node wrote (its reason, when it exits 2)."""
-        try:
-            lines = self.log_path.read_text(errors="replace").strip().splitlines()
-        except OSError:
-            return ""
-        return lines[-1] if lines else ""
+        return ""  # in this process: the node printed its reason on this process's stderr
 
 
 def python_module(module: str, args: Sequence[str]) -> list[str]:

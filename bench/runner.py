@@ -426,6 +426,7 @@ class BenchRun:
         if self.recorder is not None:
             with contextlib.suppress(Exception):
                 self.recorder.close()
+            folder_mod.trim_partial_line(self.folder / "can.log")
         steps_run = self._last_step + 1
         sim_s = max(0, self._last_step) * s.period_s
         loop_wall = self._loop_wall_s or wall_s

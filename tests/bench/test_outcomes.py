@@ -1,0 +1,206 @@
+"""Every exit path ends with an outcome: the exit code, ``summary.json``, readable files, no node
+left running. Real processes, real signals, a real full disk."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import can
+import psutil
+import pytest
+
+from protocol import codec
+
+DB = codec.load()
+ENV = {**os.environ, "CI": "1"}
+
+
+def _bench(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "bench", *args], capture_output=True, text=True,
+                          timeout=timeout, env=ENV, stdin=subprocess.DEVNULL)
+
+
+def _popen(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "bench", *args], env=ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            stdin=subprocess.DEVNULL)
+
+
+def _summary(folder: Path) -> dict:
+    return json.loads((folder / "summary.json").read_text())
+
+
+def _log_reads(folder: Path) -> int:
+    with can.LogReader(str(folder / "can.log")) as reader:
+        frames = list(reader)
+    for m in frames:
+        DB.decode(m.arbitration_id, m.data)
+    return len(frames)
+
+
+def _rrd_verifies(folder: Path) -> None:
+    verify = subprocess.run(["rerun", "rrd", "verify", str(folder / "run.rrd")],
+                            capture_output=True, text=True, env=ENV, timeout=120)
+    assert verify.returncode == 0, verify.stderr
+
+
+def _wait_under_way(bench: subprocess.Popen[str], out: Path, size: int = 30_000) -> list:
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        log = out / "can.log"
+        children = psutil.Process(bench.pid).children(recursive=True)
+        if log.exists() and log.stat().st_size > size and len(children) >= 2:
+            return children
+        assert bench.poll() is None, bench.communicate()
+        time.sleep(0.05)
+    raise AssertionError("the run never got under way")
+
+
+def test_sigterm_mid_run_is_an_error_with_every_file_readable_and_no_node_left(
+        tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    bench = _popen("run", "exp1", "--bus", "zenoh", "--out", str(out), "--mode", "realtime",
+                   "--quiet")
+    try:
+        children = _wait_under_way(bench, out)
+        bench.send_signal(signal.SIGTERM)
+        stdout, stderr = bench.communicate(timeout=120)
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+    assert bench.returncode == 3, stdout + stderr
+    s = _summary(out)
+    assert s["outcome"] == "error" and any("SIGTERM" in r for r in s["reasons"]), s["reasons"]
+    assert all(p["exit_code"] is not None for p in s["processes"].values())
+    _, alive = psutil.wait_procs(children, timeout=10)
+    assert alive == []
+    _rrd_verifies(out)
+    assert _log_reads(out) > 100
+
+
+def test_a_controller_silent_beyond_the_peer_timeout_ends_the_run_as_an_error_naming_it(
+        tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    bench = _popen("run", "exp1", "--bus", "zenoh", "--out", str(out), "--quiet",
+                   "--peer-timeout-s", "2")
+    try:
+        children = _wait_under_way(bench, out)
+        controller = next(c for c in children if "controller" in c.cmdline())
+        controller.suspend()
+        stdout, stderr = bench.communicate(timeout=120)
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+    assert bench.returncode == 3, stdout + stderr
+    reasons = _summary(out)["reasons"]
+    assert len(reasons) == 1 and "within 2 s (--peer-timeout-s) from: controller" in reasons[0]
+    _, alive = psutil.wait_procs(children, timeout=10)  # the stopped one was killed too
+    assert alive == []
+
+
+def test_a_full_disk_is_an_error_and_the_summary_still_says_so(tmp_path: Path) -> None:
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a small tmpfs needs root")
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=768k", "tmpfs", str(disk)],
+                             capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+    try:
+        proc = _bench("run", "sim3", "--out", str(disk / "run"), "--quiet")
+        assert proc.returncode == 3, proc.stdout + proc.stderr
+        assert "Traceback" not in proc.stderr
+        s = _summary(disk / "run")
+        assert s["outcome"] == "error"
+        assert any("No space left on device" in r for r in s["reasons"]), s["reasons"]
+        assert _log_reads(disk / "run") > 100
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)
+
+
+def test_a_second_bench_on_the_channel_refuses_and_the_first_run_passes(tmp_path: Path) -> None:
+    channel = f"zenoh:dup_{uuid.uuid4().hex[:8]}"
+    first = _popen("run", "exp1", "--bus", channel, "--controller", "lugre-tuned", "--out",
+                   str(tmp_path / "first"), "--quiet", "--no-rrd")
+    try:
+        _wait_under_way(first, tmp_path / "first", size=5_000)
+        second = _bench("run", "exp1", "--bus", channel, "--out", str(tmp_path / "second"),
+                        "--quiet", "--no-rrd")
+        stdout, stderr = first.communicate(timeout=300)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    assert second.returncode == 3, second.stdout + second.stderr
+    assert "another run is on the bus" in second.stderr and channel.split(":")[1] in second.stderr
+    assert first.returncode == 0, stdout + stderr
+    assert _summary(tmp_path / "first")["outcome"] == "pass"
+
+
+def test_out_holding_a_run_is_refused_unless_overwrite(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "summary.json").write_text("{}")
+    proc = _bench("run", "exp1", "--out", str(out), "--quiet", "--no-rrd", timeout=60)
+    assert proc.returncode == 2 and "holds another run" in proc.stderr and "--overwrite" in \
+        proc.stderr, proc.stderr
+    assert (out / "summary.json").read_text() == "{}"
+    (tmp_path / "file").write_text("x")
+    proc = _bench("run", "exp1", "--out", str(tmp_path / "file"), timeout=60)
+    assert proc.returncode == 2 and "is a file" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_bad_input_found_only_by_a_node_is_a_config_error(tmp_path: Path) -> None:
+    proc = _bench("run", "exp1", "--controller", "no_such_module_xyz:Law", "--out",
+                  str(tmp_path / "run"), "--quiet", "--no-rrd", timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    s = _summary(tmp_path / "run")
+    assert s["outcome"] == "config-error" and "controller refused its input" in s["reasons"][0]
+
+
+def test_a_silent_peer_at_start_up_is_an_error_naming_it(tmp_path: Path) -> None:
+    proc = _bench("run", "exp1", "--controller", "external", "--startup-timeout-s", "2",
+                  "--out", str(tmp_path / "run"), "--quiet", "--no-rrd", timeout=120)
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    reasons = _summary(tmp_path / "run")["reasons"]
+    assert reasons == ["start-up: still missing a heartbeat of the controller after 2 s "
+                       "(--startup-timeout-s)"]
+
+
+def test_an_external_rig_away_from_the_start_position_is_refused_before_step_0(
+        tmp_path: Path) -> None:
+    channel = f"ext_{uuid.uuid4().hex[:8]}"
+    bench = _popen("run", "exp1", "--rig", "external", "--bus", f"zenoh:{channel}",
+                   "--startup-timeout-s", "15", "--out", str(tmp_path / "run"), "--quiet",
+                   "--no-rrd")
+    rig = None
+    try:
+        deadline = time.monotonic() + 60  # the run's mesh is up once its summary is reserved
+        while not (tmp_path / "run" / "summary.json").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)
+        rig = subprocess.Popen([sys.executable, "-m", "rig_emulator", "--rig", "lab", "--bus",
+                                f"zenoh:{channel}", "--start-position-mm", "150"],
+                               env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               stdin=subprocess.DEVNULL)
+        stdout, stderr = bench.communicate(timeout=120)
+    finally:
+        for proc in (bench, rig):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert bench.returncode == 3, stdout + stderr
+    reason = _summary(tmp_path / "run")["reasons"][0]
+    assert "it is at 150.000 mm, the scenario starts at 199.500 mm" in reason, reason
+    frames = _log_reads(tmp_path / "run")
+    assert frames > 0
+    with can.LogReader(str(tmp_path / "run" / "can.log")) as reader:
+        assert not any(m.arbitration_id == DB.frame_id("BenchSync") for m in reader)
