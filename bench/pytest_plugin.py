@@ -6,7 +6,7 @@ think — run this scenario with this controller and these faults, expect this v
     def test_lugre_holds_the_site_tolerance_with_frame_loss(hil):
         run = hil.run("exp1", controller="lugre",
                       faults={"bus": {"rule": [{"message": "ThrustCmd", "drop_rate": 0.05}]}})
-        assert run.verdict == "pass"
+        assert run.outcome == "pass"
         assert run.metrics["max_error_after_settle_mm"] < 2.0
 
 Options: ``--hil-bus virtual|zenoh|<interface>:<channel>`` (default ``virtual``),
@@ -71,8 +71,13 @@ class HilRun:
     result: RunResult
 
     @property
+    def outcome(self) -> str:
+        """``pass``, ``fail``, ``config-error`` or ``error`` (docs/hil.md, "Outcomes")."""
+        return self.result.outcome
+
+    @property
     def verdict(self) -> str:
-        return self.result.verdict
+        return self.result.outcome
 
     @property
     def summary(self) -> dict[str, Any]:
@@ -91,8 +96,12 @@ class HilRun:
         return self.result.folder
 
     @property
+    def reasons(self) -> list[str]:
+        return list(self.result.summary["reasons"])
+
+    @property
     def failures(self) -> list[str]:
-        return list(self.result.summary["failures"])
+        return self.reasons
 
 
 class Hil:

@@ -36,7 +36,7 @@ def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -
     assert run.safety["at_step"] - last_cmd - 1 <= 3  # periods without a command
     after = [p for p in _decoded(run.folder, "RigPressures") if p["Step"] >= run.safety["at_step"] + 5]
     assert after and max(p["ThrustPressure"] for p in after) < 0.5  # thrust at its safe value
-    assert any("controller process died" in f for f in run.failures)
+    assert run.outcome == "fail" and any("controller process died" in f for f in run.reasons)
 
 
 def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hil) -> None:
@@ -49,19 +49,18 @@ def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hi
     assert beats[-1]["NodeState"] == "Fault" and beats[-1]["Reason"] == "FeedbackStale"
     commands = [int(c["Step"]) for c in _decoded(run.folder, "ThrustCmd")]
     assert max(commands) == last_feedback  # it answered the last feedback, nothing after
-    fid = DB.frame_id("Heartbeat_Controller")
-    sync_id = DB.frame_id("BenchSync")
-    with can.LogReader(str(run.folder / "can.log")) as reader:
-        frames = list(reader)
-    step, fault_at = None, None
-    for m in frames:  # the step of the BenchSync that made the controller report the fault
-        if m.arbitration_id == sync_id:
-            step = DB.decode(sync_id, m.data).signals["Step"]
-        elif m.arbitration_id == fid and DB.decode(fid, m.data).signals["Reason"] == \
-                "FeedbackStale" and fault_at is None:
-            fault_at = step
+    # the controller's own account: "no RigFeedback since step j at BenchSync(k)" (after the
+    # rig died the bench runs the last steps without waiting, so the log's order of the bench's
+    # syncs and the controller's heartbeats says nothing about when it decided)
+    import re
+
+    said = re.search(r"no RigFeedback since step (\d+) at BenchSync\((\d+)\)",
+                     (run.folder / "controller.log").read_text())
+    assert said is not None and int(said.group(1)) == last_feedback
+    fault_at = int(said.group(2))
     assert fault_at is not None and fault_at - last_feedback - 1 <= 3
-    assert any("rig process died" in f for f in run.failures)
+    # the emulated rig is the bench's, not the DUT's: its death makes the run invalid
+    assert run.outcome == "error" and any("rig process died" in f for f in run.reasons)
 
 
 def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> None:
@@ -93,7 +92,7 @@ def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> No
     for m in frames:
         DB.decode(m.arbitration_id, m.data)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["verdict"] == "running"  # the bench never got to judge: it says so
+    assert summary["outcome"] == "running"  # the bench never got to judge: it says so
     assert (out / "scenario.toml").read_text().startswith('name = "exp1"')
     printed = subprocess.run(["rerun", "rrd", "print", str(out / "run.rrd")],
                              capture_output=True, text=True, env=ENV, timeout=120)
@@ -105,10 +104,20 @@ def test_an_armed_session_reaches_the_real_interface(hil_bus: str) -> None:
     """Runs only with --hil-bus <interface>:<channel> --hil-arm: the armed session may send."""
     from protocol.bus import open_bus
 
-    with open_bus(hil_bus, arm=True, role="bench") as bus:
-        bus.send(codec.Transmitter().message("Heartbeat_Bench", {
+    with open_bus(hil_bus, arm=True, role="bench", receive_own_messages=True) as bus:
+        sent = codec.Transmitter().message("Heartbeat_Bench", {
             "NodeState": "Ready", "AliveCounter": 0, "Reason": "None", "CrcErrors": 0,
-            "CounterErrors": 0, "RejectedFrames": 0}))
+            "CounterErrors": 0, "RejectedFrames": 0})
+        bus.send(sent)
+        deadline = time.monotonic() + 5.0  # liveness only: the interface gives it back at once
+        back = None
+        while back is None and time.monotonic() < deadline:
+            msg = bus.recv(timeout=0.5)
+            if msg is not None and msg.arbitration_id == sent.arbitration_id \
+                    and getattr(msg, "is_rx", True) is False:
+                back = msg
+        assert back is not None, f"{hil_bus}: the frame never went out"
+        assert bytes(back.data) == bytes(sent.data)
 
 
 def test_a_real_interface_without_arming_sends_nothing_and_says_how(tmp_path: Path) -> None:
