@@ -195,7 +195,8 @@ class BenchLoop:
             self._abort_checks()
             if self.on_step is not None:
                 self.on_step(k)
-            if end_at is None and (self.dead("controller") or self.dead("rig")):
+            if end_at is None and (self.dead("controller") or self.dead("rig")
+                                   or self.ev.controller_gone):
                 end_at = k + POST_FAULT_STEPS
             if end_at is None and self.ev.safe_stop_step is not None:
                 end_at = k + POST_FAULT_STEPS  # latched: only an operator re-enables
@@ -203,7 +204,7 @@ class BenchLoop:
                                     f" the run ended {POST_FAULT_STEPS} steps later")
             if end_at is not None and k >= end_at:
                 if self.ended_early is None:
-                    self.ended_early = f"a node died; the run ended at step {k}"
+                    self.ended_early = f"a node died or fell silent; the run ended at step {k}"
                 break
         return last
 
@@ -257,14 +258,31 @@ class BenchLoop:
         ev.events.clear()
 
     def _wait_lockstep(self, k: int) -> None:
+        """Until step ``k`` is over. Liveness only: a waiting peer silent for ``peer_timeout_s``
+        (a silent controller is the DUT's failure; the bench runs on so the rig's interlock
+        shows), or peers that keep talking without ever finishing the step (an error)."""
         started = time.perf_counter()
-        while not self.ev.step_over(k):
-            self.pump(started + self.peer_timeout_s, lambda: self.ev.step_over(k),
+        timeout = self.peer_timeout_s
+        while True:
+            now = time.perf_counter()
+            self.pump(max(started + timeout, now + 0.1), lambda: self.ev.step_over(k),
                       repeat_heartbeat=True)
             self.check_nodes()
             if self.ev.step_over(k):
                 return
-            if time.perf_counter() - started >= self.peer_timeout_s:
+            now = time.perf_counter()
+            waiting = [w for w in self.ev.waiting_for(k) if w in ("rig", "controller")]
+            silence = {w: now - self.ev.heard_at.get(w, started) for w in waiting}
+            silent = [w for w, s in silence.items() if s >= timeout]
+            if silent == ["controller"]:
+                self.ev.controller_gone = True
+                text = (f"the controller stopped answering at step {k}: no frame for "
+                        f"{timeout:g} s (--peer-timeout-s)")
+                self.problems.append(("fail", text))
+                self.recorder.event(k, text, "ERROR")
+                return
+            talking = all(s < 2 * self.scenario.period_s + 0.1 for s in silence.values())
+            if silent or (now - started >= timeout and talking):
                 raise RunAbortError("error", self._silence_text(k, started))
 
     def _silence_text(self, k: int, started: float) -> str:

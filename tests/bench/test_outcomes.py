@@ -86,7 +86,7 @@ def test_sigterm_mid_run_is_an_error_with_every_file_readable_and_no_node_left(
     assert _log_reads(out) > 100
 
 
-def test_a_controller_silent_beyond_the_peer_timeout_ends_the_run_as_an_error_naming_it(
+def test_a_controller_silent_beyond_the_peer_timeout_fails_the_run_naming_it(
         tmp_path: Path) -> None:
     out = tmp_path / "run"
     bench = _popen("run", "exp1", "--bus", "zenoh", "--out", str(out), "--quiet",
@@ -99,11 +99,30 @@ def test_a_controller_silent_beyond_the_peer_timeout_ends_the_run_as_an_error_na
     finally:
         if bench.poll() is None:
             bench.kill()
-    assert bench.returncode == 3, stdout + stderr
-    reasons = _summary(out)["reasons"]
-    assert len(reasons) == 1 and "within 2 s (--peer-timeout-s) from: controller" in reasons[0]
+    assert bench.returncode == 1, stdout + stderr  # the DUT stopped answering: its fault
+    s = _summary(out)
+    assert any("the controller stopped answering at step" in r and "2 s (--peer-timeout-s)" in r
+               for r in s["reasons"]), s["reasons"]
+    assert s["safety"]["safe_stop"]  # the bench ran on: the rig's interlock tripped
     _, alive = psutil.wait_procs(children, timeout=10)  # the stopped one was killed too
     assert alive == []
+
+
+def test_a_rig_that_answers_nothing_beyond_the_peer_timeout_is_an_error_naming_it(
+        tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    bench = _popen("run", "exp1", "--bus", "zenoh", "--out", str(out), "--quiet",
+                   "--peer-timeout-s", "2", "--no-rrd")
+    try:
+        children = _wait_under_way(bench, out)
+        next(c for c in children if "rig_emulator" in c.cmdline()).suspend()
+        stdout, stderr = bench.communicate(timeout=120)
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+    assert bench.returncode == 3, stdout + stderr
+    reasons = _summary(out)["reasons"]
+    assert len(reasons) == 1 and "within 2 s (--peer-timeout-s) from: rig" in reasons[0], reasons
 
 
 def test_a_full_disk_is_an_error_and_the_summary_still_says_so(tmp_path: Path) -> None:
