@@ -72,6 +72,7 @@ class BenchLoop:
         self.channel = channel
         self.deaths: list[nodes_mod.Death] = []
         self.problems: list[tuple[str, str]] = []  # (outcome, reason)
+        self.notes: list[str] = []  # what happened without judging the DUT
         self.sent = 0
         self.received = 0
         self.stopping = False
@@ -141,9 +142,17 @@ class BenchLoop:
                                  f"2){': ' + line if line else ''}")
             text = (f"the {node.name} process died (exit code {code}) at step {k} "
                     f"(t = {k * self.scenario.period_s:.2f} s)")
-            outcome = "fail" if node.name == "controller" else "error"
-            self.problems.append((outcome, text))
+            self._dut_lost(text) if node.name == "controller" else \
+                self.problems.append(("error", text))
             self.recorder.event(k, text, "ERROR")
+
+    def _dut_lost(self, text: str) -> None:
+        """The controller died or fell silent: a fail, unless the scenario expects the rig's
+        safe-stop (then losing the controller is how it gets there: a note, not a reason)."""
+        if self.scenario.expect.safe_stop:
+            self.notes.append(text)
+        else:
+            self.problems.append(("fail", text))
 
     def dead(self, name: str) -> bool:
         return any(d.node == name for d in self.deaths)
@@ -278,7 +287,7 @@ class BenchLoop:
                 self.ev.controller_gone = True
                 text = (f"the controller stopped answering at step {k}: no frame for "
                         f"{timeout:g} s (--peer-timeout-s)")
-                self.problems.append(("fail", text))
+                self._dut_lost(text)
                 self.recorder.event(k, text, "ERROR")
                 return
             talking = all(s < 2 * self.scenario.period_s + 0.1 for s in silence.values())

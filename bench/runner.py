@@ -411,6 +411,7 @@ class BenchRun:
             "dut": {"last_state": ev.peers.get("controller"),
                     "last_reason": ev.peer_reason.get("controller"), "fault": ev.dut_fault},
             "ended_early": loop.ended_early,
+            "notes": list(loop.notes),
         }
         return metrics.as_dict(), outcome, reasons, sections
 
