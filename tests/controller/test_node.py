@@ -278,3 +278,44 @@ def test_feedback_that_overtakes_its_sync_is_answered_on_the_sync_with_its_setpo
     assert answer[0].name == "Heartbeat_Controller"
     assert _thrust(answer)["ThrustPressure"] == _thrust(expected)["ThrustPressure"]
     assert _thrust(answer)["Step"] == 3 and overtaken.rejected_extra == 0
+
+
+def _status(frames: list[can.Message]) -> list[dict]:
+    rx = codec.Receiver(names={"Status_Controller"})
+    return [d.signals for d in (rx.accept(m) for m in frames) if d is not None]
+
+
+def test_a_feedback_proven_lost_is_answered_by_a_status_without_a_command() -> None:
+    node, peer = _node(), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    for k in range(3):
+        _step(node, peer, k, 199.5)
+    node.on_frame(peer.sync(3), 3 * T)
+    pressures = peer.tx.message("RigPressures", {"Step": 3, "ThrustPressure": 5.0,
+                                                 "LoadPressure": 5.0})
+    out = node.on_frame(pressures, 3 * T + 1e-3)  # the rig answered 3: RigFeedback(3) was lost
+    assert [s["Step"] for s in _status(out)] == [3] and len(out) == 1  # no ThrustCmd
+    assert node.answered == 3
+    late = node.on_frame(peer.feedback(3, 199.5), 3 * T + 2e-3)  # cannot come after; if it did
+    assert late == []
+
+
+def test_a_held_feedback_is_not_taken_for_lost() -> None:
+    node, peer = _node(), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    _step(node, peer, 0, 199.5)
+    assert node.on_frame(peer.feedback(1, 199.5), T) == []  # overtook BenchSync(1): held
+    status = peer.tx.message("Status_Rig", {"RigState": "Running", "Step": 1,
+                                            "EncoderPosition": 199.5, "Answered": 1})
+    assert node.on_frame(status, T + 1e-3) == []
+    on_sync = peer.decode(node.on_frame(peer.sync(1), T + 2e-3))
+    assert [f.name for f in on_sync][:2] == ["Heartbeat_Controller", "ThrustCmd"]
+
+
+def test_a_waiting_controller_repeats_the_last_step_it_answered_in_lockstep() -> None:
+    node, peer = _node(), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    _step(node, peer, 0, 199.5, now=10.0)
+    assert _status(node.poll(10.01)) == []  # just answered: its answer is the proof
+    repeats = [_status(node.poll(10.0 + 0.1 * i)) for i in range(1, 4)]
+    assert all(r and r[0]["Step"] == 0 and r[0]["Answered"] == 1 for r in repeats), repeats
