@@ -63,11 +63,16 @@ class Evidence:
         self.events: list[tuple[int, str, str]] = []  # (step, text, level) for the recording
         self._outbox: deque[tuple[int, bytes, int | None]] = deque()
         self._table: dict[str, Callable[[dict[str, Any], float], None]] = {
-            "RigFeedback": self._feedback, "RigPressures": self._pressures,
-            "Status_Rig": self._rig_status, "ThrustCmd": self._thrust,
-            "ControllerDiag": self._diag, "Status_Controller": self._controller_status,
-            "Heartbeat_Rig": self._heartbeat_rig, "Heartbeat_Controller": self._heartbeat_ctl,
-            "Heartbeat_Bench": self._foreign_bench, "BenchSync": self._foreign_bench,
+            "RigFeedback": self._feedback,
+            "RigPressures": self._pressures,
+            "Status_Rig": self._rig_status,
+            "ThrustCmd": self._thrust,
+            "ControllerDiag": self._diag,
+            "Status_Controller": self._controller_status,
+            "Heartbeat_Rig": self._heartbeat_rig,
+            "Heartbeat_Controller": self._heartbeat_ctl,
+            "Heartbeat_Bench": self._foreign_bench,
+            "BenchSync": self._foreign_bench,
         }
 
     # -- the bench's own frames ----------------------------------------------------------------
@@ -105,9 +110,11 @@ class Evidence:
             sender = "rig"
         self.heard_at[sender] = now_s
         sig = decoded.signals
-        if "Step" in sig and decoded.name not in ("BenchSync", "Status_Rig",
-                                                  "Status_Controller") \
-                and codec.nearest_step(int(sig["Step"]), self.step) > self.step:
+        if (
+            "Step" in sig
+            and decoded.name not in ("BenchSync", "Status_Rig", "Status_Controller")
+            and codec.nearest_step(int(sig["Step"]), self.step) > self.step
+        ):
             return  # an answer to a step not run yet: garbage that passed the CRC by chance
         handler = self._table.get(decoded.name)
         if handler is not None:
@@ -155,8 +162,11 @@ class Evidence:
             self.data.dut_desired_mm[k] = float(sig["DesiredPosition"])
         elif mux == "State":
             sat = sig["ThrustSaturation"]
-            self.data.dut_saturation[k] = float({"None": 0, "Lower": 1, "Upper": 2}.get(
-                str(sat), sat if isinstance(sat, int | float) else 0))
+            self.data.dut_saturation[k] = float(
+                {"None": 0, "Lower": 1, "Upper": 2}.get(
+                    str(sat), sat if isinstance(sat, int | float) else 0
+                )
+            )
             self.controller_done = max(self.controller_done, min(k, self.step))
 
     def _controller_status(self, sig: dict[str, Any], now_s: float) -> None:
@@ -166,8 +176,11 @@ class Evidence:
     def _heartbeat_rig(self, sig: dict[str, Any], now_s: float) -> None:
         self.peers["rig"] = str(sig["NodeState"])
         self.peer_reason["rig"] = str(sig["Reason"])
-        if self.safe_stop_step is not None and self.safe_stop_reason is None \
-                and sig["NodeState"] == "SafeStop":
+        if (
+            self.safe_stop_step is not None
+            and self.safe_stop_reason is None
+            and sig["NodeState"] == "SafeStop"
+        ):
             self.safe_stop_reason = str(sig["Reason"])
         if sig["NodeState"] == "Fault" and self.rig_fault is None:
             self.rig_fault = f"the rig reports Fault ({sig['Reason']}) at step {self.step}"
@@ -176,8 +189,7 @@ class Evidence:
         self.peers["controller"] = str(sig["NodeState"])
         self.peer_reason["controller"] = str(sig["Reason"])
         if sig["NodeState"] == "Fault" and self.dut_fault is None:
-            self.dut_fault = (f"the controller latched Fault ({sig['Reason']}) at step "
-                              f"{self.step}")
+            self.dut_fault = f"the controller latched Fault ({sig['Reason']}) at step {self.step}"
             self.events.append((self.step, self.dut_fault, "ERROR"))
 
     def _foreign_bench(self, sig: dict[str, Any], now_s: float) -> None:

@@ -37,8 +37,9 @@ def new_run_id() -> str:
     return uuid.uuid4().hex[:10]
 
 
-def run_folder(scenario: str, controller: str, out: Path | None, *, overwrite: bool,
-               root: Path | None = None) -> Path:
+def run_folder(
+    scenario: str, controller: str, out: Path | None, *, overwrite: bool, root: Path | None = None
+) -> Path:
     """Create the run folder: ``out``, or a new one under ``recordings/``.
 
     :raises ConfigError: ``out`` is a file, or holds another run and ``overwrite`` is false.
@@ -49,8 +50,10 @@ def run_folder(scenario: str, controller: str, out: Path | None, *, overwrite: b
             raise ConfigError(f"--out {folder}: is a file, not a folder")
         held = [name for name in RUN_FILES if (folder / name).exists()]
         if held and not overwrite:
-            raise ConfigError(f"--out {folder}: holds another run ({', '.join(held)}); pass "
-                              "--overwrite to replace it, or choose another folder")
+            raise ConfigError(
+                f"--out {folder}: holds another run ({', '.join(held)}); pass "
+                "--overwrite to replace it, or choose another folder"
+            )
         if held:
             for path in folder.iterdir():
                 if path.is_file():

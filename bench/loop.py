@@ -56,9 +56,18 @@ class Clock:
 class BenchLoop:
     """Drives one run on ``bus``; frames go through ``recorder`` and into ``evidence``."""
 
-    def __init__(self, scenario: Scenario, bus: can.BusABC, recorder: Recorder, *, mode: str,
-                 nodes: Sequence[nodes_mod.Node], peer_timeout_s: float, channel: str | None,
-                 on_step: Callable[[int], None] | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        bus: can.BusABC,
+        recorder: Recorder,
+        *,
+        mode: str,
+        nodes: Sequence[nodes_mod.Node],
+        peer_timeout_s: float,
+        channel: str | None,
+        on_step: Callable[[int], None] | None = None,
+    ) -> None:
         self.scenario = scenario
         self.bus = bus
         self.recorder = recorder
@@ -95,13 +104,21 @@ class BenchLoop:
     def heartbeat(self, state: str, reason: str = "None") -> None:
         self._hb_alive = (self._hb_alive + 1) % 16
         st = self.recorder.receiver.stats
-        self.send("Heartbeat_Bench", {
-            "NodeState": state, "AliveCounter": self._hb_alive, "Reason": reason,
-            "CrcErrors": min(st.crc_errors, 65535), "CounterErrors": min(st.counter_errors, 65535),
-            "RejectedFrames": min(st.rejected, 65535)})
+        self.send(
+            "Heartbeat_Bench",
+            {
+                "NodeState": state,
+                "AliveCounter": self._hb_alive,
+                "Reason": reason,
+                "CrcErrors": min(st.crc_errors, 65535),
+                "CounterErrors": min(st.counter_errors, 65535),
+                "RejectedFrames": min(st.rejected, 65535),
+            },
+        )
 
-    def pump(self, until: float, done: Callable[[], bool] | None = None,
-             repeat_heartbeat: bool = False) -> None:
+    def pump(
+        self, until: float, done: Callable[[], bool] | None = None, repeat_heartbeat: bool = False
+    ) -> None:
         """Receive frames until wall time ``until`` (perf_counter) or ``done()``."""
         while not (done is not None and done()):
             now = time.perf_counter()
@@ -138,12 +155,17 @@ class BenchLoop:
                 self.ev.controller_gone = True
             if code == nodes_mod.EXIT_USAGE:
                 line = node.last_line() if hasattr(node, "last_line") else ""
-                raise RunAbortError("config-error", f"the {node.name} refused its input (exit code "
-                                 f"2){': ' + line if line else ''}")
-            text = (f"the {node.name} process died (exit code {code}) at step {k} "
-                    f"(t = {k * self.scenario.period_s:.2f} s)")
-            self._dut_lost(text) if node.name == "controller" else \
-                self.problems.append(("error", text))
+                raise RunAbortError(
+                    "config-error",
+                    f"the {node.name} refused its input (exit code 2){': ' + line if line else ''}",
+                )
+            text = (
+                f"the {node.name} process died (exit code {code}) at step {k} "
+                f"(t = {k * self.scenario.period_s:.2f} s)"
+            )
+            self._dut_lost(text) if node.name == "controller" else self.problems.append(
+                ("error", text)
+            )
             self.recorder.event(k, text, "ERROR")
 
     def _dut_lost(self, text: str) -> None:
@@ -164,12 +186,16 @@ class BenchLoop:
         deadline = time.perf_counter() + LISTEN_S
         self.pump(deadline, lambda: self.ev.foreign_bench)
         if self.ev.foreign_bench:
-            raise RunAbortError("error", f"another bench is running on the bus {self.channel!r} "
-                             "(its heartbeat was heard before this run sent anything); this run "
-                             "refuses, so that one goes on undisturbed: use another channel")
+            raise RunAbortError(
+                "error",
+                f"another bench is running on the bus {self.channel!r} "
+                "(its heartbeat was heard before this run sent anything); this run "
+                "refuses, so that one goes on undisturbed: use another channel",
+            )
 
-    def wait_for_peers(self, wanted: set[str], timeout_s: float,
-                       ready: Callable[[], str | None] | None = None) -> None:
+    def wait_for_peers(
+        self, wanted: set[str], timeout_s: float, ready: Callable[[], str | None] | None = None
+    ) -> None:
         """Until each of ``wanted`` sent a heartbeat (and ``ready()`` says nothing is missing)."""
         deadline = time.perf_counter() + timeout_s
         missing: list[str] = sorted(wanted)
@@ -187,8 +213,11 @@ class BenchLoop:
                 missing = [why] if why else []
             if not missing:
                 return
-        raise RunAbortError("error", f"start-up: still missing {'; '.join(missing)} after {timeout_s:g} s "
-                         "(--startup-timeout-s)")
+        raise RunAbortError(
+            "error",
+            f"start-up: still missing {'; '.join(missing)} after "
+            f"{timeout_s:g} s (--startup-timeout-s)",
+        )
 
     # -- the run ------------------------------------------------------------------------------
 
@@ -204,13 +233,16 @@ class BenchLoop:
             self._abort_checks()
             if self.on_step is not None:
                 self.on_step(k)
-            if end_at is None and (self.dead("controller") or self.dead("rig")
-                                   or self.ev.controller_gone):
+            if end_at is None and (
+                self.dead("controller") or self.dead("rig") or self.ev.controller_gone
+            ):
                 end_at = k + POST_FAULT_STEPS
             if end_at is None and self.ev.safe_stop_step is not None:
                 end_at = k + POST_FAULT_STEPS  # latched: only an operator re-enables
-                self.ended_early = (f"the rig is in safe-stop since step {self.ev.safe_stop_step};"
-                                    f" the run ended {POST_FAULT_STEPS} steps later")
+                self.ended_early = (
+                    f"the rig is in safe-stop since step {self.ev.safe_stop_step};"
+                    f" the run ended {POST_FAULT_STEPS} steps later"
+                )
             if end_at is not None and k >= end_at:
                 if self.ended_early is None:
                     self.ended_early = f"a node died or fell silent; the run ended at step {k}"
@@ -219,8 +251,9 @@ class BenchLoop:
 
     def _abort_checks(self) -> None:
         if self.ev.foreign_bench:
-            raise RunAbortError("error", f"another bench sends on the bus {self.channel!r}: the "
-                             "run is invalid")
+            raise RunAbortError(
+                "error", f"another bench sends on the bus {self.channel!r}: the run is invalid"
+            )
         if self.ev.rig_fault:
             raise RunAbortError("error", self.ev.rig_fault)
 
@@ -230,22 +263,38 @@ class BenchLoop:
         ev.step = k
         self.recorder.current_step = k
         t_s = k * s.period_s
-        position = ev.position_for_load(k) if self.mode == "lockstep" else \
-            ev.data.position_mm.get(ev.last_feedback_step)
+        position = (
+            ev.position_for_load(k)
+            if self.mode == "lockstep"
+            else ev.data.position_mm.get(ev.last_feedback_step)
+        )
         load = s.load_kN(t_s, position, self._triggered)
         ev.data.load_kN[k] = load
         self.send("LoadCmd", {"LoadEnable": 1, "Step": codec.step16(k), "LoadForce": load})
-        self.send("OperatorSetpoint", {"RunRequest": 1, "DesiredSpeed": s.speed_at(t_s),
-                                       "StartPosition": s.trajectory_start_mm})
+        self.send(
+            "OperatorSetpoint",
+            {
+                "RunRequest": 1,
+                "DesiredSpeed": s.speed_at(t_s),
+                "StartPosition": s.trajectory_start_mm,
+            },
+        )
         now = time.perf_counter()
         self.clock.sync_sent_at[k] = now
         realtime = self.mode == "realtime"
         if realtime:
             self.clock.jitter_ms[k] = (now - (self.clock.t0 + t_s)) * 1e3
         command = "Run" if realtime or k == 0 or (k - 1) in ev.data.command else "RunNoCommand"
-        self.send("BenchSync", {"RunMode": "Realtime" if realtime else "Lockstep",
-                                "SyncCommand": command, "Step": k, "Period": s.period_s * 1e3},
-                  sync_step=k)
+        self.send(
+            "BenchSync",
+            {
+                "RunMode": "Realtime" if realtime else "Lockstep",
+                "SyncCommand": command,
+                "Step": k,
+                "Period": s.period_s * 1e3,
+            },
+            sync_step=k,
+        )
         self.heartbeat("Running")
         if realtime:
             # the command first; then the recorder's batch in the slack of the period
@@ -274,8 +323,11 @@ class BenchLoop:
         timeout = self.peer_timeout_s
         while True:
             now = time.perf_counter()
-            self.pump(max(started + timeout, now + 0.1), lambda: self.ev.step_over(k),
-                      repeat_heartbeat=True)
+            self.pump(
+                max(started + timeout, now + 0.1),
+                lambda: self.ev.step_over(k),
+                repeat_heartbeat=True,
+            )
             self.check_nodes()
             if self.ev.step_over(k):
                 return
@@ -285,8 +337,10 @@ class BenchLoop:
             silent = [w for w, s in silence.items() if s >= timeout]
             if silent == ["controller"]:
                 self.ev.controller_gone = True
-                text = (f"the controller stopped answering at step {k}: no frame for "
-                        f"{timeout:g} s (--peer-timeout-s)")
+                text = (
+                    f"the controller stopped answering at step {k}: no frame for "
+                    f"{timeout:g} s (--peer-timeout-s)"
+                )
                 self._dut_lost(text)
                 self.recorder.event(k, text, "ERROR")
                 return
@@ -301,16 +355,21 @@ class BenchLoop:
             heard = self.ev.heard_at.get(who)
             last = "never heard" if heard is None else f"last frame {now - heard:.1f} s ago"
             parts.append(f"{who} ({last})")
-        return (f"no answer to step {k} within {self.peer_timeout_s:g} s (--peer-timeout-s) "
-                f"from: {', '.join(parts)}")
+        return (
+            f"no answer to step {k} within {self.peer_timeout_s:g} s (--peer-timeout-s) "
+            f"from: {', '.join(parts)}"
+        )
 
     def _check_silence(self) -> None:
         now = time.perf_counter()
         for node in ("rig", "controller"):
             heard = self.ev.heard_at.get(node)
             if heard is not None and now - heard > self.peer_timeout_s and not self.dead(node):
-                raise RunAbortError("error", f"the {node} is silent for {now - heard:.1f} s "
-                                 f"(--peer-timeout-s {self.peer_timeout_s:g})")
+                raise RunAbortError(
+                    "error",
+                    f"the {node} is silent for {now - heard:.1f} s "
+                    f"(--peer-timeout-s {self.peer_timeout_s:g})",
+                )
 
     def wait_last_answers(self) -> None:
         """Realtime: the answers to the last step, within one period (timing only)."""
@@ -320,9 +379,15 @@ class BenchLoop:
         """BenchSync Stop, then let the nodes exit (they do on Stop)."""
         self.stopping = True
         for _ in range(2):
-            self.send("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Stop",
-                                    "Step": self.ev.step + 1,
-                                    "Period": self.scenario.period_s * 1e3})
+            self.send(
+                "BenchSync",
+                {
+                    "RunMode": "Lockstep",
+                    "SyncCommand": "Stop",
+                    "Step": self.ev.step + 1,
+                    "Period": self.scenario.period_s * 1e3,
+                },
+            )
         self.heartbeat("Ready", "Stopped")
         deadline = time.perf_counter() + 3.0
         while time.perf_counter() < deadline and any(n.poll() is None for n in self.nodes):

@@ -68,7 +68,7 @@ class ProcessNode(Node):
         self.env = dict(env or {})  # added to this process's environment
         self.pass_fds = tuple(pass_fds)  # inherited by the child (e.g. its bus credential)
         self._proc: subprocess.Popen[bytes] | None = None
-        self._log = None
+        self._log: Any = None
 
     def start(self) -> None:
         self._log = open(self.log_path, "ab")  # closed in stop()

@@ -85,11 +85,11 @@ class HilRun:
 
     @property
     def metrics(self) -> dict[str, Any]:
-        return self.result.summary["metrics"]
+        return dict(self.result.summary["metrics"])
 
     @property
     def safety(self) -> dict[str, Any]:
-        return self.result.summary["safety"]
+        return dict(self.result.summary["safety"])
 
     @property
     def folder(self) -> Path:

@@ -43,8 +43,9 @@ class _Segment:
         ta0 = tau * a0
         v = (2 * s3 - 3 * s2 + 1) * v0 + (s3 - 2 * s2 + s) * ta0 + (-2 * s3 + 3 * s2) * v1
         a = ((6 * s2 - 6 * s) * v0 + (3 * s2 - 4 * s + 1) * ta0 + (-6 * s2 + 6 * s) * v1) / tau
-        x = self.x0_mm + tau * ((s4 / 2 - s3 + s) * v0 + (s4 / 4 - 2 * s3 / 3 + s2 / 2) * ta0
-                                + (-s4 / 2 + s3) * v1)
+        x = self.x0_mm + tau * (
+            (s4 / 2 - s3 + s) * v0 + (s4 / 4 - 2 * s3 / 3 + s2 / 2) * ta0 + (-s4 / 2 + s3) * v1
+        )
         return x, v, a
 
 
@@ -57,8 +58,13 @@ class Reference:
     :param ramp_s: duration of the blend of a speed change.
     """
 
-    def __init__(self, start_mm: float, speeds: Sequence[tuple[float, float]], period_s: float,
-                 ramp_s: float = DEFAULT_RAMP_S) -> None:
+    def __init__(
+        self,
+        start_mm: float,
+        speeds: Sequence[tuple[float, float]],
+        period_s: float,
+        ramp_s: float = DEFAULT_RAMP_S,
+    ) -> None:
         first = _Segment(0.0, start_mm, speeds[0][1], 0.0, speeds[0][1], 0.0)
         self._segments = [first]
         for at_s, v1 in speeds[1:]:

@@ -72,6 +72,12 @@ def load_bounds(path: Path) -> RigBounds:
             stiction_force_N=float(friction["stiction_force_N"]),
             encoder_resolution_m=float(sensors.get("encoder_resolution_m", 5e-6)),
         )
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError, TypeError,
-            ValueError) as err:
+    except (
+        OSError,
+        UnicodeDecodeError,
+        tomllib.TOMLDecodeError,
+        KeyError,
+        TypeError,
+        ValueError,
+    ) as err:
         raise ConfigError(f"rig file {path}: cannot read the thrust bounds: {err!r}") from err

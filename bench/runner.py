@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 
 from bench import folder as folder_mod
 from bench import nodes as nodes_mod
@@ -354,7 +355,8 @@ class BenchRun:
         loop, s = self.loop, self.scenario
         problems = list(self.problems)
         if loop is None or self.recorder is None:
-            outcome, reasons = judge(compute_metrics([], []), s.expect,
+            empty = np.zeros(0)
+            outcome, reasons = judge(compute_metrics(empty, empty), s.expect,
                                      Findings(problems=tuple(problems)))
             if not problems:
                 outcome, reasons = "error", ["the run never started"]

@@ -31,8 +31,14 @@ def _column(values: dict[int, float], n: int) -> np.ndarray:
     return out
 
 
-def build(scenario: Scenario, data: StepData, bounds: RigBounds, last_step: int,
-          latency_ms: dict[int, float], jitter_ms: dict[int, float]) -> dict[str, np.ndarray]:
+def build(
+    scenario: Scenario,
+    data: StepData,
+    bounds: RigBounds,
+    last_step: int,
+    latency_ms: dict[int, float],
+    jitter_ms: dict[int, float],
+) -> dict[str, np.ndarray]:
     """Every column for steps 0..``last_step``."""
     n = max(last_step, 0) + 1
     steps = np.arange(n)
@@ -40,24 +46,30 @@ def build(scenario: Scenario, data: StepData, bounds: RigBounds, last_step: int,
     reference = np.array([scenario.reference_mm(x) for x in t])
     position = _column(data.position_mm, n)
     pressure = {k: p for k, (enable, p, _) in data.command.items() if enable}
-    thrust = {k: bounds.thrust_kN(p, mask) for k, (enable, p, mask) in data.command.items()
-              if enable}
+    thrust = {
+        k: bounds.thrust_kN(p, mask) for k, (enable, p, mask) in data.command.items() if enable
+    }
     saturation = {k: float(bounds.saturation(p)) for k, p in pressure.items()}
     return {
-        "step": steps, "t_s": t, "reference_mm": reference, "position_mm": position,
+        "step": steps,
+        "t_s": t,
+        "reference_mm": reference,
+        "position_mm": position,
         "error_mm": position - reference,
-        "command_pressure_MPa": _column(pressure, n), "thrust_kN": _column(thrust, n),
+        "command_pressure_MPa": _column(pressure, n),
+        "thrust_kN": _column(thrust, n),
         "saturation": _column(saturation, n),
         "thrust_pressure_MPa": _column(data.gauge_thrust_MPa, n),
         "load_kN": _column(data.load_kN, n),
         "dut_desired_mm": _column(data.dut_desired_mm, n),
-        "command_latency_ms": _column(latency_ms, n), "sync_jitter_ms": _column(jitter_ms, n),
+        "command_latency_ms": _column(latency_ms, n),
+        "sync_jitter_ms": _column(jitter_ms, n),
     }
 
 
 def write(folder: Path, series: dict[str, np.ndarray]) -> Path:
     path = Path(folder) / SERIES_FILE
-    np.savez(path, **series)
+    np.savez(path, **series)  # type: ignore[arg-type]
     return path
 
 

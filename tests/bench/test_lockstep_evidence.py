@@ -43,10 +43,27 @@ def _summary(folder: Path) -> dict:
 
 def _bench(out: Path, bus: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-m", "bench", "run", SCENARIO, "--controller", CONTROLLER, "--bus", bus,
-         "--out", str(out), "--no-rrd", "--quiet"],
-        env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        stdin=subprocess.DEVNULL)
+        [
+            sys.executable,
+            "-m",
+            "bench",
+            "run",
+            SCENARIO,
+            "--controller",
+            CONTROLLER,
+            "--bus",
+            bus,
+            "--out",
+            str(out),
+            "--no-rrd",
+            "--quiet",
+        ],
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def _finish(bench: subprocess.Popen[str]) -> None:
@@ -78,14 +95,16 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
     # the 5 MN step went out with the LoadCmd right after the first feedback at >= 40 mm
     loads = [DB.decode(DB.frame_id("LoadCmd"), p).signals for p in _streams(out)["LoadCmd"]]
     first = next(i for i, sig in enumerate(loads) if sig["LoadForce"] == 5000.0)
-    feedback = [DB.decode(DB.frame_id("RigFeedback"), p).signals
-                for p in _streams(out)["RigFeedback"]]
+    feedback = [
+        DB.decode(DB.frame_id("RigFeedback"), p).signals for p in _streams(out)["RigFeedback"]
+    ]
     assert feedback[first - 1]["EncoderPosition"] >= 40.0 > feedback[first - 2]["EncoderPosition"]
     return out
 
 
 def test_zenoh_three_processes_give_the_frames_and_figures_of_the_in_process_run(
-        reference: Path, tmp_path: Path) -> None:
+    reference: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "zenoh"
     _finish(_bench(out, "zenoh"))
     _assert_same(out, reference)
@@ -105,7 +124,8 @@ def _node_pid(bench: subprocess.Popen[str], module: str, out: Path) -> int:
 
 
 def test_rig_and_controller_paused_3_s_each_change_nothing_but_the_duration(
-        reference: Path, tmp_path: Path) -> None:
+    reference: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "paused"
     bench = _bench(out, "zenoh")
     try:
@@ -120,13 +140,13 @@ def test_rig_and_controller_paused_3_s_each_change_nothing_but_the_duration(
     _assert_same(out, reference)
 
 
-def test_a_loaded_machine_changes_nothing_but_the_duration(reference: Path,
-                                                            tmp_path: Path) -> None:
-    busy = [subprocess.Popen(["timeout", "600", sys.executable, "-c", "while True: pass"])
-            for _ in range(2)]
+def test_a_loaded_machine_changes_nothing_but_the_duration(reference: Path, tmp_path: Path) -> None:
+    busy = [
+        subprocess.Popen(["timeout", "600", sys.executable, "-c", "while True: pass"])
+        for _ in range(2)
+    ]
     try:
-        runs = {bus: (tmp_path / bus, _bench(tmp_path / bus, bus))
-                for bus in ("virtual", "zenoh")}
+        runs = {bus: (tmp_path / bus, _bench(tmp_path / bus, bus)) for bus in ("virtual", "zenoh")}
         for _, bench in runs.values():
             _finish(bench)
     finally:

@@ -24,14 +24,25 @@ ENV = {**os.environ, "CI": "1"}
 
 
 def _bench(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "bench", *args], capture_output=True, text=True,
-                          timeout=timeout, env=ENV, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [sys.executable, "-m", "bench", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=ENV,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def _popen(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "bench", *args], env=ENV, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            stdin=subprocess.DEVNULL)
+    return subprocess.Popen(
+        [sys.executable, "-m", "bench", *args],
+        env=ENV,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def _summary(folder: Path) -> dict:
@@ -47,8 +58,13 @@ def _log_reads(folder: Path) -> int:
 
 
 def _rrd_verifies(folder: Path) -> None:
-    verify = subprocess.run(["rerun", "rrd", "verify", str(folder / "run.rrd")],
-                            capture_output=True, text=True, env=ENV, timeout=120)
+    verify = subprocess.run(
+        ["rerun", "rrd", "verify", str(folder / "run.rrd")],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=120,
+    )
     assert verify.returncode == 0, verify.stderr
 
 
@@ -65,10 +81,12 @@ def _wait_under_way(bench: subprocess.Popen[str], out: Path, size: int = 30_000)
 
 
 def test_sigterm_mid_run_is_an_error_with_every_file_readable_and_no_node_left(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     out = tmp_path / "run"
-    bench = _popen("run", "exp1", "--bus", "zenoh", "--out", str(out), "--mode", "realtime",
-                   "--quiet")
+    bench = _popen(
+        "run", "exp1", "--bus", "zenoh", "--out", str(out), "--mode", "realtime", "--quiet"
+    )
     try:
         children = _wait_under_way(bench, out)
         bench.send_signal(signal.SIGTERM)
@@ -87,10 +105,12 @@ def test_sigterm_mid_run_is_an_error_with_every_file_readable_and_no_node_left(
 
 
 def test_a_controller_silent_beyond_the_peer_timeout_fails_the_run_naming_it(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     out = tmp_path / "run"
-    bench = _popen("run", "exp1", "--bus", "zenoh", "--out", str(out), "--quiet",
-                   "--peer-timeout-s", "2")
+    bench = _popen(
+        "run", "exp1", "--bus", "zenoh", "--out", str(out), "--quiet", "--peer-timeout-s", "2"
+    )
     try:
         children = _wait_under_way(bench, out)
         controller = next(c for c in children if "controller" in c.cmdline())
@@ -101,18 +121,31 @@ def test_a_controller_silent_beyond_the_peer_timeout_fails_the_run_naming_it(
             bench.kill()
     assert bench.returncode == 1, stdout + stderr  # the DUT stopped answering: its fault
     s = _summary(out)
-    assert any("the controller stopped answering at step" in r and "2 s (--peer-timeout-s)" in r
-               for r in s["reasons"]), s["reasons"]
+    assert any(
+        "the controller stopped answering at step" in r and "2 s (--peer-timeout-s)" in r
+        for r in s["reasons"]
+    ), s["reasons"]
     assert s["safety"]["safe_stop"]  # the bench ran on: the rig's interlock tripped
     _, alive = psutil.wait_procs(children, timeout=10)  # the stopped one was killed too
     assert alive == []
 
 
 def test_a_rig_that_answers_nothing_beyond_the_peer_timeout_is_an_error_naming_it(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     out = tmp_path / "run"
-    bench = _popen("run", "exp1", "--bus", "zenoh", "--out", str(out), "--quiet",
-                   "--peer-timeout-s", "2", "--no-rrd")
+    bench = _popen(
+        "run",
+        "exp1",
+        "--bus",
+        "zenoh",
+        "--out",
+        str(out),
+        "--quiet",
+        "--peer-timeout-s",
+        "2",
+        "--no-rrd",
+    )
     try:
         children = _wait_under_way(bench, out)
         next(c for c in children if "rig_emulator" in c.cmdline()).suspend()
@@ -130,8 +163,11 @@ def test_a_full_disk_is_an_error_and_the_summary_still_says_so(tmp_path: Path) -
         pytest.skip("mounting a small tmpfs needs root")
     disk = tmp_path / "disk"
     disk.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=768k", "tmpfs", str(disk)],
-                             capture_output=True, text=True)
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=768k", "tmpfs", str(disk)],
+        capture_output=True,
+        text=True,
+    )
     if mounted.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
     try:
@@ -148,12 +184,30 @@ def test_a_full_disk_is_an_error_and_the_summary_still_says_so(tmp_path: Path) -
 
 def test_a_second_bench_on_the_channel_refuses_and_the_first_run_passes(tmp_path: Path) -> None:
     channel = f"zenoh:dup_{uuid.uuid4().hex[:8]}"
-    first = _popen("run", "exp1", "--bus", channel, "--controller", "lugre-tuned", "--out",
-                   str(tmp_path / "first"), "--quiet", "--no-rrd")
+    first = _popen(
+        "run",
+        "exp1",
+        "--bus",
+        channel,
+        "--controller",
+        "lugre-tuned",
+        "--out",
+        str(tmp_path / "first"),
+        "--quiet",
+        "--no-rrd",
+    )
     try:
         _wait_under_way(first, tmp_path / "first", size=5_000)
-        second = _bench("run", "exp1", "--bus", channel, "--out", str(tmp_path / "second"),
-                        "--quiet", "--no-rrd")
+        second = _bench(
+            "run",
+            "exp1",
+            "--bus",
+            channel,
+            "--out",
+            str(tmp_path / "second"),
+            "--quiet",
+            "--no-rrd",
+        )
         stdout, stderr = first.communicate(timeout=300)
     finally:
         if first.poll() is None:
@@ -169,8 +223,9 @@ def test_out_holding_a_run_is_refused_unless_overwrite(tmp_path: Path) -> None:
     out.mkdir()
     (out / "summary.json").write_text("{}")
     proc = _bench("run", "exp1", "--out", str(out), "--quiet", "--no-rrd", timeout=60)
-    assert proc.returncode == 2 and "holds another run" in proc.stderr and "--overwrite" in \
-        proc.stderr, proc.stderr
+    assert (
+        proc.returncode == 2 and "holds another run" in proc.stderr and "--overwrite" in proc.stderr
+    ), proc.stderr
     assert (out / "summary.json").read_text() == "{}"
     (tmp_path / "file").write_text("x")
     proc = _bench("run", "exp1", "--out", str(tmp_path / "file"), timeout=60)
@@ -178,38 +233,84 @@ def test_out_holding_a_run_is_refused_unless_overwrite(tmp_path: Path) -> None:
 
 
 def test_a_bad_input_found_only_by_a_node_is_a_config_error(tmp_path: Path) -> None:
-    proc = _bench("run", "exp1", "--controller", "no_such_module_xyz:Law", "--out",
-                  str(tmp_path / "run"), "--quiet", "--no-rrd", timeout=120)
+    proc = _bench(
+        "run",
+        "exp1",
+        "--controller",
+        "no_such_module_xyz:Law",
+        "--out",
+        str(tmp_path / "run"),
+        "--quiet",
+        "--no-rrd",
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stdout + proc.stderr
     s = _summary(tmp_path / "run")
     assert s["outcome"] == "config-error" and "controller refused its input" in s["reasons"][0]
 
 
 def test_a_silent_peer_at_start_up_is_an_error_naming_it(tmp_path: Path) -> None:
-    proc = _bench("run", "exp1", "--controller", "external", "--startup-timeout-s", "2",
-                  "--out", str(tmp_path / "run"), "--quiet", "--no-rrd", timeout=120)
+    proc = _bench(
+        "run",
+        "exp1",
+        "--controller",
+        "external",
+        "--startup-timeout-s",
+        "2",
+        "--out",
+        str(tmp_path / "run"),
+        "--quiet",
+        "--no-rrd",
+        timeout=120,
+    )
     assert proc.returncode == 3, proc.stdout + proc.stderr
     reasons = _summary(tmp_path / "run")["reasons"]
-    assert reasons == ["start-up: still missing a heartbeat of the controller after 2 s "
-                       "(--startup-timeout-s)"]
+    assert reasons == [
+        "start-up: still missing a heartbeat of the controller after 2 s (--startup-timeout-s)"
+    ]
 
 
 def test_an_external_rig_away_from_the_start_position_is_refused_before_step_0(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     channel = f"ext_{uuid.uuid4().hex[:8]}"
-    bench = _popen("run", "exp1", "--rig", "external", "--bus", f"zenoh:{channel}",
-                   "--startup-timeout-s", "15", "--out", str(tmp_path / "run"), "--quiet",
-                   "--no-rrd")
+    bench = _popen(
+        "run",
+        "exp1",
+        "--rig",
+        "external",
+        "--bus",
+        f"zenoh:{channel}",
+        "--startup-timeout-s",
+        "15",
+        "--out",
+        str(tmp_path / "run"),
+        "--quiet",
+        "--no-rrd",
+    )
     rig = None
     try:
         deadline = time.monotonic() + 60  # the run's mesh is up once its summary is reserved
         while not (tmp_path / "run" / "summary.json").exists() and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(1.0)
-        rig = subprocess.Popen([sys.executable, "-m", "rig_emulator", "--rig", "lab", "--bus",
-                                f"zenoh:{channel}", "--start-position-mm", "150"],
-                               env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                               stdin=subprocess.DEVNULL)
+        rig = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "rig_emulator",
+                "--rig",
+                "lab",
+                "--bus",
+                f"zenoh:{channel}",
+                "--start-position-mm",
+                "150",
+            ],
+            env=ENV,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            stdin=subprocess.DEVNULL,
+        )
         stdout, stderr = bench.communicate(timeout=120)
     finally:
         for proc in (bench, rig):

@@ -1,4 +1,4 @@
-"""`bench run` end to end: real processes, real zenoh sessions, real files read by their own tools."""
+"""`bench run` end to end: real processes, real zenoh sessions, real files read by their tools."""
 
 from __future__ import annotations
 

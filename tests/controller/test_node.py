@@ -128,7 +128,7 @@ def test_rig_safe_stop_latches_until_the_operator_asks_again() -> None:
     node.on_frame(peer.setpoint(), 0.0)
     for k in range(3):
         _step(node, peer, k, 199.5 + 0.1 * k)
-    on_sync, on_fb = _step(node, peer, 3, 199.8, state="SafeStop")
+    _, on_fb = _step(node, peer, 3, 199.8, state="SafeStop")
     assert _thrust(on_fb)["ThrustEnable"] == 0
     (hb,) = peer.decode(node.on_frame(peer.sync(4), 4 * T))
     assert (hb.signals["NodeState"], hb.signals["Reason"]) == ("SafeStop", "RigSafeStop")

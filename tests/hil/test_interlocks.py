@@ -34,7 +34,8 @@ def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -
     last_cmd = max(int(c["Step"]) for c in _decoded(run.folder, "ThrustCmd"))
     assert run.safety["safe_stop"]
     assert run.safety["at_step"] - last_cmd - 1 <= 3  # periods without a command
-    after = [p for p in _decoded(run.folder, "RigPressures") if p["Step"] >= run.safety["at_step"] + 5]
+    after = [p for p in _decoded(run.folder, "RigPressures")
+             if p["Step"] >= run.safety["at_step"] + 5]
     assert after and max(p["ThrustPressure"] for p in after) < 0.5  # thrust at its safe value
     assert run.outcome == "fail" and any("controller process died" in f for f in run.reasons)
 
@@ -81,7 +82,7 @@ def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> No
         assert len(children) >= 2, "rig and controller never started"
         bench.send_signal(signal.SIGKILL)
         bench.wait(10)
-        gone, alive = psutil.wait_procs(children, timeout=10)
+        _, alive = psutil.wait_procs(children, timeout=10)
         assert alive == [], f"orphans left: {[p.pid for p in alive]}"
     finally:
         if bench.poll() is None:

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 
 def test_a_stuck_encoder_fails_the_run_as_a_sensor_fault(hil) -> None:
-    run = hil.run("exp1", controller="lugre-tuned", record_rrd=False,
-                  faults={"rig": {"encoder": [{"kind": "stuck", "from_s": 20.0}]}})
+    run = hil.run(
+        "exp1",
+        controller="lugre-tuned",
+        record_rrd=False,
+        faults={"rig": {"encoder": [{"kind": "stuck", "from_s": 20.0}]}},
+    )
     assert run.outcome == "fail"
     sensor = [r for r in run.reasons if r.startswith("sensor fault")]
     assert len(sensor) == 1 and "the encoder is stuck" in sensor[0], run.reasons
