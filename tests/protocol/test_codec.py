@@ -154,6 +154,8 @@ def _any_valid(name: str) -> dict:
     extra = {
         "BenchSync": {"RunMode": "Lockstep", "SyncCommand": "Run", "Step": 12, "Period": 80.0},
         "RigPressures": {"Step": 3, "ThrustPressure": 12.3, "LoadPressure": 4.5},
+        "Status_Rig": {"RigState": "Running", "Step": 7, "EncoderPosition": 1.0, "Answered": 1},
+        "Status_Controller": {"NodeState": "Running", "Step": 7, "Answered": 1},
     }
     return extra[name] if name in extra else _valid(name)
 
