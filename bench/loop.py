@@ -201,7 +201,9 @@ class BenchLoop:
         missing: list[str] = sorted(wanted)
         while time.perf_counter() < deadline:
             self.heartbeat("Ready")
-            self.pump(time.perf_counter() + 0.1, lambda: wanted <= set(self.ev.peers))
+            known = wanted <= set(self.ev.peers)  # then listen the whole 0.1 s (preflight)
+            self.pump(time.perf_counter() + 0.1,
+                      None if known else (lambda: wanted <= set(self.ev.peers)))
             self.check_nodes()
             if self.ev.foreign_bench:
                 raise RunAbortError("error", f"another bench started on the bus {self.channel!r}")

@@ -322,5 +322,8 @@ def test_an_external_rig_away_from_the_start_position_is_refused_before_step_0(
     assert "it is at 150.000 mm, the scenario starts at 199.500 mm" in reason, reason
     frames = _log_reads(tmp_path / "run")
     assert frames > 0
+    sync = DB.frame_id("BenchSync")
     with can.LogReader(str(tmp_path / "run" / "can.log")) as reader:
-        assert not any(m.arbitration_id == DB.frame_id("BenchSync") for m in reader)
+        commands = [DB.decode(sync, m.data).signals["SyncCommand"] for m in reader
+                    if m.arbitration_id == sync]
+    assert commands and set(commands) == {"Stop"}  # step 0 never went out
