@@ -31,14 +31,14 @@ import numpy as np
 
 from bench import folder as folder_mod
 from bench import nodes as nodes_mod
-from bench import series as series_mod
 from bench.faults import check_faults
+from bench.judgement import judge_run
 from bench.loop import BenchLoop, RunAbortError
-from bench.metrics import EXIT_CODES, Findings, compute_metrics, judge, stuck_encoder
+from bench.metrics import EXIT_CODES, Findings, compute_metrics, judge
 from bench.recorder import Recorder
 from bench.rigfile import load_bounds, rig_path
 from bench.scenario import Scenario, faults_to_toml
-from bench.summary import frames_section, safety_section, stats, with_outcome
+from bench.summary import with_outcome
 from protocol import bus as bus_mod
 from protocol import codec
 from protocol.errors import ConfigError
@@ -351,71 +351,14 @@ class BenchRun:
                 "folder": str(self.folder), "metrics": {}}
 
     def _judge(self) -> tuple[dict[str, Any], str, list[str], dict[str, Any]]:
-        """Metrics, outcome, reasons and the extra sections, from what the loop measured."""
-        loop, s = self.loop, self.scenario
-        problems = list(self.problems)
-        if loop is None or self.recorder is None:
-            empty = np.zeros(0)
-            outcome, reasons = judge(compute_metrics(empty, empty), s.expect,
-                                     Findings(problems=tuple(problems)))
-            if not problems:
-                outcome, reasons = "error", ["the run never started"]
+        if self.loop is None or self.recorder is None:
+            problems = list(self.problems) or [("error", "the run never started")]
+            outcome, reasons = judge(compute_metrics(np.zeros(0), np.zeros(0)),
+                                     self.scenario.expect, Findings(problems=tuple(problems)))
             return {}, outcome, reasons, {}
-        ev = loop.ev
-        problems = list(loop.problems) + problems
-        series = series_mod.build(s, ev.data, self.bounds, self._last_step,
-                                  loop.clock.latency_ms, loop.clock.jitter_ms)
-        for k in range(len(series["step"])):
-            for name in ("reference_mm", "error_mm", "thrust_kN"):
-                value = float(series[name][k])
-                if math.isfinite(value):
-                    self.recorder.derived(name, k, value)
-        for name, values in (("command_latency_ms", loop.clock.latency_ms),
-                             ("sync_jitter_ms", loop.clock.jitter_ms)):
-            for k, v in values.items():
-                self.recorder.derived(name, k, v)
-        try:
-            series_mod.write(self.folder, series)
-        except OSError as err:
-            problems.append(("error", f"the bench cannot write the run: {err}"))
-        realtime = self.options.mode == "realtime"
-        metrics = compute_metrics(
-            series["t_s"], series["error_mm"], position_mm=series["position_mm"],
-            thrust_kN=series["thrust_kN"], saturation=series["saturation"],
-            dut_reference_offset_mm=series["dut_desired_mm"] - series["reference_mm"],
-            latency_ms=series["command_latency_ms"] if realtime else None,
-            jitter_ms=series["sync_jitter_ms"] if realtime else None)
-        security = self.bus_report or {"foreign_frames": {}, "foreign_sources": {},
-                                       "shed_frames": 0}
-        for name, count in sorted(security["foreign_frames"].items()):
-            sources = ", ".join(security["foreign_sources"].get(name, ["?"]))
-            problems.append(("error", f"foreign frames on {name} from session {sources} "
-                             f"({count} dropped): the run is invalid"))
-        if security["shed_frames"]:
-            problems.append(("error", f"the bench's receive queue overflowed: "
-                             f"{security['shed_frames']} frames shed"))
-        if self._last_step >= 0 and ev.last_feedback_step < 0 and not problems:
-            problems.append(("error", "no rig feedback arrived"))
-        thrust = {k: float(v) for k, v in enumerate(series["thrust_kN"]) if math.isfinite(v)}
-        sensor = stuck_encoder(ev.data.position_mm, ev.data.thrust_active, ev.data.end_stop,
-                               thrust, ev.data.load_kN, self.bounds.stiction_force_N * 1e-3)
-        findings = Findings(safe_stop=ev.safe_stop_step is not None, dut_fault=ev.dut_fault,
-                            sensor_fault=sensor, problems=tuple(problems), realtime=realtime,
-                            period_s=s.period_s)
-        outcome, reasons = judge(metrics, s.expect, findings)
-        sections = {
-            "frames": frames_section(loop.sent, loop.received, self.recorder,
-                                     loop.clock.missed_steps),
-            "timing": {"command_latency_ms": stats(loop.clock.latency_ms.values()),
-                       "sync_jitter_ms": stats(loop.clock.jitter_ms.values())},
-            "security": security,
-            "safety": safety_section(ev.safe_stop_step, ev.safe_stop_reason, s.period_s),
-            "dut": {"last_state": ev.peers.get("controller"),
-                    "last_reason": ev.peer_reason.get("controller"), "fault": ev.dut_fault},
-            "ended_early": loop.ended_early,
-            "notes": list(loop.notes),
-        }
-        return metrics.as_dict(), outcome, reasons, sections
+        return judge_run(self.scenario, self.loop, self.recorder, self.bounds, self.folder,
+                         realtime=self.options.mode == "realtime", last_step=self._last_step,
+                         problems=self.problems, bus_report=self.bus_report)
 
     def _summary(self, wall_s: float) -> dict[str, Any]:
         s = self.scenario
