@@ -16,6 +16,7 @@ from typing import Any
 
 from protocol.errors import ConfigError
 from protocol.files import read_text, shipped_or_path
+from rig_emulator.hydraulics import IDEAL, HydraulicParams, parse_hydraulics
 
 RIGS_DIR = Path(__file__).resolve().parent / "rigs"
 
@@ -56,6 +57,8 @@ class RigParams:
     pressure_gauge_max_Pa: float
     pressure_gauge_resolution_Pa: float
     pressure_noise_std_Pa: float
+    # --- hydraulic model (optional [hydraulics] section; default: the ideal plant) --------------
+    hydraulics: HydraulicParams = IDEAL
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -75,7 +78,7 @@ class RigParams:
                 f"cylinders each, got {groups!r}"
             )
         for f in fields(self):
-            if f.name in ("name", "cylinder_groups"):
+            if f.name in ("name", "cylinder_groups", "hydraulics"):
                 continue
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -201,11 +204,13 @@ def parse_rig(text: str, source: str = "<string>") -> RigParams:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from err
     values: dict[str, Any] = {}
+    if "hydraulics" in doc:
+        values["hydraulics"] = parse_hydraulics(doc.pop("hydraulics"), source)
     for section, content in doc.items():
         if section not in SECTIONS:
             raise ConfigError(
                 f"{source}{_line_of_section(text, section)}: unknown section [{section}] "
-                f"(valid: {', '.join(SECTIONS)})"
+                f"(valid: {', '.join(SECTIONS)}, hydraulics)"
             )
         if not isinstance(content, dict):
             raise ConfigError(f"{source}: [{section}] must be a table, got {content!r}")
