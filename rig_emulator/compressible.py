@@ -20,7 +20,6 @@ import math
 import numpy as np
 
 from rig_emulator import hydraulics as hy
-from rig_emulator.integrator import phis
 from rig_emulator.plant import PlantState
 
 _N = 7
@@ -137,13 +136,25 @@ def derivative(k: Interval, y: list[float], jacobian: bool = False):  # type: ig
     return [dx, dv, dz, dpt, dpl, dct, dcl], jac
 
 
-def _phi_apply(vecs, vinv, lam, h: float, w: list[float], order: int):  # type: ignore[no-untyped-def]
-    """phi_order(h J) w with J = vecs diag(lam) vinv."""
-    c = vinv @ np.asarray(w)
-    coef = np.empty(_N, dtype=complex)
-    for i in range(_N):
-        coef[i] = phis(complex(h * lam[i]))[order - 1] * c[i]
-    return (vecs @ coef).real
+_SERIES3 = tuple(1.0 / math.factorial(j + 3) for j in range(16))
+
+
+def _phi13(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """phi1(z) and phi3(z) elementwise (complex); a Taylor series where |z| < 0.6."""
+    small = np.abs(z) < 0.6
+    zs = np.where(small, 1.0, z)
+    e = np.exp(zs)
+    p1 = (e - 1.0) / zs
+    p3 = ((p1 - 1.0) / zs - 0.5) / zs
+    if small.any():
+        zz = np.where(small, z, 0.0)
+        s3 = np.full(z.shape, _SERIES3[15], dtype=complex)
+        for c in _SERIES3[14::-1]:
+            s3 = s3 * zz + c
+        s1 = 1.0 + zz * (0.5 + zz * s3)
+        p1 = np.where(small, s1, p1)
+        p3 = np.where(small, s3, p3)
+    return p1, p3
 
 
 def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[list[float], float]:
@@ -154,20 +165,22 @@ def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[lis
     sc = np.asarray(scale)
     js = js * sc[:, None] / sc[None, :]
     lam, vecs = np.linalg.eig(js)
-    if np.max(lam.real) * h > 40.0:
+    hl = h * lam
+    if np.max(hl.real) > 40.0:
         return y, math.inf
     try:
         vinv = np.linalg.inv(vecs)
     except np.linalg.LinAlgError:
         return y, math.inf
-    fs = [f0[i] * scale[i] for i in range(_N)]
-    du = _phi_apply(vecs, vinv, lam, h, fs, 1) * h
-    u = [y[i] + du[i] / scale[i] for i in range(_N)]
+    p1, p3 = _phi13(hl)
+    fs = np.array(f0) * sc
+    du = (vecs @ (p1 * (vinv @ fs))).real * h
+    dul = du.tolist()
+    u = [y[i] + dul[i] / scale[i] for i in range(_N)]
     fu, _ = derivative(k, u)
     # nonlinear remainder at the stage end: f(U) - f(y0) - J (U - y0), scaled
-    lin = js @ du
-    d = [(fu[i] - f0[i]) * scale[i] - lin[i] for i in range(_N)]
-    corr = _phi_apply(vecs, vinv, lam, h, d, 3) * (2.0 * h)
+    d = (np.array(fu) - f0) * sc - js @ du
+    corr = ((vecs @ (p3 * (vinv @ d))).real * (2.0 * h)).tolist()
     err = 0.0
     for i in range(_N):
         e = abs(corr[i]) * (0.1 if i == 1 else 1.0)  # velocity: x 0.1 s

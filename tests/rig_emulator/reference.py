@@ -1,9 +1,11 @@
-"""Reference solution of the plant with scipy's Radau, and the accuracy/benchmark scenario.
+"""Reference solution of the plant with scipy's Radau, and the accuracy/benchmark scenarios.
 
-Used only by tests and ``benchmarks/plant.py`` to check :func:`rig_emulator.plant.advance`; the
-emulator never imports it. The reference integrates the same equations (eq. 4 plus the first-order
-valve lags) interval by interval with ``solve_ivp(method="Radau")`` and an analytic Jacobian; it
-has no end stops, so scenarios must stay inside the stroke.
+Test and benchmark support, not part of the product (scipy is needed here only): used by
+``benchmarks/plant.py`` and ``benchmarks/plant_golden.py`` (which writes the golden files the tests
+compare against). The reference integrates the same equations interval by interval with
+``solve_ivp(method="Radau")`` and an analytic Jacobian: eq. 4 plus the first-order valve lags for
+the ideal plant, ``rig_emulator.compressible.derivative`` for the compressible one. It has no end
+stops, so scenarios must stay inside the stroke.
 """
 
 from __future__ import annotations
@@ -86,6 +88,9 @@ def run_radau(params: RigParams, commands: Sequence[Command], period_s: float, x
     """The same run with ``solve_ivp(method="Radau", rtol)`` per interval (tiny atol)."""
     from scipy.integrate import solve_ivp
 
+    if params.hydraulics.compressible:
+        return run_radau_compressible(params, commands, period_s, x0_m, rtol)
+
     p = params
     m = p.mass_kg
     s0, s1, s2 = p.sigma0_N_per_m, p.sigma1_N_s_per_m, p.sigma2_N_s_per_m
@@ -150,3 +155,120 @@ def run_radau(params: RigParams, commands: Sequence[Command], period_s: float, x
         rows.append((t0 + period_s, *y))
     return np.array(rows)
 
+
+
+def run_radau_compressible(params: RigParams, commands: Sequence[Command], period_s: float,
+                           x0_m: float, rtol: float = 1e-10) -> np.ndarray:
+    """:func:`run_radau` for ``model = "compressible"``: the 7-state system of
+    ``rig_emulator.compressible`` (valve settings and hysteresis as the plant applies them)."""
+    from scipy.integrate import solve_ivp
+
+    from rig_emulator import compressible as cp
+    from rig_emulator import hydraulics as hy
+
+    p, hp = params, params.hydraulics
+    y: list[float] | None = None
+    set_t = set_l = 0.0
+    rows = [(0.0, x0_m, 0.0, 0.0, 0.0, 0.0)]
+    atol = np.array([1e-13, 1e-13, 1e-14, 1e-3, 1e-3, 1e-3, 1e-3])
+    for k, c in enumerate(commands):
+        p_set = min(max(c.thrust_pressure_setpoint_Pa, 0.0), p.thrust_pressure_max_Pa)
+        pl_set = min(max(c.load_force_N / p.load_area_m2, 0.0), p.load_pressure_max_Pa)
+        if y is None:
+            set_t, set_l = p_set, pl_set
+        set_t = hy.play_Pa(set_t, p_set, hp.thrust_relief_hysteresis_Pa)
+        set_l = hy.play_Pa(set_l, pl_set, hp.load_relief_hysteresis_Pa)
+        iv = cp.Interval(p, c.group_mask, max(set_t, hp.thrust_relief_min_pressure_Pa),
+                         max(set_l, hp.load_relief_min_pressure_Pa), pl_set)
+        if y is None:
+            y = [x0_m, 0.0, 0.0, 0.0, 0.0, iv.ct_target, iv.cl_target]
+        if not iv.rt:
+            y[5] = iv.ct_target
+        if not iv.cylinder:
+            y[6] = pl_set
+            if not iv.rl:
+                y[4] = pl_set
+        elif not iv.rl:
+            y[6] = iv.cl_target
+
+        def rhs(_t: float, yy: np.ndarray, iv: cp.Interval = iv) -> list[float]:
+            return cp.derivative(iv, yy.tolist())[0]  # type: ignore[no-any-return]
+
+        def jac(_t: float, yy: np.ndarray, iv: cp.Interval = iv) -> np.ndarray:
+            return np.array(cp.derivative(iv, yy.tolist(), jacobian=True)[1])
+
+        t0 = k * period_s
+        sol = solve_ivp(rhs, (t0, t0 + period_s), y, method="Radau", rtol=rtol, atol=atol,
+                        jac=jac)
+        if not sol.success:
+            raise RuntimeError(f"Radau failed at step {k}: {sol.message}")
+        y = sol.y[:, -1].tolist()
+        rows.append((t0 + period_s, *y[:5]))
+    return np.array(rows)
+
+
+# ---- the cases of the golden files (benchmarks/plant_golden.py writes them) ---------------------
+
+PERIOD_S = 0.08
+
+
+def machine_commands(p: RigParams, duration_s: float, seed: int, ramp_s: float,
+                     step_at_s: float) -> list[Command]:
+    """The machine: break-away, ~1 mm/s with ripple, earth pressure 4 -> 5 MN at ``step_at_s``."""
+    rng = np.random.default_rng(seed)
+    area = p.piston_area_m2 * p.cylinder_count
+    out = []
+    for k in range(round(duration_s / PERIOD_S)):
+        t = k * PERIOD_S
+        load = 4e6 if t < step_at_s else 5e6
+        force = load + (0.9 * p.stiction_force_N * t / ramp_s if t < ramp_s
+                        else p.steady_friction_N(1e-3) + 2e5 * rng.standard_normal())
+        out.append(Command(force / area, load, p.all_groups_mask))
+    return out
+
+
+def underdamped(p: RigParams) -> RigParams:
+    """The lab rig with friction damping low enough for complex eigenvalues at rest."""
+    import dataclasses
+
+    return dataclasses.replace(p, sigma1_N_s_per_m=1e4, sigma2_N_s_per_m=2e6,
+                               thrust_valve_time_constant_s=0.0)
+
+
+def underdamped_commands(p: RigParams) -> list[Command]:
+    nets = [30e3] * 5 + [62e3] * 10 + [50e3] * 10 + [-50e3] * 10
+    return [Command((300e3 + f) / p.piston_area_m2, 300e3, 1) for f in nets]
+
+
+def radau_cases() -> dict[str, tuple[RigParams, list[Command], float]]:
+    """name -> (rig, commands, start position) of the Radau golden file."""
+    from rig_emulator.params import load_rig
+
+    lab, machine = load_rig("lab"), load_rig("machine")
+    lab_h, machine_h = load_rig("lab-hydraulic"), load_rig("machine-hydraulic")
+    return {
+        "lab_60s": (lab, scenario_lab_60s(lab, PERIOD_S), 0.1995),
+        "machine_8s": (machine, machine_commands(machine, 8.0, 3, 1.5, 4.0), 0.1),
+        "lab_underdamped": (underdamped(lab), underdamped_commands(lab), 0.2),
+        "lab_hydraulic_60s": (lab_h, scenario_lab_60s(lab_h, PERIOD_S), 0.1995),
+        "machine_hydraulic_20s": (machine_h, machine_commands(machine_h, 20.0, 5, 3.0, 12.0), 0.1),
+    }
+
+
+def radau_case_params(name: str) -> RigParams:
+    """The rig of golden case ``name`` without building its commands."""
+    from rig_emulator.params import load_rig
+
+    if name == "lab_underdamped":
+        return underdamped(load_rig("lab"))
+    rig = name.rsplit("_", 1)[0].replace("_", "-")
+    return load_rig(rig)
+
+
+def commands_array(commands: Sequence[Command]) -> np.ndarray:
+    return np.array([(c.thrust_pressure_setpoint_Pa, c.load_force_N, c.group_mask)
+                     for c in commands], dtype=float)
+
+
+def commands_from_array(rows: np.ndarray) -> list[Command]:
+    return [Command(float(a), float(b), int(m)) for a, b, m in rows.tolist()]
