@@ -1,4 +1,4 @@
-"""The ``bench`` command: ``run``, ``scenarios``, ``rig``, ``controller``.
+"""The ``bench`` command: ``run``, ``scenarios``, ``runs``, ``rig``, ``controller``.
 
 Exit codes: 0 the verdict passed, 1 it failed, 2 a usage or configuration error (the message says
 what is wrong and what is valid).
@@ -7,19 +7,33 @@ what is wrong and what is valid).
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 import sys
 from pathlib import Path
 
 from protocol.errors import ConfigError, HilError
 
 EXIT_PASS, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+# argparse prints these as they are: plain text, no reStructuredText markup
+DESCRIPTION = (
+    "Hardware-in-the-loop bench for the advancing control of shield tunnelling machines: run a "
+    "scenario against the rig and judge it, list the built-in scenarios and past runs, or start "
+    "the rig emulator or the controller alone."
+)
+EPILOG = (
+    "exit status: 0 the verdict passed, 1 it failed (the controller's fault), 2 a usage or "
+    "configuration error, 3 the run was invalid (not the controller's fault)"
+)
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+NODE_COMMANDS = {"rig": "rig_emulator", "controller": "controller"}
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a scenario against the rig and judge it",
                        description="Run SCENARIO (a built-in name or a TOML path): start the rig "
                        "emulator and the controller, drive the clock, record, judge.")
-    p.add_argument("scenario", help="built-in name (see `bench scenarios`) or path to a TOML")
+    p.add_argument("scenario", help="built-in name (see: bench scenarios) or path to a TOML file")
     p.add_argument("--controller", default="lugre",
                    help="lugre | lugre-tuned | baseline | pid | module:Class | external "
                    "(default: lugre)")
@@ -96,24 +110,74 @@ def _add_node(sub: argparse._SubParsersAction, name: str, module: str, what: str
     p = sub.add_parser(name, help=f"start the {what} alone (its own options follow)",
                        add_help=False, prefix_chars="\0")
     p.add_argument("rest", nargs=argparse.REMAINDER)
-    p.set_defaults(func=lambda args: _do_node(module, args.rest))
+    p.set_defaults(func=lambda args: _do_node(name, args.rest, _log_level(args)))
 
 
-def _do_node(module: str, rest: list[str]) -> int:
-    if module == "rig_emulator":
+def _do_node(name: str, rest: list[str], level: str | None) -> int:
+    if NODE_COMMANDS[name] == "rig_emulator":
         from rig_emulator.cli import main
     else:
         from controller.cli import main
-    return int(main(rest) or 0)
+    try:
+        return int(main(_node_log_options(rest, level), prog=f"bench {name}") or 0)
+    except SystemExit as exit_:  # the node's own --help or usage error
+        return int(exit_.code or 0) if isinstance(exit_.code, int | None) else EXIT_USAGE
+
+
+# -- common options: version, logging ------------------------------------------------------------
+
+
+def _add_log_options(parser: argparse.ArgumentParser, *, top: bool) -> None:
+    """``-v/--verbose`` and ``--log-level``, before the command (``top``) or after it."""
+    unset = None if top else argparse.SUPPRESS  # a command's default must not undo bench's
+    group = parser.add_argument_group("logging")
+    group.add_argument("-v", "--verbose", action="count", default=0 if top else unset,
+                       help="more log output on stderr: -v info, -vv debug")
+    group.add_argument("--log-level", type=str.upper, choices=LOG_LEVELS, default=unset,
+                       metavar="LEVEL", help="log level on stderr: debug, info, warning (the "
+                       "default) or error")
+
+
+def _log_level(args: argparse.Namespace) -> str | None:
+    """The level asked for with --log-level or -v; None when neither was given."""
+    if getattr(args, "log_level", None):
+        return str(args.log_level)
+    verbose = getattr(args, "verbose", 0) or 0
+    return None if verbose == 0 else "INFO" if verbose == 1 else "DEBUG"
+
+
+def _node_log_options(rest: list[str], level: str | None) -> list[str]:
+    """A node's own options with bench's -v/-vv turned into the node's --log-level."""
+    words = {"-v": "INFO", "--verbose": "INFO", "-vv": "DEBUG"}
+    out = [w for w in rest if w not in words]
+    asked = [words[w] for w in rest if w in words]
+    level = "DEBUG" if len(asked) > 1 or "DEBUG" in asked else (asked[0] if asked else level)
+    if level is not None and not any(w.startswith("--log-level") for w in out):
+        out += ["--log-level", level]
+    return out
+
+
+def _version() -> str:
+    from bench.provenance import package_version
+
+    return f"bench (shield-hil) {package_version()}"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="bench", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    from bench import runs
+
+    parser = argparse.ArgumentParser(prog="bench", description=DESCRIPTION, epilog=EPILOG)
+    parser.add_argument("--version", action="version", version=_version())
+    _add_log_options(parser, top=True)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_run(sub)
     _add_scenarios(sub)
+    runs.add_parser(sub)
     _add_node(sub, "rig", "rig_emulator", "rig emulator")
     _add_node(sub, "controller", "controller", "controller")
+    for name, command in sub.choices.items():
+        if name not in NODE_COMMANDS:  # the nodes parse their own --log-level
+            _add_log_options(command, top=False)
     return parser
 
 
@@ -123,8 +187,14 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exit_:
         return EXIT_USAGE if exit_.code not in (0, None) else EXIT_PASS
+    if args.command not in NODE_COMMANDS:  # a node sets up its own logging
+        logging.basicConfig(level=_log_level(args) or "WARNING", stream=sys.stderr,
+                            format="%(name)s %(levelname)s %(message)s")
     try:
         return int(args.func(args))
+    except BrokenPipeError:  # the reader went away (bench runs | head): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # a quiet exit flush
+        return EXIT_PASS
     except ConfigError as err:
         print(f"bench: error: {err}", file=sys.stderr)
         return EXIT_USAGE

@@ -26,8 +26,8 @@ from protocol.errors import ConfigError, HilError
 LOG = logging.getLogger("controller")
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m controller", description=__doc__.split("\n")[0])
+def parser(prog: str = "python -m controller") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     p.add_argument("--law", default="lugre",
                    help=f"{' | '.join(BUILTIN)} | module:Class (default: lugre)")
     p.add_argument("--bus", default="virtual",
@@ -43,9 +43,10 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None, *, stop_event: threading.Event | None = None) -> int:
+def main(argv: Sequence[str] | None = None, *, stop_event: threading.Event | None = None,
+         prog: str = "python -m controller") -> int:
     """Run the controller node until stopped; see the module docstring for the exit codes."""
-    args = parser().parse_args(list(argv) if argv is not None else None)
+    args = parser(prog).parse_args(list(argv) if argv is not None else None)
     logging.basicConfig(level=args.log_level.upper(),
                         format="%(asctime)s controller %(levelname)s %(message)s")
     try:

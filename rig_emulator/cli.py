@@ -23,9 +23,9 @@ EXIT_ERROR = 1
 EXIT_USAGE = 2
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(prog: str = "python -m rig_emulator") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m rig_emulator",
+        prog=prog,
         description=(
             "Emulated shield-machine thrust rig on a CAN bus: LuGre-friction plant, valves, encoder "
             "(0.005 mm) and 0-40 MPa gauges. Steps its plant on every BenchSync and answers "
@@ -82,12 +82,13 @@ def _signals(stop: threading.Event, why: list[str]) -> Iterator[None]:
             signal.signal(s, h)
 
 
-def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = None) -> int:
+def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = None,
+         prog: str = "python -m rig_emulator") -> int:
     """Run the rig emulator; returns the exit status (0 ok, 1 runtime error, 2 bad options).
 
     :param stop_event: set it to stop the emulator from another thread (in-process use).
     """
-    parser = build_parser()
+    parser = build_parser(prog)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2); keep it an int for threads

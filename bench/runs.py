@@ -1,0 +1,151 @@
+"""``bench runs [DIR]``: the past runs under DIR, newest first, one line each.
+
+A run is a folder holding a ``summary.json``. Each line shows when the run started, its scenario,
+controller and outcome, the settle time and the final error. Summaries are read defensively: a
+missing key shows as ``-``, a summary that cannot be read still gets a line saying so, and both
+the current keys (``outcome``, ``metrics``) and the older ones (``verdict``) are understood.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from protocol.errors import ConfigError
+
+SUMMARY = "summary.json"
+DEFAULT_DIR = Path("recordings")
+COLUMNS = ("started (UTC)", "scenario", "controller", "outcome", "settle s", "final mm", "folder")
+
+
+@dataclass(frozen=True)
+class RunRow:
+    """One past run as ``bench runs`` lists it."""
+
+    started: datetime
+    scenario: str
+    controller: str
+    outcome: str
+    settle_time_s: float | None
+    final_error_mm: float | None
+    folder: Path
+
+    def cells(self, root: Path) -> tuple[str, ...]:
+        try:
+            where = str(self.folder.relative_to(root))
+        except ValueError:
+            where = str(self.folder)
+        return (
+            self.started.strftime("%Y-%m-%d %H:%M:%S"),
+            self.scenario,
+            self.controller,
+            self.outcome,
+            _number(self.settle_time_s, "{:.2f}"),
+            _number(self.final_error_mm, "{:.4g}"),
+            where,
+        )
+
+
+def _number(value: float | None, form: str) -> str:
+    return "-" if value is None else form.format(value)
+
+
+def _finite(value: object) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return float(value) if math.isfinite(value) else None
+
+
+def _text(value: object) -> str:
+    return "-" if value is None or value == "" else str(value)
+
+
+def _started(summary: Mapping[str, Any], path: Path) -> datetime:
+    """``started_at`` of the summary; the file's modification time when it has none."""
+    stamp = summary.get("started_at")
+    if isinstance(stamp, str):
+        try:
+            parsed = datetime.fromisoformat(stamp.replace("Z", "+00:00"))
+        except ValueError:
+            pass
+        else:
+            return parsed.astimezone(UTC) if parsed.tzinfo else parsed.replace(tzinfo=UTC)
+    return datetime.fromtimestamp(path.stat().st_mtime, UTC)
+
+
+def read_run(path: Path) -> RunRow:
+    """The row of the run whose ``summary.json`` is ``path``; never raises on a bad summary."""
+    try:
+        summary = json.loads(path.read_text())
+        if not isinstance(summary, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        reason = "unreadable" if isinstance(err, OSError | UnicodeDecodeError) else "not JSON"
+        return RunRow(_started({}, path), "-", "-", f"({reason} summary)", None, None, path.parent)
+    metrics = summary.get("metrics")
+    metrics = metrics if isinstance(metrics, dict) else {}
+    return RunRow(
+        started=_started(summary, path),
+        scenario=_text(summary.get("scenario")),
+        controller=_text(summary.get("controller")),
+        outcome=_text(summary.get("outcome", summary.get("verdict"))),
+        settle_time_s=_finite(metrics.get("settle_time_s")),
+        final_error_mm=_finite(metrics.get("final_error_mm")),
+        folder=path.parent,
+    )
+
+
+def find_runs(root: Path) -> list[RunRow]:
+    """Every run under ``root`` (at any depth), newest first."""
+    rows = [read_run(path) for path in root.rglob(SUMMARY) if path.is_file()]
+    return sorted(rows, key=lambda row: (row.started, str(row.folder)), reverse=True)
+
+
+def format_table(rows: Iterable[RunRow], root: Path) -> str:
+    """The rows as aligned columns under a header."""
+    lines = [COLUMNS, *(row.cells(root) for row in rows)]
+    widths = [max(len(line[i]) for line in lines) for i in range(len(COLUMNS))]
+    return "\n".join(
+        "  ".join(cell.ljust(width) for cell, width in zip(line, widths, strict=True)).rstrip()
+        for line in lines
+    )
+
+
+def add_parser(sub: Any, parents: Sequence[argparse.ArgumentParser] = ()) -> None:
+    """Register ``bench runs`` on the ``bench`` sub-command parsers."""
+    p = sub.add_parser(
+        "runs",
+        parents=list(parents),
+        help="list past runs, newest first",
+        description="List the runs under DIR (every folder holding a summary.json), newest "
+        "first: start time, scenario, controller, outcome, settle time, final error.",
+    )
+    p.add_argument(
+        "dir", nargs="?", type=Path, default=DEFAULT_DIR, metavar="DIR",
+        help="where the run folders are (default: recordings)",
+    )  # fmt: skip
+    p.add_argument(
+        "-n", "--limit", type=int, default=None, metavar="N", help="show only the newest N runs"
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """``bench runs``: print the table; a ConfigError (exit 2) for a bad DIR or N."""
+    root: Path = args.dir
+    if not root.is_dir():
+        raise ConfigError(f"runs: DIR {str(root)!r} is not a folder (give one holding run folders)")
+    if args.limit is not None and args.limit < 1:
+        raise ConfigError(f"runs: --limit {args.limit} is out of range (at least 1)")
+    rows = find_runs(root)[: args.limit]
+    if not rows:
+        print(f"no runs under {root}")
+        return 0
+    print(format_table(rows, root))
+    return 0
