@@ -1,0 +1,90 @@
+"""Suite-wide guard: a test must shut down every CAN bus it opens and end every node it starts.
+
+A bus left open keeps its threads and sessions (a zenoh session left open can hang the
+interpreter's exit); a node process left running keeps talking on the bus of the next test. The
+autouse fixture below fails the test that leaked either, names what leaked, then cleans it up so
+that the next test starts clean.
+
+Buses: every ``can.BusABC`` constructed during the test is tracked (python-can's subclasses call
+the base constructor last, so a bus whose constructor raised is not tracked) and must be shut
+down by the test's end. Nodes: child processes running ``python -m <node>`` for the project's
+node modules that the test started and left running.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+from collections.abc import Iterator
+from typing import Any
+
+import can
+import psutil
+import pytest
+
+NODE_MODULES = frozenset({"rig_emulator", "controller", "bench", "protocol.zenoh_hub"})
+
+_tracked: list[list[can.BusABC]] = []  # the buses opened by the running test (a stack of one)
+
+
+def _tracking_init(original: Any) -> Any:
+    def tracking_init(self: can.BusABC, *args: Any, **kwargs: Any) -> None:
+        original(self, *args, **kwargs)
+        if _tracked:
+            _tracked[-1].append(self)
+
+    return tracking_init
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _track_buses() -> Iterator[None]:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(can.BusABC, "__init__", _tracking_init(can.BusABC.__init__))
+        yield
+
+
+def node_module(process: psutil.Process) -> str | None:
+    """The project node module ``process`` runs (``python -m MODULE``), else None."""
+    with contextlib.suppress(psutil.Error):
+        argv: list[str] = process.cmdline()
+        for flag, module in itertools.pairwise(argv):
+            if flag == "-m" and module in NODE_MODULES:
+                return module
+    return None
+
+
+def _running_nodes(me: psutil.Process, before: set[int]) -> list[tuple[psutil.Process, str]]:
+    found = []
+    for child in me.children(recursive=True):
+        with contextlib.suppress(psutil.Error):
+            if child.pid in before or child.status() == psutil.STATUS_ZOMBIE:
+                continue
+            if (module := node_module(child)) is not None:
+                found.append((child, module))
+    return found
+
+
+@pytest.fixture(autouse=True)
+def no_leaked_bus_or_node() -> Iterator[None]:
+    """Fail the test if it leaves a python-can bus open or a node process running."""
+    me = psutil.Process()
+    before = {child.pid for child in me.children(recursive=True)}
+    opened: list[can.BusABC] = []
+    _tracked.append(opened)
+    try:
+        yield
+    finally:
+        _tracked.remove(opened)
+    buses = [bus for bus in opened if not getattr(bus, "_is_shutdown", True)]
+    nodes = _running_nodes(me, before)
+    leaks = [f"{type(bus).__name__} {getattr(bus, 'channel_info', '?')!r} open" for bus in buses]
+    leaks += [f"node process {proc.pid} (python -m {module}) running" for proc, module in nodes]
+    for bus in buses:
+        with contextlib.suppress(Exception):
+            bus.shutdown()
+    for process, _ in nodes:
+        with contextlib.suppress(psutil.Error):
+            process.kill()
+    psutil.wait_procs([process for process, _ in nodes], timeout=30)
+    if leaks:
+        pytest.fail("the test leaked: " + "; ".join(leaks), pytrace=False)
