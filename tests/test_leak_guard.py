@@ -10,7 +10,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-INNER_TESTS = '''
+INNER_TESTS = """
 import subprocess, sys, time
 import can, psutil
 from can.interfaces.virtual import VirtualBus
@@ -52,7 +52,7 @@ def test_waits_for_its_node():
 def test_after_the_leaks_all_is_clean():
     assert not [p for p in psutil.Process().children(recursive=True)
                 if "rig_emulator" in " ".join(p.cmdline())]
-'''
+"""
 
 
 def test_the_guard_names_each_leak_and_only_the_leaks(tmp_path: Path) -> None:
