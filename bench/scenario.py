@@ -8,17 +8,61 @@ is in the file, its line.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from bench.perturb import parse_factors
 from protocol.errors import ConfigError
+from protocol.files import read_text
 
 BUILTIN_DIR = Path(__file__).with_name("scenarios")
 DEFAULT_PERIOD_S = 0.08
+#: Longest run accepted (a day of simulated time).
+DURATION_MAX_S = 86400.0
+#: Deepest nesting of tables and arrays accepted in a scenario file.
+NESTING_MAX = 8
+
+
+@dataclass(frozen=True)
+class _Ranges:
+    """Ranges of the scenario's values that the DBC carries on the bus (never hard-coded)."""
+
+    period_s: tuple[float, float]
+    speed_mm_per_s: tuple[float, float]
+    force_kN: tuple[float, float]
+    position_mm: tuple[float, float]
+    steps_max: int
+
+
+@functools.cache
+def dbc_ranges() -> _Ranges:
+    """The ranges of BenchSync.Period, OperatorSetpoint.DesiredSpeed, LoadCmd.LoadForce,
+    RigFeedback.EncoderPosition / OperatorSetpoint.StartPosition and BenchSync.Step."""
+    from protocol import codec
+
+    db = codec.load()
+
+    def rng(message: str, signal: str) -> tuple[float, float]:
+        sig = db.message(message).get_signal_by_name(signal)
+        assert sig.minimum is not None and sig.maximum is not None  # every signal has a range
+        return float(sig.minimum), float(sig.maximum)
+
+    period_ms = rng("BenchSync", "Period")
+    encoder, start = rng("RigFeedback", "EncoderPosition"), rng("OperatorSetpoint",
+                                                                "StartPosition")
+    return _Ranges(
+        period_s=(round(period_ms[0] * 1e-3, 9), round(period_ms[1] * 1e-3, 9)),
+        speed_mm_per_s=rng("OperatorSetpoint", "DesiredSpeed"),
+        force_kN=rng("LoadCmd", "LoadForce"),
+        position_mm=(max(encoder[0], start[0]), min(encoder[1], start[1])),
+        steps_max=int(rng("BenchSync", "Step")[1]),
+    )
 
 
 class ScenarioError(ConfigError):
@@ -55,6 +99,8 @@ class Expect:
     max_error_after_settle_mm_max: float | None = None
     rms_error_mm_max: float | None = None
     saturated_fraction_max: float | None = None
+    command_latency_ms_p99_max: float | None = None
+    sync_jitter_ms_max: float | None = None
     safe_stop: bool = False
 
 
@@ -74,7 +120,8 @@ class Scenario:
     expect: Expect = field(default_factory=Expect)
     faults: dict[str, Any] = field(default_factory=dict)
     source: str = ""
-    controller_rig: str | None = None
+    controller_datasheet: str | None = None
+    rig_perturb: dict[str, float] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -110,7 +157,7 @@ class Scenario:
                 begin: float | None = change.at_s if t_s + 1e-9 >= change.at_s else None
             else:
                 if i not in triggered and position_mm is not None \
-                        and position_mm >= change.from_mm:
+                        and change.from_mm is not None and position_mm >= change.from_mm:
                     triggered[i] = t_s
                 begin = triggered.get(i)
             if begin is None:
@@ -125,10 +172,15 @@ class Scenario:
         lines = [
             f"name = {_q(self.name)}",
             f"description = {_q(self.description)}",
-            f"rig = {_q(self.rig)}",
-            *([f"controller_rig = {_q(self.controller_rig)}"] if self.controller_rig else []),
+            *([f"controller_datasheet = {_q(self.controller_datasheet)}"]
+              if self.controller_datasheet else []),
             f"duration_s = {self.duration_s!r}",
             f"period_s = {self.period_s!r}",
+            "",
+            "[rig]",
+            f"name = {_q(self.rig)}",
+            *(["", "[rig.perturb]", *(f"{_q(k)} = {v!r}" for k, v in self.rig_perturb.items())]
+              if self.rig_perturb else []),
             "",
             "[start]",
             f"position_mm = {self.start_position_mm!r}",
@@ -137,7 +189,8 @@ class Scenario:
             f"start_mm = {self.trajectory_start_mm!r}",
         ]
         for s in self.speeds:
-            lines += ["", "[[trajectory.speed]]", f"at_s = {s.at_s!r}", f"mm_per_s = {s.mm_per_s!r}"]
+            lines += ["", "[[trajectory.speed]]", f"at_s = {s.at_s!r}",
+                      f"mm_per_s = {s.mm_per_s!r}"]
         for load in self.loads:
             lines += ["", "[[load]]"]
             if load.at_s is not None:
@@ -210,7 +263,8 @@ class _Source:
                 else:
                     in_table = table is None
                 continue
-            if in_table and re.match(rf"{re.escape(leaf)}\s*=", stripped):
+            lhs = stripped.split("=", 1)[0].strip().strip("\"'") if "=" in stripped else None
+            if in_table and lhs is not None and (lhs == leaf or lhs.endswith("." + leaf)):
                 return f"{self.origin}:{number}"
         return self.origin
 
@@ -218,8 +272,8 @@ class _Source:
         return ScenarioError(f"{self.where(key, table)}: {key}: {message}")
 
 
-_TOP_KEYS = {"name", "description", "rig", "controller_rig", "duration_s", "period_s", "start",
-             "trajectory", "load", "expect", "faults"}
+_TOP_KEYS = {"name", "description", "rig", "controller_datasheet", "duration_s", "period_s",
+             "start", "trajectory", "load", "expect", "faults"}
 
 
 def _number(src: _Source, table: dict[str, Any], key: str, path: str, *, tbl: str | None,
@@ -230,81 +284,156 @@ def _number(src: _Source, table: dict[str, Any], key: str, path: str, *, tbl: st
             raise ScenarioError(f"{src.origin}: {path}: missing (required)")
         return default
     value = table[key]
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise src.error(path, f"{value!r} is not a number", tbl)
-    value = float(value)
     rng = f"[{'' if lo is None else lo}, {'' if hi is None else hi}]"
+    bound = f"> {lo}" if lo_open else f"in {rng}"
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise src.error(path, f"{_short(value)} is not a number; valid: {bound}", tbl)
+    try:
+        value = float(value)
+    except OverflowError:  # a TOML integer beyond any float
+        raise src.error(path, f"{_short(value)} is out of range; valid: {bound}", tbl) from None
     if not math.isfinite(value) or (lo is not None and (value <= lo if lo_open else value < lo)) \
             or (hi is not None and value > hi):
-        bound = f"> {lo}" if lo_open else f"in {rng}"
         raise src.error(path, f"{value!r} is out of range; valid: {bound}", tbl)
     return value
 
 
-def _check_keys(src: _Source, table: dict[str, Any], allowed: set[str], path: str,
+def _short(value: Any, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a huge value names itself, not a page)."""
+    text = repr(value) if not isinstance(value, int) or abs(value) < 10**40 \
+        else f"an integer of {len(str(abs(value)))} digits"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _table(src: _Source, value: Any, path: str, what: str, tbl: str | None) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise src.error(path, f"{_short(value)} is not a table; {what}", tbl)
+    return value
+
+
+def _check_keys(src: _Source, table: Any, allowed: set[str], path: str,
                 tbl: str | None) -> None:
+    if not isinstance(table, dict):
+        raise src.error(path or "(top)", f"{_short(table)} is not a table; valid keys: "
+                        f"{sorted(allowed)}", tbl)
     for key in table:
         if key not in allowed:
             full = f"{path}.{key}" if path else key
             raise src.error(full, f"unknown key; valid keys: {sorted(allowed)}", tbl)
 
 
+def _depth(value: Any, limit: int, level: int = 0) -> bool:
+    """True when ``value`` nests tables/arrays deeper than ``limit`` (iterative: no recursion)."""
+    stack = [(value, level)]
+    while stack:
+        item, depth = stack.pop()
+        if depth > limit:
+            return True
+        if isinstance(item, dict):
+            stack += [(v, depth + 1) for v in item.values()]
+        elif isinstance(item, list):
+            stack += [(v, depth + 1) for v in item]
+    return False
+
+
+def _string(src: _Source, data: Mapping[str, Any], key: str, path: str, tbl: str | None,
+            what: str, required: bool = True) -> str | None:
+    value = data.get(key)
+    if value is None and not required:
+        return None
+    if not isinstance(value, str) or not value or len(value) > 4096:
+        raise src.error(path, f"{_short(value)} {what}", tbl)
+    return value
+
+
+def _rig(src: _Source, data: dict[str, Any]) -> tuple[str, dict[str, float]]:
+    """``rig = "lab"``, or a ``[rig]`` table with ``name`` and an optional ``[rig.perturb]``."""
+    raw = data.get("rig")
+    what = "must name a rig parameter set (lab, machine) or a rig TOML path"
+    if not isinstance(raw, dict):
+        rig = _string(src, data, "rig", "rig", None, what)
+        assert rig is not None
+        return rig, {}
+    _check_keys(src, raw, {"name", "perturb"}, "rig", "rig")
+    rig = _string(src, raw, "name", "rig.name", "rig", what)
+    assert rig is not None
+    perturb = _table(src, raw.get("perturb", {}), "rig.perturb",
+                     "give 'section.key' = factor", "rig")
+    try:
+        factors = parse_factors(perturb, "rig.perturb")
+    except ConfigError as err:  # "rig.perturb: <key>: ..." -> the key's line
+        parts = str(err).split(": ", 2)
+        line = src.where(parts[1], "rig.perturb") if len(parts) == 3 else src.origin
+        raise ScenarioError(f"{line}: {err}") from None
+    return rig, factors
+
+
 def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     """Validate scenario TOML ``text``; ``origin`` names it in error messages.
 
-    :raises ScenarioError: a syntax error, unknown or missing key, or a value out of range.
+    :raises ScenarioError: a syntax error, unknown or missing key, or a value out of range; the
+        message is one line: ``origin:line: key: what is wrong; valid: ...``.
     """
     src = _Source(text, origin)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{origin}: not valid TOML: {err}") from err
+    except RecursionError:
+        raise ScenarioError(f"{origin}: not valid TOML: nested too deep") from None
+    if _depth(data, NESTING_MAX):
+        raise ScenarioError(f"{origin}: nested deeper than {NESTING_MAX} tables/arrays")
+    ranges = dbc_ranges()
+    pos_lo, pos_hi = ranges.position_mm
     _check_keys(src, data, _TOP_KEYS, "", None)
     name = data.get("name")
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name or ""):
-        raise src.error("name", f"{name!r} must be a word of letters, digits, _ . -")
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]{1,100}", name):
+        raise src.error("name", f"{_short(name)} must be a word of 1-100 letters, digits, _ . -")
     description = data.get("description", "")
-    controller_rig = data.get("controller_rig")
-    if controller_rig is not None and (not isinstance(controller_rig, str) or not controller_rig):
-        raise src.error("controller_rig", f"{controller_rig!r} must name a controller config "
-                        "(lab, machine) or a TOML path")
-    rig = data.get("rig")
-    if not isinstance(rig, str) or not rig:
-        raise src.error("rig", f"{rig!r} must name a rig parameter set (lab, machine) or a TOML")
-    duration_s = _number(src, data, "duration_s", "duration_s", tbl=None, lo=0.0, hi=86400.0,
-                         lo_open=True)
-    period_s = _number(src, data, "period_s", "period_s", tbl=None, lo=0.001, hi=1.0,
-                       required=False, default=DEFAULT_PERIOD_S)
+    if not isinstance(description, str):
+        raise src.error("description", f"{_short(description)} must be a string")
+    controller_datasheet = _string(
+        src, data, "controller_datasheet", "controller_datasheet", None,
+        "must name a controller datasheet (lab, machine) or a controller config TOML path",
+        required=False)
+    rig, rig_perturb = _rig(src, data)
+    period_s = _number(src, data, "period_s", "period_s", tbl=None, lo=ranges.period_s[0],
+                       hi=ranges.period_s[1], required=False, default=DEFAULT_PERIOD_S)
+    duration_s = _number(src, data, "duration_s", "duration_s", tbl=None, lo=0.0,
+                         hi=DURATION_MAX_S, lo_open=True)
     assert duration_s is not None and period_s is not None
     if duration_s < period_s:
         raise src.error("duration_s", f"{duration_s} is shorter than one period ({period_s} s)")
+    if round(duration_s / period_s) > ranges.steps_max:
+        raise src.error("duration_s", f"{duration_s} s is more than BenchSync.Step can count "
+                        f"({ranges.steps_max} periods of {period_s} s)")
 
     start = data.get("start")
-    if not isinstance(start, dict):
+    if start is None:
         raise ScenarioError(f"{origin}: start: missing table [start] with position_mm")
     _check_keys(src, start, {"position_mm"}, "start", "start")
     start_mm = _number(src, start, "position_mm", "start.position_mm", tbl="start",
-                       lo=-40000.0, hi=40000.0)
+                       lo=pos_lo, hi=pos_hi)
 
     trajectory = data.get("trajectory")
-    if not isinstance(trajectory, dict):
+    if trajectory is None:
         raise ScenarioError(f"{origin}: trajectory: missing table [trajectory]")
     _check_keys(src, trajectory, {"start_mm", "speed"}, "trajectory", "trajectory")
     traj_start = _number(src, trajectory, "start_mm", "trajectory.start_mm", tbl="trajectory",
-                         lo=-40000.0, hi=40000.0)
+                         lo=pos_lo, hi=pos_hi)
     raw_speeds = trajectory.get("speed")
     if not isinstance(raw_speeds, list) or not raw_speeds:
-        raise ScenarioError(
-            f"{origin}: trajectory.speed: missing; give at least one [[trajectory.speed]]"
-        )
-    speeds = []
+        raise src.error("trajectory.speed", f"{_short(raw_speeds)}: give at least one "
+                        "[[trajectory.speed]] table", "trajectory")
+    speeds: list[SpeedChange] = []
+    v_lo, v_hi = ranges.speed_mm_per_s
     for i, item in enumerate(raw_speeds):
         path = f"trajectory.speed[{i}]"
         _check_keys(src, item, {"at_s", "mm_per_s"}, path, "trajectory.speed")
         at_s = _number(src, item, "at_s", f"{path}.at_s", tbl="trajectory.speed", lo=0.0,
                        hi=duration_s)
         v = _number(src, item, "mm_per_s", f"{path}.mm_per_s", tbl="trajectory.speed",
-                    lo=-30.0, hi=30.0)
+                    lo=v_lo, hi=v_hi)
         assert at_s is not None and v is not None
         if speeds and at_s <= speeds[-1].at_s:
             raise src.error(f"{path}.at_s", f"{at_s} must be later than the previous "
@@ -315,19 +444,21 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
                         "trajectory.speed")
 
     loads = []
-    for i, item in enumerate(data.get("load", [])):
+    raw_loads = data.get("load", [])
+    if not isinstance(raw_loads, list):
+        raise src.error("load", f"{_short(raw_loads)} is not an array of tables; give "
+                        "[[load]] tables with force_kN and at_s or from_mm")
+    f_lo, f_hi = ranges.force_kN
+    for i, item in enumerate(raw_loads):
         path = f"load[{i}]"
-        if not isinstance(item, dict):
-            raise src.error("load", "must be an array of tables [[load]]")
         _check_keys(src, item, {"at_s", "from_mm", "force_kN", "ramp_s"}, path, "load")
-        force = _number(src, item, "force_kN", f"{path}.force_kN", tbl="load", lo=0.0,
-                        hi=100000.0)
+        force = _number(src, item, "force_kN", f"{path}.force_kN", tbl="load", lo=f_lo, hi=f_hi)
         at_s = _number(src, item, "at_s", f"{path}.at_s", tbl="load", lo=0.0, hi=duration_s,
                        required=False)
-        from_mm = _number(src, item, "from_mm", f"{path}.from_mm", tbl="load", lo=-40000.0,
-                          hi=40000.0, required=False)
-        ramp_s = _number(src, item, "ramp_s", f"{path}.ramp_s", tbl="load", lo=0.0, hi=3600.0,
-                         required=False, default=0.0)
+        from_mm = _number(src, item, "from_mm", f"{path}.from_mm", tbl="load", lo=pos_lo,
+                          hi=pos_hi, required=False)
+        ramp_s = _number(src, item, "ramp_s", f"{path}.ramp_s", tbl="load", lo=0.0,
+                         hi=DURATION_MAX_S, required=False, default=0.0)
         if (at_s is None) == (from_mm is None):
             raise src.error(f"{path}.force_kN", "give exactly one of at_s or from_mm", "load")
         assert force is not None and ramp_s is not None
@@ -340,7 +471,8 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     for key, value in expect_raw.items():
         if key == "safe_stop":
             if not isinstance(value, bool):
-                raise src.error(f"expect.{key}", f"{value!r} must be true or false", "expect")
+                raise src.error(f"expect.{key}", f"{_short(value)} must be true or false",
+                                "expect")
             expect_values[key] = value
         else:
             hi = 1.0 if key == "saturated_fraction_max" else None
@@ -348,12 +480,14 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
                                          lo=0.0, hi=hi)
     faults = data.get("faults", {})
     if not isinstance(faults, dict):
-        raise src.error("faults", "must be a table [faults]")
+        raise src.error("faults", f"{_short(faults)} is not a table; give a [faults] table")
     return Scenario(
-        name=name, description=str(description), rig=rig, duration_s=duration_s,
-        period_s=period_s, start_position_mm=float(start_mm), trajectory_start_mm=float(traj_start),
+        name=name, description=description, rig=rig, duration_s=duration_s,
+        period_s=period_s, start_position_mm=float(start_mm),  # type: ignore[arg-type]
+        trajectory_start_mm=float(traj_start),  # type: ignore[arg-type]
         speeds=tuple(speeds), loads=tuple(loads), expect=Expect(**expect_values),
-        faults=faults, source=origin, controller_rig=controller_rig,
+        faults=faults, source=origin, controller_datasheet=controller_datasheet,
+        rig_perturb=rig_perturb,
     )
 
 
@@ -375,7 +509,7 @@ def load_scenario(name_or_path: str) -> Scenario:
             f"scenario {name_or_path!r}: no such built-in scenario or file; built-in: "
             f"{', '.join(builtin_names())}"
         )
-    return parse_scenario(path.read_text(encoding="utf-8"), str(path))
+    return parse_scenario(read_text(path, "scenario"), str(path))
 
 
 def with_faults(scenario: Scenario, faults: dict[str, Any]) -> Scenario:

@@ -204,6 +204,9 @@ def open_bus(
         raise
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"bus spec {parsed}: {exc}") from exc
+    except (OSError, can.CanError, ImportError) as exc:  # no such device, no driver, no support
+        raise ConfigError(f"bus spec {parsed}: cannot open the {parsed.interface} interface: "
+                          f"{exc} (is the device present and its driver installed?)") from exc
     real = is_real_interface(parsed)
     LOG.info("%s opened %s (%s)", role or "process", parsed,
              "armed" if arm and real else "receive-only" if real else "emulated")
