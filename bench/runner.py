@@ -28,6 +28,7 @@ from typing import Any
 import can
 import numpy as np
 
+from bench import node_inputs
 from bench import nodes as nodes_mod
 from bench.metrics import compute_metrics, judge
 from bench.recorder import Recorder
@@ -95,7 +96,10 @@ class RunResult:
 
     @property
     def exit_code(self) -> int:
-        return 0 if self.verdict == "pass" else 1
+        if self.verdict == "pass":
+            return 0
+        codes = [p.get("exit_code") for p in self.summary.get("processes", {}).values()]
+        return 2 if 2 in codes else 1  # a node that exits 2 refused its configuration
 
 
 @dataclass
@@ -118,6 +122,7 @@ class _Live:
     safe_stop_step: int | None = None
     safe_stop_reason: str | None = None
     deaths: list[nodes_mod.Death] = field(default_factory=list)
+    dut_fault: str | None = None  # the controller latched Fault: the DUT's own failure
     sent: int = 0
     received: int = 0
 
@@ -142,14 +147,6 @@ def _run_folder(scenario: Scenario, options: RunOptions) -> Path:
             folder = REPO_RECORDINGS / f"{stamp}_{scenario.name}_{law}_{n}"
     folder.mkdir(parents=True, exist_ok=True)
     return folder
-
-
-def _rig_arg(scenario: Scenario) -> str:
-    """The rig parameter set: a name, or a path (relative to the scenario file)."""
-    if scenario.rig in ("lab", "machine") or not scenario.source:
-        return scenario.rig
-    candidate = Path(scenario.source).parent / scenario.rig
-    return str(candidate.resolve()) if candidate.is_file() else scenario.rig
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -182,7 +179,8 @@ class BenchRun:
 
     def _node_args(self) -> tuple[list[str], list[str]]:
         s = self.scenario
-        rig_args = ["--rig", _rig_arg(s), "--bus", self.bus_spec,
+        rig_file = node_inputs.write_rig_file(s, self.folder)  # perturbed as the scenario says
+        rig_args = ["--rig", str(rig_file), "--bus", self.bus_spec,
                     "--start-position-mm", repr(s.start_position_mm),
                     "--seed", str(self.options.seed),
                     "--latency-s", repr(self.options.command_latency_s), "--exit-on-stop"]
@@ -191,9 +189,16 @@ class BenchRun:
             self._rig_faults_path = self.folder / "rig_faults.toml"
             self._rig_faults_path.write_text("\n".join(faults_to_toml(rig_faults, "faults")) + "\n")
             rig_args += ["--faults", str(self._rig_faults_path)]
-        ctl_args = ["--law", self.options.controller, "--rig", s.controller_rig or _rig_arg(s),
+        ctl_args = ["--law", self.options.controller,
+                    "--datasheet", node_inputs.controller_datasheet(s),  # never the rig file
                     "--bus", self._node_bus("controller"), "--exit-on-stop"]
         rig_args[rig_args.index("--bus") + 1] = self._node_bus("rig")
+        for module, args, start in (
+                ("rig_emulator", rig_args, self.options.rig == "emulated"),
+                ("controller", ctl_args, self.options.controller != "external")):
+            if start:  # a bad input is a ConfigError (exit 2) before any node starts
+                main = importlib.import_module(f"{module}.cli").main
+                node_inputs.check_node(main, args, module)
         return rig_args, ctl_args
 
     def _write_faults(self) -> None:
@@ -284,6 +289,11 @@ class BenchRun:
         elif decoded.name.startswith("Heartbeat_"):
             node = decoded.name.removeprefix("Heartbeat_").lower()
             live.peers[node] = str(sig["NodeState"])
+            if node == "controller" and sig["NodeState"] == "Fault" and live.dut_fault is None:
+                live.dut_fault = (f"the controller latched Fault ({sig['Reason']}) at step "
+                                  f"{live.step}")  # a law that raised, overran, died, or NaN
+                self.problems.append(live.dut_fault)
+                self.recorder.event(live.step, live.dut_fault, "ERROR")
             if node == "rig" and live.safe_stop_step is not None \
                     and live.safe_stop_reason is None and sig["NodeState"] == "SafeStop":
                 live.safe_stop_reason = str(sig["Reason"])

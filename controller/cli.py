@@ -1,16 +1,17 @@
 """``python -m controller``: run one control law as a node on a CAN bus.
 
     python -m controller --law lugre|lugre-tuned|baseline|pid|module:Class --bus BUS \\
-                         --rig lab|machine|FILE [--gains FILE] [--velocity NAME] [--arm]
+                         --datasheet lab|machine|FILE [--gains FILE] [--velocity NAME] [--arm]
 
-``main(argv)`` is also what the bench calls in a thread on the virtual bus. Exit codes: 0 after a
-clean stop, 2 for a bad option or configuration (the message names it), 1 for a failure while
-running.
+The controller's plant knowledge is its datasheet (``controller/configs/*.toml``), never the
+emulator's rig file. A user's law (``module:Class``) runs in its own process
+(:mod:`controller.sandbox`). ``main(argv)`` is also what the bench calls in a thread on the
+virtual bus. Exit codes: 0 after a clean stop, 2 for a bad option or configuration (one line on
+stderr naming it), 1 for a failure while running (a user's law that dies while starting).
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import signal
 import sys
@@ -19,49 +20,77 @@ from collections.abc import Sequence
 
 from controller.config import load_config
 from controller.estimators import ESTIMATORS
-from controller.node import ControllerNode, run
 from controller.registry import BUILTIN, build_loop, read_gains
+from protocol.argparsing import OneLineParser
 from protocol.errors import ConfigError, HilError
 
 LOG = logging.getLogger("controller")
+EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m controller", description=__doc__.split("\n")[0])
+def parser() -> OneLineParser:
+    p = OneLineParser(prog="python -m controller", description=__doc__.split("\n")[0])
     p.add_argument("--law", default="lugre",
                    help=f"{' | '.join(BUILTIN)} | module:Class (default: lugre)")
     p.add_argument("--bus", default="virtual",
                    help="bus spec, e.g. virtual, zenoh:rig1?connect=...")
-    p.add_argument("--rig", default="lab", help="lab | machine | a controller config TOML file")
+    p.add_argument("--datasheet", "--rig", dest="datasheet", default="lab",
+                   help="the controller's datasheet: lab | machine (controller/configs) | a "
+                   "controller config TOML file (--rig is the older name)")
     p.add_argument("--gains", default=None, help="TOML file replacing the law's [laws.*] table")
     p.add_argument("--velocity", default=None, choices=sorted(ESTIMATORS),
                    help="override the law's velocity estimator")
     p.add_argument("--arm", action="store_true", help="allow sending on a real CAN interface")
     p.add_argument("--exit-on-stop", action="store_true",
                    help="return when the bench sends BenchSync Stop")
-    p.add_argument("--log-level", default="WARNING")
+    p.add_argument("--check", action="store_true",
+                   help="only build the law on its datasheet, open no bus; exit 0 or 2")
+    p.add_argument("--log-level", default="WARNING", type=str.upper,
+                   choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
 
 def main(argv: Sequence[str] | None = None, *, stop_event: threading.Event | None = None) -> int:
     """Run the controller node until stopped; see the module docstring for the exit codes."""
-    args = parser().parse_args(list(argv) if argv is not None else None)
-    logging.basicConfig(level=args.log_level.upper(),
-                        format="%(asctime)s controller %(levelname)s %(message)s")
     try:
-        config = load_config(args.rig)
+        args = parser().parse(list(argv) if argv is not None else None)
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    except ConfigError as err:
+        print(f"controller: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    if threading.current_thread() is threading.main_thread():  # in a bench thread: not our logs
+        logging.basicConfig(level=args.log_level,
+                            format="%(asctime)s controller %(levelname)s %(message)s")
+    try:
+        config = load_config(args.datasheet)
         gains = read_gains(args.gains) if args.gains else None
         loop = build_loop(args.law, config, gains=gains, velocity=args.velocity)
     except ConfigError as err:
-        print(f"controller: {err}", file=sys.stderr)
-        return 2
-    from protocol.bus import open_bus  # the bus machinery only when there is a run to do
+        print(f"controller: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except HilError as err:  # a user's law that failed while starting: the DUT's fault
+        print(f"controller: error: {err}", file=sys.stderr)
+        return EXIT_ERROR
+    try:
+        return _serve(args, loop, config, stop_event)
+    finally:
+        close = getattr(loop.law, "close", None)
+        if callable(close):
+            close()
+
+
+def _serve(args, loop, config, stop_event: threading.Event | None) -> int:  # type: ignore[no-untyped-def]
+    if args.check:
+        return EXIT_OK
+    from controller.node import ControllerNode, run  # the bus machinery only for a run
+    from protocol.bus import open_bus
 
     try:
         bus = open_bus(args.bus, arm=args.arm, role="controller")
     except HilError as err:
-        print(f"controller: {err}", file=sys.stderr)
-        return 2
+        print(f"controller: error: cannot open bus {args.bus!r}: {err}", file=sys.stderr)
+        return EXIT_USAGE
     stop = stop_event or threading.Event()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -70,11 +99,13 @@ def main(argv: Sequence[str] | None = None, *, stop_event: threading.Event | Non
     try:
         why = run(bus, node, stop, exit_on_stop=args.exit_on_stop)
         LOG.info("controller ends: %s", why)
-        return 0
+        if node.last_error:
+            print(f"controller: {node.state} ({node.reason}): {node.last_error}", file=sys.stderr)
+        return EXIT_OK
     except KeyboardInterrupt:
-        return 0
+        return EXIT_OK
     except HilError as err:
-        print(f"controller: {err}", file=sys.stderr)
-        return 1
+        print(f"controller: error: {err}", file=sys.stderr)
+        return EXIT_ERROR
     finally:
         bus.shutdown()

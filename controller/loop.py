@@ -16,6 +16,10 @@ from controller.api import Command, ControlLaw, Measurement, PlantSpec, Referenc
 from controller.estimators import VelocityEstimator
 from protocol.errors import ConfigError, SafetyError
 
+#: A thrust beyond this many times the upper bound of Assumption 1 is not a saturating command
+#: but a law whose numerics broke down: a fault, not a clamp.
+THRUST_SANITY_FACTOR = 1000.0
+
 
 @dataclass(frozen=True)
 class LoopState:
@@ -86,11 +90,17 @@ class ControlLoop:
         if state.t_s is None:
             law_state = self.law.initial_state(measurement, reference)
         law_state, command = self.law.step(law_state, measurement, reference)
+        if not isinstance(command, Command):
+            raise SafetyError(f"law {getattr(self.law, 'name', self.law)!r} returned "
+                              f"{type(command).__name__} at t = {t_s:.3f} s; expected a Command")
         thrust = command.thrust_N
+        limit = THRUST_SANITY_FACTOR * self.plant.thrust_max_N
         if isinstance(thrust, bool) or not isinstance(thrust, int | float) \
-                or not math.isfinite(thrust):
+                or not abs(thrust) <= limit:  # also NaN, inf and integers beyond any float
             raise SafetyError(f"law {getattr(self.law, 'name', self.law)!r} returned thrust "
-                              f"{thrust!r} N at t = {t_s:.3f} s; expected a finite number")
+                              f"{str(thrust)[:40]} N at t = {t_s:.3f} s; expected a finite "
+                              f"number within {THRUST_SANITY_FACTOR:g} x the upper bound "
+                              f"({limit:.4g} N)")
         bounded, sat = self.plant.clamp(float(thrust))
         out = StepOutput(measurement, reference, command, bounded, bounded / self.thrust_area_m2,
                          sat)

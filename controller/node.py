@@ -217,8 +217,9 @@ class ControllerNode:
                 state = self.loop.set_speed(state, t_s, self.desired_speed_m_per_s)
             state, out = self.loop.step(state, t_s, position_m)
         except Exception as err:  # a law's bug must stop the thrust, never the node
-            LOG.exception("control step failed at step %d", k)
-            self._latch("Fault", "InternalError", f"{type(err).__name__}: {err}")
+            LOG.error("control step failed at step %d: %s: %s", k, type(err).__name__, err)
+            self._latch("Fault", getattr(err, "node_reason", "InternalError"),
+                        f"{type(err).__name__}: {err}")
             return [self._thrust(k, enable=False, pressure_Pa=0.0)]
         self.loop_state = state
         self.last_output = out

@@ -11,6 +11,7 @@ which the loop uses and the law never sees.
 from __future__ import annotations
 
 import importlib
+import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -32,6 +33,7 @@ BUILTIN: dict[str, type[Any]] = {
     "pid": PidLaw,
 }
 _REQUIRED = ("from_config", "initial_state", "step")
+_DOTTED = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 
 def resolve(spec: str) -> type[Any]:
@@ -41,15 +43,13 @@ def resolve(spec: str) -> type[Any]:
     """
     if spec in BUILTIN:
         return BUILTIN[spec]
-    module_name, sep, class_name = spec.partition(":")
-    if not sep or not module_name or not class_name:
-        raise ConfigError(
-            f"--law {spec!r}: expected one of {', '.join(BUILTIN)} or module:Class"
-        )
+    module_name, class_name = _check_spec(spec)
     try:
         module = importlib.import_module(module_name)
     except ImportError as err:
         raise ConfigError(f"--law {spec!r}: cannot import {module_name!r}: {err}") from err
+    except SyntaxError as err:
+        raise ConfigError(f"--law {spec!r}: {module_name!r} is not valid Python: {err}") from err
     cls = getattr(module, class_name, None)
     if cls is None:
         raise ConfigError(f"--law {spec!r}: module {module_name!r} has no {class_name!r}")
@@ -60,6 +60,16 @@ def resolve(spec: str) -> type[Any]:
             "controller/api.py: from_config(plant, gains), initial_state(m, r), step(s, m, r))"
         )
     return cls
+
+
+def _check_spec(spec: str) -> tuple[str, str]:
+    """``(module, class)`` of ``package.module:Class``; :class:`ConfigError` if it is not one."""
+    module_name, sep, class_name = spec.partition(":")
+    if not sep or not _DOTTED.fullmatch(module_name) or not class_name.isidentifier():
+        raise ConfigError(
+            f"--law {spec[:80]!r}: expected one of {', '.join(BUILTIN)} or module:Class"
+        )
+    return module_name, class_name
 
 
 def read_gains(path: str | Path) -> dict[str, Any]:
@@ -85,7 +95,6 @@ def build_loop(
     :param velocity: overrides the table's velocity estimator.
     :raises ConfigError: unknown law, bad gains (the key and valid values named).
     """
-    cls = resolve(spec)
     table = dict(gains) if gains is not None else config.law_table(spec)
     if spec in BUILTIN and not table and gains is None:
         raise ConfigError(f"{config.source}: has no [laws.{spec}] table")
@@ -93,6 +102,13 @@ def build_loop(
     estimator = make_estimator(velocity if velocity is not None else table_velocity,
                                resolution_m=config.encoder_resolution_m)
     plant = config.plant_spec()
+    if spec not in BUILTIN:  # a user's code: in its own process (controller/sandbox.py)
+        _check_spec(spec)
+        from controller.sandbox import SandboxedLaw
+
+        user = SandboxedLaw(spec, plant, table)
+        return ControlLoop(user, estimator, plant, config.thrust_area_m2, config.trajectory)
+    cls = resolve(spec)
     try:
         law: ControlLaw[Any] = cls.from_config(plant, table)
     except ConfigError as err:

@@ -8,23 +8,36 @@ BenchSync Stop with ``--exit-on-stop``), shuts the bus down and prints why it en
 
 from __future__ import annotations
 
-import argparse
 import logging
+import math
 import signal
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-from protocol.errors import HilError
+from protocol.argparsing import SEED, OneLineParser, finite_float
+from protocol.errors import ConfigError, HilError
 
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_USAGE = 2
+#: Longest command latency accepted (lockstep emulation of a slow controller).
+LATENCY_MAX_S = 60.0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+def _position_mm() -> Callable[[str], float]:
+    """--start-position-mm: a finite number inside the DBC's EncoderPosition range."""
+    from protocol import codec
+
+    sig = codec.load().message("RigFeedback").get_signal_by_name("EncoderPosition")
+    lo = sig.minimum if sig.minimum is not None else -math.inf
+    hi = sig.maximum if sig.maximum is not None else math.inf
+    return finite_float(float(lo), float(hi), unit="mm")
+
+
+def build_parser() -> OneLineParser:
+    parser = OneLineParser(
         prog="python -m rig_emulator",
         description=(
             "Emulated shield-machine thrust rig on a CAN bus: LuGre-friction plant, valves, encoder "
@@ -39,13 +52,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="bus spec for protocol.bus.open_bus: 'virtual[:CHANNEL]' (one "
                              "process), 'zenoh:CHANNEL?connect=tcp/127.0.0.1:PORT', "
                              "'socketcan:can0', ...")
-    parser.add_argument("--start-position-mm", type=float, default=None, metavar="X",
+    parser.add_argument("--start-position-mm", type=_position_mm(), default=None, metavar="X",
                         help="initial position of the plant in mm (default: the rig file's "
                              "start_position_m; must lie inside the stroke)")
-    parser.add_argument("--latency-s", type=float, default=0.0, metavar="S",
+    parser.add_argument("--latency-s", type=finite_float(0.0, LATENCY_MAX_S, unit="s"),
+                        default=0.0, metavar="S",
                         help="lockstep only: ThrustCmd(k) applies from t_k + S instead of t_k "
                              "(default 0). In realtime mode commands apply when they arrive.")
-    parser.add_argument("--seed", type=int, default=None, metavar="N",
+    parser.add_argument("--seed", type=SEED, default=None, metavar="N",
                         help="seed of the gauge noise (pressure_noise_std_Pa of the rig file) "
                              "and of the fault injection (default: unseeded)")
     parser.add_argument("--faults", default=None, metavar="FILE",
@@ -57,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--arm", action="store_true",
                         help="allow sending on a real CAN interface (without it a real bus is "
                              "receive-only; virtual and zenoh need no arming)")
+    parser.add_argument("--check", action="store_true",
+                        help="only check the rig file, the faults and the start position, open "
+                             "no bus; exit 0 (valid) or 2 (the one-line reason on stderr)")
     parser.add_argument("--log-level", default="WARNING",
                         choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                         help="logging level on stderr (default WARNING)")
@@ -87,11 +104,13 @@ def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = 
 
     :param stop_event: set it to stop the emulator from another thread (in-process use).
     """
-    parser = build_parser()
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # --help (0) or a usage error (2); keep it an int for threads
+        args = build_parser().parse(argv)
+    except SystemExit as exc:  # --help; keep it an int for threads
         return int(exc.code or 0)
+    except ConfigError as err:
+        print(f"rig_emulator: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
     if threading.current_thread() is threading.main_thread():  # in a bench thread: not our logs
         logging.basicConfig(level=args.log_level, stream=sys.stderr,
                             format="rig_emulator %(levelname)s %(message)s")
@@ -109,6 +128,8 @@ def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = 
     except HilError as err:
         print(f"rig_emulator: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    if args.check:
+        return EXIT_OK
     stop = stop_event or threading.Event()
     why: list[str] = []
     try:

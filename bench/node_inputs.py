@@ -1,0 +1,94 @@
+"""What each node of a run is given, written to the run folder and checked before any node starts.
+
+- The **rig emulator** gets ``rig.toml`` in the run folder: the scenario's rig file with the
+  factors of its ``[rig.perturb]`` table applied (:mod:`bench.perturb`); unperturbed, a copy.
+- The **controller** (the DUT) gets its own datasheet, ``controller/configs/<family>.toml``, where
+  the family is the rig file's ``[rig] name`` (``lab``, ``machine``), or the scenario's
+  ``controller_datasheet``. Never the emulator's rig file: the emulated plant may differ from
+  what the DUT believes, as a real one does.
+
+Both are checked with the nodes' own ``--check`` (their public ``main``) in this process, so a
+bad value is a one-line :class:`ConfigError` (exit 2) before anything starts.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import io
+import tomllib
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from bench.perturb import apply_factors, rig_to_toml
+from bench.scenario import Scenario
+from protocol.errors import ConfigError
+from protocol.files import read_text, shipped_or_path
+
+
+def _package_dir(package: str, sub: str) -> Path:
+    """``<package>/<sub>`` without importing the package's code."""
+    spec = importlib.util.find_spec(package)
+    assert spec is not None and spec.submodule_search_locations, package
+    return Path(next(iter(spec.submodule_search_locations))) / sub
+
+
+def _beside(scenario: Scenario, name: str) -> str:
+    """A path named in a scenario is relative to the scenario file."""
+    if "/" not in name and not name.endswith(".toml") or not scenario.source:
+        return name
+    candidate = Path(scenario.source).parent / name
+    return str(candidate.resolve()) if candidate.is_file() else name
+
+
+def rig_source(scenario: Scenario) -> Path:
+    """The scenario's rig file (shipped by name, or a path relative to the scenario)."""
+    return shipped_or_path(_beside(scenario, scenario.rig), _package_dir("rig_emulator", "rigs"),
+                           "rig")
+
+
+def _rig_doc(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(read_text(path, "rig"))
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"rig {path}: not valid TOML: {err}") from err
+
+
+def write_rig_file(scenario: Scenario, folder: Path) -> Path:
+    """``folder/rig.toml``: the emulator's rig file of this run, perturbed as the scenario says."""
+    source = rig_source(scenario)
+    doc = apply_factors(_rig_doc(source), scenario.rig_perturb)
+    factors = ", ".join(f"{k} x {v!r}" for k, v in scenario.rig_perturb.items())
+    header = (f"The emulated rig of this run: {source.name}"
+              + (f", perturbed by the scenario's [rig.perturb]: {factors}" if factors else ""))
+    path = folder / "rig.toml"
+    path.write_text(rig_to_toml(doc, header))
+    return path
+
+
+def controller_datasheet(scenario: Scenario) -> str:
+    """The DUT's datasheet: the scenario's ``controller_datasheet``, else the rig's family."""
+    configs = _package_dir("controller", "configs")
+    if scenario.controller_datasheet:
+        name = _beside(scenario, scenario.controller_datasheet)
+        return str(shipped_or_path(name, configs, "controller datasheet"))
+    rig = _rig_doc(rig_source(scenario)).get("rig", {})
+    family = rig.get("name") if isinstance(rig, dict) else None
+    path = configs / f"{family}.toml"
+    if not isinstance(family, str) or "/" in family or not path.is_file():
+        names = ", ".join(sorted(p.stem for p in configs.glob("*.toml")))
+        raise ConfigError(f"rig {scenario.rig!r} is of family {family!r}, which has no "
+                          f"controller datasheet ({names}); set controller_datasheet in the "
+                          "scenario")
+    return str(path)
+
+
+def check_node(main: Callable[..., int], argv: Sequence[str], who: str) -> None:
+    """Run a node's ``main([... , "--check"])`` here; its one-line complaint as ConfigError."""
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = main([*argv, "--check"])
+    if code != 0:
+        lines = [line for line in err.getvalue().splitlines() if line.strip()]
+        raise ConfigError(lines[-1] if lines else f"the {who} refuses its options (exit {code})")
