@@ -47,7 +47,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_run(args: argparse.Namespace) -> int:
-    from bench.faults import load_faults_file
+    from bench.fault_tables import load_faults_file
     from bench.runner import RunOptions, run_scenario
     from bench.scenario import load_scenario, with_faults
 

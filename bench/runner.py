@@ -32,9 +32,9 @@ from bench import node_inputs
 from bench import nodes as nodes_mod
 from bench.metrics import compute_metrics, judge
 from bench.recorder import Recorder
-from bench.faults import check_faults
+from bench.fault_tables import check_faults
 from bench.scenario import Scenario, faults_to_toml
-from protocol.faults import parse_bus_faults
+from protocol.bus_faults import parse_bus_faults
 from protocol import bus as bus_mod
 from protocol import codec
 from protocol.errors import ConfigError

@@ -9,6 +9,7 @@ is in the file, its line.
 from __future__ import annotations
 
 import functools
+import json
 import math
 import re
 import tomllib
@@ -211,7 +212,8 @@ class Scenario:
 
 
 def _q(text: str) -> str:
-    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    """A TOML basic string (JSON's escapes are TOML's; DEL is escaped too)."""
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
 
 
 def _toml_value(value: Any) -> str:
@@ -221,20 +223,33 @@ def _toml_value(value: Any) -> str:
         return _q(value)
     if isinstance(value, list | tuple):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    return repr(value)
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{_key(k)} = {_toml_value(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, int | float):
+        return repr(value)
+    return _q(str(value))  # a TOML date or time: as text
+
+
+def _tables(value: Any) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
 
 
 def faults_to_toml(faults: dict[str, Any], prefix: str = "faults") -> list[str]:
-    plain = {k: v for k, v in faults.items() if not isinstance(v, dict | list)}
-    lines = [f"[{prefix}]"] + [f"{k} = {_toml_value(v)}" for k, v in plain.items()]
+    """A ``[faults]`` table (as parsed) back to TOML lines; the nodes' loaders judge the values."""
+    plain = {k: v for k, v in faults.items() if not isinstance(v, dict) and not _tables(v)}
+    lines = [f"[{prefix}]"] + [f"{_key(k)} = {_toml_value(v)}" for k, v in plain.items()]
     for key, value in faults.items():
         if isinstance(value, dict):
-            lines += ["", *faults_to_toml(value, f"{prefix}.{key}")]
-        elif isinstance(value, list):
+            lines += ["", *faults_to_toml(value, f"{prefix}.{_key(key)}")]
+        elif _tables(value):
             for item in value:
-                lines += ["", f"[[{prefix}.{key}]]"]
-                lines += [f"{k} = {_toml_value(v)}" for k, v in item.items()]
+                lines += ["", f"[[{prefix}.{_key(key)}]]"]
+                lines += [f"{_key(k)} = {_toml_value(v)}" for k, v in item.items()]
     return lines
+
+
+def _key(key: str) -> str:
+    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else _q(key)
 
 
 # -- parsing ----------------------------------------------------------------------------------

@@ -6,17 +6,15 @@ One TOML file per rig (``controller/configs/lab.toml``, ``machine.toml``) with t
     [trajectory]     smoothing of speed changes
     [laws.<name>]    one table per law configuration (lugre, lugre-tuned, baseline, pid, ...)
 
-The controller never imports the rig emulator: these are the values a control engineer would take
-from the rig's datasheet. As a convenience ``--rig FILE`` also accepts a rig file in the emulator's
-format (sections ``[rig] [thrust] [friction] [sensors]``): the plant values are read from it, the
-law tables from the shipped config of the same name (or, failing that, of the nearest mass).
-Unknown keys are errors that name the key and the file.
+The controller never imports the rig emulator and never reads its rig file: these are the values
+a control engineer would take from the rig's datasheet, and the emulated (or real) plant may
+differ from them. A rig file in the emulator's format is refused. Unknown keys, values of the
+wrong type and out-of-range values are one-line errors that name the key and the file.
 """
 
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +23,8 @@ from typing import Any
 from controller.api import PlantSpec, check_nonnegative, check_positive
 from controller.trajectory import TrajectoryParams
 from protocol.errors import ConfigError
-from protocol.files import read_text, shipped_or_path
+from protocol.files import parse_toml, read_text, shipped_or_path
+from protocol.tables import check_value, short
 
 CONFIGS_DIR = Path(__file__).resolve().parent / "configs"
 #: The DBC's range of ThrustPressure (0-40 MPa).
@@ -68,11 +67,11 @@ class RigConfig:
         groups = tuple(self.cylinder_groups) if isinstance(self.cylinder_groups, list | tuple) \
             else None
         if (not groups or len(groups) > 4
-                or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1
+                or not all(isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 64
                            for n in groups)):
             raise ConfigError(
-                f"plant.cylinder_groups: expected 1-4 positive cylinder counts (GroupMask has 4 "
-                f"bits), got {self.cylinder_groups!r}"
+                f"plant.cylinder_groups: expected 1-4 groups (GroupMask has 4 bits) of 1..64 "
+                f"cylinders each, got {short(self.cylinder_groups)}"
             )
         object.__setattr__(self, "cylinder_groups", groups)
         mask = self.group_mask
@@ -146,16 +145,15 @@ def _check_keys(section: str, table: Mapping[str, Any], valid: Mapping[str, bool
 
 
 def parse_config(text: str, source: str = "<string>") -> RigConfig:
-    """Parse a controller config (or a rig file in the emulator's format, see the module doc).
+    """Parse a controller config (a datasheet; an emulator's rig file is refused).
 
     :raises ConfigError: TOML syntax, an unknown or missing key, or a bad value (key named).
     """
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{source}: not valid TOML: {err}") from err
+    doc = parse_toml(text, source)
     if "rig" in doc and "plant" not in doc:
-        return _from_rig_file(doc, source)
+        raise ConfigError(f"{source}: is the emulator's rig file, not a controller datasheet; "
+                          "the controller gets its own ([plant], [trajectory], [laws.*]), e.g. "
+                          f"{', '.join(sorted(p.stem for p in CONFIGS_DIR.glob('*.toml')))}")
     unknown = sorted(set(doc) - {"plant", "trajectory", "laws"})
     if unknown:
         raise ConfigError(
@@ -165,8 +163,23 @@ def parse_config(text: str, source: str = "<string>") -> RigConfig:
     if not isinstance(plant, dict):
         raise ConfigError(f"{source}: missing section [plant]")
     _check_keys("plant", plant, PLANT_KEYS, source)
+    for key, value in plant.items():
+        kinds = (int,) if key == "group_mask" else (list,) if key == "cylinder_groups" else \
+            (str,) if key == "name" else (float,)
+        if kinds != (list,):
+            try:
+                check_value(value, kinds, f"plant.{key}")
+            except ConfigError as err:
+                raise ConfigError(f"{source}: {err}") from None
     trajectory = doc.get("trajectory", {})
+    if not isinstance(trajectory, dict):
+        raise ConfigError(f"{source}: [trajectory] must be a table, got {short(trajectory)}")
     _check_keys("trajectory", trajectory, {"speed_ramp_s": False}, source)
+    if "speed_ramp_s" in trajectory:
+        try:
+            check_value(trajectory["speed_ramp_s"], (float,), "trajectory.speed_ramp_s")
+        except ConfigError as err:
+            raise ConfigError(f"{source}: {err}") from None
     laws = doc.get("laws", {})
     if not isinstance(laws, dict) or not all(isinstance(v, dict) for v in laws.values()):
         raise ConfigError(f"{source}: [laws] must hold tables [laws.<name>]")
@@ -175,42 +188,8 @@ def parse_config(text: str, source: str = "<string>") -> RigConfig:
                          source=source)
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}") from err
-    except TypeError as err:
+    except (TypeError, ValueError, OverflowError) as err:
         raise ConfigError(f"{source}: {err}") from err
-
-
-def _from_rig_file(doc: Mapping[str, Any], source: str) -> RigConfig:
-    """The datasheet view of a rig file in the emulator's format (no import of the emulator)."""
-    try:
-        rig, thrust, friction, sensors = doc["rig"], doc["thrust"], doc["friction"], doc["sensors"]
-        groups = tuple(thrust["cylinder_groups"])
-        mass = float(rig["mass_kg"])
-        name = str(rig["name"])
-        viscous = float(friction["sigma1_N_s_per_m"]) + float(friction["sigma2_N_s_per_m"])
-        values: dict[str, Any] = {
-            "name": name, "mass_kg": mass,
-            "piston_diameter_m": float(thrust["piston_diameter_m"]), "cylinder_groups": groups,
-            "group_mask": (1 << len(groups)) - 1,
-            "thrust_pressure_max_Pa": float(thrust["thrust_pressure_max_Pa"]),
-            "period_s": 0.08, "encoder_resolution_m": float(sensors["encoder_resolution_m"]),
-            "viscous_N_s_per_m": viscous, "sigma0_N_per_m": float(friction["sigma0_N_per_m"]),
-            "coulomb_N": float(friction["coulomb_force_N"]),
-            "stiction_N": float(friction["stiction_force_N"]),
-            "stribeck_m_per_s": float(friction["stribeck_velocity_m_per_s"]),
-        }
-    except (KeyError, TypeError, ValueError) as err:
-        raise ConfigError(f"{source}: not a usable rig file ({type(err).__name__}: {err})") from err
-    shipped = _nearest_shipped(name, mass)
-    values["top_speed_m_per_s"] = 0.0
-    return RigConfig(**values, trajectory=shipped.trajectory, laws=shipped.laws, source=source)
-
-
-def _nearest_shipped(name: str, mass_kg: float) -> RigConfig:
-    configs = [load_config(p.stem) for p in sorted(CONFIGS_DIR.glob("*.toml"))]
-    for cfg in configs:
-        if cfg.name == name:
-            return cfg
-    return min(configs, key=lambda c: abs(math.log(c.mass_kg / mass_kg)))
 
 
 def load_config(name_or_path: str | Path) -> RigConfig:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import importlib
 import re
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from controller.loop import ControlLoop
 from controller.lugre import LuGreLaw
 from controller.pid import PidLaw
 from protocol.errors import ConfigError
+from protocol.files import read_toml
 
 BUILTIN: dict[str, type[Any]] = {
     "lugre": LuGreLaw,
@@ -74,12 +74,7 @@ def _check_spec(spec: str) -> tuple[str, str]:
 
 def read_gains(path: str | Path) -> dict[str, Any]:
     """A TOML file of gains (top-level keys) for ``--gains``."""
-    try:
-        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"--gains {path}: cannot read: {err}") from err
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"--gains {path}: not valid TOML: {err}") from err
+    return read_toml(path, "--gains")
 
 
 def build_loop(
@@ -99,8 +94,11 @@ def build_loop(
     if spec in BUILTIN and not table and gains is None:
         raise ConfigError(f"{config.source}: has no [laws.{spec}] table")
     table_velocity = table.pop("velocity", None)
-    estimator = make_estimator(velocity if velocity is not None else table_velocity,
-                               resolution_m=config.encoder_resolution_m)
+    try:
+        estimator = make_estimator(velocity if velocity is not None else table_velocity,
+                                   resolution_m=config.encoder_resolution_m)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise ConfigError(f"law {spec!r} on {config.source}: velocity: {err}") from None
     plant = config.plant_spec()
     if spec not in BUILTIN:  # a user's code: in its own process (controller/sandbox.py)
         _check_spec(spec)
@@ -113,7 +111,7 @@ def build_loop(
         law: ControlLaw[Any] = cls.from_config(plant, table)
     except ConfigError as err:
         raise ConfigError(f"law {spec!r} on {config.source}: {err}") from err
-    except TypeError as err:
+    except (TypeError, ValueError, OverflowError) as err:
         raise ConfigError(f"law {spec!r} on {config.source}: bad gains: {err}") from err
     if not getattr(law, "name", None) or spec in BUILTIN:
         try:

@@ -12,7 +12,7 @@ Spec grammar (``BusSpec``)::
     pcan:PCAN_USBBUS1?bitrate=500000
 
 Three options belong to the factory and are not passed on: ``faults=<path>`` wraps the bus in
-:class:`protocol.faults.FaultInjectingBus` with the ``[faults.bus]`` table of that TOML file,
+:class:`protocol.bus_faults.FaultInjectingBus` with the ``[faults.bus]`` table of that TOML file,
 ``fault_role=<bench|rig|controller>`` says whose frames these are (default: ``role``), and
 ``fault_seed=<n>`` seeds it unless the table has its own seed.
 
@@ -213,7 +213,7 @@ def open_bus(
     if real and not arm:
         bus = ReceiveOnlyBus(bus, parsed, role)
     if faults_path is not None:
-        from protocol.faults import FaultInjectingBus, load_bus_faults
+        from protocol.bus_faults import FaultInjectingBus, load_bus_faults
 
         bus = FaultInjectingBus(bus, load_bus_faults(str(faults_path), default_seed=fault_seed),
                                 fault_role)

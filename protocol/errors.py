@@ -12,7 +12,14 @@ class HilError(Exception):
 
 
 class ConfigError(HilError, ValueError):
-    """A parameter file, scenario, option or argument is invalid (names the key and valid range)."""
+    """A parameter file, scenario, option or argument is invalid (names the key and valid range).
+
+    Its text is always one line: a line break that came with a bad key or value is escaped.
+    """
+
+    def __str__(self) -> str:
+        text = super().__str__()
+        return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
 
 
 class ProtocolError(HilError):

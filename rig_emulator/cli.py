@@ -64,7 +64,7 @@ def build_parser() -> OneLineParser:
                              "and of the fault injection (default: unseeded)")
     parser.add_argument("--faults", default=None, metavar="FILE",
                         help="TOML file of rig-side faults ([faults] with encoder, gauge, valve, "
-                             "load, friction tables; see rig_emulator/faults.py)")
+                             "load, friction tables; see rig_emulator/plant_faults.py)")
     parser.add_argument("--exit-on-stop", action="store_true",
                         help="exit with status 0 when a BenchSync Stop arrives (the bench uses "
                              "it); otherwise go to Ready and wait for the next run")
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = 
         logging.basicConfig(level=args.log_level, stream=sys.stderr,
                             format="rig_emulator %(levelname)s %(message)s")
     from protocol.bus import open_bus
-    from rig_emulator.faults import load_faults
+    from rig_emulator.plant_faults import load_faults
     from rig_emulator.node import RigNode, run
     from rig_emulator.params import load_rig
 

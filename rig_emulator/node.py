@@ -32,7 +32,7 @@ import numpy as np
 
 from protocol import codec
 from rig_emulator import sensors
-from rig_emulator.faults import RigFaults
+from rig_emulator.plant_faults import RigFaults
 from rig_emulator.params import RigParams
 from rig_emulator.plant import (
     PlantState,

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from protocol.errors import ConfigError
-from protocol.files import read_text, shipped_or_path
+from protocol.files import parse_toml, read_text, shipped_or_path
+from protocol.tables import check_value, short
 
 RIGS_DIR = Path(__file__).resolve().parent / "rigs"
 
@@ -58,8 +58,9 @@ class RigParams:
     pressure_noise_std_Pa: float
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise ConfigError(f"name: expected a non-empty string, got {self.name!r}")
+        if not isinstance(self.name, str) or not 0 < len(self.name) <= 100:
+            raise ConfigError(f"name: expected a string of 1-100 characters, got "
+                              f"{short(self.name)}")
         groups = self.cylinder_groups
         if isinstance(groups, list):
             object.__setattr__(self, "cylinder_groups", tuple(groups))
@@ -72,17 +73,13 @@ class RigParams:
         ):
             raise ConfigError(
                 f"cylinder_groups: expected 1 to 4 groups (GroupMask has 4 bits) of 1..64 "
-                f"cylinders each, got {groups!r}"
+                f"cylinders each, got {short(groups)}"
             )
         for f in fields(self):
             if f.name in ("name", "cylinder_groups"):
                 continue
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{f.name}: expected a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ConfigError(f"{f.name}: expected a finite number, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+            value = check_value(getattr(self, f.name), (float,), f.name)
+            object.__setattr__(self, f.name, value)
         _positive = (
             ("mass_kg", 1e-3, 1e8),
             ("piston_diameter_m", 1e-3, 2.0),
@@ -196,10 +193,7 @@ def parse_rig(text: str, source: str = "<string>") -> RigParams:
     :raises ConfigError: a TOML syntax error, an unknown or missing key or section, or a bad value;
         the message names the key, the file and (where found) the line.
     """
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{source}: not valid TOML: {err}") from err
+    doc = parse_toml(text, source)
     values: dict[str, Any] = {}
     for section, content in doc.items():
         if section not in SECTIONS:
@@ -208,7 +202,8 @@ def parse_rig(text: str, source: str = "<string>") -> RigParams:
                 f"(valid: {', '.join(SECTIONS)})"
             )
         if not isinstance(content, dict):
-            raise ConfigError(f"{source}: [{section}] must be a table, got {content!r}")
+            raise ConfigError(f"{source}{_line_of_section(text, section)}: [{section}] must be a "
+                              f"table, got {short(content)}")
         for key, value in content.items():
             if key not in SECTIONS[section]:
                 raise ConfigError(

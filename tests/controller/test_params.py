@@ -201,19 +201,13 @@ def test_shipped_configs_load_and_agree_with_the_paper() -> None:
 
 
 @pytest.mark.parametrize("rig", ["lab", "machine"])
-def test_a_rig_file_in_the_emulators_format_gives_the_same_datasheet(rig: str) -> None:
-    """``--rig FILE`` with the emulator's TOML: plant values read, law tables of the same rig.
-    Also keeps the shipped datasheets in step with the emulated rigs."""
+def test_the_emulators_rig_file_is_refused_as_a_datasheet(rig: str) -> None:
+    """No truth for the DUT: the controller takes its own datasheet, never the emulator's file."""
     from pathlib import Path
 
     path = Path(__file__).resolve().parents[2] / "rig_emulator" / "rigs" / f"{rig}.toml"
-    from_rig, shipped = load_config(str(path)), load_config(rig)
-    for key in ("mass_kg", "piston_diameter_m", "cylinder_groups", "group_mask",
-                "thrust_pressure_max_Pa", "encoder_resolution_m", "viscous_N_s_per_m",
-                "sigma0_N_per_m", "coulomb_N", "stiction_N", "stribeck_m_per_s"):
-        assert getattr(from_rig, key) == pytest.approx(getattr(shipped, key)), key
-    assert from_rig.laws == shipped.laws
-    build_loop("lugre-tuned", from_rig)
+    with pytest.raises(ConfigError, match="is the emulator's rig file, not a controller datasheet"):
+        load_config(str(path))
 
 
 def test_gains_and_velocity_can_be_overridden(tmp_path) -> None:

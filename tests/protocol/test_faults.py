@@ -8,8 +8,8 @@ import can
 import pytest
 
 from protocol import codec
-from protocol.errors import ConfigError, UnknownFrameError
-from protocol.faults import FaultInjectingBus, parse_bus_faults
+from protocol.errors import ConfigError
+from protocol.bus_faults import FaultInjectingBus, parse_bus_faults
 
 CMD = {"ThrustEnable": 1, "Step": 0, "ThrustPressure": 10.0, "GroupMask": 1}
 
@@ -79,7 +79,7 @@ def test_a_rule_acts_only_inside_its_window() -> None:
     ("table", "error", "match"),
     [
         ({"rule": [{"message": "ThrustCmd", "drop_rate": 1.5}]}, ConfigError, r"drop_rate = 1.5 is outside \[0, 1\]"),
-        ({"rule": [{"message": "Thrust"}]}, UnknownFrameError, "unknown message 'Thrust'"),
+        ({"rule": [{"message": "Thrust"}]}, ConfigError, "unknown message 'Thrust'"),
         ({"rule": [{"mesage": "ThrustCmd"}]}, ConfigError, "faults.bus.rule.mesage: unknown key"),
         ({"node": [{"node": "pump"}]}, ConfigError, "'pump' is not one of"),
         ({"rules": []}, ConfigError, "faults.bus.rules: unknown key"),

@@ -36,14 +36,15 @@ period, 80 ms, late). :meth:`RigFaults.start` makes the mutable runtime (:class:
 from __future__ import annotations
 
 import math
-import tomllib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from protocol.errors import ConfigError
+from protocol.files import read_toml
+from protocol.tables import array_of_tables, build, check_value, short
 from rig_emulator.params import RigParams
 from rig_emulator.plant import PlantState
 
@@ -190,48 +191,34 @@ def parse_faults(data: dict[str, Any], origin: str = "faults") -> RigFaults:
 
     :raises ConfigError: unknown table or key, bad value (named).
     """
-    table = data.get("faults", data)
+    table = data.get("faults", data) if isinstance(data, dict) else data
     if isinstance(table, dict) and "rig" in table and isinstance(table["rig"], dict):
         table = table["rig"]
+    if not isinstance(table, dict):
+        raise ConfigError(f"{origin}: faults: {short(table)} is not a table")
     kwargs: dict[str, Any] = {}
     for key, value in table.items():
         if key == "seed":
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise ConfigError(f"{origin}: faults.seed: expected an integer, got {value!r}")
-            kwargs["seed"] = value
+            try:
+                kwargs["seed"] = check_value(value, (int,), "faults.seed")
+            except ConfigError as err:
+                raise ConfigError(f"{origin}: {err}") from None
             continue
         if key in ("bus",):
-            continue  # the bus faults belong to protocol/faults.py
+            continue  # the bus faults belong to protocol/bus_faults.py
         if key not in _TABLES:
             raise ConfigError(f"{origin}: faults.{key}: unknown; valid: seed, {', '.join(_TABLES)}")
-        items = value if isinstance(value, list) else [value]
-        cls = _TABLES[key]
-        names = {f.name for f in fields(cls)}
-        entries = []
-        for item in items:
-            if not isinstance(item, dict):
-                raise ConfigError(f"{origin}: faults.{key}: expected tables, got {item!r}")
-            unknown = sorted(set(item) - names)
-            if unknown:
-                raise ConfigError(f"{origin}: faults.{key}.{unknown[0]}: unknown key; valid: "
-                                  f"{', '.join(sorted(names))}")
-            try:
-                entries.append(cls(**item))
-            except TypeError as err:
-                raise ConfigError(f"{origin}: faults.{key}: {err}") from err
-            except ConfigError as err:
-                raise ConfigError(f"{origin}: {err}") from err
-        kwargs[key] = tuple(entries)
+        try:
+            items = array_of_tables(value, f"faults.{key}")
+            kwargs[key] = tuple(build(_TABLES[key], item, f"faults.{key}") for item in items)
+        except ConfigError as err:
+            raise ConfigError(f"{origin}: {err}") from None
     return RigFaults(**kwargs)
 
 
 def load_faults(path: str | Path) -> RigFaults:
     """Read ``path`` (TOML) into :class:`RigFaults`; :class:`ConfigError` names the bad key."""
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ConfigError(f"{path}: cannot read faults: {err}") from err
-    return parse_faults(data, str(path))
+    return parse_faults(read_toml(path, "rig faults"), str(path))
 
 
 @dataclass

@@ -35,14 +35,16 @@ import signal
 import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import can
 import numpy as np
 
 from protocol import codec
-from protocol.errors import ConfigError
+from protocol.errors import ConfigError, UnknownFrameError
+from protocol.files import read_toml
+from protocol.tables import array_of_tables, build, check_value, short
 
 NODES = ("bench", "rig", "controller")
 
@@ -69,7 +71,7 @@ class MessageRule:
             if not 0.0 <= value <= 10.0:
                 raise ConfigError(f"faults.bus.rule.{name} = {value!r} is outside [0, 10] s")
         if self.message != "*":
-            codec.load().message(self.message)  # UnknownFrameError lists the valid names
+            _message(self.message, "faults.bus.rule.message")
 
     def active(self, n: int) -> bool:
         return n >= self.after_frames and (self.until_frames < 0 or n <= self.until_frames)
@@ -88,7 +90,7 @@ class NodeRule:
         if self.node not in NODES:
             raise ConfigError(f"faults.bus.node.node = {self.node!r} is not one of {list(NODES)}")
         if self.babble_message is not None:
-            codec.load().message(self.babble_message)
+            _message(self.babble_message, "faults.bus.node.babble_message")
         if not 0.0 < self.babble_rate_hz <= 20000.0:
             raise ConfigError(
                 f"faults.bus.node.babble_rate_hz = {self.babble_rate_hz!r} is outside (0, 20000]"
@@ -106,40 +108,40 @@ class BusFaults:
         return not self.rules and not self.nodes
 
 
-def _build(cls: type, table: dict[str, Any], where: str) -> Any:
-    valid = {f.name for f in fields(cls)}
-    for key in table:
-        if key not in valid:
-            raise ConfigError(f"{where}.{key}: unknown key; valid keys: {sorted(valid)}")
+def _message(name: str, key: str) -> None:
     try:
-        return cls(**table)
-    except TypeError as err:
-        raise ConfigError(f"{where}: {err}") from err
+        codec.load().message(name)
+    except UnknownFrameError as err:
+        raise ConfigError(f"{key}: {err}") from None
 
 
 def parse_bus_faults(table: dict[str, Any], *, default_seed: int = 0) -> BusFaults:
     """Validate a ``[faults.bus]`` table.
 
-    :raises ConfigError: an unknown key, a rate outside [0, 1], an unknown message or node.
+    :raises ConfigError: an unknown key, a value of the wrong type, a rate outside [0, 1], an
+        unknown message or node; one line naming the key.
     """
+    if not isinstance(table, dict):
+        raise ConfigError(f"faults.bus: {short(table)} is not a table")
     for key in table:
         if key not in ("seed", "rule", "node"):
-            raise ConfigError(f"faults.bus.{key}: unknown key; valid keys: ['node', 'rule', 'seed']")
-    rules = tuple(_build(MessageRule, r, "faults.bus.rule") for r in table.get("rule", []))
-    nodes = tuple(_build(NodeRule, r, "faults.bus.node") for r in table.get("node", []))
-    return BusFaults(rules, nodes, int(table.get("seed", default_seed)))
+            raise ConfigError(
+                f"faults.bus.{key}: unknown key; valid keys: ['node', 'rule', 'seed']")
+    rules = tuple(build(MessageRule, r, "faults.bus.rule")
+                  for r in array_of_tables(table.get("rule", []), "faults.bus.rule"))
+    nodes = tuple(build(NodeRule, r, "faults.bus.node")
+                  for r in array_of_tables(table.get("node", []), "faults.bus.node"))
+    seed = check_value(table.get("seed", default_seed), (int,), "faults.bus.seed")
+    if seed < 0:
+        raise ConfigError(f"faults.bus.seed: {seed} must be >= 0")
+    return BusFaults(rules, nodes, seed)
 
 
 def load_bus_faults(path: str, *, default_seed: int = 0) -> BusFaults:
     """The ``[faults.bus]`` table of TOML file ``path`` (or its top-level ``[bus]`` table)."""
-    import tomllib
-
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise ConfigError(f"bus faults file {path}: {err}") from err
-    table = data.get("faults", data).get("bus", {})
+    data = read_toml(path, "bus faults file")
+    faults = data.get("faults", data)
+    table = faults.get("bus", {}) if isinstance(faults, dict) else faults
     return parse_bus_faults(table, default_seed=default_seed)
 
 
