@@ -12,7 +12,7 @@ Spec grammar (``BusSpec``)::
     pcan:PCAN_USBBUS1?bitrate=500000
 
 Three options belong to the factory and are not passed on: ``faults=<path>`` wraps the bus in
-:class:`protocol.faults.FaultInjectingBus` with the ``[faults.bus]`` table of that TOML file,
+:class:`protocol.bus_faults.FaultInjectingBus` with the ``[faults.bus]`` table of that TOML file,
 ``fault_role=<bench|rig|controller>`` says whose frames these are (default: ``role``), and
 ``fault_seed=<n>`` seeds it unless the table has its own seed.
 
@@ -212,13 +212,16 @@ def open_bus(
         raise
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"bus spec {parsed}: {exc}") from exc
+    except (OSError, can.CanError, ImportError) as exc:  # no such device, no driver, no support
+        raise ConfigError(f"bus spec {parsed}: cannot open the {parsed.interface} interface: "
+                          f"{exc} (is the device present and its driver installed?)") from exc
     real = is_real_interface(parsed)
     LOG.info("%s opened %s (%s)", role or "process", parsed,
              "armed" if arm and real else "receive-only" if real else "emulated")
     if real and not arm:
         bus = ReceiveOnlyBus(bus, parsed, role)
     if faults_path is not None:
-        from protocol.faults import FaultInjectingBus, load_bus_faults
+        from protocol.bus_faults import FaultInjectingBus, load_bus_faults
 
         bus = FaultInjectingBus(bus, load_bus_faults(str(faults_path), default_seed=fault_seed),
                                 fault_role)
