@@ -38,7 +38,8 @@ from protocol import bus as bus_mod
 from protocol import codec
 from protocol.errors import ConfigError
 
-CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
+CONTROLLERS = ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited",
+               "pid")
 MODES = ("lockstep", "realtime")
 RIGS = ("emulated", "external")
 REPO_RECORDINGS = Path.cwd() / "recordings"

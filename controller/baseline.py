@@ -5,9 +5,10 @@
 
 F2 lumps the earth pressure and the friction; b is the viscous coefficient. The signs follow the
 paper's convention (tilde = estimate - true). The paper's lambda_5, lambda_6 are read as in
-eq. 16 (:mod:`controller.paper`: lambda * m in N, mm, s). Same anti-windup and boxes as the LuGre
-law: F2_hat in [0, upper thrust bound], b_hat inside the stable box
-|b_hat - m (k1 + k2)| <= rho J2.
+eq. 16, under the table's ``reading`` (:func:`controller.paper.reading_gains`). With ``limits``
+(``baseline-limited``) the same anti-windup and boxes as the LuGre law: F2_hat in
+[0, upper thrust bound], b_hat inside the stable box |b_hat - m (k1 + k2)| <= rho J2; without
+(``baseline``) only the thrust bounds.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from controller.api import (
     check_positive,
     params_from_table,
 )
-from controller.lugre import check_box
+from controller.lugre import check_box, pop_reading
 from controller.paper import TABLE2
 from protocol.errors import ConfigError
 
@@ -43,6 +44,8 @@ class BaselineParams:
     :param gain_b_N_s2_per_m3: g_b of db_hat/dt = -g_b x2 e2.
     :param F20_N: initial F2_hat (Table 2's F0).
     :param b0_N_s_per_m: initial b_hat (Table 2's b = 8e6 N/(mm/s)).
+    :param feedback_mass_kg: the m of the feedback term in SI (0: the plant's mass).
+    :param limits: False: no boxes and no anti-windup, only the thrust bounds.
     """
 
     k1_per_s: float = TABLE2["k1_per_s"]
@@ -57,20 +60,22 @@ class BaselineParams:
     b_max_N_s_per_m: float = math.inf
     stability_margin: float = 0.5
     freeze_on_saturation: bool = True
+    feedback_mass_kg: float = 0.0
+    limits: bool = True
 
     def __post_init__(self) -> None:
         check_positive("k1_per_s", self.k1_per_s)
         check_positive("k2_per_s", self.k2_per_s)
-        for name in ("gain_F2_N_per_m", "gain_b_N_s2_per_m3", "stability_margin"):
+        for name in ("gain_F2_N_per_m", "gain_b_N_s2_per_m3", "stability_margin",
+                     "feedback_mass_kg"):
             check_nonnegative(name, getattr(self, name))
         check_finite("F20_N", self.F20_N)
         check_finite("b0_N_s_per_m", self.b0_N_s_per_m)
         check_box("F2_min_N", self.F2_min_N, "F2_max_N", self.F2_max_N)
         check_box("b_min_N_s_per_m", self.b_min_N_s_per_m, "b_max_N_s_per_m", self.b_max_N_s_per_m)
-        if not isinstance(self.freeze_on_saturation, bool):
-            raise ConfigError(
-                f"freeze_on_saturation: expected true or false, got {self.freeze_on_saturation!r}"
-            )
+        for flag in ("freeze_on_saturation", "limits"):
+            if not isinstance(getattr(self, flag), bool):
+                raise ConfigError(f"{flag}: expected true or false, got {getattr(self, flag)!r}")
 
 
 @dataclass(frozen=True)
@@ -80,7 +85,7 @@ class BaselineState:
 
 
 class BaselineLaw:
-    """Eq. 20 with projection and anti-windup."""
+    """Eq. 20; projection and anti-windup unless ``params.limits`` is False."""
 
     name = "baseline"
 
@@ -89,7 +94,8 @@ class BaselineLaw:
         p = params or BaselineParams()
         f_max = plant.thrust_max_N if p.F2_max_N is None else p.F2_max_N
         check_box("F2_min_N", p.F2_min_N, "F2_max_N", f_max)
-        s_lo, s_hi = bs.stable_viscous_box(plant, p.k1_per_s, p.k2_per_s, p.stability_margin)
+        margin = p.stability_margin if p.limits else 0.0
+        s_lo, s_hi = bs.stable_viscous_box(plant, p.k1_per_s, p.k2_per_s, margin)
         b_box = (max(p.b_min_N_s_per_m, s_lo), min(p.b_max_N_s_per_m, s_hi))
         if b_box[0] > b_box[1]:
             raise ConfigError(
@@ -99,20 +105,25 @@ class BaselineLaw:
         self.params = p
         self.box_F2 = (p.F2_min_N, f_max)
         self.box_b = b_box
+        if not p.limits:
+            self.box_F2 = self.box_b = (-math.inf, math.inf)
+        self.feedback_mass_kg = p.feedback_mass_kg or plant.mass_kg
 
     @classmethod
     def from_config(cls, plant: PlantSpec, gains: Mapping[str, Any]) -> BaselineLaw:
         """The law from a config table of :class:`BaselineParams` fields, or lambda5/lambda6."""
         table = dict(gains)
+        reading = pop_reading(table, cls.name)
         if "lambda5" in table or "lambda6" in table:
             if not ("lambda5" in table and "lambda6" in table):
                 raise ConfigError(f"{cls.name}: give both lambda5 and lambda6 or neither")
-            clash = sorted(k for k in table if k.startswith("gain_"))
+            clash = sorted(k for k in table if k.startswith("gain_") or k == "feedback_mass_kg")
             if clash:
                 raise ConfigError(f"{cls.name}: give either lambda5/lambda6 or {clash[0]}")
-            table.update(paper.baseline_gains(
-                plant.mass_kg, check_nonnegative("lambda5", table.pop("lambda5")),
-                check_nonnegative("lambda6", table.pop("lambda6"))))
+            (g_f, g_b), _, m_fb = paper.reading_gains(
+                reading, plant.mass_kg, (check_nonnegative("lambda5", table.pop("lambda5")),
+                                         check_nonnegative("lambda6", table.pop("lambda6"))))
+            table.update(gain_F2_N_per_m=g_f, gain_b_N_s2_per_m3=g_b, feedback_mass_kg=m_fb)
         return cls(plant, BaselineParams(**params_from_table(BaselineParams, table, cls.name)))
 
     def initial_state(self, measurement: Measurement, reference: Reference) -> BaselineState:
@@ -132,11 +143,11 @@ class BaselineLaw:
         p = self.params
         v, dt = measurement.velocity_m_per_s, measurement.dt_s
         err = bs.errors(p.k1_per_s, measurement, reference)
-        fb = bs.feedback_N(self.plant.mass_kg, p.k1_per_s, p.k2_per_s, err, reference)
+        fb = bs.feedback_N(self.feedback_mass_kg, p.k1_per_s, p.k2_per_s, err, reference)
         new = self._adapted(state, v, err.e2_m_per_s, dt) if dt > 0.0 else state
         u_raw = fb + new.F2_hat_N + new.b_hat_N_s_per_m * v
         held = False
-        if p.freeze_on_saturation and dt > 0.0:
+        if p.limits and p.freeze_on_saturation and dt > 0.0:
             u_hold = fb + state.F2_hat_N + state.b_hat_N_s_per_m * v
             alpha = bs.admissible_fraction(self.plant, u_raw, u_hold)
             if alpha < 1.0:

@@ -8,9 +8,11 @@ with g_i > 0. The J1 law of eq. 16 prints z_tilde, which the controller cannot k
 measured); the derivation of eq. 13 (whose hats must be tildes: F_hat - F = F_tilde, and
 J1_hat z_hat - J1 z = J1_tilde z_hat + J1 z_tilde) shows the regressor is z_hat.
 
-The paper's printed gains g = lambda/m adapt almost nothing (docs/controller.md, "adaptation
-scaling"); the gains here are the *effective* ones g_i in SI, and :mod:`controller.paper` turns the
-paper's lambda_i into them with the documented reading.
+The gains here are the *effective* ones g_i in SI; :mod:`controller.paper` turns the paper's
+lambda_i into them under a named reading (a table's ``reading`` key; docs/controller.md,
+"readings of eq. 16"). ``lugre`` reads m and lambda as numbers on errors in mm and keeps only the
+thrust bounds (``limits = false``); ``lugre-limited`` is the older lambda*m reading with boxes and
+anti-windup.
 
 Observer (eq. 11): dz_hat/dt = x2 - |x2|/g(x2) z_hat + h, with sigma0 g(v) = F_C + (F_S - F_C)
 exp(-(v/v_s)^2). Over one period with x2 and h held, it is linear with constant coefficients and is
@@ -71,6 +73,10 @@ class LuGreParams:
     :param z_max_m: |z_hat| bound (0: 2 F_S / sigma0).
     :param freeze_on_saturation: cut the adaptation while the thrust is saturated and adapting
         would push it further out (anti-windup).
+    :param feedback_mass_kg: the m of the feedback term m (a_d - k1 de1/dt - e1 - k2 e2) in SI
+        (0: the plant's mass; the reading ``errors-in-mm`` puts m / 1e-3 here).
+    :param limits: False: no box, no z_hat bound, no anti-windup: only the thrust bounds of
+        Assumption 1 (the paper's law as printed). The box fields are then ignored.
     """
 
     k1_per_s: float = TABLE2["k1_per_s"]
@@ -95,13 +101,15 @@ class LuGreParams:
     stability_margin: float = 0.5
     z_max_m: float = 0.0
     freeze_on_saturation: bool = True
+    feedback_mass_kg: float = 0.0
+    limits: bool = True
 
     def __post_init__(self) -> None:
         for name in ("k1_per_s", "k2_per_s", "sigma0_N_per_m", "coulomb_N", "stiction_N",
                      "stribeck_m_per_s"):
             check_positive(name, getattr(self, name))
         for name in ("gain_F_N_per_m", "gain_J1_N_per_m3", "gain_J2_N_s2_per_m3", "gain_z",
-                     "z_max_m", "stability_margin"):
+                     "z_max_m", "stability_margin", "feedback_mass_kg"):
             check_nonnegative(name, getattr(self, name))
         for name in ("F0_N", "J10_N_per_m", "J20_N_s_per_m"):
             check_finite(name, getattr(self, name))
@@ -113,10 +121,9 @@ class LuGreParams:
                  ("J2_min_N_s_per_m", "J2_max_N_s_per_m"))
         for lo, hi in boxes:
             check_box(lo, getattr(self, lo), hi, getattr(self, hi))
-        if not isinstance(self.freeze_on_saturation, bool):
-            raise ConfigError(
-                f"freeze_on_saturation: expected true or false, got {self.freeze_on_saturation!r}"
-            )
+        for flag in ("freeze_on_saturation", "limits"):
+            if not isinstance(getattr(self, flag), bool):
+                raise ConfigError(f"{flag}: expected true or false, got {getattr(self, flag)!r}")
 
     def g_m(self, v: float) -> float:
         """g(v) of eq. 3 with the nominal parameters (metres of bristle deflection)."""
@@ -127,6 +134,8 @@ class LuGreParams:
 
     @property
     def z_bound_m(self) -> float:
+        if not self.limits:
+            return math.inf
         return self.z_max_m if self.z_max_m > 0.0 else 2.0 * self.stiction_N / self.sigma0_N_per_m
 
 
@@ -171,21 +180,36 @@ def observer_step_euler(params: LuGreParams, z_hat: float, v: float, h: float, d
     return z_hat + dt * (v - abs(v) / params.g_m(v) * z_hat + h)
 
 
+def pop_reading(out: dict[str, Any], what: str) -> str:
+    """The ``reading`` key of a law table (default ``lambda-m-mm``), removed from ``out``."""
+    reading = out.pop("reading", "lambda-m-mm")
+    if reading not in paper.READINGS:
+        raise ConfigError(
+            f"{what}: reading = {reading!r} is not one of {', '.join(paper.READINGS)}"
+        )
+    return str(reading)
+
+
 def paper_table(table: Mapping[str, Any], mass_kg: float, what: str) -> dict[str, Any]:
-    """A config table with the paper's ``lambda1``-``lambda4`` turned into effective gains."""
+    """A config table with the paper's ``lambda1``-``lambda4`` turned into effective gains under
+    the table's ``reading`` (:func:`controller.paper.reading_gains`)."""
     out = dict(table)
+    reading = pop_reading(out, what)
     lambdas = [k for k in ("lambda1", "lambda2", "lambda3", "lambda4") if k in out]
     if not lambdas:
         return out
     if len(lambdas) != 4:
         missing = sorted({"lambda1", "lambda2", "lambda3", "lambda4"} - set(lambdas))
         raise ConfigError(f"{what}: give all of lambda1-lambda4 or none (missing {missing})")
-    clash = sorted(k for k in out if k.startswith("gain_"))
+    clash = sorted(k for k in out if k.startswith("gain_") or k == "feedback_mass_kg")
     if clash:
         raise ConfigError(f"{what}: give either lambda1-lambda4 or {clash[0]}, not both")
     values = [check_nonnegative(k, out.pop(k))
               for k in ("lambda1", "lambda2", "lambda3", "lambda4")]
-    out.update(paper.adaptation_gains(mass_kg, *values))
+    (g_f, g_j1, g_j2), g_z, m_fb = paper.reading_gains(reading, mass_kg, tuple(values[:3]),
+                                                       values[3])
+    out.update(gain_F_N_per_m=g_f, gain_J1_N_per_m3=g_j1, gain_J2_N_s2_per_m3=g_j2, gain_z=g_z,
+               feedback_mass_kg=m_fb)
     return out
 
 
@@ -229,7 +253,8 @@ def datasheet_table(table: Mapping[str, Any], plant: PlantSpec, what: str) -> di
 
 
 class LuGreLaw:
-    """Eq. 10 + eq. 11 + eq. 16 (tilde = estimate - true), with projection and anti-windup.
+    """Eq. 10 + eq. 11 + eq. 16 (tilde = estimate - true); projection and anti-windup unless
+    ``params.limits`` is False (``lugre``: the paper's law with the thrust bounds only).
 
     :param plant: mass, thrust bounds and datasheet J2 (the controller's view of the rig).
     :param params: gains, nominal friction, initial estimates and boxes.
@@ -243,7 +268,8 @@ class LuGreLaw:
         p = params or LuGreParams()
         f_max = plant.thrust_max_N if p.F_max_N is None else p.F_max_N
         check_box("F_min_N", p.F_min_N, "F_max_N", f_max)
-        s_lo, s_hi = bs.stable_viscous_box(plant, p.k1_per_s, p.k2_per_s, p.stability_margin)
+        margin = p.stability_margin if p.limits else 0.0
+        s_lo, s_hi = bs.stable_viscous_box(plant, p.k1_per_s, p.k2_per_s, margin)
         j2 = (max(p.J2_min_N_s_per_m, s_lo), min(p.J2_max_N_s_per_m, s_hi))
         if j2[0] > j2[1]:
             raise ConfigError(
@@ -255,6 +281,9 @@ class LuGreLaw:
         self.box_F = (p.F_min_N, f_max)
         self.box_J1 = (p.J1_min_N_per_m, p.J1_max_N_per_m)
         self.box_J2 = j2
+        if not p.limits:
+            self.box_F = self.box_J1 = self.box_J2 = (-math.inf, math.inf)
+        self.feedback_mass_kg = p.feedback_mass_kg or plant.mass_kg
 
     @classmethod
     def from_config(cls, plant: PlantSpec, gains: Mapping[str, Any]) -> LuGreLaw:
@@ -279,7 +308,8 @@ class LuGreLaw:
         p = self.params
         h = -p.gain_z * e2 if adapt else 0.0
         zb = p.z_bound_m
-        z = bs.clip(observer_step(p, state.z_hat_m, v, h, dt), -zb, zb)
+        z = observer_step(p, state.z_hat_m, v, h, dt)
+        z = bs.clip(z, -zb, zb) if math.isfinite(zb) else z
         if not adapt or dt <= 0.0:
             return replace(state, z_hat_m=z)
         return LuGreState(
@@ -299,11 +329,11 @@ class LuGreLaw:
         p = self.params
         v, dt = measurement.velocity_m_per_s, measurement.dt_s
         err = bs.errors(p.k1_per_s, measurement, reference)
-        fb = bs.feedback_N(self.plant.mass_kg, p.k1_per_s, p.k2_per_s, err, reference)
+        fb = bs.feedback_N(self.feedback_mass_kg, p.k1_per_s, p.k2_per_s, err, reference)
         new = self._advance(state, v, err.e2_m_per_s, dt, adapt=True)
         u_raw = self._thrust(new, v, fb)
         held = False
-        if p.freeze_on_saturation and dt > 0.0:
+        if p.limits and p.freeze_on_saturation and dt > 0.0:
             hold = self._advance(state, v, err.e2_m_per_s, dt, adapt=False)
             alpha = bs.admissible_fraction(self.plant, u_raw, self._thrust(hold, v, fb))
             if alpha < 1.0:

@@ -1,4 +1,9 @@
-"""The paper's numbers (Table 2, section 5) and the reading of eq. 16/20 that makes them work.
+"""The paper's numbers (Table 2, section 5) and the readings of eq. 10/16/20.
+
+The shipped ``lugre`` and ``baseline`` use the reading ``errors-in-mm`` (:func:`reading_gains`):
+m = 3e5 and lambda are numbers multiplying errors in mm, no limits beyond the thrust bounds.
+``lugre-limited`` and ``baseline-limited`` use ``lambda-m-mm`` below, with projection and
+anti-windup. The text below explains that older reading.
 
 Units of Table 2 (the project's reading, docs/HELPERS.md): lengths are millimetres, forces newtons.
 
@@ -82,6 +87,44 @@ def baseline_gains(mass_kg: float, lambda_F2: float, lambda_b: float) -> dict[st
         "gain_F2_N_per_m": lambda_F2 * mass_kg / MM,
         "gain_b_N_s2_per_m3": lambda_b * mass_kg / MM**3,
     }
+
+
+#: The readings of eq. 16/20 the project has measured (docs/controller.md, "readings").
+READINGS: Final = ("printed", "lambda-m-si", "lambda-m-mm", "errors-in-mm")
+
+
+def reading_gains(
+    reading: str, mass_kg: float, lambdas: tuple[float, ...], lambda_z: float | None = None
+) -> tuple[tuple[float, ...], float, float]:
+    """The paper's lambdas under ``reading``: (effective SI gains, g_z, feedback mass in SI).
+
+    ``lambdas`` are those of the parameter laws, in order (F, J1, J2 for eq. 16; F2, b for eq. 20);
+    the first is a force law (regressor 1), the others have a regressor in length (z_hat or x2).
+
+    * ``printed``: eq. 16 as printed in SI, g = lambda / m.
+    * ``lambda-m-si``: g = lambda * m in SI.
+    * ``lambda-m-mm``: g = lambda * m in the paper's working units N, mm, s.
+    * ``errors-in-mm``: m and lambda are numbers on errors in mm: the feedback term is
+      m (a_d - k1 de1/dt - e1 - k2 e2) with every error in mm (m / 1e-3 in SI: 1.65 MN per mm of
+      e1 on the machine), dtheta_hat/dt = -lambda phi e2 with lambda as printed (errors in mm).
+    The observer injection is h = -(lambda4 / m) e2 in every reading (unit-free as printed).
+    """
+    if reading not in READINGS:
+        raise ValueError(f"reading {reading!r} is not one of {', '.join(READINGS)}")
+    gz = 0.0 if lambda_z is None else lambda_z / mass_kg
+    out = []
+    for i, lam in enumerate(lambdas):
+        length_power = 1 if i == 0 else 3  # N/s per m/s, or (N/m)/s per m^2/s
+        if reading == "printed":
+            out.append(lam / mass_kg)
+        elif reading == "lambda-m-si":
+            out.append(lam * mass_kg)
+        elif reading == "lambda-m-mm":
+            out.append(lam * mass_kg / MM**length_power)
+        else:
+            out.append(lam / MM**length_power)
+    feedback_mass = mass_kg / MM if reading == "errors-in-mm" else mass_kg
+    return tuple(out), gz, feedback_mass
 
 
 def printed_gains(mass_kg: float, lambda_F: float) -> dict[str, float]:

@@ -28,7 +28,9 @@ from protocol.errors import ConfigError
 BUILTIN: dict[str, type[Any]] = {
     "lugre": LuGreLaw,
     "lugre-tuned": LuGreLaw,
+    "lugre-limited": LuGreLaw,
     "baseline": BaselineLaw,
+    "baseline-limited": BaselineLaw,
     "pid": PidLaw,
 }
 _REQUIRED = ("from_config", "initial_state", "step")

@@ -29,7 +29,8 @@ def _law(name: str):
 
 
 @settings(max_examples=200, deadline=None)
-@given(name=st.sampled_from(["lugre", "lugre-tuned", "baseline", "pid"]),
+@given(name=st.sampled_from(["lugre", "lugre-tuned", "lugre-limited", "baseline",
+                             "baseline-limited", "pid"]),
        x=st.floats(-1.0, 1.0), v=st.floats(-0.05, 0.05), xd=st.floats(-1.0, 1.0),
        vd=st.floats(-0.01, 0.01), ad=st.floats(-0.01, 0.01), steps=st.integers(1, 5))
 def test_thrust_is_always_inside_the_bounds(name, x, v, xd, vd, ad, steps) -> None:
@@ -52,15 +53,16 @@ def _lagging(law, steps: int, lag_m: float = 0.05):
     return s, cmd
 
 
-@pytest.mark.parametrize("name", ["lugre", "lugre-tuned", "baseline"])
+@pytest.mark.parametrize("name", ["lugre-limited", "lugre-tuned", "baseline-limited"])
 def test_adaptation_does_not_wind_up_while_saturated(name: str) -> None:
     law = _law(name)
-    wide = {"F_max_N": 100 * SPEC.thrust_max_N, "F0_N": 0.0} if name != "baseline" else \
-        {"F2_max_N": 100 * SPEC.thrust_max_N, "F20_N": 0.0}
+    base = name.startswith("baseline")
+    wide = {"F2_max_N": 100 * SPEC.thrust_max_N, "F20_N": 0.0} if base else \
+        {"F_max_N": 100 * SPEC.thrust_max_N, "F0_N": 0.0}
     law = type(law)(SPEC, dataclasses.replace(law.params, **wide))  # only the freeze protects
     s, cmd = _lagging(law, 200)
     assert cmd.diagnostics.saturation == "Upper"
-    load = s.F2_hat_N if name == "baseline" else s.F_hat_N
+    load = s.F2_hat_N if base else s.F_hat_N
     assert load <= 1.01 * SPEC.thrust_max_N
     # the error reverses (now 1 mm ahead): the thrust leaves the upper bound at once
     r = Reference(0.199, 1e-3, 0.0)
@@ -69,7 +71,7 @@ def test_adaptation_does_not_wind_up_while_saturated(name: str) -> None:
     # without the freeze the estimate winds up and the thrust stays at the bound
     wound = type(law)(SPEC, dataclasses.replace(law.params, freeze_on_saturation=False))
     s2, _ = _lagging(wound, 200)
-    load2 = s2.F2_hat_N if name == "baseline" else s2.F_hat_N
+    load2 = s2.F2_hat_N if base else s2.F_hat_N
     assert load2 > 5 * SPEC.thrust_max_N
     _, cmd2 = wound.step(s2, Measurement(200 * T, 0.2, 1e-3, T), r)
     assert cmd2.thrust_N == SPEC.thrust_max_N
@@ -134,7 +136,7 @@ def test_printed_eq_16_adapts_almost_nothing_and_the_reading_does() -> None:
 
 
 def test_the_paper_j20_is_projected_into_the_stable_box() -> None:
-    law = _law("lugre")
+    law = _law("lugre-limited")
     s = law.initial_state(Measurement(0.0, 0.2, 0.0, 0.0), Reference(0.205, 1e-3))
     centre = 970 * (1.5 + 3.0)
     assert law.params.J20_N_s_per_m == 6e9
@@ -152,6 +154,41 @@ def test_viscous_match_cancels_the_velocity_in_the_thrust() -> None:
     r = Reference(0.2, 1e-3)
     u = [law.step(s, Measurement(0.0, 0.2, v, 0.0), r)[1].thrust_N for v in (0.9e-3, 1.1e-3)]
     assert u[0] == pytest.approx(u[1], rel=1e-9)
+
+
+@pytest.mark.parametrize("name", ["lugre", "baseline"])
+def test_the_paper_laws_keep_only_the_thrust_bounds(name: str) -> None:
+    """``lugre``/``baseline``: the paper's initial estimates unprojected, no freeze, and the
+    estimate winds up beyond the thrust bound while the rig is stuck (no anti-windup)."""
+    law = _law(name)
+    s = law.initial_state(Measurement(0.0, 0.2, 0.0, 0.0), Reference(0.205, 1e-3))
+    load0 = s.F2_hat_N if name == "baseline" else s.F_hat_N
+    assert load0 == 4.5e6 > SPEC.thrust_max_N  # F0 as printed, above the lab's u_max
+    s, cmd = _lagging(law, 400, lag_m=0.5)
+    assert cmd.thrust_N == SPEC.thrust_max_N and not cmd.diagnostics.adaptation_frozen
+    load = s.F2_hat_N if name == "baseline" else s.F_hat_N
+    assert load > load0
+
+
+def test_errors_in_mm_reading_multiplies_errors_in_mm_by_m() -> None:
+    """m = 3e5 on errors in mm: the feedback is m (1 + k1 k2) = 1.65 MN per mm of e1; the load
+    adapts by lambda N/s per mm/s of e2; h = -(lambda4/m) e2."""
+    machine = load_config("machine")
+    law = build_loop("lugre", machine).law
+    p = law.params
+    assert law.feedback_mass_kg == pytest.approx(3e5 / 1e-3)
+    assert law.feedback_mass_kg * (1 + p.k1_per_s * p.k2_per_s) * 1e-3 == pytest.approx(1.65e6)
+    assert p.gain_F_N_per_m * 1e-3 == pytest.approx(5000.0)
+    assert p.gain_J2_N_s2_per_m3 * 1e-9 == pytest.approx(5000.0)
+    assert p.gain_z == pytest.approx(200 / 3e5)
+    s = LuGreState(4e6, 4e10, 6e9, 0.0)
+    r = Reference(0.1, 0.0, 0.0)
+    _, at = law.step(s, Measurement(0.0, 0.1, 0.0, 0.0), r)
+    _, behind = law.step(s, Measurement(0.0, 0.1 - 1e-3, 0.0, 0.0), r)
+    assert behind.thrust_N - at.thrust_N == pytest.approx(1.65e6)
+    for reading in paper.READINGS[:3]:
+        _, _, m_fb = paper.reading_gains(reading, 3e5, (1.0,), 1.0)
+        assert m_fb == 3e5
 
 
 def test_baseline_follows_eq_20() -> None:

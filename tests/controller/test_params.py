@@ -45,6 +45,8 @@ def test_plant_spec_rejects(kwargs: dict, match: str) -> None:
     ({"sigma0_N_per_m": 0.0}, "sigma0_N_per_m"),
     ({"F0_N": math.inf}, "F0_N"),
     ({"freeze_on_saturation": "yes"}, "freeze_on_saturation"),
+    ({"limits": 0}, "limits"),
+    ({"feedback_mass_kg": -1.0}, "feedback_mass_kg"),
 ])
 def test_lugre_params_reject(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -67,6 +69,9 @@ def test_lugre_rejects_a_load_box_above_the_thrust_bound() -> None:
     ({"lambda1": 1.0, "lambda2": 1.0, "lambda3": 1.0, "lambda4": 1.0, "gain_z": 1.0}, "not both"),
     ({"k3_per_s": 1.0}, "unknown parameter 'k3_per_s'"),
     ({"viscous_match": "yes"}, "viscous_match"),
+    ({"reading": "lambda*m"}, "reading = 'lambda\\*m' is not one of printed"),
+    ({"lambda1": 1.0, "lambda2": 1.0, "lambda3": 1.0, "lambda4": 1.0,
+      "feedback_mass_kg": 1.0}, "not both"),
 ])
 def test_lugre_tables_reject(table: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -79,6 +84,25 @@ def test_viscous_match_needs_the_datasheet() -> None:
         LuGreLaw.from_config(bare, {"viscous_match": True})
     with pytest.raises(ConfigError, match="datasheet"):
         LuGreLaw.from_config(bare, {"datasheet": True})
+
+
+@pytest.mark.parametrize(("reading", "g_f", "g_j", "m_fb"), [
+    ("printed", 1000 / 970, 1000 / 970, 970.0),
+    ("lambda-m-si", 1000 * 970, 1000 * 970, 970.0),
+    ("lambda-m-mm", 1000 * 970 * 1e3, 1000 * 970 * 1e9, 970.0),
+    ("errors-in-mm", 1000 * 1e3, 1000 * 1e9, 970.0 / 1e-3),
+])
+def test_each_reading_gives_its_documented_gains(reading, g_f, g_j, m_fb) -> None:
+    law = LuGreLaw.from_config(LAB, {"reading": reading, "lambda1": 1000.0, "lambda2": 1000.0,
+                                     "lambda3": 1000.0, "lambda4": 200.0})
+    p = law.params
+    assert (p.gain_F_N_per_m, p.gain_J1_N_per_m3, p.gain_J2_N_s2_per_m3) == pytest.approx(
+        (g_f, g_j, g_j))
+    assert p.gain_z == pytest.approx(200 / 970)
+    assert law.feedback_mass_kg == pytest.approx(m_fb)
+    b = BaselineLaw.from_config(LAB, {"reading": reading, "lambda5": 1000.0, "lambda6": 1000.0})
+    assert (b.params.gain_F2_N_per_m, b.params.gain_b_N_s2_per_m3) == pytest.approx((g_f, g_j))
+    assert b.feedback_mass_kg == pytest.approx(m_fb)
 
 
 def test_paper_lambdas_become_the_documented_gains() -> None:
@@ -195,23 +219,30 @@ def test_shipped_configs_load_and_agree_with_the_paper() -> None:
     assert lab.group_mask == 1 and machine.group_mask == 15
     assert machine.driven_cylinders == 16
     for cfg in (lab, machine):
-        for law in ("lugre", "lugre-tuned", "baseline", "pid"):
+        for law in ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited",
+                    "pid"):
             build_loop(law, cfg)
     assert build_loop("lugre", lab).law.params.J10_N_per_m == 4e9  # "J1 was set to 4e6" N/mm
 
 
 @pytest.mark.parametrize("rig", ["lab", "machine"])
-def test_a_rig_file_in_the_emulators_format_gives_the_same_datasheet(rig: str) -> None:
-    """``--rig FILE`` with the emulator's TOML: plant values read, law tables of the same rig.
-    Also keeps the shipped datasheets in step with the emulated rigs."""
+def test_a_rig_file_in_the_emulators_format_gives_its_own_datasheet(rig: str) -> None:
+    """``--rig FILE`` with the emulator's TOML: plant values read from it, law tables of the same
+    rig. The shipped datasheets are round nominal values, not the emulator's: close, not equal."""
     from pathlib import Path
 
     path = Path(__file__).resolve().parents[2] / "rig_emulator" / "rigs" / f"{rig}.toml"
     from_rig, shipped = load_config(str(path)), load_config(rig)
     for key in ("mass_kg", "piston_diameter_m", "cylinder_groups", "group_mask",
-                "thrust_pressure_max_Pa", "encoder_resolution_m", "viscous_N_s_per_m",
-                "sigma0_N_per_m", "coulomb_N", "stiction_N", "stribeck_m_per_s"):
+                "thrust_pressure_max_Pa", "encoder_resolution_m"):
         assert getattr(from_rig, key) == pytest.approx(getattr(shipped, key)), key
+    differ = 0
+    for key in ("viscous_N_s_per_m", "sigma0_N_per_m", "coulomb_N", "stiction_N",
+                "stribeck_m_per_s"):
+        ratio = getattr(shipped, key) / getattr(from_rig, key)
+        assert 0.7 <= ratio <= 1.4, key  # a datasheet, not a guess
+        differ += ratio != pytest.approx(1.0)
+    assert differ >= 4  # the controller is not handed the emulator's values
     assert from_rig.laws == shipped.laws
     build_loop("lugre-tuned", from_rig)
 
