@@ -189,8 +189,9 @@ def test_speed_change_applies_from_the_next_step_smoothly() -> None:
             node.on_frame(peer.setpoint(speed_mm_s=0.33), k * T)
         _, on_fb = _step(node, peer, k, 205.0 + k * T)
     diag = {k: v for f in on_fb[1:] for k, v in f.signals.items()}
-    assert diag["DesiredPosition"] == pytest.approx(235.0, abs=1e-4)  # 30 s: the blend starts
-    assert diag["DesiredSpeed"] == pytest.approx(1.0, abs=1e-4)
+    assert diag["DesiredPosition"] == pytest.approx(235.0, abs=1e-4)  # 30 s: the change starts
+    ramp = load_config("lab").trajectory.speed_ramp_s  # 0: a step in speed, else a blend
+    assert diag["DesiredSpeed"] == pytest.approx(0.33 if ramp == 0 else 1.0, abs=1e-4)
 
 
 def test_realtime_wall_clock_fallback() -> None:

@@ -68,3 +68,23 @@ def test_acceleration_is_the_derivative_of_the_speed() -> None:
 def test_a_zero_ramp_is_a_step_in_speed() -> None:
     s = tr.change_speed(tr.TrajectoryParams(0.0), tr.start(0.0, 0.0, 1e-3), 5.0, 2e-3)
     assert tr.evaluate(s, 6.0).x_d_m == pytest.approx(0.005 + 0.002)
+
+
+@settings(max_examples=60, deadline=None)
+@given(v0=st.floats(-5e-3, 5e-3), v1=st.floats(-5e-3, 5e-3), v2=st.floats(-5e-3, 5e-3),
+       t1=st.floats(0.1, 30.0), dt2=st.floats(0.05, 5.0))
+def test_after_every_ramp_x_d_is_the_operators_unsmoothed_reference(v0, v1, v2, t1, dt2) -> None:
+    """No lasting offset against the bench's piecewise-linear r(t), also after a change that
+    arrives mid-ramp."""
+    s = tr.change_speed(P, tr.start(0.0, 0.1, v0), t1, v1)
+    s = tr.change_speed(P, s, t1 + dt2, v2)
+    t_end = t1 + dt2 + 2.0 + 3.0
+    unsmoothed = 0.1 + v0 * t1 + v1 * dt2 + v2 * (t_end - t1 - dt2)
+    assert tr.evaluate(s, t_end).x_d_m == pytest.approx(unsmoothed, abs=1e-12)
+
+
+def test_sim1_blend_leaves_no_offset_and_stays_c2() -> None:
+    s = tr.change_speed(P, tr.start(0.0, 0.01, 1e-3), 40.0, 0.5e-3)
+    assert tr.evaluate(s, 42.0).x_d_m == pytest.approx(0.01 + 0.040 + 0.001, abs=1e-15)
+    assert tr.evaluate(s, 42.0).a_d_m_per_s2 == pytest.approx(0.0, abs=1e-15)
+    assert _jumps(s, 42.0)[2] < 1e-9
