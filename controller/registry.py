@@ -29,7 +29,9 @@ from protocol.files import read_toml
 BUILTIN: dict[str, type[Any]] = {
     "lugre": LuGreLaw,
     "lugre-tuned": LuGreLaw,
+    "lugre-limited": LuGreLaw,
     "baseline": BaselineLaw,
+    "baseline-limited": BaselineLaw,
     "pid": PidLaw,
 }
 _REQUIRED = ("from_config", "initial_state", "step")
