@@ -92,6 +92,25 @@ def _do_scenarios(args: argparse.Namespace) -> int:
     return EXIT_PASS
 
 
+def _add_campaign(sub: argparse._SubParsersAction) -> None:
+    from bench.campaign import add_arguments
+
+    p = sub.add_parser("campaign", help="run a matrix of runs on Dask, collect the results",
+                       description="Run every cell of a campaign FILE (scenarios x controllers x "
+                       "seeds x plants) as one bench run each, on a LocalCluster or an existing "
+                       "Dask cluster; write results.parquet/.csv, junit.xml and report.html. "
+                       "Exit 0 all passed, 1 some failed, 2 bad file or options, 3 some could "
+                       "not run.")
+    add_arguments(p)
+    p.set_defaults(func=_do_campaign)
+
+
+def _do_campaign(args: argparse.Namespace) -> int:
+    from bench.campaign import main as campaign_main
+
+    return campaign_main(args)
+
+
 def _add_node(sub: argparse._SubParsersAction, name: str, module: str, what: str) -> None:
     p = sub.add_parser(name, help=f"start the {what} alone (its own options follow)",
                        add_help=False, prefix_chars="\0")
@@ -112,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
     _add_scenarios(sub)
+    _add_campaign(sub)
     _add_node(sub, "rig", "rig_emulator", "rig emulator")
     _add_node(sub, "controller", "controller", "controller")
     return parser
