@@ -12,6 +12,7 @@ outcome. Exit code: 0 every cell passed, 1 some failed, 3 some could not run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import io
 import json
 import logging
@@ -19,6 +20,7 @@ import os
 import re
 import shutil
 import sys
+import threading
 import time
 import uuid
 import zipfile
@@ -172,19 +174,22 @@ def completed_row(out: Path, spec: CellSpec) -> Row | None:
 
 
 class _Progress:
-    """tqdm bar with passed / failed / could-not-run / running counts."""
+    """Cells done, passed, failed, could not run and running: a tqdm bar on a terminal, else
+    one line per finished cell (CI logs)."""
 
     def __init__(self, total: int, done: Sequence[Row], name: str, enabled: bool) -> None:
         from tqdm import tqdm  # type: ignore[import-untyped]
 
         self.counts = Counter(str(r["outcome"]) for r in done)
+        self.total, self.finished = total, len(done)
+        self.lines = enabled and not sys.stderr.isatty()
         self.bar = tqdm(
             total=total,
             initial=len(done),
             desc=name,
             unit="cell",
             file=sys.stderr,
-            disable=not enabled,
+            disable=not enabled or self.lines,
             dynamic_ncols=True,
         )
         self.running = 0
@@ -199,11 +204,18 @@ class _Progress:
 
     def done(self, row: Row) -> None:
         self.counts[str(row["outcome"])] += 1
+        self.finished += 1
         self.bar.update(1)
-        if row["outcome"] != "pass":
-            self.bar.write(
-                f"  {row['cell']}: {row['outcome']}: {row.get('reasons') or ''}", file=sys.stderr
+        reasons = f": {row['reasons']}" if row["outcome"] != "pass" and row.get("reasons") else ""
+        if self.lines:
+            wall = f" in {row['wall_s']:.1f} s" if row.get("wall_s") is not None else ""
+            print(
+                f"[{self.finished}/{self.total}] {row['cell']}: {row['outcome']}{wall}{reasons}",
+                file=sys.stderr,
+                flush=True,
             )
+        elif reasons:
+            self.bar.write(f"  {row['cell']}: {row['outcome']}{reasons}", file=sys.stderr)
         self._show()
 
     def set_running(self, n: int) -> None:
@@ -243,7 +255,17 @@ def _collect(client: Any, todo: Sequence[CellSpec], out: Path, bar: _Progress) -
     """Submit ``todo``, wait for every cell, unpack its folder; a row per cell, whatever happens."""
     from distributed import as_completed
 
-    specs = {}
+    starts: Counter[str] = Counter()  # Dask key -> times a worker started it (pushed events)
+    lock = threading.Lock()
+
+    def on_event(event: tuple[float, Any]) -> None:
+        msg = event[1]
+        if isinstance(msg, dict) and msg.get("event") == "start":
+            with lock:
+                starts[str(msg.get("key"))] += 1
+
+    client.subscribe_topic(EVENT_TOPIC, on_event)
+    specs, keys = {}, {}
     for spec in todo:
         future = client.submit(
             run_cell, spec, pure=False, key=f"bench-cell-{spec.cell_id}-{uuid.uuid4().hex[:8]}"
@@ -258,26 +280,23 @@ def _collect(client: Any, todo: Sequence[CellSpec], out: Path, bar: _Progress) -
             for future in batch:
                 _, spec = specs.pop(future.key)
                 rows[spec.cell_id] = row = _handle(future, spec, out)
+                keys[spec.cell_id] = future.key
                 future.release()
                 bar.done(row)
             if batch:
                 continue
             time.sleep(POLL_S)
-            bar.set_running(sum(len(keys) for keys in client.processing().values()))
+            with lock:
+                bar.set_running(sum(starts[key] > 0 for key in specs))
             if client.nthreads():
                 last_worker = time.monotonic()
             elif time.monotonic() - last_worker > NO_WORKER_S:
-                _give_up(
-                    specs,
-                    rows,
-                    out,
-                    bar,
-                    f"could not run: no Dask worker was connected for {NO_WORKER_S:g} s",
-                )
+                reason = f"could not run: no Dask worker was connected for {NO_WORKER_S:g} s"
+                _give_up(specs, rows, out, bar, reason)
                 break
     except KeyboardInterrupt:
         _give_up(specs, rows, out, bar, "not run: the campaign was interrupted")
-    _count_attempts(client, rows)
+    _count_attempts(client, rows, keys, starts)
     return rows
 
 
@@ -296,16 +315,21 @@ def _give_up(
     specs.clear()
 
 
-def _count_attempts(client: Any, rows: dict[str, Row]) -> None:
+def _count_attempts(
+    client: Any, rows: dict[str, Row], keys: dict[str, str], starts: Counter[str]
+) -> None:
     """How many times a worker started each cell (more than 1: a worker died running it)."""
-    try:
-        events = client.get_events(EVENT_TOPIC)
-    except Exception:  # noqa: BLE001 - an old or restricted scheduler: no attempts column
-        return
-    starts = Counter(msg.get("cell") for _, msg in events if isinstance(msg, dict))
-    for cell_id, row in rows.items():
-        if cell_id in starts:
-            row["attempts"] = starts[cell_id]
+    logged: Counter[str] = Counter()
+    with contextlib.suppress(Exception):  # the pushed counts stand if the log is unavailable
+        for _, msg in client.get_events(EVENT_TOPIC):
+            if isinstance(msg, dict) and msg.get("event") == "start":
+                logged[str(msg.get("key"))] += 1
+    with contextlib.suppress(Exception):
+        client.unsubscribe_topic(EVENT_TOPIC)
+    for cell_id, key in keys.items():
+        attempts = max(starts[key], logged[key])
+        if attempts:
+            rows[cell_id]["attempts"] = attempts
 
 
 def run_campaign(

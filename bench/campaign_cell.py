@@ -95,9 +95,10 @@ def _log_start(spec: CellSpec) -> None:
     try:
         from distributed import get_worker
 
-        get_worker().log_event(
-            EVENT_TOPIC, {"cell": spec.cell_id, "event": "start", "worker": _worker_name()}
-        )
+        worker = get_worker()
+        key = str(worker.get_current_task())
+        event = {"event": "start", "cell": spec.cell_id, "key": key, "worker": worker.address}
+        worker.log_event(EVENT_TOPIC, event)
     except (ImportError, ValueError):
         pass
 

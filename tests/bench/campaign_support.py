@@ -1,0 +1,96 @@
+"""Tiny scenarios and campaign files for the campaign tests, and a law that kills its run.
+
+``CrashLaw`` is loaded by a cell's ``bench run`` as ``--controller
+tests.bench.campaign_support:CrashLaw``: building it SIGKILLs its process group, which a
+campaign cell has to itself (the bench run and every process it started): a crashed run, not a
+failed DUT. Never use it outside a campaign cell.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[2]
+CRASH_LAW = "tests.bench.campaign_support:CrashLaw"
+
+
+class CrashLaw:
+    name = "crash"
+
+    @classmethod
+    def from_config(cls, plant: Any, gains: Mapping[str, Any]) -> CrashLaw:
+        os.killpg(os.getpgid(0), signal.SIGKILL)
+        raise AssertionError("unreachable")
+
+    def initial_state(self, measurement: Any, reference: Any) -> None:
+        raise AssertionError("unreachable")
+
+    def step(self, state: Any, measurement: Any, reference: Any) -> Any:
+        raise AssertionError("unreachable")
+
+
+def scenario_toml(name: str, *, duration_s: float = 1.6, load_kN: float = 300.0,
+                  final_error_mm_max: float = 100.0) -> str:
+    """A lab-rig scenario of a few lockstep steps."""
+    return textwrap.dedent(f"""\
+        name = "{name}"
+        description = "campaign test scenario"
+        rig = "lab"
+        duration_s = {duration_s}
+        [start]
+        position_mm = 199.5
+        [trajectory]
+        start_mm = 200.0
+        [[trajectory.speed]]
+        at_s = 0.0
+        mm_per_s = 1.0
+        [[load]]
+        at_s = 0.0
+        force_kN = {load_kN}
+        [expect]
+        final_error_mm_max = {final_error_mm_max}
+        """)
+
+
+def write_matrix_campaign(folder: Path) -> Path:
+    """2 scenarios x 2 controllers x 2 seeds x 2 plants = 16 cells, all expected to pass."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "tiny_a.toml").write_text(scenario_toml("tiny_a"))
+    (folder / "tiny_b.toml").write_text(scenario_toml("tiny_b", load_kN=200.0))
+    path = folder / "matrix.toml"
+    path.write_text(textwrap.dedent("""\
+        name = "matrix"
+        description = "2 x 2 x 2 x 2"
+        scenarios = ["tiny_a.toml", "tiny_b.toml"]
+        controllers = ["pid", "lugre"]
+        seeds = [1, 2]
+        rrd = false
+        cell_timeout_s = 300
+        [[perturb]]
+        name = "nominal"
+        [[perturb]]
+        name = "soft-friction"
+        "friction.sigma2_N_s_per_m" = 0.5
+        """))
+    return path
+
+
+def bench_env() -> dict[str, str]:
+    """The environment of every process a test starts: this tree first on the path."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env["CI"] = "1"
+    return env
+
+
+def bench(*args: str, timeout_s: float = 400.0) -> subprocess.CompletedProcess[str]:
+    """``python -m bench ARGS`` in a subprocess, bounded."""
+    return subprocess.run([sys.executable, "-m", "bench", *args], capture_output=True,
+                          text=True, env=bench_env(), cwd=REPO, timeout=timeout_s, check=False)

@@ -1,0 +1,93 @@
+"""Cells that fail, crash or hang: each is one row with its outcome, and the exit code says so.
+
+Real LocalClusters, real ``bench run`` subprocesses.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from bench.campaign_cell import read_json
+from tests.bench.campaign_support import CRASH_LAW, bench, scenario_toml
+
+
+def _campaign(folder: Path, name: str, scenarios: list[str], controllers: list[str]) -> Path:
+    path = folder / f"{name}.toml"
+    path.write_text(f'name = "{name}"\nscenarios = {scenarios!r}\ncontrollers = {controllers!r}\n'
+                    "rrd = false\ncell_timeout_s = 300\n".replace("'", '"'))
+    return path
+
+
+def _rows(out: Path) -> dict[str, dict[str, str]]:
+    with (out / "results.csv").open() as f:
+        return {row["cell"]: row for row in csv.DictReader(f)}
+
+
+def _scenarios(folder: Path) -> None:
+    (folder / "tiny.toml").write_text(scenario_toml("tiny"))
+    (folder / "tight.toml").write_text(scenario_toml("tight", final_error_mm_max=0.001))
+    (folder / "long.toml").write_text(scenario_toml("long", duration_s=86400.0))
+
+
+def test_pass_fail_and_crash_cells_are_rows_and_the_exit_is_3(tmp_path: Path) -> None:
+    _scenarios(tmp_path)
+    path = _campaign(tmp_path, "faulty", ["tiny.toml", "tight.toml"], ["pid", CRASH_LAW])
+    out = tmp_path / "out"
+    done = bench("campaign", str(path), "--out", str(out), "--workers", "2")
+    assert done.returncode == 3, done.stdout + done.stderr
+    rows = _rows(out)
+    crash = CRASH_LAW.replace(":", "_")
+    assert {cell: row["outcome"] for cell, row in rows.items()} == {
+        "tiny__pid__nominal__seed0": "pass",
+        "tight__pid__nominal__seed0": "fail",
+        f"tiny__{crash}__nominal__seed0": "error",
+        f"tight__{crash}__nominal__seed0": "error",
+    }
+    assert "final_error_mm" in rows["tight__pid__nominal__seed0"]["reasons"]
+    assert rows[f"tiny__{crash}__nominal__seed0"]["reasons"].startswith(
+        "the bench run died by signal SIGKILL")
+    assert rows[f"tiny__{crash}__nominal__seed0"]["exit_code"] == "-9"
+    suite = ET.parse(out / "junit.xml").getroot().find("testsuite")
+    assert suite is not None
+    assert (suite.get("tests"), suite.get("failures"), suite.get("errors")) == ("4", "1", "2")
+    report = (out / "report.html").read_text()
+    assert "1/1 100%" in report and "0/1 0% (1 could not run)" in report
+    # a crashed cell keeps what its run left: the log says how far it got
+    log = out / "runs" / f"tiny__{crash}__nominal__seed0" / "campaign-cell.log"
+    assert "bench run" in log.read_text()
+
+    only_judged = _campaign(tmp_path, "judged", ["tiny.toml", "tight.toml"], ["pid"])
+    done = bench("campaign", str(only_judged), "--out", str(tmp_path / "out1"), "--workers", "1")
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "2 cells: 1 pass, 1 fail" in done.stdout
+
+
+def test_a_cell_past_its_timeout_is_stopped_with_its_process_group(tmp_path: Path) -> None:
+    _scenarios(tmp_path)
+    path = _campaign(tmp_path, "hang", ["long.toml"], ["pid"])
+    out = tmp_path / "out"
+    done = bench("campaign", str(path), "--out", str(out), "--workers", "1",
+                 "--cell-timeout-s", "10")
+    assert done.returncode == 3, done.stdout + done.stderr
+    (hung,) = _rows(out).values()
+    assert hung["outcome"] == "error"
+    assert hung["reasons"].startswith("the cell ran past its timeout of 10 s")
+    assert float(hung["wall_s"]) >= 10.0
+    record = read_json(out / "runs" / "long__pid__nominal__seed0" / "cell.json")
+    assert record is not None and isinstance(record["pid"], int)
+    assert not Path(f"/proc/{record['pid']}").exists()
+    assert not _group_alive(record["pid"])
+    # the bench got SIGINT first and wrote what it had: the run folder is readable
+    summary = read_json(out / "runs" / "long__pid__nominal__seed0" / "summary.json")
+    assert summary is not None and summary["scenario"] == "long"
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True

@@ -1,0 +1,162 @@
+"""Campaign files: the matrix they expand to, reproducible Monte-Carlo plants, clear errors."""
+
+from __future__ import annotations
+
+import textwrap
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from bench.campaign_cells import apply_factors, draw_plants, dump_rig, expand, rig_document
+from bench.campaign_file import Perturbation, load_campaign, parse_campaign
+from protocol.errors import ConfigError
+from tests.bench.campaign_support import bench, scenario_toml, write_matrix_campaign
+
+MC = """\
+name = "mc"
+scenarios = ["exp1"]
+controllers = ["pid"]
+seeds = [7]
+draw_seed = {seed}
+[[perturb]]
+name = "random-plants"
+draws = 5
+"friction.stiction_force_N" = [0.8, 1.3]
+"rig.mass_kg" = [0.5, 2.0]
+"friction.sigma2_N_s_per_m" = 1.5
+"""
+
+
+def test_matrix_expands_to_every_cell_in_order(tmp_path: Path) -> None:
+    cells = expand(load_campaign(write_matrix_campaign(tmp_path)))
+    assert len(cells) == 16
+    assert len({c.cell_id for c in cells}) == 16
+    assert cells[0].cell_id == "tiny_a__pid__nominal__seed1"
+    assert cells[-1].cell_id == "tiny_b__lugre__soft-friction__seed2"
+    soft = [c for c in cells if c.perturb == "soft-friction"]
+    assert all(dict(c.factors) == {"friction.sigma2_N_s_per_m": 0.5} for c in soft)
+    # the perturbed plant goes to the worker as a rig file; the controller keeps its datasheet
+    rig = tomllib.loads(soft[0].rig_toml or "")
+    nominal, _ = rig_document(soft[0].scenario)
+    assert rig["friction"]["sigma2_N_s_per_m"] == 0.5 * 5.0e7
+    assert rig["rig"]["mass_kg"] == nominal["rig"]["mass_kg"]
+    assert soft[0].scenario.controller_rig == "lab"
+    assert all(c.rig_toml is None for c in cells if c.perturb == "nominal")
+    assert len({c.fingerprint for c in cells}) == 16
+
+
+def test_monte_carlo_plants_are_seeded_uniform_and_shared_by_every_cell() -> None:
+    campaign = parse_campaign(MC.format(seed=3))
+    cells = expand(campaign)
+    assert [c.cell_id for c in cells] == [f"exp1__pid__random-plants-{i}__seed7" for i in range(5)]
+    again = expand(parse_campaign(MC.format(seed=3)))
+    assert [c.factors for c in cells] == [c.factors for c in again]
+    other = expand(parse_campaign(MC.format(seed=4)))
+    assert [c.factors for c in cells] != [c.factors for c in other]
+    for cell in cells:
+        f = dict(cell.factors)
+        assert 0.8 <= f["friction.stiction_force_N"] <= 1.3
+        assert 0.5 <= f["rig.mass_kg"] <= 2.0
+        assert f["friction.sigma2_N_s_per_m"] == 1.5
+        rig = tomllib.loads(cell.rig_toml or "")
+        assert rig["rig"]["mass_kg"] == pytest.approx(970.0 * f["rig.mass_kg"])
+    assert len({dict(c.factors)["rig.mass_kg"] for c in cells}) == 5
+
+
+def test_draws_do_not_depend_on_the_order_of_perturbations() -> None:
+    p = Perturbation("a", ranges={"rig.mass_kg": (0.5, 2.0)}, draws=3)
+    assert draw_plants(p, 1) == draw_plants(p, 1)
+    assert draw_plants(p, 1) != draw_plants(Perturbation("b", ranges=p.ranges, draws=3), 1)
+
+
+def test_apply_factors_names_the_valid_keys() -> None:
+    doc = {"rig": {"name": "lab", "mass_kg": 10.0}, "friction": {"sigma0_N_per_m": 2.0}}
+    assert apply_factors(doc, {"rig.mass_kg": 2.0})["rig"]["mass_kg"] == 20.0
+    assert doc["rig"]["mass_kg"] == 10.0  # a new document
+    with pytest.raises(ConfigError, match=r"rig.mass: .*valid: \['rig.mass_kg'"):
+        apply_factors(doc, {"rig.mass": 2.0})
+    assert tomllib.loads(dump_rig(doc)) == doc
+
+
+BAD = [
+    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nsped = [1]\n',
+     r"^<campaign>:4: sped: unknown key; valid keys: \['name'"),
+    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid", "pid"]\n',
+     r"^<campaign>:3: controllers\[1\]: 'pid' is listed twice"),
+    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nbus = "can0"\n',
+     r"^<campaign>:4: bus: 'can0' is not one of \['virtual', 'zenoh'\]"),
+    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nseeds = [1, -2]\n',
+     r"^<campaign>:4: seeds\[1\]: -2 must be an integer in \[0, 2\*\*31\)"),
+    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "n"\n'
+     '[[perturb]]\nname = "s"\n"friction.sigma2_N_s_per_m" = [0.5, 1.0]\n',
+     r"^<campaign>:8: perturb\[1\]\.friction\.sigma2_N_s_per_m: \[0\.5, 1\.0\]: a \[lo, hi\] "
+     r"range needs draws"),
+    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "s"\n'
+     'draws = 2\n"rig.mass_kg" = [2.0, 1.0]\n',
+     r"^<campaign>:7: perturb\[0\]\.rig\.mass_kg: \[2\.0, 1\.0\] must be \[lo, hi\] with 0 < lo"),
+    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "s"\n'
+     '"rig.mass_kg" = -1\n',
+     r"^<campaign>:6: perturb\[0\]\.rig\.mass_kg: -1 must be a finite factor > 0$"),
+    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "s"\n'
+     'draws = 0\n', r"^<campaign>:6: perturb\[0\]\.draws: 0 must be an integer in \[1, "),
+    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\ncell_timeout_s = 0\n',
+     r"^<campaign>:4: cell_timeout_s: 0 must be a number of seconds > 0"),
+    ('name = "x"\nscenarios = ["exp1"\n', r"^<campaign>: not valid TOML"),
+]
+
+
+@pytest.mark.parametrize(("text", "message"), BAD)
+def test_bad_files_name_the_key_and_line(text: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        parse_campaign(text)
+
+
+def test_unknown_scenario_and_rig_key_are_named_at_expansion(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text('name = "x"\nscenarios = ["exp1", "nope"]\ncontrollers = ["pid"]\n')
+    with pytest.raises(ConfigError, match=rf"^{path}:2: scenarios\[1\]: scenario 'nope': no "
+                       "such built-in scenario or file"):
+        expand(load_campaign(path))
+    path.write_text('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\n'
+                    'name = "s"\n"friction.sigma9" = 2.0\n')
+    with pytest.raises(ConfigError, match=rf"^{path}:6: perturb\[0\]\.friction\.sigma9: not a "
+                       r"numeric key of the rig file .*valid: \['rig.mass_kg'"):
+        expand(load_campaign(path))
+    # a factor that leaves the rig's valid range is refused before anything runs
+    path.write_text('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\n'
+                    'name = "huge"\n"sensors.pressure_gauge_max_Pa" = 10.0\n')
+    with pytest.raises(ConfigError, match=rf"^{path}:5: perturb\[0\]: on the rig of exp1: "):
+        expand(load_campaign(path))
+
+
+def test_campaign_faults_reach_every_cell_scenario(tmp_path: Path) -> None:
+    (tmp_path / "t.toml").write_text(scenario_toml("t"))
+    path = tmp_path / "c.toml"
+    path.write_text(textwrap.dedent("""\
+        name = "f"
+        scenarios = ["t.toml"]
+        controllers = ["pid"]
+        [faults]
+        [[faults.bus.rule]]
+        message = "ThrustCmd"
+        drop_rate = 0.05
+        """))
+    (cell,) = expand(load_campaign(path))
+    assert cell.scenario.faults["bus"]["rule"][0]["drop_rate"] == 0.05
+    assert "drop_rate = 0.05" in cell.scenario.to_toml()
+
+
+def test_the_command_says_one_line_and_exits_2(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nmode = "fast"\n')
+    done = bench("campaign", str(path), "--out", str(tmp_path / "out"), timeout_s=120)
+    assert done.returncode == 2
+    assert done.stderr.strip() == (f"bench: error: {path}:4: mode: 'fast' is not one of "
+                                   "['lockstep', 'realtime']")
+    assert not (tmp_path / "out").exists()
+    path.write_text('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n')
+    done = bench("campaign", str(path), "--scheduler", "127.0.0.1:8786", timeout_s=120)
+    assert done.returncode == 2
+    assert done.stderr.strip() == ("bench: error: --scheduler '127.0.0.1:8786': expected "
+                                   "tcp://HOST:PORT")
