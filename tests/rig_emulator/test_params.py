@@ -98,7 +98,7 @@ def test_bad_values_name_their_key(old: str, new: str, key: str) -> None:
 
 
 def test_unknown_rig_name_lists_the_shipped_ones() -> None:
-    with pytest.raises(ConfigError, match="lab, machine"):
+    with pytest.raises(ConfigError, match=r"lab, lab-hydraulic, machine, machine-hydraulic"):
         load_rig("moon")
 
 
