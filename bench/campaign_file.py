@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bench.faults import check_faults
+from bench.fault_tables import check_faults
 from protocol.errors import ConfigError
 
 BUSES = ("virtual", "zenoh")
