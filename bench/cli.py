@@ -1,4 +1,4 @@
-"""The ``bench`` command: ``run``, ``scenarios``, ``runs``, ``rig``, ``controller``.
+"""The ``bench`` command: ``run``, ``scenarios``, ``runs``, ``campaign``, ``rig``, ``controller``.
 
 Exit codes: 0 the verdict passed, 1 it failed, 2 a usage or configuration error (the message says
 what is wrong and what is valid).
@@ -61,7 +61,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_run(args: argparse.Namespace) -> int:
-    from bench.faults import load_faults_file
+    from bench.fault_tables import load_faults_file
     from bench.runner import RunOptions, run_scenario
     from bench.scenario import load_scenario, with_faults
 
@@ -104,6 +104,25 @@ def _do_scenarios(args: argparse.Namespace) -> int:
     for name in builtin_names():
         print(f"{name:8s} {load_scenario(name).description}")
     return EXIT_PASS
+
+
+def _add_campaign(sub: argparse._SubParsersAction) -> None:
+    from bench.campaign import add_arguments
+
+    p = sub.add_parser("campaign", help="run a matrix of runs on Dask, collect the results",
+                       description="Run every cell of a campaign FILE (scenarios x controllers x "
+                       "seeds x plants) as one bench run each, on a LocalCluster or an existing "
+                       "Dask cluster; write results.parquet/.csv, junit.xml and report.html. "
+                       "Exit 0 all passed, 1 some failed, 2 bad file or options, 3 some could "
+                       "not run.")
+    add_arguments(p)
+    p.set_defaults(func=_do_campaign)
+
+
+def _do_campaign(args: argparse.Namespace) -> int:
+    from bench.campaign import main as campaign_main
+
+    return campaign_main(args)
 
 
 def _add_node(sub: argparse._SubParsersAction, name: str, module: str, what: str) -> None:
@@ -173,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_scenarios(sub)
     runs.add_parser(sub)
+    _add_campaign(sub)
     _add_node(sub, "rig", "rig_emulator", "rig emulator")
     _add_node(sub, "controller", "controller", "controller")
     for name, command in sub.choices.items():
