@@ -150,11 +150,21 @@ def _add_log_options(parser: argparse.ArgumentParser, *, top: bool) -> None:
     """``-v/--verbose`` and ``--log-level``, before the command (``top``) or after it."""
     unset = None if top else argparse.SUPPRESS  # a command's default must not undo bench's
     group = parser.add_argument_group("logging")
-    group.add_argument("-v", "--verbose", action="count", default=0 if top else unset,
-                       help="more log output on stderr: -v info, -vv debug")
-    group.add_argument("--log-level", type=str.upper, choices=LOG_LEVELS, default=unset,
-                       metavar="LEVEL", help="log level on stderr: debug, info, warning (the "
-                       "default) or error")
+    group.add_argument(
+        "-v",
+        "--verbose",
+        action="count",
+        default=0 if top else unset,
+        help="more log output on stderr: -v info, -vv debug",
+    )
+    group.add_argument(
+        "--log-level",
+        type=str.upper,
+        choices=LOG_LEVELS,
+        default=unset,
+        metavar="LEVEL",
+        help="log level on stderr: debug, info, warning (the default) or error",
+    )
 
 
 def _log_level(args: argparse.Namespace) -> str | None:
@@ -208,8 +218,11 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exit_:
         return EXIT_USAGE if exit_.code not in (0, None) else EXIT_PASS
     if args.command not in NODE_COMMANDS:  # a node sets up its own logging
-        logging.basicConfig(level=_log_level(args) or "WARNING", stream=sys.stderr,
-                            format="%(name)s %(levelname)s %(message)s")
+        logging.basicConfig(
+            level=_log_level(args) or "WARNING",
+            stream=sys.stderr,
+            format="%(name)s %(levelname)s %(message)s",
+        )
     try:
         return int(args.func(args))
     except BrokenPipeError:  # the reader went away (bench runs | head): not an error
