@@ -1,0 +1,117 @@
+"""A bench run over zenoh against a process of the same user that the bench did not start.
+
+The attacker reads the run's descriptor (it may: same user), joins the mesh with the tool
+credential and floods forged commands with a valid CRC and alive counter. The rig must not
+notice: its frame stream equals a clean run's, and the summary names the foreign frames.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import can
+import psutil
+
+from protocol import codec
+from protocol.interfaces.zenoh import mesh as mesh_mod
+
+ENV = {**os.environ, "CI": "1", "PYTHONUNBUFFERED": "1"}
+DB = codec.load()
+RIG_FRAMES = ("RigFeedback", "RigPressures", "RigTruth")
+
+ATTACKER = r"""
+import sys, time, can
+from protocol import codec
+from protocol.interfaces.zenoh import mesh as mesh_mod
+channel, count = sys.argv[1], int(sys.argv[2])
+deadline = time.monotonic() + 120
+while mesh_mod.load(channel) is None:  # the run's mesh appears in the runtime directory
+    assert time.monotonic() < deadline, "no run appeared"
+    time.sleep(0.005)
+bus = can.Bus(interface="zenoh", channel=channel)
+print("JOINED", bus.user, bus.mode, flush=True)
+sys.stdin.readline()
+tx = codec.Transmitter()
+t0 = time.perf_counter()
+for i in range(count):
+    bus.send(tx.message("ThrustCmd", {"ThrustEnable": 1, "Step": i % 65536,
+                                      "ThrustPressure": 31.5, "GroupMask": 15}))
+    if i % 10 == 0:
+        bus.send(tx.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Stop",
+                                          "Step": i, "Period": 80.0}))
+        bus.send(can.Message(arbitration_id=0x7FF, data=b"junk", is_extended_id=False))
+print("SENT", round(time.perf_counter() - t0, 3), flush=True)
+bus.shutdown()
+"""
+
+
+def _bench(channel: str, out: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "bench", "run", "exp1", "--bus",
+                             f"zenoh:{channel}", "--out", str(out), "--seed", "3",
+                             "--controller", "lugre-tuned"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=ENV, stdin=subprocess.DEVNULL)
+
+
+def _rig_stream(folder: Path) -> dict[str, list[bytes]]:
+    ids = {DB.frame_id(name): name for name in RIG_FRAMES}
+    out: dict[str, list[bytes]] = {name: [] for name in RIG_FRAMES}
+    with can.LogReader(str(folder / "can.log")) as reader:
+        for msg in reader:
+            if msg.arbitration_id in ids:
+                out[ids[msg.arbitration_id]].append(bytes(msg.data))
+    return out
+
+
+def _listeners(root: int) -> set[tuple[str, int]]:
+    try:
+        tree = {root, *(p.pid for p in psutil.Process(root).children(recursive=True))}
+    except psutil.NoSuchProcess:
+        return set()
+    return {(c.laddr.ip, c.laddr.port) for c in psutil.net_connections(kind="inet")
+            if c.status == psutil.CONN_LISTEN and c.pid in tree}
+
+
+def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path) -> None:
+    clean = _bench(f"clean_{uuid.uuid4().hex[:8]}", tmp_path / "clean")
+    out, err = clean.communicate(timeout=300)
+    assert clean.returncode == 0, out + err
+
+    channel = f"attacked_{uuid.uuid4().hex[:8]}"
+    attacker = subprocess.Popen([sys.executable, "-c", ATTACKER, channel, "20000"],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=ENV)
+    bench = _bench(channel, tmp_path / "attacked")
+    try:
+        assert attacker.stdout is not None and attacker.stdin is not None
+        joined = attacker.stdout.readline().split()
+        assert joined == ["JOINED", "tool", "client"], (joined, attacker.stderr)
+        listening = _listeners(bench.pid)  # the run is up: the attacker reached its hub
+        assert listening and {ip for ip, _ in listening} == {"127.0.0.1"}, listening
+        assert all(port != 7458 for _, port in listening)
+        attacker.stdin.write("GO\n")
+        attacker.stdin.flush()
+        sent = attacker.stdout.readline()
+        assert sent.startswith("SENT"), attacker.stderr
+        print(f"attacker: 20000 forged ThrustCmd + 2000 BenchSync Stop in {sent.split()[1]} s")
+        out, err = bench.communicate(timeout=300)
+    finally:
+        for proc in (attacker, bench):
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
+    assert bench.returncode != 0, out  # the run is not valid: someone else was on the bus
+    summary = json.loads((tmp_path / "attacked" / "summary.json").read_text())
+    foreign = summary["security"]["foreign_frames"]
+    assert foreign.get("ThrustCmd", 0) > 0 and foreign.get("BenchSync", 0) > 0, foreign
+    assert sum(foreign.values()) <= 22000
+    assert any(f.startswith("foreign frames on ThrustCmd from session tool/")
+               for f in summary["failures"]), summary["failures"]
+    assert summary["steps"] == 751  # one forged Stop would have ended it early
+    assert _rig_stream(tmp_path / "attacked") == _rig_stream(tmp_path / "clean")
+    assert mesh_mod.load(channel) is None  # the run removed its descriptor
+    assert not mesh_mod.descriptor_path(channel).exists()
