@@ -363,3 +363,63 @@ def test_a_flood_leaves_the_receive_queue_bounded_and_counted(
     assert bus_report(hub)["shed_frames"] == hub.shed_frames()
     tool.write("EXIT")
     assert tool.wait() == 0
+
+
+def _openssl(*args: str, cwd: Path) -> None:
+    done = subprocess.run(["openssl", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr
+
+
+def _certificates(folder: Path) -> None:
+    """A test CA; a hub certificate for 127.0.0.1 and a node certificate, both signed by it;
+    and a self-signed rogue (EC P-256 keys: quick to make)."""
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    _openssl("req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", "1",
+             "-subj", "/CN=test-ca", cwd=folder)
+    (folder / "san.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    for name in ("hub", "rig"):
+        _openssl("req", *ec, "-keyout", f"{name}.key", "-out", f"{name}.csr",
+                 "-subj", f"/CN={name}", cwd=folder)
+        _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+                 "-CAcreateserial", "-out", f"{name}.pem", "-days", "1", "-extfile", "san.ext",
+                 cwd=folder)
+    _openssl("req", "-x509", *ec, "-keyout", "rogue.key", "-out", "rogue.pem", "-days", "1",
+             "-subj", "/CN=rig", cwd=folder)
+
+
+def test_mutual_tls_between_two_processes_with_a_certificate_made_here(
+    tmp_path: Path, spawn: Callable[..., Child], python: str,
+) -> None:
+    _certificates(tmp_path)
+    endpoint = f"tls/127.0.0.1:{free_loopback_port()}"
+
+    def config(name: str, side: str, cert: str) -> str:
+        path = tmp_path / f"{name}.json5"
+        tls = {"root_ca_certificate": str(tmp_path / "ca.pem"), "enable_mtls": True,
+               f"{side}_private_key": str(tmp_path / f"{cert}.key"),
+               f"{side}_certificate": str(tmp_path / f"{cert}.pem")}
+        path.write_text(json.dumps({"transport": {"link": {"tls": tls}}}))
+        return str(path)
+
+    hub_proc = spawn([python, "-m", "protocol.zenoh_hub", "--listen", endpoint, "--config",
+                      config("hub", "listen", "hub")])
+    hub_proc.expect("zenoh hub")
+    code = ("import can, sys; b = can.Bus(interface='zenoh', channel='tls', connect=%r, "
+            "config=%r); print('READY', b.mode, flush=True); b.wait_for_peers(1, 30); "
+            "[b.send(can.Message(arbitration_id=0x100 + i, is_extended_id=False)) "
+            "for i in range(5)]; sys.stdin.readline(); b.shutdown()"
+            % (endpoint, config("node", "connect", "rig")))
+    with ZenohBus("tls", connect=endpoint, config=config("me", "connect", "rig")) as receiver:
+        assert receiver.mode == "client"
+        sender = spawn([python, "-c", code])
+        assert sender.expect("READY").split() == ["READY", "client"]
+        got = [receiver.recv(30.0) for _ in range(5)]
+        assert [m.arbitration_id for m in got if m] == [0x100 + i for i in range(5)]
+        sender.write("EXIT")
+        assert sender.wait() == 0
+        with pytest.raises(BusError, match="could not open"):  # not signed by the test CA
+            ZenohBus("tls", connect=endpoint, config=config("rogue", "connect", "rogue"),
+                     open_timeout_s=0.5)
+    with pytest.raises(ConfigError, match="not on loopback"):
+        ZenohBus("tls", connect="tls/192.0.2.1:7447", config=config("x", "connect", "rig"))
