@@ -1,7 +1,9 @@
 """Latency and throughput of the ``zenoh`` CAN bus between two OS processes, against python-can's
-``virtual`` bus (one process, two threads) measured in the same run.
+``virtual`` bus (one process, two threads) measured in the same run; and what authentication
+costs: the same two processes on a bench-style private mesh (user/password, access control,
+sender binding) against an endpoint given by hand (no authentication), plus session open times.
 
-    python benchmarks/bus_latency.py [--frames 3000] [--burst 50000]
+    python benchmarks/bus_latency.py [--frames 3000] [--burst 50000] [--opens 10]
 
 Method:
 - one-way latency: the sender paces frames at 1 kHz (sleep, then spin for the last 0.3 ms) and
@@ -11,6 +13,7 @@ Method:
 - throughput: the sender sends ``--burst`` frames back to back (congestion control BLOCK), each
   with a sequence number; the receiver counts gaps (losses) and reports frames per second from
   the first send to the last receipt.
+- open time: ``ZenohBus(...)`` construction until it returns, median and max of ``--opens``.
 Targets: p50 <= 200 us, p99 <= 1 ms at 1 kHz; >= 10000 frames/s with none lost.
 """
 
@@ -31,7 +34,7 @@ from typing import Any
 
 import can
 
-LAT_ID, BURST_ID, END_ID = 0x100, 0x200, 0x7FF
+LAT_ID, BURST_ID, END_ID = 0x180, 0x200, 0x7FF  # ids the DBC does not define: nobody owns them
 WARMUP = 200
 PERIOD_NS = 1_000_000
 
@@ -115,17 +118,28 @@ def run_virtual(frames: int, burst: int) -> Result:
     return summarize(out, burst)
 
 
-def run_zenoh(frames: int, burst: int) -> Result:
+def _endpoint() -> str:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+
+
+def _bus_kwargs(where: str) -> dict[str, Any]:
+    """``where`` is an endpoint (no authentication) or ``mesh:<channel>`` (private mesh)."""
+    if where.startswith("mesh:"):
+        return {"channel": where.removeprefix("mesh:")}
+    return {"channel": "bench", "connect": where}
+
+
+def run_zenoh(frames: int, burst: int, mesh: bool) -> Result:
+    where = f"mesh:lat_{os.getpid()}_{time.monotonic_ns()}" if mesh else _endpoint()
     child = subprocess.Popen(
-        [sys.executable, __file__, "--receiver", endpoint, "--frames", str(frames),
+        [sys.executable, __file__, "--receiver", where, "--frames", str(frames),
          "--burst", str(burst)], stdout=subprocess.PIPE, text=True)
     assert child.stdout is not None
     if child.stdout.readline().strip() != "READY":
         raise SystemExit("receiver process did not start")
-    with can.Bus(interface="zenoh", channel="bench", connect=endpoint) as tx:
+    with can.Bus(interface="zenoh", **_bus_kwargs(where)) as tx:
         if not tx.wait_for_peers(1, 20.0):  # type: ignore[attr-defined]
             raise SystemExit("receiver process not reachable")
         send(tx, frames, burst)
@@ -134,17 +148,69 @@ def run_zenoh(frames: int, burst: int) -> Result:
     return summarize(out, burst)
 
 
-def receiver_main(endpoint: str, frames: int, burst: int) -> None:
-    with can.Bus(interface="zenoh", channel="bench", connect=endpoint) as bus:
-        print("READY", flush=True)
-        out = receive(bus, frames, burst)
-        print(json.dumps(out), flush=True)
+def receiver_main(where: str, frames: int, burst: int) -> None:
+    """The receiving process; on a mesh it plays the bench (it makes the mesh and is its hub)
+    and the sender joins as a tool."""
+    from protocol.bus import make_run_mesh
+
+    run_mesh = None
+    if where.startswith("mesh:"):
+        run_mesh = make_run_mesh(f"zenoh:{where.removeprefix('mesh:')}",
+                                 roster=("bench", "rig", "controller"), started=())
+    try:
+        with can.Bus(interface="zenoh", **_bus_kwargs(where)) as bus:
+            print("READY", flush=True)
+            out = receive(bus, frames, burst)
+            print(json.dumps(out), flush=True)
+    finally:
+        if run_mesh is not None:
+            run_mesh.close()
+
+
+def open_times(opens: int) -> dict[str, tuple[float, float]]:
+    """Median and max open time (ms) of a hub and of a client, with and without auth."""
+    from protocol.bus import make_run_mesh
+    from protocol.interfaces.zenoh.bus import ZenohBus
+
+    samples: dict[str, list[float]] = {k: [] for k in (
+        "hub, endpoint given (no auth)", "client, endpoint given (no auth)",
+        "hub, private mesh (auth + ACL)", "client, private mesh (auth)")}
+    for i in range(opens):
+        endpoint = _endpoint()
+        t0 = time.perf_counter()
+        hub = ZenohBus("open", connect=endpoint)
+        t1 = time.perf_counter()
+        client = ZenohBus("open", connect=endpoint)
+        t2 = time.perf_counter()
+        samples["hub, endpoint given (no auth)"].append((t1 - t0) * 1e3)
+        samples["client, endpoint given (no auth)"].append((t2 - t1) * 1e3)
+        client.shutdown()
+        hub.shutdown()
+        channel = f"open_{os.getpid()}_{i}"
+        run_mesh = make_run_mesh(f"zenoh:{channel}", roster=("bench",), started=())
+        assert run_mesh is not None
+        t0 = time.perf_counter()
+        hub = ZenohBus(channel)
+        t1 = time.perf_counter()
+        hub.shutdown()
+        run_mesh.close()
+        samples["hub, private mesh (auth + ACL)"].append((t1 - t0) * 1e3)
+        channel = f"open_{os.getpid()}_{i}_c"
+        with ZenohBus(channel) as adhoc_hub:  # an ad-hoc mesh; the client authenticates
+            t0 = time.perf_counter()
+            client = ZenohBus(channel)
+            t1 = time.perf_counter()
+            assert client.mode == "client" and adhoc_hub.mode == "router"
+            client.shutdown()
+        samples["client, private mesh (auth)"].append((t1 - t0) * 1e3)
+    return {k: (statistics.median(v), max(v)) for k, v in samples.items()}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=3000, help="1 kHz frames (>= 400)")
     parser.add_argument("--burst", type=int, default=50000, help="back-to-back frames")
+    parser.add_argument("--opens", type=int, default=10, help="sessions opened per kind")
     parser.add_argument("--receiver", metavar="ENDPOINT", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.receiver:
@@ -152,14 +218,22 @@ def main() -> None:
         return
     load_before = os.getloadavg()[0]
     virtual = run_virtual(args.frames, args.burst)
-    zenoh_result = run_zenoh(args.frames, args.burst)
+    zenoh_result = run_zenoh(args.frames, args.burst, mesh=False)
+    auth_result = run_zenoh(args.frames, args.burst, mesh=True)
     print(f"1 kHz one-way latency ({zenoh_result.scored} frames scored after {WARMUP} warm-up; "
           "perf_counter_ns in the payload, CLOCK_MONOTONIC):")
-    print(f"{'bus':<28}{'p50 us':>10}{'p99 us':>10}{'max us':>10}{'frames/s':>12}{'lost':>8}")
+    print(f"{'bus':<36}{'p50 us':>10}{'p99 us':>10}{'max us':>10}{'frames/s':>12}{'lost':>8}")
     for name, r in (("virtual (1 process, 2 thr)", virtual),
-                    ("zenoh (2 processes)", zenoh_result)):
-        print(f"{name:<28}{r.p50_us:>10.1f}{r.p99_us:>10.1f}{r.max_us:>10.1f}"
+                    ("zenoh, endpoint given (no auth)", zenoh_result),
+                    ("zenoh, private mesh (auth+ACL)", auth_result)):
+        print(f"{name:<36}{r.p50_us:>10.1f}{r.p99_us:>10.1f}{r.max_us:>10.1f}"
               f"{r.burst_fps:>12.0f}{r.burst_lost:>8d}")
+    print(f"ratios private mesh / no auth: p50 x{auth_result.p50_us / zenoh_result.p50_us:.2f}, "
+          f"p99 x{auth_result.p99_us / zenoh_result.p99_us:.2f}, "
+          f"throughput x{auth_result.burst_fps / zenoh_result.burst_fps:.2f}")
+    print(f"session open time over {args.opens} opens (median / max ms):")
+    for name, (med, worst) in open_times(args.opens).items():
+        print(f"  {name:<36}{med:>8.1f} /{worst:>8.1f}")
     print(f"ratios zenoh/virtual: p50 x{zenoh_result.p50_us / virtual.p50_us:.1f}, "
           f"p99 x{zenoh_result.p99_us / virtual.p99_us:.1f}, "
           f"throughput x{zenoh_result.burst_fps / virtual.burst_fps:.2f}")

@@ -169,6 +169,7 @@ def build_config(
     _insert(cfg, "mode", mode)
     _insert(cfg, "scouting/multicast/enabled", False)  # never, whatever the file says
     _insert(cfg, "scouting/gossip/enabled", False)  # dial only what we were told to
+    _insert(cfg, "scouting/delay", 0)  # nothing to scout for: a router opened 500 ms later
     if not allow_remote:
         _insert(cfg, "transport/link/protocols", list(LOCAL_PROTOCOLS))
     _insert(cfg, "listen/endpoints", list(listen))
