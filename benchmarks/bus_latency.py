@@ -62,7 +62,7 @@ def receive(bus: can.BusABC, frames: int, burst: int) -> dict[str, Any]:
         if msg.arbitration_id == LAT_ID:
             latencies_ns.append(now - struct.unpack("<Q", msg.data)[0])
         elif msg.arbitration_id == BURST_ID:
-            seq, = struct.unpack_from("<I", msg.data)
+            (seq,) = struct.unpack_from("<I", msg.data)
             lost += seq - expected_seq
             expected_seq = seq + 1
             got += 1
@@ -71,8 +71,13 @@ def receive(bus: can.BusABC, frames: int, burst: int) -> dict[str, Any]:
             first_ns = struct.unpack("<Q", msg.data)[0]
             lost += burst - expected_seq  # frames missing at the end of the burst
             break
-    return {"latencies_ns": latencies_ns[WARMUP:frames], "lost": lost, "got": got,
-            "first_ns": first_ns, "last_ns": last_ns}
+    return {
+        "latencies_ns": latencies_ns[WARMUP:frames],
+        "lost": lost,
+        "got": got,
+        "first_ns": first_ns,
+        "last_ns": last_ns,
+    }
 
 
 def send(bus: can.BusABC, frames: int, burst: int) -> int:
@@ -83,15 +88,24 @@ def send(bus: can.BusABC, frames: int, burst: int) -> int:
             time.sleep((ahead - 300_000) / 1e9)
         while time.perf_counter_ns() < deadline:
             pass
-        bus.send(can.Message(arbitration_id=LAT_ID, is_extended_id=False,
-                             data=struct.pack("<Q", time.perf_counter_ns())))
+        bus.send(
+            can.Message(
+                arbitration_id=LAT_ID,
+                is_extended_id=False,
+                data=struct.pack("<Q", time.perf_counter_ns()),
+            )
+        )
         deadline += PERIOD_NS
     first_ns = time.perf_counter_ns()
     for seq in range(burst):
-        bus.send(can.Message(arbitration_id=BURST_ID, is_extended_id=False,
-                             data=struct.pack("<II", seq, 0)))
-    bus.send(can.Message(arbitration_id=END_ID, is_extended_id=False,
-                         data=struct.pack("<Q", first_ns)))
+        bus.send(
+            can.Message(
+                arbitration_id=BURST_ID, is_extended_id=False, data=struct.pack("<II", seq, 0)
+            )
+        )
+    bus.send(
+        can.Message(arbitration_id=END_ID, is_extended_id=False, data=struct.pack("<Q", first_ns))
+    )
     return first_ns
 
 
@@ -99,9 +113,15 @@ def summarize(rx: dict[str, Any], burst: int) -> Result:
     lat_us = sorted(x / 1e3 for x in rx["latencies_ns"])
     p99 = lat_us[min(len(lat_us) - 1, int(0.99 * len(lat_us)))]
     span_s = (rx["last_ns"] - rx["first_ns"]) / 1e9
-    return Result(p50_us=statistics.median(lat_us), p99_us=p99, max_us=lat_us[-1],
-                  scored=len(lat_us), burst_fps=rx["got"] / span_s if span_s > 0 else 0.0,
-                  burst_lost=rx["lost"], burst_sent=burst)
+    return Result(
+        p50_us=statistics.median(lat_us),
+        p99_us=p99,
+        max_us=lat_us[-1],
+        scored=len(lat_us),
+        burst_fps=rx["got"] / span_s if span_s > 0 else 0.0,
+        burst_lost=rx["lost"],
+        burst_sent=burst,
+    )
 
 
 def run_virtual(frames: int, burst: int) -> Result:
@@ -134,8 +154,19 @@ def _bus_kwargs(where: str) -> dict[str, Any]:
 def run_zenoh(frames: int, burst: int, mesh: bool) -> Result:
     where = f"mesh:lat_{os.getpid()}_{time.monotonic_ns()}" if mesh else _endpoint()
     child = subprocess.Popen(
-        [sys.executable, __file__, "--receiver", where, "--frames", str(frames),
-         "--burst", str(burst)], stdout=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            __file__,
+            "--receiver",
+            where,
+            "--frames",
+            str(frames),
+            "--burst",
+            str(burst),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert child.stdout is not None
     if child.stdout.readline().strip() != "READY":
         raise SystemExit("receiver process did not start")
@@ -155,8 +186,11 @@ def receiver_main(where: str, frames: int, burst: int) -> None:
 
     run_mesh = None
     if where.startswith("mesh:"):
-        run_mesh = make_run_mesh(f"zenoh:{where.removeprefix('mesh:')}",
-                                 roster=("bench", "rig", "controller"), started=())
+        run_mesh = make_run_mesh(
+            f"zenoh:{where.removeprefix('mesh:')}",
+            roster=("bench", "rig", "controller"),
+            started=(),
+        )
     try:
         with can.Bus(interface="zenoh", **_bus_kwargs(where)) as bus:
             print("READY", flush=True)
@@ -172,9 +206,15 @@ def open_times(opens: int) -> dict[str, tuple[float, float]]:
     from protocol.bus import make_run_mesh
     from protocol.interfaces.zenoh.bus import ZenohBus
 
-    samples: dict[str, list[float]] = {k: [] for k in (
-        "hub, endpoint given (no auth)", "client, endpoint given (no auth)",
-        "hub, private mesh (auth + ACL)", "client, private mesh (auth)")}
+    samples: dict[str, list[float]] = {
+        k: []
+        for k in (
+            "hub, endpoint given (no auth)",
+            "client, endpoint given (no auth)",
+            "hub, private mesh (auth + ACL)",
+            "client, private mesh (auth)",
+        )
+    }
     for i in range(opens):
         endpoint = _endpoint()
         t0 = time.perf_counter()
@@ -220,29 +260,47 @@ def main() -> None:
     virtual = run_virtual(args.frames, args.burst)
     zenoh_result = run_zenoh(args.frames, args.burst, mesh=False)
     auth_result = run_zenoh(args.frames, args.burst, mesh=True)
-    print(f"1 kHz one-way latency ({zenoh_result.scored} frames scored after {WARMUP} warm-up; "
-          "perf_counter_ns in the payload, CLOCK_MONOTONIC):")
+    print(
+        f"1 kHz one-way latency ({zenoh_result.scored} frames scored after {WARMUP} warm-up; "
+        "perf_counter_ns in the payload, CLOCK_MONOTONIC):"
+    )
     print(f"{'bus':<36}{'p50 us':>10}{'p99 us':>10}{'max us':>10}{'frames/s':>12}{'lost':>8}")
-    for name, r in (("virtual (1 process, 2 thr)", virtual),
-                    ("zenoh, endpoint given (no auth)", zenoh_result),
-                    ("zenoh, private mesh (auth+ACL)", auth_result)):
-        print(f"{name:<36}{r.p50_us:>10.1f}{r.p99_us:>10.1f}{r.max_us:>10.1f}"
-              f"{r.burst_fps:>12.0f}{r.burst_lost:>8d}")
-    print(f"ratios private mesh / no auth: p50 x{auth_result.p50_us / zenoh_result.p50_us:.2f}, "
-          f"p99 x{auth_result.p99_us / zenoh_result.p99_us:.2f}, "
-          f"throughput x{auth_result.burst_fps / zenoh_result.burst_fps:.2f}")
+    for name, r in (
+        ("virtual (1 process, 2 thr)", virtual),
+        ("zenoh, endpoint given (no auth)", zenoh_result),
+        ("zenoh, private mesh (auth+ACL)", auth_result),
+    ):
+        print(
+            f"{name:<36}{r.p50_us:>10.1f}{r.p99_us:>10.1f}{r.max_us:>10.1f}"
+            f"{r.burst_fps:>12.0f}{r.burst_lost:>8d}"
+        )
+    print(
+        f"ratios private mesh / no auth: p50 x{auth_result.p50_us / zenoh_result.p50_us:.2f}, "
+        f"p99 x{auth_result.p99_us / zenoh_result.p99_us:.2f}, "
+        f"throughput x{auth_result.burst_fps / zenoh_result.burst_fps:.2f}"
+    )
     print(f"session open time over {args.opens} opens (median / max ms):")
     for name, (med, worst) in open_times(args.opens).items():
         print(f"  {name:<36}{med:>8.1f} /{worst:>8.1f}")
-    print(f"ratios zenoh/virtual: p50 x{zenoh_result.p50_us / virtual.p50_us:.1f}, "
-          f"p99 x{zenoh_result.p99_us / virtual.p99_us:.1f}, "
-          f"throughput x{zenoh_result.burst_fps / virtual.burst_fps:.2f}")
-    print(f"load average before/after: {load_before:.2f} / {os.getloadavg()[0]:.2f} "
-          f"on {os.cpu_count()} CPUs (other work on the machine inflates both buses alike)")
-    ok = (zenoh_result.p50_us <= 200 and zenoh_result.p99_us <= 1000
-          and zenoh_result.burst_fps >= 10000 and zenoh_result.burst_lost == 0)
-    print(f"targets (p50 <= 200 us, p99 <= 1000 us, >= 10000 frames/s, 0 lost): "
-          f"{'met' if ok else 'NOT met'}")
+    print(
+        f"ratios zenoh/virtual: p50 x{zenoh_result.p50_us / virtual.p50_us:.1f}, "
+        f"p99 x{zenoh_result.p99_us / virtual.p99_us:.1f}, "
+        f"throughput x{zenoh_result.burst_fps / virtual.burst_fps:.2f}"
+    )
+    print(
+        f"load average before/after: {load_before:.2f} / {os.getloadavg()[0]:.2f} "
+        f"on {os.cpu_count()} CPUs (other work on the machine inflates both buses alike)"
+    )
+    ok = (
+        zenoh_result.p50_us <= 200
+        and zenoh_result.p99_us <= 1000
+        and zenoh_result.burst_fps >= 10000
+        and zenoh_result.burst_lost == 0
+    )
+    print(
+        f"targets (p50 <= 200 us, p99 <= 1000 us, >= 10000 frames/s, 0 lost): "
+        f"{'met' if ok else 'NOT met'}"
+    )
 
 
 if __name__ == "__main__":

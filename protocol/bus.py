@@ -26,15 +26,15 @@ from __future__ import annotations
 import logging
 import urllib.parse
 from collections.abc import Sequence
-from pathlib import Path
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
 import can
 import can.broadcastmanager
-import cantools
 import can.interfaces
 import can.util
+import cantools
 
 from protocol.errors import ConfigError, NotArmedError
 
@@ -123,7 +123,7 @@ class ReceiveOnlyBus(can.BusABC):
         self.role = role
         self.channel_info = f"receive-only (not armed): {inner.channel_info}"
         self._wrapped = False
-        super().__init__(channel=spec.channel)
+        super().__init__(channel=spec.channel or "")
         self._wrapped = True  # from now on set_filters goes to the wrapped bus
 
     def _refusal(self) -> NotArmedError:
@@ -151,6 +151,10 @@ class ReceiveOnlyBus(can.BusABC):
     @property
     def state(self) -> can.BusState:
         return self.inner.state
+
+    @state.setter
+    def state(self, new_state: can.BusState) -> None:
+        self.inner.state = new_state
 
     @property
     def protocol(self) -> can.CanProtocol:
@@ -213,23 +217,31 @@ def open_bus(
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"bus spec {parsed}: {exc}") from exc
     except (OSError, can.CanError, ImportError) as exc:  # no such device, no driver, no support
-        raise ConfigError(f"bus spec {parsed}: cannot open the {parsed.interface} interface: "
-                          f"{exc} (is the device present and its driver installed?)") from exc
+        raise ConfigError(
+            f"bus spec {parsed}: cannot open the {parsed.interface} interface: "
+            f"{exc} (is the device present and its driver installed?)"
+        ) from exc
     real = is_real_interface(parsed)
-    LOG.info("%s opened %s (%s)", role or "process", parsed,
-             "armed" if arm and real else "receive-only" if real else "emulated")
+    LOG.info(
+        "%s opened %s (%s)",
+        role or "process",
+        parsed,
+        "armed" if arm and real else "receive-only" if real else "emulated",
+    )
     if real and not arm:
         bus = ReceiveOnlyBus(bus, parsed, role)
     if faults_path is not None:
         from protocol.bus_faults import FaultInjectingBus, load_bus_faults
 
-        bus = FaultInjectingBus(bus, load_bus_faults(str(faults_path), default_seed=fault_seed),
-                                fault_role)
+        bus = FaultInjectingBus(
+            bus, load_bus_faults(str(faults_path), default_seed=fault_seed), fault_role
+        )
     return bus
 
 
-def make_run_mesh(spec: str | BusSpec, *, roster: Sequence[str], started: Sequence[str],
-                  db: Any = None) -> RunMesh | None:
+def make_run_mesh(
+    spec: str | BusSpec, *, roster: Sequence[str], started: Sequence[str], db: Any = None
+) -> RunMesh | None:
     """The private mesh of one run, for a ``zenoh`` spec that names no endpoint (else None).
 
     Call it before starting the nodes; the bus this process then opens on the channel is the
@@ -242,8 +254,9 @@ def make_run_mesh(spec: str | BusSpec, *, roster: Sequence[str], started: Sequen
         DBC sender.
     """
     parsed = spec if isinstance(spec, BusSpec) else parse_bus_spec(spec)
-    if parsed.interface != "zenoh" or any(k in ("connect", "listen", "config", "mode")
-                                          for k, _ in parsed.options):
+    if parsed.interface != "zenoh" or any(
+        k in ("connect", "listen", "config", "mode") for k, _ in parsed.options
+    ):
         return None
     from protocol.interfaces.zenoh.binding import owners_from_dbc
     from protocol.interfaces.zenoh.mesh import RunMesh
@@ -251,8 +264,7 @@ def make_run_mesh(spec: str | BusSpec, *, roster: Sequence[str], started: Sequen
     if db is None:
         db = cantools.database.load_file(str(Path(__file__).with_name("shield_hil.dbc")))
 
-    return RunMesh(parsed.channel or DEFAULT_CHANNEL, roster, started,
-                   owners_from_dbc(db, roster))
+    return RunMesh(parsed.channel or DEFAULT_CHANNEL, roster, started, owners_from_dbc(db, roster))
 
 
 def bus_report(bus: can.BusABC) -> dict[str, Any]:
@@ -263,5 +275,8 @@ def bus_report(bus: can.BusABC) -> dict[str, Any]:
         inner = inner.inner
     if not hasattr(inner, "foreign_frames"):
         return {"foreign_frames": {}, "foreign_sources": {}, "shed_frames": 0}
-    return {"foreign_frames": inner.foreign_frames(), "foreign_sources": inner.foreign_sources(),
-            "shed_frames": inner.shed_frames()}
+    return {
+        "foreign_frames": inner.foreign_frames(),
+        "foreign_sources": inner.foreign_sources(),
+        "shed_frames": inner.shed_frames(),
+    }

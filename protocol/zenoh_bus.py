@@ -17,7 +17,16 @@ from protocol.interfaces.zenoh.wire import (
 )
 
 __all__ = [
-    "DEFAULT_CHANNEL", "KEY_PREFIX", "MODES", "PRESENCE_PREFIX", "ROSTER_PREFIX", "ZenohBus",
-    "build_config", "check_endpoints", "decode_frame", "encode_frame", "is_loopback_endpoint",
+    "DEFAULT_CHANNEL",
+    "KEY_PREFIX",
+    "MODES",
+    "PRESENCE_PREFIX",
+    "ROSTER_PREFIX",
+    "ZenohBus",
+    "build_config",
+    "check_endpoints",
+    "decode_frame",
+    "encode_frame",
+    "is_loopback_endpoint",
     "parse_endpoints",
 ]

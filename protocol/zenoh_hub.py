@@ -34,7 +34,8 @@ class _Roster:
         self._lock = threading.Lock()
         self._by_channel: dict[str, set[str]] = {}
         self._sub = session.liveliness().declare_subscriber(
-            f"{PRESENCE_PREFIX}/*/*", zenoh.handlers.Callback(self._on_presence, indirect=False),
+            f"{PRESENCE_PREFIX}/*/*",
+            zenoh.handlers.Callback(self._on_presence, indirect=False),
             history=True,
         )
         self._queryable = session.declare_queryable(
@@ -57,17 +58,27 @@ class _Roster:
         query.reply(f"{ROSTER_PREFIX}/{channel}/{self._zid}", json.dumps(roster))
 
     def close(self) -> None:
-        self._queryable.undeclare()
-        self._sub.undeclare()
+        self._queryable.undeclare()  # type: ignore[no-untyped-call]
+        self._sub.undeclare()  # type: ignore[no-untyped-call]
 
 
-def run_hub(listen: Sequence[str], connect: Sequence[str], config_path: str | None,
-            allow_remote: bool, stop: threading.Event) -> None:
+def run_hub(
+    listen: Sequence[str],
+    connect: Sequence[str],
+    config_path: str | None,
+    allow_remote: bool,
+    stop: threading.Event,
+) -> None:
     """Open the router and block until ``stop`` is set."""
     check_endpoints(listen, "listen", allow_remote)
     check_endpoints(connect, "connect", allow_remote)
-    cfg = build_config(mode="router", listen=listen, connect=connect, config_path=config_path,
-                       allow_remote=allow_remote)
+    cfg = build_config(
+        mode="router",
+        listen=listen,
+        connect=connect,
+        config_path=config_path,
+        allow_remote=allow_remote,
+    )
     with zenoh.open(cfg) as session:
         roster = _Roster(session)
         print(f"zenoh hub {session.zid()} listening on {','.join(listen)}", flush=True)
@@ -80,8 +91,9 @@ def hold_channel(channel: str, stop: threading.Event) -> None:
     with ZenohBus(channel) as bus:
         if bus.mode != "router":
             raise HilError(f"channel {channel!r} already has a hub ({bus.connect_endpoints[0]})")
-        print(f"zenoh hub {bus.zid} holds channel {channel} on {bus.listen_endpoints[0]}",
-              flush=True)
+        print(
+            f"zenoh hub {bus.zid} holds channel {channel} on {bus.listen_endpoints[0]}", flush=True
+        )
         stop.wait()
 
 
@@ -100,8 +112,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.listen is None:
             hold_channel(args.channel, stop)
         else:
-            run_hub(parse_endpoints(args.listen, "listen"),
-                    parse_endpoints(args.connect, "connect"), args.config, args.allow_remote, stop)
+            run_hub(
+                parse_endpoints(args.listen, "listen"),
+                parse_endpoints(args.connect, "connect"),
+                args.config,
+                args.allow_remote,
+                stop,
+            )
     except (HilError, zenoh.ZError) as exc:
         hint = " (for the hub: --allow-remote)" if "allow_remote" in str(exc) else ""
         print(f"zenoh hub: {exc}{hint}", file=sys.stderr)

@@ -1,1 +1,1 @@
-"""python-can interfaces of this project (one sub-package per interface, as in ``can.interfaces``)."""
+"""python-can interfaces of this project, one sub-package each (as in ``can.interfaces``)."""

@@ -51,10 +51,28 @@ bus.shutdown()
 
 
 def _bench(channel: str, out: Path) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "bench", "run", "exp1", "--bus",
-                             f"zenoh:{channel}", "--out", str(out), "--seed", "3",
-                             "--controller", "lugre-tuned"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=ENV, stdin=subprocess.DEVNULL)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "bench",
+            "run",
+            "exp1",
+            "--bus",
+            f"zenoh:{channel}",
+            "--out",
+            str(out),
+            "--seed",
+            "3",
+            "--controller",
+            "lugre-tuned",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def _rig_stream(folder: Path) -> dict[str, list[bytes]]:
@@ -72,8 +90,11 @@ def _listeners(root: int) -> set[tuple[str, int]]:
         tree = {root, *(p.pid for p in psutil.Process(root).children(recursive=True))}
     except psutil.NoSuchProcess:
         return set()
-    return {(c.laddr.ip, c.laddr.port) for c in psutil.net_connections(kind="inet")
-            if c.status == psutil.CONN_LISTEN and c.pid in tree}
+    return {
+        (c.laddr.ip, c.laddr.port)
+        for c in psutil.net_connections(kind="inet")
+        if c.status == psutil.CONN_LISTEN and c.pid in tree
+    }
 
 
 def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path) -> None:
@@ -82,9 +103,14 @@ def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path
     assert clean.returncode == 0, out + err
 
     channel = f"attacked_{uuid.uuid4().hex[:8]}"
-    attacker = subprocess.Popen([sys.executable, "-c", ATTACKER, channel, "20000"],
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, env=ENV)
+    attacker = subprocess.Popen(
+        [sys.executable, "-c", ATTACKER, channel, "20000"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
     bench = _bench(channel, tmp_path / "attacked")
     try:
         assert attacker.stdout is not None and attacker.stdin is not None
@@ -109,8 +135,9 @@ def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path
     foreign = summary["security"]["foreign_frames"]
     assert foreign.get("ThrustCmd", 0) > 0 and foreign.get("BenchSync", 0) > 0, foreign
     assert sum(foreign.values()) <= 22000
-    assert any(f.startswith("foreign frames on ThrustCmd from session tool/")
-               for f in summary["failures"]), summary["failures"]
+    assert any(
+        f.startswith("foreign frames on ThrustCmd from session tool/") for f in summary["failures"]
+    ), summary["failures"]
     assert summary["steps"] == 751  # one forged Stop would have ended it early
     assert _rig_stream(tmp_path / "attacked") == _rig_stream(tmp_path / "clean")
     assert mesh_mod.load(channel) is None  # the run removed its descriptor

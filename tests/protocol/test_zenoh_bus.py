@@ -73,12 +73,22 @@ def start_node(
     counter = iter(range(1000))
 
     def _start(
-        frames: list[list[object]], expect: int, peers: int, channel: str = "t", pad: bool = False,
+        frames: list[list[object]],
+        expect: int,
+        peers: int,
+        channel: str = "t",
+        pad: bool = False,
         mesh: bool = False,
     ) -> Child:
         cfg_path = tmp_path / f"node{next(counter)}.json"
-        cfg = {"endpoint": None if mesh else endpoint, "channel": channel, "peers": peers,
-               "frames": frames, "expect": expect, "pad": pad}
+        cfg = {
+            "endpoint": None if mesh else endpoint,
+            "channel": channel,
+            "peers": peers,
+            "frames": frames,
+            "expect": expect,
+            "pad": pad,
+        }
         cfg_path.write_text(json.dumps(cfg))
         child = spawn([python, "-c", NODE, str(cfg_path)])
         child.expect("READY")
@@ -129,13 +139,15 @@ def test_two_processes_every_frame_in_order(start_node: Callable[..., Child]) ->
 
 def test_three_processes_each_sees_all_others(start_node: Callable[..., Child]) -> None:
     count = 300
-    nodes = {n: start_node(frames=seq_frames(n, count), expect=2 * count, peers=2)
-             for n in (1, 2, 3)}
+    nodes = {
+        n: start_node(frames=seq_frames(n, count), expect=2 * count, peers=2) for n in (1, 2, 3)
+    }
     for n, child in nodes.items():
         got = result(child)
         for other in set(nodes) - {n}:
-            seqs = [struct.unpack("<I", bytes.fromhex(f[1]))[0]
-                    for f in got if f[0] == 0x100 + other]
+            seqs = [
+                struct.unpack("<I", bytes.fromhex(f[1]))[0] for f in got if f[0] == 0x100 + other
+            ]
             assert seqs == list(range(count)), f"node {n} from node {other}"
         assert all(f[0] != 0x100 + n for f in got), "own frames must not come back"
     for child in nodes.values():
@@ -159,13 +171,17 @@ def _signal_value(signal: cantools.database.can.Signal, k: int) -> float:
 def _logged_non_pad_lines(path: Path) -> int:
     if not path.exists():
         return 0
-    return sum(1 for line in path.read_text().splitlines()
-               if "#" in line and f" {PAD_ID:03X}#" not in line)
+    return sum(
+        1 for line in path.read_text().splitlines() if "#" in line and f" {PAD_ID:03X}#" not in line
+    )
 
 
 def test_logger_joins_a_live_channel_by_name_records_and_dbc_decodes(
-    spawn: Callable[..., Child], python: str, start_node: Callable[..., Child],
-    channel: str, tmp_path: Path,
+    spawn: Callable[..., Child],
+    python: str,
+    start_node: Callable[..., Child],
+    channel: str,
+    tmp_path: Path,
 ) -> None:
     db = cantools.database.load_file(str(DBC_PATH))
     plain = [m for m in db.messages if not m.is_multiplexed()]
@@ -181,8 +197,9 @@ def test_logger_joins_a_live_channel_by_name_records_and_dbc_decodes(
     log_path = tmp_path / "run.log"
     hub = spawn([python, "-m", "protocol.zenoh_hub", "--channel", channel])  # a live channel
     hub.expect("zenoh hub")
-    logger = spawn([python, "-m", "can.logger", "-i", "zenoh", "-c", channel, "-f",
-                    str(log_path)])  # joins by name: the mesh is found in the runtime directory
+    logger = spawn(
+        [python, "-m", "can.logger", "-i", "zenoh", "-c", channel, "-f", str(log_path)]
+    )  # joins by name: the mesh is found in the runtime directory
     logger.expect("Connected to ZenohBus")
     sender = start_node(frames=frames, expect=0, peers=2, pad=True, channel=channel, mesh=True)
     result(sender)
@@ -202,8 +219,9 @@ def test_logger_joins_a_live_channel_by_name_records_and_dbc_decodes(
         decoded = db.decode_message(msg.arbitration_id, msg.data, decode_choices=False)
         message = db.get_message_by_frame_id(msg.arbitration_id)
         for signal_ in message.signals:
-            assert decoded[signal_.name] == pytest.approx(values[signal_.name],
-                                                           abs=signal_.scale / 2)
+            assert decoded[signal_.name] == pytest.approx(
+                values[signal_.name], abs=signal_.scale / 2
+            )
 
 
 def test_player_replays_a_log_to_another_process_by_channel_name(
@@ -212,18 +230,33 @@ def test_player_replays_a_log_to_another_process_by_channel_name(
     log_path = tmp_path / "replay.asc"
     start = time.time()
     originals = [
-        can.Message(timestamp=start + i * 0.001, arbitration_id=0x1ABCDE0 + i % 3,
-                    is_extended_id=True, data=struct.pack("<I", i), channel="t")
+        can.Message(
+            timestamp=start + i * 0.001,
+            arbitration_id=0x1ABCDE0 + i % 3,
+            is_extended_id=True,
+            data=struct.pack("<I", i),
+            channel="t",
+        )
         for i in range(100)
-    ] + [can.Message(timestamp=start + 0.2, arbitration_id=0x30, is_extended_id=False,
-                     data=b"\x01\x02", channel="t")]
+    ] + [
+        can.Message(
+            timestamp=start + 0.2,
+            arbitration_id=0x30,
+            is_extended_id=False,
+            data=b"\x01\x02",
+            channel="t",
+        )
+    ]
     with can.Logger(str(log_path)) as writer:
         for msg in originals:
             writer(msg)
     receiver = start_node(frames=[], expect=len(originals), peers=0, channel=channel, mesh=True)
     played = subprocess.run(
         [python, "-m", "can.player", "-i", "zenoh", "-c", channel, "--", str(log_path)],
-        capture_output=True, text=True, timeout=60, env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=child_env(),
     )
     assert played.returncode == 0, played.stderr
     got = result(receiver)
@@ -249,8 +282,9 @@ threading.Thread(target=flood, daemon=True).start()
 assert rx.recv(20) is not None
 print("EXITING", flush=True)
 """
-    done = subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=30,
-                          env=child_env())
+    done = subprocess.run(
+        [python, "-c", code], capture_output=True, text=True, timeout=30, env=child_env()
+    )
     assert done.returncode == 0, done.stderr
     assert "EXITING" in done.stdout
 
@@ -286,13 +320,22 @@ def test_receive_own_messages_off_and_on(open_bus_here: Callable[..., ZenohBus])
 
 
 def test_filters_extended_ids_and_timestamps(open_bus_here: Callable[..., ZenohBus]) -> None:
-    rx = open_bus_here(can_filters=[{"can_id": 0x1ABCDEF, "can_mask": 0x1FFFFFFF,
-                                     "extended": True}, {"can_id": 0x30, "can_mask": 0x7F0}])
+    rx = open_bus_here(
+        can_filters=[
+            {"can_id": 0x1ABCDEF, "can_mask": 0x1FFFFFFF, "extended": True},
+            {"can_id": 0x30, "can_mask": 0x7F0},
+        ]
+    )
     tx = open_bus_here()
     assert tx.wait_for_peers(1, 20)
     before = time.time()
-    for arb_id, ext in [(0x100, False), (0x1ABCDEF, True), (0x0ABCDEF, True), (0x3F, False),
-                        (0x1ABCDEE, True)]:
+    for arb_id, ext in [
+        (0x100, False),
+        (0x1ABCDEF, True),
+        (0x0ABCDEF, True),
+        (0x3F, False),
+        (0x1ABCDEE, True),
+    ]:
         tx.send(can.Message(arbitration_id=arb_id, is_extended_id=ext, data=b"\xaa" * 8))
     tx.send(can.Message(arbitration_id=0x31, is_extended_id=False, is_remote_frame=True, dlc=4))
     first, second, third = (rx.recv(20) for _ in range(3))
@@ -350,7 +393,9 @@ def test_client_mode_retries_until_someone_listens(
 
 
 def test_hub_router_serves_every_bus(
-    spawn: Callable[..., Child], python: str, open_bus_here: Callable[..., ZenohBus],
+    spawn: Callable[..., Child],
+    python: str,
+    open_bus_here: Callable[..., ZenohBus],
     endpoint: str,
 ) -> None:
     hub = spawn([python, "-m", "protocol.zenoh_hub", "--listen", endpoint])
@@ -371,14 +416,25 @@ def test_hub_router_serves_every_bus(
 
 
 def test_hub_refuses_a_non_loopback_listener(python: str) -> None:
-    done = subprocess.run([python, "-m", "protocol.zenoh_hub", "--listen", "tcp/0.0.0.0:7458"],
-                          capture_output=True, text=True, timeout=30, env=child_env())
+    done = subprocess.run(
+        [python, "-m", "protocol.zenoh_hub", "--listen", "tcp/0.0.0.0:7458"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env=child_env(),
+    )
     assert done.returncode == 2 and "allow_remote" in done.stderr
 
 
 def test_python_can_factory_and_context_manager(endpoint: str) -> None:
-    with can.Bus(interface="zenoh", channel="cm", connect=endpoint, allow_remote="false",
-                 open_timeout_s="1.5", bitrate=500000) as bus:
+    with can.Bus(
+        interface="zenoh",
+        channel="cm",
+        connect=endpoint,
+        allow_remote="false",
+        open_timeout_s="1.5",
+        bitrate=500000,
+    ) as bus:
         assert isinstance(bus, ZenohBus)
         assert "shield_hil/can/cm" in bus.channel_info
     bus.shutdown()  # idempotent
@@ -390,35 +446,47 @@ def test_python_can_factory_and_context_manager(endpoint: str) -> None:
 # policy and options (no network)
 
 
-@pytest.mark.parametrize("option, value", [
-    ("connect", "tcp/10.1.2.3:7458"),
-    ("connect", "tcp/127.0.0.1:7458,tls/rig.example.org:7447"),
-    ("listen", "tcp/0.0.0.0:7458"),
-    ("listen", "tcp/[::]:0"),
-])
+@pytest.mark.parametrize(
+    "option, value",
+    [
+        ("connect", "tcp/10.1.2.3:7458"),
+        ("connect", "tcp/127.0.0.1:7458,tls/rig.example.org:7447"),
+        ("listen", "tcp/0.0.0.0:7458"),
+        ("listen", "tcp/[::]:0"),
+    ],
+)
 def test_non_loopback_endpoint_refused_without_allow_remote(option: str, value: str) -> None:
     with pytest.raises(ConfigError, match=r"not on loopback.*allow_remote=true"):
         ZenohBus("t", **{option: value})
 
 
 def test_endpoint_policy_helpers() -> None:
-    for ep in ["tcp/127.0.0.1:7458", "tcp/localhost:1", "tcp/[::1]:7458", "tcp/127.8.0.1:1",
-               "unixsock-stream//run/shield-hil/x.sock", "tls/localhost:7447?x=1#iface=lo"]:
+    for ep in [
+        "tcp/127.0.0.1:7458",
+        "tcp/localhost:1",
+        "tcp/[::1]:7458",
+        "tcp/127.8.0.1:1",
+        "unixsock-stream//run/shield-hil/x.sock",
+        "tls/localhost:7447?x=1#iface=lo",
+    ]:
         assert is_loopback_endpoint(ep), ep
     for ep in ["tcp/0.0.0.0:7458", "tcp/[::]:0", "tcp/192.168.1.2:1", "quic/rig.lab:7447"]:
         assert not is_loopback_endpoint(ep), ep
     check_endpoints(["tcp/192.168.1.2:7447"], "connect", allow_remote=True)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"mode": "router2"}, "mode"),
-    ({"allow_remote": "maybe"}, "allow_remote"),
-    ({"receive_own_messages": 2}, "receive_own_messages"),
-    ({"open_timeout_s": "soon"}, "open_timeout_s"),
-    ({"conect": "tcp/127.0.0.1:1"}, "unknown option"),
-    ({"mode": "client", "listen": "tcp/127.0.0.1:1"}, "client cannot listen"),
-    ({"connect": "127.0.0.1:7458"}, "proto/address"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"mode": "router2"}, "mode"),
+        ({"allow_remote": "maybe"}, "allow_remote"),
+        ({"receive_own_messages": 2}, "receive_own_messages"),
+        ({"open_timeout_s": "soon"}, "open_timeout_s"),
+        ({"conect": "tcp/127.0.0.1:1"}, "unknown option"),
+        ({"mode": "client", "listen": "tcp/127.0.0.1:1"}, "client cannot listen"),
+        ({"connect": "127.0.0.1:7458"}, "proto/address"),
+    ],
+)
 def test_bad_options_raise_config_error(kwargs: dict[str, object], match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         ZenohBus("t", **kwargs)  # type: ignore[arg-type]
@@ -427,7 +495,7 @@ def test_bad_options_raise_config_error(kwargs: dict[str, object], match: str) -
 def test_config_file_endpoints_are_used_and_policed(tmp_path: Path, endpoint: str) -> None:
     remote = tmp_path / "remote.json5"
     remote.write_text('{ connect: { endpoints: ["tls/192.0.2.1:7447"] } }')
-    with pytest.raises(ConfigError, match="192.0.2.1"):
+    with pytest.raises(ConfigError, match=r"192\.0\.2\.1"):
         ZenohBus("t", config=str(remote))
     local = tmp_path / "local.json5"
     local.write_text(
@@ -440,8 +508,11 @@ def test_config_file_endpoints_are_used_and_policed(tmp_path: Path, endpoint: st
         me = psutil.Process()
         assert [c for c in me.net_connections(kind="udp") if c.laddr.port == 7446] == []
         port = int(endpoint.rsplit(":", 1)[1])
-        assert {c.laddr.ip for c in me.net_connections(kind="tcp")
-                if c.status == psutil.CONN_LISTEN and c.laddr.port == port} == {"127.0.0.1"}
+        assert {
+            c.laddr.ip
+            for c in me.net_connections(kind="tcp")
+            if c.status == psutil.CONN_LISTEN and c.laddr.port == port
+        } == {"127.0.0.1"}
 
 
 def test_bad_channel_name() -> None:
@@ -460,10 +531,17 @@ def test_frame_encoding_round_trip(
 ) -> None:
     extended, remote, error, brs, esi = flags
     is_fd = len(data) > 8 or brs or esi
-    msg = can.Message(arbitration_id=arbitration_id if extended else arbitration_id & 0x7FF,
-                      is_extended_id=extended, is_remote_frame=remote and not is_fd,
-                      is_error_frame=error, is_fd=is_fd, bitrate_switch=brs and is_fd,
-                      error_state_indicator=esi and is_fd, data=data, check=False)
+    msg = can.Message(
+        arbitration_id=arbitration_id if extended else arbitration_id & 0x7FF,
+        is_extended_id=extended,
+        is_remote_frame=remote and not is_fd,
+        is_error_frame=error,
+        is_fd=is_fd,
+        bitrate_switch=brs and is_fd,
+        error_state_indicator=esi and is_fd,
+        data=data,
+        check=False,
+    )
     back = decode_frame(encode_frame(msg, stamp), "ch")
     assert back.equals(msg, timestamp_delta=None, check_channel=False, check_direction=False)
     assert back.timestamp == stamp and back.channel == "ch" and back.is_rx

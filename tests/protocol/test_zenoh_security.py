@@ -63,8 +63,9 @@ bus.shutdown()
 @pytest.fixture
 def run_mesh(channel: str) -> Iterator[RunMesh]:
     """A bench-style mesh; the rig is 'started' by the test, the controller is external."""
-    made = make_run_mesh(f"zenoh:{channel}", roster=("bench", "rig", "controller"),
-                         started=("rig",))
+    made = make_run_mesh(
+        f"zenoh:{channel}", roster=("bench", "rig", "controller"), started=("rig",)
+    )
     assert made is not None
     yield made
     made.close()
@@ -94,15 +95,19 @@ def _until_markers(bus: ZenohBus, count: int) -> list[can.Message]:
 
 
 def _listeners(pids: set[int]) -> set[tuple[str, int]]:
-    return {(c.laddr.ip, c.laddr.port) for c in psutil.net_connections(kind="inet")
-            if c.status == psutil.CONN_LISTEN and c.pid in pids}
+    return {
+        (c.laddr.ip, c.laddr.port)
+        for c in psutil.net_connections(kind="inet")
+        if c.status == psutil.CONN_LISTEN and c.pid in pids
+    }
 
 
 def test_a_run_mesh_is_private_ephemeral_loopback_and_removed_at_the_end(
     channel: str,
 ) -> None:
-    made = make_run_mesh(f"zenoh:{channel}", roster=("bench", "rig", "controller"),
-                         started=("rig", "controller"))
+    made = make_run_mesh(
+        f"zenoh:{channel}", roster=("bench", "rig", "controller"), started=("rig", "controller")
+    )
     assert made is not None
     path = mesh_mod.descriptor_path(channel)
     assert path.stat().st_mode & 0o777 == 0o600
@@ -141,15 +146,35 @@ def test_a_stale_descriptor_of_a_dead_hub_is_replaced(channel: str) -> None:
 
 
 def test_sender_binding_drops_and_names_foreign_frames_and_acl_stops_forged_keys(
-    hub: ZenohBus, channel: str, spawn: Callable[..., Child], python: str,
+    hub: ZenohBus,
+    channel: str,
+    spawn: Callable[..., Child],
+    python: str,
 ) -> None:
     cmd = bytes(8).hex()
-    controller = _party(spawn, python, channel=channel, node="controller", mark=1,
-                        frames=[[THRUST, cmd]] * 3 + [[UNKNOWN, "01"]])
-    tool = _party(spawn, python, channel=channel, mark=2,
-                  frames=[[THRUST, cmd]] * 5 + [[SYNC, cmd]] * 2 + [[UNKNOWN, "02"]])
-    forger = _party(spawn, python, channel=channel, mark=3, frames=[],
-                    forge_key=f"shield_hil/can/{channel}/controller/forged")
+    controller = _party(
+        spawn,
+        python,
+        channel=channel,
+        node="controller",
+        mark=1,
+        frames=[[THRUST, cmd]] * 3 + [[UNKNOWN, "01"]],
+    )
+    tool = _party(
+        spawn,
+        python,
+        channel=channel,
+        mark=2,
+        frames=[[THRUST, cmd]] * 5 + [[SYNC, cmd]] * 2 + [[UNKNOWN, "02"]],
+    )
+    forger = _party(
+        spawn,
+        python,
+        channel=channel,
+        mark=3,
+        frames=[],
+        forge_key=f"shield_hil/can/{channel}/controller/forged",
+    )
     listener = _party(spawn, python, channel=channel, mark=4, frames=[])
     users = {c: c.seen[-1].split()[1:] for c in (controller, tool, forger, listener)}
     assert users[controller][0] == "controller" and users[tool][0] == "tool"
@@ -173,16 +198,26 @@ def test_sender_binding_drops_and_names_foreign_frames_and_acl_stops_forged_keys
 
 
 def test_a_node_started_by_the_bench_reads_its_credential_from_a_pipe(
-    run_mesh: RunMesh, hub: ZenohBus, channel: str, python: str,
+    run_mesh: RunMesh,
+    hub: ZenohBus,
+    channel: str,
+    python: str,
 ) -> None:
     env, fd = run_mesh.child_secret("rig")
-    code = ("import can, os; b = can.Bus(interface='zenoh', channel=%r); "
-            "print(b.user, 'SHIELD_HIL_ZENOH_SECRET_FD' in os.environ); "
-            "b.send(can.Message(arbitration_id=0x30, is_extended_id=False)); b.shutdown()"
-            % channel)
+    code = (
+        f"import can, os; b = can.Bus(interface='zenoh', channel={channel!r}); "
+        "print(b.user, 'SHIELD_HIL_ZENOH_SECRET_FD' in os.environ); "
+        "b.send(can.Message(arbitration_id=0x30, is_extended_id=False)); b.shutdown()"
+    )
     try:
-        done = subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=60,
-                              env={**child_env(), **env}, pass_fds=(fd,))
+        done = subprocess.run(
+            [python, "-c", code],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env={**child_env(), **env},
+            pass_fds=(fd,),
+        )
     finally:
         os.close(fd)
     assert done.returncode == 0, done.stderr
@@ -230,24 +265,42 @@ def other_user() -> Iterator[pwd.struct_passwd]:
         yield pwd.getpwnam(name)
     finally:
         entry = pwd.getpwnam(name)
-        shutil.rmtree(Path(tempfile.gettempdir()) / f"shield_hil-{entry.pw_uid}",
-                      ignore_errors=True)
+        shutil.rmtree(
+            Path(tempfile.gettempdir()) / f"shield_hil-{entry.pw_uid}", ignore_errors=True
+        )
         subprocess.run(["userdel", name], check=True, timeout=30)
 
 
 def test_another_os_user_cannot_read_the_descriptor_join_or_inject(
-    hub: ZenohBus, channel: str, other_user: pwd.struct_passwd, python: str,
+    hub: ZenohBus,
+    channel: str,
+    other_user: pwd.struct_passwd,
+    python: str,
     spawn: Callable[..., Child],
 ) -> None:
     path = mesh_mod.descriptor_path(channel)
     endpoint = json.loads(path.read_text())["endpoint"]
-    cat = subprocess.run(["runuser", "-u", other_user.pw_name, "--", "cat", str(path)],
-                         capture_output=True, text=True, timeout=30)
+    cat = subprocess.run(
+        ["runuser", "-u", other_user.pw_name, "--", "cat", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert cat.returncode != 0 and "Permission denied" in cat.stderr
-    cfg = {"uid": other_user.pw_uid, "gid": other_user.pw_gid, "descriptor": str(path),
-           "endpoint": endpoint, "channel": channel}
-    done = subprocess.run([python, "-c", OTHER_USER, json.dumps(cfg)], capture_output=True,
-                          text=True, timeout=120, env=child_env())
+    cfg = {
+        "uid": other_user.pw_uid,
+        "gid": other_user.pw_gid,
+        "descriptor": str(path),
+        "endpoint": endpoint,
+        "channel": channel,
+    }
+    done = subprocess.run(
+        [python, "-c", OTHER_USER, json.dumps(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=child_env(),
+    )
     assert done.returncode == 0, done.stderr
     out = json.loads(done.stdout.split("RESULT ", 1)[1])
     assert out["read"] == "denied"
@@ -272,21 +325,23 @@ def test_addresses_learned_from_peers_are_never_dialled(channel: str) -> None:
         tool = mesh_mod.load(channel)
         assert tool is not None
         cfg = zenoh.Config()
-        for key, value in (("mode", "peer"), ("scouting/multicast/enabled", False),
-                           ("scouting/gossip/enabled", True),
-                           ("listen/endpoints", [f"tcp/127.0.0.2:{rogue_port}"]),
-                           ("connect/endpoints", [tool.endpoint]),
-                           ("transport/auth/usrpwd", {"user": "tool",
-                                                      "password": tool.tool.password})):
+        for key, value in (
+            ("mode", "peer"),
+            ("scouting/multicast/enabled", False),
+            ("scouting/gossip/enabled", True),
+            ("listen/endpoints", [f"tcp/127.0.0.2:{rogue_port}"]),
+            ("connect/endpoints", [tool.endpoint]),
+            ("transport/auth/usrpwd", {"user": "tool", "password": tool.tool.password}),
+        ):
             cfg.insert_json5(key, json.dumps(value))
         with zenoh.open(cfg) as rogue:
             assert client.wait_for_peers(1, 20)
-            rogue.put(f"shield_hil/can/{channel}/tool/rogue",
-                      bytes([1, 0, 0xF0, 7, 0, 0, 0]) + bytes(9))
+            rogue.put(
+                f"shield_hil/can/{channel}/tool/rogue", bytes([1, 0, 0xF0, 7, 0, 0, 0]) + bytes(9)
+            )
             msg = client.recv(30.0)  # the rogue is in the mesh and its gossip has gone round
             assert msg is not None and msg.arbitration_id == MARKER
-            remote = {c.raddr.ip for c in psutil.Process().net_connections(kind="inet")
-                      if c.raddr}
+            remote = {c.raddr.ip for c in psutil.Process().net_connections(kind="inet") if c.raddr}
             assert remote == {"127.0.0.1"}, remote
             assert hub_bus.mode == "router" and client.mode == "client"
     with pytest.raises(ConfigError, match="not on loopback"):
@@ -295,8 +350,12 @@ def test_addresses_learned_from_peers_are_never_dialled(channel: str) -> None:
 
 def test_two_channels_never_see_each_others_frames(channel: str) -> None:
     other = channel + "_b"
-    with ZenohBus(channel) as a1, ZenohBus(channel) as a2, ZenohBus(other) as b1, \
-            ZenohBus(other) as b2:
+    with (
+        ZenohBus(channel) as a1,
+        ZenohBus(channel) as a2,
+        ZenohBus(other) as b1,
+        ZenohBus(other) as b2,
+    ):
         assert a1.listen_endpoints != b1.listen_endpoints
         assert a2.wait_for_peers(1, 20) and b2.wait_for_peers(1, 20)
         a2.send(can.Message(arbitration_id=0x1, is_extended_id=False))
@@ -315,13 +374,12 @@ def test_bad_mesh_options() -> None:
         ZenohBus("t", mode="client", listen="auto")
 
 
-def test_a_refused_credential_is_a_bus_error(
-    hub: ZenohBus, channel: str, tmp_path: Path
-) -> None:
+def test_a_refused_credential_is_a_bus_error(hub: ZenohBus, channel: str, tmp_path: Path) -> None:
     endpoint = json.loads(mesh_mod.descriptor_path(channel).read_text())["endpoint"]
     cfg = tmp_path / "wrong.json5"
-    cfg.write_text(json.dumps({"transport": {"auth": {"usrpwd": {"user": "tool",
-                                                                  "password": "wrong"}}}}))
+    cfg.write_text(
+        json.dumps({"transport": {"auth": {"usrpwd": {"user": "tool", "password": "wrong"}}}})
+    )
     with pytest.raises(BusError, match="could not open"):
         ZenohBus(channel, connect=endpoint, mode="client", config=str(cfg), open_timeout_s=0.3)
 
@@ -339,20 +397,27 @@ def _drained(bus: ZenohBus, total: int) -> None:
 
 @pytest.mark.parametrize("flooded", ["unknown id", "owned id"])
 def test_a_flood_leaves_the_receive_queue_bounded_and_counted(
-    hub: ZenohBus, channel: str, spawn: Callable[..., Child], python: str, flooded: str,
+    hub: ZenohBus,
+    channel: str,
+    spawn: Callable[..., Child],
+    python: str,
+    flooded: str,
 ) -> None:
     frame_id = UNKNOWN if flooded == "unknown id" else THRUST
     size = hub._rx.maxsize
     rss_before = psutil.Process().memory_info().rss
-    tool = _party(spawn, python, channel=channel, frames=[[frame_id, bytes(8).hex()]],
-                  repeat=FLOOD, mark=5)
+    tool = _party(
+        spawn, python, channel=channel, frames=[[frame_id, bytes(8).hex()]], repeat=FLOOD, mark=5
+    )
     tool.write("GO")
     elapsed_s = float(tool.expect("DONE").split()[1])
     _drained(hub, FLOOD + 1)  # nobody reads the hub's queue during the flood
     rss_growth_mb = (psutil.Process().memory_info().rss - rss_before) / 1e6
-    print(f"{flooded}: {FLOOD} frames sent in {elapsed_s:.2f} s; queue {hub._rx.qsize()}/"
-          f"{size}, shed {hub.shed_frames()}, foreign {hub.foreign_frames()}, "
-          f"RSS +{rss_growth_mb:.1f} MB")
+    print(
+        f"{flooded}: {FLOOD} frames sent in {elapsed_s:.2f} s; queue {hub._rx.qsize()}/"
+        f"{size}, shed {hub.shed_frames()}, foreign {hub.foreign_frames()}, "
+        f"RSS +{rss_growth_mb:.1f} MB"
+    )
     assert hub._rx.qsize() <= size
     if flooded == "unknown id":  # delivered to listeners, up to the queue's limit
         assert hub._rx.qsize() == size and hub.shed_frames() == FLOOD + 1 - size
@@ -366,8 +431,7 @@ def test_a_flood_leaves_the_receive_queue_bounded_and_counted(
 
 
 def _openssl(*args: str, cwd: Path) -> None:
-    done = subprocess.run(["openssl", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=60)
+    done = subprocess.run(["openssl", *args], cwd=cwd, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
 
 
@@ -375,41 +439,106 @@ def _certificates(folder: Path) -> None:
     """A test CA; a hub certificate for 127.0.0.1 and a node certificate, both signed by it;
     and a self-signed rogue (EC P-256 keys: quick to make)."""
     ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
-    _openssl("req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", "1",
-             "-subj", "/CN=test-ca", cwd=folder)
+    _openssl(
+        "req",
+        "-x509",
+        *ec,
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "1",
+        "-subj",
+        "/CN=test-ca",
+        cwd=folder,
+    )
     (folder / "san.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
     for name in ("hub", "rig"):
-        _openssl("req", *ec, "-keyout", f"{name}.key", "-out", f"{name}.csr",
-                 "-subj", f"/CN={name}", cwd=folder)
-        _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
-                 "-CAcreateserial", "-out", f"{name}.pem", "-days", "1", "-extfile", "san.ext",
-                 cwd=folder)
-    _openssl("req", "-x509", *ec, "-keyout", "rogue.key", "-out", "rogue.pem", "-days", "1",
-             "-subj", "/CN=rig", cwd=folder)
+        _openssl(
+            "req",
+            *ec,
+            "-keyout",
+            f"{name}.key",
+            "-out",
+            f"{name}.csr",
+            "-subj",
+            f"/CN={name}",
+            cwd=folder,
+        )
+        _openssl(
+            "x509",
+            "-req",
+            "-in",
+            f"{name}.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            f"{name}.pem",
+            "-days",
+            "1",
+            "-extfile",
+            "san.ext",
+            cwd=folder,
+        )
+    _openssl(
+        "req",
+        "-x509",
+        *ec,
+        "-keyout",
+        "rogue.key",
+        "-out",
+        "rogue.pem",
+        "-days",
+        "1",
+        "-subj",
+        "/CN=rig",
+        cwd=folder,
+    )
 
 
 def test_mutual_tls_between_two_processes_with_a_certificate_made_here(
-    tmp_path: Path, spawn: Callable[..., Child], python: str,
+    tmp_path: Path,
+    spawn: Callable[..., Child],
+    python: str,
 ) -> None:
     _certificates(tmp_path)
     endpoint = f"tls/127.0.0.1:{free_loopback_port()}"
 
     def config(name: str, side: str, cert: str) -> str:
         path = tmp_path / f"{name}.json5"
-        tls = {"root_ca_certificate": str(tmp_path / "ca.pem"), "enable_mtls": True,
-               f"{side}_private_key": str(tmp_path / f"{cert}.key"),
-               f"{side}_certificate": str(tmp_path / f"{cert}.pem")}
+        tls = {
+            "root_ca_certificate": str(tmp_path / "ca.pem"),
+            "enable_mtls": True,
+            f"{side}_private_key": str(tmp_path / f"{cert}.key"),
+            f"{side}_certificate": str(tmp_path / f"{cert}.pem"),
+        }
         path.write_text(json.dumps({"transport": {"link": {"tls": tls}}}))
         return str(path)
 
-    hub_proc = spawn([python, "-m", "protocol.zenoh_hub", "--listen", endpoint, "--config",
-                      config("hub", "listen", "hub")])
+    hub_proc = spawn(
+        [
+            python,
+            "-m",
+            "protocol.zenoh_hub",
+            "--listen",
+            endpoint,
+            "--config",
+            config("hub", "listen", "hub"),
+        ]
+    )
     hub_proc.expect("zenoh hub")
-    code = ("import can, sys; b = can.Bus(interface='zenoh', channel='tls', connect=%r, "
-            "config=%r); print('READY', b.mode, flush=True); b.wait_for_peers(1, 30); "
-            "[b.send(can.Message(arbitration_id=0x100 + i, is_extended_id=False)) "
-            "for i in range(5)]; sys.stdin.readline(); b.shutdown()"
-            % (endpoint, config("node", "connect", "rig")))
+    node_cfg = config("node", "connect", "rig")
+    code = (
+        "import can, sys; b = can.Bus(interface='zenoh', channel='tls', "
+        f"connect={endpoint!r}, config={node_cfg!r}); print('READY', b.mode, flush=True); "
+        "b.wait_for_peers(1, 30); "
+        "[b.send(can.Message(arbitration_id=0x100 + i, is_extended_id=False)) "
+        "for i in range(5)]; sys.stdin.readline(); b.shutdown()"
+    )
     with ZenohBus("tls", connect=endpoint, config=config("me", "connect", "rig")) as receiver:
         assert receiver.mode == "client"
         sender = spawn([python, "-c", code])
@@ -419,7 +548,11 @@ def test_mutual_tls_between_two_processes_with_a_certificate_made_here(
         sender.write("EXIT")
         assert sender.wait() == 0
         with pytest.raises(BusError, match="could not open"):  # not signed by the test CA
-            ZenohBus("tls", connect=endpoint, config=config("rogue", "connect", "rogue"),
-                     open_timeout_s=0.5)
+            ZenohBus(
+                "tls",
+                connect=endpoint,
+                config=config("rogue", "connect", "rogue"),
+                open_timeout_s=0.5,
+            )
     with pytest.raises(ConfigError, match="not on loopback"):
         ZenohBus("tls", connect="tls/192.0.2.1:7447", config=config("x", "connect", "rig"))

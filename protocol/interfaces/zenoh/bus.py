@@ -16,7 +16,6 @@ import atexit
 import contextlib
 import json
 import logging
-import os
 import queue
 import threading
 import time
@@ -29,13 +28,18 @@ import zenoh
 from protocol.errors import BusError, ConfigError
 from protocol.interfaces.zenoh import mesh as mesh_mod
 from protocol.interfaces.zenoh.binding import SenderBinding
-from protocol.interfaces.zenoh.config import (
-    Auth, build_config, check_endpoints, endpoints_from_config, is_loopback_endpoint,
-    load_file, parse_bool, parse_endpoints, parse_number,
-)
+from protocol.interfaces.zenoh.config import parse_bool, parse_number
+from protocol.interfaces.zenoh.session import Opener
 from protocol.interfaces.zenoh.wire import (
-    NAME_RE, PRESENCE_PREFIX, ROSTER_PREFIX, channel_key, decode_frame, encode_frame, frame_id,
-    sender_key, sender_of,
+    NAME_RE,
+    PRESENCE_PREFIX,
+    ROSTER_PREFIX,
+    channel_key,
+    decode_frame,
+    encode_frame,
+    frame_id,
+    sender_key,
+    sender_of,
 )
 
 LOG = logging.getLogger(__name__)
@@ -46,11 +50,22 @@ MESH_SETTLE_TIMEOUT_S: Final = 2.0
 #: at shutdown, wait at most this long for sends still inside zenoh
 SHUTDOWN_SEND_WAIT_S: Final = 2.0
 MODES: Final = ("auto", "client", "router")
-_OPTIONS: Final = ("receive_own_messages", "connect", "listen", "mode", "config", "allow_remote",
-                   "open_timeout_s", "rx_queue_size", "node", "can_filters")
+_OPTIONS: Final = (
+    "receive_own_messages",
+    "connect",
+    "listen",
+    "mode",
+    "config",
+    "allow_remote",
+    "open_timeout_s",
+    "rx_queue_size",
+    "node",
+    "can_filters",
+)
 #: Options python-can itself injects (``can.cli``, ``can.rc``, config files); meaningless here.
 _IGNORED_PYTHON_CAN_KEYS: Final = frozenset(
-    {"single_handle", "bitrate", "fd", "data_bitrate", "timing", "state", "auto_reset"})
+    {"single_handle", "bitrate", "fd", "data_bitrate", "timing", "state", "auto_reset"}
+)
 
 _OPEN_BUSES: weakref.WeakSet[ZenohBus] = weakref.WeakSet()
 
@@ -63,13 +78,6 @@ def _shutdown_open_buses() -> None:
             bus.shutdown()
         except Exception:  # pragma: no cover - best effort at exit
             LOG.debug("shutdown at exit failed", exc_info=True)
-
-
-def _users_file(users: dict[str, str]) -> int:
-    """An anonymous in-memory file (no name on any file system) holding ``user:password``."""
-    fd = os.memfd_create("zenoh-users", os.MFD_CLOEXEC)
-    os.write(fd, "".join(f"{u}:{p}\n" for u, p in sorted(users.items())).encode())
-    return fd
 
 
 class ZenohBus(can.BusABC):
@@ -98,11 +106,22 @@ class ZenohBus(can.BusABC):
     :raises BusError: the zenoh session could not be opened (e.g. refused credentials).
     """
 
-    def __init__(self, channel: object = DEFAULT_CHANNEL, *, receive_own_messages: object = False,
-                 connect: object = None, listen: object = "auto", mode: object = "auto",
-                 config: object = None, allow_remote: object = False,
-                 open_timeout_s: object = 10.0, rx_queue_size: object = 8192,
-                 node: object = None, can_filters: can.typechecking.CanFilters | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        channel: object = DEFAULT_CHANNEL,
+        *,
+        receive_own_messages: object = False,
+        connect: object = None,
+        listen: object = "auto",
+        mode: object = "auto",
+        config: object = None,
+        allow_remote: object = False,
+        open_timeout_s: object = 10.0,
+        rx_queue_size: object = 8192,
+        node: object = None,
+        can_filters: can.typechecking.CanFilters | None = None,
+        **kwargs: Any,
+    ) -> None:
         unknown = sorted(set(kwargs) - _IGNORED_PYTHON_CAN_KEYS)
         if unknown:
             raise ConfigError(f"zenoh bus: unknown option(s) {unknown}; valid: {list(_OPTIONS)}")
@@ -116,160 +135,37 @@ class ZenohBus(can.BusABC):
         if mode_name not in MODES:
             raise ConfigError(f"zenoh bus option mode={mode!r}: expected one of {list(MODES)}")
         self._receive_own = parse_bool(receive_own_messages, "receive_own_messages")
-        self._remote_ok = parse_bool(allow_remote, "allow_remote")
-        self._timeout_s = parse_number(open_timeout_s, "open_timeout_s", 0.0, 600.0)
         queue_size = int(parse_number(rx_queue_size, "rx_queue_size", 1, 10_000_000))
-        self._config_path = None if config in (None, "", "none") else str(config)
         self.channel_name = name
         self.key = channel_key(name)
         self._rx: queue.Queue[bytes | can.Message] = queue.Queue(queue_size)
         self._shed = 0
         self._shed_lock = threading.Lock()
-        self._binding: SenderBinding | None = None
-        self._made_mesh: mesh_mod.Mesh | None = None
-        self.user = mesh_mod.TOOL_USER
-        self._node = None if node in (None, "") else str(node).lower()
-        explicit = self._explicit_endpoints(connect, listen, mode_name)
-        if explicit is None:
-            self._session, self.mode = self._open_mesh()
-        else:
-            self._session, self.mode = self._open_explicit(*explicit, mode_name)
+        opener = Opener(
+            channel=name,
+            key=self.key,
+            config_path=None if config in (None, "", "none") else str(config),
+            allow_remote=parse_bool(allow_remote, "allow_remote"),
+            timeout_s=parse_number(open_timeout_s, "open_timeout_s", 0.0, 600.0),
+            node=None if node in (None, "") else str(node).lower(),
+        )
+        self._session, self.mode = opener.open(connect, listen, mode_name)
+        self.user = opener.user
+        self.listen_endpoints, self.connect_endpoints = opener.listen, opener.connect
+        self._binding = None if opener.owners is None else SenderBinding(opener.owners)
+        self._made_mesh = opener.made_mesh
         self.zid = str(self._session.zid())
         self._live: set[str] = set()
         self._live_changed = threading.Condition()
         self._declare()
         self._settle_mesh(MESH_SETTLE_TIMEOUT_S)
-        self.channel_info = (f"zenoh {self.mode} {self.key} as {self.user} "
-                             f"listen={','.join(self.listen_endpoints) or '-'} "
-                             f"connect={','.join(self.connect_endpoints) or '-'}")
+        self.channel_info = (
+            f"zenoh {self.mode} {self.key} as {self.user} "
+            f"listen={','.join(self.listen_endpoints) or '-'} "
+            f"connect={','.join(self.connect_endpoints) or '-'}"
+        )
         _OPEN_BUSES.add(self)
         super().__init__(channel=name, can_filters=can_filters, **kwargs)
-
-    # -- opening ------------------------------------------------------------------------------
-
-    def _explicit_endpoints(self, connect: object, listen: object,
-                            mode: str) -> tuple[list[str], list[str], bool] | None:
-        """(connect, listen, auto listen) when the caller chose endpoints; None: the mesh."""
-        file_connect: list[str] = []
-        file_listen: list[str] = []
-        if self._config_path:
-            file_cfg, default_cfg = load_file(self._config_path), zenoh.Config()
-            for key, found in (("connect/endpoints", file_connect),
-                               ("listen/endpoints", file_listen)):
-                for m in ("router", "client"):
-                    eps = endpoints_from_config(file_cfg, key, m)
-                    if eps != endpoints_from_config(default_cfg, key, m):
-                        found.extend(ep for ep in eps if ep not in found)
-        auto_listen = isinstance(listen, str) and listen.strip().lower() == "auto"
-        if connect is None and not file_connect and auto_listen and not file_listen:
-            if mode != "auto":
-                raise ConfigError(f"zenoh bus: mode={mode} needs connect= (the channel's own "
-                                  "mesh decides who is the hub)")
-            return None
-        connect_eps = file_connect if connect is None else parse_endpoints(connect, "connect")
-        if auto_listen and file_listen:
-            listen_eps, auto_listen = file_listen, False
-        else:
-            listen_eps = [] if auto_listen else parse_endpoints(listen, "listen")
-        if mode == "client" and listen_eps:
-            raise ConfigError("zenoh bus: mode=client cannot listen; drop listen= or use router")
-        if mode == "client" and not connect_eps:
-            raise ConfigError("zenoh bus: mode=client needs a connect= endpoint")
-        check_endpoints(connect_eps, "connect", self._remote_ok)
-        check_endpoints(listen_eps, "listen", self._remote_ok)
-        return connect_eps, listen_eps, auto_listen and mode != "client"
-
-    def _open(self, mode: str, listen: list[str], connect: list[str], auth: Auth | None = None,
-              acl: Any = None, retry: bool = False) -> zenoh.Session:
-        deadline = time.monotonic() + self._timeout_s
-        while True:
-            cfg = build_config(mode=mode, listen=listen, connect=connect,
-                               config_path=self._config_path, allow_remote=self._remote_ok,
-                               auth=auth, access_control=acl)
-            try:
-                session = zenoh.open(cfg)
-            except zenoh.ZError as exc:
-                if retry and time.monotonic() < deadline:
-                    time.sleep(0.05)  # the hub is not up yet: retry until open_timeout_s
-                    continue
-                who = f" as {auth.user}" if auth and auth.user else ""
-                raise BusError(f"zenoh bus {self.key} ({mode}{who}) could not open: listen="
-                               f"{listen} connect={connect}: {exc}") from exc
-            self.listen_endpoints, self.connect_endpoints = list(listen), list(connect)
-            return session
-
-    def _open_explicit(self, connect: list[str], listen: list[str], auto: bool,
-                       mode: str) -> tuple[zenoh.Session, str]:
-        if auto:
-            claim = next((ep for ep in connect if ep.startswith("tcp/")
-                          and is_loopback_endpoint(ep)), None)
-            if claim is not None:
-                others = [ep for ep in connect if ep != claim]
-                with contextlib.suppress(BusError):
-                    return self._open("router", [claim], others), "router"
-            if mode == "router":
-                raise ConfigError("zenoh bus: mode=router needs listen= or a free tcp connect=")
-            return self._open("client", [], connect, retry=True), "client"
-        if mode == "client" or (mode == "auto" and not listen):
-            return self._open("client", [], connect, retry=True), "client"
-        return self._open("router", listen, [ep for ep in connect if ep not in listen]), "router"
-
-    def _open_mesh(self) -> tuple[zenoh.Session, str]:
-        """Join (or make) the channel's private, authenticated mesh."""
-        name = self.channel_name
-        hub = mesh_mod.hub_for(name)
-        if hub is not None:  # this process is the bench: hold the hub
-            self.user = mesh_mod.HUB_USER
-            self._bind(hub.mesh.owners)
-            fd = _users_file(dict(hub.users))
-            try:
-                auth = Auth(self.user, hub.users[self.user], f"/proc/self/fd/{fd}")
-                return self._open("router", [hub.mesh.endpoint], [], auth,
-                                  hub.access_control), "router"
-            finally:
-                os.close(fd)
-        secret = mesh_mod.node_secret(name)
-        if secret is not None:  # a node the bench started
-            self.user = secret.credential.user
-            self._bind(secret.owners)
-            auth = Auth(self.user, secret.credential.password)
-            return self._open("client", [], [secret.endpoint], auth, retry=True), "client"
-        with mesh_mod.channel_lock(name):
-            found = mesh_mod.load(name)
-            if found is None:
-                return self._make_adhoc_mesh(), "router"
-        credential = found.roles.get(self._node or "", found.tool)
-        if credential is not found.tool:  # an external node of a bench run
-            self._bind(found.owners)
-        self.user = credential.user
-        auth = Auth(credential.user, credential.password)
-        return self._open("client", [], [found.endpoint], auth, retry=True), "client"
-
-    def _make_adhoc_mesh(self) -> zenoh.Session:
-        """No bench, no mesh yet: this bus becomes the hub of a new one (tool credential)."""
-        password = mesh_mod.new_password()
-        fd = _users_file({mesh_mod.TOOL_USER: password})
-        last: BusError | None = None
-        try:
-            for _ in range(5):  # the free port may be taken between probe and bind
-                endpoint = mesh_mod.free_loopback_endpoint()
-                auth = Auth(mesh_mod.TOOL_USER, password, f"/proc/self/fd/{fd}")
-                try:
-                    session = self._open("router", [endpoint], [], auth)
-                except BusError as exc:
-                    last = exc
-                    continue
-                made = mesh_mod.Mesh(self.channel_name, endpoint, os.getpid(),
-                                     mesh_mod.Credential(mesh_mod.TOOL_USER, password))
-                mesh_mod.publish(made)
-                self._made_mesh = made
-                return session
-        finally:
-            os.close(fd)
-        raise last or BusError(f"zenoh bus {self.key}: no free loopback port")
-
-    def _bind(self, owners: Any) -> None:
-        self._binding = None if owners is None else SenderBinding(owners)
 
     def _declare(self) -> None:
         session = self._session
@@ -277,20 +173,28 @@ class ZenohBus(can.BusABC):
         presence = f"{PRESENCE_PREFIX}/{self.channel_name}"
         try:
             self._publisher = session.declare_publisher(
-                sender_key(self.channel_name, self.user, self.zid), express=True,
+                sender_key(self.channel_name, self.user, self.zid),
+                express=True,
                 congestion_control=zenoh.CongestionControl.BLOCK,
-                priority=zenoh.Priority.REAL_TIME, allowed_destination=zenoh.Locality.REMOTE)
+                priority=zenoh.Priority.REAL_TIME,
+                allowed_destination=zenoh.Locality.REMOTE,
+            )
             # indirect=False: callbacks run in zenoh's own threads, so no non-daemon Python
             # thread keeps the interpreter from exiting (zenoh-python issue 434).
             self._subscriber = session.declare_subscriber(
-                f"{self.key}/**", zenoh.handlers.Callback(self._on_sample, indirect=False),
-                allowed_origin=zenoh.Locality.REMOTE)
+                f"{self.key}/**",
+                zenoh.handlers.Callback(self._on_sample, indirect=False),
+                allowed_origin=zenoh.Locality.REMOTE,
+            )
             self._presence_sub = session.liveliness().declare_subscriber(
-                f"{presence}/*", zenoh.handlers.Callback(self._on_presence, indirect=False),
-                history=True)
+                f"{presence}/*",
+                zenoh.handlers.Callback(self._on_presence, indirect=False),
+                history=True,
+            )
             self._roster = session.declare_queryable(
                 f"{ROSTER_PREFIX}/{self.channel_name}/{self.zid}",
-                zenoh.handlers.Callback(self._on_roster_query, indirect=False))
+                zenoh.handlers.Callback(self._on_roster_query, indirect=False),
+            )
             # declared after the subscriber: whoever sees the token can already reach it
             self._token = session.liveliness().declare_token(f"{presence}/{self.zid}")
         except zenoh.ZError as exc:
@@ -319,8 +223,11 @@ class ZenohBus(can.BusABC):
         expected: set[str] = set()
         try:
             replies = self._session.get(  # type: ignore[union-attr]
-                f"{ROSTER_PREFIX}/{self.channel_name}/*", target=zenoh.QueryTarget.ALL,
-                consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
+                f"{ROSTER_PREFIX}/{self.channel_name}/*",
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
+                timeout=timeout_s,
+            )
             for reply in replies:
                 if reply.ok is not None:
                     expected.update(json.loads(reply.ok.payload.to_bytes()))
@@ -329,8 +236,12 @@ class ZenohBus(can.BusABC):
         expected.discard(self.zid)
         with self._live_changed:
             if not self._live_changed.wait_for(lambda: expected <= self._live, timeout_s):
-                LOG.info("%s: %d bus(es) not yet seen after %.1f s", self.key,
-                         len(expected - self._live), timeout_s)
+                LOG.info(
+                    "%s: %d bus(es) not yet seen after %.1f s",
+                    self.key,
+                    len(expected - self._live),
+                    timeout_s,
+                )
 
     def peers(self) -> set[str]:
         """Zenoh ids of the other buses on this channel that this bus can reach."""
@@ -341,7 +252,8 @@ class ZenohBus(can.BusABC):
         """Block until at least ``count`` other buses are on this channel (or ``timeout_s``)."""
         with self._live_changed:
             return self._live_changed.wait_for(
-                lambda: len(self._live - {self.zid}) >= count, timeout_s)
+                lambda: len(self._live - {self.zid}) >= count, timeout_s
+            )
 
     # -- what the bus refused ------------------------------------------------------------------
 
@@ -418,7 +330,7 @@ class ZenohBus(can.BusABC):
         session, self._session = session or self._session, None
         if session is not None:
             with contextlib.suppress(zenoh.ZError):
-                session.close()
+                session.close()  # type: ignore[no-untyped-call]
         if self._made_mesh is not None:
             mesh_mod.withdraw(self._made_mesh)
             self._made_mesh = None

@@ -131,8 +131,11 @@ class Auth:
     dictionary_file: str | None = None
 
     def as_json(self) -> dict[str, str]:
-        out = {"user": self.user, "password": self.password, "dictionary_file":
-               self.dictionary_file}
+        out = {
+            "user": self.user,
+            "password": self.password,
+            "dictionary_file": self.dictionary_file,
+        }
         return {key: value for key, value in out.items() if value is not None}
 
 

@@ -61,21 +61,31 @@ class Mesh:
     owners: Mapping[int, tuple[str, str]] | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {"channel": self.channel, "endpoint": self.endpoint, "hub_pid": self.hub_pid,
-                "user": self.tool.user, "password": self.tool.password,
-                "roles": {k: [c.user, c.password] for k, c in self.roles.items()},
-                "owners": None if self.owners is None
-                else {str(k): list(v) for k, v in self.owners.items()}}
+        return {
+            "channel": self.channel,
+            "endpoint": self.endpoint,
+            "hub_pid": self.hub_pid,
+            "user": self.tool.user,
+            "password": self.tool.password,
+            "roles": {k: [c.user, c.password] for k, c in self.roles.items()},
+            "owners": None
+            if self.owners is None
+            else {str(k): list(v) for k, v in self.owners.items()},
+        }
 
     @classmethod
     def from_json(cls, doc: Mapping[str, Any]) -> Mesh:
         owners = doc.get("owners")
         return cls(
-            channel=str(doc["channel"]), endpoint=str(doc["endpoint"]),
-            hub_pid=int(doc["hub_pid"]), tool=Credential(str(doc["user"]), str(doc["password"])),
+            channel=str(doc["channel"]),
+            endpoint=str(doc["endpoint"]),
+            hub_pid=int(doc["hub_pid"]),
+            tool=Credential(str(doc["user"]), str(doc["password"])),
             roles={k: Credential(str(u), str(p)) for k, (u, p) in doc.get("roles", {}).items()},
-            owners=None if owners is None
-            else {int(k): (str(n), str(m)) for k, (n, m) in owners.items()})
+            owners=None
+            if owners is None
+            else {int(k): (str(n), str(m)) for k, (n, m) in owners.items()},
+        )
 
 
 @dataclass(frozen=True)
@@ -115,8 +125,10 @@ def runtime_dir() -> Path:
         path.mkdir(mode=0o700)
     info = os.lstat(path)
     if not stat.S_ISDIR(info.st_mode) or info.st_uid != uid or info.st_mode & 0o077:
-        raise BusError(f"runtime directory {path} must be a directory of uid {uid} with mode "
-                       f"0700 (found mode {stat.S_IMODE(info.st_mode):o}, uid {info.st_uid})")
+        raise BusError(
+            f"runtime directory {path} must be a directory of uid {uid} with mode "
+            f"0700 (found mode {stat.S_IMODE(info.st_mode):o}, uid {info.st_uid})"
+        )
     return path
 
 
@@ -172,8 +184,10 @@ def load(channel: str) -> Mesh | None:
 def publish(mesh: Mesh) -> None:
     """Write the descriptor (0600); fails if a live mesh of the channel exists."""
     if load(mesh.channel) is not None:
-        raise ConfigError(f"zenoh channel {mesh.channel!r} is already in use by a run of this "
-                          f"user ({descriptor_path(mesh.channel)}); pick another channel")
+        raise ConfigError(
+            f"zenoh channel {mesh.channel!r} is already in use by a run of this "
+            f"user ({descriptor_path(mesh.channel)}); pick another channel"
+        )
     path = descriptor_path(mesh.channel)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".zenoh-")  # mode 0600
     with os.fdopen(fd, "w") as handle:
@@ -185,8 +199,11 @@ def withdraw(mesh: Mesh) -> None:
     """Remove the descriptor if it still describes ``mesh``."""
     with contextlib.suppress(BusError):
         current = load(mesh.channel)
-        if current is not None and current.endpoint == mesh.endpoint \
-                and current.hub_pid == mesh.hub_pid:
+        if (
+            current is not None
+            and current.endpoint == mesh.endpoint
+            and current.hub_pid == mesh.hub_pid
+        ):
             descriptor_path(mesh.channel).unlink(missing_ok=True)
 
 
@@ -205,14 +222,23 @@ def access_control(channel: str, users: Sequence[str]) -> dict[str, Any]:
     ``shield_hil/can/<channel>/<u>/**``."""
     base = f"{KEY_PREFIX}/{channel}"
     return {
-        "enabled": True, "default_permission": "allow",
-        "rules": [{"id": f"frames_of_{u}", "messages": ["put", "delete"], "flows": ["ingress"],
-                   "permission": "deny", "key_exprs": [f"{base}/{u}", f"{base}/{u}/**"]}
-                  for u in users],
-        "subjects": [{"id": f"not_{u}", "usernames": [o for o in users if o != u]}
-                     for u in users],
-        "policies": [{"id": f"only_{u}", "rules": [f"frames_of_{u}"], "subjects": [f"not_{u}"]}
-                     for u in users],
+        "enabled": True,
+        "default_permission": "allow",
+        "rules": [
+            {
+                "id": f"frames_of_{u}",
+                "messages": ["put", "delete"],
+                "flows": ["ingress"],
+                "permission": "deny",
+                "key_exprs": [f"{base}/{u}", f"{base}/{u}/**"],
+            }
+            for u in users
+        ],
+        "subjects": [{"id": f"not_{u}", "usernames": [o for o in users if o != u]} for u in users],
+        "policies": [
+            {"id": f"only_{u}", "rules": [f"frames_of_{u}"], "subjects": [f"not_{u}"]}
+            for u in users
+        ],
     }
 
 
@@ -230,9 +256,12 @@ def node_secret(channel: str) -> NodeSecret | None:
             fd = int(os.environ.pop(SECRET_FD_ENV))
             with os.fdopen(fd, "r") as pipe:
                 doc = json.load(pipe)
-            secret = NodeSecret(channel=str(doc["channel"]), endpoint=str(doc["endpoint"]),
-                                credential=Credential(str(doc["user"]), str(doc["password"])),
-                                owners=Mesh.from_json({**doc, "hub_pid": 0, "roles": {}}).owners)
+            secret = NodeSecret(
+                channel=str(doc["channel"]),
+                endpoint=str(doc["endpoint"]),
+                credential=Credential(str(doc["user"]), str(doc["password"])),
+                owners=Mesh.from_json({**doc, "hub_pid": 0, "roles": {}}).owners,
+            )
             _NODE_SECRETS[secret.channel] = secret
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise BusError(f"cannot read the mesh credential from {SECRET_FD_ENV}: {exc}") from exc
@@ -248,13 +277,23 @@ class RunMesh:
     :param owners: ``{frame id: (node, message)}`` (``binding.owners_from_dbc``).
     """
 
-    def __init__(self, channel: str, roster: Sequence[str], started: Sequence[str],
-                 owners: Mapping[int, tuple[str, str]]) -> None:
+    def __init__(
+        self,
+        channel: str,
+        roster: Sequence[str],
+        started: Sequence[str],
+        owners: Mapping[int, tuple[str, str]],
+    ) -> None:
         users = {name: new_password() for name in {HUB_USER, *roster, TOOL_USER}}
         external = {n: Credential(n, users[n]) for n in roster if n not in (*started, HUB_USER)}
-        self.mesh = Mesh(channel=channel, endpoint=free_loopback_endpoint(), hub_pid=os.getpid(),
-                         tool=Credential(TOOL_USER, users[TOOL_USER]), roles=external,
-                         owners=dict(owners))
+        self.mesh = Mesh(
+            channel=channel,
+            endpoint=free_loopback_endpoint(),
+            hub_pid=os.getpid(),
+            tool=Credential(TOOL_USER, users[TOOL_USER]),
+            roles=external,
+            owners=dict(owners),
+        )
         self._users = users
         with channel_lock(channel):
             publish(self.mesh)
