@@ -556,3 +556,12 @@ def test_mutual_tls_between_two_processes_with_a_certificate_made_here(
             )
     with pytest.raises(ConfigError, match="not on loopback"):
         ZenohBus("tls", connect="tls/192.0.2.1:7447", config=config("x", "connect", "rig"))
+
+
+def test_available_configs_list_the_live_channels_of_this_user(channel: str) -> None:
+    with ZenohBus(channel):
+        found = [c["channel"] for c in can.detect_available_configs(interfaces=["zenoh"])]
+        assert channel in found
+    found = [c["channel"] for c in can.detect_available_configs(interfaces=["zenoh"])]
+    assert channel not in found
+    assert not list(mesh_mod.runtime_dir().glob(f"*{channel}*"))  # nothing left behind

@@ -353,4 +353,9 @@ class ZenohBus(can.BusABC):
 
     @staticmethod
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
-        return [{"interface": "zenoh", "channel": DEFAULT_CHANNEL}]
+        """The channels of this user with a live mesh (the default channel if none)."""
+        try:
+            channels = mesh_mod.live_channels()
+        except (OSError, BusError):
+            channels = []
+        return [{"interface": "zenoh", "channel": c} for c in channels or [DEFAULT_CHANNEL]]

@@ -138,13 +138,30 @@ def descriptor_path(channel: str) -> Path:
 
 @contextlib.contextmanager
 def channel_lock(channel: str) -> Iterator[None]:
-    """Serialise looking up / making the mesh of ``channel`` among this user's processes."""
-    fd = os.open(runtime_dir() / f"zenoh-{channel}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    """Serialise looking up / making a mesh among this user's processes (a lock on the runtime
+    directory itself: no lock files left behind; held for milliseconds)."""
+    del channel  # one lock for every channel of the user
+    fd = os.open(runtime_dir(), os.O_RDONLY | os.O_DIRECTORY)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield
     finally:
         os.close(fd)
+
+
+def live_channels() -> list[str]:
+    """Channels of this user that have a live mesh."""
+    names = sorted(
+        p.name[len("zenoh-") : -len(".json")] for p in runtime_dir().glob("zenoh-*.json")
+    )
+    return [name for name in names if _safe_load(name) is not None]
+
+
+def _safe_load(channel: str) -> Mesh | None:
+    try:
+        return load(channel)
+    except BusError:
+        return None
 
 
 def _alive(pid: int) -> bool:
