@@ -88,7 +88,7 @@ def endpoint_host(endpoint: str) -> str | None:
 def is_loopback_endpoint(endpoint: str) -> bool:
     """True when ``endpoint`` stays on this host (127.0.0.0/8, ::1, localhost, unix sockets)."""
     proto = endpoint.partition("/")[0]
-    if proto not in (*LOCAL_PROTOCOLS, "quic", "udp"):
+    if proto not in LOCAL_PROTOCOLS:
         return False  # vsock, serial, unixpipe ...: not a loopback IP socket we can check
     host = endpoint_host(endpoint)
     if host is None:
