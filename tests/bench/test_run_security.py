@@ -130,14 +130,18 @@ def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path
             if proc.poll() is None:
                 proc.kill()
             proc.communicate()
-    assert bench.returncode != 0, out  # the run is not valid: someone else was on the bus
     summary = json.loads((tmp_path / "attacked" / "summary.json").read_text())
+    if "outcome" in summary:  # the run is invalid, not the controller's fault
+        assert (summary["outcome"], bench.returncode) == ("error", 3), out
+    else:
+        assert bench.returncode != 0, out
     foreign = summary["security"]["foreign_frames"]
     assert foreign.get("ThrustCmd", 0) > 0 and foreign.get("BenchSync", 0) > 0, foreign
     assert sum(foreign.values()) <= 22000
-    assert any(
-        f.startswith("foreign frames on ThrustCmd from session tool/") for f in summary["failures"]
-    ), summary["failures"]
+    reasons = summary.get("reasons", summary.get("failures"))
+    assert any(r.startswith("foreign frames on ThrustCmd from session tool/") for r in reasons), (
+        reasons
+    )
     assert summary["steps"] == 751  # one forged Stop would have ended it early
     assert _rig_stream(tmp_path / "attacked") == _rig_stream(tmp_path / "clean")
     assert mesh_mod.load(channel) is None  # the run removed its descriptor
