@@ -11,7 +11,7 @@ which the loop uses and the law never sees.
 from __future__ import annotations
 
 import importlib
-import tomllib
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -24,14 +24,18 @@ from controller.loop import ControlLoop
 from controller.lugre import LuGreLaw
 from controller.pid import PidLaw
 from protocol.errors import ConfigError
+from protocol.files import read_toml
 
 BUILTIN: dict[str, type[Any]] = {
     "lugre": LuGreLaw,
     "lugre-tuned": LuGreLaw,
+    "lugre-limited": LuGreLaw,
     "baseline": BaselineLaw,
+    "baseline-limited": BaselineLaw,
     "pid": PidLaw,
 }
 _REQUIRED = ("from_config", "initial_state", "step")
+_DOTTED = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 
 def resolve(spec: str) -> type[Any]:
@@ -41,15 +45,13 @@ def resolve(spec: str) -> type[Any]:
     """
     if spec in BUILTIN:
         return BUILTIN[spec]
-    module_name, sep, class_name = spec.partition(":")
-    if not sep or not module_name or not class_name:
-        raise ConfigError(
-            f"--law {spec!r}: expected one of {', '.join(BUILTIN)} or module:Class"
-        )
+    module_name, class_name = _check_spec(spec)
     try:
         module = importlib.import_module(module_name)
     except ImportError as err:
         raise ConfigError(f"--law {spec!r}: cannot import {module_name!r}: {err}") from err
+    except SyntaxError as err:
+        raise ConfigError(f"--law {spec!r}: {module_name!r} is not valid Python: {err}") from err
     cls = getattr(module, class_name, None)
     if cls is None:
         raise ConfigError(f"--law {spec!r}: module {module_name!r} has no {class_name!r}")
@@ -62,14 +64,19 @@ def resolve(spec: str) -> type[Any]:
     return cls
 
 
+def _check_spec(spec: str) -> tuple[str, str]:
+    """``(module, class)`` of ``package.module:Class``; :class:`ConfigError` if it is not one."""
+    module_name, sep, class_name = spec.partition(":")
+    if not sep or not _DOTTED.fullmatch(module_name) or not class_name.isidentifier():
+        raise ConfigError(
+            f"--law {spec[:80]!r}: expected one of {', '.join(BUILTIN)} or module:Class"
+        )
+    return module_name, class_name
+
+
 def read_gains(path: str | Path) -> dict[str, Any]:
     """A TOML file of gains (top-level keys) for ``--gains``."""
-    try:
-        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"--gains {path}: cannot read: {err}") from err
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"--gains {path}: not valid TOML: {err}") from err
+    return read_toml(path, "--gains")
 
 
 def build_loop(
@@ -85,19 +92,28 @@ def build_loop(
     :param velocity: overrides the table's velocity estimator.
     :raises ConfigError: unknown law, bad gains (the key and valid values named).
     """
-    cls = resolve(spec)
     table = dict(gains) if gains is not None else config.law_table(spec)
     if spec in BUILTIN and not table and gains is None:
         raise ConfigError(f"{config.source}: has no [laws.{spec}] table")
     table_velocity = table.pop("velocity", None)
-    estimator = make_estimator(velocity if velocity is not None else table_velocity,
-                               resolution_m=config.encoder_resolution_m)
+    try:
+        estimator = make_estimator(velocity if velocity is not None else table_velocity,
+                                   resolution_m=config.encoder_resolution_m)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise ConfigError(f"law {spec!r} on {config.source}: velocity: {err}") from None
     plant = config.plant_spec()
+    if spec not in BUILTIN:  # a user's code: in its own process (controller/sandbox.py)
+        _check_spec(spec)
+        from controller.sandbox import SandboxedLaw
+
+        user = SandboxedLaw(spec, plant, table)
+        return ControlLoop(user, estimator, plant, config.thrust_area_m2, config.trajectory)
+    cls = resolve(spec)
     try:
         law: ControlLaw[Any] = cls.from_config(plant, table)
     except ConfigError as err:
         raise ConfigError(f"law {spec!r} on {config.source}: {err}") from err
-    except TypeError as err:
+    except (TypeError, ValueError, OverflowError) as err:
         raise ConfigError(f"law {spec!r} on {config.source}: bad gains: {err}") from err
     if not getattr(law, "name", None) or spec in BUILTIN:
         try:
