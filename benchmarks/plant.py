@@ -19,9 +19,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig_emulator import plant  # noqa: E402
-from rig_emulator.params import RigParams, load_rig  # noqa: E402
-from rig_emulator.reference import Command, run_plant, run_radau, scenario_lab_60s  # noqa: E402
+from rig_emulator.reference import Command, run_plant, run_radau, scenario_lab_60s
+
+from rig_emulator import plant
+from rig_emulator.params import RigParams, load_rig
 
 PERIOD_S = 0.08
 TARGET_RTF = 1000.0
@@ -36,8 +37,11 @@ def machine_60s(p: RigParams) -> list[Command]:
     for k in range(round(60.0 / PERIOD_S)):
         t = k * PERIOD_S
         load = 4e6 if t < 30.0 else 5e6
-        force = load + (0.9 * p.stiction_force_N * t / 2.0 if t < 2.0
-                        else p.steady_friction_N(1e-3) + 2e5 * rng.standard_normal())
+        force = load + (
+            0.9 * p.stiction_force_N * t / 2.0
+            if t < 2.0
+            else p.steady_friction_N(1e-3) + 2e5 * rng.standard_normal()
+        )
         out.append(Command(force / area, load, p.all_groups_mask))
     return out
 
@@ -77,9 +81,13 @@ def bench(name: str, p: RigParams, commands: list[Command], x0: float, repeat: i
     substeps = _count_substeps(p, commands, x0)
     rtf = duration / t_ours
     print(f"{name}: {duration:.0f} s simulated, {len(commands)} steps of {PERIOD_S * 1e3:.0f} ms")
-    print(f"  plant.advance : {t_ours * 1e3:8.1f} ms (best of {repeat})  real-time x{rtf:,.0f}  "
-          f"{substeps} substeps ({substeps / len(commands):.1f}/step)")
-    print(f"  Radau 1e-10   : {t_ref * 1e3:8.1f} ms                real-time x{duration / t_ref:,.1f}")
+    print(
+        f"  plant.advance : {t_ours * 1e3:8.1f} ms (best of {repeat})  real-time x{rtf:,.0f}  "
+        f"{substeps} substeps ({substeps / len(commands):.1f}/step)"
+    )
+    print(
+        f"  Radau 1e-10   : {t_ref * 1e3:8.1f} ms                real-time x{duration / t_ref:,.1f}"
+    )
     print(f"  ratio         : advance is {t_ref / t_ours:,.0f}x faster than Radau")
     print(f"  max |x - x_Radau| = {err * 1e9:.2f} nm, max |z - z_Radau| = {err_z * 1e9:.3f} nm")
     ok = rtf >= TARGET_RTF and err <= TARGET_ERR_M

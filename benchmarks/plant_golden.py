@@ -41,7 +41,7 @@ def write_radau(path: Path) -> None:
         out[f"{name}_x0"] = np.array(x0)
         out[f"{name}_radau"] = rows
         print(f"{name}: {len(commands)} steps, Radau {time.perf_counter() - t0:.1f} s")
-    np.savez_compressed(path, **out)
+    np.savez_compressed(path, **out)  # type: ignore[arg-type]
 
 
 def ideal_commands() -> dict[str, tuple[np.ndarray, float]]:
@@ -51,17 +51,26 @@ def ideal_commands() -> dict[str, tuple[np.ndarray, float]]:
     lab, machine = load_rig("lab"), load_rig("machine")
 
     def rows(commands: list[ref.Command]) -> list[tuple[float, ...]]:
-        return [(c.thrust_pressure_setpoint_Pa, c.load_force_N, c.group_mask, nan, p_s)
-                for c in commands]
+        return [
+            (c.thrust_pressure_setpoint_Pa, c.load_force_N, c.group_mask, nan, p_s)
+            for c in commands
+        ]
 
     a = lab.piston_area_m2
-    stops = ([((300e3 + 200e3) / a, 300e3, 1, nan, p_s)] * 40 + [(100e3 / a, 300e3, 1, nan, p_s)] * 20
-             + [(100e3 / a, 300e3, 1, 0.4985, 0.037 if k % 2 else p_s) for k in range(20)]
-             + [((300e3 + 80e3) / a, 300e3, 1, nan, p_s)] * 30 + [(0.0, 500e3, 1, nan, p_s)] * 30)
+    stops = (
+        [((300e3 + 200e3) / a, 300e3, 1, nan, p_s)] * 40
+        + [(100e3 / a, 300e3, 1, nan, p_s)] * 20
+        + [(100e3 / a, 300e3, 1, 0.4985, 0.037 if k % 2 else p_s) for k in range(20)]
+        + [((300e3 + 80e3) / a, 300e3, 1, nan, p_s)] * 30
+        + [(0.0, 500e3, 1, nan, p_s)] * 30
+    )
     am = machine.piston_area_m2
-    groups = ([((4e6 + 9e6) / (am * 16), 4e6, 15, nan, p_s)] * 50
-              + [((4e6 + 9e6) / (am * 7), 4e6, 3, nan, p_s)] * 30
-              + [(50e6, 4e6, 8, nan, p_s)] * 20 + [(0.0, 8e6, 15, nan, p_s)] * 60)
+    groups = (
+        [((4e6 + 9e6) / (am * 16), 4e6, 15, nan, p_s)] * 50
+        + [((4e6 + 9e6) / (am * 7), 4e6, 3, nan, p_s)] * 30
+        + [(50e6, 4e6, 8, nan, p_s)] * 20
+        + [(0.0, 8e6, 15, nan, p_s)] * 60
+    )
     cases = {
         "lab_60s": (rows(ref.scenario_lab_60s(lab, p_s)), 0.1995),
         "machine_60s": (rows(ref.machine_commands(machine, 60.0, 11, 2.0, 30.0)), 0.1),
@@ -78,7 +87,7 @@ def write_ideal(path: Path) -> None:
         out[f"{name}_commands"] = commands
         out[f"{name}_x0"] = np.array(x0)
         out[f"{name}_states"] = run_case(name, commands, x0)
-    np.savez_compressed(path, **out)
+    np.savez_compressed(path, **out)  # type: ignore[arg-type]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,11 +16,16 @@ exact at any substep length. End stops and the SafeStop lock are hard stops as i
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rig_emulator import hydraulics as hy
 from rig_emulator.plant import PlantState
+
+if TYPE_CHECKING:
+    from rig_emulator.params import RigParams
 
 _N = 7
 _MIN_SUBSTEP_S = 1e-7
@@ -30,8 +35,14 @@ _MAX_SUBSTEPS = 20000
 class Interval:
     """Everything constant over one call of :func:`rig_emulator.plant.advance` (SI)."""
 
-    def __init__(self, p, group_mask: int, thrust_setting_Pa: float, load_setting_Pa: float,
-                 load_setpoint_Pa: float) -> None:  # type: ignore[no-untyped-def]
+    def __init__(
+        self,
+        p: RigParams,
+        group_mask: int,
+        thrust_setting_Pa: float,
+        load_setting_Pa: float,
+        load_setpoint_Pa: float,
+    ) -> None:
         h = p.hydraulics
         self.m = p.mass_kg
         self.s0, self.s1, self.s2 = p.sigma0_N_per_m, p.sigma1_N_s_per_m, p.sigma2_N_s_per_m
@@ -58,21 +69,29 @@ class Interval:
         tau_t, tau_l = p.thrust_valve_time_constant_s, p.load_valve_time_constant_s
         self.rt = 1.0 / tau_t if tau_t > 0.0 else 0.0
         self.rl = 1.0 / tau_l if tau_l > 0.0 else 0.0
-        self.ct_target = hy.calibrated_cracking_Pa(thrust_setting_Pa, self.qt, self.lt, self.gt,
-                                                   self.band) if self.n else 0.0
+        self.ct_target = (
+            hy.calibrated_cracking_Pa(thrust_setting_Pa, self.qt, self.lt, self.gt, self.band)
+            if self.n
+            else 0.0
+        )
         if self.cylinder:
-            self.cl_target = hy.calibrated_cracking_Pa(load_setting_Pa, self.ql, self.ll,
-                                                       self.gl, self.band)
+            self.cl_target = hy.calibrated_cracking_Pa(
+                load_setting_Pa, self.ql, self.ll, self.gl, self.band
+            )
         else:
             self.cl_target = load_setpoint_Pa  # direct load: the ideal lag toward the set-point
         self.stop = 0
 
     def capacitances(self, x: float) -> tuple[float, float]:
-        return (self.ct_slope * max(x - self.xmin, 0.0) + self.ct_base,
-                self.cl_slope * max(self.xmax - x, 0.0) + self.cl_base)
+        return (
+            self.ct_slope * max(x - self.xmin, 0.0) + self.ct_base,
+            self.cl_slope * max(self.xmax - x, 0.0) + self.cl_base,
+        )
 
 
-def derivative(k: Interval, y: list[float], jacobian: bool = False):  # type: ignore[no-untyped-def]
+def derivative(
+    k: Interval, y: list[float], jacobian: bool = False
+) -> tuple[list[float], list[list[float]] | None]:
     """dy/dt, and (``jacobian``) the Jacobian as a list of rows."""
     x, v, z, pt, pl, ct, cl = y
     jac = [[0.0] * _N for _ in range(_N)] if jacobian else None
@@ -139,7 +158,7 @@ def derivative(k: Interval, y: list[float], jacobian: bool = False):  # type: ig
 _SERIES3 = tuple(1.0 / math.factorial(j + 3) for j in range(16))
 
 
-def _phi13(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _phi13(z: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
     """phi1(z) and phi3(z) elementwise (complex); a Taylor series where |z| < 0.6."""
     small = np.abs(z) < 0.6
     zs = np.where(small, 1.0, z)
@@ -160,6 +179,7 @@ def _phi13(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[list[float], float]:
     """One exprb32 substep of length ``h``: the new state and its error estimate (metres)."""
     f0, jac = derivative(k, y, jacobian=True)
+    assert jac is not None
     # balance: pressures in position-equivalents (scale[i] m per Pa), unit scale elsewhere
     js = np.array(jac)
     sc = np.asarray(scale)
@@ -199,20 +219,32 @@ def scales(k: Interval, x: float) -> list[float]:
     return [1.0, 1.0, 1.0, st, sl, st, sl]
 
 
-
-
-def advance(p, state: PlantState, *, thrust_setpoint_Pa: float, load_setpoint_Pa: float,  # type: ignore[no-untyped-def]
-            group_mask: int, dt_s: float, lower_m: float, upper_m: float,
-            tolerance_m: float) -> PlantState:
-    """``rig_emulator.plant.advance`` for ``model = "compressible"`` (set-points already clamped)."""
+def advance(
+    p: RigParams,
+    state: PlantState,
+    *,
+    thrust_setpoint_Pa: float,
+    load_setpoint_Pa: float,
+    group_mask: int,
+    dt_s: float,
+    lower_m: float,
+    upper_m: float,
+    tolerance_m: float,
+) -> PlantState:
+    """``rig_emulator.plant.advance`` for the compressible model (set-points already clamped)."""
     h = p.hydraulics
     vs = state.valves
     old_t = vs.thrust_setting_Pa if vs is not None else thrust_setpoint_Pa
     old_l = vs.load_setting_Pa if vs is not None else load_setpoint_Pa
     set_t = hy.play_Pa(old_t, thrust_setpoint_Pa, h.thrust_relief_hysteresis_Pa)
     set_l = hy.play_Pa(old_l, load_setpoint_Pa, h.load_relief_hysteresis_Pa)
-    k = Interval(p, group_mask, max(set_t, h.thrust_relief_min_pressure_Pa),
-                 max(set_l, h.load_relief_min_pressure_Pa), load_setpoint_Pa)
+    k = Interval(
+        p,
+        group_mask,
+        max(set_t, h.thrust_relief_min_pressure_Pa),
+        max(set_l, h.load_relief_min_pressure_Pa),
+        load_setpoint_Pa,
+    )
     pt, pl = state.thrust_pressure_Pa, state.load_pressure_Pa
     n_old = p.cylinders_in(state.group_mask)
     if k.n > n_old:  # groups joining with drained chambers: the oil spreads over them
@@ -236,7 +268,7 @@ def advance(p, state: PlantState, *, thrust_setpoint_Pa: float, load_setpoint_Pa
     margin = -1e-9 * (k.at * p.thrust_pressure_max_Pa + k.al * p.load_pressure_max_Pa + 1.0)
 
     def press(yy: list[float]) -> float:  # > 0: pressing into the stop
-        return stop * (k.at * yy[3] - k.al * yy[4] - k.s0 * yy[2])
+        return float(stop * (k.at * yy[3] - k.al * yy[4] - k.s0 * yy[2]))
 
     hs = state.step_hint_s if state.step_hint_s > 0.0 else dt_s
     s = 0.0
@@ -286,10 +318,18 @@ def advance(p, state: PlantState, *, thrust_setpoint_Pa: float, load_setpoint_Pa
             y1[1] = 0.0
         y = y1
         s += used
-        hs = used * (5.0 if err <= 1e-4 * tolerance_m
-                     else min(5.0, 0.9 * (tolerance_m / err) ** (1.0 / 3.0)))
+        hs = used * (
+            5.0 if err <= 1e-4 * tolerance_m else min(5.0, 0.9 * (tolerance_m / err) ** (1.0 / 3.0))
+        )
     return PlantState(
-        t_s=state.t_s + dt_s, position_m=y[0], velocity_m_per_s=y[1], bristle_m=y[2],
-        thrust_pressure_Pa=y[3], load_pressure_Pa=y[4], group_mask=int(group_mask),
-        end_stop=stop, step_hint_s=min(hs, dt_s) if hs > 0 else 0.0,
-        valves=hy.ValveState(y[5], y[6], set_t, set_l))
+        t_s=state.t_s + dt_s,
+        position_m=y[0],
+        velocity_m_per_s=y[1],
+        bristle_m=y[2],
+        thrust_pressure_Pa=y[3],
+        load_pressure_Pa=y[4],
+        group_mask=int(group_mask),
+        end_stop=stop,
+        step_hint_s=min(hs, dt_s) if hs > 0 else 0.0,
+        valves=hy.ValveState(y[5], y[6], set_t, set_l),
+    )

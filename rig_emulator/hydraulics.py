@@ -66,25 +66,35 @@ class HydraulicParams:
             raise ConfigError(f"model: {self.model!r} is not one of {', '.join(MODELS)}")
         if self.load_circuit not in LOAD_CIRCUITS:
             raise ConfigError(
-                f"load_circuit: {self.load_circuit!r} is not one of {', '.join(LOAD_CIRCUITS)}")
+                f"load_circuit: {self.load_circuit!r} is not one of {', '.join(LOAD_CIRCUITS)}"
+            )
         for f in fields(self):
             if f.name in ("model", "load_circuit"):
                 continue
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not math.isfinite(value):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+            ):
                 raise ConfigError(f"{f.name}: expected a finite number, got {value!r}")
             object.__setattr__(self, f.name, float(value))
         ranges = (
-            ("oil_bulk_modulus_Pa", 1e7, 1e11), ("hose_bulk_modulus_Pa", 1e7, 1e12),
-            ("pump_flow_max_m3_per_s", 1e-7, 1.0), ("leakage_m3_per_s_per_Pa", 0.0, 1e-9),
-            ("relief_cracking_band_Pa", 1e2, 5e6), ("thrust_hose_volume_m3", 1e-6, 1.0),
+            ("oil_bulk_modulus_Pa", 1e7, 1e11),
+            ("hose_bulk_modulus_Pa", 1e7, 1e12),
+            ("pump_flow_max_m3_per_s", 1e-7, 1.0),
+            ("leakage_m3_per_s_per_Pa", 0.0, 1e-9),
+            ("relief_cracking_band_Pa", 1e2, 5e6),
+            ("thrust_hose_volume_m3", 1e-6, 1.0),
             ("thrust_supply_flow_m3_per_s", 1e-7, 1.0),
             ("thrust_relief_conductance_m3_per_s_per_Pa", 1e-14, 1e-6),
-            ("thrust_relief_hysteresis_Pa", 0.0, 5e6), ("thrust_relief_min_pressure_Pa", 0.0, 5e6),
-            ("load_hose_volume_m3", 1e-6, 1.0), ("load_supply_flow_m3_per_s", 0.0, 1.0),
+            ("thrust_relief_hysteresis_Pa", 0.0, 5e6),
+            ("thrust_relief_min_pressure_Pa", 0.0, 5e6),
+            ("load_hose_volume_m3", 1e-6, 1.0),
+            ("load_supply_flow_m3_per_s", 0.0, 1.0),
             ("load_relief_conductance_m3_per_s_per_Pa", 1e-14, 1e-6),
-            ("load_relief_hysteresis_Pa", 0.0, 5e6), ("load_relief_min_pressure_Pa", 0.0, 5e6),
+            ("load_relief_hysteresis_Pa", 0.0, 5e6),
+            ("load_relief_min_pressure_Pa", 0.0, 5e6),
         )
         for key, lo, hi in ranges:
             value = getattr(self, key)
@@ -114,8 +124,10 @@ def parse_hydraulics(table: Any, source: str) -> HydraulicParams:
     valid = [f.name for f in fields(HydraulicParams)]
     for key in table:
         if key not in valid:
-            raise ConfigError(f"{source}: unknown key hydraulics.{key} "
-                              f"(valid in [hydraulics]: {', '.join(valid)})")
+            raise ConfigError(
+                f"{source}: unknown key hydraulics.{key} "
+                f"(valid in [hydraulics]: {', '.join(valid)})"
+            )
     try:
         return HydraulicParams(**table)
     except ConfigError as err:
@@ -135,8 +147,13 @@ def relief_flow(conductance: float, band_Pa: float, dp_Pa: float) -> tuple[float
     return 0.5 * conductance * (dp_Pa + root), 0.5 * conductance * (1.0 + dp_Pa / root)
 
 
-def calibrated_cracking_Pa(setting_Pa: float, supply_m3_per_s: float, leak_m3_per_s_per_Pa: float,
-                           conductance: float, band_Pa: float) -> float:
+def calibrated_cracking_Pa(
+    setting_Pa: float,
+    supply_m3_per_s: float,
+    leak_m3_per_s_per_Pa: float,
+    conductance: float,
+    band_Pa: float,
+) -> float:
     """Cracking pressure at which a blocked chamber settles at ``setting_Pa``.
 
     In steady state the relief passes the supply less the leakage, q = Q - leak * p; the inverse of
@@ -159,12 +176,14 @@ def play_Pa(previous_Pa: float, command_Pa: float, width_Pa: float) -> float:
     return previous_Pa
 
 
-def thrust_capacitance_m3_per_Pa(h: HydraulicParams, area_m2: float, cylinders: int,
-                                 stroke_m: float) -> float:
+def thrust_capacitance_m3_per_Pa(
+    h: HydraulicParams, area_m2: float, cylinders: int, stroke_m: float
+) -> float:
     """C of the driven thrust chambers at ``stroke_m`` = x - stroke_min (oil + hoses)."""
     volume = area_m2 * max(stroke_m, 0.0) + h.thrust_hose_volume_m3
-    return cylinders * (volume / h.oil_bulk_modulus_Pa
-                        + h.thrust_hose_volume_m3 / h.hose_bulk_modulus_Pa)
+    return cylinders * (
+        volume / h.oil_bulk_modulus_Pa + h.thrust_hose_volume_m3 / h.hose_bulk_modulus_Pa
+    )
 
 
 def load_capacitance_m3_per_Pa(h: HydraulicParams, area_m2: float, stroke_left_m: float) -> float:
@@ -176,8 +195,11 @@ def load_capacitance_m3_per_Pa(h: HydraulicParams, area_m2: float, stroke_left_m
 def supply_flows_m3_per_s(h: HydraulicParams, groups: int) -> tuple[float, float]:
     """(thrust, load) supply flows: the flow control valves' settings within the pump's flow."""
     thrust = min(h.thrust_supply_flow_m3_per_s * groups, h.pump_flow_max_m3_per_s)
-    load = min(h.load_supply_flow_m3_per_s, h.pump_flow_max_m3_per_s - thrust) \
-        if h.load_cylinder else 0.0
+    load = (
+        min(h.load_supply_flow_m3_per_s, h.pump_flow_max_m3_per_s - thrust)
+        if h.load_cylinder
+        else 0.0
+    )
     return thrust, max(load, 0.0)
 
 

@@ -22,13 +22,18 @@ from __future__ import annotations
 
 import cmath
 import math
+from typing import Any
 
 _INV_FACT = (1.0, 1.0, 0.5, 1.0 / 6.0, 1.0 / 24.0)
 #: 1/(j+4)! for the series of phi4, j = 0..13
 _PHI4_SERIES = tuple(1.0 / math.factorial(j + 4) for j in range(14))
 
 
-def phis(z: complex | float) -> tuple:  # type: ignore[type-arg]
+#: float or complex (the phi-functions of complex eigenvalues are complex)
+Phi = Any
+
+
+def phis(z: Phi) -> tuple[Phi, Phi, Phi, Phi]:
     """(phi1, phi2, phi3, phi4)(z), phi_k(z) = sum_j z^j / (j + k)!; float or complex ``z``."""
     if abs(z) < 0.6:
         p4 = _PHI4_SERIES[13]
@@ -51,8 +56,16 @@ class PlantConstants:
 
     __slots__ = ("dfs", "fc", "inv_vs2", "s0", "s0m", "s1m", "s2m")
 
-    def __init__(self, mass_kg: float, sigma0: float, sigma1: float, sigma2: float,
-                 coulomb_N: float, stiction_N: float, stribeck_m_per_s: float) -> None:
+    def __init__(
+        self,
+        mass_kg: float,
+        sigma0: float,
+        sigma1: float,
+        sigma2: float,
+        coulomb_N: float,
+        stiction_N: float,
+        stribeck_m_per_s: float,
+    ) -> None:
         self.s0 = sigma0
         self.s0m = sigma0 / mass_kg
         self.s1m = sigma1 / mass_kg
@@ -66,8 +79,18 @@ class PlantConstants:
         return abs(v) * self.s0 / (self.fc + self.dfs * math.exp(-v * v * self.inv_vs2))
 
 
-def step(k: PlantConstants, x0: float, v0: float, z0: float, h: float, b0: float, b1: float,
-         r1: float, b2: float, r2: float) -> tuple[float, float, float, float]:
+def step(
+    k: PlantConstants,
+    x0: float,
+    v0: float,
+    z0: float,
+    h: float,
+    b0: float,
+    b1: float,
+    r1: float,
+    b2: float,
+    r2: float,
+) -> tuple[float, float, float, float]:
     """Advance the free plant by ``h``: returns (x, v, z, error estimate in metres).
 
     ``b0 + b1 e^{-r1 s} + b2 e^{-r2 s}`` is (u - F)/m over the substep (r = 0 means no term).
@@ -125,6 +148,9 @@ def step(k: PlantConstants, x0: float, v0: float, z0: float, h: float, b0: float
     q = mu * mu - det
     if abs(q) < 1e-14 * mu * mu:
         q = 1e-14 * mu * mu if q >= 0.0 else -1e-14 * mu * mu
+    sq: Phi
+    l1: Phi
+    l2: Phi
     if q > 0.0:
         sq = math.sqrt(q)
         l1 = mu - sq if mu < 0.0 else mu + sq  # the larger in magnitude
@@ -161,7 +187,7 @@ def step(k: PlantConstants, x0: float, v0: float, z0: float, h: float, b0: float
         x2 -= w1v * math.expm1(-r1 * h) / r1
     if b2:
         x2 -= w2v * math.expm1(-r2 * h) / r2
-    # ---- exprb32 correction: 2 h phi3(hA) D, D = remainder of n at the stage end ------------------
+    # ---- exprb32 correction: 2 h phi3(hA) D, D = remainder of n at the stage end ---------------
     n_true = k.a_of(v2) * z2
     n_lin = a0 * z2 + da * z0 * (v2 - v0)
     dz_ = n_lin - n_true  # z' remainder; v' remainder is -s1m times it
@@ -178,7 +204,9 @@ def step(k: PlantConstants, x0: float, v0: float, z0: float, h: float, b0: float
     err = abs(cx)
     if abs(cz) > err:
         err = abs(cz)
-    ev = abs(cv) / (slow if slow > 10.0 else 10.0)  # velocity error x min(slow time constant, 0.1 s)
+    ev = abs(cv) / (
+        slow if slow > 10.0 else 10.0
+    )  # velocity error x min(slow time constant, 0.1 s)
     if ev > err:
         err = ev
     return x2 + cx, v2 + cv, z2 + cz, err

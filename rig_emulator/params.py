@@ -62,8 +62,9 @@ class RigParams:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not 0 < len(self.name) <= 100:
-            raise ConfigError(f"name: expected a string of 1-100 characters, got "
-                              f"{short(self.name)}")
+            raise ConfigError(
+                f"name: expected a string of 1-100 characters, got {short(self.name)}"
+            )
         groups = self.cylinder_groups
         if isinstance(groups, list):
             object.__setattr__(self, "cylinder_groups", tuple(groups))
@@ -71,8 +72,9 @@ class RigParams:
         if (
             not isinstance(groups, tuple)
             or not 1 <= len(groups) <= 4
-            or not all(isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 64
-                       for n in groups)
+            or not all(
+                isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 64 for n in groups
+            )
         ):
             raise ConfigError(
                 f"cylinder_groups: expected 1 to 4 groups (GroupMask has 4 bits) of 1..64 "
@@ -106,18 +108,38 @@ class RigParams:
         )
         for key, hi in _nonneg:
             _check_range(key, getattr(self, key), 0.0, hi)
-        _check_range("thrust_pressure_max_Pa", self.thrust_pressure_max_Pa, 1e3,
-                     DBC_PRESSURE_MAX_PA)
+        _check_range(
+            "thrust_pressure_max_Pa", self.thrust_pressure_max_Pa, 1e3, DBC_PRESSURE_MAX_PA
+        )
         _check_range("load_pressure_max_Pa", self.load_pressure_max_Pa, 1e-3, DBC_PRESSURE_MAX_PA)
-        _check_range("thrust_pressure_safe_Pa", self.thrust_pressure_safe_Pa, 0.0,
-                     self.thrust_pressure_max_Pa)
-        _check_range("stiction_force_N", self.stiction_force_N, self.coulomb_force_N, 1e9,
-                     what="stiction must not be below the Coulomb force")
+        _check_range(
+            "thrust_pressure_safe_Pa",
+            self.thrust_pressure_safe_Pa,
+            0.0,
+            self.thrust_pressure_max_Pa,
+        )
+        _check_range(
+            "stiction_force_N",
+            self.stiction_force_N,
+            self.coulomb_force_N,
+            1e9,
+            what="stiction must not be below the Coulomb force",
+        )
         _check_range("stroke_min_m", self.stroke_min_m, -40.0, 40.0)
-        _check_range("stroke_max_m", self.stroke_max_m, self.stroke_min_m + 1e-3, 40.0,
-                     what="must exceed stroke_min_m by at least 1 mm")
-        _check_range("start_position_m", self.start_position_m, self.stroke_min_m,
-                     self.stroke_max_m, what="inside the stroke")
+        _check_range(
+            "stroke_max_m",
+            self.stroke_max_m,
+            self.stroke_min_m + 1e-3,
+            40.0,
+            what="must exceed stroke_min_m by at least 1 mm",
+        )
+        _check_range(
+            "start_position_m",
+            self.start_position_m,
+            self.stroke_min_m,
+            self.stroke_max_m,
+            what="inside the stroke",
+        )
 
     # ---- derived quantities ---------------------------------------------------------------------
     @property
@@ -136,7 +158,7 @@ class RigParams:
         return (1 << len(self.cylinder_groups)) - 1
 
     def cylinders_in(self, group_mask: int) -> int:
-        """Number of thrust cylinders in the groups of ``group_mask`` (bits beyond the rig ignored)."""
+        """Thrust cylinders in the groups of ``group_mask`` (bits beyond the rig ignored)."""
         return sum(n for i, n in enumerate(self.cylinder_groups) if group_mask >> i & 1)
 
     @property
@@ -170,14 +192,29 @@ def _check_range(key: str, value: float, lo: float, hi: float, what: str = "") -
 #: TOML section -> keys. Every key is required, no other key is accepted.
 SECTIONS: dict[str, tuple[str, ...]] = {
     "rig": ("name", "mass_kg"),
-    "thrust": ("piston_diameter_m", "cylinder_groups", "thrust_pressure_max_Pa",
-               "thrust_pressure_safe_Pa", "thrust_valve_time_constant_s"),
+    "thrust": (
+        "piston_diameter_m",
+        "cylinder_groups",
+        "thrust_pressure_max_Pa",
+        "thrust_pressure_safe_Pa",
+        "thrust_valve_time_constant_s",
+    ),
     "load": ("load_area_m2", "load_pressure_max_Pa", "load_valve_time_constant_s"),
-    "friction": ("sigma0_N_per_m", "sigma1_N_s_per_m", "sigma2_N_s_per_m", "coulomb_force_N",
-                 "stiction_force_N", "stribeck_velocity_m_per_s"),
+    "friction": (
+        "sigma0_N_per_m",
+        "sigma1_N_s_per_m",
+        "sigma2_N_s_per_m",
+        "coulomb_force_N",
+        "stiction_force_N",
+        "stribeck_velocity_m_per_s",
+    ),
     "stroke": ("stroke_min_m", "stroke_max_m", "start_position_m"),
-    "sensors": ("encoder_resolution_m", "pressure_gauge_max_Pa", "pressure_gauge_resolution_Pa",
-                "pressure_noise_std_Pa"),
+    "sensors": (
+        "encoder_resolution_m",
+        "pressure_gauge_max_Pa",
+        "pressure_gauge_resolution_Pa",
+        "pressure_noise_std_Pa",
+    ),
 }
 
 
@@ -207,8 +244,10 @@ def parse_rig(text: str, source: str = "<string>") -> RigParams:
                 f"(valid: {', '.join(SECTIONS)}, hydraulics)"
             )
         if not isinstance(content, dict):
-            raise ConfigError(f"{source}{_line_of_section(text, section)}: [{section}] must be a "
-                              f"table, got {short(content)}")
+            raise ConfigError(
+                f"{source}{_line_of_section(text, section)}: [{section}] must be a "
+                f"table, got {short(content)}"
+            )
         for key, value in content.items():
             if key not in SECTIONS[section]:
                 raise ConfigError(

@@ -1,4 +1,4 @@
-"""The rig's sensors, sampled at each BenchSync: encoder, thrust and load pressure gauges, end stops.
+"""The rig's sensors, sampled at each BenchSync: encoder, thrust and load gauges, end stops.
 
 Pure: the only state is the caller's ``numpy.random.Generator`` for the optional gauge noise.
 
@@ -43,8 +43,13 @@ def encoder_count(params: RigParams, position_m: float) -> int:
     return math.floor(position_m / params.encoder_resolution_m + 0.5)
 
 
-def gauge_reading_Pa(params: RigParams, pressure_Pa: float, *, bias_Pa: float = 0.0,
-                     rng: np.random.Generator | None = None) -> float:
+def gauge_reading_Pa(
+    params: RigParams,
+    pressure_Pa: float,
+    *,
+    bias_Pa: float = 0.0,
+    rng: np.random.Generator | None = None,
+) -> float:
     """A pressure gauge's reading of ``pressure_Pa``: bias, noise, range clip, resolution."""
     value = pressure_Pa + bias_Pa
     if rng is not None and params.pressure_noise_std_Pa > 0.0:
@@ -54,9 +59,15 @@ def gauge_reading_Pa(params: RigParams, pressure_Pa: float, *, bias_Pa: float = 
     return min(math.floor(value / res + 0.5) * res, params.pressure_gauge_max_Pa)
 
 
-def sample(params: RigParams, state: PlantState, *, rng: np.random.Generator | None = None,
-           position_m: float | None = None, thrust_bias_Pa: float = 0.0,
-           load_bias_Pa: float = 0.0) -> Readings:
+def sample(
+    params: RigParams,
+    state: PlantState,
+    *,
+    rng: np.random.Generator | None = None,
+    position_m: float | None = None,
+    thrust_bias_Pa: float = 0.0,
+    load_bias_Pa: float = 0.0,
+) -> Readings:
     """Sample every sensor of the rig in ``state``.
 
     :param position_m: the position the encoder sees (a fault may differ from the plant's);
@@ -67,10 +78,12 @@ def sample(params: RigParams, state: PlantState, *, rng: np.random.Generator | N
     tol = 0.5 * params.encoder_resolution_m
     return Readings(
         encoder_count=encoder_count(params, x),
-        thrust_pressure_Pa=gauge_reading_Pa(params, state.thrust_pressure_Pa, bias_Pa=thrust_bias_Pa,
-                                            rng=rng),
-        load_pressure_Pa=gauge_reading_Pa(params, state.load_pressure_Pa, bias_Pa=load_bias_Pa,
-                                          rng=rng),
+        thrust_pressure_Pa=gauge_reading_Pa(
+            params, state.thrust_pressure_Pa, bias_Pa=thrust_bias_Pa, rng=rng
+        ),
+        load_pressure_Pa=gauge_reading_Pa(
+            params, state.load_pressure_Pa, bias_Pa=load_bias_Pa, rng=rng
+        ),
         end_stop_retracted=state.position_m <= params.stroke_min_m + tol,
         end_stop_extended=state.position_m >= params.stroke_max_m - tol,
     )

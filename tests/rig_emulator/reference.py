@@ -64,27 +64,49 @@ def scenario_lab_60s(params: RigParams, period_s: float = 0.08) -> list[Command]
     return out
 
 
-def run_plant(params: RigParams, commands: Sequence[Command], period_s: float, x0_m: float,
-              tolerance_m: float | None = None) -> np.ndarray:
+def run_plant(
+    params: RigParams,
+    commands: Sequence[Command],
+    period_s: float,
+    x0_m: float,
+    tolerance_m: float | None = None,
+) -> np.ndarray:
     """States at every step boundary with :func:`advance`: rows (t, x, v, z, p_thrust, p_load)."""
     state = initial_state(params, x0_m)
     rows = [_row(state)]
     kwargs = {} if tolerance_m is None else {"tolerance_m": tolerance_m}
     for c in commands:
-        state = advance(params, state, thrust_pressure_setpoint_Pa=c.thrust_pressure_setpoint_Pa,
-                        load_force_N=c.load_force_N, group_mask=c.group_mask, dt_s=period_s,
-                        **kwargs)
+        state = advance(
+            params,
+            state,
+            thrust_pressure_setpoint_Pa=c.thrust_pressure_setpoint_Pa,
+            load_force_N=c.load_force_N,
+            group_mask=c.group_mask,
+            dt_s=period_s,
+            **kwargs,
+        )
         rows.append(_row(state))
     return np.array(rows)
 
 
 def _row(s: PlantState) -> tuple[float, ...]:
-    return (s.t_s, s.position_m, s.velocity_m_per_s, s.bristle_m, s.thrust_pressure_Pa,
-            s.load_pressure_Pa)
+    return (
+        s.t_s,
+        s.position_m,
+        s.velocity_m_per_s,
+        s.bristle_m,
+        s.thrust_pressure_Pa,
+        s.load_pressure_Pa,
+    )
 
 
-def run_radau(params: RigParams, commands: Sequence[Command], period_s: float, x0_m: float,
-              rtol: float = 1e-10) -> np.ndarray:
+def run_radau(
+    params: RigParams,
+    commands: Sequence[Command],
+    period_s: float,
+    x0_m: float,
+    rtol: float = 1e-10,
+) -> np.ndarray:
     """The same run with ``solve_ivp(method="Radau", rtol)`` per interval (tiny atol)."""
     from scipy.integrate import solve_ivp
 
@@ -94,7 +116,11 @@ def run_radau(params: RigParams, commands: Sequence[Command], period_s: float, x
     p = params
     m = p.mass_kg
     s0, s1, s2 = p.sigma0_N_per_m, p.sigma1_N_s_per_m, p.sigma2_N_s_per_m
-    fc, dfs, vs = p.coulomb_force_N, p.stiction_force_N - p.coulomb_force_N, p.stribeck_velocity_m_per_s
+    fc, dfs, vs = (
+        p.coulomb_force_N,
+        p.stiction_force_N - p.coulomb_force_N,
+        p.stribeck_velocity_m_per_s,
+    )
     tau_t, tau_l = p.thrust_valve_time_constant_s, p.load_valve_time_constant_s
     y = np.array([x0_m, 0.0, 0.0, 0.0, 0.0])
     rows = [(0.0, *y)]
@@ -110,23 +136,31 @@ def run_radau(params: RigParams, commands: Sequence[Command], period_s: float, x
         if tau_l == 0.0:
             y[4] = pl_set
 
-        def rhs(_t: float, yy: np.ndarray, p_set: float = p_set, pl_set: float = pl_set,
-                ku: float = ku) -> np.ndarray:
+        def rhs(
+            _t: float,
+            yy: np.ndarray,
+            p_set: float = p_set,
+            pl_set: float = pl_set,
+            ku: float = ku,
+            kl: float = kl,
+        ) -> np.ndarray:
             _x, v, z, pt, pl = (float(q) for q in yy)
-            g = (fc + dfs * math.exp(-(v / vs) ** 2)) / s0
+            g = (fc + dfs * math.exp(-((v / vs) ** 2))) / s0
             dz = v - abs(v) / g * z
             f = s0 * z + s1 * dz + s2 * v
-            return np.array([
-                v,
-                (ku * pt - kl * pl - f) / m,
-                dz,
-                (p_set - pt) / tau_t if tau_t > 0.0 else 0.0,
-                (pl_set - pl) / tau_l if tau_l > 0.0 else 0.0,
-            ])
+            return np.array(
+                [
+                    v,
+                    (ku * pt - kl * pl - f) / m,
+                    dz,
+                    (p_set - pt) / tau_t if tau_t > 0.0 else 0.0,
+                    (pl_set - pl) / tau_l if tau_l > 0.0 else 0.0,
+                ]
+            )
 
-        def jac(_t: float, yy: np.ndarray, ku: float = ku) -> np.ndarray:
+        def jac(_t: float, yy: np.ndarray, ku: float = ku, kl: float = kl) -> np.ndarray:
             _x, v, z, _pt, _pl = (float(q) for q in yy)
-            e = math.exp(-(v / vs) ** 2)
+            e = math.exp(-((v / vs) ** 2))
             gs = fc + dfs * e  # sigma0 g
             a = abs(v) * s0 / gs
             sgn = (v > 0) - (v < 0)
@@ -147,8 +181,7 @@ def run_radau(params: RigParams, commands: Sequence[Command], period_s: float, x
             return jj
 
         t0 = k * period_s
-        sol = solve_ivp(rhs, (t0, t0 + period_s), y, method="Radau", rtol=rtol, atol=atol,
-                        jac=jac)
+        sol = solve_ivp(rhs, (t0, t0 + period_s), y, method="Radau", rtol=rtol, atol=atol, jac=jac)
         if not sol.success:
             raise RuntimeError(f"Radau failed at step {k}: {sol.message}")
         y = sol.y[:, -1].copy()
@@ -156,9 +189,13 @@ def run_radau(params: RigParams, commands: Sequence[Command], period_s: float, x
     return np.array(rows)
 
 
-
-def run_radau_compressible(params: RigParams, commands: Sequence[Command], period_s: float,
-                           x0_m: float, rtol: float = 1e-10) -> np.ndarray:
+def run_radau_compressible(
+    params: RigParams,
+    commands: Sequence[Command],
+    period_s: float,
+    x0_m: float,
+    rtol: float = 1e-10,
+) -> np.ndarray:
     """:func:`run_radau` for ``model = "compressible"``: the 7-state system of
     ``rig_emulator.compressible`` (valve settings and hysteresis as the plant applies them)."""
     from scipy.integrate import solve_ivp
@@ -178,8 +215,13 @@ def run_radau_compressible(params: RigParams, commands: Sequence[Command], perio
             set_t, set_l = p_set, pl_set
         set_t = hy.play_Pa(set_t, p_set, hp.thrust_relief_hysteresis_Pa)
         set_l = hy.play_Pa(set_l, pl_set, hp.load_relief_hysteresis_Pa)
-        iv = cp.Interval(p, c.group_mask, max(set_t, hp.thrust_relief_min_pressure_Pa),
-                         max(set_l, hp.load_relief_min_pressure_Pa), pl_set)
+        iv = cp.Interval(
+            p,
+            c.group_mask,
+            max(set_t, hp.thrust_relief_min_pressure_Pa),
+            max(set_l, hp.load_relief_min_pressure_Pa),
+            pl_set,
+        )
         if y is None:
             y = [x0_m, 0.0, 0.0, 0.0, 0.0, iv.ct_target, iv.cl_target]
         if not iv.rt:
@@ -192,14 +234,13 @@ def run_radau_compressible(params: RigParams, commands: Sequence[Command], perio
             y[6] = iv.cl_target
 
         def rhs(_t: float, yy: np.ndarray, iv: cp.Interval = iv) -> list[float]:
-            return cp.derivative(iv, yy.tolist())[0]  # type: ignore[no-any-return]
+            return cp.derivative(iv, yy.tolist())[0]
 
         def jac(_t: float, yy: np.ndarray, iv: cp.Interval = iv) -> np.ndarray:
             return np.array(cp.derivative(iv, yy.tolist(), jacobian=True)[1])
 
         t0 = k * period_s
-        sol = solve_ivp(rhs, (t0, t0 + period_s), y, method="Radau", rtol=rtol, atol=atol,
-                        jac=jac)
+        sol = solve_ivp(rhs, (t0, t0 + period_s), y, method="Radau", rtol=rtol, atol=atol, jac=jac)
         if not sol.success:
             raise RuntimeError(f"Radau failed at step {k}: {sol.message}")
         y = sol.y[:, -1].tolist()
@@ -212,8 +253,9 @@ def run_radau_compressible(params: RigParams, commands: Sequence[Command], perio
 PERIOD_S = 0.08
 
 
-def machine_commands(p: RigParams, duration_s: float, seed: int, ramp_s: float,
-                     step_at_s: float) -> list[Command]:
+def machine_commands(
+    p: RigParams, duration_s: float, seed: int, ramp_s: float, step_at_s: float
+) -> list[Command]:
     """The machine: break-away, ~1 mm/s with ripple, earth pressure 4 -> 5 MN at ``step_at_s``."""
     rng = np.random.default_rng(seed)
     area = p.piston_area_m2 * p.cylinder_count
@@ -221,8 +263,11 @@ def machine_commands(p: RigParams, duration_s: float, seed: int, ramp_s: float,
     for k in range(round(duration_s / PERIOD_S)):
         t = k * PERIOD_S
         load = 4e6 if t < step_at_s else 5e6
-        force = load + (0.9 * p.stiction_force_N * t / ramp_s if t < ramp_s
-                        else p.steady_friction_N(1e-3) + 2e5 * rng.standard_normal())
+        force = load + (
+            0.9 * p.stiction_force_N * t / ramp_s
+            if t < ramp_s
+            else p.steady_friction_N(1e-3) + 2e5 * rng.standard_normal()
+        )
         out.append(Command(force / area, load, p.all_groups_mask))
     return out
 
@@ -231,8 +276,9 @@ def underdamped(p: RigParams) -> RigParams:
     """The lab rig with friction damping low enough for complex eigenvalues at rest."""
     import dataclasses
 
-    return dataclasses.replace(p, sigma1_N_s_per_m=1e4, sigma2_N_s_per_m=2e6,
-                               thrust_valve_time_constant_s=0.0)
+    return dataclasses.replace(
+        p, sigma1_N_s_per_m=1e4, sigma2_N_s_per_m=2e6, thrust_valve_time_constant_s=0.0
+    )
 
 
 def underdamped_commands(p: RigParams) -> list[Command]:
@@ -266,8 +312,10 @@ def radau_case_params(name: str) -> RigParams:
 
 
 def commands_array(commands: Sequence[Command]) -> np.ndarray:
-    return np.array([(c.thrust_pressure_setpoint_Pa, c.load_force_N, c.group_mask)
-                     for c in commands], dtype=float)
+    return np.array(
+        [(c.thrust_pressure_setpoint_Pa, c.load_force_N, c.group_mask) for c in commands],
+        dtype=float,
+    )
 
 
 def commands_from_array(rows: np.ndarray) -> list[Command]:

@@ -18,29 +18,48 @@ LAB = load_rig("lab-hydraulic")
 
 
 def _with(p: RigParams, **hydraulics: float) -> RigParams:
-    return dataclasses.replace(p, hydraulics=dataclasses.replace(p.hydraulics, **hydraulics))
+    changed = dataclasses.replace(p.hydraulics, **hydraulics)  # type: ignore[arg-type]
+    return dataclasses.replace(p, hydraulics=changed)
 
 
 def _frictionless(p: RigParams) -> RigParams:
-    return dataclasses.replace(p, sigma0_N_per_m=1.0, sigma1_N_s_per_m=0.0, sigma2_N_s_per_m=0.0,
-                               coulomb_force_N=1e-3, stiction_force_N=1e-3)
+    return dataclasses.replace(
+        p,
+        sigma0_N_per_m=1.0,
+        sigma1_N_s_per_m=0.0,
+        sigma2_N_s_per_m=0.0,
+        coulomb_force_N=1e-3,
+        stiction_force_N=1e-3,
+    )
 
 
-def _run(p: RigParams, state: PlantState, setpoint_Pa: float, load_N: float, dt_s: float,
-         n: int) -> list[PlantState]:
+def _run(
+    p: RigParams, state: PlantState, setpoint_Pa: float, load_N: float, dt_s: float, n: int
+) -> list[PlantState]:
     out = [state]
     for _ in range(n):
-        state = advance(p, state, thrust_pressure_setpoint_Pa=setpoint_Pa, load_force_N=load_N,
-                        group_mask=1, dt_s=dt_s)
+        state = advance(
+            p,
+            state,
+            thrust_pressure_setpoint_Pa=setpoint_Pa,
+            load_force_N=load_N,
+            group_mask=1,
+            dt_s=dt_s,
+        )
         out.append(state)
     return out
 
 
 def test_blocked_cylinder_oscillates_at_the_hydraulic_natural_frequency() -> None:
     """No flow in or out of either chamber: the mass on two oil springs, omega_h = sqrt(k/m)."""
-    p = _with(_frictionless(LAB), thrust_supply_flow_m3_per_s=1e-7, load_supply_flow_m3_per_s=0.0,
-              leakage_m3_per_s_per_Pa=0.0, thrust_relief_conductance_m3_per_s_per_Pa=1e-14,
-              load_relief_conductance_m3_per_s_per_Pa=1e-14)
+    p = _with(
+        _frictionless(LAB),
+        thrust_supply_flow_m3_per_s=1e-7,
+        load_supply_flow_m3_per_s=0.0,
+        leakage_m3_per_s_per_Pa=0.0,
+        thrust_relief_conductance_m3_per_s_per_Pa=1e-14,
+        load_relief_conductance_m3_per_s_per_Pa=1e-14,
+    )
     x0, pt0 = 0.2, 10e6
     a_t, a_l = p.piston_area_m2, p.load_area_m2
     h = p.hydraulics
@@ -51,8 +70,9 @@ def test_blocked_cylinder_oscillates_at_the_hydraulic_natural_frequency() -> Non
     v_t = a_t * x0 + h.thrust_hose_volume_m3
     beta_t = hy.effective_bulk_modulus_Pa(h, v_t, h.thrust_hose_volume_m3)
     assert beta_t * a_t**2 / v_t == pytest.approx(a_t**2 / c_t, rel=1e-12)
-    state = PlantState(0.0, x0, 1e-3, 0.0, pt0, pt0 * a_t / a_l,
-                       valves=hy.ValveState(31e6, 31e6, 31.5e6, 31.5e6))
+    state = PlantState(
+        0.0, x0, 1e-3, 0.0, pt0, pt0 * a_t / a_l, valves=hy.ValveState(31e6, 31e6, 31.5e6, 31.5e6)
+    )
     dt = 2e-4
     states = _run(p, state, 31.5e6, 31.5e6 * a_l, dt, 400)
     v = np.array([s.velocity_m_per_s for s in states])
@@ -85,8 +105,9 @@ def test_closed_chamber_rises_at_flow_over_capacitance_then_settles_at_the_setpo
     target = 10e6  # far below cracking: the relief passes next to nothing
     i = int(np.argmax(pt >= target))
     t_cross = t[i - 1] + (target - pt[i - 1]) * dt / (pt[i] - pt[i - 1])
-    t_theory = -cap / h.leakage_m3_per_s_per_Pa * math.log(1 - h.leakage_m3_per_s_per_Pa
-                                                          * target / q)
+    t_theory = (
+        -cap / h.leakage_m3_per_s_per_Pa * math.log(1 - h.leakage_m3_per_s_per_Pa * target / q)
+    )
     print(f"10 MPa after {t_cross * 1e3:.1f} ms, theory C p / Q = {t_theory * 1e3:.1f} ms")
     assert t_cross == pytest.approx(t_theory, rel=2e-3)
     # the calibrated relief valve holds a blocked chamber exactly at the set-point
@@ -153,13 +174,18 @@ def _flow_driven(sigma2: float, speed_m_per_s: float, soft: bool) -> np.ndarray:
     """Velocities (second half of 120 s) of the lab rig pushed by a constant flow A v through the
     oil (relief shut), from just below break-away; ``soft``: long, air-laden hoses."""
     p = dataclasses.replace(LAB, sigma2_N_s_per_m=sigma2)
-    p = _with(p, thrust_supply_flow_m3_per_s=speed_m_per_s * p.piston_area_m2,
-              load_supply_flow_m3_per_s=0.0, leakage_m3_per_s_per_Pa=0.0,
-              **(SOFT if soft else {}))
+    p = _with(
+        p,
+        thrust_supply_flow_m3_per_s=speed_m_per_s * p.piston_area_m2,
+        load_supply_flow_m3_per_s=0.0,
+        leakage_m3_per_s_per_Pa=0.0,
+        **(SOFT if soft else {}),
+    )
     load_n = 300e3
     pt0 = (load_n + 0.95 * p.coulomb_force_N) / p.piston_area_m2
-    s = dataclasses.replace(initial_state(p, 0.2), thrust_pressure_Pa=pt0,
-                            load_pressure_Pa=load_n / p.load_area_m2)
+    s = dataclasses.replace(
+        initial_state(p, 0.2), thrust_pressure_Pa=pt0, load_pressure_Pa=load_n / p.load_area_m2
+    )
     states = _run(p, s, 31.5e6, load_n, 0.05, 2400)
     return np.array([st.velocity_m_per_s for st in states[1200:]])
 
@@ -167,8 +193,13 @@ def _flow_driven(sigma2: float, speed_m_per_s: float, soft: bool) -> np.ndarray:
 def stribeck_slope_N_s_per_m(p: RigParams, v: float) -> float:
     """-(d/dv) of the Stribeck part of the steady friction at ``v`` > 0."""
     r = v / p.stribeck_velocity_m_per_s
-    return 2 * (p.stiction_force_N - p.coulomb_force_N) * r / p.stribeck_velocity_m_per_s \
+    return (
+        2
+        * (p.stiction_force_N - p.coulomb_force_N)
+        * r
+        / p.stribeck_velocity_m_per_s
         * math.exp(-r * r)
+    )
 
 
 def drive_stiffness_N_per_m(p: RigParams, x: float) -> float:
@@ -179,11 +210,18 @@ def drive_stiffness_N_per_m(p: RigParams, x: float) -> float:
     return p.piston_area_m2**2 / c_t + p.load_area_m2**2 / c_l
 
 
-@pytest.mark.parametrize(("sigma2", "soft", "sticks"), [(0.5e7, True, True), (2.2e7, True, False),
-                                                        (LAB.sigma2_N_s_per_m, True, False),
-                                                        (0.5e7, False, False)])
+@pytest.mark.parametrize(
+    ("sigma2", "soft", "sticks"),
+    [
+        (0.5e7, True, True),
+        (2.2e7, True, False),
+        (LAB.sigma2_N_s_per_m, True, False),
+        (0.5e7, False, False),
+    ],
+)
 def test_stick_slip_at_low_speed_when_friction_falls_and_the_oil_is_soft(
-        sigma2: float, soft: bool, sticks: bool) -> None:
+    sigma2: float, soft: bool, sticks: bool
+) -> None:
     """At 0.05 mm/s: stick-slip needs sigma2 below the Stribeck fall (1.6e7 N s/m here) *and* an
     oil spring k below k_crit = (fall - sigma2) v / L, L = F_C / sigma0 (docs/rig.md)."""
     speed = 0.05e-3

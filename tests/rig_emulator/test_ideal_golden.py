@@ -16,21 +16,34 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig_emulator.params import load_rig
-from rig_emulator.plant import advance, initial_state
+from rig_emulator.params import RigParams, load_rig
+from rig_emulator.plant import PlantState, advance, initial_state
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "ideal_plant.npz"
 
 
-def _row(s):  # type: ignore[no-untyped-def]
-    return (s.t_s, s.position_m, s.velocity_m_per_s, s.bristle_m, s.thrust_pressure_Pa,
-            s.load_pressure_Pa, float(s.group_mask), float(s.end_stop), s.step_hint_s)
+def _row(s: PlantState) -> tuple[float, ...]:
+    return (
+        s.t_s,
+        s.position_m,
+        s.velocity_m_per_s,
+        s.bristle_m,
+        s.thrust_pressure_Pa,
+        s.load_pressure_Pa,
+        float(s.group_mask),
+        float(s.end_stop),
+        s.step_hint_s,
+    )
 
 
-def _params(case: str):  # type: ignore[no-untyped-def]
+def _params(case: str) -> RigParams:
     if case == "lab_underdamped":
-        return dataclasses.replace(load_rig("lab"), sigma1_N_s_per_m=1e4, sigma2_N_s_per_m=2e6,
-                                   thrust_valve_time_constant_s=0.0)
+        return dataclasses.replace(
+            load_rig("lab"),
+            sigma1_N_s_per_m=1e4,
+            sigma2_N_s_per_m=2e6,
+            thrust_valve_time_constant_s=0.0,
+        )
     return load_rig(case.split("_")[0])
 
 
@@ -40,8 +53,15 @@ def run_case(case: str, commands: np.ndarray, x0: float) -> np.ndarray:
     s = initial_state(p, x0)
     rows = [_row(s)]
     for pset, load, mask, lock, dt in commands.tolist():
-        s = advance(p, s, thrust_pressure_setpoint_Pa=pset, load_force_N=load,
-                    group_mask=int(mask), dt_s=dt, retract_lock_m=None if lock != lock else lock)
+        s = advance(
+            p,
+            s,
+            thrust_pressure_setpoint_Pa=pset,
+            load_force_N=load,
+            group_mask=int(mask),
+            dt_s=dt,
+            retract_lock_m=None if lock != lock else lock,
+        )
         rows.append(_row(s))
     return np.array(rows)
 

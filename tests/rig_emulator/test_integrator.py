@@ -78,8 +78,9 @@ def test_golden_commands_are_the_cases_of_the_reference() -> None:
         assert float(golden[f"{name}_x0"]) == x0
 
 
-@pytest.mark.parametrize("z", [0.0, 1e-9, -0.3, 0.59, 0.61, -0.61, 2.0, -30.0, -1600.0,
-                               0.5 + 0.3j, -1.0 + 40.0j])
+@pytest.mark.parametrize(
+    "z", [0.0, 1e-9, -0.3, 0.59, 0.61, -0.61, 2.0, -30.0, -1600.0, 0.5 + 0.3j, -1.0 + 40.0j]
+)
 def test_phi_functions(z: complex) -> None:
     p1, p2, p3, p4 = phis(z)
     if z == 0:
