@@ -28,6 +28,9 @@ if TYPE_CHECKING:
     from rig_emulator.params import RigParams
 
 _N = 7
+#: Local error target per substep (m, position-equivalents): 1 nm keeps a 60 s lab run within
+#: 4 nm of Radau (0.4 nm at 0.1 nm per substep, at 1.5-2x the cost).
+DEFAULT_TOLERANCE_M = 1e-9
 _MIN_SUBSTEP_S = 1e-7
 _MAX_SUBSTEPS = 20000
 

@@ -124,7 +124,7 @@ def advance(
     group_mask: int,
     dt_s: float,
     retract_lock_m: float | None = None,
-    tolerance_m: float = DEFAULT_TOLERANCE_M,
+    tolerance_m: float | None = None,
 ) -> PlantState:
     """Integrate the plant over ``dt_s`` with constant valve set-points.
 
@@ -135,7 +135,8 @@ def advance(
     :param group_mask: thrust groups driven (bit i = group i+1); undriven groups give no force.
     :param retract_lock_m: if given, the cylinders cannot retract below this position (SafeStop:
         pilot-operated check valves closed).
-    :param tolerance_m: local error target per substep.
+    :param tolerance_m: local error target per substep; default ``DEFAULT_TOLERANCE_M`` (ideal)
+        or ``rig_emulator.compressible.DEFAULT_TOLERANCE_M``.
     """
     if not dt_s >= 0.0 or not math.isfinite(dt_s):
         raise ValueError(f"dt_s: expected a finite value >= 0, got {dt_s!r}")
@@ -167,8 +168,10 @@ def advance(
             dt_s=dt_s,
             lower_m=lower,
             upper_m=upper,
-            tolerance_m=tolerance_m,
+            tolerance_m=compressible.DEFAULT_TOLERANCE_M if tolerance_m is None else tolerance_m,
         )
+    if tolerance_m is None:
+        tolerance_m = DEFAULT_TOLERANCE_M
     k = _constants(p)
     sigma0 = p.sigma0_N_per_m
 
