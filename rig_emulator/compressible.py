@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rig_emulator import hydraulics as hy
+from rig_emulator.integrator import phis
 from rig_emulator.plant import PlantState
 
 if TYPE_CHECKING:
@@ -158,25 +159,15 @@ def derivative(
     return [dx, dv, dz, dpt, dpl, dct, dcl], jac
 
 
-_SERIES3 = tuple(1.0 / math.factorial(j + 3) for j in range(16))
-
-
-def _phi13(z: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
-    """phi1(z) and phi3(z) elementwise (complex); a Taylor series where |z| < 0.6."""
-    small = np.abs(z) < 0.6
-    zs = np.where(small, 1.0, z)
-    e = np.exp(zs)
-    p1 = (e - 1.0) / zs
-    p3 = ((p1 - 1.0) / zs - 0.5) / zs
-    if small.any():
-        zz = np.where(small, z, 0.0)
-        s3 = np.full(z.shape, _SERIES3[15], dtype=complex)
-        for c in _SERIES3[14::-1]:
-            s3 = s3 * zz + c
-        s1 = 1.0 + zz * (0.5 + zz * s3)
-        p1 = np.where(small, s1, p1)
-        p3 = np.where(small, s3, p3)
-    return p1, p3
+def _phi13(hl: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
+    """phi1 and phi3 of each eigenvalue (scalar loop: cheaper than numpy on seven numbers)."""
+    p1 = []
+    p3 = []
+    for z in hl.tolist():
+        f1, _f2, f3, _f4 = phis(z)
+        p1.append(f1)
+        p3.append(f3)
+    return np.array(p1), np.array(p3)
 
 
 def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[list[float], float]:
