@@ -85,6 +85,8 @@ class Interval:
         else:
             self.cl_target = load_setpoint_Pa  # direct load: the ideal lag toward the set-point
         self.stop = 0
+        #: the last substep's start and its decomposition (key, f0, J, scales, eig, vectors, inverse)
+        self.cache: tuple[Any, ...] | None = None
 
     def capacitances(self, x: float) -> tuple[float, float]:
         return (
@@ -172,19 +174,23 @@ def _phi13(hl: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
 
 def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[list[float], float]:
     """One exprb32 substep of length ``h``: the new state and its error estimate (metres)."""
-    f0, jac = derivative(k, y, jacobian=True)
-    assert jac is not None
-    # balance: pressures in position-equivalents (scale[i] m per Pa), unit scale elsewhere
-    js = np.array(jac)
-    sc = np.asarray(scale)
-    js = js * sc[:, None] / sc[None, :]
-    lam, vecs = np.linalg.eig(js)
+    key = (*y, k.stop, *scale)
+    if k.cache is not None and k.cache[0] == key:  # a retried or bisected substep from the same y
+        _, f0, js, sc, lam, vecs, vinv = k.cache
+    else:
+        f0, jac = derivative(k, y, jacobian=True)
+        assert jac is not None
+        # balance: pressures in position-equivalents (scale[i] m per Pa), unit scale elsewhere
+        sc = np.asarray(scale)
+        js = np.array(jac) * sc[:, None] / sc[None, :]
+        lam, vecs = np.linalg.eig(js)
+        try:
+            vinv = np.linalg.inv(vecs)
+        except np.linalg.LinAlgError:
+            return y, math.inf
+        k.cache = (key, f0, js, sc, lam, vecs, vinv)
     hl = h * lam
     if np.max(hl.real) > 40.0:
-        return y, math.inf
-    try:
-        vinv = np.linalg.inv(vecs)
-    except np.linalg.LinAlgError:
         return y, math.inf
     p1, p3 = _phi13(hl)
     fs = np.array(f0) * sc
