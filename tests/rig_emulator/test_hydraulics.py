@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from protocol.errors import ConfigError
 from rig_emulator import hydraulics as hy
@@ -250,3 +252,44 @@ def test_hydraulics_section_is_validated() -> None:
         parse_rig(text.replace("oil_bulk_modulus_Pa = 1.6e9", "oil_bulk_modulus_Pa = -1.0"))
     assert load_rig("lab").hydraulics == hy.IDEAL
     assert load_rig("machine-hydraulic").hydraulics.load_circuit == "direct"
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    rig=st.sampled_from(["lab-hydraulic", "machine-hydraulic"]),
+    steps=st.lists(
+        st.tuples(
+            st.floats(0.0, 40e6), st.floats(0.0, 2e7), st.integers(1, 15), st.floats(1e-4, 0.2)
+        ),
+        min_size=1,
+        max_size=12,
+    ),
+    x0=st.floats(0.0, 1.0),
+    lock=st.booleans(),
+)
+def test_any_command_sequence_stays_finite_and_inside_the_stroke(
+    rig: str, steps: list[tuple[float, float, int, float]], x0: float, lock: bool
+) -> None:
+    p = load_rig(rig)
+    s = initial_state(p, p.stroke_min_m + x0 * (p.stroke_max_m - p.stroke_min_m))
+    for pressure, load, mask, dt in steps:
+        mask &= p.all_groups_mask
+        s = advance(
+            p,
+            s,
+            thrust_pressure_setpoint_Pa=pressure,
+            load_force_N=load,
+            group_mask=mask or 1,
+            dt_s=dt,
+            retract_lock_m=s.position_m if lock else None,
+        )
+        values = (
+            s.position_m,
+            s.velocity_m_per_s,
+            s.bristle_m,
+            s.thrust_pressure_Pa,
+            s.load_pressure_Pa,
+        )
+        assert all(math.isfinite(v) for v in values)
+        assert p.stroke_min_m <= s.position_m <= p.stroke_max_m
+        assert -1e5 < s.thrust_pressure_Pa < 45e6
