@@ -27,14 +27,12 @@ import logging
 import urllib.parse
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
 import can
 import can.broadcastmanager
 import can.interfaces
 import can.util
-import cantools
 
 from protocol.errors import ConfigError, NotArmedError
 
@@ -262,7 +260,9 @@ def make_run_mesh(
     from protocol.interfaces.zenoh.mesh import RunMesh
 
     if db is None:
-        db = cantools.database.load_file(str(Path(__file__).with_name("shield_hil.dbc")))
+        from protocol.dbc import load
+
+        db = load().db  # the one protocol database, loaded once
 
     return RunMesh(parsed.channel or DEFAULT_CHANNEL, roster, started, owners_from_dbc(db, roster))
 
