@@ -155,7 +155,7 @@ def _packer(fields: list[Field], counter_shift: int | None) -> Packer:
     if counter_shift is not None:
         terms.append(f"(counter & 15) << {counter_shift}")
     body.append(f"    return {' | '.join(terms) or '0'}")
-    return src.build("pack")  # type: ignore[return-value]
+    return src.build("pack")
 
 
 def _unpacker(fields: list[Field]) -> Unpacker:
@@ -186,7 +186,7 @@ def _unpacker(fields: list[Field]) -> Unpacker:
             scale, offset = src.const(f"S{i}", f.scale), src.const(f"O{i}", f.offset)
             out.append(f"{f.name!r}: r{i} * {scale} + {offset}")
     body.append(f"    return {{{', '.join(out)}}}")
-    return src.build("unpack")  # type: ignore[return-value]
+    return src.build("unpack")
 
 
 class MessageLayout:
