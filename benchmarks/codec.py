@@ -22,6 +22,7 @@ decode of the same frame.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import platform
 import sys
@@ -33,11 +34,11 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent / "baseline"))
 
-import codec_legacy as legacy
 from cantools.autosar.end_to_end import compute_profile2_crc
 
 from protocol import codec, crc
 
+legacy: Any = importlib.import_module("codec_legacy")  # benchmarks/baseline
 TARGET_US = 10.0
 TARGET_RATIO = 3.0
 FRAMES: dict[str, dict[str, Any]] = {
