@@ -445,7 +445,8 @@ class BenchRun:
         self._channel = bus_mod.parse_bus_spec(self.bus_spec).channel
         self.recorder = Recorder(self.folder, run_name=f"{s.name} / {opts.controller}",
                                  recording_id=uuid.uuid4().hex, period_s=s.period_s,
-                                 rrd=opts.record_rrd, db=self.db)
+                                 rrd=opts.record_rrd, db=self.db,
+                                 simulated_time=opts.mode == "lockstep")
         if s.faults:
             self.recorder.event(0, f"faults injected in this run (seed {opts.seed}): "
                                 f"{json.dumps(s.faults, sort_keys=True)}", "WARN")

@@ -250,6 +250,19 @@ class RerunRecording:
         times.append(t_s)
         values.append(float(value))
 
+    def columns(
+        self, path: str, steps: np.ndarray, times_s: np.ndarray, values: np.ndarray
+    ) -> None:
+        """Rows already batched by the caller: one ``send_columns`` for the whole column."""
+        self._rec.send_columns(
+            path,
+            indexes=[
+                rr.TimeColumn(STEP_TIMELINE, sequence=steps),
+                rr.TimeColumn(TIME_TIMELINE, duration=times_s),
+            ],
+            columns=rr.Scalars.columns(scalars=values),
+        )
+
     def event(self, path: str, step: int, t_s: float, text: str, level: str = "WARN") -> None:
         """A text event (fault injected, process died, safe-stop) at ``step``."""
         self._rec.set_time(STEP_TIMELINE, sequence=step)
