@@ -19,9 +19,9 @@ ran). In realtime the frames keep their wall-clock receive times. The log's chan
 used (zenoh key, virtual channel) is ``summary.json``'s ``bus``.
 
 Rerun data is batched by columns: a frame adds one row (step, time, its signals' values) to the
-buffer of its message (and multiplexer group); every ``flush_every`` steps of the recording each
-buffered signal is sent as one column (``rr.send_columns``), not one ``rr.log`` per scalar. Entity
-paths are those of :func:`bench.viz.entity`.
+buffer of its message (and multiplexer group); every ``flush_every`` steps of the recording (100
+in realtime, 1000 in lockstep) each buffered signal is sent as one column (``rr.send_columns``),
+not one ``rr.log`` per scalar. Entity paths are those of :func:`bench.viz.entity`.
 """
 
 from __future__ import annotations
@@ -52,6 +52,10 @@ KEPT_SERIES = frozenset(
 LAST_VALUE_MESSAGES = ("Heartbeat_Rig", "Heartbeat_Controller", "Heartbeat_Bench")
 NOT_RECORDED = frozenset({codec.CRC_SIGNAL, codec.COUNTER_SIGNAL, "Step", "DiagStep"})
 LOG_CHANNEL = "can0"
+# steps between column batches: one ``send_columns`` costs ~0.5 ms whatever its length, so a
+# lockstep run (hundreds of steps a second) batches more; a crash loses at most one batch
+REALTIME_FLUSH_EVERY = 100
+LOCKSTEP_FLUSH_EVERY = 1000
 
 
 class CanLog:
@@ -135,7 +139,12 @@ class Recorder:
         self.simulated_time = simulated_time
         self.can_log = CanLog(self.folder / "can.log")
         self.rerun = (
-            RerunRecording(self.folder / "run.rrd", recording_id=recording_id, run_name=run_name)
+            RerunRecording(
+                self.folder / "run.rrd",
+                recording_id=recording_id,
+                run_name=run_name,
+                flush_every=LOCKSTEP_FLUSH_EVERY if simulated_time else REALTIME_FLUSH_EVERY,
+            )
             if rrd
             else None
         )
