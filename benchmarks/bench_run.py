@@ -236,8 +236,8 @@ def profile_virtual(scenario: Scenario, tmp: Path, top: int = 8) -> None:
 
     profiles: list[cProfile.Profile] = []
     saved = rig_emulator.cli.main, controller.cli.main
-    rig_emulator.cli.main = _profiled(saved[0], profiles)  # type: ignore[assignment]
-    controller.cli.main = _profiled(saved[1], profiles)  # type: ignore[assignment]
+    rig_emulator.cli.main = _profiled(saved[0], profiles)
+    controller.cli.main = _profiled(saved[1], profiles)
     bench_prof = cProfile.Profile()
     try:
         bench_prof.enable()
@@ -246,7 +246,7 @@ def profile_virtual(scenario: Scenario, tmp: Path, top: int = 8) -> None:
         ).summary
         bench_prof.disable()
     finally:
-        rig_emulator.cli.main, controller.cli.main = saved  # type: ignore[assignment]
+        rig_emulator.cli.main, controller.cli.main = saved
     names = ["bench", "rig", "controller"]
     print(
         f"profile: virtual, no rrd, {s['loop_wall_s']:.2f} s loop under cProfile "
@@ -255,8 +255,14 @@ def profile_virtual(scenario: Scenario, tmp: Path, top: int = 8) -> None:
     stats = pstats.Stats(bench_prof, stream=io.StringIO())
     for prof in profiles:
         stats.add(prof)
-    per_thread = [pstats.Stats(p, stream=io.StringIO()).total_tt for p in [bench_prof, *profiles]]
-    print("  thread totals: " + ", ".join(f"{n} {t:.2f} s" for n, t in zip(names, per_thread)))
+    per_thread = [
+        float(pstats.Stats(p, stream=io.StringIO()).total_tt)  # type: ignore[attr-defined]
+        for p in [bench_prof, *profiles]
+    ]
+    print(
+        "  thread totals: "
+        + ", ".join(f"{n} {t:.2f} s" for n, t in zip(names, per_thread, strict=False))
+    )
     items = stats.stats.items()  # type: ignore[attr-defined]
     waits = [(k, v) for k, v in items if k[2] in WAIT_FUNCTIONS]
     work = [(k, v) for k, v in items if k[2] not in WAIT_FUNCTIONS]
