@@ -68,8 +68,9 @@ class CanLog:
         self, path: Path, *, flush_interval_s: float = 0.1, channel: str = LOG_CHANNEL
     ) -> None:
         self.path = Path(path)
-        self._writer = can.Logger(str(self.path))
+        self._writer = can.CanutilsLogWriter(self.path, channel=channel)
         self._write = self._writer.on_message_received
+        self._file = self._writer.file
         self._flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self.channel = channel
@@ -78,14 +79,19 @@ class CanLog:
 
     def write(self, msg: can.Message, timestamp_s: float | None = None) -> None:
         """Log ``msg`` (stamped ``timestamp_s`` if given, else its own time) on :attr:`channel`."""
-        saved = msg.timestamp, msg.channel
-        if timestamp_s is not None:
-            msg.timestamp = timestamp_s
-        msg.channel = self.channel
-        try:
-            self._write(msg)
-        finally:
-            msg.timestamp, msg.channel = saved
+        stamp = msg.timestamp if timestamp_s is None else timestamp_s
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+            saved = msg.timestamp, msg.channel
+            msg.timestamp, msg.channel = stamp, self.channel
+            try:
+                self._write(msg)  # python-can's writer knows every other kind of frame
+            finally:
+                msg.timestamp, msg.channel = saved
+        else:  # a classic data frame, as python-can's candump writer formats it
+            self._file.write(
+                f"({stamp:f}) {self.channel} {msg.arbitration_id:03X}#{msg.data.hex().upper()}"
+                f"{' R' if msg.is_rx else ' T'}\n"
+            )
         self.count += 1
         now = time.monotonic()
         if now - self._last_flush >= self._flush_interval_s:

@@ -145,3 +145,28 @@ def test_rerun_gets_every_signal_of_every_step_as_columns(tmp_path: Path) -> Non
     assert list(rec.array("RigFeedback.EncoderPosition", STEPS - 1)) == [
         0.5 * k for k in range(STEPS)
     ]
+
+
+def test_can_log_writes_every_kind_of_frame_as_python_can_reads_it(tmp_path: Path) -> None:
+    from bench.recorder import CanLog
+
+    frames = [
+        can.Message(arbitration_id=0x30, data=bytes(range(8)), is_extended_id=False, is_rx=True),
+        can.Message(arbitration_id=0x1ABCDEF, data=b"\x01\x02", is_extended_id=True, is_rx=False),
+        can.Message(arbitration_id=0x10, is_remote_frame=True, dlc=8, is_extended_id=False),
+        can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False),
+    ]
+    log = CanLog(tmp_path / "can.log")
+    for k, msg in enumerate(frames):
+        log.write(msg, k * PERIOD_S)
+    log.close()
+    back = list(can.LogReader(tmp_path / "can.log"))
+    assert [
+        (m.arbitration_id, m.is_extended_id, m.is_remote_frame, bytes(m.data), m.is_rx)
+        for m in back
+    ] == [
+        (m.arbitration_id, m.is_extended_id, m.is_remote_frame, bytes(m.data), m.is_rx)
+        for m in frames
+    ]
+    assert [m.timestamp for m in back] == [pytest.approx(k * PERIOD_S) for k in range(4)]
+    assert frames[1].channel is None and frames[1].timestamp == 0.0  # the caller's frame is intact
