@@ -395,3 +395,13 @@ def test_table_crc_equals_autosar_e2e_c_code_and_cantools() -> None:
             assert data[0] == crc.profile2_crc_word(word, ids[data[1] & 0xF])
             assert data[0] == compute_profile2_crc(bytes(data), ids[data[1] & 0xF])
             assert e2e_p02.e2e_p02_check(bytes(data), bytes(ids), length=8)
+
+
+def test_a_receiver_decodes_only_the_messages_it_subscribes_to() -> None:
+    rx = codec.Receiver(DB, names={"ThrustCmd"})
+    garbage = _msg(DB.frame_id("RigFeedback"), bytes([0xFF] * 8))  # bad CRC, bad RigState
+    assert rx.accept(garbage) is None
+    assert (rx.stats.ignored, rx.stats.dropped) == (1, 0)  # not looked at, so not a drop
+    assert set(rx._subscribed) == {DB.frame_id("ThrustCmd")}
+    everything = codec.Receiver(DB)
+    assert everything.accept(garbage) is None and everything.stats.crc_errors == 1
