@@ -88,7 +88,7 @@ def endpoint_host(endpoint: str) -> str | None:
 def is_loopback_endpoint(endpoint: str) -> bool:
     """True when ``endpoint`` stays on this host (127.0.0.0/8, ::1, localhost, unix sockets)."""
     proto = endpoint.partition("/")[0]
-    if proto not in (*LOCAL_PROTOCOLS, "quic", "udp"):
+    if proto not in LOCAL_PROTOCOLS:
         return False  # vsock, serial, unixpipe ...: not a loopback IP socket we can check
     host = endpoint_host(endpoint)
     if host is None:
@@ -131,8 +131,11 @@ class Auth:
     dictionary_file: str | None = None
 
     def as_json(self) -> dict[str, str]:
-        out = {"user": self.user, "password": self.password, "dictionary_file":
-               self.dictionary_file}
+        out = {
+            "user": self.user,
+            "password": self.password,
+            "dictionary_file": self.dictionary_file,
+        }
         return {key: value for key, value in out.items() if value is not None}
 
 
@@ -169,6 +172,7 @@ def build_config(
     _insert(cfg, "mode", mode)
     _insert(cfg, "scouting/multicast/enabled", False)  # never, whatever the file says
     _insert(cfg, "scouting/gossip/enabled", False)  # dial only what we were told to
+    _insert(cfg, "scouting/delay", 0)  # nothing to scout for: a router opened 500 ms later
     if not allow_remote:
         _insert(cfg, "transport/link/protocols", list(LOCAL_PROTOCOLS))
     _insert(cfg, "listen/endpoints", list(listen))
