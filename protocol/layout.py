@@ -120,7 +120,7 @@ class _Source:
         return name
 
     def build(self, name: str) -> Callable[..., Any]:
-        exec("\n".join(self.lines), self.ns)  # noqa: S102 - source generated from the DBC only
+        exec("\n".join(self.lines), self.ns)  # the source is generated from the DBC only
         return self.ns[name]  # type: ignore[no-any-return]
 
 
