@@ -9,6 +9,10 @@ Method (every figure beside a baseline measured in this same run, ratios quoted)
   decoding and the metrics stay, only ``run.rrd`` goes). Wall time is ``summary.wall_s`` (start
   of the nodes to the last file closed); the real-time factor is ``summary.realtime_factor``
   (simulated time over the wall time of the step loop, start-up excluded).
+- the previous codec: the virtual rrd case once more with ``protocol.codec``'s names pointed at
+  ``benchmarks/baseline/codec_legacy.py`` (cantools per frame, ``crccheck`` CRC) for the run's
+  duration: the whole-run effect of the compiled codec (in-process only; over zenoh the nodes are
+  other processes).
 - recorder cost, two ways: (a) the wall and loop times with rrd over those without (medians;
   noisy on a loaded machine); (b) the time spent inside the recorder's calls (``frame``,
   ``step_done``, ``derived``, ``event`` in the step loop; its construction and ``close`` apart,
@@ -32,13 +36,16 @@ import os
 os.environ["CI"] = "1"  # before anything imports rerun
 
 import argparse
+import contextlib
 import cProfile
 import dataclasses
+import importlib
 import io
 import pstats
 import statistics
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from collections.abc import Callable
@@ -50,6 +57,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench import recorder as recorder_mod
 from bench.runner import RunOptions, run_scenario
 from bench.scenario import Scenario, load_scenario
+from protocol import codec
 
 TARGET_RTF_ZENOH = 100.0
 TARGET_RTF_VIRTUAL = 1000.0
@@ -94,17 +102,42 @@ class _RecorderClock:
         return timed
 
 
+CODEC_NAMES = ("load", "ProtocolDatabase", "Transmitter", "Receiver", "Decoded", "ReceiveStats")
+
+
+class _PreviousCodec:
+    """``protocol.codec``'s public names pointed at the previous codec, while installed."""
+
+    def __enter__(self) -> None:
+        sys.path.insert(0, str(Path(__file__).resolve().parent / "baseline"))
+        legacy = importlib.import_module("codec_legacy")
+        self._saved = {name: getattr(codec, name) for name in CODEC_NAMES}
+        for name in CODEC_NAMES:
+            setattr(codec, name, getattr(legacy, name))
+
+    def __exit__(self, *exc: object) -> None:
+        for name, value in self._saved.items():
+            setattr(codec, name, value)
+
+
 def _outcome(s: dict[str, Any]) -> str:
     return str(s.get("outcome", s.get("verdict")))
 
 
 def _run(
-    scenario: Scenario, tmp: Path, *, bus: str, mode: str = "lockstep", rrd: bool = True
+    scenario: Scenario,
+    tmp: Path,
+    *,
+    bus: str,
+    mode: str = "lockstep",
+    rrd: bool = True,
+    previous_codec: bool = False,
 ) -> dict[str, Any]:
     if bus == "zenoh":
         bus = f"zenoh:bm_{uuid.uuid4().hex[:10]}"  # a channel of its own: no cross-talk
     out = tmp / uuid.uuid4().hex[:8]
-    with _RecorderClock() as clock:
+    codec_swap = _PreviousCodec() if previous_codec else contextlib.nullcontext()
+    with codec_swap, _RecorderClock() as clock:
         result = run_scenario(scenario, RunOptions(bus=bus, mode=mode, out=out, record_rrd=rrd))
     s = dict(result.summary)
     fixed = ("__init__", "close")
@@ -119,11 +152,12 @@ def _run(
     return s
 
 
-CASES = {
-    "zenoh (3 processes, rrd)": ("zenoh", True),
-    "zenoh, no rrd": ("zenoh", False),
-    "virtual (1 process, rrd)": ("virtual", True),
-    "virtual, no rrd": ("virtual", False),
+CASES = {  # name: (bus, rrd, previous codec)
+    "zenoh (3 processes, rrd)": ("zenoh", True, False),
+    "zenoh, no rrd": ("zenoh", False, False),
+    "virtual (1 process, rrd)": ("virtual", True, False),
+    "virtual, no rrd": ("virtual", False, False),
+    "virtual, rrd, previous codec": ("virtual", True, True),
 }
 KEYS = ("wall_s", "loop_wall_s", "realtime_factor", "recorder_loop_s", "recorder_fixed_s")
 
@@ -131,8 +165,8 @@ KEYS = ("wall_s", "loop_wall_s", "realtime_factor", "recorder_loop_s", "recorder
 def lockstep(scenario: Scenario, tmp: Path, repeat: int) -> dict[str, dict[str, float]]:
     runs: dict[str, list[dict[str, Any]]] = {name: [] for name in CASES}
     for _ in range(repeat):  # interleaved, so that a slow moment of the machine hits every case
-        for name, (bus, rrd) in CASES.items():
-            runs[name].append(_run(scenario, tmp, bus=bus, rrd=rrd))
+        for name, (bus, rrd, previous) in CASES.items():
+            runs[name].append(_run(scenario, tmp, bus=bus, rrd=rrd, previous_codec=previous))
     med: dict[str, dict[str, float]] = {}
     for name, summaries in runs.items():
         med[name] = {key: statistics.median(float(s[key]) for s in summaries) for key in KEYS}
@@ -155,10 +189,12 @@ def lockstep(scenario: Scenario, tmp: Path, repeat: int) -> dict[str, dict[str, 
             f"{m['realtime_factor']:12.1f} {m['recorder_loop_s']:9.3f} {m['loop_pct']:10.1f} "
             f"{m['recorder_fixed_s']:8.3f} {m['final_error_mm']:11.5f}"
         )
-    z, zb, v, vb = med.values()
+    z, zb, v, vb, vp = med.values()
     print(
         f"  ratio: virtual is {v['realtime_factor'] / z['realtime_factor']:.2f}x zenoh "
-        f"(loop, rrd); zenoh wall is {z['wall_s'] / v['wall_s']:.2f}x virtual wall"
+        f"(loop, rrd); zenoh wall is {z['wall_s'] / v['wall_s']:.2f}x virtual wall; the "
+        f"compiled codec runs virtual {v['realtime_factor'] / vp['realtime_factor']:.2f}x "
+        "faster than the previous one"
     )
     pct: dict[str, float] = {}
     for bus, on, off in (("zenoh", z, zb), ("virtual", v, vb)):
@@ -222,6 +258,8 @@ def realtime(scenario: Scenario, tmp: Path, duration_s: float) -> dict[str, dict
 
 def _profiled(main: Callable[..., int], profiles: list[cProfile.Profile]) -> Callable[..., int]:
     def wrapper(*args: Any, **kwargs: Any) -> int:
+        if threading.current_thread() is threading.main_thread():
+            return main(*args, **kwargs)  # e.g. the bench checking a node's inputs: not a node
         prof = cProfile.Profile()
         profiles.append(prof)
         return prof.runcall(main, *args, **kwargs)
