@@ -85,7 +85,7 @@ class Interval:
         else:
             self.cl_target = load_setpoint_Pa  # direct load: the ideal lag toward the set-point
         self.stop = 0
-        #: the last substep's start and its decomposition (key, f0, J, scales, eig, vectors, inverse)
+        #: the last substep start and its decomposition (key, f0, J, scales, eig, vectors, inverse)
         self.cache: tuple[Any, ...] | None = None
 
     def capacitances(self, x: float) -> tuple[float, float]:
