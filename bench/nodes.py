@@ -165,14 +165,6 @@ def wait_all(nodes: Sequence[Node], timeout_s: float) -> None:
         node.stop(max(0.1, deadline - time.monotonic()))
 
 
-def _rig_arg(rig: str, scenario_source: str) -> str:
-    """The rig parameter set: a name, or a path (relative to the scenario file)."""
-    if rig in ("lab", "machine") or not scenario_source:
-        return rig
-    candidate = Path(scenario_source).parent / rig
-    return str(candidate.resolve()) if candidate.is_file() else rig
-
-
 def rig_args(scenario: Any, rig_file: str, bus: str, *, seed: int, latency_s: float,
              faults_file: Path | None = None) -> list[str]:
     """Command line of the rig emulator for ``scenario``."""
@@ -184,10 +176,9 @@ def rig_args(scenario: Any, rig_file: str, bus: str, *, seed: int, latency_s: fl
     return args
 
 
-def controller_args(scenario: Any, law: str, bus: str) -> list[str]:
-    """Command line of the controller for ``scenario``: its own datasheet, never the rig file."""
-    datasheet = scenario.controller_rig or _rig_arg(scenario.rig, scenario.source)
-    return ["--law", law, "--rig", datasheet, "--bus", bus, "--exit-on-stop"]
+def controller_args(law: str, datasheet: str, bus: str) -> list[str]:
+    """Command line of the controller: its own datasheet, never the emulator's rig file."""
+    return ["--law", law, "--datasheet", datasheet, "--bus", bus, "--exit-on-stop"]
 
 
 def make_nodes(plans: Sequence[tuple[str, str, list[str]]], *, in_process: bool,

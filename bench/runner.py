@@ -11,6 +11,7 @@ a bad input, a dead or silent node, Ctrl-C, SIGTERM, a full disk, a bug — ends
 from __future__ import annotations
 
 import contextlib
+import importlib
 import json
 import logging
 import math
@@ -30,23 +31,25 @@ import can
 import numpy as np
 
 from bench import folder as folder_mod
+from bench import node_inputs
 from bench import nodes as nodes_mod
-from bench.faults import check_faults
+from bench.fault_tables import check_faults
 from bench.judgement import judge_run
 from bench.loop import BenchLoop, RunAbortError
 from bench.metrics import EXIT_CODES, Findings, compute_metrics, judge
 from bench.recorder import Recorder
-from bench.rigfile import load_bounds, rig_path
+from bench.rigfile import load_bounds
 from bench.scenario import Scenario, faults_to_toml
 from bench.summary import with_outcome
 from protocol import bus as bus_mod
 from protocol import codec
 from protocol.errors import ConfigError
-from protocol.faults import parse_bus_faults
+from protocol.bus_faults import parse_bus_faults
 
 LOG = logging.getLogger(__name__)
 
-CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
+CONTROLLERS = ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited",
+               "pid")
 MODES = ("lockstep", "realtime")
 RIGS = ("emulated", "external")
 START_TOLERANCE_MM = 0.5  # --rig external: how far from the scenario's start the rig may be
@@ -179,8 +182,7 @@ class BenchRun:
                     raise ConfigError("faults.bus.node.crash_after_frames kills a process: it "
                                       "needs a bus between processes (--bus zenoh), not virtual")
                 self._bus_faults_path = path
-        written = self.folder / "rig.toml"  # a perturbed rig, when the scenario asks for one
-        return written if written.is_file() else rig_path(s.rig, s.source)
+        return node_inputs.write_rig_file(s, self.folder)  # perturbed as the scenario says
 
     @property
     def _in_process(self) -> bool:
@@ -209,7 +211,11 @@ class BenchRun:
                 latency_s=o.command_latency_s, faults_file=faults_file)))
         if o.controller != "external":
             plans.append(("controller", "controller", nodes_mod.controller_args(
-                self.scenario, o.controller, self._node_bus("controller"))))
+                o.controller, node_inputs.controller_datasheet(self.scenario),
+                self._node_bus("controller"))))
+        for _, module, args in plans:  # a bad input is a ConfigError before any node starts
+            main = importlib.import_module(f"{module}.cli").main
+            node_inputs.check_node(main, args, module)
         return nodes_mod.make_nodes(plans, in_process=self._in_process, folder=self.folder)
 
     def _preflight(self) -> str | None:
@@ -284,7 +290,8 @@ class BenchRun:
                                     receive_own_messages=True)
         self.recorder = Recorder(self.folder, run_name=f"{s.name} / {o.controller}",
                                  recording_id=uuid.uuid4().hex, period_s=s.period_s,
-                                 rrd=o.record_rrd, db=self.db)
+                                 rrd=o.record_rrd, db=self.db,
+                                 simulated_time=o.mode == "lockstep")
         if s.faults:
             self.recorder.event(0, f"faults injected in this run (seed {o.seed}): "
                                 f"{json.dumps(s.faults, sort_keys=True)}", "WARN")

@@ -246,7 +246,8 @@ def test_a_bad_input_found_only_by_a_node_is_a_config_error(tmp_path: Path) -> N
     )
     assert proc.returncode == 2, proc.stdout + proc.stderr
     s = _summary(tmp_path / "run")
-    assert s["outcome"] == "config-error" and "controller refused its input" in s["reasons"][0]
+    assert s["outcome"] == "config-error" and "no_such_module_xyz" in s["reasons"][0], s
+    assert "Traceback" not in proc.stderr
 
 
 def test_a_silent_peer_at_start_up_is_an_error_naming_it(tmp_path: Path) -> None:
