@@ -43,8 +43,8 @@ from bench.scenario import Scenario, faults_to_toml
 from bench.summary import with_outcome
 from protocol import bus as bus_mod
 from protocol import codec
-from protocol.errors import ConfigError
 from protocol.bus_faults import parse_bus_faults
+from protocol.errors import ConfigError
 
 LOG = logging.getLogger(__name__)
 
