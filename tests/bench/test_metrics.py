@@ -113,13 +113,14 @@ def test_a_frozen_encoder_under_a_thrust_no_friction_holds_is_a_sensor_fault() -
     assert stopped is None  # at an end stop the machine cannot move
 
 
-def test_the_reference_blends_speed_changes_on_the_step_grid() -> None:
-    r = Reference(205.0, [(0.0, 1.0), (4.8, 0.5)], 0.08)
+def test_the_reference_integrates_the_set_points_on_the_step_grid() -> None:
+    r = Reference(205.0, [(0.0, 1.0), (4.8, 0.5), (6.0, 2.0)], 0.08)
     assert r.mm(4.8) == pytest.approx(209.8)
-    assert r.mm(6.8) == pytest.approx(211.3)  # + 2 s x (1 + 0.5) / 2 mm/s
-    assert r.mm(8.8) == pytest.approx(212.3)
+    assert r.mm(6.0) == pytest.approx(209.8 + 0.6)
+    assert r.mm(7.0) == pytest.approx(210.4 + 2.0)
     late = Reference(205.0, [(0.0, 1.0), (5.01, 0.5)], 0.08)  # takes effect at step 63
     assert late.mm(63 * 0.08) == pytest.approx(205.0 + 63 * 0.08)
+    assert late.mm(70 * 0.08) == pytest.approx(205.0 + 63 * 0.08 + 0.5 * 7 * 0.08)
     exp1 = load_scenario("exp1")
     assert exp1.reference_mm(30.0) == pytest.approx(235.0)  # the paper: 235 mm at 30 s
 

@@ -55,9 +55,8 @@ def test_good_scenario_defaults_and_reference() -> None:
     s = parse_scenario(GOOD, "good.toml")
     assert s.period_s == 0.08 and s.steps == 125
     assert s.speed_at(4.99) == 1.0 and s.speed_at(5.0) == 0.5
-    # the change at 5 s takes effect at the next step (5.04 s) and blends over 2 s
-    # (bench.reference): + 2 s x (1 + 0.5) / 2 mm/s, then 0.5 mm/s
-    assert s.reference_mm(9.0) == pytest.approx(205.0 + 5.04 + 1.5 + 0.5 * (9.0 - 7.04))
+    # the change at 5 s takes effect at the next step, 5.04 s (bench.reference)
+    assert s.reference_mm(9.0) == pytest.approx(205.0 + 5.04 + 0.5 * (9.0 - 5.04))
     assert s.loads[1].ramp_s == 2.0
 
 
