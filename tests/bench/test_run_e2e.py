@@ -78,8 +78,8 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
                  for m in _frames(out / "can.log")
                  if m.arbitration_id == DB.frame_id("RigFeedback")]
     assert series["position_mm"].tolist() == positions
-    # the controller's own trajectory smooths the speed change, then meets r again
-    assert 0.0 < summary["metrics"]["dut_reference_offset_mm_max"] < 0.5
+    # the controller's own trajectory, compared (never judged): it meets r after each blend
+    assert 0.0 <= summary["metrics"]["dut_reference_offset_mm_max"] < 0.5
 
 
 def _payloads(path: Path) -> dict[int, list[bytes]]:

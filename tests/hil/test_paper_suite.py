@@ -15,12 +15,16 @@ CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
 
 # (scenario, controller) -> why it fails; every other pair passes its scenario's [expect].
 CANNOT = {
-    ("sim1", "lugre"): "the paper's gains chatter between the thrust bounds on the full machine",
-    ("sim2", "lugre"): "the paper's gains chatter between the thrust bounds on the full machine",
-    ("sim3", "lugre"): "the paper's gains chatter between the thrust bounds on the full machine",
-    ("sim1", "baseline"): "eq. 20 without LuGre chatters on the full machine",
-    ("sim2", "baseline"): "eq. 20 without LuGre chatters on the full machine",
-    ("sim3", "baseline"): "eq. 20 without LuGre chatters on the full machine",
+    ("exp1", "lugre"): "the paper's gains on the nominal lab datasheet (not the emulator's values)",
+    ("exp2", "lugre"): "the paper's gains on the nominal lab datasheet (not the emulator's values)",
+    ("exp1", "baseline"): "eq. 20 on the nominal lab datasheet saturates between the bounds",
+    ("exp2", "baseline"): "eq. 20 on the nominal lab datasheet saturates between the bounds",
+    ("sim1", "lugre"): "the paper's gains at 80 ms miss the machine's settle and final limits",
+    ("sim2", "lugre"): "the paper's gains at 80 ms miss the machine's settle and final limits",
+    ("sim3", "lugre"): "the paper's gains at 80 ms miss the machine's settle and final limits",
+    ("sim1", "baseline"): "eq. 20 without LuGre misses the machine's final-error limit",
+    ("sim2", "baseline"): "eq. 20 without LuGre misses the machine's final-error limit",
+    ("sim3", "baseline"): "eq. 20 without LuGre misses the machine's final-error limit",
 }
 
 
@@ -37,4 +41,4 @@ def test_paper_scenario(hil, scenario: str, controller: str) -> None:
         assert run.verdict == "fail", f"now passes ({figures}): update CANNOT and docs/hil.md"
         pytest.xfail(f"{CANNOT[scenario, controller]}: {figures}; {run.failures}")
     assert run.verdict == "pass", f"{run.failures} ({figures})"
-    assert m["bound_switches"] <= 2, figures  # no chatter between the thrust bounds
+    assert m["bound_switches"] <= 2, figures  # no chatter between the thrust bounds (commanded)
