@@ -10,6 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from protocol.argparsing import SEED, OneLineParser, finite_float
 from protocol.errors import ConfigError, HilError
 
 EXIT_PASS, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
@@ -30,14 +31,15 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    "(default: virtual, everything in this process)")
     p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
     p.add_argument("--out", type=Path, help="run folder (default: a new one under recordings/)")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")
+    p.add_argument("--seed", type=SEED, default=0,
+                   help="seed of every random source, 0 to 2**64-1 (default 0)")
     p.add_argument("--arm", action="store_true",
                    help="allow sending on a real CAN interface (required for anything but "
                    "virtual and zenoh)")
     p.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
-    p.add_argument("--latency-s", type=float, default=0.0,
+    p.add_argument("--latency-s", type=finite_float(0.0, 60.0, unit="s"), default=0.0,
                    help="lockstep: delay of the thrust command at the rig (default 0)")
-    p.add_argument("--step-timeout-s", type=float, default=2.0,
+    p.add_argument("--step-timeout-s", type=finite_float(0.001, 3600.0, unit="s"), default=2.0,
                    help="lockstep: wall-clock wait for a thrust command before the step counts "
                    "as missed (default 2)")
     p.add_argument("--faults", type=Path, help="TOML with a [faults] table, merged over the "
@@ -51,6 +53,7 @@ def _do_run(args: argparse.Namespace) -> int:
     from bench.runner import RunOptions, run_scenario
     from bench.scenario import load_scenario, with_faults
 
+    _check_run_args(args)
     scenario = load_scenario(args.scenario)
     if args.faults is not None:
         scenario = with_faults(scenario, load_faults_file(args.faults))
@@ -73,6 +76,20 @@ def _do_run(args: argparse.Namespace) -> int:
           f"realtime_factor={s['realtime_factor']}")
     print(f"folder: {result.folder}")
     return result.exit_code
+
+
+def _check_run_args(args: argparse.Namespace) -> None:
+    """What argparse cannot see: the run folder and a real interface must be usable."""
+    from protocol import bus as bus_mod
+
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise ConfigError(f"--out {args.out}: is a file; give a folder (new, or empty)")
+    if args.out is not None and not args.out.exists():
+        parent = next((p for p in args.out.parents if p.exists()), None)
+        if parent is not None and not parent.is_dir():
+            raise ConfigError(f"--out {args.out}: {parent} is a file, not a folder")
+    if bus_mod.is_real_interface(args.bus) and args.arm:  # can the interface be opened at all?
+        bus_mod.open_bus(args.bus, arm=False, role="bench").shutdown()
 
 
 def _fmt(x: float | None) -> str:
@@ -108,7 +125,7 @@ def _do_node(module: str, rest: list[str]) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="bench", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="bench", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
     _add_scenarios(sub)
@@ -120,9 +137,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as exit_:
+        args = parser.parse(argv if argv is not None else sys.argv[1:])
+    except SystemExit as exit_:  # --help
         return EXIT_USAGE if exit_.code not in (0, None) else EXIT_PASS
+    except ConfigError as err:
+        print(f"bench: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
     try:
         return int(args.func(args))
     except ConfigError as err:

@@ -328,9 +328,11 @@ def _table(src: _Source, value: Any, path: str, what: str, tbl: str | None) -> d
 
 def _check_keys(src: _Source, table: Any, allowed: set[str], path: str,
                 tbl: str | None) -> None:
-    if not isinstance(table, dict):
+    if not isinstance(table, dict):  # the key stands in the table above it
+        key = re.sub(r"\[\d+\]$", "", path)
+        parent = key.rsplit(".", 1)[0] if "." in key else None
         raise src.error(path or "(top)", f"{_short(table)} is not a table; valid keys: "
-                        f"{sorted(allowed)}", tbl)
+                        f"{sorted(allowed)}", parent)
     for key in table:
         if key not in allowed:
             full = f"{path}.{key}" if path else key

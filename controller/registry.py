@@ -93,6 +93,10 @@ def build_loop(
     table = dict(gains) if gains is not None else config.law_table(spec)
     if spec in BUILTIN and not table and gains is None:
         raise ConfigError(f"{config.source}: has no [laws.{spec}] table")
+    for key, value in table.items():  # a TOML integer beyond any float names itself
+        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 2**64:
+            raise ConfigError(f"law {spec!r} on {config.source}: {key}: an integer of "
+                              f"{len(str(abs(value)))} digits is out of range")
     table_velocity = table.pop("velocity", None)
     try:
         estimator = make_estimator(velocity if velocity is not None else table_velocity,

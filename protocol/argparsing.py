@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Callable, Sequence
 from typing import NoReturn
 
@@ -25,8 +26,8 @@ class OneLineParser(argparse.ArgumentParser):
 
     def parse(self, argv: Sequence[str] | None) -> argparse.Namespace:
         """``parse_args`` that also refuses text that is not valid in a command line."""
-        args = list(argv) if argv is not None else None
-        for arg in args or ():
+        args = list(argv) if argv is not None else sys.argv[1:]
+        for arg in args:
             if "\0" in arg or any(0xD800 <= ord(c) <= 0xDFFF for c in arg):
                 raise ConfigError(f"argument {arg[:40]!r} is not valid text (non-UTF-8 bytes?)")
         return self.parse_args(args)

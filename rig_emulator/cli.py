@@ -123,6 +123,11 @@ def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = 
         params = load_rig(args.rig)
         faults = load_faults(args.faults) if args.faults else None
         start = None if args.start_position_mm is None else args.start_position_mm * 1e-3
+        if start is not None and not params.stroke_min_m <= start <= params.stroke_max_m:
+            raise ConfigError(
+                f"--start-position-mm {args.start_position_mm!r} is outside the stroke of rig "
+                f"{params.name!r}: [{params.stroke_min_m * 1e3:g}, {params.stroke_max_m * 1e3:g}]"
+                " mm")
         node = RigNode(params, start_position_m=start, latency_s=args.latency_s, seed=args.seed,
                        faults=faults)
     except HilError as err:
