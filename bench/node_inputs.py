@@ -85,10 +85,12 @@ def controller_datasheet(scenario: Scenario) -> str:
 
 
 def check_node(main: Callable[..., int], argv: Sequence[str], who: str) -> None:
-    """Run a node's ``main([... , "--check"])`` here; its one-line complaint as ConfigError."""
+    """Run a node's ``main([... , "--check"])`` here; its one-line complaint (exit 2) as
+    ConfigError. Any other failure (a user's law that crashes while starting: exit 1) is the
+    node's own, and the run will show it."""
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         code = main([*argv, "--check"])
-    if code != 0:
+    if code == 2:
         lines = [line for line in err.getvalue().splitlines() if line.strip()]
         raise ConfigError(lines[-1] if lines else f"the {who} refuses its options (exit {code})")

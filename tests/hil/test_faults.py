@@ -49,11 +49,10 @@ def test_loss_of_every_frame_is_held_or_tripped_with_a_reason(hil, seed: int) ->
     if not run.safety["safe_stop"]:
         _holds_site_tolerance(run)
         return
+    # tripped: the run fails, and says which interlock and why
     assert run.verdict == "fail" and "the rig entered safe-stop" in run.failures
     assert run.safety["reason"] in ("CommandTimeout", "ControllerHeartbeatLost")
     assert run.summary["ended_early"].startswith("the rig is in safe-stop")
-    pytest.xfail(f"seed {seed}: the 3-period interlocks trip at {run.safety['at_s']} s "
-                 f"({run.safety['reason']}) under 5 % loss of every frame")
 
 
 def test_lugre_holds_the_site_tolerance_through_a_25_percent_earth_pressure_step(hil) -> None:
@@ -121,15 +120,20 @@ def test_a_silent_controller_sends_the_rig_to_safe_stop_within_3_periods(hil) ->
         ({"friction": [{"from_mm": 215.0, "until_mm": 230.0, "coulomb_scale": 1.5,
                         "stiction_scale": 1.5}]}, True),
         ({"valve": [{"valve": "thrust", "kind": "lag", "time_constant_s": 0.2}]}, True),
-        ({"encoder": [{"kind": "stuck", "from_s": 20.0}]}, False),
     ],
-    ids=["gauge-bias-drift", "geology-friction-zone", "slow-valve", "encoder-stuck"],
+    ids=["gauge-bias-drift", "geology-friction-zone", "slow-valve"],
 )
-def test_rig_faults(hil, rig_faults: dict, ok: bool) -> None:
+def test_rig_faults_the_controller_holds(hil, rig_faults: dict) -> None:
     run = hil.run("exp1", controller="lugre-tuned", faults={"rig": rig_faults}, record_rrd=False)
-    if ok:
-        _holds_site_tolerance(run)
-    else:
-        # a stuck encoder blinds every position controller: the bench must see and fail it
-        assert run.verdict == "fail"
-        pytest.xfail(f"a stuck encoder is not detected by the controllers: {run.failures}")
+    _holds_site_tolerance(run)
+
+
+@pytest.mark.xfail(strict=True, reason="the bench does not yet tell a stuck encoder (a sensor "
+                   "fault) from a controller that fails to track; strict: passes the day it does")
+def test_a_stuck_encoder_fails_the_run_as_a_sensor_fault(hil) -> None:
+    """A stuck encoder blinds every position controller: the bench must fail the run and name
+    the sensor, not merely report a tracking error."""
+    run = hil.run("exp1", controller="lugre-tuned", record_rrd=False,
+                  faults={"rig": {"encoder": [{"kind": "stuck", "from_s": 20.0}]}})
+    assert run.verdict == "fail"
+    assert any("encoder" in failure.lower() for failure in run.failures), run.failures

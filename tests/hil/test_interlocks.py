@@ -102,13 +102,23 @@ def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> No
 
 @pytest.mark.hardware
 def test_an_armed_session_reaches_the_real_interface(hil_bus: str) -> None:
-    """Runs only with --hil-bus <interface>:<channel> --hil-arm: the armed session may send."""
+    """Runs only with --hil-bus <interface>:<channel> --hil-arm. Unarmed, a send is refused;
+    armed, the frame goes out and the interface itself hands it back (receive_own_messages)."""
     from protocol.bus import open_bus
+    from protocol.errors import NotArmedError
 
-    with open_bus(hil_bus, arm=True, role="bench") as bus:
-        bus.send(codec.Transmitter().message("Heartbeat_Bench", {
-            "NodeState": "Ready", "AliveCounter": 0, "Reason": "None", "CrcErrors": 0,
-            "CounterErrors": 0, "RejectedFrames": 0}))
+    msg = codec.Transmitter().message("Heartbeat_Bench", {
+        "NodeState": "Ready", "AliveCounter": 0, "Reason": "None", "CrcErrors": 0,
+        "CounterErrors": 0, "RejectedFrames": 0})
+    with open_bus(hil_bus, arm=False, role="bench") as bus, pytest.raises(NotArmedError):
+        bus.send(msg)
+    with open_bus(hil_bus, arm=True, role="bench", receive_own_messages=True) as bus:
+        bus.send(msg)
+        echo = bus.recv(timeout=2.0)  # liveness guard only
+        while echo is not None and echo.arbitration_id != msg.arbitration_id:
+            echo = bus.recv(timeout=2.0)
+    assert echo is not None, f"{hil_bus} did not hand the sent frame back"
+    assert bytes(echo.data) == bytes(msg.data)
 
 
 def test_a_real_interface_without_arming_sends_nothing_and_says_how(tmp_path: Path) -> None:
