@@ -124,7 +124,7 @@ def _do_node(module: str, rest: list[str]) -> int:
     return int(main(rest) or 0)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> OneLineParser:
     parser = OneLineParser(prog="bench", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)

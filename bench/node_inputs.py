@@ -36,7 +36,7 @@ def _package_dir(package: str, sub: str) -> Path:
 
 def _beside(scenario: Scenario, name: str) -> str:
     """A path named in a scenario is relative to the scenario file."""
-    if "/" not in name and not name.endswith(".toml") or not scenario.source:
+    if ("/" not in name and not name.endswith(".toml")) or not scenario.source:
         return name
     candidate = Path(scenario.source).parent / name
     return str(candidate.resolve()) if candidate.is_file() else name

@@ -57,7 +57,7 @@ class RigConfig:
     stiction_N: float = 0.0
     stribeck_m_per_s: float = 0.0
     top_speed_m_per_s: float = 0.0
-    trajectory: TrajectoryParams = TrajectoryParams()
+    trajectory: TrajectoryParams = field(default_factory=TrajectoryParams)
     laws: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     source: str = "<built>"
 

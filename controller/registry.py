@@ -19,7 +19,7 @@ from typing import Any
 from controller.api import ControlLaw
 from controller.baseline import BaselineLaw
 from controller.config import RigConfig
-from controller.estimators import make_estimator
+from controller.estimators import VelocityEstimator, make_estimator
 from controller.loop import ControlLoop
 from controller.lugre import LuGreLaw
 from controller.pid import PidLaw
@@ -99,8 +99,9 @@ def build_loop(
                               f"{len(str(abs(value)))} digits is out of range")
     table_velocity = table.pop("velocity", None)
     try:
-        estimator = make_estimator(velocity if velocity is not None else table_velocity,
-                                   resolution_m=config.encoder_resolution_m)
+        chosen = velocity if velocity is not None else table_velocity
+        estimator: VelocityEstimator = make_estimator(  # type: ignore[assignment]
+            chosen, resolution_m=config.encoder_resolution_m)
     except (TypeError, ValueError, OverflowError) as err:
         raise ConfigError(f"law {spec!r} on {config.source}: velocity: {err}") from None
     plant = config.plant_spec()

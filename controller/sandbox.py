@@ -32,7 +32,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import math
 import os
 import select
 import subprocess
@@ -285,7 +284,7 @@ def _host() -> int:
             except ConfigError as err:
                 reply({"ok": False, "kind": "config", "error": str(err)})
                 continue
-            except Exception as err:  # the module raised while being imported
+            except Exception as err:  # noqa: BLE001 - the user's module raised while importing
                 reply({"ok": False, "kind": "law", "error": f"{type(err).__name__}: {err}"})
                 continue
             try:
@@ -295,7 +294,7 @@ def _host() -> int:
             except (ConfigError, TypeError) as err:
                 reply({"ok": False, "kind": "config",
                        "error": f"law {request['spec']!r}: bad gains: {err}"})
-            except Exception as err:
+            except Exception as err:  # noqa: BLE001 - whatever the user's from_config raises
                 reply({"ok": False, "kind": "law", "error": f"{type(err).__name__}: {err}"})
             continue
         m, r = Measurement(*request["m"]), Reference(*request["r"])
@@ -312,7 +311,7 @@ def _host() -> int:
                                 "(state, Command)")
             state = result[0]
             reply({"ok": True, "busy_s": busy, **_plain(result[1])})
-        except Exception as err:
+        except Exception as err:  # noqa: BLE001 - whatever the user's law raises is its fault
             reply({"ok": False, "busy_s": _busy_since(t0, delay0),
                    "error": f"{type(err).__name__}: {str(err)[:200]}"})
     return 0

@@ -40,7 +40,8 @@ def finite_float(lo: float, hi: float, *, unit: str = "") -> Callable[[str], flo
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text[:40]!r} is not a number; valid: {rng}") from None
+            raise argparse.ArgumentTypeError(
+                f"{text[:40]!r} is not a number; valid: {rng}") from None
         if not math.isfinite(value) or not lo <= value <= hi:
             raise argparse.ArgumentTypeError(f"{text[:40]!r} is out of range; valid: {rng}")
         return value

@@ -24,7 +24,8 @@ bus). The table is the ``[faults.bus]`` of a scenario::
     crash_after_frames = 300      # the node's process dies (SIGKILL) when it sends this frame
 
 Every decision comes from a ``numpy`` generator per message seeded by ``(seed, node, id)``, so a
-lockstep run with the same seed injects the same faults into the same frames. What was injected is counted in :attr:`counts`.
+lockstep run with the same seed injects the same faults into the same frames. What was injected
+is counted in :attr:`counts`.
 """
 
 from __future__ import annotations
@@ -175,7 +176,7 @@ class FaultInjectingBus(can.BusABC):
         self._thread = threading.Thread(target=self._worker, name=f"faults-{role}", daemon=True)
         self._thread.start()
         self.channel_info = f"faults({role}) over {inner.channel_info}"
-        super().__init__(channel=getattr(inner, "channel", None), **kwargs)
+        super().__init__(channel=getattr(inner, "channel", None), **kwargs)  # type: ignore[arg-type]
 
     def _rules_for(self, frame_id: int) -> list[MessageRule]:
         name = self._db._by_id.get(frame_id)
@@ -211,7 +212,7 @@ class FaultInjectingBus(can.BusABC):
                 out = [_copy(msg, bytes(data))]
                 self.counts["corrupted"] += 1
             if rule.duplicate_rate and rng.random() < rule.duplicate_rate:
-                out = out + [_copy(out[0], bytes(out[0].data))]
+                out = [*out, _copy(out[0], bytes(out[0].data))]
                 self.counts["duplicated"] += 1
             if rule.reorder_rate and msg.arbitration_id not in self._held \
                     and rng.random() < rule.reorder_rate:
@@ -237,7 +238,8 @@ class FaultInjectingBus(can.BusABC):
         node = self._node
         babble = node if node is not None and node.babble_message else None
         next_babble = time.monotonic()
-        babble_id = self._db.frame_id(babble.babble_message) if babble else 0
+        babble_id = self._db.frame_id(babble.babble_message) \
+            if babble is not None and babble.babble_message else 0
         while not self._stop.is_set():
             with self._cond:
                 now = time.monotonic()

@@ -40,7 +40,8 @@ def build_parser() -> OneLineParser:
     parser = OneLineParser(
         prog="python -m rig_emulator",
         description=(
-            "Emulated shield-machine thrust rig on a CAN bus: LuGre-friction plant, valves, encoder "
+            "Emulated shield-machine thrust rig on a CAN bus: LuGre-friction plant, valves, "
+            "encoder "
             "(0.005 mm) and 0-40 MPa gauges. Steps its plant on every BenchSync and answers "
             "RigFeedback, RigPressures, RigTruth and Heartbeat_Rig. See docs/rig.md."
         ),
@@ -115,9 +116,9 @@ def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = 
         logging.basicConfig(level=args.log_level, stream=sys.stderr,
                             format="rig_emulator %(levelname)s %(message)s")
     from protocol.bus import open_bus
-    from rig_emulator.plant_faults import load_faults
     from rig_emulator.node import RigNode, run
     from rig_emulator.params import load_rig
+    from rig_emulator.plant_faults import load_faults
 
     try:
         params = load_rig(args.rig)

@@ -133,7 +133,7 @@ class RigParams:
         return (1 << len(self.cylinder_groups)) - 1
 
     def cylinders_in(self, group_mask: int) -> int:
-        """Number of thrust cylinders in the groups of ``group_mask`` (bits beyond the rig ignored)."""
+        """Thrust cylinders in the groups of ``group_mask`` (bits beyond the rig ignored)."""
         return sum(n for i, n in enumerate(self.cylinder_groups) if group_mask >> i & 1)
 
     @property

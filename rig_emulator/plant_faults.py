@@ -7,8 +7,9 @@ or by position (``from_mm``) and may end (``until_s``)::
     [faults]
     seed = 7                                   # optional; default: the emulator's --seed
     [[faults.encoder]]                         # kind "stuck": reading frozen at its trigger value
-    kind = "jump"                              # kind "jump": offset jump_mm; with repeat_s > 0 a new
-    from_s = 10.0                              #   seeded random jump in [-jump_mm, jump_mm] each repeat_s
+    kind = "jump"                              # kind "jump": offset jump_mm; with repeat_s > 0 a
+    from_s = 10.0                              #   new seeded random jump in [-jump_mm, jump_mm]
+                                               #   every repeat_s
     jump_mm = 0.2
     [[faults.gauge]]                           # bias and drift of a pressure gauge
     gauge = "thrust"                           # "thrust" | "load"
@@ -279,12 +280,12 @@ class FaultState:
             else:
                 held = self.stuck_value.setdefault(id(f), plant.load_pressure_Pa)
                 load_N = held * params.load_area_m2
-        for f in self.faults.load:
-            if not self._active(f, t_s, x):
+        for lf in self.faults.load:
+            if not self._active(lf, t_s, x):
                 continue
-            extra = f.force_kN * 1e3
-            if f.kind == "ramp":
-                extra *= min(1.0, (t_s - self.triggered[id(f)]) / f.ramp_s)
+            extra = lf.force_kN * 1e3
+            if lf.kind == "ramp":
+                extra *= min(1.0, (t_s - self.triggered[id(lf)]) / lf.ramp_s)
             load_N = max(0.0, load_N + extra)
         for z in self.faults.friction:
             if z.from_mm <= x * 1e3 < z.until_mm:
@@ -297,13 +298,13 @@ class FaultState:
             key = (id(params), *sorted(changes.items()))
             hit = self._params_cache.get(key)
             if hit is None:
-                hit = replace(params, **changes)
+                hit = replace(params, **changes)  # type: ignore[arg-type]
                 self._params_cache[key] = hit
             params = hit
         return params, pressure_Pa, load_N
 
     def sensor_view(self, params: RigParams, plant: PlantState) -> tuple[float, float, float]:
-        """(position the encoder sees, thrust gauge bias Pa, load gauge bias Pa) at ``plant.t_s``."""
+        """(position the encoder sees, thrust and load gauge biases in Pa) at ``plant.t_s``."""
         x = plant.position_m
         if self.faults.empty:
             return x, 0.0, 0.0
@@ -330,5 +331,6 @@ class FaultState:
         biases = {"thrust": 0.0, "load": 0.0}
         for g in self.faults.gauge:
             if self._active(g, t, x):
-                biases[g.gauge] += (g.bias_MPa + g.drift_MPa_per_s * (t - self.triggered[id(g)])) * 1e6
+                drift_MPa = g.drift_MPa_per_s * (t - self.triggered[id(g)])
+                biases[g.gauge] += (g.bias_MPa + drift_MPa) * 1e6
         return seen, biases["thrust"], biases["load"]

@@ -69,8 +69,7 @@ BENCH_CASES = [  # (scenario edit, extra args, what the one line must say)
     (lambda t: t.replace("duration_s = 1.0", "duration_s = 1.0\nperiod_s = 1.0"), [],
      r"s.toml:3: period_s: 1.0 is out of range; valid: in [0.001, 0.65535]"),
     (lambda t: t.replace("mm_per_s = 1.0", "mm_per_s = nan"), [],
-     r"s.toml:10: trajectory.speed[0].mm_per_s: nan is out of range; valid: in "
-     r"[-32.768, 32.767]"),
+     "s.toml:10: trajectory.speed[0].mm_per_s: nan is out of range; valid: in [-32.768, 32.767]"),
     (lambda t: t.replace("duration_s = 1.0", "duration_s = 1" + "0" * 400), [],
      r"duration_s: an integer of 401 digits is out of range"),
     (lambda t: t + "[faults]\nrig = " + "[" * 2000 + "]" * 2000 + "\n", [], r"nested too deep"),

@@ -114,12 +114,12 @@ def test_a_silent_controller_sends_the_rig_to_safe_stop_within_3_periods(hil) ->
 
 
 @pytest.mark.parametrize(
-    ("rig_faults", "ok"),
+    "rig_faults",
     [
-        ({"gauge": [{"gauge": "thrust", "bias_MPa": 1.0, "drift_MPa_per_s": 0.01}]}, True),
-        ({"friction": [{"from_mm": 215.0, "until_mm": 230.0, "coulomb_scale": 1.5,
-                        "stiction_scale": 1.5}]}, True),
-        ({"valve": [{"valve": "thrust", "kind": "lag", "time_constant_s": 0.2}]}, True),
+        {"gauge": [{"gauge": "thrust", "bias_MPa": 1.0, "drift_MPa_per_s": 0.01}]},
+        {"friction": [{"from_mm": 215.0, "until_mm": 230.0, "coulomb_scale": 1.5,
+                       "stiction_scale": 1.5}]},
+        {"valve": [{"valve": "thrust", "kind": "lag", "time_constant_s": 0.2}]},
     ],
     ids=["gauge-bias-drift", "geology-friction-zone", "slow-valve"],
 )

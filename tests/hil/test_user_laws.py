@@ -48,8 +48,8 @@ def _run(tmp_path: Path, law: str, bus: str):  # type: ignore[no-untyped-def]
 
 
 def _verdict(summary: dict) -> tuple[str, list[str]]:
-    return (summary.get("outcome", summary.get("verdict")),
-            summary.get("reasons", summary.get("failures", [])))
+    outcome = summary.get("outcome", summary.get("verdict"))
+    return str(outcome), list(summary.get("reasons", summary.get("failures", [])))
 
 
 @pytest.mark.parametrize("law", sorted(CASES))
@@ -63,7 +63,7 @@ def test_a_misbehaving_law_is_a_dut_fault_on_the_virtual_bus(tmp_path: Path, law
 
 def test_a_well_behaved_user_law_that_prints_passes(tmp_path: Path) -> None:
     result = _run(tmp_path, "Prints", "virtual")
-    outcome, reasons = _verdict(result.summary)
+    _, reasons = _verdict(result.summary)
     assert not any("latched Fault" in r for r in reasons), reasons
 
 
