@@ -16,6 +16,7 @@ from typing import Any
 from protocol.errors import ConfigError
 from protocol.files import parse_toml, read_text, shipped_or_path
 from protocol.tables import check_value, short
+from rig_emulator.hydraulics import IDEAL, HydraulicParams, parse_hydraulics
 
 RIGS_DIR = Path(__file__).resolve().parent / "rigs"
 
@@ -56,6 +57,8 @@ class RigParams:
     pressure_gauge_max_Pa: float
     pressure_gauge_resolution_Pa: float
     pressure_noise_std_Pa: float
+    # --- hydraulic model (optional [hydraulics] section; default: the ideal plant) --------------
+    hydraulics: HydraulicParams = IDEAL
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not 0 < len(self.name) <= 100:
@@ -76,7 +79,7 @@ class RigParams:
                 f"cylinders each, got {short(groups)}"
             )
         for f in fields(self):
-            if f.name in ("name", "cylinder_groups"):
+            if f.name in ("name", "cylinder_groups", "hydraulics"):
                 continue
             value = check_value(getattr(self, f.name), (float,), f.name)
             object.__setattr__(self, f.name, value)
@@ -195,11 +198,13 @@ def parse_rig(text: str, source: str = "<string>") -> RigParams:
     """
     doc = parse_toml(text, source)
     values: dict[str, Any] = {}
+    if "hydraulics" in doc:
+        values["hydraulics"] = parse_hydraulics(doc.pop("hydraulics"), source)
     for section, content in doc.items():
         if section not in SECTIONS:
             raise ConfigError(
                 f"{source}{_line_of_section(text, section)}: unknown section [{section}] "
-                f"(valid: {', '.join(SECTIONS)})"
+                f"(valid: {', '.join(SECTIONS)}, hydraulics)"
             )
         if not isinstance(content, dict):
             raise ConfigError(f"{source}{_line_of_section(text, section)}: [{section}] must be a "
