@@ -78,9 +78,9 @@ def _rig_path(scenario: Scenario) -> Path | None:
 
 def rig_document(scenario: Scenario) -> tuple[dict[str, Any], str]:
     """The rig file of ``scenario`` as a TOML document, and where it came from."""
-    from rig_emulator.params import RIGS_DIR
+    from bench.node_inputs import rigs_dir
 
-    path = _rig_path(scenario) or RIGS_DIR / f"{scenario.rig}.toml"
+    path = _rig_path(scenario) or rigs_dir() / f"{scenario.rig}.toml"
     try:
         return tomllib.loads(path.read_text(encoding="utf-8")), str(path)
     except (OSError, tomllib.TOMLDecodeError) as err:
@@ -177,18 +177,18 @@ def _cell_scenario(
         return cell, None
     try:
         rig_text = dump_rig(apply_factors(rig_doc, factors))
-        from rig_emulator.params import parse_rig
+        from bench.node_inputs import check_rig_text
 
-        parse_rig(rig_text, f"rig of {scenario.name}")
+        check_rig_text(rig_text, f"rig of {scenario.name}")
     except ConfigError as err:
         raise campaign.error(
             "name", f"on the rig of {scenario.name}: {err}", index, f"perturb[{index}]"
         ) from err
     # the controller keeps the nominal datasheet of the rig family: it must not see the plant
-    controller_rig = scenario.controller_rig or (
+    controller_datasheet = scenario.controller_datasheet or (
         scenario.rig if scenario.rig in SHIPPED_RIGS else None
     )
-    return replace(cell, controller_rig=controller_rig), rig_text
+    return replace(cell, controller_datasheet=controller_datasheet), rig_text
 
 
 def expand(campaign: Campaign, cell_timeout_s: float | None = None) -> list[CellSpec]:

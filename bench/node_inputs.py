@@ -3,8 +3,8 @@
 - The **rig emulator** gets ``rig.toml`` in the run folder: the scenario's rig file with the
   factors of its ``[rig.perturb]`` table applied (:mod:`bench.perturb`); unperturbed, a copy.
 - The **controller** (the DUT) gets its own datasheet, ``controller/configs/<family>.toml``, where
-  the family is the rig file's ``[rig] name`` (``lab``, ``machine``), or the scenario's
-  ``controller_datasheet``. Never the emulator's rig file: the emulated plant may differ from
+  the family is the rig file's ``[rig] name`` up to its first ``-`` (``lab``, ``machine``;
+  ``lab-hydraulic`` is of the ``lab`` family), or the scenario's ``controller_datasheet``. Never the emulator's rig file: the emulated plant may differ from
   what the DUT believes, as a real one does.
 
 Both are checked with the nodes' own ``--check`` (their public ``main``) in this process, so a
@@ -34,6 +34,11 @@ def _package_dir(package: str, sub: str) -> Path:
     return Path(next(iter(spec.submodule_search_locations))) / sub
 
 
+def rigs_dir() -> Path:
+    """The rig emulator's shipped rig files."""
+    return _package_dir("rig_emulator", "rigs")
+
+
 def _beside(scenario: Scenario, name: str) -> str:
     """A path named in a scenario is relative to the scenario file."""
     if ("/" not in name and not name.endswith(".toml")) or not scenario.source:
@@ -44,8 +49,7 @@ def _beside(scenario: Scenario, name: str) -> str:
 
 def rig_source(scenario: Scenario) -> Path:
     """The scenario's rig file (shipped by name, or a path relative to the scenario)."""
-    return shipped_or_path(_beside(scenario, scenario.rig), _package_dir("rig_emulator", "rigs"),
-                           "rig")
+    return shipped_or_path(_beside(scenario, scenario.rig), rigs_dir(), "rig")
 
 
 def _rig_doc(path: Path) -> dict[str, Any]:
@@ -74,11 +78,12 @@ def controller_datasheet(scenario: Scenario) -> str:
         name = _beside(scenario, scenario.controller_datasheet)
         return str(shipped_or_path(name, configs, "controller datasheet"))
     rig = _rig_doc(rig_source(scenario)).get("rig", {})
-    family = rig.get("name") if isinstance(rig, dict) else None
+    name = rig.get("name") if isinstance(rig, dict) else None
+    family = name.split("-")[0] if isinstance(name, str) else None
     path = configs / f"{family}.toml"
     if not isinstance(family, str) or "/" in family or not path.is_file():
         names = ", ".join(sorted(p.stem for p in configs.glob("*.toml")))
-        raise ConfigError(f"rig {scenario.rig!r} is of family {family!r}, which has no "
+        raise ConfigError(f"rig {scenario.rig!r} ({name!r}) is of family {family!r}, which has no "
                           f"controller datasheet ({names}); set controller_datasheet in the "
                           "scenario")
     return str(path)
@@ -94,3 +99,18 @@ def check_node(main: Callable[..., int], argv: Sequence[str], who: str) -> None:
     if code == 2:
         lines = [line for line in err.getvalue().splitlines() if line.strip()]
         raise ConfigError(lines[-1] if lines else f"the {who} refuses its options (exit {code})")
+
+
+def check_rig_text(text: str, origin: str) -> None:
+    """:class:`ConfigError` unless ``text`` is a rig file the emulator accepts (its ``--check``)."""
+    import tempfile
+
+    from rig_emulator.cli import main
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "rig.toml"
+        path.write_text(text)
+        try:
+            check_node(main, ["--rig", str(path), "--bus", "virtual"], "rig emulator")
+        except ConfigError as err:
+            raise ConfigError(f"{origin}: {str(err).replace(str(path), 'rig.toml')}") from None

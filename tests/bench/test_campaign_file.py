@@ -41,7 +41,7 @@ def test_matrix_expands_to_every_cell_in_order(tmp_path: Path) -> None:
     nominal, _ = rig_document(soft[0].scenario)
     assert rig["friction"]["sigma2_N_s_per_m"] == 0.5 * 5.0e7
     assert rig["rig"]["mass_kg"] == nominal["rig"]["mass_kg"]
-    assert soft[0].scenario.controller_rig == "lab"
+    assert soft[0].scenario.controller_datasheet == "lab"
     assert all(c.rig_toml is None for c in cells if c.perturb == "nominal")
     assert len({c.fingerprint for c in cells}) == 16
 
