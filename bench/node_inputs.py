@@ -2,10 +2,11 @@
 
 - The **rig emulator** gets ``rig.toml`` in the run folder: the scenario's rig file with the
   factors of its ``[rig.perturb]`` table applied (:mod:`bench.perturb`); unperturbed, a copy.
-- The **controller** (the DUT) gets its own datasheet, ``controller/configs/<family>.toml``, where
-  the family is the rig file's ``[rig] name`` up to its first ``-`` (``lab``, ``machine``;
-  ``lab-hydraulic`` is of the ``lab`` family), or the scenario's ``controller_datasheet``. Never the emulator's rig file: the emulated plant may differ from
-  what the DUT believes, as a real one does.
+- The **controller** (the DUT) gets its own datasheet, ``controller/configs/<family>.toml``,
+  where the family is the rig file's ``[rig] name`` up to its first ``-`` (``lab``, ``machine``;
+  ``lab-hydraulic`` is of the ``lab`` family), or the scenario's ``controller_datasheet``. Never
+  the emulator's rig file: the emulated plant may differ from what the DUT believes, as a real
+  one does.
 
 Both are checked with the nodes' own ``--check`` (their public ``main``) in this process, so a
 bad value is a one-line :class:`ConfigError` (exit 2) before anything starts.
@@ -78,14 +79,14 @@ def controller_datasheet(scenario: Scenario) -> str:
         name = _beside(scenario, scenario.controller_datasheet)
         return str(shipped_or_path(name, configs, "controller datasheet"))
     rig = _rig_doc(rig_source(scenario)).get("rig", {})
-    name = rig.get("name") if isinstance(rig, dict) else None
-    family = name.split("-")[0] if isinstance(name, str) else None
+    rig_name = rig.get("name") if isinstance(rig, dict) else None
+    family = rig_name.split("-")[0] if isinstance(rig_name, str) else None
     path = configs / f"{family}.toml"
     if not isinstance(family, str) or "/" in family or not path.is_file():
         names = ", ".join(sorted(p.stem for p in configs.glob("*.toml")))
-        raise ConfigError(f"rig {scenario.rig!r} ({name!r}) is of family {family!r}, which has no "
-                          f"controller datasheet ({names}); set controller_datasheet in the "
-                          "scenario")
+        raise ConfigError(f"rig {scenario.rig!r} (named {rig_name!r}) is of family {family!r}, "
+                          f"which has no controller datasheet ({names}); set "
+                          "controller_datasheet in the scenario")
     return str(path)
 
 
