@@ -281,6 +281,10 @@ class _Source:
             lhs = stripped.split("=", 1)[0].strip().strip("\"'") if "=" in stripped else None
             if in_table and lhs is not None and (lhs == leaf or lhs.endswith("." + leaf)):
                 return f"{self.origin}:{number}"
+        plain = re.sub(r"\[\d+\]", "", key)
+        for number, line in enumerate(self.lines, start=1):  # the key may name a table
+            if line.strip().strip("[]").strip() == plain and line.strip().startswith("["):
+                return f"{self.origin}:{number}"
         return self.origin
 
     def error(self, key: str, message: str, table: str | None = None) -> ScenarioError:
@@ -383,6 +387,24 @@ def _rig(src: _Source, data: dict[str, Any]) -> tuple[str, dict[str, float]]:
         line = src.where(parts[1], "rig.perturb") if len(parts) == 3 else src.origin
         raise ScenarioError(f"{line}: {err}") from None
     return rig, factors
+
+
+def _check_faults(src: _Source, faults: dict[str, Any]) -> None:
+    """The top level and the bus table of ``[faults]``, errors at the key's line (the rig table
+    is checked by the rig emulator before the run)."""
+    from bench.fault_tables import check_faults
+
+    try:
+        check_faults(faults, src.origin)
+    except ConfigError as err:
+        text = str(err).removeprefix(f"{src.origin}: ")
+        found = re.search(r"faults(?:\.[A-Za-z_]\w*)+", text)
+        key = found.group(0) if found else "faults"
+        line = src.where(key, key.rsplit(".", 1)[0] if "." in key else None)
+        if line == src.origin and "." in key:  # the table itself, or an inline value
+            line = src.where(key.rsplit(".", 1)[0], key.rsplit(".", 2)[0] if key.count(".") > 1
+                             else None)
+        raise ScenarioError(f"{line}: {text}") from None
 
 
 def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
@@ -498,6 +520,7 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     faults = data.get("faults", {})
     if not isinstance(faults, dict):
         raise src.error("faults", f"{_short(faults)} is not a table; give a [faults] table")
+    _check_faults(src, faults)
     return Scenario(
         name=name, description=description, rig=rig, duration_s=duration_s,
         period_s=period_s, start_position_mm=float(start_mm),  # type: ignore[arg-type]

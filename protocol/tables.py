@@ -58,7 +58,8 @@ def check_value(value: Any, kinds: tuple[type, ...], key: str) -> Any:
         return value
     words = {float: "number", int: "integer", str: "string", bool: "true or false"}
     names = " or ".join(words.get(k, k.__name__) for k in kinds if k is not type(None))
-    raise ConfigError(f"{key}: {short(value)} is not a {names}")
+    article = "an" if names[:1] in "aeiou" else "a"
+    raise ConfigError(f"{key}: {short(value)} is not {article} {names}")
 
 
 def build(cls: type[T], table: Any, where: str) -> T:

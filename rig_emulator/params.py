@@ -182,11 +182,11 @@ SECTIONS: dict[str, tuple[str, ...]] = {
 
 
 def _line_of(text: str, key: str) -> str:
-    """' (line N)' where ``key`` is assigned in ``text``, or '' if not found."""
+    """':N' (the line where ``key`` is assigned in ``text``), or '' if not found."""
     pattern = re.compile(rf"^\s*{re.escape(key)}\s*=")
     for number, line in enumerate(text.splitlines(), start=1):
         if pattern.match(line):
-            return f" (line {number})"
+            return f":{number}"
     return ""
 
 
@@ -231,7 +231,7 @@ def _line_of_section(text: str, section: str) -> str:
     pattern = re.compile(rf"^\s*\[\s*{re.escape(section)}\s*\]")
     for number, line in enumerate(text.splitlines(), start=1):
         if pattern.match(line):
-            return f" (line {number})"
+            return f":{number}"
     return ""
 
 

@@ -99,3 +99,19 @@ def test_loads_by_time_and_by_position_with_a_ramp() -> None:
     assert s.load_kN(4.0, 210.0, fired) == 300.0 and fired == {1: 4.0}  # the ramp starts
     assert s.load_kN(5.0, 208.0, fired) == pytest.approx(350.0)  # stays fired if it falls back
     assert s.load_kN(6.0, 211.0, fired) == 400.0
+
+
+@pytest.mark.parametrize(("extra", "match"), [
+    ('[[faults.bus.rule]]\nmessage = "ThrustCmd"\ndrop_rate = 2.0',
+     r"^good.toml:\d+: faults.bus.rule.drop_rate = 2.0 is outside \[0, 1\]$"),
+    ('[[faults.bus.rule]]\nmessage = "Thrust"',
+     r"^good.toml:\d+: faults.bus.rule.message: unknown message 'Thrust'; the DBC defines"),
+    ('[faults.bus]\nseed = "x"', r"^good.toml:\d+: faults.bus.seed: 'x' is not an integer$"),
+    ("[faults.cosmic]\nx = 1", r"^good.toml:\d+: faults.cosmic: unknown section; valid:"),
+])
+def test_bad_bus_faults_name_the_key_and_its_line(extra: str, match: str) -> None:
+    text = GOOD + extra + "\n"
+    with pytest.raises(ScenarioError, match=match) as err:
+        parse_scenario(text, "good.toml")
+    line = int(str(err.value).split(":")[1])
+    assert text.splitlines()[line - 1].strip() in extra.splitlines()

@@ -66,7 +66,7 @@ def test_a_path_to_a_toml_file_loads(tmp_path: Path) -> None:
 def test_typo_key_is_rejected_with_key_and_line() -> None:
     text = _lab_text().replace("mass_kg = 970.0", "mas_kg = 970.0")
     line = next(i for i, s in enumerate(text.splitlines(), 1) if s.startswith("mas_kg"))
-    with pytest.raises(ConfigError, match=rf"\(line {line}\): unknown key rig\.mas_kg"):
+    with pytest.raises(ConfigError, match=rf":{line}: unknown key rig\.mas_kg"):
         parse_rig(text)
 
 
@@ -78,7 +78,7 @@ def test_missing_key_is_rejected_by_name() -> None:
 
 def test_negative_mass_is_rejected_with_key_range_and_line() -> None:
     text = _lab_text().replace("mass_kg = 970.0", "mass_kg = -970.0")
-    with pytest.raises(ConfigError, match=r"line \d+\): mass_kg: -970\.0 is outside the valid range"):
+    with pytest.raises(ConfigError, match=r":\d+: mass_kg: -970\.0 is outside the valid range"):
         parse_rig(text)
 
 
