@@ -24,6 +24,7 @@ def load_faults_file(path: Path) -> dict[str, Any]:
     data = read_toml(path, "--faults")
     faults = data.get("faults", data)
     check_faults(faults, str(path))
+    assert isinstance(faults, dict)
     return faults
 
 

@@ -71,7 +71,8 @@ def test_good_scenario_defaults_and_reference() -> None:
         (lambda t: t.split("[trajectory]")[0] + "[expect]\n",
          r"trajectory: missing"),
         (lambda t: t.replace("mm_per_s = 0.5", "mm_per_s = 99.0"),
-         r"good.toml:14: trajectory.speed\[1\].mm_per_s: 99.0 is out of range; valid: in \[-32.768, 32.767\]"),  # the DBC's DesiredSpeed
+         r"good.toml:14: trajectory.speed\[1\].mm_per_s: 99.0 is out of range; valid: in "
+         r"\[-32.768, 32.767\]"),  # the DBC's DesiredSpeed
         (lambda t: t.replace("at_s = 5.0", "at_s = 0.0"),
          r"trajectory.speed\[1\].at_s: 0.0 must be later"),
         (lambda t: t.replace("from_mm = 210.0\n", ""), r"load\[1\].force_kN: give exactly one"),
