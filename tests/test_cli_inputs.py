@@ -127,6 +127,10 @@ NODE_CASES = [
     ("controller", ["--datasheet", "rig_emulator/rigs/lab.toml"],
      "is the emulator's rig file, not a controller datasheet"),
     ("controller", ["--law", "tests.controller.misbehaving_laws:NoSuchLaw"], "has no 'NoSuchLaw'"),
+    ("bench", ["rig", "--rig", "lab", "--bus", "virtual", "--latency-s", "-1"],
+     "argument --latency-s: '-1' is out of range; valid: [0, 60] s"),
+    ("bench", ["controller", "--law", "pid", "--datasheet", "no-such-sheet"],
+     "'no-such-sheet' is neither a shipped config (lab, machine) nor a TOML file"),
 ]
 
 
