@@ -218,6 +218,7 @@ class ControllerNode:
             state, out = self.loop.step(state, t_s, position_m)
         except Exception as err:  # a law's bug must stop the thrust, never the node
             LOG.error("control step failed at step %d: %s: %s", k, type(err).__name__, err)
+            LOG.debug("the failed control step", exc_info=True)
             self._latch("Fault", getattr(err, "node_reason", "InternalError"),
                         f"{type(err).__name__}: {err}")
             return [self._thrust(k, enable=False, pressure_Pa=0.0)]

@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import select
 import subprocess
@@ -48,6 +49,8 @@ from protocol.errors import ConfigError, HilError
 START_TIMEOUT_S = 30.0
 #: Longest reply line accepted from the host.
 REPLY_MAX_BYTES = 1 << 16
+#: Address space the law host may use: a law that allocates without bound fails alone.
+LAW_MEMORY_MAX_BYTES = 4 << 30
 _SATURATIONS = ("None", "Lower", "Upper")
 
 
@@ -84,7 +87,8 @@ class SandboxedLaw:
     :param spec: ``package.module:Class``.
     :param plant: the controller's datasheet view of the plant.
     :param gains: the law's table (JSON-able values).
-    :param budget_s: compute budget of one step (default: ``plant.period_s``).
+    :param budget_s: compute budget of one step (default: the period, the time between this
+        step and the one before, or ``plant.period_s`` at the first step).
     """
 
     def __init__(self, spec: str, plant: PlantSpec, gains: Mapping[str, Any],
@@ -92,6 +96,7 @@ class SandboxedLaw:
         self.spec = spec
         self.plant = plant
         self.gains = dict(gains)
+        self.fixed_budget_s = budget_s
         self.budget_s = float(budget_s if budget_s is not None else plant.period_s)
         self.name = spec
         self._proc: subprocess.Popen[bytes] | None = None
@@ -202,6 +207,8 @@ class SandboxedLaw:
         if self._proc is None:
             self._start()  # after a crash or an overrun: a fresh host for the next run
         m = measurement
+        if self.fixed_budget_s is None and m.dt_s > 0 and math.isfinite(m.dt_s):
+            self.budget_s = m.dt_s  # the period the bench runs (BenchSync), not the datasheet's
         self._send({"op": op, "m": [m.t_s, m.position_m, m.velocity_m_per_s, m.dt_s],
                     "r": [reference.x_d_m, reference.v_d_m_per_s, reference.a_d_m_per_s2]})
         reply = self._reply(START_TIMEOUT_S, budget=True)
@@ -261,8 +268,25 @@ def _plain(command: Any) -> dict[str, Any]:
                   for k, v in diag.items()}}
 
 
+def _confine() -> None:
+    """The host dies with the node that started it, and its memory is bounded (Linux)."""
+    with contextlib.suppress(Exception):
+        import ctypes
+        import resource
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if os.getppid() == 1:  # the node was already gone
+            os._exit(1)
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+        limit = LAW_MEMORY_MAX_BYTES if hard == resource.RLIM_INFINITY \
+            else min(hard, LAW_MEMORY_MAX_BYTES)
+        resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+
+
 def _host() -> int:
     """The law host: requests on stdin, replies on the original stdout (prints go to stderr)."""
+    _confine()
     out = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
     sys.stdout = sys.stderr

@@ -93,3 +93,10 @@ class FailsToStart(_Base):
     @classmethod
     def from_config(cls, plant: PlantSpec, gains: Mapping[str, Any]) -> _Base:
         os._exit(4)
+
+
+class EatsMemory(_Base):
+    """Asks for 64 GiB at once: the law host's memory bound refuses it (MemoryError)."""
+
+    def misbehave(self) -> Any:
+        return Command(float(len(bytearray(64 << 30))))

@@ -37,6 +37,7 @@ CASES = {  # law -> the DUT fault the bench must record
     "ReturnsHuge": "InternalError",
     "ReturnsGarbage": "InternalError",
     "Exits": "InternalError",
+    "EatsMemory": "InternalError",
     "Sleeps": "ComputeOverrun",
     "Spins": "ComputeOverrun",
 }
