@@ -65,8 +65,9 @@ def write_rig_file(scenario: Scenario, folder: Path) -> Path:
     source = rig_source(scenario)
     doc = apply_factors(_rig_doc(source), scenario.rig_perturb)
     factors = ", ".join(f"{k} x {v!r}" for k, v in scenario.rig_perturb.items())
-    header = (f"The emulated rig of this run: {source.name}"
-              + (f", perturbed by the scenario's [rig.perturb]: {factors}" if factors else ""))
+    header = f"The emulated rig of this run: {source.name}" + (
+        f", perturbed by the scenario's [rig.perturb]: {factors}" if factors else ""
+    )
     path = folder / "rig.toml"
     path.write_text(rig_to_toml(doc, header))
     return path
@@ -84,9 +85,11 @@ def controller_datasheet(scenario: Scenario) -> str:
     path = configs / f"{family}.toml"
     if not isinstance(family, str) or "/" in family or not path.is_file():
         names = ", ".join(sorted(p.stem for p in configs.glob("*.toml")))
-        raise ConfigError(f"rig {scenario.rig!r} (named {rig_name!r}) is of family {family!r}, "
-                          f"which has no controller datasheet ({names}); set "
-                          "controller_datasheet in the scenario")
+        raise ConfigError(
+            f"rig {scenario.rig!r} (named {rig_name!r}) is of family {family!r}, "
+            f"which has no controller datasheet ({names}); set "
+            "controller_datasheet in the scenario"
+        )
     return str(path)
 
 

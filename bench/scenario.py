@@ -55,8 +55,7 @@ def dbc_ranges() -> _Ranges:
         return float(sig.minimum), float(sig.maximum)
 
     period_ms = rng("BenchSync", "Period")
-    encoder, start = rng("RigFeedback", "EncoderPosition"), rng("OperatorSetpoint",
-                                                                "StartPosition")
+    encoder, start = rng("RigFeedback", "EncoderPosition"), rng("OperatorSetpoint", "StartPosition")
     return _Ranges(
         period_s=(round(period_ms[0] * 1e-3, 9), round(period_ms[1] * 1e-3, 9)),
         speed_mm_per_s=rng("OperatorSetpoint", "DesiredSpeed"),
@@ -146,8 +145,7 @@ class Scenario:
                 x += this.mm_per_s * (end - this.at_s)
         return x
 
-    def load_kN(self, t_s: float, position_mm: float | None,
-                triggered: dict[int, float]) -> float:
+    def load_kN(self, t_s: float, position_mm: float | None, triggered: dict[int, float]) -> float:
         """The soil load (kN) at ``t_s``: changes by time, or from the moment the rig reached a
         position (``triggered`` keeps when each position trigger fired; the caller keeps it
         between calls); a later ``[[load]]`` overrides an earlier one once active; a ramp goes
@@ -157,8 +155,12 @@ class Scenario:
             if change.at_s is not None:
                 begin: float | None = change.at_s if t_s + 1e-9 >= change.at_s else None
             else:
-                if i not in triggered and position_mm is not None \
-                        and change.from_mm is not None and position_mm >= change.from_mm:
+                if (
+                    i not in triggered
+                    and position_mm is not None
+                    and change.from_mm is not None
+                    and position_mm >= change.from_mm
+                ):
                     triggered[i] = t_s
                 begin = triggered.get(i)
             if begin is None:
@@ -173,15 +175,21 @@ class Scenario:
         lines = [
             f"name = {_q(self.name)}",
             f"description = {_q(self.description)}",
-            *([f"controller_datasheet = {_q(self.controller_datasheet)}"]
-              if self.controller_datasheet else []),
+            *(
+                [f"controller_datasheet = {_q(self.controller_datasheet)}"]
+                if self.controller_datasheet
+                else []
+            ),
             f"duration_s = {self.duration_s!r}",
             f"period_s = {self.period_s!r}",
             "",
             "[rig]",
             f"name = {_q(self.rig)}",
-            *(["", "[rig.perturb]", *(f"{_q(k)} = {v!r}" for k, v in self.rig_perturb.items())]
-              if self.rig_perturb else []),
+            *(
+                ["", "[rig.perturb]", *(f"{_q(k)} = {v!r}" for k, v in self.rig_perturb.items())]
+                if self.rig_perturb
+                else []
+            ),
             "",
             "[start]",
             f"position_mm = {self.start_position_mm!r}",
@@ -190,8 +198,12 @@ class Scenario:
             f"start_mm = {self.trajectory_start_mm!r}",
         ]
         for s in self.speeds:
-            lines += ["", "[[trajectory.speed]]", f"at_s = {s.at_s!r}",
-                      f"mm_per_s = {s.mm_per_s!r}"]
+            lines += [
+                "",
+                "[[trajectory.speed]]",
+                f"at_s = {s.at_s!r}",
+                f"mm_per_s = {s.mm_per_s!r}",
+            ]
         for load in self.loads:
             lines += ["", "[[load]]"]
             if load.at_s is not None:
@@ -291,13 +303,34 @@ class _Source:
         return ScenarioError(f"{self.where(key, table)}: {key}: {message}")
 
 
-_TOP_KEYS = {"name", "description", "rig", "controller_datasheet", "duration_s", "period_s",
-             "start", "trajectory", "load", "expect", "faults"}
+_TOP_KEYS = {
+    "name",
+    "description",
+    "rig",
+    "controller_datasheet",
+    "duration_s",
+    "period_s",
+    "start",
+    "trajectory",
+    "load",
+    "expect",
+    "faults",
+}
 
 
-def _number(src: _Source, table: dict[str, Any], key: str, path: str, *, tbl: str | None,
-            lo: float | None = None, hi: float | None = None, required: bool = True,
-            default: float | None = None, lo_open: bool = False) -> float | None:
+def _number(
+    src: _Source,
+    table: dict[str, Any],
+    key: str,
+    path: str,
+    *,
+    tbl: str | None,
+    lo: float | None = None,
+    hi: float | None = None,
+    required: bool = True,
+    default: float | None = None,
+    lo_open: bool = False,
+) -> float | None:
     if key not in table:
         if required:
             raise ScenarioError(f"{src.origin}: {path}: missing (required)")
@@ -311,16 +344,22 @@ def _number(src: _Source, table: dict[str, Any], key: str, path: str, *, tbl: st
         value = float(value)
     except OverflowError:  # a TOML integer beyond any float
         raise src.error(path, f"{_short(value)} is out of range; valid: {bound}", tbl) from None
-    if not math.isfinite(value) or (lo is not None and (value <= lo if lo_open else value < lo)) \
-            or (hi is not None and value > hi):
+    if (
+        not math.isfinite(value)
+        or (lo is not None and (value <= lo if lo_open else value < lo))
+        or (hi is not None and value > hi)
+    ):
         raise src.error(path, f"{value!r} is out of range; valid: {bound}", tbl)
     return value
 
 
 def _short(value: Any, limit: int = 60) -> str:
     """``repr(value)``, cut to ``limit`` characters (a huge value names itself, not a page)."""
-    text = repr(value) if not isinstance(value, int) or abs(value) < 10**40 \
+    text = (
+        repr(value)
+        if not isinstance(value, int) or abs(value) < 10**40
         else f"an integer of {len(str(abs(value)))} digits"
+    )
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -330,13 +369,15 @@ def _table(src: _Source, value: Any, path: str, what: str, tbl: str | None) -> d
     return value
 
 
-def _check_keys(src: _Source, table: Any, allowed: set[str], path: str,
-                tbl: str | None) -> None:
+def _check_keys(src: _Source, table: Any, allowed: set[str], path: str, tbl: str | None) -> None:
     if not isinstance(table, dict):  # the key stands in the table above it
         key = re.sub(r"\[\d+\]$", "", path)
         parent = key.rsplit(".", 1)[0] if "." in key else None
-        raise src.error(path or "(top)", f"{_short(table)} is not a table; valid keys: "
-                        f"{sorted(allowed)}", parent)
+        raise src.error(
+            path or "(top)",
+            f"{_short(table)} is not a table; valid keys: {sorted(allowed)}",
+            parent,
+        )
     for key in table:
         if key not in allowed:
             full = f"{path}.{key}" if path else key
@@ -357,8 +398,15 @@ def _depth(value: Any, limit: int, level: int = 0) -> bool:
     return False
 
 
-def _string(src: _Source, data: Mapping[str, Any], key: str, path: str, tbl: str | None,
-            what: str, required: bool = True) -> str | None:
+def _string(
+    src: _Source,
+    data: Mapping[str, Any],
+    key: str,
+    path: str,
+    tbl: str | None,
+    what: str,
+    required: bool = True,
+) -> str | None:
     value = data.get(key)
     if value is None and not required:
         return None
@@ -378,8 +426,9 @@ def _rig(src: _Source, data: dict[str, Any]) -> tuple[str, dict[str, float]]:
     _check_keys(src, raw, {"name", "perturb"}, "rig", "rig")
     rig = _string(src, raw, "name", "rig.name", "rig", what)
     assert rig is not None
-    perturb = _table(src, raw.get("perturb", {}), "rig.perturb",
-                     "give 'section.key' = factor", "rig")
+    perturb = _table(
+        src, raw.get("perturb", {}), "rig.perturb", "give 'section.key' = factor", "rig"
+    )
     try:
         factors = parse_factors(perturb, "rig.perturb")
     except ConfigError as err:  # "rig.perturb: <key>: ..." -> the key's line
@@ -402,8 +451,9 @@ def _check_faults(src: _Source, faults: dict[str, Any]) -> None:
         key = found.group(0) if found else "faults"
         line = src.where(key, key.rsplit(".", 1)[0] if "." in key else None)
         if line == src.origin and "." in key:  # the table itself, or an inline value
-            line = src.where(key.rsplit(".", 1)[0], key.rsplit(".", 2)[0] if key.count(".") > 1
-                             else None)
+            line = src.where(
+                key.rsplit(".", 1)[0], key.rsplit(".", 2)[0] if key.count(".") > 1 else None
+            )
         raise ScenarioError(f"{line}: {text}") from None
 
 
@@ -432,72 +482,122 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     if not isinstance(description, str):
         raise src.error("description", f"{_short(description)} must be a string")
     controller_datasheet = _string(
-        src, data, "controller_datasheet", "controller_datasheet", None,
+        src,
+        data,
+        "controller_datasheet",
+        "controller_datasheet",
+        None,
         "must name a controller datasheet (lab, machine) or a controller config TOML path",
-        required=False)
+        required=False,
+    )
     rig, rig_perturb = _rig(src, data)
-    period_s = _number(src, data, "period_s", "period_s", tbl=None, lo=ranges.period_s[0],
-                       hi=ranges.period_s[1], required=False, default=DEFAULT_PERIOD_S)
-    duration_s = _number(src, data, "duration_s", "duration_s", tbl=None, lo=0.0,
-                         hi=DURATION_MAX_S, lo_open=True)
+    period_s = _number(
+        src,
+        data,
+        "period_s",
+        "period_s",
+        tbl=None,
+        lo=ranges.period_s[0],
+        hi=ranges.period_s[1],
+        required=False,
+        default=DEFAULT_PERIOD_S,
+    )
+    duration_s = _number(
+        src, data, "duration_s", "duration_s", tbl=None, lo=0.0, hi=DURATION_MAX_S, lo_open=True
+    )
     assert duration_s is not None and period_s is not None
     if duration_s < period_s:
         raise src.error("duration_s", f"{duration_s} is shorter than one period ({period_s} s)")
     if round(duration_s / period_s) > ranges.steps_max:
-        raise src.error("duration_s", f"{duration_s} s is more than BenchSync.Step can count "
-                        f"({ranges.steps_max} periods of {period_s} s)")
+        raise src.error(
+            "duration_s",
+            f"{duration_s} s is more than BenchSync.Step can count "
+            f"({ranges.steps_max} periods of {period_s} s)",
+        )
 
     start = data.get("start")
     if start is None:
         raise ScenarioError(f"{origin}: start: missing table [start] with position_mm")
     _check_keys(src, start, {"position_mm"}, "start", "start")
-    start_mm = _number(src, start, "position_mm", "start.position_mm", tbl="start",
-                       lo=pos_lo, hi=pos_hi)
+    start_mm = _number(
+        src, start, "position_mm", "start.position_mm", tbl="start", lo=pos_lo, hi=pos_hi
+    )
 
     trajectory = data.get("trajectory")
     if trajectory is None:
         raise ScenarioError(f"{origin}: trajectory: missing table [trajectory]")
     _check_keys(src, trajectory, {"start_mm", "speed"}, "trajectory", "trajectory")
-    traj_start = _number(src, trajectory, "start_mm", "trajectory.start_mm", tbl="trajectory",
-                         lo=pos_lo, hi=pos_hi)
+    traj_start = _number(
+        src, trajectory, "start_mm", "trajectory.start_mm", tbl="trajectory", lo=pos_lo, hi=pos_hi
+    )
     raw_speeds = trajectory.get("speed")
     if not isinstance(raw_speeds, list) or not raw_speeds:
-        raise src.error("trajectory.speed", f"{_short(raw_speeds)}: give at least one "
-                        "[[trajectory.speed]] table", "trajectory")
+        raise src.error(
+            "trajectory.speed",
+            f"{_short(raw_speeds)}: give at least one [[trajectory.speed]] table",
+            "trajectory",
+        )
     speeds: list[SpeedChange] = []
     v_lo, v_hi = ranges.speed_mm_per_s
     for i, item in enumerate(raw_speeds):
         path = f"trajectory.speed[{i}]"
         _check_keys(src, item, {"at_s", "mm_per_s"}, path, "trajectory.speed")
-        at_s = _number(src, item, "at_s", f"{path}.at_s", tbl="trajectory.speed", lo=0.0,
-                       hi=duration_s)
-        v = _number(src, item, "mm_per_s", f"{path}.mm_per_s", tbl="trajectory.speed",
-                    lo=v_lo, hi=v_hi)
+        at_s = _number(
+            src, item, "at_s", f"{path}.at_s", tbl="trajectory.speed", lo=0.0, hi=duration_s
+        )
+        v = _number(
+            src, item, "mm_per_s", f"{path}.mm_per_s", tbl="trajectory.speed", lo=v_lo, hi=v_hi
+        )
         assert at_s is not None and v is not None
         if speeds and at_s <= speeds[-1].at_s:
-            raise src.error(f"{path}.at_s", f"{at_s} must be later than the previous "
-                            f"change at {speeds[-1].at_s}", "trajectory.speed")
+            raise src.error(
+                f"{path}.at_s",
+                f"{at_s} must be later than the previous change at {speeds[-1].at_s}",
+                "trajectory.speed",
+            )
         speeds.append(SpeedChange(at_s, v))
     if speeds[0].at_s != 0.0:
-        raise src.error("trajectory.speed[0].at_s", f"{speeds[0].at_s} must be 0.0",
-                        "trajectory.speed")
+        raise src.error(
+            "trajectory.speed[0].at_s", f"{speeds[0].at_s} must be 0.0", "trajectory.speed"
+        )
 
     loads = []
     raw_loads = data.get("load", [])
     if not isinstance(raw_loads, list):
-        raise src.error("load", f"{_short(raw_loads)} is not an array of tables; give "
-                        "[[load]] tables with force_kN and at_s or from_mm")
+        raise src.error(
+            "load",
+            f"{_short(raw_loads)} is not an array of tables; give "
+            "[[load]] tables with force_kN and at_s or from_mm",
+        )
     f_lo, f_hi = ranges.force_kN
     for i, item in enumerate(raw_loads):
         path = f"load[{i}]"
         _check_keys(src, item, {"at_s", "from_mm", "force_kN", "ramp_s"}, path, "load")
         force = _number(src, item, "force_kN", f"{path}.force_kN", tbl="load", lo=f_lo, hi=f_hi)
-        at_s = _number(src, item, "at_s", f"{path}.at_s", tbl="load", lo=0.0, hi=duration_s,
-                       required=False)
-        from_mm = _number(src, item, "from_mm", f"{path}.from_mm", tbl="load", lo=pos_lo,
-                          hi=pos_hi, required=False)
-        ramp_s = _number(src, item, "ramp_s", f"{path}.ramp_s", tbl="load", lo=0.0,
-                         hi=DURATION_MAX_S, required=False, default=0.0)
+        at_s = _number(
+            src, item, "at_s", f"{path}.at_s", tbl="load", lo=0.0, hi=duration_s, required=False
+        )
+        from_mm = _number(
+            src,
+            item,
+            "from_mm",
+            f"{path}.from_mm",
+            tbl="load",
+            lo=pos_lo,
+            hi=pos_hi,
+            required=False,
+        )
+        ramp_s = _number(
+            src,
+            item,
+            "ramp_s",
+            f"{path}.ramp_s",
+            tbl="load",
+            lo=0.0,
+            hi=DURATION_MAX_S,
+            required=False,
+            default=0.0,
+        )
         if (at_s is None) == (from_mm is None):
             raise src.error(f"{path}.force_kN", "give exactly one of at_s or from_mm", "load")
         assert force is not None and ramp_s is not None
@@ -510,23 +610,31 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     for key, value in expect_raw.items():
         if key == "safe_stop":
             if not isinstance(value, bool):
-                raise src.error(f"expect.{key}", f"{_short(value)} must be true or false",
-                                "expect")
+                raise src.error(f"expect.{key}", f"{_short(value)} must be true or false", "expect")
             expect_values[key] = value
         else:
             hi = 1.0 if key == "saturated_fraction_max" else None
-            expect_values[key] = _number(src, expect_raw, key, f"expect.{key}", tbl="expect",
-                                         lo=0.0, hi=hi)
+            expect_values[key] = _number(
+                src, expect_raw, key, f"expect.{key}", tbl="expect", lo=0.0, hi=hi
+            )
     faults = data.get("faults", {})
     if not isinstance(faults, dict):
         raise src.error("faults", f"{_short(faults)} is not a table; give a [faults] table")
     _check_faults(src, faults)
     return Scenario(
-        name=name, description=description, rig=rig, duration_s=duration_s,
-        period_s=period_s, start_position_mm=float(start_mm),  # type: ignore[arg-type]
+        name=name,
+        description=description,
+        rig=rig,
+        duration_s=duration_s,
+        period_s=period_s,
+        start_position_mm=float(start_mm),  # type: ignore[arg-type]
         trajectory_start_mm=float(traj_start),  # type: ignore[arg-type]
-        speeds=tuple(speeds), loads=tuple(loads), expect=Expect(**expect_values),
-        faults=faults, source=origin, controller_datasheet=controller_datasheet,
+        speeds=tuple(speeds),
+        loads=tuple(loads),
+        expect=Expect(**expect_values),
+        faults=faults,
+        source=origin,
+        controller_datasheet=controller_datasheet,
         rig_perturb=rig_perturb,
     )
 

@@ -12,14 +12,16 @@ stderr naming it), 1 for a failure while running (a user's law that dies while s
 
 from __future__ import annotations
 
+import argparse
 import logging
 import signal
 import sys
 import threading
 from collections.abc import Sequence
 
-from controller.config import load_config
+from controller.config import RigConfig, load_config
 from controller.estimators import ESTIMATORS
+from controller.loop import ControlLoop
 from controller.registry import BUILTIN, build_loop, read_gains
 from protocol.argparsing import OneLineParser
 from protocol.errors import ConfigError, HilError
@@ -30,23 +32,42 @@ EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
 
 def parser() -> OneLineParser:
     p = OneLineParser(prog="python -m controller", description=__doc__.split("\n")[0])
-    p.add_argument("--law", default="lugre",
-                   help=f"{' | '.join(BUILTIN)} | module:Class (default: lugre)")
-    p.add_argument("--bus", default="virtual",
-                   help="bus spec, e.g. virtual, zenoh:rig1?connect=...")
-    p.add_argument("--datasheet", "--rig", dest="datasheet", default="lab",
-                   help="the controller's datasheet: lab | machine (controller/configs) | a "
-                   "controller config TOML file (--rig is the older name)")
+    p.add_argument(
+        "--law", default="lugre", help=f"{' | '.join(BUILTIN)} | module:Class (default: lugre)"
+    )
+    p.add_argument(
+        "--bus", default="virtual", help="bus spec, e.g. virtual, zenoh:rig1?connect=..."
+    )
+    p.add_argument(
+        "--datasheet",
+        "--rig",
+        dest="datasheet",
+        default="lab",
+        help="the controller's datasheet: lab | machine (controller/configs) | a "
+        "controller config TOML file (--rig is the older name)",
+    )
     p.add_argument("--gains", default=None, help="TOML file replacing the law's [laws.*] table")
-    p.add_argument("--velocity", default=None, choices=sorted(ESTIMATORS),
-                   help="override the law's velocity estimator")
+    p.add_argument(
+        "--velocity",
+        default=None,
+        choices=sorted(ESTIMATORS),
+        help="override the law's velocity estimator",
+    )
     p.add_argument("--arm", action="store_true", help="allow sending on a real CAN interface")
-    p.add_argument("--exit-on-stop", action="store_true",
-                   help="return when the bench sends BenchSync Stop")
-    p.add_argument("--check", action="store_true",
-                   help="only build the law on its datasheet, open no bus; exit 0 or 2")
-    p.add_argument("--log-level", default="WARNING", type=str.upper,
-                   choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    p.add_argument(
+        "--exit-on-stop", action="store_true", help="return when the bench sends BenchSync Stop"
+    )
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="only build the law on its datasheet, open no bus; exit 0 or 2",
+    )
+    p.add_argument(
+        "--log-level",
+        default="WARNING",
+        type=str.upper,
+        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+    )
     return p
 
 
@@ -60,8 +81,9 @@ def main(argv: Sequence[str] | None = None, *, stop_event: threading.Event | Non
         print(f"controller: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     if threading.current_thread() is threading.main_thread():  # in a bench thread: not our logs
-        logging.basicConfig(level=args.log_level,
-                            format="%(asctime)s controller %(levelname)s %(message)s")
+        logging.basicConfig(
+            level=args.log_level, format="%(asctime)s controller %(levelname)s %(message)s"
+        )
     try:
         config = load_config(args.datasheet)
         gains = read_gains(args.gains) if args.gains else None
@@ -80,7 +102,12 @@ def main(argv: Sequence[str] | None = None, *, stop_event: threading.Event | Non
             close()
 
 
-def _serve(args, loop, config, stop_event: threading.Event | None) -> int:  # type: ignore[no-untyped-def]
+def _serve(
+    args: argparse.Namespace,
+    loop: ControlLoop,
+    config: RigConfig,
+    stop_event: threading.Event | None,
+) -> int:
     if args.check:
         return EXIT_OK
     from controller.node import ControllerNode, run  # the bus machinery only for a run

@@ -31,10 +31,21 @@ CONFIGS_DIR = Path(__file__).resolve().parent / "configs"
 DBC_PRESSURE_MAX_PA = 40e6
 
 PLANT_KEYS: dict[str, bool] = {  # key -> required
-    "name": True, "mass_kg": True, "piston_diameter_m": True, "cylinder_groups": True,
-    "group_mask": True, "thrust_pressure_max_Pa": True, "thrust_min_N": False, "period_s": True,
-    "encoder_resolution_m": True, "viscous_N_s_per_m": False, "sigma0_N_per_m": False,
-    "coulomb_N": False, "stiction_N": False, "stribeck_m_per_s": False, "top_speed_m_per_s": False,
+    "name": True,
+    "mass_kg": True,
+    "piston_diameter_m": True,
+    "cylinder_groups": True,
+    "group_mask": True,
+    "thrust_pressure_max_Pa": True,
+    "thrust_min_N": False,
+    "period_s": True,
+    "encoder_resolution_m": True,
+    "viscous_N_s_per_m": False,
+    "sigma0_N_per_m": False,
+    "coulomb_N": False,
+    "stiction_N": False,
+    "stribeck_m_per_s": False,
+    "top_speed_m_per_s": False,
 }
 
 
@@ -64,28 +75,48 @@ class RigConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError(f"plant.name: expected a non-empty string, got {self.name!r}")
-        groups = tuple(self.cylinder_groups) if isinstance(self.cylinder_groups, list | tuple) \
-            else None
-        if (not groups or len(groups) > 4
-                or not all(isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 64
-                           for n in groups)):
+        groups = (
+            tuple(self.cylinder_groups) if isinstance(self.cylinder_groups, list | tuple) else None
+        )
+        if (
+            not groups
+            or len(groups) > 4
+            or not all(
+                isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 64 for n in groups
+            )
+        ):
             raise ConfigError(
                 f"plant.cylinder_groups: expected 1-4 groups (GroupMask has 4 bits) of 1..64 "
                 f"cylinders each, got {short(self.cylinder_groups)}"
             )
         object.__setattr__(self, "cylinder_groups", groups)
         mask = self.group_mask
-        if (isinstance(mask, bool) or not isinstance(mask, int)
-                or not 1 <= mask < (1 << len(groups))):
+        if (
+            isinstance(mask, bool)
+            or not isinstance(mask, int)
+            or not 1 <= mask < (1 << len(groups))
+        ):
             raise ConfigError(
                 f"plant.group_mask: {mask!r} must select at least one of the {len(groups)} "
                 f"group(s): 1..{(1 << len(groups)) - 1}"
             )
-        for key in ("mass_kg", "piston_diameter_m", "thrust_pressure_max_Pa", "period_s",
-                    "encoder_resolution_m"):
+        for key in (
+            "mass_kg",
+            "piston_diameter_m",
+            "thrust_pressure_max_Pa",
+            "period_s",
+            "encoder_resolution_m",
+        ):
             check_positive(f"plant.{key}", getattr(self, key))
-        for key in ("thrust_min_N", "viscous_N_s_per_m", "sigma0_N_per_m", "coulomb_N",
-                    "stiction_N", "stribeck_m_per_s", "top_speed_m_per_s"):
+        for key in (
+            "thrust_min_N",
+            "viscous_N_s_per_m",
+            "sigma0_N_per_m",
+            "coulomb_N",
+            "stiction_N",
+            "stribeck_m_per_s",
+            "top_speed_m_per_s",
+        ):
             check_nonnegative(f"plant.{key}", getattr(self, key))
         if self.thrust_pressure_max_Pa > DBC_PRESSURE_MAX_PA:
             raise ConfigError(
@@ -120,10 +151,15 @@ class RigConfig:
 
     def plant_spec(self) -> PlantSpec:
         return PlantSpec(
-            mass_kg=self.mass_kg, thrust_min_N=self.thrust_min_N, thrust_max_N=self.thrust_max_N,
-            period_s=self.period_s, encoder_resolution_m=self.encoder_resolution_m,
-            viscous_N_s_per_m=self.viscous_N_s_per_m, sigma0_N_per_m=self.sigma0_N_per_m,
-            coulomb_N=self.coulomb_N, stiction_N=self.stiction_N,
+            mass_kg=self.mass_kg,
+            thrust_min_N=self.thrust_min_N,
+            thrust_max_N=self.thrust_max_N,
+            period_s=self.period_s,
+            encoder_resolution_m=self.encoder_resolution_m,
+            viscous_N_s_per_m=self.viscous_N_s_per_m,
+            sigma0_N_per_m=self.sigma0_N_per_m,
+            coulomb_N=self.coulomb_N,
+            stiction_N=self.stiction_N,
             stribeck_m_per_s=self.stribeck_m_per_s,
         )
 
@@ -132,8 +168,9 @@ class RigConfig:
         return dict(self.laws.get(name, {}))
 
 
-def _check_keys(section: str, table: Mapping[str, Any], valid: Mapping[str, bool],
-                source: str) -> None:
+def _check_keys(
+    section: str, table: Mapping[str, Any], valid: Mapping[str, bool], source: str
+) -> None:
     unknown = sorted(set(table) - set(valid))
     if unknown:
         raise ConfigError(
@@ -151,9 +188,11 @@ def parse_config(text: str, source: str = "<string>") -> RigConfig:
     """
     doc = parse_toml(text, source)
     if "rig" in doc and "plant" not in doc:
-        raise ConfigError(f"{source}: is the emulator's rig file, not a controller datasheet; "
-                          "the controller gets its own ([plant], [trajectory], [laws.*]), e.g. "
-                          f"{', '.join(sorted(p.stem for p in CONFIGS_DIR.glob('*.toml')))}")
+        raise ConfigError(
+            f"{source}: is the emulator's rig file, not a controller datasheet; "
+            "the controller gets its own ([plant], [trajectory], [laws.*]), e.g. "
+            f"{', '.join(sorted(p.stem for p in CONFIGS_DIR.glob('*.toml')))}"
+        )
     unknown = sorted(set(doc) - {"plant", "trajectory", "laws"})
     if unknown:
         raise ConfigError(
@@ -164,8 +203,15 @@ def parse_config(text: str, source: str = "<string>") -> RigConfig:
         raise ConfigError(f"{source}: missing section [plant]")
     _check_keys("plant", plant, PLANT_KEYS, source)
     for key, value in plant.items():
-        kinds = (int,) if key == "group_mask" else (list,) if key == "cylinder_groups" else \
-            (str,) if key == "name" else (float,)
+        kinds = (
+            (int,)
+            if key == "group_mask"
+            else (list,)
+            if key == "cylinder_groups"
+            else (str,)
+            if key == "name"
+            else (float,)
+        )
         if kinds != (list,):
             try:
                 check_value(value, kinds, f"plant.{key}")
@@ -184,8 +230,9 @@ def parse_config(text: str, source: str = "<string>") -> RigConfig:
     if not isinstance(laws, dict) or not all(isinstance(v, dict) for v in laws.values()):
         raise ConfigError(f"{source}: [laws] must hold tables [laws.<name>]")
     try:
-        return RigConfig(**plant, trajectory=TrajectoryParams(**trajectory), laws=laws,
-                         source=source)
+        return RigConfig(
+            **plant, trajectory=TrajectoryParams(**trajectory), laws=laws, source=source
+        )
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}") from err
     except (TypeError, ValueError, OverflowError) as err:

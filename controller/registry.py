@@ -52,7 +52,7 @@ def resolve(spec: str) -> type[Any]:
         raise ConfigError(f"--law {spec!r}: cannot import {module_name!r}: {err}") from err
     except SyntaxError as err:
         raise ConfigError(f"--law {spec!r}: {module_name!r} is not valid Python: {err}") from err
-    cls = getattr(module, class_name, None)
+    cls: type[Any] | None = getattr(module, class_name, None)
     if cls is None:
         raise ConfigError(f"--law {spec!r}: module {module_name!r} has no {class_name!r}")
     missing = [m for m in _REQUIRED if not callable(getattr(cls, m, None))]
@@ -97,13 +97,16 @@ def build_loop(
         raise ConfigError(f"{config.source}: has no [laws.{spec}] table")
     for key, value in table.items():  # a TOML integer beyond any float names itself
         if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 2**64:
-            raise ConfigError(f"law {spec!r} on {config.source}: {key}: an integer of "
-                              f"{len(str(abs(value)))} digits is out of range")
+            raise ConfigError(
+                f"law {spec!r} on {config.source}: {key}: an integer of "
+                f"{len(str(abs(value)))} digits is out of range"
+            )
     table_velocity = table.pop("velocity", None)
     try:
         chosen = velocity if velocity is not None else table_velocity
         estimator: VelocityEstimator = make_estimator(  # type: ignore[assignment]
-            chosen, resolution_m=config.encoder_resolution_m)
+            chosen, resolution_m=config.encoder_resolution_m
+        )
     except (TypeError, ValueError, OverflowError) as err:
         raise ConfigError(f"law {spec!r} on {config.source}: velocity: {err}") from None
     plant = config.plant_spec()
@@ -122,7 +125,7 @@ def build_loop(
         raise ConfigError(f"law {spec!r} on {config.source}: bad gains: {err}") from err
     if not getattr(law, "name", None) or spec in BUILTIN:
         try:
-            law.name = spec  # type: ignore[misc]
+            law.name = spec
         except AttributeError:
             pass
     return ControlLoop(law, estimator, plant, config.thrust_area_m2, config.trajectory)

@@ -91,8 +91,9 @@ class SandboxedLaw:
         step and the one before, or ``plant.period_s`` at the first step).
     """
 
-    def __init__(self, spec: str, plant: PlantSpec, gains: Mapping[str, Any],
-                 budget_s: float | None = None) -> None:
+    def __init__(
+        self, spec: str, plant: PlantSpec, gains: Mapping[str, Any], budget_s: float | None = None
+    ) -> None:
         self.spec = spec
         self.plant = plant
         self.gains = dict(gains)
@@ -110,14 +111,25 @@ class SandboxedLaw:
         self.close()
         self._buffer = b""
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "controller.sandbox"], stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE, stderr=None, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            [sys.executable, "-m", "controller.sandbox"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=None,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         try:
             gains = json.dumps(self.gains, default=str)
         except (TypeError, ValueError) as err:
             raise ConfigError(f"--law {self.spec!r}: gains are not plain values: {err}") from err
-        self._send({"op": "start", "spec": self.spec, "plant": dataclasses.asdict(self.plant),
-                    "gains": json.loads(gains), "path": [p for p in sys.path if p]})
+        self._send(
+            {
+                "op": "start",
+                "spec": self.spec,
+                "plant": dataclasses.asdict(self.plant),
+                "gains": json.loads(gains),
+                "path": [p for p in sys.path if p],
+            }
+        )
         reply = self._reply(START_TIMEOUT_S, budget=False)
         if not reply.get("ok"):
             message = str(reply.get("error", "failed"))
@@ -179,19 +191,22 @@ class SandboxedLaw:
                 self._buffer += chunk
                 if len(self._buffer) > REPLY_MAX_BYTES:
                     self.close()
-                    raise LawError(f"law {self.spec!r}: a reply longer than "
-                                   f"{REPLY_MAX_BYTES} bytes")
+                    raise LawError(
+                        f"law {self.spec!r}: a reply longer than {REPLY_MAX_BYTES} bytes"
+                    )
                 continue
             busy = time.perf_counter() - sent - (_run_delay_s(proc.pid) - delay0)
             if budget and busy > self.budget_s:
                 self.close()
                 raise LawOverrunError(
                     f"law {self.spec!r}: step() still running after {busy * 1e3:.0f} ms of "
-                    f"compute; the budget is one period, {self.budget_s * 1e3:.0f} ms")
+                    f"compute; the budget is one period, {self.budget_s * 1e3:.0f} ms"
+                )
             if not budget and time.perf_counter() - sent > timeout_s:
                 self.close()
-                raise LawError(f"law {self.spec!r}: no answer from its process within "
-                               f"{timeout_s:.0f} s")
+                raise LawError(
+                    f"law {self.spec!r}: no answer from its process within {timeout_s:.0f} s"
+                )
         line, self._buffer = self._buffer.split(b"\n", 1)
         try:
             reply = json.loads(line)
@@ -209,8 +224,13 @@ class SandboxedLaw:
         m = measurement
         if self.fixed_budget_s is None and m.dt_s > 0 and math.isfinite(m.dt_s):
             self.budget_s = m.dt_s  # the period the bench runs (BenchSync), not the datasheet's
-        self._send({"op": op, "m": [m.t_s, m.position_m, m.velocity_m_per_s, m.dt_s],
-                    "r": [reference.x_d_m, reference.v_d_m_per_s, reference.a_d_m_per_s2]})
+        self._send(
+            {
+                "op": op,
+                "m": [m.t_s, m.position_m, m.velocity_m_per_s, m.dt_s],
+                "r": [reference.x_d_m, reference.v_d_m_per_s, reference.a_d_m_per_s2],
+            }
+        )
         reply = self._reply(START_TIMEOUT_S, budget=True)
         busy = reply.get("busy_s", 0.0)
         self.last_busy_s = busy if isinstance(busy, float) else 0.0
@@ -219,7 +239,8 @@ class SandboxedLaw:
         if self.last_busy_s > self.budget_s:
             raise LawOverrunError(
                 f"law {self.spec!r}: step() took {self.last_busy_s * 1e3:.0f} ms of compute; the "
-                f"budget is one period, {self.budget_s * 1e3:.0f} ms")
+                f"budget is one period, {self.budget_s * 1e3:.0f} ms"
+            )
         return reply
 
     # ---- the ControlLaw interface ---------------------------------------------------------
@@ -228,8 +249,9 @@ class SandboxedLaw:
         self._call("init", measurement, reference)
         return 0
 
-    def step(self, state: int, measurement: Measurement,
-             reference: Reference) -> tuple[int, Command]:
+    def step(
+        self, state: int, measurement: Measurement, reference: Reference
+    ) -> tuple[int, Command]:
         reply = self._call("step", measurement, reference)
         thrust = _number(reply.get("u"), "the thrust")
         raw = reply.get("d") or {}
@@ -258,14 +280,18 @@ def _busy_since(t0: float, delay0: float) -> float:
 
 def _plain(command: Any) -> dict[str, Any]:
     if not isinstance(command, Command):
-        raise TypeError(f"step() returned {type(command).__name__}, expected "
-                        "(state, controller.api.Command)")
+        raise TypeError(
+            f"step() returned {type(command).__name__}, expected (state, controller.api.Command)"
+        )
     d = command.diagnostics
     diag = dataclasses.asdict(d) if isinstance(d, Diagnostics) else {}
     u = command.thrust_N
-    return {"u": u if isinstance(u, int | float) and not isinstance(u, bool) else str(u),
-            "d": {k: (v if isinstance(v, int | float | str | bool) else str(v))
-                  for k, v in diag.items()}}
+    return {
+        "u": u if isinstance(u, int | float) and not isinstance(u, bool) else str(u),
+        "d": {
+            k: (v if isinstance(v, int | float | str | bool) else str(v)) for k, v in diag.items()
+        },
+    }
 
 
 def _confine() -> None:
@@ -278,9 +304,12 @@ def _confine() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
         if os.getppid() == 1:  # the node was already gone
             os._exit(1)
-        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
-        limit = LAW_MEMORY_MAX_BYTES if hard == resource.RLIM_INFINITY \
+        _, hard = resource.getrlimit(resource.RLIMIT_AS)
+        limit = (
+            LAW_MEMORY_MAX_BYTES
+            if hard == resource.RLIM_INFINITY
             else min(hard, LAW_MEMORY_MAX_BYTES)
+        )
         resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
 
 
@@ -308,7 +337,7 @@ def _host() -> int:
             except ConfigError as err:
                 reply({"ok": False, "kind": "config", "error": str(err)})
                 continue
-            except Exception as err:  # noqa: BLE001 - the user's module raised while importing
+            except Exception as err:  # the user's module raised while importing
                 reply({"ok": False, "kind": "law", "error": f"{type(err).__name__}: {err}"})
                 continue
             try:
@@ -316,9 +345,14 @@ def _host() -> int:
                 law = cls.from_config(plant, request["gains"])
                 reply({"ok": True, "name": str(getattr(law, "name", "") or "")})
             except (ConfigError, TypeError) as err:
-                reply({"ok": False, "kind": "config",
-                       "error": f"law {request['spec']!r}: bad gains: {err}"})
-            except Exception as err:  # noqa: BLE001 - whatever the user's from_config raises
+                reply(
+                    {
+                        "ok": False,
+                        "kind": "config",
+                        "error": f"law {request['spec']!r}: bad gains: {err}",
+                    }
+                )
+            except Exception as err:  # whatever the user's from_config raises
                 reply({"ok": False, "kind": "law", "error": f"{type(err).__name__}: {err}"})
             continue
         m, r = Measurement(*request["m"]), Reference(*request["r"])
@@ -331,13 +365,19 @@ def _host() -> int:
             result = law.step(state, m, r)
             busy = _busy_since(t0, delay0)
             if not isinstance(result, tuple) or len(result) != 2:
-                raise TypeError(f"step() returned {type(result).__name__}, expected "
-                                "(state, Command)")
+                raise TypeError(
+                    f"step() returned {type(result).__name__}, expected (state, Command)"
+                )
             state = result[0]
             reply({"ok": True, "busy_s": busy, **_plain(result[1])})
-        except Exception as err:  # noqa: BLE001 - whatever the user's law raises is its fault
-            reply({"ok": False, "busy_s": _busy_since(t0, delay0),
-                   "error": f"{type(err).__name__}: {str(err)[:200]}"})
+        except Exception as err:  # whatever the user's law raises is its fault
+            reply(
+                {
+                    "ok": False,
+                    "busy_s": _busy_since(t0, delay0),
+                    "error": f"{type(err).__name__}: {str(err)[:200]}",
+                }
+            )
     return 0
 
 

@@ -35,13 +35,15 @@ class OneLineParser(argparse.ArgumentParser):
 
 def finite_float(lo: float, hi: float, *, unit: str = "") -> Callable[[str], float]:
     """An argparse type: a finite number in ``[lo, hi]``."""
+
     def parse(text: str) -> float:
         rng = f"[{lo:g}, {hi:g}]{' ' + unit if unit else ''}"
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(
-                f"{text[:40]!r} is not a number; valid: {rng}") from None
+                f"{text[:40]!r} is not a number; valid: {rng}"
+            ) from None
         if not math.isfinite(value) or not lo <= value <= hi:
             raise argparse.ArgumentTypeError(f"{text[:40]!r} is out of range; valid: {rng}")
         return value
@@ -51,6 +53,7 @@ def finite_float(lo: float, hi: float, *, unit: str = "") -> Callable[[str], flo
 
 def bounded_int(lo: int, hi: int) -> Callable[[str], int]:
     """An argparse type: an integer in ``[lo, hi]``."""
+
     def parse(text: str) -> int:
         try:
             value = int(text) if len(text) <= 40 else None

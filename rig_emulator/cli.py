@@ -46,38 +46,76 @@ def build_parser() -> OneLineParser:
             "RigFeedback, RigPressures, RigTruth and Heartbeat_Rig. See docs/rig.md."
         ),
     )
-    parser.add_argument("--rig", required=True, metavar="lab|machine|FILE",
-                        help="parameter set: 'lab', 'machine' (rig_emulator/rigs/*.toml) or a TOML "
-                             "file with the same keys")
-    parser.add_argument("--bus", required=True, metavar="SPEC",
-                        help="bus spec for protocol.bus.open_bus: 'virtual[:CHANNEL]' (one "
-                             "process), 'zenoh:CHANNEL?connect=tcp/127.0.0.1:PORT', "
-                             "'socketcan:can0', ...")
-    parser.add_argument("--start-position-mm", type=_position_mm(), default=None, metavar="X",
-                        help="initial position of the plant in mm (default: the rig file's "
-                             "start_position_m; must lie inside the stroke)")
-    parser.add_argument("--latency-s", type=finite_float(0.0, LATENCY_MAX_S, unit="s"),
-                        default=0.0, metavar="S",
-                        help="lockstep only: ThrustCmd(k) applies from t_k + S instead of t_k "
-                             "(default 0). In realtime mode commands apply when they arrive.")
-    parser.add_argument("--seed", type=SEED, default=None, metavar="N",
-                        help="seed of the gauge noise (pressure_noise_std_Pa of the rig file) "
-                             "and of the fault injection (default: unseeded)")
-    parser.add_argument("--faults", default=None, metavar="FILE",
-                        help="TOML file of rig-side faults ([faults] with encoder, gauge, valve, "
-                             "load, friction tables; see rig_emulator/plant_faults.py)")
-    parser.add_argument("--exit-on-stop", action="store_true",
-                        help="exit with status 0 when a BenchSync Stop arrives (the bench uses "
-                             "it); otherwise go to Ready and wait for the next run")
-    parser.add_argument("--arm", action="store_true",
-                        help="allow sending on a real CAN interface (without it a real bus is "
-                             "receive-only; virtual and zenoh need no arming)")
-    parser.add_argument("--check", action="store_true",
-                        help="only check the rig file, the faults and the start position, open "
-                             "no bus; exit 0 (valid) or 2 (the one-line reason on stderr)")
-    parser.add_argument("--log-level", default="WARNING",
-                        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
-                        help="logging level on stderr (default WARNING)")
+    parser.add_argument(
+        "--rig",
+        required=True,
+        metavar="lab|machine|FILE",
+        help="parameter set: 'lab', 'machine' (rig_emulator/rigs/*.toml) or a TOML "
+        "file with the same keys",
+    )
+    parser.add_argument(
+        "--bus",
+        required=True,
+        metavar="SPEC",
+        help="bus spec for protocol.bus.open_bus: 'virtual[:CHANNEL]' (one "
+        "process), 'zenoh:CHANNEL?connect=tcp/127.0.0.1:PORT', "
+        "'socketcan:can0', ...",
+    )
+    parser.add_argument(
+        "--start-position-mm",
+        type=_position_mm(),
+        default=None,
+        metavar="X",
+        help="initial position of the plant in mm (default: the rig file's "
+        "start_position_m; must lie inside the stroke)",
+    )
+    parser.add_argument(
+        "--latency-s",
+        type=finite_float(0.0, LATENCY_MAX_S, unit="s"),
+        default=0.0,
+        metavar="S",
+        help="lockstep only: ThrustCmd(k) applies from t_k + S instead of t_k "
+        "(default 0). In realtime mode commands apply when they arrive.",
+    )
+    parser.add_argument(
+        "--seed",
+        type=SEED,
+        default=None,
+        metavar="N",
+        help="seed of the gauge noise (pressure_noise_std_Pa of the rig file) "
+        "and of the fault injection (default: unseeded)",
+    )
+    parser.add_argument(
+        "--faults",
+        default=None,
+        metavar="FILE",
+        help="TOML file of rig-side faults ([faults] with encoder, gauge, valve, "
+        "load, friction tables; see rig_emulator/plant_faults.py)",
+    )
+    parser.add_argument(
+        "--exit-on-stop",
+        action="store_true",
+        help="exit with status 0 when a BenchSync Stop arrives (the bench uses "
+        "it); otherwise go to Ready and wait for the next run",
+    )
+    parser.add_argument(
+        "--arm",
+        action="store_true",
+        help="allow sending on a real CAN interface (without it a real bus is "
+        "receive-only; virtual and zenoh need no arming)",
+    )
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="only check the rig file, the faults and the start position, open "
+        "no bus; exit 0 (valid) or 2 (the one-line reason on stderr)",
+    )
+    parser.add_argument(
+        "--log-level",
+        default="WARNING",
+        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+        help="logging level on stderr (default WARNING)",
+    )
     return parser
 
 
@@ -113,8 +151,9 @@ def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = 
         print(f"rig_emulator: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     if threading.current_thread() is threading.main_thread():  # in a bench thread: not our logs
-        logging.basicConfig(level=args.log_level, stream=sys.stderr,
-                            format="rig_emulator %(levelname)s %(message)s")
+        logging.basicConfig(
+            level=args.log_level, stream=sys.stderr, format="rig_emulator %(levelname)s %(message)s"
+        )
     from protocol.bus import open_bus
     from rig_emulator.node import RigNode, run
     from rig_emulator.params import load_rig
@@ -128,9 +167,11 @@ def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = 
             raise ConfigError(
                 f"--start-position-mm {args.start_position_mm!r} is outside the stroke of rig "
                 f"{params.name!r}: [{params.stroke_min_m * 1e3:g}, {params.stroke_max_m * 1e3:g}]"
-                " mm")
-        node = RigNode(params, start_position_m=start, latency_s=args.latency_s, seed=args.seed,
-                       faults=faults)
+                " mm"
+            )
+        node = RigNode(
+            params, start_position_m=start, latency_s=args.latency_s, seed=args.seed, faults=faults
+        )
     except HilError as err:
         print(f"rig_emulator: error: {err}", file=sys.stderr)
         return EXIT_USAGE
@@ -159,9 +200,12 @@ def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = 
     finally:
         bus.shutdown()
     drops = node.dropped_frames
-    print(f"rig_emulator: exit ({reason}); state {node.state}, {node.sync_count} syncs, "
-          f"dropped crc={drops['crc_errors']} counter={drops['counter_errors']} "
-          f"rejected={drops['rejected']}", file=sys.stderr)
+    print(
+        f"rig_emulator: exit ({reason}); state {node.state}, {node.sync_count} syncs, "
+        f"dropped crc={drops['crc_errors']} counter={drops['counter_errors']} "
+        f"rejected={drops['rejected']}",
+        file=sys.stderr,
+    )
     if node.last_rejected:
         print(f"rig_emulator: last rejected frame: {node.last_rejected}", file=sys.stderr)
     return status

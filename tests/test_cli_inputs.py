@@ -33,8 +33,14 @@ mm_per_s = 1.0
 
 def _run(module: str, *args: str | bytes, cwd: Path = REPO) -> subprocess.CompletedProcess[bytes]:
     env = {**os.environ, "PYTHONPATH": str(REPO), "CI": "1"}
-    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, env=env,
-                          cwd=cwd, timeout=120, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", module, *args],
+        capture_output=True,
+        env=env,
+        cwd=cwd,
+        timeout=120,
+        check=False,
+    )
 
 
 def _one_line(proc: subprocess.CompletedProcess[bytes]) -> str:
@@ -66,18 +72,34 @@ def _top(text: str, line: str) -> str:
 BENCH_CASES = [  # (scenario edit, extra args, what the one line must say)
     (lambda t: _top(t, "load = 5"), [], r"s.toml:4: load: 5 is not an array of tables"),
     (lambda t: _top(t, "expect = 5"), [], r"s.toml:4: expect: 5 is not a table"),
-    (lambda t: t.replace("duration_s = 1.0", "duration_s = 1.0\nperiod_s = 1.0"), [],
-     r"s.toml:3: period_s: 1.0 is out of range; valid: in [0.001, 0.65535]"),
-    (lambda t: t.replace("mm_per_s = 1.0", "mm_per_s = nan"), [],
-     "s.toml:10: trajectory.speed[0].mm_per_s: nan is out of range; valid: in [-32.768, 32.767]"),
-    (lambda t: t.replace("duration_s = 1.0", "duration_s = 1" + "0" * 400), [],
-     r"duration_s: an integer of 401 digits is out of range"),
+    (
+        lambda t: t.replace("duration_s = 1.0", "duration_s = 1.0\nperiod_s = 1.0"),
+        [],
+        r"s.toml:3: period_s: 1.0 is out of range; valid: in [0.001, 0.65535]",
+    ),
+    (
+        lambda t: t.replace("mm_per_s = 1.0", "mm_per_s = nan"),
+        [],
+        "s.toml:10: trajectory.speed[0].mm_per_s: nan is out of range; valid: in [-32.768, 32.767]",
+    ),
+    (
+        lambda t: t.replace("duration_s = 1.0", "duration_s = 1" + "0" * 400),
+        [],
+        r"duration_s: an integer of 401 digits is out of range",
+    ),
     (lambda t: t + "[faults]\nrig = " + "[" * 2000 + "]" * 2000 + "\n", [], r"nested too deep"),
-    (lambda t: t.replace('rig = "lab"', 'rig = "lab"\ncontroller_datasheet = 3'), [],
-     r"controller_datasheet: 3 must name a controller datasheet"),
-    (lambda t: t.replace('rig = "lab"', '[rig]\nname = "lab"\n[rig.perturb]\n'
-                         '"friction.sigma9" = 0.5\n[x]').replace("[x]\n", ""), [],
-     r"'friction.sigma9' is not a number of the rig file; valid keys:"),
+    (
+        lambda t: t.replace('rig = "lab"', 'rig = "lab"\ncontroller_datasheet = 3'),
+        [],
+        r"controller_datasheet: 3 must name a controller datasheet",
+    ),
+    (
+        lambda t: t.replace(
+            'rig = "lab"', '[rig]\nname = "lab"\n[rig.perturb]\n"friction.sigma9" = 0.5\n[x]'
+        ).replace("[x]\n", ""),
+        [],
+        r"'friction.sigma9' is not a number of the rig file; valid keys:",
+    ),
     (lambda t: t, ["--seed", "-3"], r"argument --seed: '-3' is not an integer in [0, "),
     (lambda t: t, ["--latency-s", "inf"], r"argument --latency-s: 'inf' is out of range"),
     (lambda t: t, ["--bus", "socketcan:can0", "--arm"], r"cannot open the socketcan interface"),
@@ -97,8 +119,9 @@ def test_bench_run_bad_input(tmp_path: Path, edit, args: list[str], says: str) -
 
 def test_bench_run_latin1_scenario_and_out_on_a_file(tmp_path: Path, a_file: str) -> None:
     path = tmp_path / "latin1.toml"
-    path.write_bytes(SHORT.replace('name = "short"', 'name = "short"\ndescription = "Gerät"')
-                     .encode("latin-1"))
+    path.write_bytes(
+        SHORT.replace('name = "short"', 'name = "short"\ndescription = "Gerät"').encode("latin-1")
+    )
     assert "not UTF-8 text (byte" in _one_line(_run("bench", "run", str(path)))
     line = _one_line(_run("bench", "run", _scenario(tmp_path, SHORT), "--out", a_file))
     assert f"--out {a_file}: is a file" in line
@@ -112,25 +135,49 @@ def test_non_utf8_bytes_on_the_command_line(tmp_path: Path) -> None:
 
 
 NODE_CASES = [
-    ("rig_emulator", ["--rig", "lab", "--bus", "virtual", "--start-position-mm", "nan"],
-     "argument --start-position-mm: 'nan' is out of range; valid: [-41943, 41943] mm"),
-    ("rig_emulator", ["--rig", "lab", "--bus", "virtual", "--start-position-mm", "900"],
-     "--start-position-mm 900.0 is outside the stroke of rig 'lab': [0, 500] mm"),
-    ("rig_emulator", ["--rig", "lab", "--bus", "socketcan:can0", "--arm"],
-     "cannot open the socketcan interface"),
+    (
+        "rig_emulator",
+        ["--rig", "lab", "--bus", "virtual", "--start-position-mm", "nan"],
+        "argument --start-position-mm: 'nan' is out of range; valid: [-41943, 41943] mm",
+    ),
+    (
+        "rig_emulator",
+        ["--rig", "lab", "--bus", "virtual", "--start-position-mm", "900"],
+        "--start-position-mm 900.0 is outside the stroke of rig 'lab': [0, 500] mm",
+    ),
+    (
+        "rig_emulator",
+        ["--rig", "lab", "--bus", "socketcan:can0", "--arm"],
+        "cannot open the socketcan interface",
+    ),
     ("rig_emulator", ["--rig", "nowhere", "--bus", "virtual"], "neither a shipped rig"),
     ("rig_emulator", ["--rig", "lab", "--bus", "virtual", "--seed", "1e3"], "argument --seed"),
-    ("controller", ["--law", "pid", "--datasheet", "lab", "--velocity", "psychic"],
-     "invalid choice: 'psychic'"),
-    ("controller", ["--law", "lugre", "--bus", "socketcan:can0", "--arm"],
-     "cannot open the socketcan interface"),
-    ("controller", ["--datasheet", "rig_emulator/rigs/lab.toml"],
-     "is the emulator's rig file, not a controller datasheet"),
+    (
+        "controller",
+        ["--law", "pid", "--datasheet", "lab", "--velocity", "psychic"],
+        "invalid choice: 'psychic'",
+    ),
+    (
+        "controller",
+        ["--law", "lugre", "--bus", "socketcan:can0", "--arm"],
+        "cannot open the socketcan interface",
+    ),
+    (
+        "controller",
+        ["--datasheet", "rig_emulator/rigs/lab.toml"],
+        "is the emulator's rig file, not a controller datasheet",
+    ),
     ("controller", ["--law", "tests.controller.misbehaving_laws:NoSuchLaw"], "has no 'NoSuchLaw'"),
-    ("bench", ["rig", "--rig", "lab", "--bus", "virtual", "--latency-s", "-1"],
-     "argument --latency-s: '-1' is out of range; valid: [0, 60] s"),
-    ("bench", ["controller", "--law", "pid", "--datasheet", "no-such-sheet"],
-     "'no-such-sheet' is neither a shipped config (lab, machine) nor a TOML file"),
+    (
+        "bench",
+        ["rig", "--rig", "lab", "--bus", "virtual", "--latency-s", "-1"],
+        "argument --latency-s: '-1' is out of range; valid: [0, 60] s",
+    ),
+    (
+        "bench",
+        ["controller", "--law", "pid", "--datasheet", "no-such-sheet"],
+        "'no-such-sheet' is neither a shipped config (lab, machine) nor a TOML file",
+    ),
 ]
 
 
@@ -146,19 +193,43 @@ def test_a_gains_file_with_bad_values(tmp_path: Path) -> None:
     assert "law 'pid'" in line and "kp_N_per_m" in line
 
 
-OPTIONS = ["--controller", "--rig", "--bus", "--mode", "--seed", "--latency-s",
-           "--step-timeout-s", "--faults"]
-VALUES = st.one_of(st.sampled_from(["nan", "-inf", "-1", "1e999", "9" * 30, "", "lab",
-                                    "virtual", "zenoh:x?y=z", "socketcan:can0", "a:b"]),
-                   st.text(st.characters(codec="utf-8", exclude_categories=["Cs"]),
-                           max_size=8))
+OPTIONS = [
+    "--controller",
+    "--rig",
+    "--bus",
+    "--mode",
+    "--seed",
+    "--latency-s",
+    "--step-timeout-s",
+    "--faults",
+]
+VALUES = st.one_of(
+    st.sampled_from(
+        [
+            "nan",
+            "-inf",
+            "-1",
+            "1e999",
+            "9" * 30,
+            "",
+            "lab",
+            "virtual",
+            "zenoh:x?y=z",
+            "socketcan:can0",
+            "a:b",
+        ]
+    ),
+    st.text(st.characters(codec="utf-8", exclude_categories=["Cs"]), max_size=8),
+)
 
 
-@settings(max_examples=8, deadline=None, suppress_health_check=[
-    HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(st.lists(st.tuples(st.sampled_from(OPTIONS), VALUES), min_size=1, max_size=3))
-def test_bench_run_random_options_end_in_one_line(a_file: str,
-                                                  options: list[tuple[str, str]]) -> None:
+def test_bench_run_random_options_end_in_one_line(
+    a_file: str, options: list[tuple[str, str]]
+) -> None:
     argv = [x for pair in options for x in pair]
     # --out on a file last: whatever the options, nothing runs, and the answer is one line
     _one_line(_run("bench", "run", "exp1", *argv, "--out", a_file))

@@ -34,8 +34,11 @@ from rig_emulator.params import load_rig, parse_rig
 from rig_emulator.plant_faults import load_faults, parse_faults
 
 REPO = Path(__file__).resolve().parents[1]
-FUZZ = settings(max_examples=120, deadline=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+FUZZ = settings(
+    max_examples=120,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 
 SCENARIO = (REPO / "bench" / "scenarios" / "sim3.toml").read_text()
 RIG = (REPO / "rig_emulator" / "rigs" / "lab.toml").read_text()
@@ -85,8 +88,11 @@ def _nested(depth: int) -> Any:
 
 
 NASTY = st.one_of(
-    st.text(max_size=12), st.integers(), st.sampled_from([10**400, -(10**400), 2**64, -1, 0]),
-    st.floats(allow_nan=True, allow_infinity=True), st.booleans(),
+    st.text(max_size=12),
+    st.integers(),
+    st.sampled_from([10**400, -(10**400), 2**64, -1, 0]),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.booleans(),
     st.lists(st.one_of(st.integers(), st.text(max_size=4)), max_size=3),
     st.dictionaries(st.text(min_size=1, max_size=5), st.integers(), max_size=2),
     st.integers(1, 400).map(_nested),
@@ -103,15 +109,19 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, int):
         return str(value)
     if isinstance(value, float):
-        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf") \
-            if math.isinf(value) else repr(value)
+        return (
+            "nan"
+            if math.isnan(value)
+            else ("inf" if value > 0 else "-inf")
+            if math.isinf(value)
+            else repr(value)
+        )
     if isinstance(value, str):
         return _toml_key(value)
     if isinstance(value, list):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     if isinstance(value, dict):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) \
-            + "}"
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) + "}"
     return _toml_key(str(value))  # dates and times
 
 
@@ -230,16 +240,20 @@ FILE_LOADERS: dict[str, tuple[str, Callable[[str], Any]]] = {
     "datasheet": (DATASHEET, load_config),
     "rig faults": (RIG_FAULTS, load_faults),
     "bus faults": (BUS_FAULTS, load_bus_faults),
-    "--faults": (RIG_FAULTS + BUS_FAULTS.replace("[faults.bus]", "[faults.bus]", 1),
-                 lambda p: load_faults_file(Path(p))),
+    "--faults": (
+        RIG_FAULTS + BUS_FAULTS.replace("[faults.bus]", "[faults.bus]", 1),
+        lambda p: load_faults_file(Path(p)),
+    ),
 }
 
 
 @pytest.mark.parametrize("what", sorted(FILE_LOADERS))
-@settings(max_examples=40, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(edits=st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), min_size=1,
-                      max_size=6))
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    edits=st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), min_size=1, max_size=6)
+)
 def test_files_with_bad_bytes(tmp_path: Path, what: str, edits: list[tuple[int, int]]) -> None:
     text, loader = FILE_LOADERS[what]
     path = tmp_path / "fuzz.toml"
@@ -252,8 +266,11 @@ def test_a_latin1_file_names_the_byte_and_the_fix(tmp_path: Path, what: str) -> 
     text, loader = FILE_LOADERS[what]
     path = tmp_path / "latin1.toml"
     path.write_bytes(("# Vortrieb: Schildmaschine, Gerät\n" + text).encode("latin-1"))
-    with pytest.raises(ConfigError, match=r"not UTF-8 text \(byte \d+: b'\\xe4'\); save it as "
-                                          r"UTF-8") as err:
+    with pytest.raises(
+        ConfigError,
+        match=r"not UTF-8 text \(byte \d+: b'\\xe4'\); save it as "
+        r"UTF-8",
+    ) as err:
         loader(str(path))
     assert "\n" not in str(err.value)
 
@@ -265,9 +282,27 @@ def _main(main: Callable[..., int], argv: list[str]) -> tuple[int, str]:
     return code, err.getvalue()
 
 
-ARG = st.one_of(st.sampled_from(["nan", "inf", "-inf", "-1", "1e400", "9" * 50, "", "x",
-                                 "0x10", "\udcff", "a\x00b", "lab", "machine", "1"]),
-                st.text(max_size=10))
+ARG = st.one_of(
+    st.sampled_from(
+        [
+            "nan",
+            "inf",
+            "-inf",
+            "-1",
+            "1e400",
+            "9" * 50,
+            "",
+            "x",
+            "0x10",
+            "\udcff",
+            "a\x00b",
+            "lab",
+            "machine",
+            "1",
+        ]
+    ),
+    st.text(max_size=10),
+)
 RIG_OPTIONS = ["--rig", "--start-position-mm", "--latency-s", "--seed", "--faults", "--log-level"]
 CTL_OPTIONS = ["--law", "--datasheet", "--gains", "--velocity", "--log-level"]
 

@@ -14,8 +14,13 @@ ALLOWED = {
     "controller": {"protocol"},
     "bench": {"protocol", "rig_emulator", "controller"},
 }
-PURE = ["rig_emulator/plant.py", "rig_emulator/sensors.py", "controller/api.py",
-        "controller/trajectory.py", "controller/estimators.py"]
+PURE = [
+    "rig_emulator/plant.py",
+    "rig_emulator/sensors.py",
+    "controller/api.py",
+    "controller/trajectory.py",
+    "controller/estimators.py",
+]
 IO_LIBS = {"can", "zenoh", "rerun", "cantools"}
 
 
@@ -66,17 +71,21 @@ def test_packages_import_only_what_they_may() -> None:
     assert offenders == []
 
 
-@pytest.mark.parametrize(("pkg", "source", "bad"), [
-    ("bench", "from rig_emulator.plant import advance\n", ["rig_emulator.plant"]),
-    ("bench", "import controller.lugre\n", ["controller.lugre"]),
-    ("bench", "from controller import config\n", ["controller.config"]),
-    ("bench", "from rig_emulator.cli import main\nfrom controller import cli\n", []),
-    ("controller", "from rig_emulator.params import RigParams\n", ["rig_emulator"]),
-    ("protocol", "import bench.runner\n", ["bench"]),
-    ("rig_emulator", "from protocol import codec\n", []),
-])
-def test_the_import_rule_catches_what_it_must(tmp_path: Path, pkg: str, source: str,
-                                              bad: list[str]) -> None:
+@pytest.mark.parametrize(
+    ("pkg", "source", "bad"),
+    [
+        ("bench", "from rig_emulator.plant import advance\n", ["rig_emulator.plant"]),
+        ("bench", "import controller.lugre\n", ["controller.lugre"]),
+        ("bench", "from controller import config\n", ["controller.config"]),
+        ("bench", "from rig_emulator.cli import main\nfrom controller import cli\n", []),
+        ("controller", "from rig_emulator.params import RigParams\n", ["rig_emulator"]),
+        ("protocol", "import bench.runner\n", ["bench"]),
+        ("rig_emulator", "from protocol import codec\n", []),
+    ],
+)
+def test_the_import_rule_catches_what_it_must(
+    tmp_path: Path, pkg: str, source: str, bad: list[str]
+) -> None:
     path = tmp_path / "x.py"
     path.write_text(source)
     assert _offenders(pkg, path) == [f"x.py imports {b}" for b in bad]
@@ -92,6 +101,10 @@ def test_pure_cores_use_no_bus_and_no_rerun() -> None:
 
 
 def test_rerun_is_used_in_one_place() -> None:
-    users = sorted(str(p.relative_to(REPO)) for pkg in ALLOWED for p in (REPO / pkg).rglob("*.py")
-                   if "rerun" in _imports(p))
+    users = sorted(
+        str(p.relative_to(REPO))
+        for pkg in ALLOWED
+        for p in (REPO / pkg).rglob("*.py")
+        if "rerun" in _imports(p)
+    )
     assert users == ["bench/viz.py"]

@@ -14,7 +14,8 @@ from bench.scenario import parse_scenario
 from protocol.errors import ConfigError
 from rig_emulator.params import load_rig
 
-SHORT = parse_scenario("""\
+SHORT = parse_scenario(
+    """\
 name = "inputs"
 duration_s = 1.6
 [rig]
@@ -29,7 +30,9 @@ mm_per_s = 1.0
 [[load]]
 at_s = 0.0
 force_kN = 300.0
-""", "inputs.toml")
+""",
+    "inputs.toml",
+)
 
 
 def test_the_emulator_runs_the_perturbed_rig_file_of_the_run_folder(tmp_path: Path) -> None:
@@ -44,8 +47,10 @@ def test_the_emulator_runs_the_perturbed_rig_file_of_the_run_folder(tmp_path: Pa
 
 
 def test_the_dut_gets_its_datasheet_never_the_rig_file(tmp_path: Path) -> None:
-    run = BenchRun(replace(SHORT, rig_perturb={"rig.mass_kg": 2.0}),
-                   RunOptions(out=tmp_path / "r", record_rrd=False))
+    run = BenchRun(
+        replace(SHORT, rig_perturb={"rig.mass_kg": 2.0}),
+        RunOptions(out=tmp_path / "r", record_rrd=False),
+    )
     rig_args, ctl_args = run._node_args()
     assert rig_args[rig_args.index("--rig") + 1] == str(tmp_path / "r" / "rig.toml")
     datasheet = Path(ctl_args[ctl_args.index("--datasheet") + 1])
@@ -53,12 +58,18 @@ def test_the_dut_gets_its_datasheet_never_the_rig_file(tmp_path: Path) -> None:
     assert not any("rig.toml" in a or "rigs" in a for a in ctl_args)
 
 
-@pytest.mark.parametrize(("rig", "chosen", "expected"), [
-    ("lab", None, "lab.toml"), ("machine", None, "machine.toml"),
-    ("lab-hydraulic", None, "lab.toml"), ("lab", "machine", "machine.toml"),
-])
-def test_the_datasheet_is_the_rig_family_or_the_scenarios_choice(rig: str, chosen: str | None,
-                                                                 expected: str) -> None:
+@pytest.mark.parametrize(
+    ("rig", "chosen", "expected"),
+    [
+        ("lab", None, "lab.toml"),
+        ("machine", None, "machine.toml"),
+        ("lab-hydraulic", None, "lab.toml"),
+        ("lab", "machine", "machine.toml"),
+    ],
+)
+def test_the_datasheet_is_the_rig_family_or_the_scenarios_choice(
+    rig: str, chosen: str | None, expected: str
+) -> None:
     s = replace(SHORT, rig=rig, controller_datasheet=chosen)
     assert Path(controller_datasheet(s)).name == expected
 
@@ -68,26 +79,34 @@ def test_a_rig_without_a_datasheet_family_says_what_to_set(tmp_path: Path) -> No
     text = (Path(__file__).resolve().parents[2] / "rig_emulator" / "rigs" / "lab.toml").read_text()
     rig.write_text(text.replace('name = "lab"', 'name = "tbm7"'))
     s = replace(SHORT, rig="mine.toml", source=str(tmp_path / "s.toml"))
-    with pytest.raises(ConfigError, match="family 'tbm7', which has no controller datasheet "
-                       r"\(lab, machine\); set controller_datasheet"):
+    with pytest.raises(
+        ConfigError,
+        match="family 'tbm7', which has no controller datasheet "
+        r"\(lab, machine\); set controller_datasheet",
+    ):
         controller_datasheet(s)
 
 
 def test_a_perturbation_that_breaks_the_rig_is_refused_before_the_run(tmp_path: Path) -> None:
     s = replace(SHORT, rig_perturb={"friction.coulomb_force_N": 2.0})  # above the stiction
-    with pytest.raises(ConfigError, match=r"stiction_force_N: .* \(stiction must not be below "
-                       "the Coulomb force\\)"):
+    with pytest.raises(
+        ConfigError,
+        match=r"stiction_force_N: .* \(stiction must not be below "
+        "the Coulomb force\\)",
+    ):
         run_scenario(s, RunOptions(out=tmp_path / "r", record_rrd=False))
     assert not (tmp_path / "r" / "can.log").exists()  # nothing ran
-    with pytest.raises(ConfigError, match="^mine: .*stiction"):
+    with pytest.raises(ConfigError, match=r"^mine: .*stiction"):
         check_rig_text((tmp_path / "r" / "rig.toml").read_text(), "mine")
 
 
 def test_the_perturbed_plant_changes_the_run(tmp_path: Path) -> None:
     longer = replace(SHORT, duration_s=6.0)
     nominal = run_scenario(longer, RunOptions(out=tmp_path / "n", record_rrd=False))
-    heavy = run_scenario(replace(longer, rig_perturb={"rig.mass_kg": 3.0}),
-                         RunOptions(out=tmp_path / "h", record_rrd=False))
+    heavy = run_scenario(
+        replace(longer, rig_perturb={"rig.mass_kg": 3.0}),
+        RunOptions(out=tmp_path / "h", record_rrd=False),
+    )
     n, h = nominal.summary["metrics"], heavy.summary["metrics"]
     assert n != h  # the same DUT and datasheet, another plant: other figures
     assert "rig.mass_kg" in (tmp_path / "h" / "scenario.toml").read_text()

@@ -62,22 +62,33 @@ def test_good_scenario_defaults_and_reference() -> None:
 @pytest.mark.parametrize(
     ("edit", "match"),
     [
-        (lambda t: t.replace("duration_s = 10.0", "duration_s = -1.0"),
-         r"good.toml:4: duration_s: -1.0 is out of range"),
-        (lambda t: t.replace("[start]\nposition_mm", "[start]\nposition_m"),
-         r"good.toml:6: start.position_m: unknown key; valid keys: \['position_mm'\]"),
-        (lambda t: t.replace("rig = \"lab\"", "rig = \"lab\"\ncolour = 3"),
-         r"good.toml:4: colour: unknown key"),
-        (lambda t: t.split("[trajectory]")[0] + "[expect]\n",
-         r"trajectory: missing"),
-        (lambda t: t.replace("mm_per_s = 0.5", "mm_per_s = 99.0"),
-         r"good.toml:14: trajectory.speed\[1\].mm_per_s: 99.0 is out of range; valid: in "
-         r"\[-32.768, 32.767\]"),  # the DBC's DesiredSpeed
-        (lambda t: t.replace("at_s = 5.0", "at_s = 0.0"),
-         r"trajectory.speed\[1\].at_s: 0.0 must be later"),
+        (
+            lambda t: t.replace("duration_s = 10.0", "duration_s = -1.0"),
+            r"good.toml:4: duration_s: -1.0 is out of range",
+        ),
+        (
+            lambda t: t.replace("[start]\nposition_mm", "[start]\nposition_m"),
+            r"good.toml:6: start.position_m: unknown key; valid keys: \['position_mm'\]",
+        ),
+        (
+            lambda t: t.replace('rig = "lab"', 'rig = "lab"\ncolour = 3'),
+            r"good.toml:4: colour: unknown key",
+        ),
+        (lambda t: t.split("[trajectory]")[0] + "[expect]\n", r"trajectory: missing"),
+        (
+            lambda t: t.replace("mm_per_s = 0.5", "mm_per_s = 99.0"),
+            r"good.toml:14: trajectory.speed\[1\].mm_per_s: 99.0 is out of range; valid: in "
+            r"\[-32.768, 32.767\]",
+        ),  # the DBC's DesiredSpeed
+        (
+            lambda t: t.replace("at_s = 5.0", "at_s = 0.0"),
+            r"trajectory.speed\[1\].at_s: 0.0 must be later",
+        ),
         (lambda t: t.replace("from_mm = 210.0\n", ""), r"load\[1\].force_kN: give exactly one"),
-        (lambda t: t.replace("force_kN = 300.0", "force_kN = \"lots\""),
-         r"load\[0\].force_kN: 'lots' is not a number"),
+        (
+            lambda t: t.replace("force_kN = 300.0", 'force_kN = "lots"'),
+            r"load\[0\].force_kN: 'lots' is not a number",
+        ),
         (lambda t: t.replace("settle_time_s_max", "settle_s_max"), r"expect.settle_s_max: unknown"),
         (lambda t: t + "oops", r"not valid TOML"),
     ],
@@ -102,14 +113,21 @@ def test_loads_by_time_and_by_position_with_a_ramp() -> None:
     assert s.load_kN(6.0, 211.0, fired) == 400.0
 
 
-@pytest.mark.parametrize(("extra", "match"), [
-    ('[[faults.bus.rule]]\nmessage = "ThrustCmd"\ndrop_rate = 2.0',
-     r"^good.toml:\d+: faults.bus.rule.drop_rate = 2.0 is outside \[0, 1\]$"),
-    ('[[faults.bus.rule]]\nmessage = "Thrust"',
-     r"^good.toml:\d+: faults.bus.rule.message: unknown message 'Thrust'; the DBC defines"),
-    ('[faults.bus]\nseed = "x"', r"^good.toml:\d+: faults.bus.seed: 'x' is not an integer$"),
-    ("[faults.cosmic]\nx = 1", r"^good.toml:\d+: faults.cosmic: unknown section; valid:"),
-])
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
+        (
+            '[[faults.bus.rule]]\nmessage = "ThrustCmd"\ndrop_rate = 2.0',
+            r"^good.toml:\d+: faults.bus.rule.drop_rate = 2.0 is outside \[0, 1\]$",
+        ),
+        (
+            '[[faults.bus.rule]]\nmessage = "Thrust"',
+            r"^good.toml:\d+: faults.bus.rule.message: unknown message 'Thrust'; the DBC defines",
+        ),
+        ('[faults.bus]\nseed = "x"', r"^good.toml:\d+: faults.bus.seed: 'x' is not an integer$"),
+        ("[faults.cosmic]\nx = 1", r"^good.toml:\d+: faults.cosmic: unknown section; valid:"),
+    ],
+)
 def test_bad_bus_faults_name_the_key_and_its_line(extra: str, match: str) -> None:
     text = GOOD + extra + "\n"
     with pytest.raises(ScenarioError, match=match) as err:

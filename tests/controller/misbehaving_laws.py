@@ -29,8 +29,9 @@ class _Base:
     def initial_state(self, measurement: Measurement, reference: Reference) -> int:
         return 0
 
-    def step(self, state: int, measurement: Measurement,
-             reference: Reference) -> tuple[int, Command]:
+    def step(
+        self, state: int, measurement: Measurement, reference: Reference
+    ) -> tuple[int, Command]:
         if state >= GOOD_STEPS:
             return state + 1, self.misbehave()
         return state + 1, Command(0.3 * self.plant.thrust_max_N)

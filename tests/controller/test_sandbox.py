@@ -25,13 +25,16 @@ def _steps(law: SandboxedLaw, n: int, dt_s: float = 0.08) -> None:
         state, _ = law.step(state, Measurement(k * dt_s, 0.2, 0.0, dt_s), Reference(0.2, 1e-3))
 
 
-@pytest.mark.parametrize(("name", "error", "says"), [
-    ("Raises", LawError, "ZeroDivisionError: the user's law divided by zero"),
-    ("ReturnsGarbage", LawError, "step() returned str"),
-    ("Exits", LawError, "its process ended (exit code 3)"),
-    ("EatsMemory", LawError, "MemoryError"),
-    ("Sleeps", LawOverrunError, "the budget is one period, 80 ms"),
-])
+@pytest.mark.parametrize(
+    ("name", "error", "says"),
+    [
+        ("Raises", LawError, "ZeroDivisionError: the user's law divided by zero"),
+        ("ReturnsGarbage", LawError, "step() returned str"),
+        ("Exits", LawError, "its process ended (exit code 3)"),
+        ("EatsMemory", LawError, "MemoryError"),
+        ("Sleeps", LawOverrunError, "the budget is one period, 80 ms"),
+    ],
+)
 def test_what_the_law_does_is_named(name: str, error: type[Exception], says: str) -> None:
     law = SandboxedLaw(f"{LAWS}:{name}", PLANT, {})
     try:
@@ -79,8 +82,14 @@ def test_a_spinning_law_dies_with_its_killed_node() -> None:
         "law._send({'op': 'step', 'm': [1, 0.2, 0, 0.08], 'r': [0.2, 0.001, 0]})  # it spins now\n"
         "os.kill(os.getpid(), signal.SIGKILL)\n"
     )
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+        timeout=60,
+    )
     host = int(proc.stdout.split()[0])
     with pytest.raises(psutil.NoSuchProcess):
         psutil.Process(host).wait(timeout=10)  # liveness guard: it is gone at once

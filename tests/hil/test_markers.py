@@ -23,18 +23,31 @@ def test_always():
 """
 
 
-@pytest.mark.parametrize(("options", "passed", "skipped"), [
-    ([], {"test_always"}, {"test_on_the_wall_clock", "test_on_the_real_rig"}),
-    (["--hil-realtime"], {"test_always", "test_on_the_wall_clock"}, {"test_on_the_real_rig"}),
-    (["--hil-mode", "realtime"], {"test_always", "test_on_the_wall_clock"},
-     {"test_on_the_real_rig"}),
-    (["--hil-bus", "socketcan:can0"], {"test_always"},
-     {"test_on_the_wall_clock", "test_on_the_real_rig"}),  # a real bus, but not armed
-    (["--hil-bus", "socketcan:can0", "--hil-arm"], {"test_always", "test_on_the_real_rig"},
-     {"test_on_the_wall_clock"}),
-])
-def test_markers_skip_and_run_as_documented(pytester: pytest.Pytester, options: list[str],
-                                            passed: set[str], skipped: set[str]) -> None:
+@pytest.mark.parametrize(
+    ("options", "passed", "skipped"),
+    [
+        ([], {"test_always"}, {"test_on_the_wall_clock", "test_on_the_real_rig"}),
+        (["--hil-realtime"], {"test_always", "test_on_the_wall_clock"}, {"test_on_the_real_rig"}),
+        (
+            ["--hil-mode", "realtime"],
+            {"test_always", "test_on_the_wall_clock"},
+            {"test_on_the_real_rig"},
+        ),
+        (
+            ["--hil-bus", "socketcan:can0"],
+            {"test_always"},
+            {"test_on_the_wall_clock", "test_on_the_real_rig"},
+        ),  # a real bus, but not armed
+        (
+            ["--hil-bus", "socketcan:can0", "--hil-arm"],
+            {"test_always", "test_on_the_real_rig"},
+            {"test_on_the_wall_clock"},
+        ),
+    ],
+)
+def test_markers_skip_and_run_as_documented(
+    pytester: pytest.Pytester, options: list[str], passed: set[str], skipped: set[str]
+) -> None:
     pytester.makepyfile(test_suite=SUITE)
     reprec = pytester.inline_run(*options)  # the plugin comes with the package (pytest11)
     done, skips, failed = reprec.listoutcomes()

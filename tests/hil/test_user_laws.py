@@ -14,7 +14,8 @@ import pytest
 from bench.runner import RunOptions, run_scenario
 from bench.scenario import parse_scenario
 
-SHORT = parse_scenario("""\
+SHORT = parse_scenario(
+    """\
 name = "user-law"
 duration_s = 2.0
 rig = "lab"
@@ -28,7 +29,9 @@ mm_per_s = 1.0
 [[load]]
 at_s = 0.0
 force_kN = 300.0
-""", "user-law.toml")
+""",
+    "user-law.toml",
+)
 LAWS = "tests.controller.misbehaving_laws"
 CASES = {  # law -> the DUT fault the bench must record
     "Raises": "InternalError",
@@ -44,8 +47,9 @@ CASES = {  # law -> the DUT fault the bench must record
 
 
 def _run(tmp_path: Path, law: str, bus: str):  # type: ignore[no-untyped-def]
-    return run_scenario(SHORT, RunOptions(controller=f"{LAWS}:{law}", bus=bus,
-                                          out=tmp_path / law, record_rrd=False))
+    return run_scenario(
+        SHORT, RunOptions(controller=f"{LAWS}:{law}", bus=bus, out=tmp_path / law, record_rrd=False)
+    )
 
 
 def _verdict(summary: dict) -> tuple[str, list[str]]:
@@ -75,8 +79,11 @@ def test_a_misbehaving_law_is_a_dut_fault_between_processes(tmp_path: Path, law:
     assert outcome == "fail" and result.exit_code == 1, reasons
     assert any(f"the controller latched Fault ({CASES[law]})" in r for r in reasons), reasons
     log = (result.folder / "controller.log").read_text()
-    words = {"Raises": "ZeroDivisionError: the user's law divided by zero",
-             "Exits": "its process ended (exit code 3)", "Sleeps": "the budget is one period"}
+    words = {
+        "Raises": "ZeroDivisionError: the user's law divided by zero",
+        "Exits": "its process ended (exit code 3)",
+        "Sleeps": "the budget is one period",
+    }
     assert words[law] in log  # the controller says what the law did
 
 

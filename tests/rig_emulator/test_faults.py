@@ -44,7 +44,7 @@ def test_file_format_and_errors_name_the_key(tmp_path: Path) -> None:
         parse_faults({"faults": {"load": [{"kind": "step", "from_s": 1.0, "from_mm": 2.0}]}})
     bad = tmp_path / "bad.toml"
     bad.write_text("[faults\n")
-    with pytest.raises(ConfigError, match="rig faults .*: not valid TOML"):
+    with pytest.raises(ConfigError, match=r"rig faults .*: not valid TOML"):
         load_faults(bad)
 
 
