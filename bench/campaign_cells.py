@@ -172,7 +172,7 @@ def _cell_scenario(
     """The scenario a cell runs, and the rig file text the worker must write next to it."""
     cell = with_faults(scenario, campaign.faults) if campaign.faults else scenario
     if _scenario_supports_perturb() and _rig_path(scenario) is None:
-        return replace(cell, rig_perturb=dict(factors)), None  # type: ignore[call-arg]
+        return replace(cell, rig_perturb=dict(factors)), None
     if not factors and _rig_path(scenario) is None:
         return cell, None
     try:

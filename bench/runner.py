@@ -30,13 +30,13 @@ import numpy as np
 
 from bench import node_inputs
 from bench import nodes as nodes_mod
+from bench.fault_tables import check_faults
 from bench.metrics import compute_metrics, judge
 from bench.recorder import Recorder
-from bench.fault_tables import check_faults
 from bench.scenario import Scenario, faults_to_toml
-from protocol.bus_faults import parse_bus_faults
 from protocol import bus as bus_mod
 from protocol import codec
+from protocol.bus_faults import parse_bus_faults
 from protocol.errors import ConfigError
 
 CONTROLLERS = ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited",

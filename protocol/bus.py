@@ -26,15 +26,15 @@ from __future__ import annotations
 import logging
 import urllib.parse
 from collections.abc import Sequence
-from pathlib import Path
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
 import can
 import can.broadcastmanager
-import cantools
 import can.interfaces
 import can.util
+import cantools
 
 from protocol.errors import ConfigError, NotArmedError
 

@@ -32,7 +32,6 @@ import numpy as np
 
 from protocol import codec
 from rig_emulator import sensors
-from rig_emulator.plant_faults import RigFaults
 from rig_emulator.params import RigParams
 from rig_emulator.plant import (
     PlantState,
@@ -43,6 +42,7 @@ from rig_emulator.plant import (
     thrust_force_N,
     with_time,
 )
+from rig_emulator.plant_faults import RigFaults
 
 LOG = logging.getLogger(__name__)
 

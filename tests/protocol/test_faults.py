@@ -8,8 +8,8 @@ import can
 import pytest
 
 from protocol import codec
-from protocol.errors import ConfigError
 from protocol.bus_faults import FaultInjectingBus, parse_bus_faults
+from protocol.errors import ConfigError
 
 CMD = {"ThrustEnable": 1, "Step": 0, "ThrustPressure": 10.0, "GroupMask": 1}
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 
 from protocol.errors import ConfigError
-from rig_emulator.plant_faults import load_faults, parse_faults
 from rig_emulator.node import RigNode
 from rig_emulator.params import load_rig
+from rig_emulator.plant_faults import load_faults, parse_faults
 
 from .conftest import Peers
 
