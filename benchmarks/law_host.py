@@ -19,10 +19,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from controller.api import Measurement, Reference  # noqa: E402
-from controller.config import load_config  # noqa: E402
-from controller.registry import resolve  # noqa: E402
-from controller.sandbox import SandboxedLaw  # noqa: E402
+from controller.api import Measurement, Reference
+from controller.config import load_config
+from controller.registry import resolve
+from controller.sandbox import SandboxedLaw
 
 SPEC = "tests.controller.user_law_example:FeedForwardPI"
 
