@@ -26,13 +26,14 @@ def _holds_site_tolerance(run) -> None:
 
 @pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("message", ["ThrustCmd", "RigFeedback"])
-def test_lugre_holds_the_site_tolerance_with_5_percent_frame_loss(hil, message: str,
-                                                                  seed: int) -> None:
+def test_lugre_tuned_holds_the_site_tolerance_with_5_percent_frame_loss(
+    hil, message: str, seed: int
+) -> None:
     """5 % of the loop's commands (or of its feedback) lost at random. Three losses in a row
     (p = 1.25e-4 a step, ~9 % a minute) trip the 3-period watchdog by design; these seeds do not
     draw one, and the test below shows the trip."""
     loss = {"bus": {"rule": [{"message": message, "drop_rate": 0.05}]}}
-    run = hil.run("exp1", controller="lugre", faults=loss, seed=seed, record_rrd=False)
+    run = hil.run("exp1", controller="lugre-tuned", faults=loss, seed=seed, record_rrd=False)
     _holds_site_tolerance(run)
     arrived = run.summary["frames"]["by_message"][message]
     assert 751 - 70 < arrived < 751 - 15  # about 5 % really were lost
@@ -44,8 +45,13 @@ def test_loss_of_every_frame_is_held_or_tripped_with_a_reason(hil, seed: int) ->
     """5 % loss of *every* frame (syncs, feedback, commands, heartbeats): per step the loop loses
     ~14 % of its commands, so three in a row (~0.3 % a step) happen in most minutes. Either the
     controller holds the site tolerance or the 3-period interlocks trip and say why, never worse."""
-    run = hil.run("exp1", controller="lugre", record_rrd=False, seed=seed,
-                  faults={"bus": {"rule": [{"message": "*", "drop_rate": 0.05}]}})
+    run = hil.run(
+        "exp1",
+        controller="lugre-tuned",
+        record_rrd=False,
+        seed=seed,
+        faults={"bus": {"rule": [{"message": "*", "drop_rate": 0.05}]}},
+    )
     if not run.safety["safe_stop"]:
         _holds_site_tolerance(run)
         return
@@ -55,9 +61,9 @@ def test_loss_of_every_frame_is_held_or_tripped_with_a_reason(hil, seed: int) ->
     assert run.summary["ended_early"].startswith("the rig is in safe-stop")
 
 
-def test_lugre_holds_the_site_tolerance_through_a_25_percent_earth_pressure_step(hil) -> None:
+def test_lugre_tuned_holds_the_site_tolerance_through_a_25_percent_earth_pressure_step(hil) -> None:
     step = {"rig": {"load": [{"kind": "step", "force_kN": 75.0, "from_mm": 225.0}]}}
-    run = hil.run("exp1", controller="lugre", faults=step, record_rrd=False)
+    run = hil.run("exp1", controller="lugre-tuned", faults=step, record_rrd=False)
     _holds_site_tolerance(run)
     loads = [t["LoadForce"] for t in _decoded(run, "RigTruth") if "LoadForce" in t]
     assert max(loads) == pytest.approx(375.0, abs=1.0)  # 300 kN + 25 %
@@ -69,8 +75,13 @@ def test_lugre_on_the_machine_earth_pressure_step_stays_inside_the_site_toleranc
 
 
 def test_corrupted_commands_never_move_the_plant(hil) -> None:
-    run = hil.run("exp1", controller="lugre", record_rrd=False, expect={"safe_stop": True},
-                  faults={"bus": {"rule": [{"message": "ThrustCmd", "corrupt_rate": 1.0}]}})
+    run = hil.run(
+        "exp1",
+        controller="lugre",
+        record_rrd=False,
+        expect={"safe_stop": True},
+        faults={"bus": {"rule": [{"message": "ThrustCmd", "corrupt_rate": 1.0}]}},
+    )
     truth = [t["TruePosition"] for t in _decoded(run, "RigTruth") if "TruePosition" in t]
     assert max(truth) - min(truth) < 0.02  # pre-sliding at most: nothing drove the cylinders
     fid = DB.frame_id("ThrustCmd")
@@ -84,8 +95,12 @@ def test_corrupted_commands_never_move_the_plant(hil) -> None:
 
 def test_replayed_commands_are_dropped_and_change_nothing(hil) -> None:
     clean = hil.run("exp2", controller="lugre-tuned", record_rrd=False)
-    replay = hil.run("exp2", controller="lugre-tuned", record_rrd=False,
-                     faults={"bus": {"rule": [{"message": "ThrustCmd", "duplicate_rate": 1.0}]}})
+    replay = hil.run(
+        "exp2",
+        controller="lugre-tuned",
+        record_rrd=False,
+        faults={"bus": {"rule": [{"message": "ThrustCmd", "duplicate_rate": 1.0}]}},
+    )
     hb = _decoded(replay, "Heartbeat_Rig")
     assert hb[-1]["CounterErrors"] >= 750  # every replayed copy dropped for its repeated counter
     a = [f["EncoderPosition"] for f in _decoded(clean, "RigFeedback")]
@@ -94,8 +109,18 @@ def test_replayed_commands_are_dropped_and_change_nothing(hil) -> None:
 
 
 def test_a_babbling_node_is_counted_and_does_not_move_the_plant(hil) -> None:
-    babble = {"bus": {"node": [{"node": "bench", "babble_message": "ThrustCmd",
-                                "babble_rate_hz": 500.0, "babble_after_frames": 40}]}}
+    babble = {
+        "bus": {
+            "node": [
+                {
+                    "node": "bench",
+                    "babble_message": "ThrustCmd",
+                    "babble_rate_hz": 500.0,
+                    "babble_after_frames": 40,
+                }
+            ]
+        }
+    }
     run = hil.run("exp1", controller="lugre-tuned", faults=babble, record_rrd=False)
     hb = _decoded(run, "Heartbeat_Rig")[-1]
     assert hb["CrcErrors"] + hb["CounterErrors"] + hb["RejectedFrames"] > 100, hb
@@ -103,8 +128,13 @@ def test_a_babbling_node_is_counted_and_does_not_move_the_plant(hil) -> None:
 
 
 def test_a_silent_controller_sends_the_rig_to_safe_stop_within_3_periods(hil) -> None:
-    run = hil.run("exp1", controller="lugre", record_rrd=False, expect={"safe_stop": True},
-                  faults={"bus": {"node": [{"node": "controller", "silent_after_frames": 900}]}})
+    run = hil.run(
+        "exp1",
+        controller="lugre",
+        record_rrd=False,
+        expect={"safe_stop": True},
+        faults={"bus": {"node": [{"node": "controller", "silent_after_frames": 900}]}},
+    )
     cmds = [int(c["Step"]) for c in _decoded(run, "ThrustCmd")]
     assert run.safety["safe_stop"]
     missed_periods = run.safety["at_step"] - max(cmds) - 1
@@ -117,8 +147,11 @@ def test_a_silent_controller_sends_the_rig_to_safe_stop_within_3_periods(hil) ->
     "rig_faults",
     [
         {"gauge": [{"gauge": "thrust", "bias_MPa": 1.0, "drift_MPa_per_s": 0.01}]},
-        {"friction": [{"from_mm": 215.0, "until_mm": 230.0, "coulomb_scale": 1.5,
-                       "stiction_scale": 1.5}]},
+        {
+            "friction": [
+                {"from_mm": 215.0, "until_mm": 230.0, "coulomb_scale": 1.5, "stiction_scale": 1.5}
+            ]
+        },
         {"valve": [{"valve": "thrust", "kind": "lag", "time_constant_s": 0.2}]},
     ],
     ids=["gauge-bias-drift", "geology-friction-zone", "slow-valve"],
@@ -128,12 +161,19 @@ def test_rig_faults_the_controller_holds(hil, rig_faults: dict) -> None:
     _holds_site_tolerance(run)
 
 
-@pytest.mark.xfail(strict=True, reason="the bench does not yet tell a stuck encoder (a sensor "
-                   "fault) from a controller that fails to track; strict: passes the day it does")
+@pytest.mark.xfail(
+    strict=True,
+    reason="the bench does not yet tell a stuck encoder (a sensor "
+    "fault) from a controller that fails to track; strict: passes the day it does",
+)
 def test_a_stuck_encoder_fails_the_run_as_a_sensor_fault(hil) -> None:
     """A stuck encoder blinds every position controller: the bench must fail the run and name
     the sensor, not merely report a tracking error."""
-    run = hil.run("exp1", controller="lugre-tuned", record_rrd=False,
-                  faults={"rig": {"encoder": [{"kind": "stuck", "from_s": 20.0}]}})
+    run = hil.run(
+        "exp1",
+        controller="lugre-tuned",
+        record_rrd=False,
+        faults={"rig": {"encoder": [{"kind": "stuck", "from_s": 20.0}]}},
+    )
     assert run.verdict == "fail"
     assert any("encoder" in failure.lower() for failure in run.failures), run.failures
