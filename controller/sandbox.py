@@ -49,6 +49,8 @@ from protocol.errors import ConfigError, HilError
 START_TIMEOUT_S = 30.0
 #: Longest reply line accepted from the host.
 REPLY_MAX_BYTES = 1 << 16
+#: Address space the law host may use: a law that allocates without bound fails alone.
+LAW_MEMORY_MAX_BYTES = 4 << 30
 _SATURATIONS = ("None", "Lower", "Upper")
 
 
@@ -85,14 +87,17 @@ class SandboxedLaw:
     :param spec: ``package.module:Class``.
     :param plant: the controller's datasheet view of the plant.
     :param gains: the law's table (JSON-able values).
-    :param budget_s: compute budget of one step (default: ``plant.period_s``).
+    :param budget_s: compute budget of one step (default: the period, the time between this
+        step and the one before, or ``plant.period_s`` at the first step).
     """
 
-    def __init__(self, spec: str, plant: PlantSpec, gains: Mapping[str, Any],
-                 budget_s: float | None = None) -> None:
+    def __init__(
+        self, spec: str, plant: PlantSpec, gains: Mapping[str, Any], budget_s: float | None = None
+    ) -> None:
         self.spec = spec
         self.plant = plant
         self.gains = dict(gains)
+        self.fixed_budget_s = budget_s
         self.budget_s = float(budget_s if budget_s is not None else plant.period_s)
         self.name = spec
         self._proc: subprocess.Popen[bytes] | None = None
@@ -106,14 +111,25 @@ class SandboxedLaw:
         self.close()
         self._buffer = b""
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "controller.sandbox"], stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE, stderr=None, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            [sys.executable, "-m", "controller.sandbox"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=None,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         try:
             gains = json.dumps(self.gains, default=str)
         except (TypeError, ValueError) as err:
             raise ConfigError(f"--law {self.spec!r}: gains are not plain values: {err}") from err
-        self._send({"op": "start", "spec": self.spec, "plant": dataclasses.asdict(self.plant),
-                    "gains": json.loads(gains), "path": [p for p in sys.path if p]})
+        self._send(
+            {
+                "op": "start",
+                "spec": self.spec,
+                "plant": dataclasses.asdict(self.plant),
+                "gains": json.loads(gains),
+                "path": [p for p in sys.path if p],
+            }
+        )
         reply = self._reply(START_TIMEOUT_S, budget=False)
         if not reply.get("ok"):
             message = str(reply.get("error", "failed"))
@@ -175,19 +191,22 @@ class SandboxedLaw:
                 self._buffer += chunk
                 if len(self._buffer) > REPLY_MAX_BYTES:
                     self.close()
-                    raise LawError(f"law {self.spec!r}: a reply longer than "
-                                   f"{REPLY_MAX_BYTES} bytes")
+                    raise LawError(
+                        f"law {self.spec!r}: a reply longer than {REPLY_MAX_BYTES} bytes"
+                    )
                 continue
             busy = time.perf_counter() - sent - (_run_delay_s(proc.pid) - delay0)
             if budget and busy > self.budget_s:
                 self.close()
                 raise LawOverrunError(
                     f"law {self.spec!r}: step() still running after {busy * 1e3:.0f} ms of "
-                    f"compute; the budget is one period, {self.budget_s * 1e3:.0f} ms")
+                    f"compute; the budget is one period, {self.budget_s * 1e3:.0f} ms"
+                )
             if not budget and time.perf_counter() - sent > timeout_s:
                 self.close()
-                raise LawError(f"law {self.spec!r}: no answer from its process within "
-                               f"{timeout_s:.0f} s")
+                raise LawError(
+                    f"law {self.spec!r}: no answer from its process within {timeout_s:.0f} s"
+                )
         line, self._buffer = self._buffer.split(b"\n", 1)
         try:
             reply = json.loads(line)
@@ -203,8 +222,15 @@ class SandboxedLaw:
         if self._proc is None:
             self._start()  # after a crash or an overrun: a fresh host for the next run
         m = measurement
-        self._send({"op": op, "m": [m.t_s, m.position_m, m.velocity_m_per_s, m.dt_s],
-                    "r": [reference.x_d_m, reference.v_d_m_per_s, reference.a_d_m_per_s2]})
+        if self.fixed_budget_s is None and m.dt_s > 0 and math.isfinite(m.dt_s):
+            self.budget_s = m.dt_s  # the period the bench runs (BenchSync), not the datasheet's
+        self._send(
+            {
+                "op": op,
+                "m": [m.t_s, m.position_m, m.velocity_m_per_s, m.dt_s],
+                "r": [reference.x_d_m, reference.v_d_m_per_s, reference.a_d_m_per_s2],
+            }
+        )
         reply = self._reply(START_TIMEOUT_S, budget=True)
         busy = reply.get("busy_s", 0.0)
         self.last_busy_s = busy if isinstance(busy, float) else 0.0
@@ -213,7 +239,8 @@ class SandboxedLaw:
         if self.last_busy_s > self.budget_s:
             raise LawOverrunError(
                 f"law {self.spec!r}: step() took {self.last_busy_s * 1e3:.0f} ms of compute; the "
-                f"budget is one period, {self.budget_s * 1e3:.0f} ms")
+                f"budget is one period, {self.budget_s * 1e3:.0f} ms"
+            )
         return reply
 
     # ---- the ControlLaw interface ---------------------------------------------------------
@@ -222,8 +249,9 @@ class SandboxedLaw:
         self._call("init", measurement, reference)
         return 0
 
-    def step(self, state: int, measurement: Measurement,
-             reference: Reference) -> tuple[int, Command]:
+    def step(
+        self, state: int, measurement: Measurement, reference: Reference
+    ) -> tuple[int, Command]:
         reply = self._call("step", measurement, reference)
         thrust = _number(reply.get("u"), "the thrust")
         raw = reply.get("d") or {}
@@ -252,18 +280,42 @@ def _busy_since(t0: float, delay0: float) -> float:
 
 def _plain(command: Any) -> dict[str, Any]:
     if not isinstance(command, Command):
-        raise TypeError(f"step() returned {type(command).__name__}, expected "
-                        "(state, controller.api.Command)")
+        raise TypeError(
+            f"step() returned {type(command).__name__}, expected (state, controller.api.Command)"
+        )
     d = command.diagnostics
     diag = dataclasses.asdict(d) if isinstance(d, Diagnostics) else {}
     u = command.thrust_N
-    return {"u": u if isinstance(u, int | float) and not isinstance(u, bool) else str(u),
-            "d": {k: (v if isinstance(v, int | float | str | bool) else str(v))
-                  for k, v in diag.items()}}
+    return {
+        "u": u if isinstance(u, int | float) and not isinstance(u, bool) else str(u),
+        "d": {
+            k: (v if isinstance(v, int | float | str | bool) else str(v)) for k, v in diag.items()
+        },
+    }
+
+
+def _confine() -> None:
+    """The host dies with the node that started it, and its memory is bounded (Linux)."""
+    with contextlib.suppress(Exception):
+        import ctypes
+        import resource
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if os.getppid() == 1:  # the node was already gone
+            os._exit(1)
+        _, hard = resource.getrlimit(resource.RLIMIT_AS)
+        limit = (
+            LAW_MEMORY_MAX_BYTES
+            if hard == resource.RLIM_INFINITY
+            else min(hard, LAW_MEMORY_MAX_BYTES)
+        )
+        resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
 
 
 def _host() -> int:
     """The law host: requests on stdin, replies on the original stdout (prints go to stderr)."""
+    _confine()
     out = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
     sys.stdout = sys.stderr
@@ -285,7 +337,7 @@ def _host() -> int:
             except ConfigError as err:
                 reply({"ok": False, "kind": "config", "error": str(err)})
                 continue
-            except Exception as err:  # the module raised while being imported
+            except Exception as err:  # the user's module raised while importing
                 reply({"ok": False, "kind": "law", "error": f"{type(err).__name__}: {err}"})
                 continue
             try:
@@ -293,9 +345,14 @@ def _host() -> int:
                 law = cls.from_config(plant, request["gains"])
                 reply({"ok": True, "name": str(getattr(law, "name", "") or "")})
             except (ConfigError, TypeError) as err:
-                reply({"ok": False, "kind": "config",
-                       "error": f"law {request['spec']!r}: bad gains: {err}"})
-            except Exception as err:
+                reply(
+                    {
+                        "ok": False,
+                        "kind": "config",
+                        "error": f"law {request['spec']!r}: bad gains: {err}",
+                    }
+                )
+            except Exception as err:  # whatever the user's from_config raises
                 reply({"ok": False, "kind": "law", "error": f"{type(err).__name__}: {err}"})
             continue
         m, r = Measurement(*request["m"]), Reference(*request["r"])
@@ -308,13 +365,19 @@ def _host() -> int:
             result = law.step(state, m, r)
             busy = _busy_since(t0, delay0)
             if not isinstance(result, tuple) or len(result) != 2:
-                raise TypeError(f"step() returned {type(result).__name__}, expected "
-                                "(state, Command)")
+                raise TypeError(
+                    f"step() returned {type(result).__name__}, expected (state, Command)"
+                )
             state = result[0]
             reply({"ok": True, "busy_s": busy, **_plain(result[1])})
-        except Exception as err:
-            reply({"ok": False, "busy_s": _busy_since(t0, delay0),
-                   "error": f"{type(err).__name__}: {str(err)[:200]}"})
+        except Exception as err:  # whatever the user's law raises is its fault
+            reply(
+                {
+                    "ok": False,
+                    "busy_s": _busy_since(t0, delay0),
+                    "error": f"{type(err).__name__}: {str(err)[:200]}",
+                }
+            )
     return 0
 
 

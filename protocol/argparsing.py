@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Callable, Sequence
 from typing import NoReturn
 
@@ -25,8 +26,8 @@ class OneLineParser(argparse.ArgumentParser):
 
     def parse(self, argv: Sequence[str] | None) -> argparse.Namespace:
         """``parse_args`` that also refuses text that is not valid in a command line."""
-        args = list(argv) if argv is not None else None
-        for arg in args or ():
+        args = list(argv) if argv is not None else sys.argv[1:]
+        for arg in args:
             if "\0" in arg or any(0xD800 <= ord(c) <= 0xDFFF for c in arg):
                 raise ConfigError(f"argument {arg[:40]!r} is not valid text (non-UTF-8 bytes?)")
         return self.parse_args(args)
@@ -34,12 +35,15 @@ class OneLineParser(argparse.ArgumentParser):
 
 def finite_float(lo: float, hi: float, *, unit: str = "") -> Callable[[str], float]:
     """An argparse type: a finite number in ``[lo, hi]``."""
+
     def parse(text: str) -> float:
         rng = f"[{lo:g}, {hi:g}]{' ' + unit if unit else ''}"
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text[:40]!r} is not a number; valid: {rng}") from None
+            raise argparse.ArgumentTypeError(
+                f"{text[:40]!r} is not a number; valid: {rng}"
+            ) from None
         if not math.isfinite(value) or not lo <= value <= hi:
             raise argparse.ArgumentTypeError(f"{text[:40]!r} is out of range; valid: {rng}")
         return value
@@ -49,6 +53,7 @@ def finite_float(lo: float, hi: float, *, unit: str = "") -> Callable[[str], flo
 
 def bounded_int(lo: int, hi: int) -> Callable[[str], int]:
     """An argparse type: an integer in ``[lo, hi]``."""
+
     def parse(text: str) -> int:
         try:
             value = int(text) if len(text) <= 40 else None
