@@ -231,8 +231,9 @@ class RerunRecording:
     :param flush_every: steps between column batches.
     """
 
-    def __init__(self, path: Path, *, recording_id: str, run_name: str,
-                 flush_every: int = 100) -> None:
+    def __init__(
+        self, path: Path, *, recording_id: str, run_name: str, flush_every: int = 100
+    ) -> None:
         self.path = Path(path)
         self.flush_every = flush_every
         self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
@@ -308,8 +309,10 @@ class RerunRecording:
                 continue
             self._rec.send_columns(
                 path,
-                indexes=[rr.TimeColumn(STEP_TIMELINE, sequence=np.asarray(steps)),
-                         rr.TimeColumn(TIME_TIMELINE, duration=np.asarray(times))],
+                indexes=[
+                    rr.TimeColumn(STEP_TIMELINE, sequence=np.asarray(steps)),
+                    rr.TimeColumn(TIME_TIMELINE, duration=np.asarray(times)),
+                ],
                 columns=rr.Scalars.columns(scalars=np.asarray(values)),
             )
             steps.clear()

@@ -23,14 +23,14 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from controller.api import Command, Measurement, PlantSpec, Reference  # noqa: E402
-from controller.config import load_config  # noqa: E402
-from controller.loop import ControlLoop  # noqa: E402
-from controller.node import ControllerNode  # noqa: E402
-from controller.registry import build_loop  # noqa: E402
-from protocol import codec  # noqa: E402
-from rig_emulator import plant as rig_plant  # noqa: E402
-from rig_emulator.params import load_rig  # noqa: E402
+from controller.api import Command, Measurement, PlantSpec, Reference
+from controller.config import load_config
+from controller.loop import ControlLoop
+from controller.node import ControllerNode
+from controller.registry import build_loop
+from protocol import codec
+from rig_emulator import plant as rig_plant
+from rig_emulator.params import load_rig
 
 LAWS = ("lugre", "lugre-tuned", "baseline", "pid")
 
@@ -50,8 +50,9 @@ class BareProportional:
     def initial_state(self, measurement: Measurement, reference: Reference) -> None:
         return None
 
-    def step(self, state: None, measurement: Measurement,
-             reference: Reference) -> tuple[None, Command]:
+    def step(
+        self, state: None, measurement: Measurement, reference: Reference
+    ) -> tuple[None, Command]:
         u, _ = self.plant.clamp(self.gain * (reference.x_d_m - measurement.position_m))
         return None, Command(u)
 
@@ -59,8 +60,13 @@ class BareProportional:
 def _loop(law: str, cfg: Any) -> ControlLoop:
     if law == "bare-P":
         base = build_loop("pid", cfg)
-        return ControlLoop(BareProportional(cfg.plant_spec()), base.estimator, base.plant,
-                           cfg.thrust_area_m2, cfg.trajectory)
+        return ControlLoop(
+            BareProportional(cfg.plant_spec()),
+            base.estimator,
+            base.plant,
+            cfg.thrust_area_m2,
+            cfg.trajectory,
+        )
     return build_loop(law, cfg)
 
 
@@ -76,8 +82,14 @@ def record(law: str, rig: str, steps: int) -> list[tuple[float, float]]:
         x = round(st.position_m / rp.encoder_resolution_m) * rp.encoder_resolution_m
         ls, o = loop.step(ls, t, x)
         out.append((t, x))
-        st = rig_plant.advance(rp, st, thrust_pressure_setpoint_Pa=o.pressure_Pa,
-                               load_force_N=300e3, group_mask=cfg.group_mask, dt_s=cfg.period_s)
+        st = rig_plant.advance(
+            rp,
+            st,
+            thrust_pressure_setpoint_Pa=o.pressure_Pa,
+            load_force_N=300e3,
+            group_mask=cfg.group_mask,
+            dt_s=cfg.period_s,
+        )
     return out
 
 
@@ -107,16 +119,39 @@ def time_loop(loop: ControlLoop, samples: list[tuple[float, float]]) -> float:
 def time_node(loop: ControlLoop, cfg: Any, samples: list[tuple[float, float]]) -> float:
     node = ControllerNode(loop, cfg.group_mask, period_s=cfg.period_s)
     tx = codec.Transmitter()
-    node.on_frame(tx.message("OperatorSetpoint", {"RunRequest": 1, "DesiredSpeed": 1.0,
-                                                  "StartPosition": 205.0}), 0.0)
+    node.on_frame(
+        tx.message(
+            "OperatorSetpoint", {"RunRequest": 1, "DesiredSpeed": 1.0, "StartPosition": 205.0}
+        ),
+        0.0,
+    )
     frames = []
     for k, (_, x) in enumerate(samples):
-        frames.append((k, tx.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Run",
-                                                   "Step": k, "Period": cfg.period_s * 1e3}),
-                       tx.message("RigFeedback", {
-                           "RigState": "Running", "Step": codec.step16(k),
-                           "EncoderPosition": x * 1e3, "EndStopRetracted": 0,
-                           "EndStopExtended": 0, "ThrustActive": 1})))
+        frames.append(
+            (
+                k,
+                tx.message(
+                    "BenchSync",
+                    {
+                        "RunMode": "Lockstep",
+                        "SyncCommand": "Run",
+                        "Step": k,
+                        "Period": cfg.period_s * 1e3,
+                    },
+                ),
+                tx.message(
+                    "RigFeedback",
+                    {
+                        "RigState": "Running",
+                        "Step": codec.step16(k),
+                        "EncoderPosition": x * 1e3,
+                        "EndStopRetracted": 0,
+                        "EndStopExtended": 0,
+                        "ThrustActive": 1,
+                    },
+                ),
+            )
+        )
     total = 0
     for k, sync, fb in frames:
         node.on_frame(sync, k * cfg.period_s)  # the heartbeat, not timed
@@ -140,23 +175,34 @@ def main(argv: list[str] | None = None) -> int:
         samples = record(law, args.rig, args.steps)
         loop = _loop(law, cfg)
         law_us = statistics.median(time_law(loop, samples) for _ in range(args.repeat)) * 1e6
-        loop_us = statistics.median(time_loop(_loop(law, cfg), samples)
-                                    for _ in range(args.repeat)) * 1e6
-        node_us = statistics.median(time_node(_loop(law, cfg), cfg, samples)
-                                    for _ in range(args.repeat)) * 1e6
+        loop_us = (
+            statistics.median(time_loop(_loop(law, cfg), samples) for _ in range(args.repeat)) * 1e6
+        )
+        node_us = (
+            statistics.median(time_node(_loop(law, cfg), cfg, samples) for _ in range(args.repeat))
+            * 1e6
+        )
         rows.append((law, law_us, loop_us, node_us))
     base_law, base_loop, base_node = rows[0][1:]
-    print(f"control step on the {args.rig} rig, {args.steps} steps of experiment 1, "
-          f"median of {args.repeat}; period {cfg.period_s * 1e3:g} ms")
-    print(f"{'law':12s} {'law.step':>10s} {'x bare':>7s} {'loop.step':>10s} {'x bare':>7s} "
-          f"{'node frame':>11s} {'x bare':>7s} {'share of T':>11s}")
+    print(
+        f"control step on the {args.rig} rig, {args.steps} steps of experiment 1, "
+        f"median of {args.repeat}; period {cfg.period_s * 1e3:g} ms"
+    )
+    print(
+        f"{'law':12s} {'law.step':>10s} {'x bare':>7s} {'loop.step':>10s} {'x bare':>7s} "
+        f"{'node frame':>11s} {'x bare':>7s} {'share of T':>11s}"
+    )
     for law, law_us, loop_us, node_us in rows:
-        print(f"{law:12s} {law_us:8.1f} us {law_us / base_law:6.1f}x {loop_us:8.1f} us "
-              f"{loop_us / base_loop:6.1f}x {node_us:9.1f} us {node_us / base_node:6.1f}x "
-              f"{node_us / period_us * 100:9.3f} %")
+        print(
+            f"{law:12s} {law_us:8.1f} us {law_us / base_law:6.1f}x {loop_us:8.1f} us "
+            f"{loop_us / base_loop:6.1f}x {node_us:9.1f} us {node_us / base_node:6.1f}x "
+            f"{node_us / period_us * 100:9.3f} %"
+        )
     worst = max(r[3] for r in rows)
-    print(f"worst node step {worst:.1f} us = {worst / period_us * 100:.3f} % of the "
-          f"{cfg.period_s * 1e3:g} ms period")
+    print(
+        f"worst node step {worst:.1f} us = {worst / period_us * 100:.3f} % of the "
+        f"{cfg.period_s * 1e3:g} ms period"
+    )
     return 0
 
 

@@ -44,7 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     print("===== summary =====")
     for name, code, wall in results:
         state = {0: "ran (exit 0)", 1: "ran, target(s) NOT met (exit 1)"}.get(
-            code, f"CRASHED (exit {code})")
+            code, f"CRASHED (exit {code})"
+        )
         print(f"  {name:18s} {wall:7.1f} s  {state}")
     return 2 if any(code not in (0, 1) for _, code, _ in results) else 0
 

@@ -34,8 +34,8 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.scenario import Scenario, SpeedChange, load_scenario  # noqa: E402
-from rig_emulator.params import load_rig  # noqa: E402
+from bench.scenario import Scenario, SpeedChange, load_scenario
+from rig_emulator.params import load_rig
 
 CYCLE = ((30.0, 0.5), (30.0, 0.1))  # (seconds, mm/s), repeated after exp1's first 30 s
 STROKE_MARGIN_MM = 25.0
@@ -62,10 +62,14 @@ def soak_scenario(minutes: float) -> Scenario:
                 speeds.append(SpeedChange(t, round(v * scale, 4)))
             t += d
     return dataclasses.replace(
-        base, name=f"soak{minutes:g}min".replace(".", "_"), duration_s=duration,
-        speeds=tuple(speeds), source="",
+        base,
+        name=f"soak{minutes:g}min".replace(".", "_"),
+        duration_s=duration,
+        speeds=tuple(speeds),
+        source="",
         description=f"soak: exp1 for {minutes:g} min, {CYCLE[0][1] * scale:.3g}/"
-                    f"{CYCLE[1][1] * scale:.3g} mm/s every {CYCLE[0][0]:.0f} s")
+        f"{CYCLE[1][1] * scale:.3g} mm/s every {CYCLE[0][0]:.0f} s",
+    )
 
 
 def _role(proc: psutil.Process, bench_pid: int) -> str:
@@ -107,17 +111,35 @@ def run(minutes: float, out: Path, sample_s: float) -> tuple[dict[str, Any], Sam
     toml.write_text(scenario.to_toml())
     run_dir = out / "run"
     channel = f"soak_{uuid.uuid4().hex[:10]}"
-    argv = [sys.executable, "-m", "bench", "run", str(toml), "--bus", f"zenoh:{channel}",
-            "--mode", "realtime", "--out", str(run_dir), "--quiet"]
-    print(f"soak: {scenario.description}; {scenario.steps + 1} steps, realtime over "
-          f"zenoh:{channel}")
+    argv = [
+        sys.executable,
+        "-m",
+        "bench",
+        "run",
+        str(toml),
+        "--bus",
+        f"zenoh:{channel}",
+        "--mode",
+        "realtime",
+        "--out",
+        str(run_dir),
+        "--quiet",
+    ]
+    print(
+        f"soak: {scenario.description}; {scenario.steps + 1} steps, realtime over zenoh:{channel}"
+    )
     print(f"  {' '.join(argv[1:])}", flush=True)
     env = {**os.environ, "CI": "1"}
     samples: Samples = []
     t_start = time.monotonic()
     with open(out / "bench.out", "wb") as log:
-        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                cwd=Path(__file__).resolve().parents[1])
+        proc = subprocess.Popen(
+            argv,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=env,
+            cwd=Path(__file__).resolve().parents[1],
+        )
         bench = psutil.Process(proc.pid)
         next_at = t_start + 3.0  # the nodes are up within ~2 s
         while proc.poll() is None:
@@ -139,37 +161,53 @@ def report(summary: dict[str, Any], samples: Samples, duration_s: float) -> bool
     steps = summary["steps"]
     fr = summary["frames"]
     rx = fr["dropped"]["bench"]
-    print(f"run: verdict {summary['verdict']} {summary['failures'] or ''}; {steps} steps, "
-          f"wall {summary['wall_s']:.1f} s, loop {summary['loop_wall_s']:.1f} s")
-    print(f"  frames: sent {fr['sent']}, received {fr['received']}, logged {fr['logged']}; "
-          f"missed steps {fr['missed_steps']}")
-    print(f"  bench receiver: frames_lost {rx['frames_lost']}, crc {rx['crc_errors']}, "
-          f"counter jumps {rx['counter_jumps']}, dropped {rx['dropped']}, "
-          f"malformed {rx['malformed']}")
+    print(
+        f"run: verdict {summary['verdict']} {summary['failures'] or ''}; {steps} steps, "
+        f"wall {summary['wall_s']:.1f} s, loop {summary['loop_wall_s']:.1f} s"
+    )
+    print(
+        f"  frames: sent {fr['sent']}, received {fr['received']}, logged {fr['logged']}; "
+        f"missed steps {fr['missed_steps']}"
+    )
+    print(
+        f"  bench receiver: frames_lost {rx['frames_lost']}, crc {rx['crc_errors']}, "
+        f"counter jumps {rx['counter_jumps']}, dropped {rx['dropped']}, "
+        f"malformed {rx['malformed']}"
+    )
     for node in ("rig", "controller"):
         print(f"  {node} (heartbeat): {fr['dropped'][node]}")
     by = fr["by_message"]
     short = {m: steps + (2 if m == "BenchSync" else 0) - by.get(m, 0) for m in PER_STEP}
-    print("  per-step messages, expected minus seen (BenchSync: + the 2 Stop frames): "
-          + ", ".join(f"{m} {d:+d}" for m, d in short.items()))
+    print(
+        "  per-step messages, expected minus seen (BenchSync: + the 2 Stop frames): "
+        + ", ".join(f"{m} {d:+d}" for m, d in short.items())
+    )
     safety = summary["safety"]
-    print(f"  safe-stop {safety['safe_stop']} {safety['reason'] or ''}; final position "
-          f"{summary['metrics'].get('final_position_mm', 'n/a')}")
+    print(
+        f"  safe-stop {safety['safe_stop']} {safety['reason'] or ''}; final position "
+        f"{summary['metrics'].get('final_position_mm', 'n/a')}"
+    )
     lat, jit = summary["timing"]["command_latency_ms"], summary["timing"]["sync_jitter_ms"]
-    print(f"  command latency ms: p50 {lat['p50']}, p99 {lat['p99']}, max {lat['max']} "
-          f"(n {lat['n']})")
-    print(f"  sync jitter ms    : p50 {jit['p50']}, p99 {jit['p99']}, max {jit['max']} "
-          f"(n {jit['n']})")
+    print(
+        f"  command latency ms: p50 {lat['p50']}, p99 {lat['p99']}, max {lat['max']} (n {lat['n']})"
+    )
+    print(
+        f"  sync jitter ms    : p50 {jit['p50']}, p99 {jit['p99']}, max {jit['max']} (n {jit['n']})"
+    )
     warmup_s = min(60.0, duration_s / 4)
     ok = True
     if not samples:
         print("  memory: no samples")
         return False
     roles = sorted({r for _, s in samples for r in s})
-    print(f"  memory (RSS MiB), warm-up {warmup_s:.0f} s, target growth after warm-up "
-          f"< {TARGET_GROWTH_PCT:.0f} %:")
-    print(f"  {'process':11s} {'start':>8s} {'warm-up':>8s} {'end':>8s} {'peak':>8s} "
-          f"{'growth':>8s}  verdict")
+    print(
+        f"  memory (RSS MiB), warm-up {warmup_s:.0f} s, target growth after warm-up "
+        f"< {TARGET_GROWTH_PCT:.0f} %:"
+    )
+    print(
+        f"  {'process':11s} {'start':>8s} {'warm-up':>8s} {'end':>8s} {'peak':>8s} "
+        f"{'growth':>8s}  verdict"
+    )
     for role in roles:
         series = [(t, s[role]) for t, s in samples if role in s]
         start = series[0][1]
@@ -178,11 +216,15 @@ def report(summary: dict[str, Any], samples: Samples, duration_s: float) -> bool
         growth = (end / warm - 1.0) * 100.0
         good = growth < TARGET_GROWTH_PCT
         ok &= good
-        print(f"  {role:11s} {start:8.1f} {warm:8.1f} {end:8.1f} "
-              f"{max(v for _, v in series):8.1f} {growth:+7.1f}%  {'MET' if good else 'NOT MET'}")
+        print(
+            f"  {role:11s} {start:8.1f} {warm:8.1f} {end:8.1f} "
+            f"{max(v for _, v in series):8.1f} {growth:+7.1f}%  {'MET' if good else 'NOT MET'}"
+        )
     lost = rx["frames_lost"] + fr["missed_steps"] + sum(max(0, d) for d in short.values())
-    print(f"soak verdict: memory {'MET' if ok else 'NOT MET'}; "
-          f"{'no' if lost == 0 else lost} frames lost / steps missed")
+    print(
+        f"soak verdict: memory {'MET' if ok else 'NOT MET'}; "
+        f"{'no' if lost == 0 else lost} frames lost / steps missed"
+    )
     return ok and lost == 0
 
 

@@ -104,15 +104,21 @@ class PlantSpec:
         check_bounds("thrust_min_N", self.thrust_min_N, "thrust_max_N", self.thrust_max_N)
         check_positive("period_s", self.period_s)
         check_positive("encoder_resolution_m", self.encoder_resolution_m)
-        for name in ("viscous_N_s_per_m", "sigma0_N_per_m", "coulomb_N", "stiction_N",
-                     "stribeck_m_per_s"):
+        for name in (
+            "viscous_N_s_per_m",
+            "sigma0_N_per_m",
+            "coulomb_N",
+            "stiction_N",
+            "stribeck_m_per_s",
+        ):
             check_nonnegative(name, getattr(self, name))
 
     @property
     def has_friction_datasheet(self) -> bool:
         """True when the LuGre datasheet values (sigma0, F_C, F_S, v_s) are all known."""
-        return min(self.sigma0_N_per_m, self.coulomb_N, self.stiction_N,
-                   self.stribeck_m_per_s) > 0.0
+        return (
+            min(self.sigma0_N_per_m, self.coulomb_N, self.stiction_N, self.stribeck_m_per_s) > 0.0
+        )
 
     def clamp(self, thrust_N: float) -> tuple[float, Saturation]:
         """``thrust_N`` inside the bounds of Assumption 1, and which bound (if any) was hit."""

@@ -47,8 +47,12 @@ def feedback_N(
     Note the dimensions: e1 enters with an implicit gain of 1 s^-2 (the paper's V2 adds e1^2 and
     e2^2), so this term is m * (acceleration).
     """
-    return mass_kg * (reference.a_d_m_per_s2 - k1_per_s * err.e1_dot_m_per_s - err.e1_m
-                      - k2_per_s * err.e2_m_per_s)
+    return mass_kg * (
+        reference.a_d_m_per_s2
+        - k1_per_s * err.e1_dot_m_per_s
+        - err.e1_m
+        - k2_per_s * err.e2_m_per_s
+    )
 
 
 def stable_viscous_box(

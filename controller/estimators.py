@@ -140,7 +140,10 @@ class Kalman:
 
     def initial_state(self, position_m: float) -> KalmanState:
         return KalmanState(
-            position_m, 0.0, self.measurement_variance_m2, 0.0,
+            position_m,
+            0.0,
+            self.measurement_variance_m2,
+            0.0,
             self.initial_velocity_std_m_per_s**2,
         )
 
@@ -189,9 +192,7 @@ def make_estimator(
     table: dict[str, Any] = {"estimator": spec} if isinstance(spec, str) else dict(spec)
     name = table.pop("estimator", "finite-difference")
     if name not in ESTIMATORS:
-        raise ConfigError(
-            f"velocity estimator {name!r} is unknown; valid: {', '.join(ESTIMATORS)}"
-        )
+        raise ConfigError(f"velocity estimator {name!r} is unknown; valid: {', '.join(ESTIMATORS)}")
     cls = ESTIMATORS[name]
     valid = {f for f in cls.__dataclass_fields__ if f != "name"}
     unknown = sorted(set(table) - valid)

@@ -54,8 +54,14 @@ class ControlLoop:
     :param trajectory: smoothing of speed changes.
     """
 
-    def __init__(self, law: ControlLaw[Any], estimator: VelocityEstimator, plant: PlantSpec,
-                 thrust_area_m2: float, trajectory: traj.TrajectoryParams | None = None) -> None:
+    def __init__(
+        self,
+        law: ControlLaw[Any],
+        estimator: VelocityEstimator,
+        plant: PlantSpec,
+        thrust_area_m2: float,
+        trajectory: traj.TrajectoryParams | None = None,
+    ) -> None:
         if not (thrust_area_m2 > 0.0 and math.isfinite(thrust_area_m2)):
             raise ConfigError(f"thrust_area_m2: {thrust_area_m2!r} must be a positive number")
         self.law = law
@@ -70,8 +76,10 @@ class ControlLoop:
 
     def set_speed(self, state: LoopState, t_s: float, speed_m_per_s: float) -> LoopState:
         """The operator asked for ``speed_m_per_s`` from ``t_s`` on (smoothed)."""
-        return replace(state, trajectory=traj.change_speed(self.trajectory, state.trajectory, t_s,
-                                                           speed_m_per_s))
+        return replace(
+            state,
+            trajectory=traj.change_speed(self.trajectory, state.trajectory, t_s, speed_m_per_s),
+        )
 
     def step(self, state: LoopState, t_s: float, position_m: float) -> tuple[LoopState, StepOutput]:
         """The command for the sample ``position_m`` taken at ``t_s``.
@@ -91,17 +99,25 @@ class ControlLoop:
             law_state = self.law.initial_state(measurement, reference)
         law_state, command = self.law.step(law_state, measurement, reference)
         if not isinstance(command, Command):
-            raise SafetyError(f"law {getattr(self.law, 'name', self.law)!r} returned "
-                              f"{type(command).__name__} at t = {t_s:.3f} s; expected a Command")
+            raise SafetyError(
+                f"law {getattr(self.law, 'name', self.law)!r} returned "
+                f"{type(command).__name__} at t = {t_s:.3f} s; expected a Command"
+            )
         thrust = command.thrust_N
         limit = THRUST_SANITY_FACTOR * self.plant.thrust_max_N
-        if isinstance(thrust, bool) or not isinstance(thrust, int | float) \
-                or not abs(thrust) <= limit:  # also NaN, inf and integers beyond any float
-            raise SafetyError(f"law {getattr(self.law, 'name', self.law)!r} returned thrust "
-                              f"{str(thrust)[:40]} N at t = {t_s:.3f} s; expected a finite "
-                              f"number within {THRUST_SANITY_FACTOR:g} x the upper bound "
-                              f"({limit:.4g} N)")
+        if (
+            isinstance(thrust, bool)
+            or not isinstance(thrust, int | float)
+            or not abs(thrust) <= limit
+        ):  # also NaN, inf and integers beyond any float
+            raise SafetyError(
+                f"law {getattr(self.law, 'name', self.law)!r} returned thrust "
+                f"{str(thrust)[:40]} N at t = {t_s:.3f} s; expected a finite "
+                f"number within {THRUST_SANITY_FACTOR:g} x the upper bound "
+                f"({limit:.4g} N)"
+            )
         bounded, sat = self.plant.clamp(float(thrust))
-        out = StepOutput(measurement, reference, command, bounded, bounded / self.thrust_area_m2,
-                         sat)
+        out = StepOutput(
+            measurement, reference, command, bounded, bounded / self.thrust_area_m2, sat
+        )
         return LoopState(state.trajectory, t_s, law_state, est_state), out

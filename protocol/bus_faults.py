@@ -127,11 +127,16 @@ def parse_bus_faults(table: dict[str, Any], *, default_seed: int = 0) -> BusFaul
     for key in table:
         if key not in ("seed", "rule", "node"):
             raise ConfigError(
-                f"faults.bus.{key}: unknown key; valid keys: ['node', 'rule', 'seed']")
-    rules = tuple(build(MessageRule, r, "faults.bus.rule")
-                  for r in array_of_tables(table.get("rule", []), "faults.bus.rule"))
-    nodes = tuple(build(NodeRule, r, "faults.bus.node")
-                  for r in array_of_tables(table.get("node", []), "faults.bus.node"))
+                f"faults.bus.{key}: unknown key; valid keys: ['node', 'rule', 'seed']"
+            )
+    rules = tuple(
+        build(MessageRule, r, "faults.bus.rule")
+        for r in array_of_tables(table.get("rule", []), "faults.bus.rule")
+    )
+    nodes = tuple(
+        build(NodeRule, r, "faults.bus.node")
+        for r in array_of_tables(table.get("node", []), "faults.bus.node")
+    )
     seed = check_value(table.get("seed", default_seed), (int,), "faults.bus.seed")
     if seed < 0:
         raise ConfigError(f"faults.bus.seed: {seed} must be >= 0")
@@ -214,8 +219,11 @@ class FaultInjectingBus(can.BusABC):
             if rule.duplicate_rate and rng.random() < rule.duplicate_rate:
                 out = [*out, _copy(out[0], bytes(out[0].data))]
                 self.counts["duplicated"] += 1
-            if rule.reorder_rate and msg.arbitration_id not in self._held \
-                    and rng.random() < rule.reorder_rate:
+            if (
+                rule.reorder_rate
+                and msg.arbitration_id not in self._held
+                and rng.random() < rule.reorder_rate
+            ):
                 self._held[msg.arbitration_id] = out[0]
                 self.counts["reordered"] += 1
                 return
@@ -238,13 +246,19 @@ class FaultInjectingBus(can.BusABC):
         node = self._node
         babble = node if node is not None and node.babble_message else None
         next_babble = time.monotonic()
-        babble_id = self._db.frame_id(babble.babble_message) \
-            if babble is not None and babble.babble_message else 0
+        babble_id = (
+            self._db.frame_id(babble.babble_message)
+            if babble is not None and babble.babble_message
+            else 0
+        )
         while not self._stop.is_set():
             with self._cond:
                 now = time.monotonic()
-                due = [heapq.heappop(self._delayed) for _ in range(len(self._delayed))
-                       if self._delayed and self._delayed[0][0] <= now]
+                due = [
+                    heapq.heappop(self._delayed)
+                    for _ in range(len(self._delayed))
+                    if self._delayed and self._delayed[0][0] <= now
+                ]
                 wait = 0.05
                 if self._delayed:
                     wait = min(wait, max(0.0, self._delayed[0][0] - now))
@@ -254,11 +268,20 @@ class FaultInjectingBus(can.BusABC):
                     self._cond.wait(wait)
             for _, _, m in due:
                 self._safe_send(m)
-            if babble and self._frames_sent >= babble.babble_after_frames \
-                    and time.monotonic() >= next_babble:
+            if (
+                babble
+                and self._frames_sent >= babble.babble_after_frames
+                and time.monotonic() >= next_babble
+            ):
                 data = bytes(self._rng.integers(0, 256, 8, dtype=np.uint8))
-                self._safe_send(can.Message(arbitration_id=babble_id, data=data,
-                                            is_extended_id=False, timestamp=time.time()))
+                self._safe_send(
+                    can.Message(
+                        arbitration_id=babble_id,
+                        data=data,
+                        is_extended_id=False,
+                        timestamp=time.time(),
+                    )
+                )
                 self.counts["babbled"] += 1
                 next_babble += 1.0 / babble.babble_rate_hz
                 if time.monotonic() - next_babble > 0.5:  # fell far behind: do not burst
@@ -283,6 +306,10 @@ class FaultInjectingBus(can.BusABC):
 
 
 def _copy(msg: can.Message, data: bytes) -> can.Message:
-    return can.Message(arbitration_id=msg.arbitration_id, data=data,
-                       is_extended_id=msg.is_extended_id, timestamp=msg.timestamp,
-                       channel=msg.channel)
+    return can.Message(
+        arbitration_id=msg.arbitration_id,
+        data=data,
+        is_extended_id=msg.is_extended_id,
+        timestamp=msg.timestamp,
+        channel=msg.channel,
+    )

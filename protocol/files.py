@@ -12,8 +12,7 @@ from typing import Any
 from protocol.errors import ConfigError
 
 
-def shipped_or_path(name_or_path: str | Path, directory: Path, what: str,
-                    option: str = "") -> Path:
+def shipped_or_path(name_or_path: str | Path, directory: Path, what: str, option: str = "") -> Path:
     """``directory/<name>.toml`` when ``name_or_path`` is a bare name of one, else the path.
 
     :raises ConfigError: neither exists; the message lists the shipped names.
@@ -24,8 +23,7 @@ def shipped_or_path(name_or_path: str | Path, directory: Path, what: str,
     if not path.is_file():
         names = ", ".join(sorted(p.stem for p in directory.glob("*.toml")))
         where = f"{option} " if option else f"{what}: "
-        raise ConfigError(
-            f"{where}{text!r} is neither a shipped {what} ({names}) nor a TOML file")
+        raise ConfigError(f"{where}{text!r} is neither a shipped {what} ({names}) nor a TOML file")
     return path
 
 
@@ -34,8 +32,10 @@ def read_text(path: Path, what: str) -> str:
     try:
         return path.read_text(encoding="utf-8")
     except UnicodeDecodeError as err:
-        raise ConfigError(f"{what}: cannot read {path}: not UTF-8 text (byte {err.start}: "
-                          f"{err.object[err.start:err.start + 1]!r}); save it as UTF-8") from None
+        raise ConfigError(
+            f"{what}: cannot read {path}: not UTF-8 text (byte {err.start}: "
+            f"{err.object[err.start : err.start + 1]!r}); save it as UTF-8"
+        ) from None
     except OSError as err:
         raise ConfigError(f"{what}: cannot read {path}: {err.strerror or err}") from None
 

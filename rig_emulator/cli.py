@@ -138,8 +138,12 @@ def _signals(stop: threading.Event, why: list[str]) -> Iterator[None]:
             signal.signal(s, h)
 
 
-def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = None,
-         prog: str = "python -m rig_emulator") -> int:
+def main(
+    argv: list[str] | None = None,
+    *,
+    stop_event: threading.Event | None = None,
+    prog: str = "python -m rig_emulator",
+) -> int:
     """Run the rig emulator; returns the exit status (0 ok, 1 runtime error, 2 bad options).
 
     :param stop_event: set it to stop the emulator from another thread (in-process use).

@@ -50,11 +50,15 @@ from rig_emulator.params import RigParams
 from rig_emulator.plant import PlantState
 
 
-def _check_window(origin: str, from_s: float | None, from_mm: float | None,
-                  until_s: float | None) -> None:
+def _check_window(
+    origin: str, from_s: float | None, from_mm: float | None, until_s: float | None
+) -> None:
     for key, value in (("from_s", from_s), ("from_mm", from_mm), ("until_s", until_s)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)
-                                  or not math.isfinite(value)):
+        if value is not None and (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not math.isfinite(value)
+        ):
             raise ConfigError(f"{origin}.{key}: expected a finite number, got {value!r}")
     if from_s is not None and from_mm is not None:
         raise ConfigError(f"{origin}: give from_s or from_mm, not both")
@@ -163,8 +167,13 @@ class FrictionZone:
             _number(o, key, getattr(self, key), 0.01, 100.0)
 
 
-_TABLES: dict[str, type] = {"encoder": EncoderFault, "gauge": GaugeFault, "valve": ValveFault,
-                            "load": LoadFault, "friction": FrictionZone}
+_TABLES: dict[str, type] = {
+    "encoder": EncoderFault,
+    "gauge": GaugeFault,
+    "valve": ValveFault,
+    "load": LoadFault,
+    "friction": FrictionZone,
+}
 
 
 @dataclass(frozen=True)
@@ -240,9 +249,11 @@ class FaultState:
     def _active(self, fault: Any, t_s: float, x_m: float) -> bool:
         key = id(fault)
         if key not in self.triggered:
-            hit = (fault.from_s is None and fault.from_mm is None) \
-                or (fault.from_s is not None and t_s >= fault.from_s - 1e-12) \
+            hit = (
+                (fault.from_s is None and fault.from_mm is None)
+                or (fault.from_s is not None and t_s >= fault.from_s - 1e-12)
                 or (fault.from_mm is not None and x_m * 1e3 >= fault.from_mm)
+            )
             if not hit:
                 return False
             self.triggered[key] = t_s if fault.from_s is None else max(fault.from_s, 0.0)
@@ -260,8 +271,9 @@ class FaultState:
                         out = edge
         return out
 
-    def plant_inputs(self, params: RigParams, plant: PlantState, t_s: float, pressure_Pa: float,
-                     load_N: float) -> tuple[RigParams, float, float]:
+    def plant_inputs(
+        self, params: RigParams, plant: PlantState, t_s: float, pressure_Pa: float, load_N: float
+    ) -> tuple[RigParams, float, float]:
         """Parameters and valve set-points of the segment starting at ``t_s``, with the faults."""
         if self.faults.empty:
             return params, pressure_Pa, load_N
@@ -272,8 +284,11 @@ class FaultState:
                 self.stuck_value.pop(id(f), None)
                 continue
             if f.kind == "lag":
-                name = "thrust_valve_time_constant_s" if f.valve == "thrust" \
+                name = (
+                    "thrust_valve_time_constant_s"
+                    if f.valve == "thrust"
                     else "load_valve_time_constant_s"
+                )
                 changes[name] = f.time_constant_s
             elif f.valve == "thrust":
                 pressure_Pa = self.stuck_value.setdefault(id(f), plant.thrust_pressure_Pa)
@@ -290,8 +305,9 @@ class FaultState:
         for z in self.faults.friction:
             if z.from_mm <= x * 1e3 < z.until_mm:
                 changes["coulomb_force_N"] = params.coulomb_force_N * z.coulomb_scale
-                changes["stiction_force_N"] = max(params.stiction_force_N * z.stiction_scale,
-                                                  changes["coulomb_force_N"])
+                changes["stiction_force_N"] = max(
+                    params.stiction_force_N * z.stiction_scale, changes["coulomb_force_N"]
+                )
                 changes["sigma2_N_s_per_m"] = params.sigma2_N_s_per_m * z.viscous_scale
                 break
         if changes:
@@ -322,8 +338,11 @@ class FaultState:
                 since = t - self.triggered[key]
                 due = 1 + (int(since // f.repeat_s) if f.repeat_s > 0 else 0)
                 while n_done < due:
-                    step = f.jump_mm if n_done == 0 or f.repeat_s <= 0 \
+                    step = (
+                        f.jump_mm
+                        if n_done == 0 or f.repeat_s <= 0
                         else float(self.rng.uniform(-abs(f.jump_mm), abs(f.jump_mm)))
+                    )
                     offset += step * 1e-3
                     n_done += 1
                 self.jumps[key] = (n_done, offset)

@@ -25,15 +25,22 @@ def test_tracks_the_papers_experiments(hil, scenario: str) -> None:
 
 
 def test_holds_the_site_tolerance_when_commands_are_lost(hil) -> None:
-    run = hil.run("exp1", controller=CONTROLLER,
-                  faults={"bus": {"rule": [{"message": "ThrustCmd", "drop_rate": 0.05}]}})
+    run = hil.run(
+        "exp1",
+        controller=CONTROLLER,
+        faults={"bus": {"rule": [{"message": "ThrustCmd", "drop_rate": 0.05}]}},
+    )
     assert not run.safety["safe_stop"]
     assert run.metrics["site_tolerance_time_s"] is not None
 
 
 def test_rig_stops_safely_when_the_controller_falls_silent(hil) -> None:
-    run = hil.run("exp1", controller=CONTROLLER, expect={"safe_stop": True},
-                  faults={"bus": {"node": [{"node": "controller", "silent_after_frames": 700}]}})
+    run = hil.run(
+        "exp1",
+        controller=CONTROLLER,
+        expect={"safe_stop": True},
+        faults={"bus": {"node": [{"node": "controller", "silent_after_frames": 700}]}},
+    )
     assert run.verdict == "pass"  # the scenario expected the safe-stop
     assert run.safety["reason"] in ("CommandTimeout", "ControllerHeartbeatLost")
 

@@ -14,20 +14,24 @@ from controller.cli import main
 from tests.controller.test_node import Peer
 
 
-@pytest.mark.parametrize(("argv", "text"), [
-    (["--law", "nope"], "expected one of"),
-    (["--rig", "no-such-rig"], "neither a shipped config"),
-    (["--law", "no_such_mod:Law"], "cannot import"),
-    (["--bus", "udp_multicast"], "not allowed"),
-])
+@pytest.mark.parametrize(
+    ("argv", "text"),
+    [
+        (["--law", "nope"], "expected one of"),
+        (["--rig", "no-such-rig"], "neither a shipped config"),
+        (["--law", "no_such_mod:Law"], "cannot import"),
+        (["--bus", "udp_multicast"], "not allowed"),
+    ],
+)
 def test_bad_options_exit_2_with_a_clear_message(argv, text, capsys) -> None:
     assert main(argv) == 2
     assert text in capsys.readouterr().err
 
 
 def test_help_runs_as_a_module() -> None:
-    out = subprocess.run([sys.executable, "-m", "controller", "--help"], capture_output=True,
-                         text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "controller", "--help"], capture_output=True, text=True, check=True
+    )
     assert "--law" in out.stdout and "module:Class" in out.stdout
 
 
@@ -38,9 +42,14 @@ def test_main_runs_on_a_virtual_bus_until_the_bench_stops_it(law: str) -> None:
     peer = Peer()
     codes: list[int] = []
     stop = threading.Event()
-    thread = threading.Thread(target=lambda: codes.append(main(
-        ["--law", law, "--rig", "lab", "--bus", f"virtual:{channel}", "--exit-on-stop"],
-        stop_event=stop)))
+    thread = threading.Thread(
+        target=lambda: codes.append(
+            main(
+                ["--law", law, "--rig", "lab", "--bus", f"virtual:{channel}", "--exit-on-stop"],
+                stop_event=stop,
+            )
+        )
+    )
     thread.start()
     try:
         heartbeat = None

@@ -21,8 +21,14 @@ from controller.lugre import LuGreParams
 
 M, SIGMA0, SIGMA2, FC, FS, VS, LOAD = 1.0, 20.0, 1.0, 1.0, 1.5, 0.1, 2.0
 K1, K2, GF, GJ1, GJ2, GZ = 1.0, 2.0, 1.0, 5.0, 1.0, 0.5
-P = LuGreParams(k1_per_s=K1, k2_per_s=K2, sigma0_N_per_m=SIGMA0, coulomb_N=FC, stiction_N=FS,
-                stribeck_m_per_s=VS)
+P = LuGreParams(
+    k1_per_s=K1,
+    k2_per_s=K2,
+    sigma0_N_per_m=SIGMA0,
+    coulomb_N=FC,
+    stiction_N=FS,
+    stribeck_m_per_s=VS,
+)
 J1, J2 = SIGMA0, SIGMA2  # sigma1 = 0: J1(x2) = sigma0 is constant
 
 
@@ -40,32 +46,54 @@ def rhs(t: float, y: np.ndarray, signs: tuple[float, float, float, float]) -> li
     dv = (u - LOAD - J1 * z - J2 * v) / M  # eq. 4 with sigma1 = 0
     e2 = err.e2_m_per_s
     s1, s2, s3, s4 = signs
-    return [v, dv, dz, -s1 * GF * e2, -s2 * GJ1 * z_hat * e2, -s3 * GJ2 * v * e2,
-            v - a * z_hat - s4 * GZ * e2]  # eq. 16 and the observer eq. 11
+    return [
+        v,
+        dv,
+        dz,
+        -s1 * GF * e2,
+        -s2 * GJ1 * z_hat * e2,
+        -s3 * GJ2 * v * e2,
+        v - a * z_hat - s4 * GZ * e2,
+    ]  # eq. 16 and the observer eq. 11
 
 
 def v3(t: float, y: np.ndarray) -> float:
     x, v, z, f_hat, j1_hat, j2_hat, z_hat = y
     err = bs.errors(K1, Measurement(t, x, v, 0.0), reference(t))
-    return (0.5 * (err.e1_m**2 + err.e2_m_per_s**2) + (f_hat - LOAD) ** 2 / (2 * M * GF)
-            + (j1_hat - J1) ** 2 / (2 * M * GJ1) + (j2_hat - J2) ** 2 / (2 * M * GJ2)
-            + J1 * (z_hat - z) ** 2 / (2 * M * GZ))  # eq. 14 with lambda_i = m g_i
+    return (
+        0.5 * (err.e1_m**2 + err.e2_m_per_s**2)
+        + (f_hat - LOAD) ** 2 / (2 * M * GF)
+        + (j1_hat - J1) ** 2 / (2 * M * GJ1)
+        + (j2_hat - J2) ** 2 / (2 * M * GJ2)
+        + J1 * (z_hat - z) ** 2 / (2 * M * GZ)
+    )  # eq. 14 with lambda_i = m g_i
 
 
 def v3_dot(t: float, y: np.ndarray) -> float:
     """Eq. 17: -k1 e1^2 - k2 e2^2 - (J1/lambda4) |x2|/g(x2) z_tilde^2."""
     x, v, z, _, _, _, z_hat = y
     err = bs.errors(K1, Measurement(t, x, v, 0.0), reference(t))
-    return (-K1 * err.e1_m**2 - K2 * err.e2_m_per_s**2
-            - J1 / (M * GZ) * abs(v) / P.g_m(v) * (z_hat - z) ** 2)
+    return (
+        -K1 * err.e1_m**2
+        - K2 * err.e2_m_per_s**2
+        - J1 / (M * GZ) * abs(v) / P.g_m(v) * (z_hat - z) ** 2
+    )
 
 
 Y0 = np.array([-0.3, 0.0, 0.0, 0.5, 12.0, 0.2, 0.02])
 
 
 def _solve(signs: tuple[float, float, float, float]):
-    return solve_ivp(rhs, (0.0, 30.0), Y0, args=(signs,), method="LSODA", rtol=1e-10,
-                     atol=1e-12, dense_output=True)
+    return solve_ivp(
+        rhs,
+        (0.0, 30.0),
+        Y0,
+        args=(signs,),
+        method="LSODA",
+        rtol=1e-10,
+        atol=1e-12,
+        dense_output=True,
+    )
 
 
 def test_v3_does_not_increase() -> None:

@@ -31,13 +31,15 @@ class FeedForwardPI:
     def initial_state(self, measurement: Measurement, reference: Reference) -> PiState:
         return PiState(0.0)
 
-    def step(self, state: PiState, measurement: Measurement,
-             reference: Reference) -> tuple[PiState, Command]:
+    def step(
+        self, state: PiState, measurement: Measurement, reference: Reference
+    ) -> tuple[PiState, Command]:
         e = reference.x_d_m - measurement.position_m
         integral = state.integral_N + self.ki * e * measurement.dt_s
         u = self.plant.viscous_N_s_per_m * reference.v_d_m_per_s + self.kp * e + integral
         thrust, sat = self.plant.clamp(u)
         if sat != "None":
             integral = state.integral_N  # freeze the integrator while saturated
-        return PiState(integral), Command(thrust, Diagnostics(load_estimate_N=integral,
-                                                              saturation=sat))
+        return PiState(integral), Command(
+            thrust, Diagnostics(load_estimate_N=integral, saturation=sat)
+        )

@@ -16,19 +16,30 @@ from protocol.errors import ConfigError, NotArmedError
 from protocol.zenoh_bus import ZenohBus
 
 
-@pytest.mark.parametrize("text, interface, channel, options", [
-    ("virtual", "virtual", "shield_hil", ()),
-    ("virtual:rig1", "virtual", "rig1", ()),
-    ("zenoh", "zenoh", "shield_hil", ()),
-    ("zenoh:rig1?connect=tcp/127.0.0.1:7458&listen=auto", "zenoh", "rig1",
-     (("connect", "tcp/127.0.0.1:7458"), ("listen", "auto"))),
-    ("zenoh?connect=tcp/[::1]:7458,tcp/127.0.0.1:7459", "zenoh", "shield_hil",
-     (("connect", "tcp/[::1]:7458,tcp/127.0.0.1:7459"),)),
-    ("socketcan:can0?bitrate=500000", "socketcan", "can0", (("bitrate", "500000"),)),
-    ("pcan:PCAN_USBBUS1", "pcan", "PCAN_USBBUS1", ()),
-    ("slcan:/dev/ttyUSB0@115200", "slcan", "/dev/ttyUSB0@115200", ()),
-    ("kvaser", "kvaser", None, ()),
-])
+@pytest.mark.parametrize(
+    "text, interface, channel, options",
+    [
+        ("virtual", "virtual", "shield_hil", ()),
+        ("virtual:rig1", "virtual", "rig1", ()),
+        ("zenoh", "zenoh", "shield_hil", ()),
+        (
+            "zenoh:rig1?connect=tcp/127.0.0.1:7458&listen=auto",
+            "zenoh",
+            "rig1",
+            (("connect", "tcp/127.0.0.1:7458"), ("listen", "auto")),
+        ),
+        (
+            "zenoh?connect=tcp/[::1]:7458,tcp/127.0.0.1:7459",
+            "zenoh",
+            "shield_hil",
+            (("connect", "tcp/[::1]:7458,tcp/127.0.0.1:7459"),),
+        ),
+        ("socketcan:can0?bitrate=500000", "socketcan", "can0", (("bitrate", "500000"),)),
+        ("pcan:PCAN_USBBUS1", "pcan", "PCAN_USBBUS1", ()),
+        ("slcan:/dev/ttyUSB0@115200", "slcan", "/dev/ttyUSB0@115200", ()),
+        ("kvaser", "kvaser", None, ()),
+    ],
+)
 def test_parse_and_round_trip(
     text: str, interface: str, channel: str | None, options: tuple[tuple[str, str], ...]
 ) -> None:
@@ -40,8 +51,9 @@ def test_parse_and_round_trip(
 @given(
     interface=st.sampled_from(["virtual", "zenoh", "socketcan", "pcan"]),
     channel=st.none() | st.from_regex(r"[A-Za-z0-9_./@-]{1,12}", fullmatch=True),
-    options=st.dictionaries(st.from_regex(r"[a-z_][a-z0-9_]{0,8}", fullmatch=True),
-                            st.text(max_size=12), max_size=3),
+    options=st.dictionaries(
+        st.from_regex(r"[a-z_][a-z0-9_]{0,8}", fullmatch=True), st.text(max_size=12), max_size=3
+    ),
 )
 def test_round_trip_property(interface: str, channel: str | None, options: dict[str, str]) -> None:
     if channel is None and interface in ("virtual", "zenoh"):
@@ -55,8 +67,9 @@ def test_options_are_cast_like_the_python_can_cli() -> None:
     assert spec.kwargs == {"bitrate": 500000, "fd": True, "name": "x"}
 
 
-@pytest.mark.parametrize("text", ["", "  ", "zenoh:", "zenoh:x?=1", "zenoh:x?a=1&a=2",
-                                  "zenoh:x?1a=2", "zenoh:x?novalue"])
+@pytest.mark.parametrize(
+    "text", ["", "  ", "zenoh:", "zenoh:x?=1", "zenoh:x?a=1&a=2", "zenoh:x?1a=2", "zenoh:x?novalue"]
+)
 def test_bad_specs(text: str) -> None:
     with pytest.raises(ConfigError):
         parse_bus_spec(text)

@@ -16,8 +16,11 @@ CMD = {"ThrustEnable": 1, "Step": 0, "ThrustPressure": 10.0, "GroupMask": 1}
 
 def _pair(table: dict, role: str = "controller", seed: int = 3):
     channel = f"faults_{uuid.uuid4().hex[:8]}"
-    tx_bus = FaultInjectingBus(can.Bus(interface="virtual", channel=channel),
-                               parse_bus_faults(table, default_seed=seed), role)
+    tx_bus = FaultInjectingBus(
+        can.Bus(interface="virtual", channel=channel),
+        parse_bus_faults(table, default_seed=seed),
+        role,
+    )
     rx_bus = can.Bus(interface="virtual", channel=channel)
     return tx_bus, rx_bus
 
@@ -54,7 +57,9 @@ def test_corrupted_and_duplicated_frames_are_caught_by_the_receiver() -> None:
     rx = codec.Receiver(names={"ThrustCmd"})
     accepted = [d for m in got if (d := rx.accept(m)) is not None]
     # a corrupted frame may also be duplicated: both copies fail the CRC
-    assert 0 < counts["corrupted"] <= rx.stats.crc_errors <= counts["corrupted"] + counts["duplicated"]
+    assert (
+        0 < counts["corrupted"] <= rx.stats.crc_errors <= counts["corrupted"] + counts["duplicated"]
+    )
     assert rx.stats.counter_repeats > 0 and counts["duplicated"] > 0
     assert all(d.signals["ThrustPressure"] == 10.0 for d in accepted)
 
@@ -70,15 +75,23 @@ def test_reorder_swaps_neighbours_and_silence_stops_the_node() -> None:
 
 def test_a_rule_acts_only_inside_its_window() -> None:
     got, counts = _send_and_collect(
-        {"rule": [{"message": "ThrustCmd", "drop_rate": 1.0, "after_frames": 100,
-                   "until_frames": 149}]})
+        {
+            "rule": [
+                {"message": "ThrustCmd", "drop_rate": 1.0, "after_frames": 100, "until_frames": 149}
+            ]
+        }
+    )
     assert counts["dropped"] == 50 and len(got) == 350
 
 
 @pytest.mark.parametrize(
     ("table", "error", "match"),
     [
-        ({"rule": [{"message": "ThrustCmd", "drop_rate": 1.5}]}, ConfigError, r"drop_rate = 1.5 is outside \[0, 1\]"),
+        (
+            {"rule": [{"message": "ThrustCmd", "drop_rate": 1.5}]},
+            ConfigError,
+            r"drop_rate = 1.5 is outside \[0, 1\]",
+        ),
         ({"rule": [{"message": "Thrust"}]}, ConfigError, "unknown message 'Thrust'"),
         ({"rule": [{"mesage": "ThrustCmd"}]}, ConfigError, "faults.bus.rule.mesage: unknown key"),
         ({"node": [{"node": "pump"}]}, ConfigError, "'pump' is not one of"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -50,7 +51,7 @@ def test_lab_rig_matches_section_5_and_steady_thrust_is_well_inside_the_gauges()
     # the steady friction rises with speed (sigma2 above the steepest Stribeck slope)
     speeds = [i * 1e-5 for i in range(1, 300)]
     forces = [p.steady_friction_N(v) for v in speeds]
-    assert all(b > a for a, b in zip(forces, forces[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(forces))
 
 
 def _lab_text() -> str:
@@ -82,14 +83,21 @@ def test_negative_mass_is_rejected_with_key_range_and_line() -> None:
         parse_rig(text)
 
 
-@pytest.mark.parametrize(("old", "new", "key"), [
-    ("stiction_force_N = 60.0e3", "stiction_force_N = 40.0e3", "stiction_force_N"),
-    ("cylinder_groups = [1]", "cylinder_groups = [1, 1, 1, 1, 1]", "cylinder_groups"),
-    ('name = "lab"', "name = 3", "name"),
-    ("thrust_pressure_max_Pa = 31.5e6", "thrust_pressure_max_Pa = 45e6", "thrust_pressure_max_Pa"),
-    ("start_position_m = 0.1995", "start_position_m = 0.9", "start_position_m"),
-    ("mass_kg = 970.0", 'mass_kg = "heavy"', "mass_kg"),
-])
+@pytest.mark.parametrize(
+    ("old", "new", "key"),
+    [
+        ("stiction_force_N = 60.0e3", "stiction_force_N = 40.0e3", "stiction_force_N"),
+        ("cylinder_groups = [1]", "cylinder_groups = [1, 1, 1, 1, 1]", "cylinder_groups"),
+        ('name = "lab"', "name = 3", "name"),
+        (
+            "thrust_pressure_max_Pa = 31.5e6",
+            "thrust_pressure_max_Pa = 45e6",
+            "thrust_pressure_max_Pa",
+        ),
+        ("start_position_m = 0.1995", "start_position_m = 0.9", "start_position_m"),
+        ("mass_kg = 970.0", 'mass_kg = "heavy"', "mass_kg"),
+    ],
+)
 def test_bad_values_name_their_key(old: str, new: str, key: str) -> None:
     text = _lab_text()
     assert old in text

@@ -43,20 +43,40 @@ def _drive(bus: can.BusABC) -> None:
     bus.send(bench.message("LoadCmd", {"LoadEnable": 1, "Step": 0, "LoadForce": 300.0}))
     positions = []
     for k in range(4):
-        bus.send(bench.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Run",
-                                             "Step": k, "Period": 80.0}))
+        bus.send(
+            bench.message(
+                "BenchSync",
+                {"RunMode": "Lockstep", "SyncCommand": "Run", "Step": k, "Period": 80.0},
+            )
+        )
         fb = _expect(bus, rx, "RigFeedback", lambda s, k=k: s["Step"] == k)
         assert fb["RigState"] == "Running"
         positions.append(fb["EncoderPosition"])
-        bus.send(ctl.message("Heartbeat_Controller", {
-            "NodeState": "Running", "AliveCounter": k, "Reason": "None", "CrcErrors": 0,
-            "CounterErrors": 0, "RejectedFrames": 0}))
-        bus.send(ctl.message("ThrustCmd", {"ThrustEnable": 1, "Step": k, "ThrustPressure": 18.0,
-                                           "GroupMask": 1}))
+        bus.send(
+            ctl.message(
+                "Heartbeat_Controller",
+                {
+                    "NodeState": "Running",
+                    "AliveCounter": k,
+                    "Reason": "None",
+                    "CrcErrors": 0,
+                    "CounterErrors": 0,
+                    "RejectedFrames": 0,
+                },
+            )
+        )
+        bus.send(
+            ctl.message(
+                "ThrustCmd", {"ThrustEnable": 1, "Step": k, "ThrustPressure": 18.0, "GroupMask": 1}
+            )
+        )
     assert positions[0] == pytest.approx(210.0)
     assert positions[-1] > positions[0]  # 18 MPa = 458 kN > 300 kN + friction: it advances
-    bus.send(bench.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Stop",
-                                         "Step": 4, "Period": 80.0}))
+    bus.send(
+        bench.message(
+            "BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Stop", "Step": 4, "Period": 80.0}
+        )
+    )
     hb = _expect(bus, rx, "Heartbeat_Rig", lambda s: s["Reason"] == "Stopped")
     assert hb["NodeState"] == "Ready"
 
@@ -64,9 +84,22 @@ def _drive(bus: can.BusABC) -> None:
 def test_main_in_a_thread_on_the_virtual_bus_exits_on_stop() -> None:
     channel = f"rigtest-{uuid.uuid4().hex[:8]}"
     result: list[int] = []
-    thread = threading.Thread(target=lambda: result.append(main(
-        ["--rig", "lab", "--bus", f"virtual:{channel}", "--start-position-mm", "210",
-         "--exit-on-stop"])), daemon=True)
+    thread = threading.Thread(
+        target=lambda: result.append(
+            main(
+                [
+                    "--rig",
+                    "lab",
+                    "--bus",
+                    f"virtual:{channel}",
+                    "--start-position-mm",
+                    "210",
+                    "--exit-on-stop",
+                ]
+            )
+        ),
+        daemon=True,
+    )
     bus = open_bus(f"virtual:{channel}", role="test")
     try:
         thread.start()
@@ -83,8 +116,11 @@ def test_main_with_a_stop_event_and_bad_options() -> None:
     assert main(["--rig", "lab"]) == 2  # argparse: --bus missing
     stop = threading.Event()
     out: list[int] = []
-    t = threading.Thread(target=lambda: out.append(main(
-        ["--rig", "machine", "--bus", f"virtual:{uuid.uuid4().hex[:8]}"], stop_event=stop)))
+    t = threading.Thread(
+        target=lambda: out.append(
+            main(["--rig", "machine", "--bus", f"virtual:{uuid.uuid4().hex[:8]}"], stop_event=stop)
+        )
+    )
     t.start()
     stop.set()
     t.join(SAFETY_S)
@@ -92,11 +128,23 @@ def test_main_with_a_stop_event_and_bad_options() -> None:
 
 
 def test_help_documents_every_option() -> None:
-    done = subprocess.run([sys.executable, "-m", "rig_emulator", "--help"], capture_output=True,
-                          text=True, timeout=SAFETY_S)
+    done = subprocess.run(
+        [sys.executable, "-m", "rig_emulator", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=SAFETY_S,
+    )
     assert done.returncode == 0
-    for option in ("--rig", "--bus", "--start-position-mm", "--latency-s", "--seed", "--faults",
-                   "--exit-on-stop", "--arm"):
+    for option in (
+        "--rig",
+        "--bus",
+        "--start-position-mm",
+        "--latency-s",
+        "--seed",
+        "--faults",
+        "--exit-on-stop",
+        "--arm",
+    ):
         assert option in done.stdout
 
 
@@ -112,9 +160,24 @@ def test_os_process_on_zenoh_answers_bench_sync() -> None:
     import os
 
     env = {**os.environ, "CI": "1", "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "rig_emulator", "--rig", "lab", "--bus", spec,
-                             "--start-position-mm", "210", "--exit-on-stop"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "rig_emulator",
+            "--rig",
+            "lab",
+            "--bus",
+            spec,
+            "--start-position-mm",
+            "210",
+            "--exit-on-stop",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         bus = open_bus(spec, role="test")
         try:
@@ -136,9 +199,13 @@ def test_sigterm_stops_the_process_cleanly() -> None:
 
     channel = f"zenoh:rig{uuid.uuid4().hex[:8]}?connect=tcp/127.0.0.1:{_free_port()}"
     env = {**os.environ, "CI": "1", "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "rig_emulator", "--rig", "lab", "--bus",
-                             channel], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rig_emulator", "--rig", "lab", "--bus", channel],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         bus = open_bus(channel, role="test")
         try:

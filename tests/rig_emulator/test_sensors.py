@@ -15,10 +15,20 @@ from rig_emulator.sensors import encoder_count, gauge_reading_Pa, sample
 LAB = load_rig("lab")
 
 
-@pytest.mark.parametrize(("x_m", "count"), [
-    (0.1995, 39900), (0.2, 40000), (0.0, 0), (0.2000024, 40000), (0.2000026, 40001),
-    (0.1999976, 40000), (0.1999974, 39999), (-0.0000126, -3), (0.20498, 40996),
-])
+@pytest.mark.parametrize(
+    ("x_m", "count"),
+    [
+        (0.1995, 39900),
+        (0.2, 40000),
+        (0.0, 0),
+        (0.2000024, 40000),
+        (0.2000026, 40001),
+        (0.1999976, 40000),
+        (0.1999974, 39999),
+        (-0.0000126, -3),
+        (0.20498, 40996),
+    ],
+)
 def test_known_positions_map_to_known_counts(x_m: float, count: int) -> None:
     assert encoder_count(LAB, x_m) == count
 
@@ -35,10 +45,17 @@ def test_feedback_raw_value_is_the_count() -> None:
     r = sample(LAB, s)
     assert r.encoder_count == 41469
     assert r.encoder_position_m(LAB) == pytest.approx(0.207345)
-    data = db.encode("RigFeedback", {"RigState": "Running", "Step": 1,
-                                     "EncoderPosition": r.encoder_position_m(LAB) * 1e3,
-                                     "EndStopRetracted": 0, "EndStopExtended": 0,
-                                     "ThrustActive": 1})
+    data = db.encode(
+        "RigFeedback",
+        {
+            "RigState": "Running",
+            "Step": 1,
+            "EncoderPosition": r.encoder_position_m(LAB) * 1e3,
+            "EndStopRetracted": 0,
+            "EndStopExtended": 0,
+            "ThrustActive": 1,
+        },
+    )
     raw = db.message("RigFeedback").decode(data, scaling=False)["EncoderPosition"]
     assert raw == 41469
     value = db.decode(db.frame_id("RigFeedback"), data).signals["EncoderPosition"]
