@@ -26,6 +26,7 @@ import uuid
 import zipfile
 from collections import Counter
 from collections.abc import Iterator, Sequence
+from concurrent.futures import CancelledError
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
@@ -227,25 +228,24 @@ class _Progress:
         self.bar.close()
 
 
-def _handle(future: Any, spec: CellSpec, out: Path) -> Row:
+def _handle(result: Any, spec: CellSpec, out: Path) -> Row:
+    """The row of a finished future: ``result`` is what ``as_completed(with_results=True)``
+    gives (the cell's output, a ``(type, exception, traceback)`` triple, or a CancelledError)."""
     from distributed import KilledWorker
 
-    if future.status == "finished":
-        output: CellOutput = future.result()
-        row = make_row(spec, output, attempts=None)
-        _write_cell_folder(out, spec, row, output)
+    if isinstance(result, CellOutput):
+        row = make_row(spec, result, attempts=None)
+        _write_cell_folder(out, spec, row, result)
         return row
-    if future.status == "cancelled":
+    err = result[1] if isinstance(result, tuple) and len(result) == 3 else result
+    if isinstance(err, KilledWorker):
+        reason = f"could not run: every Dask worker that ran this cell died ({err})"
+    elif isinstance(err, CancelledError):
         reason = "not run: the cell was cancelled"
+    elif isinstance(err, BaseException):
+        reason = f"could not run: the cell raised {type(err).__name__}: {err}"
     else:
-        err = future.exception()
-        if isinstance(err, KilledWorker):
-            reason = (
-                f"could not run: every Dask worker that ran this cell died "
-                f"({type(err).__name__}: {err})"
-            )
-        else:
-            reason = f"could not run: the cell raised {type(err).__name__}: {err}"
+        reason = f"could not run: the worker returned {type(result).__name__}, not a result"
     row = error_row(spec, reason)
     _write_cell_folder(out, spec, row, None, note=reason)
     return row
@@ -271,15 +271,17 @@ def _collect(client: Any, todo: Sequence[CellSpec], out: Path, bar: _Progress) -
             run_cell, spec, pure=False, key=f"bench-cell-{spec.cell_id}-{uuid.uuid4().hex[:8]}"
         )
         specs[future.key] = (future, spec)
-    pending = as_completed([f for f, _ in specs.values()])
+    # with results: the client fetches each output as soon as it is done, so a worker that dies
+    # later cannot take a finished cell with it (Dask recomputes data lost before that)
+    pending = as_completed([f for f, _ in specs.values()], with_results=True)
     rows: dict[str, Row] = {}
     last_worker = time.monotonic()
     try:
         while not pending.is_empty():
             batch = pending.next_batch(block=False)
-            for future in batch:
+            for future, result in batch:
                 _, spec = specs.pop(future.key)
-                rows[spec.cell_id] = row = _handle(future, spec, out)
+                rows[spec.cell_id] = row = _handle(result, spec, out)
                 keys[spec.cell_id] = future.key
                 future.release()
                 bar.done(row)

@@ -1,0 +1,208 @@
+"""A 2 x 2 x 2 x 2 campaign end to end: on a LocalCluster, resumed, and on a scheduler and two
+workers started as separate processes with one worker SIGKILLed (by pid) in the middle of a cell.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+from collections.abc import Iterator
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from tests.bench.campaign_support import REPO, bench, bench_env, write_matrix_campaign
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+METRICS = ("final_error_mm", "max_error_mm", "peak_thrust_kN", "final_position_mm")
+
+
+@pytest.fixture(scope="module")
+def local(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    folder = tmp_path_factory.mktemp("campaign")
+    path = write_matrix_campaign(folder)
+    out = folder / "out"
+    done = bench("campaign", str(path), "--out", str(out), "--workers", "2")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "16 cells: 16 pass" in done.stdout
+    return path, out
+
+
+def _table(out: Path) -> dict[str, dict]:
+    return {row["cell"]: row for row in pq.read_table(out / "results.parquet").to_pylist()}
+
+
+def test_local_cluster_gives_16_rows_junit_and_report(local: tuple[Path, Path]) -> None:
+    _, out = local
+    rows = _table(out)
+    assert len(rows) == 16
+    assert {(r["scenario"], r["controller"], r["seed"], r["perturb"]) for r in rows.values()} \
+        == {(s, c, seed, p) for s in ("tiny_a", "tiny_b") for c in ("pid", "lugre")
+            for seed in (1, 2) for p in ("nominal", "soft-friction")}
+    for cell, row in rows.items():
+        assert row["outcome"] == "pass" and row["exit_code"] == 0 and row["attempts"] == 1
+        expected = 0.5 if row["perturb"] == "soft-friction" else 1.0
+        assert row["factor.friction.sigma2_N_s_per_m"] == expected
+        summary = json.loads((out / row["run_folder"] / "summary.json").read_text())
+        assert summary["scenario"] == row["scenario"] and summary["seed"] == row["seed"]
+        assert summary["metrics"]["final_error_mm"] == row["final_error_mm"]
+        assert (out / "runs" / cell / "can.log").stat().st_size > 0
+    # the plant really changed: softer viscous friction moves the lugre runs
+    assert rows["tiny_a__lugre__soft-friction__seed1"]["final_error_mm"] \
+        != rows["tiny_a__lugre__nominal__seed1"]["final_error_mm"]
+    rig = (out / "runs" / "tiny_a__pid__soft-friction__seed1" / "rig.toml").read_text()
+    assert "sigma2_N_s_per_m = 25000000.0" in rig
+    suite = ET.parse(out / "junit.xml").getroot().find("testsuite")
+    assert suite is not None and suite.get("tests") == "16" and suite.get("failures") == "0"
+    assert len(suite.findall("testcase")) == 16
+    report = (out / "report.html").read_text()
+    assert "Pass rate" in report and report.count("2/2 100%") == 8
+    assert 'href="runs/tiny_a__pid__nominal__seed1/summary.json"' in report
+    pngs = sorted((out / "figures").glob("*.png"))
+    assert {p.stem for p in pngs} >= {"final_error_mm", "max_error_mm"}
+    assert all(p.read_bytes()[:8] == PNG_MAGIC for p in pngs)
+    assert all(f'src="figures/{p.name}"' in report for p in pngs)
+    assert len((out / "results.csv").read_text().splitlines()) == 17
+
+
+def test_resume_runs_only_cells_that_are_not_complete(local: tuple[Path, Path]) -> None:
+    path, out = local
+    before = _table(out)
+    (out / "runs" / "tiny_b__pid__nominal__seed2" / "summary.json").unlink()
+    done = bench("campaign", str(path), "--out", str(out), "--workers", "1", "--resume")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "(15 complete in --out, not run again)" in done.stdout
+    info = json.loads((out / "campaign.json").read_text())
+    assert (info["ran"], info["resumed"]) == (1, 15)
+    after = _table(out)
+    assert after.keys() == before.keys()
+    for cell in before:
+        assert after[cell]["final_error_mm"] == before[cell]["final_error_mm"]
+    assert (out / "runs" / "tiny_b__pid__nominal__seed2" / "summary.json").is_file()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            with contextlib.suppress(OSError, IndexError):
+                stat = (entry / "stat").read_text()
+                if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                    found.append(int(entry.name))
+    return found
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return (Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")).decode()
+    except OSError:
+        return ""
+
+
+def _cell_of(cmdline: str) -> str:
+    """The cell id (its first 40 characters) of a cell's ``bench run`` command line."""
+    scenario = Path(cmdline.split(" run ", 1)[1].split()[0])
+    return scenario.parent.name.removeprefix("bench-cell-").rsplit("-", 1)[0]
+
+
+@contextlib.contextmanager
+def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[bytes]]]:
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        for i, cmd in enumerate(cmds):
+            log = (logs / f"proc{i}.log").open("wb")
+            procs.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                          env=bench_env(), cwd=REPO))
+            if i == 0:
+                time.sleep(1.0)  # liveness only: the workers retry until the scheduler listens
+        yield procs
+    finally:
+        for proc in reversed(procs):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in procs:
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
+        local: tuple[Path, Path], tmp_path: Path) -> None:
+    path, local_out = local
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    dask = [sys.executable, "-m", "dask"]
+    worker = [*dask, "worker", address, "--nthreads", "1", "--no-dashboard", "--no-nanny",
+              "--host", "127.0.0.1"]
+    with _processes(
+        [*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+        [*worker, "--name", "w1", "--local-directory", str(tmp_path / "w1")],
+        [*worker, "--name", "w2", "--local-directory", str(tmp_path / "w2")],
+        logs=tmp_path,
+    ) as (_, victim, _survivor):
+        out = tmp_path / "out"
+        campaign = subprocess.Popen(
+            [sys.executable, "-m", "bench", "campaign", str(path), "--out", str(out),
+             "--scheduler", address, "--workers", "2", "--quiet"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=bench_env(), cwd=REPO)
+        try:
+            seen: list[int] = []  # the victim's cell processes; kill it during its second
+            deadline = time.monotonic() + 240
+            while len(seen) < 2 and time.monotonic() < deadline and campaign.poll() is None:
+                for pid in _children(victim.pid):
+                    if pid not in seen and " bench run " in _cmdline(pid):
+                        seen.append(pid)
+                time.sleep(0.05)
+            assert len(seen) == 2, "the worker never ran a second cell"
+            cell_pid = seen[1]
+            killed_cell = _cell_of(_cmdline(cell_pid))
+            os.kill(victim.pid, signal.SIGKILL)  # mid-cell: its bench run is still going
+            victim.wait(timeout=30)
+            output, _ = campaign.communicate(timeout=400)
+        finally:
+            if campaign.poll() is None:
+                campaign.kill()
+                campaign.wait()
+        text = output.decode(errors="replace")
+        assert campaign.returncode == 0, text
+        assert "16 cells: 16 pass" in text
+        # the killed worker's cell process died with it (no orphan run)
+        deadline = time.monotonic() + 30
+        while Path(f"/proc/{cell_pid}").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not Path(f"/proc/{cell_pid}").exists()
+    rows = _table(out)
+    assert len(rows) == 16
+    assert {r["outcome"] for r in rows.values()} == {"pass"}
+    # the cell the worker died in ran again, on the other worker; the victim's earlier cells
+    # came back before it died
+    (killed,) = [r for r in rows.values() if r["cell"].startswith(killed_cell)]
+    assert killed["attempts"] == 2, {c: r["attempts"] for c, r in rows.items()}
+    assert {r["attempts"] for r in rows.values()} <= {1, 2}
+    workers = {r["worker"] for r in rows.values()}
+    assert len(workers) == 2
+    (victim_address,) = workers - {killed["worker"]}
+    assert any(r["worker"] == victim_address for r in rows.values())
+    assert len(ET.parse(out / "junit.xml").getroot().findall("testsuite/testcase")) == 16
+    assert (out / "report.html").is_file()
+    # the same cells give the same results on either cluster (lockstep is deterministic)
+    local_rows = _table(local_out)
+    for cell, row in rows.items():
+        for metric in METRICS:
+            assert row[metric] == local_rows[cell][metric], (cell, metric)
