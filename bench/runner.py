@@ -28,17 +28,19 @@ from typing import Any
 import can
 import numpy as np
 
+from bench import node_inputs
 from bench import nodes as nodes_mod
 from bench.metrics import compute_metrics, judge
 from bench.recorder import Recorder
-from bench.faults import check_faults
+from bench.fault_tables import check_faults
 from bench.scenario import Scenario, faults_to_toml
-from protocol.faults import parse_bus_faults
+from protocol.bus_faults import parse_bus_faults
 from protocol import bus as bus_mod
 from protocol import codec
 from protocol.errors import ConfigError
 
-CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
+CONTROLLERS = ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited",
+               "pid")
 MODES = ("lockstep", "realtime")
 RIGS = ("emulated", "external")
 REPO_RECORDINGS = Path.cwd() / "recordings"
@@ -95,7 +97,10 @@ class RunResult:
 
     @property
     def exit_code(self) -> int:
-        return 0 if self.verdict == "pass" else 1
+        if self.verdict == "pass":
+            return 0
+        codes = [p.get("exit_code") for p in self.summary.get("processes", {}).values()]
+        return 2 if 2 in codes else 1  # a node that exits 2 refused its configuration
 
 
 @dataclass
@@ -118,6 +123,7 @@ class _Live:
     safe_stop_step: int | None = None
     safe_stop_reason: str | None = None
     deaths: list[nodes_mod.Death] = field(default_factory=list)
+    dut_fault: str | None = None  # the controller latched Fault: the DUT's own failure
     sent: int = 0
     received: int = 0
 
@@ -142,14 +148,6 @@ def _run_folder(scenario: Scenario, options: RunOptions) -> Path:
             folder = REPO_RECORDINGS / f"{stamp}_{scenario.name}_{law}_{n}"
     folder.mkdir(parents=True, exist_ok=True)
     return folder
-
-
-def _rig_arg(scenario: Scenario) -> str:
-    """The rig parameter set: a name, or a path (relative to the scenario file)."""
-    if scenario.rig in ("lab", "machine") or not scenario.source:
-        return scenario.rig
-    candidate = Path(scenario.source).parent / scenario.rig
-    return str(candidate.resolve()) if candidate.is_file() else scenario.rig
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -177,12 +175,14 @@ class BenchRun:
         self._stopping = False
         self._rig_faults_path: Path | None = None
         self._bus_faults_path: Path | None = None
+        self.mesh: Any = None  # the run's private zenoh mesh (protocol.bus.make_run_mesh)
 
     # -- set-up -------------------------------------------------------------------------------
 
     def _node_args(self) -> tuple[list[str], list[str]]:
         s = self.scenario
-        rig_args = ["--rig", _rig_arg(s), "--bus", self.bus_spec,
+        rig_file = node_inputs.write_rig_file(s, self.folder)  # perturbed as the scenario says
+        rig_args = ["--rig", str(rig_file), "--bus", self.bus_spec,
                     "--start-position-mm", repr(s.start_position_mm),
                     "--seed", str(self.options.seed),
                     "--latency-s", repr(self.options.command_latency_s), "--exit-on-stop"]
@@ -191,9 +191,16 @@ class BenchRun:
             self._rig_faults_path = self.folder / "rig_faults.toml"
             self._rig_faults_path.write_text("\n".join(faults_to_toml(rig_faults, "faults")) + "\n")
             rig_args += ["--faults", str(self._rig_faults_path)]
-        ctl_args = ["--law", self.options.controller, "--rig", s.controller_rig or _rig_arg(s),
+        ctl_args = ["--law", self.options.controller,
+                    "--datasheet", node_inputs.controller_datasheet(s),  # never the rig file
                     "--bus", self._node_bus("controller"), "--exit-on-stop"]
         rig_args[rig_args.index("--bus") + 1] = self._node_bus("rig")
+        for module, args, start in (
+                ("rig_emulator", rig_args, self.options.rig == "emulated"),
+                ("controller", ctl_args, self.options.controller != "external")):
+            if start:  # a bad input is a ConfigError (exit 2) before any node starts
+                main = importlib.import_module(f"{module}.cli").main
+                node_inputs.check_node(main, args, module)
         return rig_args, ctl_args
 
     def _write_faults(self) -> None:
@@ -284,6 +291,11 @@ class BenchRun:
         elif decoded.name.startswith("Heartbeat_"):
             node = decoded.name.removeprefix("Heartbeat_").lower()
             live.peers[node] = str(sig["NodeState"])
+            if node == "controller" and sig["NodeState"] == "Fault" and live.dut_fault is None:
+                live.dut_fault = (f"the controller latched Fault ({sig['Reason']}) at step "
+                                  f"{live.step}")  # a law that raised, overran, died, or NaN
+                self.problems.append(live.dut_fault)
+                self.recorder.event(live.step, live.dut_fault, "ERROR")
             if node == "rig" and live.safe_stop_step is not None \
                     and live.safe_stop_reason is None and sig["NodeState"] == "SafeStop":
                 live.safe_stop_reason = str(sig["Reason"])
@@ -428,8 +440,17 @@ class BenchRun:
         _write_json(self.folder / "summary.json", summary)
         self.nodes = self._make_nodes()
         started = time.perf_counter()
+        # a zenoh run gets its own authenticated mesh; the bench's bus is its hub
+        self.mesh = bus_mod.make_run_mesh(self.bus_spec, roster=("bench", "rig", "controller"),
+                                          started=[n.name for n in self.nodes])
         for node in self.nodes:  # processes before this process opens zenoh or rerun threads
+            fd = None
+            if self.mesh is not None and isinstance(node, nodes_mod.ProcessNode):
+                node.env, fd = self.mesh.child_secret(node.name)
+                node.pass_fds = (fd,)
             node.start()
+            if fd is not None:
+                os.close(fd)
         self.bus = bus_mod.open_bus(self._node_bus("bench"), arm=opts.arm, role="bench",
                                     receive_own_messages=True)
         self._channel = bus_mod.parse_bus_spec(self.bus_spec).channel
@@ -492,7 +513,10 @@ class BenchRun:
         finally:
             nodes_mod.wait_all(self.nodes, 2.0)
             self.exit_codes = {n.name: n.poll() for n in self.nodes}
+            self.bus_report = bus_mod.bus_report(self.bus)
             self.bus.shutdown()
+            if self.mesh is not None:
+                self.mesh.close()
 
     # -- results ------------------------------------------------------------------------------
 
@@ -535,6 +559,14 @@ class BenchRun:
                                   reference_offset_mm=series["offset"])
         live = self.live
         problems = list(self.problems)
+        security = getattr(self, "bus_report", bus_mod.bus_report(self.bus))
+        for name, count in sorted(security["foreign_frames"].items()):
+            problems.append(f"foreign frames on {name} from session "
+                            f"{', '.join(security['foreign_sources'].get(name, ['?']))} "
+                            f"({count} dropped)")
+        if security["shed_frames"]:
+            problems.append(f"the bench's receive queue overflowed: {security['shed_frames']} "
+                            "frames shed")
         if last_step >= 0 and live.last_feedback_step < 0:
             problems.append("no rig feedback arrived")
         safe_stop = live.safe_stop_step is not None
@@ -564,6 +596,7 @@ class BenchRun:
             },
             "timing": {"command_latency_ms": _stats(live.latency_ms.values()),
                        "sync_jitter_ms": _stats(live.jitter_ms.values())},
+            "security": security,
             "safety": {
                 "safe_stop": safe_stop,
                 "at_s": None if live.safe_stop_step is None
