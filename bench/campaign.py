@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.util
 import io
 import json
 import logging
@@ -179,7 +180,7 @@ class _Progress:
     one line per finished cell (CI logs)."""
 
     def __init__(self, total: int, done: Sequence[Row], name: str, enabled: bool) -> None:
-        from tqdm import tqdm  # type: ignore[import-untyped]
+        from tqdm import tqdm
 
         self.counts = Counter(str(r["outcome"]) for r in done)
         self.total, self.finished = total, len(done)
@@ -424,6 +425,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """``bench campaign``; ConfigError propagates (the caller prints it and exits 2)."""
+    missing = [m for m in ("distributed", "pyarrow") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise ConfigError(
+            f"bench campaign needs {' and '.join(missing)}, which are not "
+            "installed: pip install 'shield-hil[campaign]'"
+        )
     if args.resume and args.out is None:
         raise ConfigError("--resume needs --out DIR (the campaign folder to resume)")
     campaign = load_campaign(args.file)

@@ -23,7 +23,7 @@ import tempfile
 import time
 import uuid
 import zipfile
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -171,27 +171,24 @@ def run_cell(spec: CellSpec) -> CellOutput:
     started = time.perf_counter()
     work = Path(tempfile.mkdtemp(prefix=f"bench-cell-{spec.cell_id[:40]}-", dir=_scratch_dir()))
     run_dir = work / "run"
-    scenario = spec.scenario
-    if spec.rig_toml is not None:
-        # next to the scenario, which names it relatively: the run folder, which gets both
-        # files, can be run again as it is
-        (work / "rig.toml").write_text(spec.rig_toml, encoding="utf-8")
-        scenario = replace(scenario, rig="rig.toml")
+    for name, text in spec.files:  # what the scenario names beside itself
+        (work / name).write_text(text, encoding="utf-8")
     scenario_path = work / "scenario.toml"
-    scenario_path.write_text(scenario.to_toml(), encoding="utf-8")
+    scenario_path.write_text(spec.scenario.to_toml(), encoding="utf-8")
+    cmd = command(spec, scenario_path, run_dir)
     log_path = work / LOG_NAME
     timed_out, exit_code, pid = False, None, None
     try:
         with log_path.open("wb") as log:
-            log.write(("$ " + " ".join(command(spec, scenario_path, run_dir)) + "\n").encode())
+            log.write(("$ " + " ".join(cmd) + "\n").encode())
             log.flush()
             proc = subprocess.Popen(
-                command(spec, scenario_path, run_dir),
+                cmd,
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
-                preexec_fn=_die_with_parent(os.getpid()),  # noqa: PLW1509 - only prctl
+                preexec_fn=_die_with_parent(os.getpid()),
             )
             pid = proc.pid
             try:
@@ -202,8 +199,6 @@ def run_cell(spec: CellSpec) -> CellOutput:
                 exit_code = proc.wait()
         run_dir.mkdir(exist_ok=True)
         shutil.copyfile(log_path, run_dir / LOG_NAME)
-        if spec.rig_toml is not None and not (run_dir / "rig.toml").exists():
-            (run_dir / "rig.toml").write_text(spec.rig_toml, encoding="utf-8")
         log_tail = log_path.read_text(encoding="utf-8", errors="replace")[-4000:]
         return CellOutput(
             cell_id=spec.cell_id,

@@ -2,7 +2,8 @@
 
 A :class:`CellSpec` carries everything a Dask worker on another machine needs to run the cell
 as one ordinary ``bench run``: the resolved scenario (campaign faults merged in), the perturbed
-rig file as text when the plant is perturbed, the controller, bus, mode and seed. Monte-Carlo
+plant's factors in its ``[rig.perturb]`` table, a user's rig file as text, the controller, bus,
+mode and seed. Monte-Carlo
 plants are drawn here, on the client, from a generator seeded by the campaign's ``draw_seed``
 and the perturbation's name, so a campaign is reproducible and every controller, scenario and
 seed meets the same plants.
@@ -16,17 +17,17 @@ import re
 import tomllib
 import zlib
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from bench.campaign_file import Campaign, Perturbation
+from bench.node_inputs import rig_source
+from bench.perturb import apply_factors, perturbable_keys, rig_to_toml
 from bench.scenario import Scenario, load_scenario, with_faults
 from protocol.errors import ConfigError
-
-SHIPPED_RIGS = ("lab", "machine")
 
 
 @dataclass(frozen=True)
@@ -44,14 +45,15 @@ class CellSpec:
     mode: str
     rrd: bool
     timeout_s: float
-    rig_toml: str | None = None  # the perturbed (or a path scenario's) rig file, as text
+    #: files the scenario names by relative path (a user's rig file), written next to it
+    files: tuple[tuple[str, str], ...] = ()
 
     @property
     def fingerprint(self) -> str:
         """Changes whenever anything that decides the run changes (for ``--resume``)."""
         doc = [
             self.scenario.to_toml(),
-            self.rig_toml,
+            list(self.files),
             self.controller,
             self.seed,
             self.bus,
@@ -66,78 +68,20 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text)
 
 
-def _rig_path(scenario: Scenario) -> Path | None:
-    """The file of a scenario's rig when it is a path (relative to the scenario file)."""
-    if scenario.rig in SHIPPED_RIGS:
-        return None
-    candidate = Path(scenario.rig)
-    if not candidate.is_absolute() and scenario.source:
-        candidate = Path(scenario.source).parent / candidate
-    return candidate
-
-
-def rig_document(scenario: Scenario) -> tuple[dict[str, Any], str]:
-    """The rig file of ``scenario`` as a TOML document, and where it came from."""
-    from rig_emulator.params import RIGS_DIR
-
-    path = _rig_path(scenario) or RIGS_DIR / f"{scenario.rig}.toml"
+def rig_document(scenario: Scenario) -> tuple[dict[str, Any], Path]:
+    """The rig file of ``scenario`` (shipped, or relative to the scenario) as a TOML document."""
+    path = rig_source(scenario)
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8")), str(path)
-    except (OSError, tomllib.TOMLDecodeError) as err:
+        return tomllib.loads(path.read_text(encoding="utf-8")), path
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
         raise ConfigError(
             f"scenario {scenario.name}: rig {scenario.rig!r}: cannot read {path}: {err}"
         ) from err
 
 
-def rig_keys(rig_doc: Mapping[str, Any]) -> list[str]:
-    """The dotted keys of numeric values that a factor may scale."""
-    return [
-        f"{section}.{key}"
-        for section, table in rig_doc.items()
-        if isinstance(table, dict)
-        for key, value in table.items()
-        if isinstance(value, int | float) and not isinstance(value, bool)
-    ]
-
-
-def apply_factors(rig_doc: Mapping[str, Any], factors: Mapping[str, float]) -> dict[str, Any]:
-    """A new rig document with each ``section.key`` value multiplied by its factor.
-
-    :raises ConfigError: an unknown or non-numeric key; the message lists the valid keys.
-    """
-    valid = rig_keys(rig_doc)
-    out = {
-        section: dict(table) if isinstance(table, dict) else table
-        for section, table in rig_doc.items()
-    }
-    for key, factor in factors.items():
-        if key not in valid:
-            raise ConfigError(f"{key}: not a numeric key of the rig file; valid: {valid}")
-        section, name = key.split(".")
-        out[section][name] = out[section][name] * factor
-    return out
-
-
-def dump_rig(rig_doc: Mapping[str, Any]) -> str:
-    """The rig document as TOML (tables of numbers, strings, booleans and lists of them)."""
-    lines: list[str] = []
-    for section, table in rig_doc.items():
-        lines += [
-            "" if lines else "# rig file of a campaign cell (factors applied)",
-            f"[{section}]",
-        ]
-        lines += [f"{key} = {_toml(value)}" for key, value in table.items()]
-    return "\n".join(lines) + "\n"
-
-
-def _toml(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    return repr(value)
+def _shipped(scenario: Scenario) -> bool:
+    """True when the scenario names a shipped rig by name (every worker has it)."""
+    return "/" not in scenario.rig and not scenario.rig.endswith(".toml")
 
 
 def draw_plants(perturbation: Perturbation, draw_seed: int) -> list[dict[str, float]]:
@@ -157,9 +101,12 @@ def draw_plants(perturbation: Perturbation, draw_seed: int) -> list[dict[str, fl
     return plants
 
 
-def _scenario_supports_perturb() -> bool:
-    """True once scenarios carry ``[rig.perturb]`` themselves (the runner then applies it)."""
-    return "rig_perturb" in {f.name for f in fields(Scenario)}
+def _combined(first: Mapping[str, float], then: Mapping[str, float]) -> dict[str, float]:
+    """Factors of the scenario's own ``[rig.perturb]`` and the campaign's, multiplied."""
+    out = dict(first)
+    for key, factor in then.items():
+        out[key] = out.get(key, 1.0) * factor
+    return out
 
 
 def _cell_scenario(
@@ -168,27 +115,24 @@ def _cell_scenario(
     factors: Mapping[str, float],
     rig_doc: dict[str, Any],
     index: int,
-) -> tuple[Scenario, str | None]:
-    """The scenario a cell runs, and the rig file text the worker must write next to it."""
+) -> tuple[Scenario, tuple[tuple[str, str], ...]]:
+    """The scenario a cell runs (the plant's factors in its ``[rig.perturb]``: the run applies
+    them and gives the controller its datasheet), and the files it needs beside it."""
     cell = with_faults(scenario, campaign.faults) if campaign.faults else scenario
-    if _scenario_supports_perturb() and _rig_path(scenario) is None:
-        return replace(cell, rig_perturb=dict(factors)), None  # type: ignore[call-arg]
-    if not factors and _rig_path(scenario) is None:
-        return cell, None
+    perturb = _combined(scenario.rig_perturb, factors)
     try:
-        rig_text = dump_rig(apply_factors(rig_doc, factors))
         from rig_emulator.params import parse_rig
 
-        parse_rig(rig_text, f"rig of {scenario.name}")
+        parse_rig(rig_to_toml(apply_factors(rig_doc, perturb)), f"the rig of {scenario.name}")
     except ConfigError as err:
         raise campaign.error(
             "name", f"on the rig of {scenario.name}: {err}", index, f"perturb[{index}]"
         ) from err
-    # the controller keeps the nominal datasheet of the rig family: it must not see the plant
-    controller_rig = scenario.controller_rig or (
-        scenario.rig if scenario.rig in SHIPPED_RIGS else None
-    )
-    return replace(cell, controller_rig=controller_rig), rig_text
+    cell = replace(cell, rig_perturb=perturb)
+    if _shipped(scenario):
+        return cell, ()
+    # a rig file of the user's travels with the cell: the worker may be another machine
+    return replace(cell, rig="rig.toml"), (("rig.toml", rig_to_toml(rig_doc)),)
 
 
 def expand(campaign: Campaign, cell_timeout_s: float | None = None) -> list[CellSpec]:
@@ -210,15 +154,15 @@ def expand(campaign: Campaign, cell_timeout_s: float | None = None) -> list[Cell
                 f"{name!r}: a second scenario named {scenario.name!r}",
                 label=f"scenarios[{i}]",
             )
-        rig_doc, rig_source = rig_document(scenario)
+        rig_doc, rig_path = rig_document(scenario)
+        valid = perturbable_keys(rig_doc)
         for p_index, p in enumerate(campaign.perturbations):
             for key in (*p.factors, *p.ranges):
-                if key not in rig_keys(rig_doc):
+                if key not in valid:
                     raise campaign.error(
                         key,
-                        f"not a numeric key of the rig file {rig_source} "
-                        f"of scenario {scenario.name}; valid: "
-                        f"{rig_keys(rig_doc)}",
+                        f"not a numeric key of the rig file {rig_path.name} of scenario "
+                        f"{scenario.name}; valid: {valid}",
                         p_index,
                         f"perturb[{p_index}].{key}",
                     )
@@ -241,7 +185,7 @@ def expand(campaign: Campaign, cell_timeout_s: float | None = None) -> list[Cell
             for i, p, draw, factors in plants
         ]
         for controller in campaign.controllers:
-            for p, draw, factors, (cell_scenario, rig_text) in variants:
+            for p, draw, factors, (cell_scenario, files) in variants:
                 width = len(str((p.draws or 1) - 1))
                 label = p.name if draw is None else f"{p.name}-{draw:0{width}d}"
                 for seed in campaign.seeds:
@@ -258,7 +202,7 @@ def expand(campaign: Campaign, cell_timeout_s: float | None = None) -> list[Cell
                             mode=campaign.mode,
                             rrd=campaign.rrd,
                             timeout_s=timeout_s,
-                            rig_toml=rig_text,
+                            files=files,
                         )
                     )
     return cells

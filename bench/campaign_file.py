@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.fault_tables import check_faults
+from bench.perturb import parse_factors
 from protocol.errors import ConfigError
 
 BUSES = ("virtual", "zenoh")
@@ -235,57 +236,39 @@ def _perturbations(chk: _Checker, raw: Any) -> tuple[Perturbation, ...]:
             raise chk.error(
                 "draws", f"{draws!r} must be an integer in [1, {MAX_DRAWS}]", i, f"{label}.draws"
             )
-        factors, ranges = parse_factor_table(
-            {k: v for k, v in table.items() if k not in _PERTURB_KEYS},
-            allow_ranges=draws is not None,
-            error=lambda key, msg, i=i, label=label: chk.error(key, msg, i, f"{label}.{key}"),
-        )
+        factors, ranges = _factors(chk, table, i, allow_ranges=draws is not None)
         out.append(Perturbation(name, factors, ranges, draws))
     return tuple(out)
 
 
-def parse_factor_table(
-    table: dict[str, Any], *, allow_ranges: bool, error: Any
+def _factors(
+    chk: _Checker, table: dict[str, Any], index: int, *, allow_ranges: bool
 ) -> tuple[dict[str, float], dict[str, tuple[float, float]]]:
-    """Split ``table`` into fixed factors and ``[lo, hi]`` ranges; every factor finite, > 0.
-
-    ``error(key, message)`` makes the exception. Keys must look like ``section.key`` of a rig
-    file; whether the rig has them is checked against each scenario's rig later.
-    """
+    """The fixed factors and ``[lo, hi]`` ranges of the ``index``-th ``[[perturb]]``, each
+    checked by :func:`bench.perturb.parse_factors`; errors carry the key's line."""
+    label = f"perturb[{index}]"
     factors: dict[str, float] = {}
     ranges: dict[str, tuple[float, float]] = {}
     for key, value in table.items():
-        if not re.fullmatch(r"[A-Za-z_]\w*\.[A-Za-z_]\w*", key):
-            raise error(
+        if key in _PERTURB_KEYS:
+            continue
+        if isinstance(value, list) and not allow_ranges:
+            raise chk.error(
                 key,
-                "not a rig key; factors are on dotted keys of the rig file, "
-                f'e.g. "friction.sigma2_N_s_per_m"; valid here also: '
-                f"{list(_PERTURB_KEYS)}",
+                f"{value!r}: a [lo, hi] range needs draws = N in this [[perturb]]",
+                index,
+                f"{label}.{key}",
             )
-        if isinstance(value, list):
-            if not allow_ranges:
-                raise error(key, f"{value!r}: a [lo, hi] range needs draws = N in this [[perturb]]")
-            if len(value) != 2 or not all(_is_factor(v) for v in value) or value[0] > value[1]:
-                raise error(key, f"{value!r} must be [lo, hi] with 0 < lo <= hi, finite")
-            ranges[key] = (float(value[0]), float(value[1]))
-        elif _is_factor(value):
-            factors[key] = float(value)
-        else:
-            raise error(
-                key,
-                f"{value!r} must be a finite factor > 0"
-                + (" or a [lo, hi] range" if allow_ranges else ""),
-            )
+        try:
+            parsed = parse_factors({key: value}, label, allow_ranges=True)
+        except ConfigError as err:
+            raise ConfigError(f"{_where(chk.text, chk.origin, key, index)}: {err}") from None
+        for name, factor in parsed.items():
+            if isinstance(factor, tuple):
+                ranges[name] = factor
+            else:
+                factors[name] = factor
     return factors, ranges
-
-
-def _is_factor(value: Any) -> bool:
-    return (
-        not isinstance(value, bool)
-        and isinstance(value, int | float)
-        and math.isfinite(value)
-        and value > 0
-    )
 
 
 def load_campaign(path: str | Path) -> Campaign:

@@ -206,8 +206,8 @@ def _filled(rows: Sequence[Row], names: Sequence[str]) -> list[Row]:
 
 def write_tables(rows: Sequence[Row], out: Path) -> tuple[Path, Path]:
     """``results.parquet`` and ``results.csv`` in ``out``."""
-    import pyarrow as pa  # type: ignore[import-untyped]
-    import pyarrow.parquet as pq  # type: ignore[import-untyped]
+    import pyarrow as pa
+    import pyarrow.parquet as pq
 
     names = columns(rows)
     full = _filled(rows, names)

@@ -95,12 +95,14 @@ def _do_scenarios(args: argparse.Namespace) -> int:
 def _add_campaign(sub: argparse._SubParsersAction) -> None:
     from bench.campaign import add_arguments
 
-    p = sub.add_parser("campaign", help="run a matrix of runs on Dask, collect the results",
-                       description="Run every cell of a campaign FILE (scenarios x controllers x "
-                       "seeds x plants) as one bench run each, on a LocalCluster or an existing "
-                       "Dask cluster; write results.parquet/.csv, junit.xml and report.html. "
-                       "Exit 0 all passed, 1 some failed, 2 bad file or options, 3 some could "
-                       "not run.")
+    p = sub.add_parser(
+        "campaign",
+        help="run a matrix of runs on Dask, collect the results",
+        description="Run every cell of a campaign FILE (scenarios x controllers x seeds x "
+        "plants) as one bench run each, on a LocalCluster or an existing Dask cluster; write "
+        "results.parquet/.csv, junit.xml and report.html. Exit 0 all passed, 1 some failed, "
+        "2 bad file or options, 3 some could not run.",
+    )
     add_arguments(p)
     p.set_defaults(func=_do_campaign)
 

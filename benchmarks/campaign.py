@@ -31,7 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def _campaign_file(folder: Path, cells: int, duration_s: float) -> Path:
-    (folder / "short.toml").write_text(textwrap.dedent(f"""\
+    (folder / "short.toml").write_text(
+        textwrap.dedent(f"""\
         name = "short"
         description = "benchmark cell"
         rig = "lab"
@@ -46,16 +47,19 @@ def _campaign_file(folder: Path, cells: int, duration_s: float) -> Path:
         [[load]]
         at_s = 0.0
         force_kN = 300.0
-        """))
+        """)
+    )
     seeds = list(range(max(1, (cells + 1) // 2)))
     path = folder / "bench.toml"
-    path.write_text(textwrap.dedent(f"""\
+    path.write_text(
+        textwrap.dedent(f"""\
         name = "throughput"
         scenarios = ["short.toml"]
         controllers = ["pid", "lugre"]
         seeds = {seeds}
         rrd = false
-        """))
+        """)
+    )
     return path
 
 
@@ -67,17 +71,20 @@ def main() -> int:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", type=int, default=8, help="cells per measurement (even)")
-    parser.add_argument("--duration-s", type=float, default=1.6,
-                        help="simulated time of each cell (lockstep)")
+    parser.add_argument(
+        "--duration-s", type=float, default=1.6, help="simulated time of each cell (lockstep)"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
         folder = Path(tmp)
         campaign = load_campaign(_campaign_file(folder, args.cells, args.duration_s))
         cells = expand(campaign)[: args.cells]
         n = len(cells)
-        print(f"{n} cells: {campaign.scenarios[0]} ({args.duration_s} s simulated, "
-              f"{round(args.duration_s / 0.08)} steps, lockstep, virtual, no rrd) x pid, lugre; "
-              f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")
+        print(
+            f"{n} cells: {campaign.scenarios[0]} ({args.duration_s} s simulated, "
+            f"{round(args.duration_s / 0.08)} steps, lockstep, virtual, no rrd) x pid, lugre; "
+            f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start"
+        )
 
         started = time.perf_counter()
         outputs = [run_cell(cell) for cell in cells]
@@ -87,15 +94,18 @@ def main() -> int:
         from distributed import Client, LocalCluster
 
         started = time.perf_counter()
-        with LocalCluster(n_workers=1, threads_per_worker=1, host="127.0.0.1",
-                          dashboard_address=None) as cluster, Client(cluster):
+        with (
+            LocalCluster(
+                n_workers=1, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+            ) as cluster,
+            Client(cluster),
+        ):
             pass
         cluster_s = time.perf_counter() - started
 
         engine: dict[int, float] = {}
         for workers in (1, 2):
-            options = CampaignOptions(out=folder / f"out{workers}", workers=workers,
-                                      progress=False)
+            options = CampaignOptions(out=folder / f"out{workers}", workers=workers, progress=False)
             started = time.perf_counter()
             rows, _, _ = run_campaign(campaign, cells, options)
             engine[workers] = time.perf_counter() - started
@@ -110,13 +120,17 @@ def main() -> int:
     print("|---|---|---|---|")
     print(f"| plain loop (baseline) | {loop_s:.1f} | {per_min(loop_s):.1f} | 1.00x |")
     for workers, wall in engine.items():
-        print(f"| bench campaign, {workers} worker{'s' if workers > 1 else ''} | {wall:.1f} | "
-              f"{per_min(wall):.1f} | {loop_s / wall:.2f}x |")
+        print(
+            f"| bench campaign, {workers} worker{'s' if workers > 1 else ''} | {wall:.1f} | "
+            f"{per_min(wall):.1f} | {loop_s / wall:.2f}x |"
+        )
     overhead = engine[1] - loop_s
     print()
-    print(f"engine overhead, 1 worker vs loop: {overhead:+.1f} s in total "
-          f"({100 * overhead / loop_s:+.0f} %), {overhead / n:+.2f} s per cell; of which "
-          f"LocalCluster start+stop alone: {cluster_s:.1f} s")
+    print(
+        f"engine overhead, 1 worker vs loop: {overhead:+.1f} s in total "
+        f"({100 * overhead / loop_s:+.0f} %), {overhead / n:+.2f} s per cell; of which "
+        f"LocalCluster start+stop alone: {cluster_s:.1f} s"
+    )
     print(f"2 workers vs 1: {engine[1] / engine[2]:.2f}x on {os.cpu_count()} cores")
     if failed:
         print(f"cells that did not pass (figures still valid for throughput): {failed}")

@@ -36,8 +36,9 @@ class CrashLaw:
         raise AssertionError("unreachable")
 
 
-def scenario_toml(name: str, *, duration_s: float = 1.6, load_kN: float = 300.0,
-                  final_error_mm_max: float = 100.0) -> str:
+def scenario_toml(
+    name: str, *, duration_s: float = 1.6, load_kN: float = 300.0, final_error_mm_max: float = 100.0
+) -> str:
     """A lab-rig scenario of a few lockstep steps."""
     return textwrap.dedent(f"""\
         name = "{name}"
@@ -65,7 +66,8 @@ def write_matrix_campaign(folder: Path) -> Path:
     (folder / "tiny_a.toml").write_text(scenario_toml("tiny_a"))
     (folder / "tiny_b.toml").write_text(scenario_toml("tiny_b", load_kN=200.0))
     path = folder / "matrix.toml"
-    path.write_text(textwrap.dedent("""\
+    path.write_text(
+        textwrap.dedent("""\
         name = "matrix"
         description = "2 x 2 x 2 x 2"
         scenarios = ["tiny_a.toml", "tiny_b.toml"]
@@ -78,7 +80,8 @@ def write_matrix_campaign(folder: Path) -> Path:
         [[perturb]]
         name = "soft-friction"
         "friction.sigma2_N_s_per_m" = 0.5
-        """))
+        """)
+    )
     return path
 
 
@@ -92,5 +95,12 @@ def bench_env() -> dict[str, str]:
 
 def bench(*args: str, timeout_s: float = 400.0) -> subprocess.CompletedProcess[str]:
     """``python -m bench ARGS`` in a subprocess, bounded."""
-    return subprocess.run([sys.executable, "-m", "bench", *args], capture_output=True,
-                          text=True, env=bench_env(), cwd=REPO, timeout=timeout_s, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "bench", *args],
+        capture_output=True,
+        text=True,
+        env=bench_env(),
+        cwd=REPO,
+        timeout=timeout_s,
+        check=False,
+    )

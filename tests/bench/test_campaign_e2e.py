@@ -44,9 +44,13 @@ def test_local_cluster_gives_16_rows_junit_and_report(local: tuple[Path, Path]) 
     _, out = local
     rows = _table(out)
     assert len(rows) == 16
-    assert {(r["scenario"], r["controller"], r["seed"], r["perturb"]) for r in rows.values()} \
-        == {(s, c, seed, p) for s in ("tiny_a", "tiny_b") for c in ("pid", "lugre")
-            for seed in (1, 2) for p in ("nominal", "soft-friction")}
+    assert {(r["scenario"], r["controller"], r["seed"], r["perturb"]) for r in rows.values()} == {
+        (s, c, seed, p)
+        for s in ("tiny_a", "tiny_b")
+        for c in ("pid", "lugre")
+        for seed in (1, 2)
+        for p in ("nominal", "soft-friction")
+    }
     for cell, row in rows.items():
         assert row["outcome"] == "pass" and row["exit_code"] == 0 and row["attempts"] == 1
         expected = 0.5 if row["perturb"] == "soft-friction" else 1.0
@@ -56,8 +60,10 @@ def test_local_cluster_gives_16_rows_junit_and_report(local: tuple[Path, Path]) 
         assert summary["metrics"]["final_error_mm"] == row["final_error_mm"]
         assert (out / "runs" / cell / "can.log").stat().st_size > 0
     # the plant really changed: softer viscous friction moves the lugre runs
-    assert rows["tiny_a__lugre__soft-friction__seed1"]["final_error_mm"] \
+    assert (
+        rows["tiny_a__lugre__soft-friction__seed1"]["final_error_mm"]
         != rows["tiny_a__lugre__nominal__seed1"]["final_error_mm"]
+    )
     rig = (out / "runs" / "tiny_a__pid__soft-friction__seed1" / "rig.toml").read_text()
     assert "sigma2_N_s_per_m = 25000000.0" in rig
     suite = ET.parse(out / "junit.xml").getroot().find("testsuite")
@@ -125,8 +131,11 @@ def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[b
     try:
         for i, cmd in enumerate(cmds):
             log = (logs / f"proc{i}.log").open("wb")
-            procs.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                          env=bench_env(), cwd=REPO))
+            procs.append(
+                subprocess.Popen(
+                    cmd, stdout=log, stderr=subprocess.STDOUT, env=bench_env(), cwd=REPO
+                )
+            )
             if i == 0:
                 time.sleep(1.0)  # liveness only: the workers retry until the scheduler listens
         yield procs
@@ -143,13 +152,23 @@ def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[b
 
 
 def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
-        local: tuple[Path, Path], tmp_path: Path) -> None:
+    local: tuple[Path, Path], tmp_path: Path
+) -> None:
     path, local_out = local
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     dask = [sys.executable, "-m", "dask"]
-    worker = [*dask, "worker", address, "--nthreads", "1", "--no-dashboard", "--no-nanny",
-              "--host", "127.0.0.1"]
+    worker = [
+        *dask,
+        "worker",
+        address,
+        "--nthreads",
+        "1",
+        "--no-dashboard",
+        "--no-nanny",
+        "--host",
+        "127.0.0.1",
+    ]
     with _processes(
         [*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
         [*worker, "--name", "w1", "--local-directory", str(tmp_path / "w1")],
@@ -158,9 +177,25 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
     ) as (_, victim, _survivor):
         out = tmp_path / "out"
         campaign = subprocess.Popen(
-            [sys.executable, "-m", "bench", "campaign", str(path), "--out", str(out),
-             "--scheduler", address, "--workers", "2", "--quiet"],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=bench_env(), cwd=REPO)
+            [
+                sys.executable,
+                "-m",
+                "bench",
+                "campaign",
+                str(path),
+                "--out",
+                str(out),
+                "--scheduler",
+                address,
+                "--workers",
+                "2",
+                "--quiet",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env=bench_env(),
+            cwd=REPO,
+        )
         try:
             seen: list[int] = []  # the victim's cell processes; kill it during its second
             deadline = time.monotonic() + 240

@@ -16,8 +16,10 @@ from tests.bench.campaign_support import CRASH_LAW, bench, scenario_toml
 
 def _campaign(folder: Path, name: str, scenarios: list[str], controllers: list[str]) -> Path:
     path = folder / f"{name}.toml"
-    path.write_text(f'name = "{name}"\nscenarios = {scenarios!r}\ncontrollers = {controllers!r}\n'
-                    "rrd = false\ncell_timeout_s = 300\n".replace("'", '"'))
+    path.write_text(
+        f'name = "{name}"\nscenarios = {scenarios!r}\ncontrollers = {controllers!r}\n'
+        "rrd = false\ncell_timeout_s = 300\n".replace("'", '"')
+    )
     return path
 
 
@@ -48,7 +50,8 @@ def test_pass_fail_and_crash_cells_are_rows_and_the_exit_is_3(tmp_path: Path) ->
     }
     assert "final_error_mm" in rows["tight__pid__nominal__seed0"]["reasons"]
     assert rows[f"tiny__{crash}__nominal__seed0"]["reasons"].startswith(
-        "the bench run died by signal SIGKILL")
+        "the bench run died by signal SIGKILL"
+    )
     assert rows[f"tiny__{crash}__nominal__seed0"]["exit_code"] == "-9"
     suite = ET.parse(out / "junit.xml").getroot().find("testsuite")
     assert suite is not None
@@ -69,8 +72,9 @@ def test_a_cell_past_its_timeout_is_stopped_with_its_process_group(tmp_path: Pat
     _scenarios(tmp_path)
     path = _campaign(tmp_path, "hang", ["long.toml"], ["pid"])
     out = tmp_path / "out"
-    done = bench("campaign", str(path), "--out", str(out), "--workers", "1",
-                 "--cell-timeout-s", "10")
+    done = bench(
+        "campaign", str(path), "--out", str(out), "--workers", "1", "--cell-timeout-s", "10"
+    )
     assert done.returncode == 3, done.stdout + done.stderr
     (hung,) = _rows(out).values()
     assert hung["outcome"] == "error"

@@ -8,8 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from bench.campaign_cells import apply_factors, draw_plants, dump_rig, expand, rig_document
+from bench.campaign_cells import draw_plants, expand, rig_document
 from bench.campaign_file import Perturbation, load_campaign, parse_campaign
+from bench.perturb import rig_to_toml
+from bench.scenario import Scenario, load_scenario
 from protocol.errors import ConfigError
 from tests.bench.campaign_support import bench, scenario_toml, write_matrix_campaign
 
@@ -36,14 +38,30 @@ def test_matrix_expands_to_every_cell_in_order(tmp_path: Path) -> None:
     assert cells[-1].cell_id == "tiny_b__lugre__soft-friction__seed2"
     soft = [c for c in cells if c.perturb == "soft-friction"]
     assert all(dict(c.factors) == {"friction.sigma2_N_s_per_m": 0.5} for c in soft)
-    # the perturbed plant goes to the worker as a rig file; the controller keeps its datasheet
-    rig = tomllib.loads(soft[0].rig_toml or "")
-    nominal, _ = rig_document(soft[0].scenario)
-    assert rig["friction"]["sigma2_N_s_per_m"] == 0.5 * 5.0e7
-    assert rig["rig"]["mass_kg"] == nominal["rig"]["mass_kg"]
-    assert soft[0].scenario.controller_rig == "lab"
-    assert all(c.rig_toml is None for c in cells if c.perturb == "nominal")
+    # the plant's factors travel in the cell's scenario; the run applies them to its rig.toml
+    assert all(c.scenario.rig_perturb == {"friction.sigma2_N_s_per_m": 0.5} for c in soft)
+    assert '"friction.sigma2_N_s_per_m" = 0.5' in soft[0].scenario.to_toml()
+    assert all(c.scenario.rig_perturb == {} for c in cells if c.perturb == "nominal")
+    assert all(c.files == () for c in cells)  # a shipped rig: nothing to carry
     assert len({c.fingerprint for c in cells}) == 16
+
+
+def test_a_users_rig_file_travels_with_the_cell(tmp_path: Path) -> None:
+    rig_doc, _ = rig_document(parse_scenario_named("exp1"))
+    rig_doc["rig"]["mass_kg"] = 1234.0
+    (tmp_path / "rigs").mkdir()
+    (tmp_path / "rigs" / "heavy.toml").write_text(rig_to_toml(rig_doc))
+    text = scenario_toml("heavy").replace('rig = "lab"', 'rig = "rigs/heavy.toml"')
+    (tmp_path / "heavy.toml").write_text(text)
+    (tmp_path / "c.toml").write_text(
+        'name = "u"\nscenarios = ["heavy.toml"]\n'
+        'controllers = ["pid"]\n[[perturb]]\nname = "light"\n'
+        '"rig.mass_kg" = 0.5\n'
+    )
+    (cell,) = expand(load_campaign(tmp_path / "c.toml"))
+    assert cell.scenario.rig == "rig.toml" and cell.scenario.rig_perturb == {"rig.mass_kg": 0.5}
+    ((name, carried),) = cell.files
+    assert name == "rig.toml" and tomllib.loads(carried)["rig"]["mass_kg"] == 1234.0
 
 
 def test_monte_carlo_plants_are_seeded_uniform_and_shared_by_every_cell() -> None:
@@ -59,8 +77,7 @@ def test_monte_carlo_plants_are_seeded_uniform_and_shared_by_every_cell() -> Non
         assert 0.8 <= f["friction.stiction_force_N"] <= 1.3
         assert 0.5 <= f["rig.mass_kg"] <= 2.0
         assert f["friction.sigma2_N_s_per_m"] == 1.5
-        rig = tomllib.loads(cell.rig_toml or "")
-        assert rig["rig"]["mass_kg"] == pytest.approx(970.0 * f["rig.mass_kg"])
+        assert cell.scenario.rig_perturb == f
     assert len({dict(c.factors)["rig.mass_kg"] for c in cells}) == 5
 
 
@@ -70,38 +87,53 @@ def test_draws_do_not_depend_on_the_order_of_perturbations() -> None:
     assert draw_plants(p, 1) != draw_plants(Perturbation("b", ranges=p.ranges, draws=3), 1)
 
 
-def test_apply_factors_names_the_valid_keys() -> None:
-    doc = {"rig": {"name": "lab", "mass_kg": 10.0}, "friction": {"sigma0_N_per_m": 2.0}}
-    assert apply_factors(doc, {"rig.mass_kg": 2.0})["rig"]["mass_kg"] == 20.0
-    assert doc["rig"]["mass_kg"] == 10.0  # a new document
-    with pytest.raises(ConfigError, match=r"rig.mass: .*valid: \['rig.mass_kg'"):
-        apply_factors(doc, {"rig.mass": 2.0})
-    assert tomllib.loads(dump_rig(doc)) == doc
+def parse_scenario_named(name: str) -> Scenario:
+    return load_scenario(name)
 
 
 BAD = [
-    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nsped = [1]\n',
-     r"^<campaign>:4: sped: unknown key; valid keys: \['name'"),
-    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid", "pid"]\n',
-     r"^<campaign>:3: controllers\[1\]: 'pid' is listed twice"),
-    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nbus = "can0"\n',
-     r"^<campaign>:4: bus: 'can0' is not one of \['virtual', 'zenoh'\]"),
-    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nseeds = [1, -2]\n',
-     r"^<campaign>:4: seeds\[1\]: -2 must be an integer in \[0, 2\*\*31\)"),
-    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "n"\n'
-     '[[perturb]]\nname = "s"\n"friction.sigma2_N_s_per_m" = [0.5, 1.0]\n',
-     r"^<campaign>:8: perturb\[1\]\.friction\.sigma2_N_s_per_m: \[0\.5, 1\.0\]: a \[lo, hi\] "
-     r"range needs draws"),
-    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "s"\n'
-     'draws = 2\n"rig.mass_kg" = [2.0, 1.0]\n',
-     r"^<campaign>:7: perturb\[0\]\.rig\.mass_kg: \[2\.0, 1\.0\] must be \[lo, hi\] with 0 < lo"),
-    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "s"\n'
-     '"rig.mass_kg" = -1\n',
-     r"^<campaign>:6: perturb\[0\]\.rig\.mass_kg: -1 must be a finite factor > 0$"),
-    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "s"\n'
-     'draws = 0\n', r"^<campaign>:6: perturb\[0\]\.draws: 0 must be an integer in \[1, "),
-    ('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\ncell_timeout_s = 0\n',
-     r"^<campaign>:4: cell_timeout_s: 0 must be a number of seconds > 0"),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nsped = [1]\n',
+        r"^<campaign>:4: sped: unknown key; valid keys: \['name'",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid", "pid"]\n',
+        r"^<campaign>:3: controllers\[1\]: 'pid' is listed twice",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nbus = "can0"\n',
+        r"^<campaign>:4: bus: 'can0' is not one of \['virtual', 'zenoh'\]",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nseeds = [1, -2]\n',
+        r"^<campaign>:4: seeds\[1\]: -2 must be an integer in \[0, 2\*\*31\)",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "n"\n'
+        '[[perturb]]\nname = "s"\n"friction.sigma2_N_s_per_m" = [0.5, 1.0]\n',
+        r"^<campaign>:8: perturb\[1\]\.friction\.sigma2_N_s_per_m: \[0\.5, 1\.0\]: a \[lo, hi\] "
+        r"range needs draws",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "s"\n'
+        'draws = 2\n"rig.mass_kg" = [2.0, 1.0]\n',
+        r"^<campaign>:7: perturb\[0\]: rig\.mass_kg: \[2\.0, 1\.0\]: lo must not exceed hi$",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "s"\n'
+        '"rig.mass_kg" = -1\n',
+        r"^<campaign>:6: perturb\[0\]: rig\.mass_kg: factor -1 is out of range; valid: a finite "
+        r"factor in \[1e-06, 1e\+06\]$",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "s"\n'
+        "draws = 0\n",
+        r"^<campaign>:6: perturb\[0\]\.draws: 0 must be an integer in \[1, ",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\ncell_timeout_s = 0\n',
+        r"^<campaign>:4: cell_timeout_s: 0 must be a number of seconds > 0",
+    ),
     ('name = "x"\nscenarios = ["exp1"\n', r"^<campaign>: not valid TOML"),
 ]
 
@@ -115,17 +147,27 @@ def test_bad_files_name_the_key_and_line(text: str, message: str) -> None:
 def test_unknown_scenario_and_rig_key_are_named_at_expansion(tmp_path: Path) -> None:
     path = tmp_path / "c.toml"
     path.write_text('name = "x"\nscenarios = ["exp1", "nope"]\ncontrollers = ["pid"]\n')
-    with pytest.raises(ConfigError, match=rf"^{path}:2: scenarios\[1\]: scenario 'nope': no "
-                       "such built-in scenario or file"):
+    with pytest.raises(
+        ConfigError,
+        match=rf"^{path}:2: scenarios\[1\]: scenario 'nope': no "
+        "such built-in scenario or file",
+    ):
         expand(load_campaign(path))
-    path.write_text('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\n'
-                    'name = "s"\n"friction.sigma9" = 2.0\n')
-    with pytest.raises(ConfigError, match=rf"^{path}:6: perturb\[0\]\.friction\.sigma9: not a "
-                       r"numeric key of the rig file .*valid: \['rig.mass_kg'"):
+    path.write_text(
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\n'
+        'name = "s"\n"friction.sigma9" = 2.0\n'
+    )
+    with pytest.raises(
+        ConfigError,
+        match=rf"^{path}:6: perturb\[0\]\.friction\.sigma9: not a "
+        r"numeric key of the rig file lab.toml of scenario exp1; valid: \[.*'rig.mass_kg'",
+    ):
         expand(load_campaign(path))
     # a factor that leaves the rig's valid range is refused before anything runs
-    path.write_text('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\n'
-                    'name = "huge"\n"sensors.pressure_gauge_max_Pa" = 10.0\n')
+    path.write_text(
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\n'
+        'name = "huge"\n"sensors.pressure_gauge_max_Pa" = 10.0\n'
+    )
     with pytest.raises(ConfigError, match=rf"^{path}:5: perturb\[0\]: on the rig of exp1: "):
         expand(load_campaign(path))
 
@@ -133,7 +175,8 @@ def test_unknown_scenario_and_rig_key_are_named_at_expansion(tmp_path: Path) -> 
 def test_campaign_faults_reach_every_cell_scenario(tmp_path: Path) -> None:
     (tmp_path / "t.toml").write_text(scenario_toml("t"))
     path = tmp_path / "c.toml"
-    path.write_text(textwrap.dedent("""\
+    path.write_text(
+        textwrap.dedent("""\
         name = "f"
         scenarios = ["t.toml"]
         controllers = ["pid"]
@@ -141,7 +184,8 @@ def test_campaign_faults_reach_every_cell_scenario(tmp_path: Path) -> None:
         [[faults.bus.rule]]
         message = "ThrustCmd"
         drop_rate = 0.05
-        """))
+        """)
+    )
     (cell,) = expand(load_campaign(path))
     assert cell.scenario.faults["bus"]["rule"][0]["drop_rate"] == 0.05
     assert "drop_rate = 0.05" in cell.scenario.to_toml()
@@ -152,11 +196,13 @@ def test_the_command_says_one_line_and_exits_2(tmp_path: Path) -> None:
     path.write_text('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nmode = "fast"\n')
     done = bench("campaign", str(path), "--out", str(tmp_path / "out"), timeout_s=120)
     assert done.returncode == 2
-    assert done.stderr.strip() == (f"bench: error: {path}:4: mode: 'fast' is not one of "
-                                   "['lockstep', 'realtime']")
+    assert done.stderr.strip() == (
+        f"bench: error: {path}:4: mode: 'fast' is not one of ['lockstep', 'realtime']"
+    )
     assert not (tmp_path / "out").exists()
     path.write_text('name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n')
     done = bench("campaign", str(path), "--scheduler", "127.0.0.1:8786", timeout_s=120)
     assert done.returncode == 2
-    assert done.stderr.strip() == ("bench: error: --scheduler '127.0.0.1:8786': expected "
-                                   "tcp://HOST:PORT")
+    assert done.stderr.strip() == (
+        "bench: error: --scheduler '127.0.0.1:8786': expected tcp://HOST:PORT"
+    )

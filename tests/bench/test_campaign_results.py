@@ -20,25 +20,41 @@ from bench.campaign_results import (
 )
 
 SPEC = expand(parse_campaign('name = "u"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n'))[0]
-OLD = {"verdict": "fail", "failures": ["final_error_mm 0.3 > 0.2 mm"],
-       "metrics": {"final_error_mm": 0.3, "settle_time_s": None, "bound_switches": 2}}
-NEW = {"outcome": "error", "reasons": ["the rig was silent for 5 s"],
-       "metrics": {"final_error_mm": None}}
+OLD = {
+    "verdict": "fail",
+    "failures": ["final_error_mm 0.3 > 0.2 mm"],
+    "metrics": {"final_error_mm": 0.3, "settle_time_s": None, "bound_switches": 2},
+}
+NEW = {
+    "outcome": "error",
+    "reasons": ["the rig was silent for 5 s"],
+    "metrics": {"final_error_mm": None},
+}
 
 
-def output(code: int | None, summary: dict | None, *, timed_out: bool = False,
-           log: str = "") -> CellOutput:
-    return CellOutput(cell_id=SPEC.cell_id, exit_code=code, timed_out=timed_out,
-                      summary=summary, wall_s=1.5, worker="w", pid=1, log_tail=log,
-                      folder_zip=b"")
+def output(
+    code: int | None, summary: dict | None, *, timed_out: bool = False, log: str = ""
+) -> CellOutput:
+    return CellOutput(
+        cell_id=SPEC.cell_id,
+        exit_code=code,
+        timed_out=timed_out,
+        summary=summary,
+        wall_s=1.5,
+        worker="w",
+        pid=1,
+        log_tail=log,
+        folder_zip=b"",
+    )
 
 
 def test_read_summary_takes_both_shapes() -> None:
-    assert read_summary(OLD) == ("fail", ["final_error_mm 0.3 > 0.2 mm"],
-                                 {"final_error_mm": 0.3, "settle_time_s": None,
-                                  "bound_switches": 2.0})
-    assert read_summary(NEW) == ("error", ["the rig was silent for 5 s"],
-                                 {"final_error_mm": None})
+    assert read_summary(OLD) == (
+        "fail",
+        ["final_error_mm 0.3 > 0.2 mm"],
+        {"final_error_mm": 0.3, "settle_time_s": None, "bound_switches": 2.0},
+    )
+    assert read_summary(NEW) == ("error", ["the rig was silent for 5 s"], {"final_error_mm": None})
     assert read_summary({"verdict": "running", "failures": []})[0] is None
     assert read_summary(None) == (None, [], {})
 
@@ -48,12 +64,17 @@ def test_the_exit_code_decides_and_the_summary_explains() -> None:
     assert judge_output(SPEC, output(1, OLD)) == ("fail", ["final_error_mm 0.3 > 0.2 mm"])
     assert judge_output(SPEC, output(3, NEW)) == ("error", ["the rig was silent for 5 s"])
     assert judge_output(SPEC, output(2, None, log="x\nbench: error: bad law\n")) == (
-        "config-error", ["no summary.json; bench: error: bad law"])
+        "config-error",
+        ["no summary.json; bench: error: bad law"],
+    )
     outcome, reasons = judge_output(SPEC, output(-9, {"verdict": "running"}, log="step 3\n"))
-    assert (outcome, reasons) == ("error", ["the bench run died by signal SIGKILL; its last "
-                                            "words: step 3"])
-    outcome, reasons = judge_output(SPEC, output(-2, {"verdict": "fail", "failures": ["x"]},
-                                                 timed_out=True))
+    assert (outcome, reasons) == (
+        "error",
+        ["the bench run died by signal SIGKILL; its last words: step 3"],
+    )
+    outcome, reasons = judge_output(
+        SPEC, output(-2, {"verdict": "fail", "failures": ["x"]}, timed_out=True)
+    )
     assert outcome == "error"
     assert reasons[0].startswith(f"the cell ran past its timeout of {SPEC.timeout_s:g} s")
     assert reasons[1:] == ["x"]
@@ -67,11 +88,22 @@ def test_exit_code_of_a_campaign() -> None:
 
 
 def test_tables_and_junit(tmp_path: Path) -> None:
-    rows = [make_row(SPEC, output(1, OLD), attempts=1),
-            make_row(SPEC, output(-9, None, log="boom"), attempts=2),
-            make_row(SPEC, output(0, {"outcome": "pass", "reasons": [],
-                                      "metrics": {"final_error_mm": 0.1, "new_metric": 4}}),
-                     attempts=1)]
+    rows = [
+        make_row(SPEC, output(1, OLD), attempts=1),
+        make_row(SPEC, output(-9, None, log="boom"), attempts=2),
+        make_row(
+            SPEC,
+            output(
+                0,
+                {
+                    "outcome": "pass",
+                    "reasons": [],
+                    "metrics": {"final_error_mm": 0.1, "new_metric": 4},
+                },
+            ),
+            attempts=1,
+        ),
+    ]
     rows[1]["cell"], rows[2]["cell"] = "b", "c"
     parquet, csv_path = write_tables(rows, tmp_path)
     table = pq.read_table(parquet).to_pylist()
