@@ -130,7 +130,7 @@ def _figure(rows: Sequence[Row], metric: str, path: Path) -> bool:
                 "o",
                 color=colour,
                 markersize=3,
-                label=controller if i == 0 or not plotted else None,
+                label=controller,
             )
             plotted = True
     if not plotted:
