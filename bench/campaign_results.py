@@ -1,4 +1,5 @@
-"""A campaign's results: one row per cell, written as Parquet, CSV and JUnit XML.
+"""A campaign's results: one row per cell, written as Parquet, CSV and JUnit XML, and each
+cell's folder ``runs/<cell>/`` (its returned run folder and ``cell.json``, read by ``--resume``).
 
 The row of a cell comes from the exit code of its ``bench run`` and its ``summary.json``, read
 through :func:`read_summary`, which accepts both the ``outcome``/``reasons`` summary and the
@@ -8,14 +9,19 @@ older ``verdict``/``failures`` one.
 from __future__ import annotations
 
 import csv
+import io
+import json
 import math
+import shutil
 import signal
+import uuid
 import xml.etree.ElementTree as ET
+import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from bench.campaign_cell import CellOutput
+from bench.campaign_cell import LOG_NAME, CellOutput, read_json
 from bench.campaign_cells import CellSpec
 
 OUTCOMES = ("pass", "fail", "config-error", "error")
@@ -268,3 +274,59 @@ def write_junit(rows: Sequence[Row], out: Path, name: str) -> Path:
     path = out / "junit.xml"
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
     return path
+
+
+# -- the campaign folder -------------------------------------------------------------------
+
+CELL_FILE = "cell.json"
+
+
+def write_cell_folder(
+    out: Path, spec: CellSpec, row: Row, output: CellOutput | None, note: str = ""
+) -> None:
+    """Unpack a cell's returned run folder into ``out/runs/<cell>`` (atomically replaced)."""
+    runs = out / "runs"
+    part = runs / f".{spec.cell_id}.part-{uuid.uuid4().hex[:8]}"
+    part.mkdir(parents=True)
+    if output is not None:
+        with zipfile.ZipFile(io.BytesIO(output.folder_zip)) as zf:
+            zf.extractall(part)
+    if note:
+        (part / LOG_NAME).write_text(note + "\n", encoding="utf-8")
+    (part / CELL_FILE).write_text(
+        json.dumps(
+            {
+                "cell": spec.cell_id,
+                "fingerprint": spec.fingerprint,
+                "row": row,
+                "pid": None if output is None else output.pid,
+            },
+            indent=2,
+            default=str,
+        )
+        + "\n"
+    )
+    final = runs / spec.cell_id
+    if final.exists():
+        shutil.rmtree(final)
+    part.rename(final)
+
+
+def completed_row(out: Path, spec: CellSpec) -> Row | None:
+    """The row of a cell whose run folder is complete: the same cell, judged pass or fail."""
+    folder = out / "runs" / spec.cell_id
+    record = read_json(folder / CELL_FILE)
+    if record is None or record.get("fingerprint") != spec.fingerprint:
+        return None
+    row = record.get("row")
+    if not isinstance(row, dict) or row.get("outcome") not in ("pass", "fail"):
+        return None
+    return row if (folder / "summary.json").is_file() else None
+
+
+def update_record(out: Path, spec: CellSpec, row: Row) -> None:
+    path = out / "runs" / spec.cell_id / CELL_FILE
+    record = read_json(path)
+    if record is not None:
+        record["row"] = row
+        path.write_text(json.dumps(record, indent=2, default=str) + "\n")
