@@ -1,6 +1,6 @@
 """Campaign throughput: cells per minute with 1 and 2 Dask workers, and the engine's overhead.
 
-    python benchmarks/campaign.py [--cells 8] [--duration-s 1.6]
+    python benchmarks/campaign.py [--cells 8] [--duration-s 1.6] [--repeat 3]
 
 Method (every figure beside a baseline measured in this same run):
 - the cells: a short lab-rig scenario (``--duration-s`` of simulated time, lockstep, virtual
@@ -11,15 +11,18 @@ Method (every figure beside a baseline measured in this same run):
 - the engine: ``bench campaign``'s :func:`bench.campaign.run_campaign` on a fresh
   ``LocalCluster`` of 1 and then 2 workers, wall time from the call to the last file written
   (cluster start, every cell, unpacking, results.parquet/csv, junit.xml, report.html);
-- the engine's overhead: engine with 1 worker against the loop, in total and per cell; the
-  start and stop of an empty LocalCluster of 1 worker is measured alone to split it.
-The machine is shared: the load average is printed, and figures are those of that load.
+- the engine's overhead: engine with 1 worker against the loop, in total and per cell, split
+  into the start and stop of an empty LocalCluster of 1 worker and the writing of the table,
+  JUnit file and report (each measured alone), and the rest.
+The three measurements are interleaved, ``--repeat`` rounds, and the medians reported (every
+round is printed too). The machine may be shared: the load average is printed.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import tempfile
 import textwrap
@@ -74,6 +77,7 @@ def main() -> int:
     parser.add_argument(
         "--duration-s", type=float, default=1.6, help="simulated time of each cell (lockstep)"
     )
+    parser.add_argument("--repeat", type=int, default=3, help="interleaved rounds (median)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
         folder = Path(tmp)
@@ -86,36 +90,55 @@ def main() -> int:
             f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start"
         )
 
-        started = time.perf_counter()
-        outputs = [run_cell(cell) for cell in cells]
-        loop_s = time.perf_counter() - started
-        failed = [o.cell_id for o in outputs if o.exit_code != 0]
-
         from distributed import Client, LocalCluster
 
-        started = time.perf_counter()
-        with (
-            LocalCluster(
-                n_workers=1, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
-            ) as cluster,
-            Client(cluster),
-        ):
-            pass
-        cluster_s = time.perf_counter() - started
+        from bench.campaign_report import write_report
+        from bench.campaign_results import write_junit, write_tables
 
-        engine: dict[int, float] = {}
-        for workers in (1, 2):
-            options = CampaignOptions(out=folder / f"out{workers}", workers=workers, progress=False)
+        walls: dict[str, list[float]] = {k: [] for k in ("loop", "1", "2", "cluster", "results")}
+        failed: list[str] = []
+        for _ in range(args.repeat):  # interleaved: a change of the machine's load hits all
             started = time.perf_counter()
-            rows, _, _ = run_campaign(campaign, cells, options)
-            engine[workers] = time.perf_counter() - started
-            failed += [str(r["cell"]) for r in rows if r["outcome"] != "pass"]
+            outputs = [run_cell(cell) for cell in cells]
+            walls["loop"].append(time.perf_counter() - started)
+            failed += [o.cell_id for o in outputs if o.exit_code != 0]
+
+            started = time.perf_counter()
+            with (
+                LocalCluster(
+                    n_workers=1, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+                ) as cluster,
+                Client(cluster),
+            ):
+                pass
+            walls["cluster"].append(time.perf_counter() - started)
+
+            for workers in (1, 2):
+                out = folder / f"out{workers}"
+                options = CampaignOptions(out=out, workers=workers, progress=False)
+                started = time.perf_counter()
+                rows, _, info = run_campaign(campaign, cells, options)
+                walls[str(workers)].append(time.perf_counter() - started)
+                failed += [str(r["cell"]) for r in rows if r["outcome"] != "pass"]
+
+            # the part of the overhead that is writing the table, JUnit file and report again
+            started = time.perf_counter()
+            write_tables(rows, out)
+            write_junit(rows, out, campaign.name)
+            write_report(rows, out, campaign, info)
+            walls["results"].append(time.perf_counter() - started)
         print(f"load average {os.getloadavg()[0]:.1f} at the end")
+
+    med = {key: statistics.median(values) for key, values in walls.items()}
+    loop_s, cluster_s, results_s = med["loop"], med["cluster"], med["results"]
+    engine = {1: med["1"], 2: med["2"]}
 
     def per_min(seconds: float) -> float:
         return 60.0 * n / seconds
 
     print()
+    rounds = ", ".join(f"{k} {[round(v, 1) for v in vs]}" for k, vs in walls.items())
+    print(f"median of {args.repeat} interleaved rounds; every round, s: {rounds}")
     print("| case | wall s | cells/min | vs loop |")
     print("|---|---|---|---|")
     print(f"| plain loop (baseline) | {loop_s:.1f} | {per_min(loop_s):.1f} | 1.00x |")
@@ -126,10 +149,12 @@ def main() -> int:
         )
     overhead = engine[1] - loop_s
     print()
+    rest = overhead - cluster_s - results_s
     print(
         f"engine overhead, 1 worker vs loop: {overhead:+.1f} s in total "
         f"({100 * overhead / loop_s:+.0f} %), {overhead / n:+.2f} s per cell; of which "
-        f"LocalCluster start+stop alone: {cluster_s:.1f} s"
+        f"LocalCluster start+stop {cluster_s:.1f} s, results+junit+report {results_s:.1f} s, "
+        f"the rest (Dask hand-off, unpacking) {rest:+.1f} s = {rest / n:+.2f} s per cell"
     )
     print(f"2 workers vs 1: {engine[1] / engine[2]:.2f}x on {os.cpu_count()} cores")
     if failed:
