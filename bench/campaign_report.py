@@ -88,61 +88,66 @@ def _pass_matrix(rows: Sequence[Row], campaign: Campaign) -> str:
     )
 
 
+def _values(rows: Sequence[Row], metric: str, **where: str) -> list[float]:
+    return [
+        float(r[metric])
+        for r in rows
+        if all(r[key] == value for key, value in where.items())
+        and isinstance(r.get(metric), int | float)
+        and math.isfinite(r[metric])
+    ]
+
+
 def _figure(rows: Sequence[Row], metric: str, path: Path) -> bool:
-    """Box plot of ``metric`` per perturbation (groups) and controller (boxes); the points too."""
+    """Box plots of ``metric`` per perturbation (groups) and controller (boxes, points on top),
+    one panel per scenario (scenarios differ in scale); False when no run has the metric."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    scenarios = [
+        s
+        for s in dict.fromkeys(str(r["scenario"]) for r in rows)
+        if _values(rows, metric, scenario=s)
+    ]
+    if not scenarios:
+        return False
     perturbs = list(dict.fromkeys(str(r["perturb"]) for r in rows))
     controllers = list(dict.fromkeys(str(r["controller"]) for r in rows))
     width = 0.8 / len(controllers)
-    fig = Figure(figsize=(max(5.0, 1.6 * len(perturbs) * max(1, len(controllers)) / 2), 3.6))
+    fig = Figure(
+        figsize=(max(5.0, 0.8 * len(perturbs) * len(controllers)), 0.6 + 2.8 * len(scenarios))
+    )
     FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    plotted = False
-    for j, controller in enumerate(controllers):
-        colour = f"C{j % 10}"
-        for i, perturb in enumerate(perturbs):
-            values = [
-                float(r[metric])
-                for r in rows
-                if r["perturb"] == perturb
-                and r["controller"] == controller
-                and isinstance(r.get(metric), int | float)
-                and math.isfinite(r[metric])
-            ]
-            if not values:
-                continue
-            x = i - 0.4 + width * (j + 0.5)
-            ax.boxplot(
-                [values],
-                positions=[x],
-                widths=width * 0.8,
-                showfliers=False,
-                patch_artist=True,
-                boxprops={"facecolor": colour, "alpha": 0.35},
-                medianprops={"color": colour},
-            )
-            spread = [x + width * 0.3 * ((k * 0.618) % 1 - 0.5) for k in range(len(values))]
-            ax.plot(
-                spread,
-                values,
-                "o",
-                color=colour,
-                markersize=3,
-                label=controller,
-            )
-            plotted = True
-    if not plotted:
-        return False
-    ax.set_xticks(range(len(perturbs)), perturbs, rotation=20 if len(perturbs) > 4 else 0)
-    ax.set_xlim(-0.6, len(perturbs) - 0.4)
-    ax.set_ylabel(metric)
-    ax.set_title(f"{metric} per perturbation and controller")
-    handles, labels = ax.get_legend_handles_labels()
-    unique = dict(zip(labels, handles, strict=True))
-    ax.legend(unique.values(), unique.keys(), fontsize="small")
-    ax.grid(axis="y", alpha=0.3)
+    axes = fig.subplots(len(scenarios), 1, squeeze=False)[:, 0]
+    for ax, scenario in zip(axes, scenarios, strict=True):
+        for j, controller in enumerate(controllers):
+            colour = f"C{j % 10}"
+            for i, perturb in enumerate(perturbs):
+                values = _values(
+                    rows, metric, scenario=scenario, perturb=perturb, controller=controller
+                )
+                if not values:
+                    continue
+                x = i - 0.4 + width * (j + 0.5)
+                ax.boxplot(
+                    [values],
+                    positions=[x],
+                    widths=width * 0.8,
+                    showfliers=False,
+                    patch_artist=True,
+                    boxprops={"facecolor": colour, "alpha": 0.35},
+                    medianprops={"color": colour},
+                )
+                spread = [x + width * 0.3 * ((k * 0.618) % 1 - 0.5) for k in range(len(values))]
+                ax.plot(spread, values, "o", color=colour, markersize=3, label=controller)
+        ax.set_xticks(range(len(perturbs)), perturbs, rotation=20 if len(perturbs) > 4 else 0)
+        ax.set_xlim(-0.6, len(perturbs) - 0.4)
+        ax.set_ylabel(metric)
+        ax.set_title(f"{scenario}: {metric} per perturbation and controller", fontsize="medium")
+        handles, labels = ax.get_legend_handles_labels()
+        unique = dict(zip(labels, handles, strict=True))
+        ax.legend(unique.values(), unique.keys(), fontsize="small")
+        ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     return True
