@@ -205,4 +205,13 @@ def expand(campaign: Campaign, cell_timeout_s: float | None = None) -> list[Cell
                             files=files,
                         )
                     )
+    seen: set[str] = set()
+    for cell in cells:
+        if cell.cell_id in seen:
+            raise ConfigError(
+                f"{campaign.source}: two cells are named {cell.cell_id!r}: "
+                "controller names must differ in letters, digits, _ . - "
+                "(other characters become _ in folder names)"
+            )
+        seen.add(cell.cell_id)
     return cells

@@ -172,6 +172,12 @@ def test_unknown_scenario_and_rig_key_are_named_at_expansion(tmp_path: Path) -> 
         expand(load_campaign(path))
 
 
+def test_cells_whose_folder_names_would_clash_are_refused() -> None:
+    text = 'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["my.laws:Law", "my.laws_Law"]\n'
+    with pytest.raises(ConfigError, match=r"two cells are named 'exp1__my.laws_Law__nominal"):
+        expand(parse_campaign(text))
+
+
 def test_campaign_faults_reach_every_cell_scenario(tmp_path: Path) -> None:
     (tmp_path / "t.toml").write_text(scenario_toml("t"))
     path = tmp_path / "c.toml"
