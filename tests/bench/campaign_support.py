@@ -36,6 +36,28 @@ class CrashLaw:
         raise AssertionError("unreachable")
 
 
+class KillWorkerLaw(CrashLaw):
+    """Building it SIGKILLs the Dask worker process that runs this cell (an ancestor started by
+    multiprocessing's spawn or ``dask worker``): every worker that tries the cell dies."""
+
+    name = "kill-worker"
+
+    @classmethod
+    def from_config(cls, plant: Any, gains: Mapping[str, Any]) -> CrashLaw:
+        import psutil
+
+        for ancestor in psutil.Process().parents():
+            cmdline = " ".join(ancestor.cmdline())
+            if "multiprocessing.spawn" in cmdline or "dask worker" in cmdline:
+                ancestor.kill()
+                break
+        os.killpg(os.getpgid(0), signal.SIGKILL)
+        raise AssertionError("unreachable")
+
+
+KILL_WORKER_LAW = "tests.bench.campaign_support:KillWorkerLaw"
+
+
 def scenario_toml(
     name: str, *, duration_s: float = 1.6, load_kN: float = 300.0, final_error_mm_max: float = 100.0
 ) -> str:

@@ -11,7 +11,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from bench.campaign_cell import read_json
-from tests.bench.campaign_support import CRASH_LAW, bench, scenario_toml
+from tests.bench.campaign_support import CRASH_LAW, KILL_WORKER_LAW, bench, scenario_toml
 
 
 def _campaign(folder: Path, name: str, scenarios: list[str], controllers: list[str]) -> Path:
@@ -95,3 +95,19 @@ def _group_alive(pgid: int) -> bool:
     except ProcessLookupError:
         return False
     return True
+
+
+def test_a_cell_that_kills_every_worker_it_runs_on_is_one_error_row(tmp_path: Path) -> None:
+    _scenarios(tmp_path)
+    path = _campaign(tmp_path, "killer", ["tiny.toml"], [KILL_WORKER_LAW, "pid"])
+    out = tmp_path / "out"
+    done = bench("campaign", str(path), "--out", str(out), "--workers", "1")
+    assert done.returncode == 3, done.stdout + done.stderr
+    rows = _rows(out)
+    killer = rows[f"tiny__{KILL_WORKER_LAW.replace(':', '_')}__nominal__seed0"]
+    assert killer["outcome"] == "error"
+    assert killer["reasons"].startswith("could not run: every Dask worker that ran this cell died")
+    assert killer["attempts"] == "3"  # the LocalCluster allows 2 failures, the nanny restarts
+    # the campaign went on on the restarted worker
+    assert rows["tiny__pid__nominal__seed0"]["outcome"] == "pass"
+    assert (out / "runs" / killer["cell"] / "cell.json").is_file()
