@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -119,6 +120,13 @@ def _cmdline(pid: int) -> str:
         return ""
 
 
+def _worker_address(log: Path) -> str:
+    """The address a ``dask worker`` says it started at."""
+    match = re.search(r"Start worker at:\s+(tcp://\S+)", log.read_text(errors="replace"))
+    assert match, log.read_text(errors="replace")
+    return match.group(1)
+
+
 def _cell_of(cmdline: str) -> str:
     """The cell id (its first 40 characters) of a cell's ``bench run`` command line."""
     scenario = Path(cmdline.split(" run ", 1)[1].split()[0])
@@ -225,15 +233,14 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
     rows = _table(out)
     assert len(rows) == 16
     assert {r["outcome"] for r in rows.values()} == {"pass"}
-    # the cell the worker died in ran again, on the other worker; the victim's earlier cells
-    # came back before it died
+    # the cell the worker died in ran again, on the other worker; the cells the victim had
+    # finished and the client had fetched before it died were not run again
+    victim_address = _worker_address(tmp_path / "proc1.log")
     (killed,) = [r for r in rows.values() if r["cell"].startswith(killed_cell)]
     assert killed["attempts"] == 2, {c: r["attempts"] for c, r in rows.items()}
+    assert killed["worker"] != victim_address
     assert {r["attempts"] for r in rows.values()} <= {1, 2}
-    workers = {r["worker"] for r in rows.values()}
-    assert len(workers) == 2
-    (victim_address,) = workers - {killed["worker"]}
-    assert any(r["worker"] == victim_address for r in rows.values())
+    assert all(r["attempts"] == 1 for r in rows.values() if r["worker"] == victim_address)
     assert len(ET.parse(out / "junit.xml").getroot().findall("testsuite/testcase")) == 16
     assert (out / "report.html").is_file()
     # the same cells give the same results on either cluster (lockstep is deterministic)
