@@ -148,7 +148,7 @@ def _handle(result: Any, spec: CellSpec, out: Path) -> Row:
         return row
     err = result[1] if isinstance(result, tuple) and len(result) == 3 else result
     if isinstance(err, KilledWorker):
-        reason = f"could not run: every Dask worker that ran this cell died ({err})"
+        reason = f"could not run: the Dask workers given this cell kept dying ({err})"
     elif isinstance(err, CancelledError):
         reason = "not run: the cell was cancelled"
     elif isinstance(err, BaseException):
@@ -160,9 +160,19 @@ def _handle(result: Any, spec: CellSpec, out: Path) -> Row:
     return row
 
 
+def _threads(client: Any) -> int:
+    """Worker threads connected now (0: no worker)."""
+    return sum(client.nthreads().values())
+
+
 def collect(client: Any, todo: Sequence[CellSpec], out: Path, bar: Progress) -> dict[str, Row]:
-    """Submit ``todo``, wait for every cell, unpack its folder; a row per cell, whatever happens."""
-    from distributed import as_completed
+    """Run ``todo``, unpack each cell's folder as it comes back; a row per cell, whatever happens.
+
+    At most one cell per connected worker thread is submitted at a time: Dask counts a worker's
+    death against every task assigned to it, queued ones too, so a cell that kills its worker
+    must not take the cells queued behind it down with it.
+    """
+    from distributed import as_completed, wait
 
     starts: Counter[str] = Counter()  # Dask key -> times a worker started it (pushed events)
     lock = threading.Lock()
@@ -174,56 +184,70 @@ def collect(client: Any, todo: Sequence[CellSpec], out: Path, bar: Progress) -> 
                 starts[str(msg.get("key"))] += 1
 
     client.subscribe_topic(EVENT_TOPIC, on_event)
-    specs, keys = {}, {}
-    for spec in todo:
-        future = client.submit(
-            run_cell, spec, pure=False, key=f"bench-cell-{spec.cell_id}-{uuid.uuid4().hex[:8]}"
-        )
-        specs[future.key] = (future, spec)
+    waiting = list(todo)
+    in_flight: dict[str, tuple[Any, CellSpec]] = {}
+    keys: dict[str, str] = {}
     # with results: the client fetches each output as soon as it is done, so a worker that dies
     # later cannot take a finished cell with it (Dask recomputes data lost before that)
-    pending = as_completed([f for f, _ in specs.values()], with_results=True)
+    pending = as_completed([], with_results=True)
     rows: dict[str, Row] = {}
     last_worker = time.monotonic()
     try:
-        while not pending.is_empty():
+        while waiting or in_flight:
+            threads = _threads(client)
+            while waiting and len(in_flight) < max(1, threads):
+                spec = waiting.pop(0)
+                key = f"bench-cell-{spec.cell_id}-{uuid.uuid4().hex[:8]}"
+                future = client.submit(run_cell, spec, pure=False, key=key)
+                in_flight[future.key] = (future, spec)
+                pending.add(future)
             batch = pending.next_batch(block=False)
             for future, result in batch:
-                _, spec = specs.pop(future.key)
+                _, spec = in_flight.pop(future.key)
                 rows[spec.cell_id] = row = _handle(result, spec, out)
                 keys[spec.cell_id] = future.key
                 future.release()
                 bar.done(row)
             if batch:
                 continue
-            time.sleep(POLL_S)
+            if not in_flight:  # no worker to give a cell to
+                time.sleep(POLL_S)
+            with contextlib.suppress(TimeoutError):  # returns as soon as one cell is done
+                wait(
+                    [f for f, _ in in_flight.values()],
+                    timeout=POLL_S,
+                    return_when="FIRST_COMPLETED",
+                )
+            time.sleep(0.02)  # as_completed hands the done cell over from its own thread
             with lock:
-                bar.set_running(sum(starts[key] > 0 for key in specs))
-            if client.nthreads():
+                bar.set_running(sum(starts[key] > 0 for key in in_flight))
+            if threads:
                 last_worker = time.monotonic()
             elif time.monotonic() - last_worker > NO_WORKER_S:
                 reason = f"could not run: no Dask worker was connected for {NO_WORKER_S:g} s"
-                _give_up(specs, rows, out, bar, reason)
-                break
+                _give_up(in_flight, waiting, rows, out, bar, reason)
     except KeyboardInterrupt:
-        _give_up(specs, rows, out, bar, "not run: the campaign was interrupted")
+        _give_up(in_flight, waiting, rows, out, bar, "not run: the campaign was interrupted")
     _count_attempts(client, rows, keys, starts)
     return rows
 
 
 def _give_up(
-    specs: dict[str, tuple[Any, CellSpec]],
+    in_flight: dict[str, tuple[Any, CellSpec]],
+    waiting: list[CellSpec],
     rows: dict[str, Row],
     out: Path,
     bar: Progress,
     reason: str,
 ) -> None:
-    for future, spec in specs.values():
+    for future, _ in in_flight.values():
         future.cancel()
+    for spec in [spec for _, spec in in_flight.values()] + waiting:
         rows[spec.cell_id] = row = error_row(spec, reason)
         write_cell_folder(out, spec, row, None, note=reason)
         bar.done(row)
-    specs.clear()
+    in_flight.clear()
+    waiting.clear()
 
 
 def _count_attempts(

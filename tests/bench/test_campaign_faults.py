@@ -106,7 +106,9 @@ def test_a_cell_that_kills_every_worker_it_runs_on_is_one_error_row(tmp_path: Pa
     rows = _rows(out)
     killer = rows[f"tiny__{KILL_WORKER_LAW.replace(':', '_')}__nominal__seed0"]
     assert killer["outcome"] == "error"
-    assert killer["reasons"].startswith("could not run: every Dask worker that ran this cell died")
+    assert killer["reasons"].startswith(
+        "could not run: the Dask workers given this cell kept dying"
+    )
     assert killer["attempts"] == "3"  # the LocalCluster allows 2 failures, the nanny restarts
     # the campaign went on on the restarted worker
     assert rows["tiny__pid__nominal__seed0"]["outcome"] == "pass"
