@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from bench.campaign_file import Campaign, Perturbation
-from bench.node_inputs import rig_source
+from bench.node_inputs import check_rig_text, rig_source
 from bench.perturb import apply_factors, perturbable_keys, rig_to_toml
 from bench.scenario import Scenario, load_scenario, with_faults
 from protocol.errors import ConfigError
@@ -121,9 +121,7 @@ def _cell_scenario(
     cell = with_faults(scenario, campaign.faults) if campaign.faults else scenario
     perturb = _combined(scenario.rig_perturb, factors)
     try:
-        from rig_emulator.params import parse_rig
-
-        parse_rig(rig_to_toml(apply_factors(rig_doc, perturb)), f"the rig of {scenario.name}")
+        check_rig_text(rig_to_toml(apply_factors(rig_doc, perturb)), f"the rig of {scenario.name}")
     except ConfigError as err:
         raise campaign.error(
             "name", f"on the rig of {scenario.name}: {err}", index, f"perturb[{index}]"
