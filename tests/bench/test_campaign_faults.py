@@ -11,13 +11,15 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from bench.campaign_cell import read_json
-from tests.bench.campaign_support import CRASH_LAW, bench, scenario_toml
+from tests.bench.campaign_support import CRASH_LAW, KILL_WORKER_LAW, bench, scenario_toml
 
 
 def _campaign(folder: Path, name: str, scenarios: list[str], controllers: list[str]) -> Path:
     path = folder / f"{name}.toml"
-    path.write_text(f'name = "{name}"\nscenarios = {scenarios!r}\ncontrollers = {controllers!r}\n'
-                    "rrd = false\ncell_timeout_s = 300\n".replace("'", '"'))
+    path.write_text(
+        f'name = "{name}"\nscenarios = {scenarios!r}\ncontrollers = {controllers!r}\n'
+        "rrd = false\ncell_timeout_s = 300\n".replace("'", '"')
+    )
     return path
 
 
@@ -48,7 +50,8 @@ def test_pass_fail_and_crash_cells_are_rows_and_the_exit_is_3(tmp_path: Path) ->
     }
     assert "final_error_mm" in rows["tight__pid__nominal__seed0"]["reasons"]
     assert rows[f"tiny__{crash}__nominal__seed0"]["reasons"].startswith(
-        "the bench run died by signal SIGKILL")
+        "the bench run died by signal SIGKILL"
+    )
     assert rows[f"tiny__{crash}__nominal__seed0"]["exit_code"] == "-9"
     suite = ET.parse(out / "junit.xml").getroot().find("testsuite")
     assert suite is not None
@@ -69,8 +72,9 @@ def test_a_cell_past_its_timeout_is_stopped_with_its_process_group(tmp_path: Pat
     _scenarios(tmp_path)
     path = _campaign(tmp_path, "hang", ["long.toml"], ["pid"])
     out = tmp_path / "out"
-    done = bench("campaign", str(path), "--out", str(out), "--workers", "1",
-                 "--cell-timeout-s", "10")
+    done = bench(
+        "campaign", str(path), "--out", str(out), "--workers", "1", "--cell-timeout-s", "10"
+    )
     assert done.returncode == 3, done.stdout + done.stderr
     (hung,) = _rows(out).values()
     assert hung["outcome"] == "error"
@@ -91,3 +95,21 @@ def _group_alive(pgid: int) -> bool:
     except ProcessLookupError:
         return False
     return True
+
+
+def test_a_cell_that_kills_every_worker_it_runs_on_is_one_error_row(tmp_path: Path) -> None:
+    _scenarios(tmp_path)
+    path = _campaign(tmp_path, "killer", ["tiny.toml"], [KILL_WORKER_LAW, "pid"])
+    out = tmp_path / "out"
+    done = bench("campaign", str(path), "--out", str(out), "--workers", "1")
+    assert done.returncode == 3, done.stdout + done.stderr
+    rows = _rows(out)
+    killer = rows[f"tiny__{KILL_WORKER_LAW.replace(':', '_')}__nominal__seed0"]
+    assert killer["outcome"] == "error"
+    assert killer["reasons"].startswith(
+        "could not run: the Dask workers given this cell kept dying"
+    )
+    assert killer["attempts"] == "3"  # the LocalCluster allows 2 failures, the nanny restarts
+    # the campaign went on on the restarted worker
+    assert rows["tiny__pid__nominal__seed0"]["outcome"] == "pass"
+    assert (out / "runs" / killer["cell"] / "cell.json").is_file()
