@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.api import Command, Diagnostics, Measurement, PlantSpec, Reference
-from protocol.errors import ConfigError, HilError
+from protocol.errors import ConfigError, LawError, LawOverrunError
 
 #: Wall-clock guard for the host to import the law and build it (liveness only).
 START_TIMEOUT_S = 30.0
@@ -52,16 +52,6 @@ REPLY_MAX_BYTES = 1 << 16
 #: Address space the law host may use: a law that allocates without bound fails alone.
 LAW_MEMORY_MAX_BYTES = 4 << 30
 _SATURATIONS = ("None", "Lower", "Upper")
-
-
-class LawError(HilError):
-    """The user's law failed while running (raised, bad value, its host died)."""
-
-
-class LawOverrunError(LawError):
-    """The user's law took longer than its compute budget for one step."""
-
-    node_reason = "ComputeOverrun"  # the Heartbeat_Controller Reason the node latches
 
 
 def _run_delay_s(pid: int) -> float:

@@ -22,6 +22,20 @@ class ConfigError(HilError, ValueError):
         return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
 
 
+class ScenarioError(ConfigError):
+    """A scenario file or value is invalid; the message names the key and its line."""
+
+
+class LawError(HilError):
+    """A user's control law failed while running (raised, bad value, its host died)."""
+
+
+class LawOverrunError(LawError):
+    """A user's control law took longer than its compute budget for one step."""
+
+    node_reason = "ComputeOverrun"  # the Heartbeat_Controller Reason the node latches
+
+
 class ProtocolError(HilError):
     """A frame could not be encoded or decoded with the project's DBC."""
 
