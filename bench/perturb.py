@@ -11,12 +11,13 @@ Pure functions on plain data: the rig file's own loader validates the result.
 from __future__ import annotations
 
 import copy
-import json
 import math
 from collections.abc import Mapping
 from typing import Any, Literal, overload
 
 from protocol.errors import ConfigError
+from protocol.files import toml_document
+from protocol.tables import short
 
 #: Largest factor accepted; beyond it a value is not a perturbation but another plant.
 FACTOR_MAX = 1e6
@@ -47,13 +48,13 @@ def _flatten(
 def _factor(key: str, value: object, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(
-            f"{where}: {key}: {value!r} is not a number; valid: a factor in "
+            f"{where}: {key}: {short(value)} is not a number; valid: a factor in "
             f"[{FACTOR_MIN:g}, {FACTOR_MAX:g}]"
         )
-    x = float(value)
+    x = float(value) if abs(value) < 1e308 else math.inf  # a TOML integer beyond any float
     if not math.isfinite(x) or not FACTOR_MIN <= x <= FACTOR_MAX:
         raise ConfigError(
-            f"{where}: {key}: factor {value!r} is out of range; valid: a finite "
+            f"{where}: {key}: factor {short(value)} is out of range; valid: a finite "
             f"factor in [{FACTOR_MIN:g}, {FACTOR_MAX:g}]"
         )
     return x
@@ -82,7 +83,7 @@ def parse_factors(table: Mapping[str, object], where: str, allow_ranges: bool = 
     :raises ConfigError: ``where: key: ...`` naming the bad value and the valid range.
     """
     if not isinstance(table, Mapping):
-        raise ConfigError(f"{where}: {table!r} must be a table of 'section.key' = factor")
+        raise ConfigError(f"{where}: {short(table)} must be a table of 'section.key' = factor")
     flat: dict[str, object] = {}
     _flatten(table, "", where, flat)
     factors: dict[str, float | tuple[float, float]] = {}
@@ -95,11 +96,11 @@ def parse_factors(table: Mapping[str, object], where: str, allow_ranges: bool = 
         if isinstance(value, list):
             if not allow_ranges:
                 raise ConfigError(
-                    f"{where}: {key}: {value!r}: a range is not allowed here; give one factor"
+                    f"{where}: {key}: {short(value)}: a range is not allowed here; give one factor"
                 )
             if len(value) != 2:
                 raise ConfigError(
-                    f"{where}: {key}: {value!r} must be one factor or a pair [lo, hi]"
+                    f"{where}: {key}: {short(value)} must be one factor or a pair [lo, hi]"
                 )
             lo, hi = (_factor(key, v, where) for v in value)
             if lo > hi:
@@ -145,25 +146,6 @@ def apply_factors(rig_doc: dict[str, Any], factors: Mapping[str, float]) -> dict
 
 
 def rig_to_toml(rig_doc: Mapping[str, Any], header: str = "") -> str:
-    """``rig_doc`` (sections of plain values) as TOML text, e.g. the run folder's ``rig.toml``."""
-    lines = [f"# {line}" for line in header.splitlines()]
-    for section, content in rig_doc.items():
-        if not isinstance(content, Mapping):
-            raise ConfigError(f"rig file: [{section}] must be a table, got {content!r}")
-        lines += ["", f"[{section}]"]
-        lines += [f"{key} = {_value(value)}" for key, value in content.items()]
-    return "\n".join(lines).lstrip("\n") + "\n"
-
-
-def _value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_value(v) for v in value) + "]"
-    if isinstance(value, float):
-        return repr(value)  # inf/nan never reach here: the factors are checked
-    if isinstance(value, int):
-        return str(value)
-    raise ConfigError(f"rig file: {value!r} cannot be written as TOML")
+    """``rig_doc`` (sections of plain values) as TOML text, e.g. the run folder's ``rig.toml``;
+    ``header`` goes on top as comment lines."""
+    return toml_document(rig_doc, header)

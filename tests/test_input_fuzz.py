@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
-import math
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -29,6 +27,7 @@ from controller.config import load_config, parse_config
 from controller.registry import build_loop
 from protocol.bus_faults import load_bus_faults, parse_bus_faults
 from protocol.errors import ConfigError
+from protocol.files import toml_key, toml_value
 from rig_emulator import cli as rig_cli
 from rig_emulator.params import load_rig, parse_rig
 from rig_emulator.plant_faults import load_faults, parse_faults
@@ -99,35 +98,9 @@ NASTY = st.one_of(
 )
 
 
-def _toml_key(key: str) -> str:
-    return json.dumps(key, ensure_ascii=False).replace("\x7f", "\\u007f")
-
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        return (
-            "nan"
-            if math.isnan(value)
-            else ("inf" if value > 0 else "-inf")
-            if math.isinf(value)
-            else repr(value)
-        )
-    if isinstance(value, str):
-        return _toml_key(value)
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) + "}"
-    return _toml_key(str(value))  # dates and times
-
-
 def dump(doc: dict[str, Any]) -> str:
     """Any parsed document back to TOML, every table inline (good enough for fuzzing)."""
-    return "\n".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in doc.items()) + "\n"
+    return "\n".join(f"{toml_key(k)} = {toml_value(v)}" for k, v in doc.items()) + "\n"
 
 
 @st.composite
