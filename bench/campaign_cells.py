@@ -14,17 +14,15 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-import tomllib
 import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from bench.campaign_file import Campaign, Perturbation
-from bench.node_inputs import check_rig_text, rig_source
+from bench.node_inputs import check_rig_text, rig_document, rig_is_shipped, rig_source
 from bench.perturb import apply_factors, perturbable_keys, rig_to_toml
 from bench.scenario import Scenario, load_scenario, with_faults
 from protocol.errors import ConfigError
@@ -66,22 +64,6 @@ class CellSpec:
 
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text)
-
-
-def rig_document(scenario: Scenario) -> tuple[dict[str, Any], Path]:
-    """The rig file of ``scenario`` (shipped, or relative to the scenario) as a TOML document."""
-    path = rig_source(scenario)
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8")), path
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ConfigError(
-            f"scenario {scenario.name}: rig {scenario.rig!r}: cannot read {path}: {err}"
-        ) from err
-
-
-def _shipped(scenario: Scenario) -> bool:
-    """True when the scenario names a shipped rig by name (every worker has it)."""
-    return "/" not in scenario.rig and not scenario.rig.endswith(".toml")
 
 
 def draw_plants(perturbation: Perturbation, draw_seed: int) -> list[dict[str, float]]:
@@ -127,7 +109,7 @@ def _cell_scenario(
             "name", f"on the rig of {scenario.name}: {err}", index, f"perturb[{index}]"
         ) from err
     cell = replace(cell, rig_perturb=perturb)
-    if _shipped(scenario):
+    if rig_is_shipped(scenario):
         return cell, ()
     # a rig file of the user's travels with the cell: the worker may be another machine
     return replace(cell, rig="rig.toml"), (("rig.toml", rig_to_toml(rig_doc)),)
@@ -141,9 +123,9 @@ def expand(campaign: Campaign, cell_timeout_s: float | None = None) -> list[Cell
     """
     scenarios: list[tuple[Scenario, dict[str, Any]]] = []
     for i, name in enumerate(campaign.scenarios):
-        ref = name if not name.endswith(".toml") else str(campaign.base_dir / name)
         try:
-            scenario = load_scenario(ref)
+            scenario = load_scenario(name, base=campaign.base_dir)
+            rig_doc = rig_document(scenario)
         except ConfigError as err:
             raise campaign.error("scenarios", str(err), label=f"scenarios[{i}]") from err
         if any(s.name == scenario.name for s, _ in scenarios):
@@ -152,14 +134,13 @@ def expand(campaign: Campaign, cell_timeout_s: float | None = None) -> list[Cell
                 f"{name!r}: a second scenario named {scenario.name!r}",
                 label=f"scenarios[{i}]",
             )
-        rig_doc, rig_path = rig_document(scenario)
-        valid = perturbable_keys(rig_doc)
+        valid, rig_name = perturbable_keys(rig_doc), rig_source(scenario).name
         for p_index, p in enumerate(campaign.perturbations):
             for key in (*p.factors, *p.ranges):
                 if key not in valid:
                     raise campaign.error(
                         key,
-                        f"not a numeric key of the rig file {rig_path.name} of scenario "
+                        f"not a numeric key of the rig file {rig_name} of scenario "
                         f"{scenario.name}; valid: {valid}",
                         p_index,
                         f"perturb[{p_index}].{key}",

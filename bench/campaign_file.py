@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,8 @@ from typing import Any
 from bench.fault_tables import check_faults
 from bench.perturb import parse_factors
 from protocol.errors import ConfigError
+from protocol.files import parse_toml, read_text, where
+from protocol.tables import short
 
 BUSES = ("virtual", "zenoh")
 MODES = ("lockstep", "realtime")
@@ -92,19 +93,7 @@ class Campaign:
 def _where(text: str, origin: str, key: str, index: int | None = None) -> str:
     """``origin:line`` where ``key`` is assigned: at the top level, or in the ``index``-th
     ``[[perturb]]`` table."""
-    pattern = re.compile(rf'^(?:"{re.escape(key)}"|{re.escape(key)})\s*=')
-    seen, table = -1, ""
-    for number, line in enumerate(text.splitlines(), start=1):
-        stripped = line.strip()
-        if stripped.startswith("["):
-            table = stripped.split("#")[0].strip()
-            seen += table == "[[perturb]]"
-            continue
-        if not pattern.match(stripped):
-            continue
-        if (index is None and not table) or (table == "[[perturb]]" and seen == index):
-            return f"{origin}:{number}"
-    return origin
+    return where(text, origin, key, "" if index is None else "perturb", index)
 
 
 class _Checker:
@@ -125,12 +114,12 @@ class _Checker:
     ) -> tuple[str, ...]:
         value = data.get(key)
         if not isinstance(value, list) or not value:
-            raise self.error(key, f"{value!r} must be a non-empty list of {what}")
+            raise self.error(key, f"{short(value)} must be a non-empty list of {what}")
         for i, item in enumerate(value):
             if not isinstance(item, str) or not pattern.fullmatch(item):
-                raise self.error(key, f"{item!r} is not {what}", label=f"{key}[{i}]")
+                raise self.error(key, f"{short(item)} is not {what}", label=f"{key}[{i}]")
             if item in value[:i]:
-                raise self.error(key, f"{item!r} is listed twice", label=f"{key}[{i}]")
+                raise self.error(key, f"{short(item)} is listed twice", label=f"{key}[{i}]")
         return tuple(value)
 
 
@@ -143,45 +132,42 @@ def parse_campaign(text: str, origin: str = "<campaign>") -> Campaign:
     :raises ConfigError: a syntax error, an unknown or missing key, or a value out of range.
     """
     chk = _Checker(text, origin)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{origin}: not valid TOML: {err}") from err
+    data = parse_toml(text, origin)
     for key in data:
         if key not in _TOP_KEYS:
             raise chk.error(key, f"unknown key; valid keys: {list(_TOP_KEYS)}")
     name = data.get("name")
     if not isinstance(name, str) or not _WORD.fullmatch(name):
-        raise chk.error("name", f"{name!r} must be a word of letters, digits, _ . -")
+        raise chk.error("name", f"{short(name)} must be a word of letters, digits, _ . -")
     description = data.get("description", "")
     if not isinstance(description, str):
-        raise chk.error("description", f"{description!r} must be a string")
+        raise chk.error("description", f"{short(description)} must be a string")
     scenarios = chk.names(
         data, "scenarios", re.compile(r"\S(.*\S)?"), "a built-in scenario name or a TOML path"
     )
     controllers = chk.names(data, "controllers", _CONTROLLER, "a controller name or module:Class")
     seeds_raw = data.get("seeds", [0])
     if not isinstance(seeds_raw, list) or not seeds_raw:
-        raise chk.error("seeds", f"{seeds_raw!r} must be a non-empty list of integers")
+        raise chk.error("seeds", f"{short(seeds_raw)} must be a non-empty list of integers")
     for i, seed in enumerate(seeds_raw):
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
             raise chk.error(
-                "seeds", f"{seed!r} must be an integer in [0, 2**31)", label=f"seeds[{i}]"
+                "seeds", f"{short(seed)} must be an integer in [0, 2**31)", label=f"seeds[{i}]"
             )
         if seed in seeds_raw[:i]:
-            raise chk.error("seeds", f"{seed!r} is listed twice", label=f"seeds[{i}]")
+            raise chk.error("seeds", f"{short(seed)} is listed twice", label=f"seeds[{i}]")
     bus = data.get("bus", "virtual")
     if bus not in BUSES:
-        raise chk.error("bus", f"{bus!r} is not one of {list(BUSES)}")
+        raise chk.error("bus", f"{short(bus)} is not one of {list(BUSES)}")
     mode = data.get("mode", "lockstep")
     if mode not in MODES:
-        raise chk.error("mode", f"{mode!r} is not one of {list(MODES)}")
+        raise chk.error("mode", f"{short(mode)} is not one of {list(MODES)}")
     draw_seed = data.get("draw_seed", 0)
     if isinstance(draw_seed, bool) or not isinstance(draw_seed, int) or draw_seed < 0:
-        raise chk.error("draw_seed", f"{draw_seed!r} must be an integer >= 0")
+        raise chk.error("draw_seed", f"{short(draw_seed)} must be an integer >= 0")
     rrd = data.get("rrd", True)
     if not isinstance(rrd, bool):
-        raise chk.error("rrd", f"{rrd!r} must be true or false")
+        raise chk.error("rrd", f"{short(rrd)} must be true or false")
     timeout = data.get("cell_timeout_s", DEFAULT_CELL_TIMEOUT_S)
     if (
         isinstance(timeout, bool)
@@ -189,7 +175,7 @@ def parse_campaign(text: str, origin: str = "<campaign>") -> Campaign:
         or not math.isfinite(timeout)
         or timeout <= 0
     ):
-        raise chk.error("cell_timeout_s", f"{timeout!r} must be a number of seconds > 0")
+        raise chk.error("cell_timeout_s", f"{short(timeout)} must be a number of seconds > 0")
     faults = data.get("faults", {})
     if not isinstance(faults, dict):
         raise chk.error("faults", "must be a table [faults]")
@@ -223,18 +209,24 @@ def _perturbations(chk: _Checker, raw: Any) -> tuple[Perturbation, ...]:
         name = table.get("name")
         if not isinstance(name, str) or not _WORD.fullmatch(name):
             raise chk.error(
-                "name", f"{name!r} must be a word of letters, digits, _ . -", i, f"{label}.name"
+                "name",
+                f"{short(name)} must be a word of letters, digits, _ . -",
+                i,
+                f"{label}.name",
             )
         if any(p.name == name for p in out):
             raise chk.error(
-                "name", f"{name!r} is used by an earlier [[perturb]]", i, f"{label}.name"
+                "name", f"{short(name)} is used by an earlier [[perturb]]", i, f"{label}.name"
             )
         draws = table.get("draws")
         if draws is not None and (
             isinstance(draws, bool) or not isinstance(draws, int) or not 1 <= draws <= MAX_DRAWS
         ):
             raise chk.error(
-                "draws", f"{draws!r} must be an integer in [1, {MAX_DRAWS}]", i, f"{label}.draws"
+                "draws",
+                f"{short(draws)} must be an integer in [1, {MAX_DRAWS}]",
+                i,
+                f"{label}.draws",
             )
         factors, ranges = _factors(chk, table, i, allow_ranges=draws is not None)
         out.append(Perturbation(name, factors, ranges, draws))
@@ -255,7 +247,7 @@ def _factors(
         if isinstance(value, list) and not allow_ranges:
             raise chk.error(
                 key,
-                f"{value!r}: a [lo, hi] range needs draws = N in this [[perturb]]",
+                f"{short(value)}: a [lo, hi] range needs draws = N in this [[perturb]]",
                 index,
                 f"{label}.{key}",
             )
@@ -277,8 +269,4 @@ def load_campaign(path: str | Path) -> Campaign:
     :raises ConfigError: unreadable file or bad content (key and line named).
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"campaign {str(path)!r}: cannot read: {err}") from err
-    return parse_campaign(text, str(path))
+    return parse_campaign(read_text(path, "campaign"), str(path))

@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import io
-import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -25,7 +24,7 @@ from typing import Any
 from bench.perturb import apply_factors, rig_to_toml
 from bench.scenario import Scenario
 from protocol.errors import ConfigError
-from protocol.files import read_text, shipped_or_path
+from protocol.files import read_toml, shipped_names, shipped_or_path
 
 
 def _package_dir(package: str, sub: str) -> Path:
@@ -40,30 +39,35 @@ def rigs_dir() -> Path:
     return _package_dir("rig_emulator", "rigs")
 
 
-def _beside(scenario: Scenario, name: str) -> str:
+def configs_dir() -> Path:
+    """The controller's shipped datasheets."""
+    return _package_dir("controller", "configs")
+
+
+def _base(scenario: Scenario) -> Path | None:
     """A path named in a scenario is relative to the scenario file."""
-    if ("/" not in name and not name.endswith(".toml")) or not scenario.source:
-        return name
-    candidate = Path(scenario.source).parent / name
-    return str(candidate.resolve()) if candidate.is_file() else name
+    return Path(scenario.source).parent if scenario.source else None
 
 
 def rig_source(scenario: Scenario) -> Path:
     """The scenario's rig file (shipped by name, or a path relative to the scenario)."""
-    return shipped_or_path(_beside(scenario, scenario.rig), rigs_dir(), "rig")
+    return shipped_or_path(scenario.rig, rigs_dir(), "rig", base=_base(scenario))
 
 
-def _rig_doc(path: Path) -> dict[str, Any]:
-    try:
-        return tomllib.loads(read_text(path, "rig"))
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"rig {path}: not valid TOML: {err}") from err
+def rig_is_shipped(scenario: Scenario) -> bool:
+    """True when the scenario's rig is a shipped one (every machine with the bench has it)."""
+    return rig_source(scenario).parent == rigs_dir()
+
+
+def rig_document(scenario: Scenario) -> dict[str, Any]:
+    """The scenario's rig file (unperturbed) as a TOML document."""
+    return read_toml(rig_source(scenario), "rig")
 
 
 def write_rig_file(scenario: Scenario, folder: Path) -> Path:
     """``folder/rig.toml``: the emulator's rig file of this run, perturbed as the scenario says."""
     source = rig_source(scenario)
-    doc = apply_factors(_rig_doc(source), scenario.rig_perturb)
+    doc = apply_factors(read_toml(source, "rig"), scenario.rig_perturb)
     factors = ", ".join(f"{k} x {v!r}" for k, v in scenario.rig_perturb.items())
     header = f"The emulated rig of this run: {source.name}" + (
         f", perturbed by the scenario's [rig.perturb]: {factors}" if factors else ""
@@ -75,22 +79,23 @@ def write_rig_file(scenario: Scenario, folder: Path) -> Path:
 
 def controller_datasheet(scenario: Scenario) -> str:
     """The DUT's datasheet: the scenario's ``controller_datasheet``, else the rig's family."""
-    configs = _package_dir("controller", "configs")
+    configs = configs_dir()
     if scenario.controller_datasheet:
-        name = _beside(scenario, scenario.controller_datasheet)
-        return str(shipped_or_path(name, configs, "controller datasheet"))
-    rig = _rig_doc(rig_source(scenario)).get("rig", {})
+        path = shipped_or_path(
+            scenario.controller_datasheet, configs, "controller datasheet", base=_base(scenario)
+        )
+        return str(path)
+    rig = rig_document(scenario).get("rig", {})
     rig_name = rig.get("name") if isinstance(rig, dict) else None
     family = rig_name.split("-")[0] if isinstance(rig_name, str) else None
-    path = configs / f"{family}.toml"
-    if not isinstance(family, str) or "/" in family or not path.is_file():
-        names = ", ".join(sorted(p.stem for p in configs.glob("*.toml")))
+    names = ", ".join(shipped_names(configs))
+    if family not in shipped_names(configs):
         raise ConfigError(
             f"rig {scenario.rig!r} (named {rig_name!r}) is of family {family!r}, "
             f"which has no controller datasheet ({names}); set "
             "controller_datasheet in the scenario"
         )
-    return str(path)
+    return str(configs / f"{family}.toml")
 
 
 def check_node(main: Callable[..., int], argv: Sequence[str], who: str) -> None:

@@ -9,18 +9,38 @@ is in the file, its line.
 from __future__ import annotations
 
 import functools
-import json
 import math
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 from bench.perturb import parse_factors
-from protocol.errors import ConfigError
-from protocol.files import read_text
+from protocol.errors import ConfigError, ScenarioError
+from protocol.files import (
+    parse_toml,
+    read_text,
+    shipped_names,
+    shipped_or_path,
+    toml_document,
+    toml_lines,
+    where,
+)
+from protocol.tables import short
+
+__all__ = [
+    "Expect",
+    "LoadChange",
+    "Scenario",
+    "ScenarioError",
+    "SpeedChange",
+    "builtin_names",
+    "faults_to_toml",
+    "load_scenario",
+    "parse_scenario",
+    "with_faults",
+]
 
 BUILTIN_DIR = Path(__file__).with_name("scenarios")
 DEFAULT_PERIOD_S = 0.08
@@ -63,10 +83,6 @@ def dbc_ranges() -> _Ranges:
         position_mm=(max(encoder[0], start[0]), min(encoder[1], start[1])),
         steps_max=int(rng("BenchSync", "Step")[1]),
     )
-
-
-class ScenarioError(ConfigError):
-    """A scenario file or value is invalid; the message names the key and its line."""
 
 
 @dataclass(frozen=True)
@@ -172,96 +188,46 @@ class Scenario:
 
     def to_toml(self) -> str:
         """The resolved scenario as TOML (written to the run folder as ``scenario.toml``)."""
-        lines = [
-            f"name = {_q(self.name)}",
-            f"description = {_q(self.description)}",
-            *(
-                [f"controller_datasheet = {_q(self.controller_datasheet)}"]
-                if self.controller_datasheet
-                else []
-            ),
-            f"duration_s = {self.duration_s!r}",
-            f"period_s = {self.period_s!r}",
-            "",
-            "[rig]",
-            f"name = {_q(self.rig)}",
-            *(
-                ["", "[rig.perturb]", *(f"{_q(k)} = {v!r}" for k, v in self.rig_perturb.items())]
-                if self.rig_perturb
-                else []
-            ),
-            "",
-            "[start]",
-            f"position_mm = {self.start_position_mm!r}",
-            "",
-            "[trajectory]",
-            f"start_mm = {self.trajectory_start_mm!r}",
-        ]
-        for s in self.speeds:
-            lines += [
-                "",
-                "[[trajectory.speed]]",
-                f"at_s = {s.at_s!r}",
-                f"mm_per_s = {s.mm_per_s!r}",
-            ]
-        for load in self.loads:
-            lines += ["", "[[load]]"]
-            if load.at_s is not None:
-                lines.append(f"at_s = {load.at_s!r}")
-            if load.from_mm is not None:
-                lines.append(f"from_mm = {load.from_mm!r}")
-            lines.append(f"force_kN = {load.force_kN!r}")
-            if load.ramp_s:
-                lines.append(f"ramp_s = {load.ramp_s!r}")
+        doc: dict[str, Any] = {"name": self.name, "description": self.description}
+        if self.controller_datasheet:
+            doc["controller_datasheet"] = self.controller_datasheet
+        rig: dict[str, Any] = {"name": self.rig}
+        if self.rig_perturb:
+            rig["perturb"] = dict(self.rig_perturb)
+        doc |= {
+            "duration_s": self.duration_s,
+            "period_s": self.period_s,
+            "rig": rig,
+            "start": {"position_mm": self.start_position_mm},
+            "trajectory": {
+                "start_mm": self.trajectory_start_mm,
+                "speed": [{"at_s": s.at_s, "mm_per_s": s.mm_per_s} for s in self.speeds],
+            },
+        }
+        if self.loads:
+            doc["load"] = [_load_table(load) for load in self.loads]
         expect = {f.name: getattr(self.expect, f.name) for f in fields(Expect)}
-        lines += ["", "[expect]"]
-        for key, value in expect.items():
-            if value is not None:
-                lines.append(f"{key} = {_toml_value(value)}")
+        doc["expect"] = {key: value for key, value in expect.items() if value is not None}
         if self.faults:
-            lines += ["", *faults_to_toml(self.faults)]
-        return "\n".join(lines) + "\n"
+            doc["faults"] = self.faults
+        return toml_document(doc)
 
 
-def _q(text: str) -> str:
-    """A TOML basic string (JSON's escapes are TOML's; DEL is escaped too)."""
-    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
-
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return _q(value)
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{_key(k)} = {_toml_value(v)}" for k, v in value.items()) + "}"
-    if isinstance(value, int | float):
-        return repr(value)
-    return _q(str(value))  # a TOML date or time: as text
-
-
-def _tables(value: Any) -> bool:
-    return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
+def _load_table(load: LoadChange) -> dict[str, Any]:
+    table: dict[str, Any] = {}
+    if load.at_s is not None:
+        table["at_s"] = load.at_s
+    if load.from_mm is not None:
+        table["from_mm"] = load.from_mm
+    table["force_kN"] = load.force_kN
+    if load.ramp_s:
+        table["ramp_s"] = load.ramp_s
+    return table
 
 
 def faults_to_toml(faults: dict[str, Any], prefix: str = "faults") -> list[str]:
     """A ``[faults]`` table (as parsed) back to TOML lines; the nodes' loaders judge the values."""
-    plain = {k: v for k, v in faults.items() if not isinstance(v, dict) and not _tables(v)}
-    lines = [f"[{prefix}]"] + [f"{_key(k)} = {_toml_value(v)}" for k, v in plain.items()]
-    for key, value in faults.items():
-        if isinstance(value, dict):
-            lines += ["", *faults_to_toml(value, f"{prefix}.{_key(key)}")]
-        elif _tables(value):
-            for item in value:
-                lines += ["", f"[[{prefix}.{_key(key)}]]"]
-                lines += [f"{_key(k)} = {_toml_value(v)}" for k, v in item.items()]
-    return lines
-
-
-def _key(key: str) -> str:
-    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else _q(key)
+    return toml_lines(faults, prefix)
 
 
 # -- parsing ----------------------------------------------------------------------------------
@@ -271,33 +237,15 @@ class _Source:
     """The raw text, to say on which line a key stands."""
 
     def __init__(self, text: str, origin: str) -> None:
-        self.lines = text.splitlines()
+        self.text = text
         self.origin = origin
 
     def where(self, key: str, table: str | None = None) -> str:
-        leaf = key.split(".")[-1].split("[")[0]
+        """``origin:line`` of ``key``; an index (``trajectory.speed[1].at_s``) picks which
+        ``[[table]]`` of an array."""
         index = re.search(r"\[(\d+)\]", key)
-        wanted = int(index.group(1)) if index else None  # which [[table]] of an array
-        seen = -1
-        in_table = table is None
-        for number, line in enumerate(self.lines, start=1):
-            stripped = line.strip()
-            if stripped.startswith("["):
-                name = stripped.strip("[]").strip()
-                if table is not None and name == table:
-                    seen += 1
-                    in_table = wanted is None or seen == wanted
-                else:
-                    in_table = table is None
-                continue
-            lhs = stripped.split("=", 1)[0].strip().strip("\"'") if "=" in stripped else None
-            if in_table and lhs is not None and (lhs == leaf or lhs.endswith("." + leaf)):
-                return f"{self.origin}:{number}"
         plain = re.sub(r"\[\d+\]", "", key)
-        for number, line in enumerate(self.lines, start=1):  # the key may name a table
-            if line.strip().strip("[]").strip() == plain and line.strip().startswith("["):
-                return f"{self.origin}:{number}"
-        return self.origin
+        return where(self.text, self.origin, plain, table, int(index.group(1)) if index else None)
 
     def error(self, key: str, message: str, table: str | None = None) -> ScenarioError:
         return ScenarioError(f"{self.where(key, table)}: {key}: {message}")
@@ -339,11 +287,11 @@ def _number(
     rng = f"[{'' if lo is None else lo}, {'' if hi is None else hi}]"
     bound = f"> {lo}" if lo_open else f"in {rng}"
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise src.error(path, f"{_short(value)} is not a number; valid: {bound}", tbl)
+        raise src.error(path, f"{short(value)} is not a number; valid: {bound}", tbl)
     try:
         value = float(value)
     except OverflowError:  # a TOML integer beyond any float
-        raise src.error(path, f"{_short(value)} is out of range; valid: {bound}", tbl) from None
+        raise src.error(path, f"{short(value)} is out of range; valid: {bound}", tbl) from None
     if (
         not math.isfinite(value)
         or (lo is not None and (value <= lo if lo_open else value < lo))
@@ -353,19 +301,9 @@ def _number(
     return value
 
 
-def _short(value: Any, limit: int = 60) -> str:
-    """``repr(value)``, cut to ``limit`` characters (a huge value names itself, not a page)."""
-    text = (
-        repr(value)
-        if not isinstance(value, int) or abs(value) < 10**40
-        else f"an integer of {len(str(abs(value)))} digits"
-    )
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
 def _table(src: _Source, value: Any, path: str, what: str, tbl: str | None) -> dict[str, Any]:
     if not isinstance(value, dict):
-        raise src.error(path, f"{_short(value)} is not a table; {what}", tbl)
+        raise src.error(path, f"{short(value)} is not a table; {what}", tbl)
     return value
 
 
@@ -375,7 +313,7 @@ def _check_keys(src: _Source, table: Any, allowed: set[str], path: str, tbl: str
         parent = key.rsplit(".", 1)[0] if "." in key else None
         raise src.error(
             path or "(top)",
-            f"{_short(table)} is not a table; valid keys: {sorted(allowed)}",
+            f"{short(table)} is not a table; valid keys: {sorted(allowed)}",
             parent,
         )
     for key in table:
@@ -411,14 +349,17 @@ def _string(
     if value is None and not required:
         return None
     if not isinstance(value, str) or not value or len(value) > 4096:
-        raise src.error(path, f"{_short(value)} {what}", tbl)
+        raise src.error(path, f"{short(value)} {what}", tbl)
     return value
 
 
 def _rig(src: _Source, data: dict[str, Any]) -> tuple[str, dict[str, float]]:
     """``rig = "lab"``, or a ``[rig]`` table with ``name`` and an optional ``[rig.perturb]``."""
     raw = data.get("rig")
-    what = "must name a rig parameter set (lab, machine) or a rig TOML path"
+    from bench.node_inputs import rigs_dir
+
+    names = ", ".join(shipped_names(rigs_dir()))
+    what = f"must name a rig parameter set ({names}) or a rig TOML path"
     if not isinstance(raw, dict):
         rig = _string(src, data, "rig", "rig", None, what)
         assert rig is not None
@@ -465,11 +406,9 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     """
     src = _Source(text, origin)
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"{origin}: not valid TOML: {err}") from err
-    except RecursionError:
-        raise ScenarioError(f"{origin}: not valid TOML: nested too deep") from None
+        data = parse_toml(text, origin)
+    except ConfigError as err:
+        raise ScenarioError(str(err)) from err
     if _depth(data, NESTING_MAX):
         raise ScenarioError(f"{origin}: nested deeper than {NESTING_MAX} tables/arrays")
     ranges = dbc_ranges()
@@ -477,17 +416,20 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     _check_keys(src, data, _TOP_KEYS, "", None)
     name = data.get("name")
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]{1,100}", name):
-        raise src.error("name", f"{_short(name)} must be a word of 1-100 letters, digits, _ . -")
+        raise src.error("name", f"{short(name)} must be a word of 1-100 letters, digits, _ . -")
     description = data.get("description", "")
     if not isinstance(description, str):
-        raise src.error("description", f"{_short(description)} must be a string")
+        raise src.error("description", f"{short(description)} must be a string")
+    from bench.node_inputs import configs_dir
+
     controller_datasheet = _string(
         src,
         data,
         "controller_datasheet",
         "controller_datasheet",
         None,
-        "must name a controller datasheet (lab, machine) or a controller config TOML path",
+        f"must name a controller datasheet ({', '.join(shipped_names(configs_dir()))}) or a "
+        "controller config TOML path",
         required=False,
     )
     rig, rig_perturb = _rig(src, data)
@@ -534,7 +476,7 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     if not isinstance(raw_speeds, list) or not raw_speeds:
         raise src.error(
             "trajectory.speed",
-            f"{_short(raw_speeds)}: give at least one [[trajectory.speed]] table",
+            f"{short(raw_speeds)}: give at least one [[trajectory.speed]] table",
             "trajectory",
         )
     speeds: list[SpeedChange] = []
@@ -566,7 +508,7 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     if not isinstance(raw_loads, list):
         raise src.error(
             "load",
-            f"{_short(raw_loads)} is not an array of tables; give "
+            f"{short(raw_loads)} is not an array of tables; give "
             "[[load]] tables with force_kN and at_s or from_mm",
         )
     f_lo, f_hi = ranges.force_kN
@@ -610,7 +552,7 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     for key, value in expect_raw.items():
         if key == "safe_stop":
             if not isinstance(value, bool):
-                raise src.error(f"expect.{key}", f"{_short(value)} must be true or false", "expect")
+                raise src.error(f"expect.{key}", f"{short(value)} must be true or false", "expect")
             expect_values[key] = value
         else:
             hi = 1.0 if key == "saturated_fraction_max" else None
@@ -619,7 +561,7 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
             )
     faults = data.get("faults", {})
     if not isinstance(faults, dict):
-        raise src.error("faults", f"{_short(faults)} is not a table; give a [faults] table")
+        raise src.error("faults", f"{short(faults)} is not a table; give a [faults] table")
     _check_faults(src, faults)
     return Scenario(
         name=name,
@@ -641,23 +583,21 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
 
 def builtin_names() -> list[str]:
     """Names of the scenarios shipped with the bench."""
-    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+    return shipped_names(BUILTIN_DIR)
 
 
-def load_scenario(name_or_path: str) -> Scenario:
-    """A built-in scenario by name, or a scenario TOML file by path.
+def load_scenario(name_or_path: str, base: Path | None = None) -> Scenario:
+    """A built-in scenario by name, or a scenario TOML file by path (relative to ``base`` when
+    it is there, e.g. the folder of the campaign file that names it).
 
     :raises ScenarioError: unknown name (lists the built-in ones), unreadable file, bad content.
     """
-    path = Path(name_or_path)
-    if not path.suffix and (BUILTIN_DIR / f"{name_or_path}.toml").is_file():
-        path = BUILTIN_DIR / f"{name_or_path}.toml"
-    if not path.is_file():
-        raise ScenarioError(
-            f"scenario {name_or_path!r}: no such built-in scenario or file; built-in: "
-            f"{', '.join(builtin_names())}"
-        )
-    return parse_scenario(read_text(path, "scenario"), str(path))
+    try:
+        path = shipped_or_path(name_or_path, BUILTIN_DIR, "scenario", base=base)
+        text = read_text(path, "scenario")
+    except ConfigError as err:
+        raise ScenarioError(str(err)) from None
+    return parse_scenario(text, str(path))
 
 
 def with_faults(scenario: Scenario, faults: dict[str, Any]) -> Scenario:

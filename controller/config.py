@@ -23,7 +23,7 @@ from typing import Any
 from controller.api import PlantSpec, check_nonnegative, check_positive
 from controller.trajectory import TrajectoryParams
 from protocol.errors import ConfigError
-from protocol.files import parse_toml, read_text, shipped_or_path
+from protocol.files import parse_toml, read_text, shipped_names, shipped_or_path
 from protocol.tables import check_value, short
 
 CONFIGS_DIR = Path(__file__).resolve().parent / "configs"
@@ -191,7 +191,7 @@ def parse_config(text: str, source: str = "<string>") -> RigConfig:
         raise ConfigError(
             f"{source}: is the emulator's rig file, not a controller datasheet; "
             "the controller gets its own ([plant], [trajectory], [laws.*]), e.g. "
-            f"{', '.join(sorted(p.stem for p in CONFIGS_DIR.glob('*.toml')))}"
+            f"{', '.join(shipped_names(CONFIGS_DIR))}"
         )
     unknown = sorted(set(doc) - {"plant", "trajectory", "laws"})
     if unknown:

@@ -1,20 +1,20 @@
 """Parameters of an emulated rig: one frozen dataclass, loaded from a TOML file and validated.
 
 Internally everything is SI (m, s, N, kg, Pa); units are in the names. The shipped sets live in
-``rig_emulator/rigs/`` (``lab.toml``, ``machine.toml``); the derivation of every value is in the
+``rig_emulator/rigs/`` (``lab.toml``, ``machine.toml`` and their hydraulic twins
+``lab-hydraulic.toml``, ``machine-hydraulic.toml``); the derivation of every value is in the
 comments of those files and in ``docs/rig.md``.
 """
 
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from protocol.errors import ConfigError
-from protocol.files import parse_toml, read_text, shipped_or_path
+from protocol.files import parse_toml, read_text, shipped_or_path, where
 from protocol.tables import check_value, short
 from rig_emulator.hydraulics import IDEAL, HydraulicParams, parse_hydraulics
 
@@ -218,13 +218,8 @@ SECTIONS: dict[str, tuple[str, ...]] = {
 }
 
 
-def _line_of(text: str, key: str) -> str:
-    """':N' (the line where ``key`` is assigned in ``text``), or '' if not found."""
-    pattern = re.compile(rf"^\s*{re.escape(key)}\s*=")
-    for number, line in enumerate(text.splitlines(), start=1):
-        if pattern.match(line):
-            return f":{number}"
-    return ""
+#: key -> its section
+_SECTION_OF = {key: section for section, keys in SECTIONS.items() for key in keys}
 
 
 def parse_rig(text: str, source: str = "<string>") -> RigParams:
@@ -240,18 +235,17 @@ def parse_rig(text: str, source: str = "<string>") -> RigParams:
     for section, content in doc.items():
         if section not in SECTIONS:
             raise ConfigError(
-                f"{source}{_line_of_section(text, section)}: unknown section [{section}] "
+                f"{where(text, source, section)}: unknown section [{section}] "
                 f"(valid: {', '.join(SECTIONS)}, hydraulics)"
             )
         if not isinstance(content, dict):
             raise ConfigError(
-                f"{source}{_line_of_section(text, section)}: [{section}] must be a "
-                f"table, got {short(content)}"
+                f"{where(text, source, section)}: [{section}] must be a table, got {short(content)}"
             )
         for key, value in content.items():
             if key not in SECTIONS[section]:
                 raise ConfigError(
-                    f"{source}{_line_of(text, key)}: unknown key {section}.{key} "
+                    f"{where(text, source, key, section)}: unknown key {section}.{key} "
                     f"(valid in [{section}]: {', '.join(SECTIONS[section])})"
                 )
             values[key] = value
@@ -263,19 +257,12 @@ def parse_rig(text: str, source: str = "<string>") -> RigParams:
         return RigParams(**values)
     except ConfigError as err:
         key = str(err).split(":", 1)[0]
-        raise ConfigError(f"{source}{_line_of(text, key)}: {err}") from err
-
-
-def _line_of_section(text: str, section: str) -> str:
-    pattern = re.compile(rf"^\s*\[\s*{re.escape(section)}\s*\]")
-    for number, line in enumerate(text.splitlines(), start=1):
-        if pattern.match(line):
-            return f":{number}"
-    return ""
+        raise ConfigError(f"{where(text, source, key, _SECTION_OF.get(key))}: {err}") from err
 
 
 def load_rig(name_or_path: str) -> RigParams:
-    """Load a rig: ``"lab"``, ``"machine"`` (shipped files) or a path to a TOML file.
+    """Load a rig: the name of a shipped one (``"lab"``, ``"machine-hydraulic"``, ...) or a path
+    to a TOML file.
 
     :raises ConfigError: unknown rig name, unreadable file, or an invalid file (key named).
     """

@@ -1,4 +1,4 @@
-"""House rules that can fail: README and CI agree, and the packages import only what they may."""
+"""House rules that can fail: the packages import only what they may, pure cores use no bus."""
 
 from __future__ import annotations
 

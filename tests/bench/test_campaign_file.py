@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from bench.campaign_cells import draw_plants, expand, rig_document
+from bench.campaign_cells import draw_plants, expand
 from bench.campaign_file import Perturbation, load_campaign, parse_campaign
+from bench.node_inputs import rig_document
 from bench.perturb import rig_to_toml
 from bench.scenario import Scenario, load_scenario
 from protocol.errors import ConfigError
@@ -47,7 +48,7 @@ def test_matrix_expands_to_every_cell_in_order(tmp_path: Path) -> None:
 
 
 def test_a_users_rig_file_travels_with_the_cell(tmp_path: Path) -> None:
-    rig_doc, _ = rig_document(parse_scenario_named("exp1"))
+    rig_doc = rig_document(parse_scenario_named("exp1"))
     rig_doc["rig"]["mass_kg"] = 1234.0
     (tmp_path / "rigs").mkdir()
     (tmp_path / "rigs" / "heavy.toml").write_text(rig_to_toml(rig_doc))
@@ -149,8 +150,8 @@ def test_unknown_scenario_and_rig_key_are_named_at_expansion(tmp_path: Path) -> 
     path.write_text('name = "x"\nscenarios = ["exp1", "nope"]\ncontrollers = ["pid"]\n')
     with pytest.raises(
         ConfigError,
-        match=rf"^{path}:2: scenarios\[1\]: scenario 'nope': no "
-        "such built-in scenario or file",
+        match=rf"^{path}:2: scenarios\[1\]: scenario: 'nope' is neither a shipped scenario "
+        r"\(exp1, exp2, sim1, sim2, sim3\) nor a TOML file$",
     ):
         expand(load_campaign(path))
     path.write_text(

@@ -99,7 +99,10 @@ def test_malformed_scenarios_name_the_key(edit, match) -> None:
 
 
 def test_unknown_builtin_lists_the_valid_ones() -> None:
-    with pytest.raises(ScenarioError, match="built-in: exp1, exp2, sim1, sim2, sim3"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"^scenario: 'exp3' is neither a shipped scenario \(exp1, exp2, sim1, sim2, sim3\)",
+    ):
         load_scenario("exp3")
 
 
