@@ -27,7 +27,7 @@ from typing import Any
 
 from bench.campaign_cells import CellSpec, expand
 from bench.campaign_dask import ClusterUnavailableError, Progress, collect, cores, dask_client
-from bench.campaign_file import Campaign, load_campaign
+from bench.campaign_file import CELL_TIMEOUT_MAX_S, Campaign, load_campaign
 from bench.campaign_results import (
     Row,
     completed_row,
@@ -58,7 +58,7 @@ class CampaignOptions:
             raise ConfigError(f"--scheduler {self.scheduler!r}: expected tcp://HOST:PORT")
         if self.workers is not None and not 1 <= self.workers <= 1024:
             raise ConfigError(f"--workers {self.workers}: valid: 1 to 1024")
-        if self.cell_timeout_s is not None and not 0 < self.cell_timeout_s < 1e7:
+        if self.cell_timeout_s is not None and not 0 < self.cell_timeout_s < CELL_TIMEOUT_MAX_S:
             raise ConfigError(f"--cell-timeout-s {self.cell_timeout_s}: must be > 0")
 
 

@@ -8,7 +8,6 @@ Every error names the key and, where it is in the file, its line.
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +22,8 @@ from protocol.tables import short
 BUSES = ("virtual", "zenoh")
 MODES = ("lockstep", "realtime")
 DEFAULT_CELL_TIMEOUT_S = 1800.0
+#: Longest wall-clock limit of one cell (as ``--cell-timeout-s``).
+CELL_TIMEOUT_MAX_S = 1e7
 _WORD = re.compile(r"[A-Za-z0-9_.-]+")
 _CONTROLLER = re.compile(r"[A-Za-z0-9_.-]+(:[A-Za-z_][A-Za-z0-9_]*)?")
 _TOP_KEYS = (
@@ -172,10 +173,12 @@ def parse_campaign(text: str, origin: str = "<campaign>") -> Campaign:
     if (
         isinstance(timeout, bool)
         or not isinstance(timeout, int | float)
-        or not math.isfinite(timeout)
-        or timeout <= 0
+        or not 0 < timeout < CELL_TIMEOUT_MAX_S  # nan, inf and an integer beyond any float too
     ):
-        raise chk.error("cell_timeout_s", f"{short(timeout)} must be a number of seconds > 0")
+        raise chk.error(
+            "cell_timeout_s",
+            f"{short(timeout)} must be a number of seconds > 0 and < {CELL_TIMEOUT_MAX_S:g}",
+        )
     faults = data.get("faults", {})
     if not isinstance(faults, dict):
         raise chk.error("faults", "must be a table [faults]")

@@ -19,6 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from bench.campaign_file import load_campaign, parse_campaign
 from bench.fault_tables import load_faults_file
 from bench.perturb import apply_factors, parse_factors
 from bench.scenario import load_scenario, parse_scenario
@@ -65,6 +66,29 @@ ramp_s = 5.0
 from_mm = 225.0
 until_mm = 240.0
 coulomb_scale = 1.5
+"""
+CAMPAIGN = """
+name = "fuzz"
+scenarios = ["exp1", "sim3"]
+controllers = ["lugre", "pid"]
+seeds = [1, 2]
+draw_seed = 3
+cell_timeout_s = 600.0
+
+[[perturb]]
+name = "nominal"
+
+[[perturb]]
+name = "soft-friction"
+"friction.sigma2_N_s_per_m" = 0.5
+
+[[perturb]]
+name = "mc"
+draws = 4
+"rig.mass_kg" = [0.8, 1.2]
+
+[faults.bus]
+seed = 3
 """
 BUS_FAULTS = """
 [faults.bus]
@@ -157,6 +181,12 @@ def test_scenario_loader(text: str) -> None:
 
 
 @FUZZ
+@given(mutated(CAMPAIGN))
+def test_campaign_loader(text: str) -> None:
+    one_line(lambda: parse_campaign(text, "fuzz.toml"))
+
+
+@FUZZ
 @given(mutated(RIG))
 def test_rig_loader(text: str) -> None:
     one_line(lambda: parse_rig(text, "fuzz.toml"))
@@ -217,7 +247,18 @@ FILE_LOADERS: dict[str, tuple[str, Callable[[str], Any]]] = {
         RIG_FAULTS + BUS_FAULTS.replace("[faults.bus]", "[faults.bus]", 1),
         lambda p: load_faults_file(Path(p)),
     ),
+    "campaign": (CAMPAIGN, load_campaign),
 }
+
+
+@pytest.mark.parametrize("what", sorted(FILE_LOADERS))
+def test_a_file_nested_beyond_reason_is_one_line(tmp_path: Path, what: str) -> None:
+    text, loader = FILE_LOADERS[what]
+    path = tmp_path / "deep.toml"
+    path.write_text("deep = " + "[" * 5000 + "]" * 5000 + "\n" + text)
+    with pytest.raises(ConfigError, match="nested too deep") as err:
+        loader(str(path))
+    assert "\n" not in str(err.value)
 
 
 @pytest.mark.parametrize("what", sorted(FILE_LOADERS))

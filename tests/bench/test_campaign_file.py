@@ -65,6 +65,22 @@ def test_a_users_rig_file_travels_with_the_cell(tmp_path: Path) -> None:
     assert name == "rig.toml" and tomllib.loads(carried)["rig"]["mass_kg"] == 1234.0
 
 
+def test_a_shipped_hydraulic_rig_stays_a_name_and_scenarios_are_found_beside_the_campaign(
+    tmp_path: Path,
+) -> None:
+    (tmp_path / "sc").mkdir()
+    text = scenario_toml("hyd").replace('rig = "lab"', 'rig = "lab-hydraulic"')
+    (tmp_path / "sc" / "hyd").write_text(text)  # a path without the .toml suffix
+    (tmp_path / "c.toml").write_text(
+        'name = "h"\nscenarios = ["sc/hyd", "exp1"]\ncontrollers = ["pid"]\n[[perturb]]\n'
+        'name = "soft"\n"friction.sigma2_N_s_per_m" = 0.5\n'
+    )
+    hyd, exp1 = expand(load_campaign(tmp_path / "c.toml"))
+    assert hyd.scenario.rig == "lab-hydraulic" and hyd.files == ()  # every worker has it
+    assert hyd.scenario.source == str((tmp_path / "sc" / "hyd").resolve())
+    assert exp1.scenario.rig == "lab" and exp1.files == ()
+
+
 def test_monte_carlo_plants_are_seeded_uniform_and_shared_by_every_cell() -> None:
     campaign = parse_campaign(MC.format(seed=3))
     cells = expand(campaign)
@@ -133,7 +149,21 @@ BAD = [
     ),
     (
         'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\ncell_timeout_s = 0\n',
-        r"^<campaign>:4: cell_timeout_s: 0 must be a number of seconds > 0",
+        r"^<campaign>:4: cell_timeout_s: 0 must be a number of seconds > 0 and < 1e\+07$",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\ncell_timeout_s = 1' + "0" * 400,
+        r"^<campaign>:4: cell_timeout_s: an integer of 401 digits must be a number of seconds > 0 ",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[[perturb]]\nname = "s"\n'
+        '"rig.mass_kg" = 1' + "0" * 400 + "\n",
+        r"^<campaign>:6: perturb\[0\]: rig\.mass_kg: factor an integer of 401 digits is out of "
+        "range",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n[faults]\nrrd = 1\nrrd = 2\n',
+        r"^<campaign>: not valid TOML",
     ),
     ('name = "x"\nscenarios = ["exp1"\n', r"^<campaign>: not valid TOML"),
 ]

@@ -71,6 +71,32 @@ def test_typo_key_is_rejected_with_key_and_line() -> None:
         parse_rig(text)
 
 
+def _line(text: str, start: str, after: str = "") -> int:
+    """The number of the first line starting with ``start`` after the line ``after``."""
+    lines = text.splitlines()
+    first = lines.index(after) if after else 0
+    return next(i for i, s in enumerate(lines, 1) if i > first and s.startswith(start))
+
+
+def test_errors_name_the_line_in_the_keys_own_section() -> None:
+    text = _lab_text().replace("[load]", '[load]\nname = "x"', 1)  # name is a key of [rig] only
+    with pytest.raises(
+        ConfigError, match=rf"^<string>:{_line(text, 'name', '[load]')}: unknown key"
+    ):
+        parse_rig(text)
+    text = _lab_text().replace("[sensors]", "colour = 3\n[sensors]", 1)
+    with pytest.raises(ConfigError, match=rf"^<string>:{_line(text, 'colour')}: unknown key"):
+        parse_rig(text)
+    text = _lab_text() + "\n[paint]\ncolour = 3\n"
+    with pytest.raises(ConfigError, match=rf"^<string>:{_line(text, '[paint]')}: unknown section"):
+        parse_rig(text)
+    text = _lab_text().replace("piston_diameter_m = ", "piston_diameter_m = -", 1)
+    with pytest.raises(
+        ConfigError, match=rf"^<string>:{_line(text, 'piston_diameter_m')}: piston_diameter_m: "
+    ):
+        parse_rig(text)
+
+
 def test_missing_key_is_rejected_by_name() -> None:
     text = "\n".join(s for s in _lab_text().splitlines() if not s.startswith("sigma1_N_s_per_m"))
     with pytest.raises(ConfigError, match=r"missing key friction\.sigma1_N_s_per_m"):
