@@ -133,7 +133,7 @@ def apply_factors(rig_doc: dict[str, Any], factors: Mapping[str, float]) -> dict
     for key, factor in factors.items():
         if key not in valid:
             raise ConfigError(
-                f"rig.perturb: {key!r} is not a number of the rig file; valid "
+                f"rig.perturb: {short(key)} is not a number of the rig file; valid "
                 f"keys: {', '.join(valid)}"
             )
         x = _factor(key, factor, "rig.perturb")

@@ -44,6 +44,7 @@ from typing import Any
 
 from controller.api import Command, Diagnostics, Measurement, PlantSpec, Reference
 from protocol.errors import ConfigError, LawError, LawOverrunError
+from protocol.tables import short
 
 #: Wall-clock guard for the host to import the law and build it (liveness only).
 START_TIMEOUT_S = 30.0
@@ -64,7 +65,7 @@ def _run_delay_s(pid: int) -> float:
 
 def _number(value: Any, what: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise LawError(f"{what} is {str(value)[:60]!r}, not a number")
+        raise LawError(f"{what} is {short(value)}, not a number")
     try:
         return float(value)
     except OverflowError:
@@ -202,10 +203,10 @@ class SandboxedLaw:
             reply = json.loads(line)
         except (ValueError, RecursionError):
             self.close()
-            raise LawError(f"law {self.spec!r}: unreadable reply {line[:60]!r}") from None
+            raise LawError(f"law {self.spec!r}: unreadable reply {short(line)}") from None
         if not isinstance(reply, dict):
             self.close()
-            raise LawError(f"law {self.spec!r}: unreadable reply {line[:60]!r}")
+            raise LawError(f"law {self.spec!r}: unreadable reply {short(line)}")
         return reply
 
     def _call(self, op: str, measurement: Measurement, reference: Reference) -> dict[str, Any]:
