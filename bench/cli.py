@@ -43,6 +43,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--faults", type=Path, help="TOML with a [faults] table, merged over the "
                    "scenario's own")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-report", action="store_true",
+                   help="do not write report.html (bench report) into the run folder")
     p.set_defaults(func=_do_run)
 
 
@@ -72,6 +74,10 @@ def _do_run(args: argparse.Namespace) -> int:
           f"max_error_mm={_fmt(m['max_error_mm'])} peak_thrust_kN={_fmt(m['peak_thrust_kN'])} "
           f"realtime_factor={s['realtime_factor']}")
     print(f"folder: {result.folder}")
+    if not args.no_report:
+        from bench.report import write_report_safely
+
+        write_report_safely(result.folder)
     return result.exit_code
 
 
@@ -114,6 +120,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenarios(sub)
     _add_node(sub, "rig", "rig_emulator", "rig emulator")
     _add_node(sub, "controller", "controller", "controller")
+    from bench import compare, export, report, reproduce
+
+    for command in (export, report, compare, reproduce):
+        command.add_cli(sub)
     return parser
 
 

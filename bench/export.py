@@ -27,9 +27,12 @@ Columns (units in the names):
 
 from __future__ import annotations
 
+import argparse
 import csv
 import math
 import tomllib
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
@@ -73,8 +76,16 @@ COLUMNS: dict[tuple[str, str], str] = {
     ("RigTruth", "LoadForce"): "truth_load_kN",
     ("RigTruth", "ThrustForce"): "truth_thrust_kN",
 }
-FIRST = ("step", "t_s", "reference_mm", "position_mm", "error_mm", "thrust_kN",
-         "thrust_pressure_MPa")
+MESSAGES = frozenset(m for m, _ in COLUMNS)
+FIRST = (
+    "step",
+    "t_s",
+    "reference_mm",
+    "position_mm",
+    "error_mm",
+    "thrust_kN",
+    "thrust_pressure_MPa",
+)
 FORMATS = ("csv", "parquet")
 
 
@@ -115,51 +126,72 @@ def thrust_geometry(run_dir: Path, scenario: Scenario) -> tuple[float, list[int]
 
 def _numeric(db: codec.ProtocolDatabase, message: str, signal: str, value: object) -> float:
     if isinstance(value, str):
-        sig = db.message(message).get_signal_by_name(signal)
-        return float(next(k for k, v in sig.choices.items() if str(v) == value))
+        choices = db.message(message).get_signal_by_name(signal).choices or {}
+        return float(next(k for k, v in choices.items() if str(v) == value))
     return float(value)  # type: ignore[arg-type]
 
 
-def decode_log(run_dir: Path) -> dict[str, dict[int, float]]:
-    """column -> {step: value} from the run's CAN log (first valid frame of a step wins)."""
+@dataclass(frozen=True)
+class Frame:
+    """One accepted frame of a CAN log, filed to the step it belongs to."""
+
+    index: int  # position in the log (all frames, accepted or not)
+    step: int
+    sender: str
+    name: str
+    signals: dict[str, codec.SignalValue]
+    frame_id: int
+    data: bytes
+
+
+def frames(run_dir: Path) -> Iterator[Frame]:
+    """The accepted frames of ``run_dir``'s CAN log in order, each with its step.
+
+    Step of a frame: ``BenchSync``'s own; frames with ``Step`` the nearest full step to the
+    bench's; ``ControllerDiag`` by ``DiagStep`` near the last ``ThrustCmd``; ``RigTruth`` and the
+    heartbeats with their sender's last stepped frame; ``OperatorSetpoint`` the bench's step.
+    """
     path = Path(run_dir) / "can.log"
     if not path.is_file():
         raise ConfigError(f"{run_dir}: no can.log in the run folder")
     db = codec.load()
     receiver = codec.Receiver(db, max_counter_jump=codec.COUNTER_MODULO - 2)
-    out: dict[str, dict[int, float]] = {col: {} for col in COLUMNS.values()}
-    out["bench_steps"] = {}
-    bench_step, thrust_step, feedback_step = 0, 0, 0
-    for msg in can.LogReader(str(path)):
+    last = {"Bench": 0, "Rig": 0, "Controller": 0}
+    for index, msg in enumerate(can.LogReader(str(path))):
         decoded = receiver.accept(msg)
         if decoded is None:
             continue
         sig, name = decoded.signals, decoded.name
+        info = db.info[name]
+        sender = info.senders[0] if info.senders else "Bench"
         if name == "BenchSync":
+            step = int(sig["Step"])
             if sig["SyncCommand"] == "Run":
-                bench_step = int(sig["Step"])
-                out["bench_steps"][bench_step] = 1.0
-            continue
-        if name == "ControllerDiag":
-            step = codec.nearest_step(int(sig["DiagStep"]), thrust_step, 16)
-        elif name == "RigTruth":
-            step = feedback_step
+                last["Bench"] = step
+        elif name == "ControllerDiag":
+            step = codec.nearest_step(int(sig["DiagStep"]), last["Controller"], 16)
         elif "Step" in sig:
-            step = codec.nearest_step(int(sig["Step"]), bench_step)
-            if name == "LoadCmd":
-                bench_step = max(bench_step, step)
-            elif name == "ThrustCmd":
-                thrust_step = step
-            elif name == "RigFeedback":
-                feedback_step = step
-        elif name == "OperatorSetpoint":
-            step = bench_step
+            step = codec.nearest_step(int(sig["Step"]), last["Bench"])
+            if name in ("LoadCmd", "ThrustCmd", "RigFeedback"):
+                last[sender] = max(last[sender], step) if sender == "Bench" else step
         else:
+            step = last.get(sender, last["Bench"])
+        yield Frame(index, step, sender, name, dict(sig), decoded.frame_id, bytes(msg.data))
+
+
+def decode_log(run_dir: Path) -> dict[str, dict[int, float]]:
+    """column -> {step: value} from the run's CAN log (first valid frame of a step wins)."""
+    db = codec.load()
+    out: dict[str, dict[int, float]] = {col: {} for col in COLUMNS.values()}
+    for frame in frames(run_dir):
+        if frame.name not in MESSAGES or frame.step < 0:
             continue
-        for signal, value in sig.items():
-            col = COLUMNS.get((name, signal))
-            if col is not None and step >= 0:
-                out[col].setdefault(step, _numeric(db, name, signal, value))
+        if frame.name == "BenchSync":
+            continue
+        for signal, value in frame.signals.items():
+            col = COLUMNS.get((frame.name, signal))
+            if col is not None:
+                out[col].setdefault(frame.step, _numeric(db, frame.name, signal, value))
     return out
 
 
@@ -177,8 +209,6 @@ def load_series(run_dir: Path | str) -> dict[str, np.ndarray]:
     series["t_s"] = series["step"] * scenario.period_s
     series["reference_mm"] = np.array([scenario.reference_mm(t) for t in series["t_s"]])
     for col, values in raw.items():
-        if col == "bench_steps":
-            continue
         arr = np.full(n, np.nan)
         for step, value in values.items():
             if step < n:
@@ -187,15 +217,24 @@ def load_series(run_dir: Path | str) -> dict[str, np.ndarray]:
     series["error_mm"] = series["position_mm"] - series["reference_mm"]
     area, groups, p_max = thrust_geometry(run_dir, scenario)
     mask = series["group_mask"]
-    driven = np.array([np.nan if not np.isfinite(m) else
-                       sum(c for i, c in enumerate(groups) if int(m) >> i & 1) for m in mask])
+    driven = np.array(
+        [
+            np.nan
+            if not np.isfinite(m)
+            else sum(c for i, c in enumerate(groups) if int(m) >> i & 1)
+            for m in mask
+        ]
+    )
     series["thrust_kN"] = series["thrust_pressure_MPa"] * area * driven * 1e3
     all_groups = float(sum(groups))
     series["thrust_min_kN"] = np.zeros(n)
     series["thrust_max_kN"] = np.full(n, p_max * area * all_groups * 1e3)
     p = series["thrust_pressure_MPa"]
-    sat = np.where(p <= PRESSURE_RESOLUTION_MPA / 2, 1.0,
-                   np.where(p >= p_max - PRESSURE_RESOLUTION_MPA / 2, 2.0, 0.0))
+    sat = np.where(
+        p <= PRESSURE_RESOLUTION_MPA / 2,
+        1.0,
+        np.where(p >= p_max - PRESSURE_RESOLUTION_MPA / 2, 2.0, 0.0),
+    )
     series["saturation"] = np.where(np.isfinite(p), sat, np.nan)
     order = [*FIRST, *sorted(k for k in series if k not in FIRST)]
     return {k: series[k] for k in order}
@@ -214,11 +253,10 @@ def write_export(run_dir: Path | str, out: Path | str | None = None, fmt: str = 
     if path.is_dir():
         raise ConfigError(f"-o {path}: is a folder; give a file name")
     if fmt == "parquet":
-        import pyarrow as pa
-        import pyarrow.parquet as pq
+        import pyarrow as pa  # type: ignore[import-untyped]
+        import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
-        table = pa.table({k: (v.astype(np.int64) if k == "step" else v)
-                          for k, v in series.items()})
+        table = pa.table({k: (v.astype(np.int64) if k == "step" else v) for k, v in series.items()})
         pq.write_table(table, path)
         return path
     with path.open("w", newline="", encoding="utf-8") as file:
@@ -226,7 +264,34 @@ def write_export(run_dir: Path | str, out: Path | str | None = None, fmt: str = 
         writer.writerow(series)
         columns = list(series.values())
         for i in range(len(series["step"])):
-            writer.writerow(["" if not np.isfinite(c[i]) else
-                             (str(int(c[i])) if j == 0 else repr(float(c[i])))
-                             for j, c in enumerate(columns)])
+            writer.writerow(
+                [
+                    ""
+                    if not np.isfinite(c[i])
+                    else (str(int(c[i])) if j == 0 else repr(float(c[i])))
+                    for j, c in enumerate(columns)
+                ]
+            )
     return path
+
+
+def add_cli(sub: argparse._SubParsersAction) -> None:
+    """``bench export RUN [--format csv|parquet] [-o FILE]``."""
+    p = sub.add_parser(
+        "export",
+        help="write a run's per-step series as CSV or Parquet",
+        description="Decode RUN's can.log with the project's codec and write one "
+        "row per step: step, t_s, reference_mm, position_mm, error_mm, thrust_kN, "
+        "thrust_pressure_MPa, pressures, the DUT's diagnostics, the emulator's "
+        "truth.",
+    )
+    p.add_argument("run", type=Path, help="run folder")
+    p.add_argument("--format", default="csv", choices=FORMATS, help="default csv")
+    p.add_argument("-o", "--out", type=Path, help="file (default: series.<format> in the run)")
+    p.set_defaults(func=_do_export)
+
+
+def _do_export(args: argparse.Namespace) -> int:
+    path = write_export(args.run, args.out, args.format)
+    print(f"export: {path}")
+    return 0
