@@ -31,7 +31,7 @@ import argparse
 import csv
 import math
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -126,7 +126,7 @@ def thrust_geometry(run_dir: Path, scenario: Scenario) -> tuple[float, list[int]
 
 def _numeric(db: codec.ProtocolDatabase, message: str, signal: str, value: object) -> float:
     if isinstance(value, str):
-        choices = db.message(message).get_signal_by_name(signal).choices or {}
+        choices: Mapping[int, object] = db.message(message).get_signal_by_name(signal).choices or {}
         return float(next(k for k, v in choices.items() if str(v) == value))
     return float(value)  # type: ignore[arg-type]
 

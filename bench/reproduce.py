@@ -341,25 +341,37 @@ def _claims_experiments(cells: Cells) -> list[Claim]:
 #: Why a claim does (not) reproduce, by the claim's opening words (docs/controller.md has the
 #: measurements behind these notes).
 WHY: dict[str, str] = {
-    "With LuGre the error converges faster": "m (1 + k1 k2) is the same 1.65 MN/mm in both laws and both start at the bound; the "
-    "start is decided by the thrust limit, not by the friction model",
-    "Speed change": "the friction model has Table 2's g(v) and J1, J2 estimates that adapt slowly, so the "
-    "new friction level after the change is taken up by the feedback: an error step",
-    "Thrust change": "the steady friction differs by sigma2 * 0.5 mm/s = 4 MN between the two speeds in both "
-    "simulations (Table 2's sigma2 = 8e6 N/(mm/s)): every law must change its thrust by "
-    "about that much, in sim1 as in sim2",
-    "Both controllers make": "with lambda as printed the load and friction estimates adapt slowly (F_hat moves "
-    "5 kN/s per mm/s of e2 on the machine): the error shrinks steadily, without chatter, but "
-    "is not zero within the 80 s of the scenario",
+    "With LuGre the error converges faster": (
+        "m (1 + k1 k2) is the same 1.65 MN/mm in both laws and both start at the bound; the "
+        "start is decided by the thrust limit, not by the friction model"
+    ),
+    "Speed change": (
+        "the friction model has Table 2's g(v) and J1, J2 estimates that adapt slowly, so the "
+        "new friction level after the change is taken up by the feedback: an error step"
+    ),
+    "Thrust change": (
+        "the steady friction differs by sigma2 * 0.5 mm/s = 4 MN between the two speeds in "
+        "both simulations (Table 2's sigma2 = 8e6 N/(mm/s)): every law must change its thrust "
+        "by about that much, in sim1 as in sim2"
+    ),
+    "Both controllers make": (
+        "with lambda as printed the load and friction estimates adapt slowly (F_hat moves "
+        "5 kN/s per mm/s of e2 on the machine): the error shrinks steadily, without chatter, "
+        "but is not zero within the 80 s of the scenario"
+    ),
     "Within the 2 mm": "the paper's lab law never settles here (above)",
     "Both tracking errors below": "the paper's lab law never settles here (above)",
     "The error of experiment 1": "not meaningful: the paper's lab law never settles here",
     "At 30 s": "not meaningful: the paper's lab law never settles here",
-    "Earth pressure": "the step is taken up by the 1.65 MN/mm feedback before the slow adaptation reacts; "
-    "the error after it shrinks but stays above 0.2 mm within the run",
-    "About 20 s": "the lab gains with Table 2's J20 = 6e6 N/(mm/s), 120 times the rig's viscous "
-    "coefficient, make the sampled loop unstable; with the thrust bounds only it never "
-    "settles (lugre-limited and lugre-tuned do)",
+    "Earth pressure": (
+        "the step is taken up by the 1.65 MN/mm feedback before the slow adaptation reacts; "
+        "the error after it shrinks but stays above 0.2 mm within the run"
+    ),
+    "About 20 s": (
+        "the lab gains with Table 2's J20 = 6e6 N/(mm/s), 120 times the rig's viscous "
+        "coefficient, make the sampled loop unstable; with the thrust bounds only it never "
+        "settles (lugre-limited and lugre-tuned do)"
+    ),
 }
 
 
