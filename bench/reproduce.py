@@ -503,8 +503,9 @@ def write_reproduction(cells: Cells, out_dir: Path) -> Path:
     body = "\n".join(
         [
             (
-                "<p>The paper's scenarios with its two laws (and lugre-tuned): lockstep, virtual bus, "
-                "the rig emulator. Error e = encoder - r(t), the bench's reference.</p>"
+                "<p>The paper's scenarios with its two laws (and lugre-tuned): lockstep, "
+                "virtual bus, the rig emulator. Error e = encoder - r(t), the bench's "
+                "reference.</p>"
             ),
             "<h2>Claims of sections 4-5</h2>",
             table(["section", "claim", "measured", "reproduced?"], rows),
