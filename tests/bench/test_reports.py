@@ -1,0 +1,191 @@
+"""bench export / report / compare / reproduce on real runs: real CAN logs, real PNGs."""
+
+from __future__ import annotations
+
+import csv
+import re
+import tomllib
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from bench.cli import main
+from bench.export import load_series, write_export
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """exp1 with lugre-tuned (twice: the same seed) and with lugre, through ``bench run``."""
+    root = tmp_path_factory.mktemp("runs")
+    out = {}
+    for name, law in (("tuned", "lugre-tuned"), ("tuned_again", "lugre-tuned"),
+                      ("lugre", "lugre")):
+        folder = root / name
+        code = main(["run", "exp1", "--controller", law, "--out", str(folder), "--no-rrd",
+                     "--quiet", *(["--no-report"] if name == "tuned_again" else [])])
+        assert code in (0, 1)
+        out[name] = folder
+    return out
+
+
+def _reference_from_toml(path: Path, t_s: np.ndarray) -> np.ndarray:
+    """The documented formula, written out again: x_d(0) + the integral of the operator's
+    piecewise-constant speed."""
+    doc = tomllib.loads(path.read_text())
+    speeds = sorted((s["at_s"], s["mm_per_s"]) for s in doc["trajectory"]["speed"])
+    r = np.full(t_s.shape, float(doc["trajectory"]["start_mm"]))
+    for i, (at, v) in enumerate(speeds):
+        end = speeds[i + 1][0] if i + 1 < len(speeds) else np.inf
+        r += v * np.clip(np.minimum(t_s, end) - at, 0.0, None)
+    return r
+
+
+def test_export_error_is_position_minus_reference_at_every_step(runs) -> None:
+    s = load_series(runs["tuned"])
+    for col in ("step", "t_s", "reference_mm", "position_mm", "error_mm", "thrust_kN",
+                "thrust_pressure_MPa", "thrust_gauge_MPa", "load_gauge_MPa",
+                "dut_load_estimate_kN", "truth_friction_kN", "truth_position_mm"):
+        assert col in s, col
+    assert len(s["step"]) == 751  # 60 s at 80 ms: steps 0..750
+    ref = _reference_from_toml(runs["tuned"] / "scenario.toml", s["t_s"])
+    np.testing.assert_allclose(s["reference_mm"], ref, rtol=0, atol=1e-9)
+    ok = np.isfinite(s["position_mm"])
+    assert ok.all()
+    np.testing.assert_array_equal(s["error_mm"], s["position_mm"] - s["reference_mm"])
+    assert s["error_mm"][0] == pytest.approx(199.5 - 205.0)
+    # the commanded thrust agrees with what the DUT says it commanded, to the DBC's resolution
+    both = np.isfinite(s["thrust_kN"]) & np.isfinite(s["dut_thrust_kN"])
+    assert np.nanmax(np.abs(s["thrust_kN"][both] - s["dut_thrust_kN"][both])) < 0.05
+    # the encoder and the truth agree within one count
+    assert np.nanmax(np.abs(s["position_mm"] - s["truth_position_mm"])) <= 0.005 + 1e-9
+
+
+def test_export_position_is_the_logged_rig_feedback(runs) -> None:
+    """Independent decode of the log with cantools' own database: same encoder values."""
+    from protocol import codec
+
+    db = codec.load()
+    positions = []
+    for msg in can.LogReader(str(runs["tuned"] / "can.log")):
+        if msg.arbitration_id == db.frame_id("RigFeedback"):
+            positions.append(float(db.decode(msg.arbitration_id, msg.data)
+                                   .signals["EncoderPosition"]))
+    s = load_series(runs["tuned"])
+    assert positions[:len(s["position_mm"])] == pytest.approx(list(s["position_mm"]))
+
+
+def test_export_csv_and_parquet_round_trip(runs, tmp_path) -> None:
+    s = load_series(runs["tuned"])
+    path = tmp_path / "s.csv"
+    assert main(["export", str(runs["tuned"]), "-o", str(path)]) == 0
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0])[:7] == ["step", "t_s", "reference_mm", "position_mm", "error_mm",
+                                 "thrust_kN", "thrust_pressure_MPa"]
+    assert len(rows) == len(s["step"])
+    for k in (0, 100, 750):
+        assert float(rows[k]["error_mm"]) == s["error_mm"][k]
+        assert int(rows[k]["step"]) == k
+    import pyarrow.parquet as pq
+
+    pq_path = write_export(runs["tuned"], tmp_path / "s.parquet", "parquet")
+    table = pq.read_table(pq_path)
+    np.testing.assert_array_equal(table.column("error_mm").to_numpy(), s["error_mm"])
+    assert table.column("step").type.bit_width == 64
+
+
+def test_export_rejects_bad_input_with_exit_2(runs, tmp_path, capsys) -> None:
+    assert main(["export", str(runs["tuned"]), "--format", "xlsx"]) == 2
+    assert main(["export", str(tmp_path)]) == 2
+    assert "not a run folder" in capsys.readouterr().err
+
+
+def _check_html(path: Path) -> list[str]:
+    text = path.read_text(encoding="utf-8")
+    images = re.findall(r'<img src="([^"]+)"', text)
+    assert images
+    for name in images:
+        png = path.parent / name
+        assert png.is_file(), name
+        assert png.read_bytes()[:8] == PNG_MAGIC, name
+    return images
+
+
+def test_bench_run_writes_a_report_unless_told_not_to(runs) -> None:
+    html = runs["tuned"] / "report.html"
+    images = _check_html(html)
+    assert len(images) == 6
+    text = html.read_text()
+    for word in ("Verdict", "Metrics", "Scenario exp1", "final_error_mm", "lugre-tuned"):
+        assert word in text
+    assert not (runs["tuned_again"] / "report.html").exists()
+
+
+def test_report_overlays_several_runs(runs, tmp_path) -> None:
+    out = tmp_path / "overlay"
+    assert main(["report", str(runs["tuned"]), str(runs["lugre"]), "-o", str(out)]) == 0
+    _check_html(out / "report.html")
+    text = (out / "report.html").read_text()
+    assert "lugre-tuned / exp1" in text and "lugre / exp1" in text
+    assert main(["report", str(tmp_path)]) == 2
+
+
+def test_compare_a_run_with_itself_reports_no_difference(runs, capsys) -> None:
+    code = main(["compare", str(runs["tuned"]), str(runs["tuned"]), "--no-report"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "no difference" in out and "CAN streams: identical" in out
+
+
+def test_compare_two_runs_of_the_same_seed_are_identical(runs) -> None:
+    from bench.compare import compare_runs
+
+    c = compare_runs(runs["tuned"], runs["tuned_again"])
+    assert c.identical, (c.differing, [d.text() for d in c.divergences])
+
+
+def test_compare_lugre_against_lugre_tuned_names_what_differs(runs, tmp_path, capsys) -> None:
+    out = tmp_path / "cmp"
+    code = main(["compare", str(runs["tuned"]), str(runs["lugre"]), "-o", str(out)])
+    text = capsys.readouterr().out
+    assert code == 1  # the paper's lab law is far worse than the tuned one
+    assert "final_error_mm" in text and "WORSE" in text
+    assert re.search(r"Controller: frame \d+ \(step \d+\) ThrustCmd: .*ThrustPressure", text)
+    _check_html(out / "report.html")
+    # the other way round nothing got worse
+    assert main(["compare", str(runs["lugre"]), str(runs["tuned"]), "--no-report"]) == 0
+
+
+def test_compare_tolerance(runs, capsys) -> None:
+    from bench.compare import Tolerance, compare_metrics, parse_tolerance
+
+    tol = parse_tolerance(["0.1", "final_error_mm=0.5"])
+    assert tol == Tolerance(0.1, {"final_error_mm": 0.5})
+    rows = {r.name: r for r in compare_metrics(
+        {"final_error_mm": 0.1, "rms_error_mm": 1.0, "settle_time_s": 2.0, "peak_thrust_kN": 1},
+        {"final_error_mm": 0.5, "rms_error_mm": 1.2, "settle_time_s": None, "peak_thrust_kN": 9},
+        tol)}
+    assert not rows["final_error_mm"].worse  # within the absolute 0.5 mm
+    assert rows["rms_error_mm"].worse  # 20 % > 10 %
+    assert rows["settle_time_s"].worse  # never settled any more
+    assert not rows["peak_thrust_kN"].worse and rows["peak_thrust_kN"].differs
+    assert main(["compare", str(runs["tuned"]), str(runs["lugre"]), "--tolerance", "x=-1"]) == 2
+    assert "--tolerance" in capsys.readouterr().err
+
+
+def test_reproduce_writes_the_paper_layout_and_the_claims(tmp_path) -> None:
+    from bench.reproduce import reproduce
+
+    html = reproduce(tmp_path / "rep", scenarios=("exp1", "exp2"),
+                     laws=("lugre-tuned", "baseline"), quiet=True)
+    images = _check_html(html)
+    assert "exp1_displacement.png" in images and "experiments_error.png" in images
+    claims = (tmp_path / "rep" / "claims.md").read_text()
+    assert "| claim of the paper | measured | reproduced? |" in claims
+    assert "About 20 s" in claims and "Within the 2 mm site tolerance" in claims
+    for line in claims.splitlines()[2:]:
+        assert line.count(" | ") == 3, line  # no stray pipes inside a cell
