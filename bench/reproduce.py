@@ -288,11 +288,15 @@ def _claims_experiments(cells: Cells) -> list[Claim]:
     out = []
     lugre = {s: r for s, _, r in _both(cells, EXPERIMENTS, ("lugre",))}
     settle = {s: metric(r, "settle_time_s") for s, r in lugre.items()}
+    context = [
+        f"(lugre-tuned {s}: {secs(metric(r, 'settle_time_s'))})"
+        for s, _, r in _both(cells, EXPERIMENTS, ("lugre-tuned",))
+    ]
     out.append(
         Claim(
             "5",
             "About 20 s to bring |e| below 0.5 mm (exp1, exp2)",
-            "; ".join(f"{s}: {secs(v)}" for s, v in settle.items()),
+            "; ".join([*(f"{s}: {secs(v)}" for s, v in settle.items()), *context]),
             "yes" if settle and all(v is not None and v <= 30.0 for v in settle.values()) else "no",
         )
     )
@@ -301,7 +305,12 @@ def _claims_experiments(cells: Cells) -> list[Claim]:
         Claim(
             "5",
             "Within the 2 mm site tolerance",
-            "; ".join(f"{s}: max |e| after settling {mm(v)} mm" for s, v in after.items()),
+            "; ".join(
+                f"{s}: max |e| after settling {mm(v)} mm"
+                if v is not None
+                else f"{s}: never settles"
+                for s, v in after.items()
+            ),
             "yes" if after and all(v is not None and v < 2.0 for v in after.values()) else "no",
         )
     )

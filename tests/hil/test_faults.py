@@ -32,7 +32,7 @@ def test_lugre_holds_the_site_tolerance_with_5_percent_frame_loss(hil, message: 
     (p = 1.25e-4 a step, ~9 % a minute) trip the 3-period watchdog by design; these seeds do not
     draw one, and the test below shows the trip."""
     loss = {"bus": {"rule": [{"message": message, "drop_rate": 0.05}]}}
-    run = hil.run("exp1", controller="lugre", faults=loss, seed=seed, record_rrd=False)
+    run = hil.run("exp1", controller="lugre-limited", faults=loss, seed=seed, record_rrd=False)
     _holds_site_tolerance(run)
     arrived = run.summary["frames"]["by_message"][message]
     assert 751 - 70 < arrived < 751 - 15  # about 5 % really were lost
@@ -44,7 +44,7 @@ def test_loss_of_every_frame_is_held_or_tripped_with_a_reason(hil, seed: int) ->
     """5 % loss of *every* frame (syncs, feedback, commands, heartbeats): per step the loop loses
     ~14 % of its commands, so three in a row (~0.3 % a step) happen in most minutes. Either the
     controller holds the site tolerance or the 3-period interlocks trip and say why, never worse."""
-    run = hil.run("exp1", controller="lugre", record_rrd=False, seed=seed,
+    run = hil.run("exp1", controller="lugre-limited", record_rrd=False, seed=seed,
                   faults={"bus": {"rule": [{"message": "*", "drop_rate": 0.05}]}})
     if not run.safety["safe_stop"]:
         _holds_site_tolerance(run)
@@ -58,19 +58,19 @@ def test_loss_of_every_frame_is_held_or_tripped_with_a_reason(hil, seed: int) ->
 
 def test_lugre_holds_the_site_tolerance_through_a_25_percent_earth_pressure_step(hil) -> None:
     step = {"rig": {"load": [{"kind": "step", "force_kN": 75.0, "from_mm": 225.0}]}}
-    run = hil.run("exp1", controller="lugre", faults=step, record_rrd=False)
+    run = hil.run("exp1", controller="lugre-limited", faults=step, record_rrd=False)
     _holds_site_tolerance(run)
     loads = [t["LoadForce"] for t in _decoded(run, "RigTruth") if "LoadForce" in t]
     assert max(loads) == pytest.approx(375.0, abs=1.0)  # 300 kN + 25 %
 
 
 def test_lugre_on_the_machine_earth_pressure_step_stays_inside_the_site_tolerance(hil) -> None:
-    run = hil.run("sim3", controller="lugre", record_rrd=False)  # 4 -> 5 MN at 40 mm
+    run = hil.run("sim3", controller="lugre-limited", record_rrd=False)  # 4 -> 5 MN at 40 mm
     _holds_site_tolerance(run)
 
 
 def test_corrupted_commands_never_move_the_plant(hil) -> None:
-    run = hil.run("exp1", controller="lugre", record_rrd=False, expect={"safe_stop": True},
+    run = hil.run("exp1", controller="lugre-limited", record_rrd=False, expect={"safe_stop": True},
                   faults={"bus": {"rule": [{"message": "ThrustCmd", "corrupt_rate": 1.0}]}})
     truth = [t["TruePosition"] for t in _decoded(run, "RigTruth") if "TruePosition" in t]
     assert max(truth) - min(truth) < 0.02  # pre-sliding at most: nothing drove the cylinders
@@ -104,7 +104,7 @@ def test_a_babbling_node_is_counted_and_does_not_move_the_plant(hil) -> None:
 
 
 def test_a_silent_controller_sends_the_rig_to_safe_stop_within_3_periods(hil) -> None:
-    run = hil.run("exp1", controller="lugre", record_rrd=False, expect={"safe_stop": True},
+    run = hil.run("exp1", controller="lugre-limited", record_rrd=False, expect={"safe_stop": True},
                   faults={"bus": {"node": [{"node": "controller", "silent_after_frames": 900}]}})
     cmds = [int(c["Step"]) for c in _decoded(run, "ThrustCmd")]
     assert run.safety["safe_stop"]

@@ -28,7 +28,7 @@ def _decoded(folder: Path, name: str) -> list[dict]:
 
 
 def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -> None:
-    run = hil.run("exp1", controller="lugre", bus=hil.processes_bus,
+    run = hil.run("exp1", controller="lugre-limited", bus=hil.processes_bus,
                   faults={"bus": {"node": [{"node": "controller", "crash_after_frames": 2000}]}})
     assert run.summary["processes"]["controller"]["exit_code"] == -signal.SIGKILL
     last_cmd = max(int(c["Step"]) for c in _decoded(run.folder, "ThrustCmd"))
@@ -40,7 +40,7 @@ def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -
 
 
 def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hil) -> None:
-    run = hil.run("exp1", controller="lugre", bus=hil.processes_bus,
+    run = hil.run("exp1", controller="lugre-limited", bus=hil.processes_bus,
                   faults={"bus": {"node": [{"node": "rig", "crash_after_frames": 3000}]}})
     assert run.summary["processes"]["rig"]["exit_code"] == -signal.SIGKILL
     last_feedback = max(int(f["Step"]) for f in _decoded(run.folder, "RigFeedback"))

@@ -15,12 +15,14 @@ CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
 
 # (scenario, controller) -> why it fails; every other pair passes its scenario's [expect].
 CANNOT = {
-    ("sim1", "lugre"): "the paper's gains chatter between the thrust bounds on the full machine",
-    ("sim2", "lugre"): "the paper's gains chatter between the thrust bounds on the full machine",
-    ("sim3", "lugre"): "the paper's gains chatter between the thrust bounds on the full machine",
-    ("sim1", "baseline"): "eq. 20 without LuGre chatters on the full machine",
-    ("sim2", "baseline"): "eq. 20 without LuGre chatters on the full machine",
-    ("sim3", "baseline"): "eq. 20 without LuGre chatters on the full machine",
+    **{(s, "lugre"): "the paper's lab gains (J20 = 120 x the rig's J2) are unstable at 80 ms"
+       for s in ("exp1", "exp2")},
+    **{(s, "lugre"): "lambda as printed adapts slowly: no chatter, but > 0.2 mm after 80 s"
+       for s in ("sim1", "sim2", "sim3")},
+    **{(s, "baseline"): "eq. 20 with the paper's lab gains is unstable at 80 ms"
+       for s in ("exp1", "exp2")},
+    **{(s, "baseline"): "eq. 20 as printed stays 1.6-2.4 mm off on the full machine"
+       for s in ("sim1", "sim2", "sim3")},
 }
 
 
