@@ -21,8 +21,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                        "emulator and the controller, drive the clock, record, judge.")
     p.add_argument("scenario", help="built-in name (see `bench scenarios`) or path to a TOML")
     p.add_argument("--controller", default="lugre",
-                   help="lugre | lugre-tuned | baseline | pid | module:Class | external "
-                   "(default: lugre)")
+                   help="lugre | baseline | lugre-limited | baseline-limited | lugre-tuned | pid | "
+                   "module:Class | external (default: lugre)")
     p.add_argument("--rig", default="emulated", choices=["emulated", "external"],
                    help="start the rig emulator, or use a rig already on the bus")
     p.add_argument("--bus", default="virtual",
