@@ -226,25 +226,34 @@ def test_shipped_configs_load_and_agree_with_the_paper() -> None:
 
 
 @pytest.mark.parametrize("rig", ["lab", "machine"])
-def test_a_rig_file_in_the_emulators_format_gives_its_own_datasheet(rig: str) -> None:
-    """``--rig FILE`` with the emulator's TOML: plant values read from it, law tables of the same
-    rig. The shipped datasheets are round nominal values, not the emulator's: close, not equal."""
+def test_the_emulators_rig_file_is_refused_as_a_datasheet(rig: str) -> None:
+    """No truth for the DUT: the controller takes its own datasheet, never the emulator's file."""
     from pathlib import Path
 
     path = Path(__file__).resolve().parents[2] / "rig_emulator" / "rigs" / f"{rig}.toml"
-    from_rig, shipped = load_config(str(path)), load_config(rig)
-    for key in ("mass_kg", "piston_diameter_m", "cylinder_groups", "group_mask",
-                "thrust_pressure_max_Pa", "encoder_resolution_m"):
-        assert getattr(from_rig, key) == pytest.approx(getattr(shipped, key)), key
+    with pytest.raises(ConfigError, match="is the emulator's rig file, not a controller datasheet"):
+        load_config(str(path))
+
+
+@pytest.mark.parametrize("rig", ["lab", "machine"])
+def test_the_shipped_datasheets_are_not_the_emulators_values(rig: str) -> None:
+    """The shipped datasheets are round nominal values: close to the emulated rig, not equal."""
+    from rig_emulator.params import load_rig
+
+    emulated, shipped = load_rig(rig), load_config(rig)
+    assert shipped.mass_kg == pytest.approx(emulated.mass_kg, rel=0.3)
+    pairs = {
+        "sigma0_N_per_m": emulated.sigma0_N_per_m,
+        "coulomb_N": emulated.coulomb_force_N,
+        "stiction_N": emulated.stiction_force_N,
+        "stribeck_m_per_s": emulated.stribeck_velocity_m_per_s,
+    }
     differ = 0
-    for key in ("viscous_N_s_per_m", "sigma0_N_per_m", "coulomb_N", "stiction_N",
-                "stribeck_m_per_s"):
-        ratio = getattr(shipped, key) / getattr(from_rig, key)
+    for key, true_value in pairs.items():
+        ratio = getattr(shipped, key) / true_value
         assert 0.7 <= ratio <= 1.4, key  # a datasheet, not a guess
         differ += ratio != pytest.approx(1.0)
-    assert differ >= 4  # the controller is not handed the emulator's values
-    assert from_rig.laws == shipped.laws
-    build_loop("lugre-tuned", from_rig)
+    assert differ >= 3  # the controller is not handed the emulator's values
 
 
 def test_gains_and_velocity_can_be_overridden(tmp_path) -> None:
