@@ -4,10 +4,10 @@
     python -m tests.controller.tables perturbed DIR   # every controller on perturbed plants
 
 Each cell is ``python -m bench run <scenario file> --controller C`` (lockstep, virtual bus, the
-rig emulator), judged by the bench against its own reference. Readings: a copy of the shipped
-controller config with the law table's ``reading`` changed (thrust bounds only, as ``lugre``).
-Perturbed plants: a copy of the emulator's rig file with one value multiplied (or the scenario's
-soil load), while the controller keeps its shipped datasheet (``controller_rig``).
+rig emulator), judged by the bench. Readings: a copy of the shipped controller config with the law
+table's ``reading`` changed (thrust bounds only, as ``lugre``), given as the scenario's
+``controller_datasheet``. Perturbed plants: the scenario's ``[rig.perturb]`` (or its soil load
+times 1.25), while the controller keeps its shipped datasheet.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import os
 import re
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,21 +30,14 @@ ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ("exp1", "exp2", "sim1", "sim2", "sim3")
 READINGS = ("printed", "lambda-m-si", "lambda-m-mm", "errors-in-mm")
 CONTROLLERS = ("lugre", "baseline", "lugre-tuned", "lugre-limited", "baseline-limited", "pid")
-#: name -> (rig-file key, factor) or ("load", factor)
+#: name -> (dotted rig-file key for [rig.perturb], factor) or ("load", factor)
 PERTURBATIONS = {
     "nominal": None,
-    "sigma2 x0.5": ("sigma2_N_s_per_m", 0.5),
-    "F_S x1.3": ("stiction_force_N", 1.3),
-    "mass x2": ("mass_kg", 2.0),
+    "sigma2 x0.5": ("friction.sigma2_N_s_per_m", 0.5),
+    "F_S x1.3": ("friction.stiction_force_N", 1.3),
+    "mass x2": ("rig.mass_kg", 2.0),
     "load +25 %": ("load", 1.25),
 }
-
-
-def _scale_key(text: str, key: str, factor: float) -> str:
-    pattern = re.compile(rf"^({key}\s*=\s*)([-+0-9.eE]+)", re.MULTILINE)
-    match = pattern.search(text)
-    assert match, key
-    return pattern.sub(lambda m: f"{m.group(1)}{float(m.group(2)) * factor!r}", text, count=1)
 
 
 def run_cell(scenario_path: Path, controller: str, out: Path) -> dict:
@@ -101,8 +95,7 @@ def readings(out: Path) -> None:
                 cfg = out / f"{sc.rig}_{law}_{reading}.toml"
                 cfg.write_text(head + tail)
                 path = out / f"{name}_{law}_{reading}.toml"
-                path.write_text(sc.to_toml().replace(
-                    f'rig = "{sc.rig}"', f'rig = "{sc.rig}"\ncontroller_rig = "{cfg}"', 1))
+                path.write_text(replace(sc, controller_datasheet=str(cfg)).to_toml())
                 row.append(_cell(path, law, out / "runs" / path.stem, RERUN))
             print(f"| {law} | {reading} | " + " | ".join(row) + " |", flush=True)
 
@@ -116,17 +109,13 @@ def perturbed(out: Path, controllers: tuple[str, ...] = CONTROLLERS) -> None:
             row = []
             for name in SCENARIOS:
                 sc = load_scenario(name)
+                if change is not None and change[0] != "load":
+                    sc = replace(sc, rig_perturb={change[0]: change[1]})
                 text = sc.to_toml()
                 if change is not None and change[0] == "load":
                     text = re.sub(r"^(force_kN = )([-+0-9.eE]+)",
                                   lambda m: f"{m.group(1)}{float(m.group(2)) * 1.25!r}", text,
                                   flags=re.MULTILINE)
-                elif change is not None:
-                    rig_text = (ROOT / "rig_emulator" / "rigs" / f"{sc.rig}.toml").read_text()
-                    rig = out / f"{sc.rig}_{change[0]}_{change[1]}.toml"
-                    rig.write_text(_scale_key(rig_text, change[0], change[1]))
-                    text = text.replace(f'rig = "{sc.rig}"',
-                                        f'rig = "{rig}"\ncontroller_rig = "{sc.rig}"', 1)
                 tag = plant.replace(" ", "").replace("%", "pc").replace("+", "p")
                 path = out / f"{name}_{tag}.toml"
                 path.write_text(text)
