@@ -38,11 +38,11 @@ from pathlib import Path
 import can
 import numpy as np
 
+from bench import node_inputs
 from bench.scenario import Scenario, load_scenario
 from protocol import codec
 from protocol.errors import ConfigError
 
-RIGS_DIR = Path(__file__).resolve().parents[1] / "rig_emulator" / "rigs"
 PRESSURE_RESOLUTION_MPA = 0.001
 
 #: (message, signal) -> column
@@ -98,18 +98,17 @@ def run_scenario_of(run_dir: Path) -> Scenario:
 
 
 def _rig_doc(run_dir: Path, scenario: Scenario) -> dict:
-    candidates = [Path(run_dir) / "rig.toml"]
-    if scenario.rig in ("lab", "machine"):
-        candidates.append(RIGS_DIR / f"{scenario.rig}.toml")
-    else:
-        candidates += [Path(scenario.rig), Path(run_dir) / scenario.rig]
-    for path in candidates:
-        if path.is_file():
-            try:
-                return tomllib.loads(path.read_text(encoding="utf-8"))
-            except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-                raise ConfigError(f"{path}: cannot read the rig file: {err}") from err
-    raise ConfigError(f"{run_dir}: no rig file for rig {scenario.rig!r} (looked for rig.toml)")
+    """The rig file the emulator ran (the run folder's ``rig.toml``), else the scenario's."""
+    path = Path(run_dir) / "rig.toml"
+    if not path.is_file():
+        try:
+            path = node_inputs.rig_source(scenario)
+        except ConfigError as err:
+            raise ConfigError(f"{run_dir}: no rig.toml and {err}") from err
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"{path}: cannot read the rig file: {err}") from err
 
 
 def thrust_geometry(run_dir: Path, scenario: Scenario) -> tuple[float, list[int], float]:
@@ -253,8 +252,8 @@ def write_export(run_dir: Path | str, out: Path | str | None = None, fmt: str = 
     if path.is_dir():
         raise ConfigError(f"-o {path}: is a folder; give a file name")
     if fmt == "parquet":
-        import pyarrow as pa  # type: ignore[import-untyped]
-        import pyarrow.parquet as pq  # type: ignore[import-untyped]
+        import pyarrow as pa
+        import pyarrow.parquet as pq
 
         table = pa.table({k: (v.astype(np.int64) if k == "step" else v) for k, v in series.items()})
         pq.write_table(table, path)

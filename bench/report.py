@@ -398,7 +398,7 @@ def write_report_safely(folder: Path) -> Path | None:
 
     try:
         return write_report([folder], folder)
-    except Exception as err:  # noqa: BLE001 - the report must never change the verdict
+    except Exception as err:  # the report must never change the verdict
         print(f"bench: warning: no report.html: {type(err).__name__}: {err}", file=sys.stderr)
         return None
 

@@ -89,8 +89,8 @@ def run_cells(
 
 def window(run: Run, key: str, t0: float, t1: float) -> np.ndarray:
     t = run.series["t_s"]
-    y = run.series[key][(t >= t0 - 1e-9) & (t < t1 - 1e-9)]
-    return y[np.isfinite(y)]
+    y: np.ndarray = run.series[key][(t >= t0 - 1e-9) & (t < t1 - 1e-9)]
+    return np.asarray(y[np.isfinite(y)])
 
 
 def mean_abs_error(run: Run, t0: float, t1: float) -> float:

@@ -66,8 +66,12 @@ class BaselineParams:
     def __post_init__(self) -> None:
         check_positive("k1_per_s", self.k1_per_s)
         check_positive("k2_per_s", self.k2_per_s)
-        for name in ("gain_F2_N_per_m", "gain_b_N_s2_per_m3", "stability_margin",
-                     "feedback_mass_kg"):
+        for name in (
+            "gain_F2_N_per_m",
+            "gain_b_N_s2_per_m3",
+            "stability_margin",
+            "feedback_mass_kg",
+        ):
             check_nonnegative(name, getattr(self, name))
         check_finite("F20_N", self.F20_N)
         check_finite("b0_N_s_per_m", self.b0_N_s_per_m)
@@ -121,8 +125,13 @@ class BaselineLaw:
             if clash:
                 raise ConfigError(f"{cls.name}: give either lambda5/lambda6 or {clash[0]}")
             (g_f, g_b), _, m_fb = paper.reading_gains(
-                reading, plant.mass_kg, (check_nonnegative("lambda5", table.pop("lambda5")),
-                                         check_nonnegative("lambda6", table.pop("lambda6"))))
+                reading,
+                plant.mass_kg,
+                (
+                    check_nonnegative("lambda5", table.pop("lambda5")),
+                    check_nonnegative("lambda6", table.pop("lambda6")),
+                ),
+            )
             table.update(gain_F2_N_per_m=g_f, gain_b_N_s2_per_m3=g_b, feedback_mass_kg=m_fb)
         return cls(plant, BaselineParams(**params_from_table(BaselineParams, table, cls.name)))
 

@@ -105,11 +105,24 @@ class LuGreParams:
     limits: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("k1_per_s", "k2_per_s", "sigma0_N_per_m", "coulomb_N", "stiction_N",
-                     "stribeck_m_per_s"):
+        for name in (
+            "k1_per_s",
+            "k2_per_s",
+            "sigma0_N_per_m",
+            "coulomb_N",
+            "stiction_N",
+            "stribeck_m_per_s",
+        ):
             check_positive(name, getattr(self, name))
-        for name in ("gain_F_N_per_m", "gain_J1_N_per_m3", "gain_J2_N_s2_per_m3", "gain_z",
-                     "z_max_m", "stability_margin", "feedback_mass_kg"):
+        for name in (
+            "gain_F_N_per_m",
+            "gain_J1_N_per_m3",
+            "gain_J2_N_s2_per_m3",
+            "gain_z",
+            "z_max_m",
+            "stability_margin",
+            "feedback_mass_kg",
+        ):
             check_nonnegative(name, getattr(self, name))
         for name in ("F0_N", "J10_N_per_m", "J20_N_s_per_m"):
             check_finite(name, getattr(self, name))
@@ -117,8 +130,11 @@ class LuGreParams:
             raise ConfigError(
                 f"stiction_N = {self.stiction_N!r} must not be below coulomb_N = {self.coulomb_N!r}"
             )
-        boxes = (("F_min_N", "F_max_N"), ("J1_min_N_per_m", "J1_max_N_per_m"),
-                 ("J2_min_N_s_per_m", "J2_max_N_s_per_m"))
+        boxes = (
+            ("F_min_N", "F_max_N"),
+            ("J1_min_N_per_m", "J1_max_N_per_m"),
+            ("J2_min_N_s_per_m", "J2_max_N_s_per_m"),
+        )
         for lo, hi in boxes:
             check_box(lo, getattr(self, lo), hi, getattr(self, hi))
         for flag in ("freeze_on_saturation", "limits"):
@@ -204,12 +220,19 @@ def paper_table(table: Mapping[str, Any], mass_kg: float, what: str) -> dict[str
     clash = sorted(k for k in out if k.startswith("gain_") or k == "feedback_mass_kg")
     if clash:
         raise ConfigError(f"{what}: give either lambda1-lambda4 or {clash[0]}, not both")
-    values = [check_nonnegative(k, out.pop(k))
-              for k in ("lambda1", "lambda2", "lambda3", "lambda4")]
-    (g_f, g_j1, g_j2), g_z, m_fb = paper.reading_gains(reading, mass_kg, tuple(values[:3]),
-                                                       values[3])
-    out.update(gain_F_N_per_m=g_f, gain_J1_N_per_m3=g_j1, gain_J2_N_s2_per_m3=g_j2, gain_z=g_z,
-               feedback_mass_kg=m_fb)
+    values = [
+        check_nonnegative(k, out.pop(k)) for k in ("lambda1", "lambda2", "lambda3", "lambda4")
+    ]
+    (g_f, g_j1, g_j2), g_z, m_fb = paper.reading_gains(
+        reading, mass_kg, tuple(values[:3]), values[3]
+    )
+    out.update(
+        gain_F_N_per_m=g_f,
+        gain_J1_N_per_m3=g_j1,
+        gain_J2_N_s2_per_m3=g_j2,
+        gain_z=g_z,
+        feedback_mass_kg=m_fb,
+    )
     return out
 
 
@@ -229,9 +252,13 @@ def datasheet_table(table: Mapping[str, Any], plant: PlantSpec, what: str) -> di
         for key in ("sigma0_N_per_m", "coulomb_N", "stiction_N", "stribeck_m_per_s", "J10_N_per_m"):
             if key in out:
                 raise ConfigError(f"{what}: {key} is set by datasheet = true; remove one of them")
-        out.update(sigma0_N_per_m=plant.sigma0_N_per_m, coulomb_N=plant.coulomb_N,
-                   stiction_N=plant.stiction_N, stribeck_m_per_s=plant.stribeck_m_per_s,
-                   J10_N_per_m=plant.sigma0_N_per_m)
+        out.update(
+            sigma0_N_per_m=plant.sigma0_N_per_m,
+            coulomb_N=plant.coulomb_N,
+            stiction_N=plant.stiction_N,
+            stribeck_m_per_s=plant.stribeck_m_per_s,
+            J10_N_per_m=plant.sigma0_N_per_m,
+        )
     if out.pop("viscous_match", False) is True:
         if plant.viscous_N_s_per_m <= 0.0:
             raise ConfigError(f"{what}: viscous_match = true needs viscous_N_s_per_m in [plant]")
@@ -337,8 +364,9 @@ class LuGreLaw:
             hold = self._advance(state, v, err.e2_m_per_s, dt, adapt=False)
             alpha = bs.admissible_fraction(self.plant, u_raw, self._thrust(hold, v, fb))
             if alpha < 1.0:
-                new = LuGreState(*(h + alpha * (a - h) for a, h in zip(
-                    astuple(new), astuple(hold), strict=True)))
+                new = LuGreState(
+                    *(h + alpha * (a - h) for a, h in zip(astuple(new), astuple(hold), strict=True))
+                )
                 u_raw, held = self._thrust(new, v, fb), True
         u, sat = bs.bounded(self.plant, u_raw)
         diag = Diagnostics(

@@ -3,19 +3,19 @@
 The backstepping design needs x_1d twice differentiable (section 3.1, step 1). The operator sends a
 start position (x_1d at the start of the run) and a desired speed "from this step on". The first
 speed holds from t0; a later speed change is blended over ``speed_ramp_s`` by a velocity profile
-from the current (v, a) to (v_new, 0): a cubic Hermite plus the bump c s^2 (1 - s)^2 (s = time into
-the ramp / ramp), whose c makes the smoothed position meet the operator's unsmoothed, piecewise-linear
-reference (the bench's r(t)) at the end of the ramp. So x_1d, v_d and a_d stay continuous, even when
-a new set-point arrives in the middle of a ramp, and after every ramp x_1d is the bench's reference
-again, with no lasting offset (a plain Hermite blend would leave ramp * (v0 - v1) / 2 behind: 0.5 mm
-in sim1). Position is integrated in closed form: no drift.
+from the current (v, a) to (v_new, 0): a cubic Hermite plus the bump c s^2 (1 - s)^2 (s = time
+into the ramp / ramp), whose c makes the smoothed position meet the operator's unsmoothed,
+piecewise-linear reference (the bench's r(t)) at the end of the ramp. So x_1d, v_d and a_d stay
+continuous, even when a new set-point arrives in the middle of a ramp, and after every ramp x_1d
+is the bench's reference again, with no lasting offset (a plain Hermite blend would leave
+ramp * (v0 - v1) / 2 behind: 0.5 mm in sim1). Position is integrated in closed form: no drift.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from controller.api import Reference, check_nonnegative, check_finite
+from controller.api import Reference, check_finite, check_nonnegative
 
 
 @dataclass(frozen=True)
@@ -95,5 +95,4 @@ def change_speed(
     # the smoothed x at the end of the ramp must equal the unsmoothed xu_now + v_new tau
     hermite_mean = 0.5 * now.v_d_m_per_s + tau * now.a_d_m_per_s2 / 12.0 + 0.5 * v_new
     c = 30.0 * ((xu_now - now.x_d_m) / tau + v_new - hermite_mean)
-    return TrajectoryState(t_s, now.x_d_m, now.v_d_m_per_s, now.a_d_m_per_s2, v_new, tau, c,
-                           xu_now)
+    return TrajectoryState(t_s, now.x_d_m, now.v_d_m_per_s, now.a_d_m_per_s2, v_new, tau, c, xu_now)

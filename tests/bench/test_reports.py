@@ -22,11 +22,21 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """exp1 with lugre-tuned (twice: the same seed) and with lugre, through ``bench run``."""
     root = tmp_path_factory.mktemp("runs")
     out = {}
-    for name, law in (("tuned", "lugre-tuned"), ("tuned_again", "lugre-tuned"),
-                      ("lugre", "lugre")):
+    for name, law in (("tuned", "lugre-tuned"), ("tuned_again", "lugre-tuned"), ("lugre", "lugre")):
         folder = root / name
-        code = main(["run", "exp1", "--controller", law, "--out", str(folder), "--no-rrd",
-                     "--quiet", *(["--no-report"] if name == "tuned_again" else [])])
+        code = main(
+            [
+                "run",
+                "exp1",
+                "--controller",
+                law,
+                "--out",
+                str(folder),
+                "--no-rrd",
+                "--quiet",
+                *(["--no-report"] if name == "tuned_again" else []),
+            ]
+        )
         assert code in (0, 1)
         out[name] = folder
     return out
@@ -46,9 +56,20 @@ def _reference_from_toml(path: Path, t_s: np.ndarray) -> np.ndarray:
 
 def test_export_error_is_position_minus_reference_at_every_step(runs) -> None:
     s = load_series(runs["tuned"])
-    for col in ("step", "t_s", "reference_mm", "position_mm", "error_mm", "thrust_kN",
-                "thrust_pressure_MPa", "thrust_gauge_MPa", "load_gauge_MPa",
-                "dut_load_estimate_kN", "truth_friction_kN", "truth_position_mm"):
+    for col in (
+        "step",
+        "t_s",
+        "reference_mm",
+        "position_mm",
+        "error_mm",
+        "thrust_kN",
+        "thrust_pressure_MPa",
+        "thrust_gauge_MPa",
+        "load_gauge_MPa",
+        "dut_load_estimate_kN",
+        "truth_friction_kN",
+        "truth_position_mm",
+    ):
         assert col in s, col
     assert len(s["step"]) == 751  # 60 s at 80 ms: steps 0..750
     ref = _reference_from_toml(runs["tuned"] / "scenario.toml", s["t_s"])
@@ -72,10 +93,11 @@ def test_export_position_is_the_logged_rig_feedback(runs) -> None:
     positions = []
     for msg in can.LogReader(str(runs["tuned"] / "can.log")):
         if msg.arbitration_id == db.frame_id("RigFeedback"):
-            positions.append(float(db.decode(msg.arbitration_id, msg.data)
-                                   .signals["EncoderPosition"]))
+            positions.append(
+                float(db.decode(msg.arbitration_id, msg.data).signals["EncoderPosition"])
+            )
     s = load_series(runs["tuned"])
-    assert positions[:len(s["position_mm"])] == pytest.approx(list(s["position_mm"]))
+    assert positions[: len(s["position_mm"])] == pytest.approx(list(s["position_mm"]))
 
 
 def test_export_csv_and_parquet_round_trip(runs, tmp_path) -> None:
@@ -84,8 +106,15 @@ def test_export_csv_and_parquet_round_trip(runs, tmp_path) -> None:
     assert main(["export", str(runs["tuned"]), "-o", str(path)]) == 0
     with path.open() as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0])[:7] == ["step", "t_s", "reference_mm", "position_mm", "error_mm",
-                                 "thrust_kN", "thrust_pressure_MPa"]
+    assert list(rows[0])[:7] == [
+        "step",
+        "t_s",
+        "reference_mm",
+        "position_mm",
+        "error_mm",
+        "thrust_kN",
+        "thrust_pressure_MPa",
+    ]
     assert len(rows) == len(s["step"])
     for k in (0, 100, 750):
         assert float(rows[k]["error_mm"]) == s["error_mm"][k]
@@ -165,10 +194,19 @@ def test_compare_tolerance(runs, capsys) -> None:
 
     tol = parse_tolerance(["0.1", "final_error_mm=0.5"])
     assert tol == Tolerance(0.1, {"final_error_mm": 0.5})
-    rows = {r.name: r for r in compare_metrics(
-        {"final_error_mm": 0.1, "rms_error_mm": 1.0, "settle_time_s": 2.0, "peak_thrust_kN": 1},
-        {"final_error_mm": 0.5, "rms_error_mm": 1.2, "settle_time_s": None, "peak_thrust_kN": 9},
-        tol)}
+    rows = {
+        r.name: r
+        for r in compare_metrics(
+            {"final_error_mm": 0.1, "rms_error_mm": 1.0, "settle_time_s": 2.0, "peak_thrust_kN": 1},
+            {
+                "final_error_mm": 0.5,
+                "rms_error_mm": 1.2,
+                "settle_time_s": None,
+                "peak_thrust_kN": 9,
+            },
+            tol,
+        )
+    }
     assert not rows["final_error_mm"].worse  # within the absolute 0.5 mm
     assert rows["rms_error_mm"].worse  # 20 % > 10 %
     assert rows["settle_time_s"].worse  # never settled any more
@@ -180,8 +218,9 @@ def test_compare_tolerance(runs, capsys) -> None:
 def test_reproduce_writes_the_paper_layout_and_the_claims(tmp_path) -> None:
     from bench.reproduce import reproduce
 
-    html = reproduce(tmp_path / "rep", scenarios=("exp1", "exp2"),
-                     laws=("lugre-tuned", "baseline"), quiet=True)
+    html = reproduce(
+        tmp_path / "rep", scenarios=("exp1", "exp2"), laws=("lugre-tuned", "baseline"), quiet=True
+    )
     images = _check_html(html)
     assert "exp1_displacement.png" in images and "experiments_error.png" in images
     claims = (tmp_path / "rep" / "claims.md").read_text()

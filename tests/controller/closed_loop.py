@@ -9,6 +9,7 @@ simulations (section 4) are given as :class:`Scenario`; metrics follow ``bench.m
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -41,8 +42,15 @@ EXP1 = Scenario("exp1", "lab", 0.1995, 0.205, ((0.0, 1e-3), (30.0, 0.33e-3)), 60
 EXP2 = Scenario("exp2", "lab", 0.2005, 0.205, ((0.0, 0.5e-3), (30.0, 1e-3)), 60.0)
 SIM1 = Scenario("sim1", "machine", 0.0, 0.01, ((0.0, 1e-3), (40.0, 0.5e-3)), 80.0, 4e6)
 SIM2 = Scenario("sim2", "machine", 0.0, 0.01, ((0.0, 0.5e-3), (40.0, 1e-3)), 80.0, 4e6)
-SIM3 = Scenario("sim3", "machine", 0.0, 0.01, ((0.0, 1e-3),), 80.0,
-                lambda st: 5e6 if st.position_m >= 0.04 else 4e6)
+SIM3 = Scenario(
+    "sim3",
+    "machine",
+    0.0,
+    0.01,
+    ((0.0, 1e-3),),
+    80.0,
+    lambda st: 5e6 if st.position_m >= 0.04 else 4e6,
+)
 
 
 @dataclass
@@ -78,7 +86,7 @@ class Trace:
     def bound_switches(self) -> int:
         """Switches between the lower and the upper thrust bound (bang-bang chatter)."""
         at = [s for s in self.saturation if s != "None"]
-        return sum(1 for a, b in zip(at, at[1:], strict=False) if a != b)
+        return sum(1 for a, b in itertools.pairwise(at) if a != b)
 
     def ripple_N(self, last_s: float = 20.0) -> float:
         """RMS of the step-to-step thrust change over the last ``last_s`` seconds."""
@@ -116,16 +124,41 @@ def run(
         x_meas = round(state.position_m / q) * q
         ls, out = loop.step(ls, t, x_meas)
         d = out.command.diagnostics
-        rows.append((t, state.position_m - out.reference.x_d_m, out.thrust_N,
-                     out.measurement.velocity_m_per_s, d.load_estimate_N,
-                     d.j2_estimate_N_s_per_m, d.bristle_estimate_m, d.adaptation_frozen))
+        rows.append(
+            (
+                t,
+                state.position_m - out.reference.x_d_m,
+                out.thrust_N,
+                out.measurement.velocity_m_per_s,
+                d.load_estimate_N,
+                d.j2_estimate_N_s_per_m,
+                d.bristle_estimate_m,
+                d.adaptation_frozen,
+            )
+        )
         outs.append(out)
         load = scenario.load_N(state) if callable(scenario.load_N) else scenario.load_N
-        state = rig_plant.advance(rp, state, thrust_pressure_setpoint_Pa=out.pressure_Pa,
-                                  load_force_N=load, group_mask=cfg.group_mask, dt_s=period)
+        state = rig_plant.advance(
+            rp,
+            state,
+            thrust_pressure_setpoint_Pa=out.pressure_Pa,
+            load_force_N=load,
+            group_mask=cfg.group_mask,
+            dt_s=period,
+        )
     a = np.array(rows, dtype=float)
-    return Trace(a[:, 0], a[:, 1], a[:, 2], a[:, 3], [o.saturation for o in outs], a[:, 4],
-                 a[:, 5], a[:, 6], a[:, 7].astype(bool), outs)
+    return Trace(
+        a[:, 0],
+        a[:, 1],
+        a[:, 2],
+        a[:, 3],
+        [o.saturation for o in outs],
+        a[:, 4],
+        a[:, 5],
+        a[:, 6],
+        a[:, 7].astype(bool),
+        outs,
+    )
 
 
 def summary(laws: Sequence[str], scenarios: Sequence[Scenario]) -> list[tuple]:
@@ -134,12 +167,21 @@ def summary(laws: Sequence[str], scenarios: Sequence[Scenario]) -> list[tuple]:
     for law in laws:
         for sc in scenarios:
             tr = run(law, sc)
-            out.append((law, sc.name, tr.settle_time_s, tr.final_error_m * 1e3,
-                        tr.bound_switches, tr.ripple_N() / 1e3))
+            out.append(
+                (
+                    law,
+                    sc.name,
+                    tr.settle_time_s,
+                    tr.final_error_m * 1e3,
+                    tr.bound_switches,
+                    tr.ripple_N() / 1e3,
+                )
+            )
     return out
 
 
 # ---- the figures of docs/controller.md: python -m tests.controller.closed_loop -------------------
+
 
 def perturbed_rigs(base: RigParams) -> dict[str, RigParams]:
     """The rig variants of the robustness table (the controller keeps the nominal datasheet)."""
@@ -148,10 +190,12 @@ def perturbed_rigs(base: RigParams) -> dict[str, RigParams]:
     b = base
     return {
         "nominal": b,
-        "friction +30 %": replace(b, coulomb_force_N=1.3 * b.coulomb_force_N,
-                                  stiction_force_N=1.3 * b.stiction_force_N),
-        "friction -30 %": replace(b, coulomb_force_N=0.7 * b.coulomb_force_N,
-                                  stiction_force_N=0.7 * b.stiction_force_N),
+        "friction +30 %": replace(
+            b, coulomb_force_N=1.3 * b.coulomb_force_N, stiction_force_N=1.3 * b.stiction_force_N
+        ),
+        "friction -30 %": replace(
+            b, coulomb_force_N=0.7 * b.coulomb_force_N, stiction_force_N=0.7 * b.stiction_force_N
+        ),
         "sigma2 x2": replace(b, sigma2_N_s_per_m=2 * b.sigma2_N_s_per_m),
         "sigma2 / 2": replace(b, sigma2_N_s_per_m=0.5 * b.sigma2_N_s_per_m),
         "sigma0 / 2": replace(b, sigma0_N_per_m=0.5 * b.sigma0_N_per_m),
@@ -163,8 +207,10 @@ def perturbed_rigs(base: RigParams) -> dict[str, RigParams]:
 
 def _fmt(tr: Trace) -> str:
     settle = "never" if tr.settle_time_s is None else f"{tr.settle_time_s:.2f} s"
-    return (f"{settle:>8s} {tr.final_error_m * 1e3:8.4f} mm {tr.bound_switches:4d} sw "
-            f"{tr.ripple_N() / 1e3:7.2f} kN")
+    return (
+        f"{settle:>8s} {tr.final_error_m * 1e3:8.4f} mm {tr.bound_switches:4d} sw "
+        f"{tr.ripple_N() / 1e3:7.2f} kN"
+    )
 
 
 def report() -> None:  # pragma: no cover - prints the documentation's tables
@@ -185,21 +231,28 @@ def report() -> None:  # pragma: no cover - prints the documentation's tables
         "lambda*m N-mm": (1000 * m * 1e3, 1000 * m * 1e9, 200 / m),
     }
     for name, (g_f, g_j, g_z) in readings.items():
-        gains = dict(base, gain_F_N_per_m=g_f, gain_J1_N_per_m3=g_j, gain_J2_N_s2_per_m3=g_j,
-                     gain_z=g_z)
-        print(f"  {name:14s}", " | ".join(_fmt(run("lugre", sc, gains=gains))
-                                          for sc in (EXP1, EXP2)))
+        gains = dict(
+            base, gain_F_N_per_m=g_f, gain_J1_N_per_m3=g_j, gain_J2_N_s2_per_m3=g_j, gain_z=g_z
+        )
+        print(
+            f"  {name:14s}", " | ".join(_fmt(run("lugre", sc, gains=gains)) for sc in (EXP1, EXP2))
+        )
     import math
 
-    no_boxes = dict(table, F_min_N=-math.inf, F_max_N=math.inf, J2_min_N_s_per_m=-math.inf,
-                    stability_margin=0.0)
-    print("  no boxes      ", " | ".join(_fmt(run("lugre", sc, gains=no_boxes))
-                                       for sc in (EXP1, EXP2)))
+    no_boxes = dict(
+        table, F_min_N=-math.inf, F_max_N=math.inf, J2_min_N_s_per_m=-math.inf, stability_margin=0.0
+    )
+    print(
+        "  no boxes      ",
+        " | ".join(_fmt(run("lugre", sc, gains=no_boxes)) for sc in (EXP1, EXP2)),
+    )
     print("velocity estimators (exp1 | exp2)")
     for law in ("lugre", "lugre-tuned"):
         for vel in ("finite-difference", "kalman", "alpha-beta"):
-            print(f"  {law:12s} {vel:18s}", " | ".join(_fmt(run(law, sc, velocity=vel))
-                                                     for sc in (EXP1, EXP2)))
+            print(
+                f"  {law:12s} {vel:18s}",
+                " | ".join(_fmt(run(law, sc, velocity=vel)) for sc in (EXP1, EXP2)),
+            )
     print("robustness (lab, exp1 and exp2 on each variant)")
     rigs = perturbed_rigs(load_rig("lab"))
     for law in laws:
@@ -212,8 +265,10 @@ def report() -> None:  # pragma: no cover - prints the documentation's tables
                 if tr.final_error_m > worst_final:
                     worst_final, where = tr.final_error_m, f"{name}, {sc.name}"
                 switches += tr.bound_switches
-        print(f"  {law:12s} worst settle {worst_settle:6.2f} s, worst final "
-              f"{worst_final * 1e3:.4f} mm ({where}), {switches} switches")
+        print(
+            f"  {law:12s} worst settle {worst_settle:6.2f} s, worst final "
+            f"{worst_final * 1e3:.4f} mm ({where}), {switches} switches"
+        )
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -41,8 +41,20 @@ PERTURBATIONS = {
 
 
 def run_cell(scenario_path: Path, controller: str, out: Path) -> dict:
-    cmd = [sys.executable, "-m", "bench", "run", str(scenario_path), "--controller", controller,
-           "--out", str(out), "--no-rrd", "--no-report", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "bench",
+        "run",
+        str(scenario_path),
+        "--controller",
+        controller,
+        "--out",
+        str(out),
+        "--no-rrd",
+        "--no-report",
+        "--quiet",
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=ROOT)
     summary = out / "summary.json"
     if not summary.is_file():
@@ -113,14 +125,18 @@ def perturbed(out: Path, controllers: tuple[str, ...] = CONTROLLERS) -> None:
                     sc = replace(sc, rig_perturb={change[0]: change[1]})
                 text = sc.to_toml()
                 if change is not None and change[0] == "load":
-                    text = re.sub(r"^(force_kN = )([-+0-9.eE]+)",
-                                  lambda m: f"{m.group(1)}{float(m.group(2)) * 1.25!r}", text,
-                                  flags=re.MULTILINE)
+                    text = re.sub(
+                        r"^(force_kN = )([-+0-9.eE]+)",
+                        lambda m: f"{m.group(1)}{float(m.group(2)) * 1.25!r}",
+                        text,
+                        flags=re.MULTILINE,
+                    )
                 tag = plant.replace(" ", "").replace("%", "pc").replace("+", "p")
                 path = out / f"{name}_{tag}.toml"
                 path.write_text(text)
-                row.append(_cell(path, controller, out / "runs" / f"{path.stem}_{controller}",
-                                 RERUN))
+                row.append(
+                    _cell(path, controller, out / "runs" / f"{path.stem}_{controller}", RERUN)
+                )
             print(f"| {controller} | {plant} | " + " | ".join(row) + " |", flush=True)
 
 

@@ -16,8 +16,9 @@ LAWS = ("lugre-limited", "lugre-tuned", "baseline-limited", "pid")
 
 @pytest.fixture(scope="module")
 def lab_runs() -> dict[tuple[str, str], Trace]:
-    return {(law, sc.name): run(law, sc) for law in (*LAWS, "lugre", "baseline")
-            for sc in (EXP1, EXP2)}
+    return {
+        (law, sc.name): run(law, sc) for law in (*LAWS, "lugre", "baseline") for sc in (EXP1, EXP2)
+    }
 
 
 @pytest.mark.parametrize("law", LAWS)

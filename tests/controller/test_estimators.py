@@ -53,13 +53,14 @@ def test_follows_a_speed_change(est) -> None:
 def test_zero_dt_keeps_the_state() -> None:
     for est in (FiniteDifference(), Kalman(), AlphaBeta()):
         s = est.initial_state(0.1)
-        s2, v = est.step(s, 0.2, 0.0)
+        _, v = est.step(s, 0.2, 0.0)
         assert v == 0.0
 
 
 def test_make_estimator_by_name_and_table() -> None:
     assert isinstance(make_estimator(None), FiniteDifference)
-    k = make_estimator({"estimator": "kalman", "acceleration_std_m_per_s2": 1e-3},
-                       resolution_m=1e-6)
+    k = make_estimator(
+        {"estimator": "kalman", "acceleration_std_m_per_s2": 1e-3}, resolution_m=1e-6
+    )
     assert isinstance(k, Kalman) and k.resolution_m == 1e-6
     assert isinstance(make_estimator("alpha-beta"), AlphaBeta)

@@ -29,10 +29,17 @@ def _law(name: str):
 
 
 @settings(max_examples=200, deadline=None)
-@given(name=st.sampled_from(["lugre", "lugre-tuned", "lugre-limited", "baseline",
-                             "baseline-limited", "pid"]),
-       x=st.floats(-1.0, 1.0), v=st.floats(-0.05, 0.05), xd=st.floats(-1.0, 1.0),
-       vd=st.floats(-0.01, 0.01), ad=st.floats(-0.01, 0.01), steps=st.integers(1, 5))
+@given(
+    name=st.sampled_from(
+        ["lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited", "pid"]
+    ),
+    x=st.floats(-1.0, 1.0),
+    v=st.floats(-0.05, 0.05),
+    xd=st.floats(-1.0, 1.0),
+    vd=st.floats(-0.01, 0.01),
+    ad=st.floats(-0.01, 0.01),
+    steps=st.integers(1, 5),
+)
 def test_thrust_is_always_inside_the_bounds(name, x, v, xd, vd, ad, steps) -> None:
     law = _law(name)
     m = Measurement(0.0, x, v, 0.0)
@@ -57,8 +64,11 @@ def _lagging(law, steps: int, lag_m: float = 0.05):
 def test_adaptation_does_not_wind_up_while_saturated(name: str) -> None:
     law = _law(name)
     base = name.startswith("baseline")
-    wide = {"F2_max_N": 100 * SPEC.thrust_max_N, "F20_N": 0.0} if base else \
-        {"F_max_N": 100 * SPEC.thrust_max_N, "F0_N": 0.0}
+    wide = (
+        {"F2_max_N": 100 * SPEC.thrust_max_N, "F20_N": 0.0}
+        if base
+        else {"F_max_N": 100 * SPEC.thrust_max_N, "F0_N": 0.0}
+    )
     law = type(law)(SPEC, dataclasses.replace(law.params, **wide))  # only the freeze protects
     s, cmd = _lagging(law, 200)
     assert cmd.diagnostics.saturation == "Upper"
@@ -103,9 +113,16 @@ def test_partial_adaptation_reaches_the_bound_exactly() -> None:
 
 def test_signs_of_eq_16_with_tilde_estimate_minus_true() -> None:
     """Ahead of the trajectory (e2 > 0): less load, less viscous and bristle estimate."""
-    law = LuGreLaw(SPEC, LuGreParams(**paper.adaptation_gains(970, 1000, 1000, 1000, 200),
-                                     F0_N=300e3, J10_N_per_m=4e9, J20_N_s_per_m=5e6,
-                                     stability_margin=0.0))
+    law = LuGreLaw(
+        SPEC,
+        LuGreParams(
+            **paper.adaptation_gains(970, 1000, 1000, 1000, 200),
+            F0_N=300e3,
+            J10_N_per_m=4e9,
+            J20_N_s_per_m=5e6,
+            stability_margin=0.0,
+        ),
+    )
     s0 = LuGreState(300e3, 4e9, 5e6, 1e-5)
     s1, cmd = law.step(s0, Measurement(1.0, 0.2001, 1e-3, T), Reference(0.2, 1e-3))
     assert cmd.diagnostics.speed_error_m_per_s > 0
@@ -114,8 +131,9 @@ def test_signs_of_eq_16_with_tilde_estimate_minus_true() -> None:
     assert s1.J1_hat_N_per_m < s0.J1_hat_N_per_m  # regressor z_hat > 0
     # the J1 law uses z_hat (z_tilde is unknowable): with z_hat = 0 J1 does not move
     law0 = LuGreLaw(SPEC, dataclasses.replace(law.params, gain_z=0.0))
-    s2, _ = law0.step(LuGreState(300e3, 4e9, 5e6, 0.0), Measurement(1.0, 0.2001, 0.0, T),
-                      Reference(0.2, 0.0))
+    s2, _ = law0.step(
+        LuGreState(300e3, 4e9, 5e6, 0.0), Measurement(1.0, 0.2001, 0.0, T), Reference(0.2, 0.0)
+    )
     assert s2.J1_hat_N_per_m == 4e9
 
 
@@ -192,8 +210,9 @@ def test_errors_in_mm_reading_multiplies_errors_in_mm_by_m() -> None:
 
 
 def test_baseline_follows_eq_20() -> None:
-    law = BaselineLaw.from_config(SPEC, {"lambda5": 1000.0, "lambda6": 1000.0, "F20_N": 3e5,
-                                         "b0_N_s_per_m": 1e6})
+    law = BaselineLaw.from_config(
+        SPEC, {"lambda5": 1000.0, "lambda6": 1000.0, "F20_N": 3e5, "b0_N_s_per_m": 1e6}
+    )
     s = law.initial_state(Measurement(0.0, 0.2, 0.0, 0.0), Reference(0.2, 0.0))
     m, r = Measurement(0.0, 0.2, 1e-3, 0.0), Reference(0.2, 1e-3, 0.0)
     _, cmd = law.step(s, m, r)
@@ -201,15 +220,16 @@ def test_baseline_follows_eq_20() -> None:
 
 
 def test_pure_cores_import_no_bus_rig_or_viewer() -> None:
-    code = ("import sys\n"
-            "import controller.api, controller.lugre, controller.baseline, controller.pid, "
-            "controller.estimators, controller.trajectory, controller.loop, controller.paper, "
-            "controller.backstepping, controller.config, controller.registry\n"
-            "bad = [m for m in ('can', 'zenoh', 'rerun', 'rig_emulator', 'bench') "
-            "if m in sys.modules]\n"
-            "print(','.join(bad))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
+    code = (
+        "import sys\n"
+        "import controller.api, controller.lugre, controller.baseline, controller.pid, "
+        "controller.estimators, controller.trajectory, controller.loop, controller.paper, "
+        "controller.backstepping, controller.config, controller.registry\n"
+        "bad = [m for m in ('can', 'zenoh', 'rerun', 'rig_emulator', 'bench') "
+        "if m in sys.modules]\n"
+        "print(','.join(bad))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
 
 

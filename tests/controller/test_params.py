@@ -20,34 +20,40 @@ from protocol.errors import ConfigError
 LAB = PlantSpec(970.0, 0.0, 801.6e3, 0.08, viscous_N_s_per_m=5.02e7)
 
 
-@pytest.mark.parametrize(("kwargs", "match"), [
-    ({"mass_kg": 0.0}, "mass_kg"),
-    ({"mass_kg": -970.0}, "mass_kg"),
-    ({"thrust_min_N": 900e3}, "inverted bounds"),
-    ({"thrust_max_N": -1.0}, "thrust_max_N"),
-    ({"period_s": 0.0}, "period_s"),
-    ({"mass_kg": math.nan}, "mass_kg"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"mass_kg": 0.0}, "mass_kg"),
+        ({"mass_kg": -970.0}, "mass_kg"),
+        ({"thrust_min_N": 900e3}, "inverted bounds"),
+        ({"thrust_max_N": -1.0}, "thrust_max_N"),
+        ({"period_s": 0.0}, "period_s"),
+        ({"mass_kg": math.nan}, "mass_kg"),
+    ],
+)
 def test_plant_spec_rejects(kwargs: dict, match: str) -> None:
     base = {"mass_kg": 970.0, "thrust_min_N": 0.0, "thrust_max_N": 801.6e3, "period_s": 0.08}
     with pytest.raises(ConfigError, match=match):
         PlantSpec(**{**base, **kwargs})
 
 
-@pytest.mark.parametrize(("kwargs", "match"), [
-    ({"k1_per_s": -1.0}, "k1_per_s"),
-    ({"k2_per_s": 0.0}, "k2_per_s"),
-    ({"gain_F_N_per_m": -5.0}, "gain_F_N_per_m"),
-    ({"gain_z": -0.1}, "gain_z"),
-    ({"stiction_N": 1e6, "coulomb_N": 2e6}, "stiction_N"),
-    ({"J1_min_N_per_m": 5e9, "J1_max_N_per_m": 1e9}, "inverted bounds"),
-    ({"F_min_N": 10.0, "F_max_N": 1.0}, "inverted bounds"),
-    ({"sigma0_N_per_m": 0.0}, "sigma0_N_per_m"),
-    ({"F0_N": math.inf}, "F0_N"),
-    ({"freeze_on_saturation": "yes"}, "freeze_on_saturation"),
-    ({"limits": 0}, "limits"),
-    ({"feedback_mass_kg": -1.0}, "feedback_mass_kg"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"k1_per_s": -1.0}, "k1_per_s"),
+        ({"k2_per_s": 0.0}, "k2_per_s"),
+        ({"gain_F_N_per_m": -5.0}, "gain_F_N_per_m"),
+        ({"gain_z": -0.1}, "gain_z"),
+        ({"stiction_N": 1e6, "coulomb_N": 2e6}, "stiction_N"),
+        ({"J1_min_N_per_m": 5e9, "J1_max_N_per_m": 1e9}, "inverted bounds"),
+        ({"F_min_N": 10.0, "F_max_N": 1.0}, "inverted bounds"),
+        ({"sigma0_N_per_m": 0.0}, "sigma0_N_per_m"),
+        ({"F0_N": math.inf}, "F0_N"),
+        ({"freeze_on_saturation": "yes"}, "freeze_on_saturation"),
+        ({"limits": 0}, "limits"),
+        ({"feedback_mass_kg": -1.0}, "feedback_mass_kg"),
+    ],
+)
 def test_lugre_params_reject(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         LuGreParams(**kwargs)
@@ -63,16 +69,30 @@ def test_lugre_rejects_a_load_box_above_the_thrust_bound() -> None:
         LuGreLaw(LAB, LuGreParams(F_min_N=1e6))
 
 
-@pytest.mark.parametrize(("table", "match"), [
-    ({"lambda1": 1000.0}, "lambda1-lambda4"),
-    ({"lambda1": 1.0, "lambda2": 1.0, "lambda3": 1.0, "lambda4": -1.0}, "lambda4"),
-    ({"lambda1": 1.0, "lambda2": 1.0, "lambda3": 1.0, "lambda4": 1.0, "gain_z": 1.0}, "not both"),
-    ({"k3_per_s": 1.0}, "unknown parameter 'k3_per_s'"),
-    ({"viscous_match": "yes"}, "viscous_match"),
-    ({"reading": "lambda*m"}, "reading = 'lambda\\*m' is not one of printed"),
-    ({"lambda1": 1.0, "lambda2": 1.0, "lambda3": 1.0, "lambda4": 1.0,
-      "feedback_mass_kg": 1.0}, "not both"),
-])
+@pytest.mark.parametrize(
+    ("table", "match"),
+    [
+        ({"lambda1": 1000.0}, "lambda1-lambda4"),
+        ({"lambda1": 1.0, "lambda2": 1.0, "lambda3": 1.0, "lambda4": -1.0}, "lambda4"),
+        (
+            {"lambda1": 1.0, "lambda2": 1.0, "lambda3": 1.0, "lambda4": 1.0, "gain_z": 1.0},
+            "not both",
+        ),
+        ({"k3_per_s": 1.0}, "unknown parameter 'k3_per_s'"),
+        ({"viscous_match": "yes"}, "viscous_match"),
+        ({"reading": "lambda*m"}, "reading = 'lambda\\*m' is not one of printed"),
+        (
+            {
+                "lambda1": 1.0,
+                "lambda2": 1.0,
+                "lambda3": 1.0,
+                "lambda4": 1.0,
+                "feedback_mass_kg": 1.0,
+            },
+            "not both",
+        ),
+    ],
+)
 def test_lugre_tables_reject(table: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         LuGreLaw.from_config(LAB, table)
@@ -86,18 +106,30 @@ def test_viscous_match_needs_the_datasheet() -> None:
         LuGreLaw.from_config(bare, {"datasheet": True})
 
 
-@pytest.mark.parametrize(("reading", "g_f", "g_j", "m_fb"), [
-    ("printed", 1000 / 970, 1000 / 970, 970.0),
-    ("lambda-m-si", 1000 * 970, 1000 * 970, 970.0),
-    ("lambda-m-mm", 1000 * 970 * 1e3, 1000 * 970 * 1e9, 970.0),
-    ("errors-in-mm", 1000 * 1e3, 1000 * 1e9, 970.0 / 1e-3),
-])
+@pytest.mark.parametrize(
+    ("reading", "g_f", "g_j", "m_fb"),
+    [
+        ("printed", 1000 / 970, 1000 / 970, 970.0),
+        ("lambda-m-si", 1000 * 970, 1000 * 970, 970.0),
+        ("lambda-m-mm", 1000 * 970 * 1e3, 1000 * 970 * 1e9, 970.0),
+        ("errors-in-mm", 1000 * 1e3, 1000 * 1e9, 970.0 / 1e-3),
+    ],
+)
 def test_each_reading_gives_its_documented_gains(reading, g_f, g_j, m_fb) -> None:
-    law = LuGreLaw.from_config(LAB, {"reading": reading, "lambda1": 1000.0, "lambda2": 1000.0,
-                                     "lambda3": 1000.0, "lambda4": 200.0})
+    law = LuGreLaw.from_config(
+        LAB,
+        {
+            "reading": reading,
+            "lambda1": 1000.0,
+            "lambda2": 1000.0,
+            "lambda3": 1000.0,
+            "lambda4": 200.0,
+        },
+    )
     p = law.params
     assert (p.gain_F_N_per_m, p.gain_J1_N_per_m3, p.gain_J2_N_s2_per_m3) == pytest.approx(
-        (g_f, g_j, g_j))
+        (g_f, g_j, g_j)
+    )
     assert p.gain_z == pytest.approx(200 / 970)
     assert law.feedback_mass_kg == pytest.approx(m_fb)
     b = BaselineLaw.from_config(LAB, {"reading": reading, "lambda5": 1000.0, "lambda6": 1000.0})
@@ -106,22 +138,27 @@ def test_each_reading_gives_its_documented_gains(reading, g_f, g_j, m_fb) -> Non
 
 
 def test_paper_lambdas_become_the_documented_gains() -> None:
-    law = LuGreLaw.from_config(LAB, {"lambda1": 1000.0, "lambda2": 1000.0, "lambda3": 1000.0,
-                                     "lambda4": 200.0})
+    law = LuGreLaw.from_config(
+        LAB, {"lambda1": 1000.0, "lambda2": 1000.0, "lambda3": 1000.0, "lambda4": 200.0}
+    )
     assert law.params.gain_F_N_per_m == pytest.approx(1000 * 970 * 1e3)
     assert law.params.gain_J1_N_per_m3 == pytest.approx(1000 * 970 * 1e9)
     assert law.params.gain_J2_N_s2_per_m3 == pytest.approx(1000 * 970 * 1e9)
     assert law.params.gain_z == pytest.approx(200 / 970)
     b = BaselineLaw.from_config(LAB, {"lambda5": 1000.0, "lambda6": 1000.0})
-    assert b.params.gain_F2_N_per_m == pytest.approx(paper.baseline_gains(970, 1000, 1000)[
-        "gain_F2_N_per_m"])
+    assert b.params.gain_F2_N_per_m == pytest.approx(
+        paper.baseline_gains(970, 1000, 1000)["gain_F2_N_per_m"]
+    )
 
 
-@pytest.mark.parametrize(("kwargs", "match"), [
-    ({"gain_F2_N_per_m": -1.0}, "gain_F2_N_per_m"),
-    ({"F2_min_N": 5.0, "F2_max_N": 1.0}, "inverted bounds"),
-    ({"k1_per_s": 0.0}, "k1_per_s"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"gain_F2_N_per_m": -1.0}, "gain_F2_N_per_m"),
+        ({"F2_min_N": 5.0, "F2_max_N": 1.0}, "inverted bounds"),
+        ({"k1_per_s": 0.0}, "k1_per_s"),
+    ],
+)
 def test_baseline_params_reject(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         BaselineParams(**kwargs)
@@ -132,11 +169,14 @@ def test_baseline_table_needs_both_lambdas() -> None:
         BaselineLaw.from_config(LAB, {"lambda5": 1.0})
 
 
-@pytest.mark.parametrize(("kwargs", "match"), [
-    ({"kp_N_per_m": -1.0}, "kp_N_per_m"),
-    ({"ki_N_per_m_s": math.nan}, "ki_N_per_m_s"),
-    ({"bias_N": math.inf}, "bias_N"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"kp_N_per_m": -1.0}, "kp_N_per_m"),
+        ({"ki_N_per_m_s": math.nan}, "ki_N_per_m_s"),
+        ({"bias_N": math.inf}, "bias_N"),
+    ],
+)
 def test_pid_params_reject(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         PidParams(**kwargs)
@@ -169,12 +209,15 @@ encoder_resolution_m = 5e-6
 """
 
 
-@pytest.mark.parametrize(("extra", "match"), [
-    ("colour = 1", "unknown key plant.colour"),
-    ("[controller]", r"unknown section \[controller\]"),
-    ("[trajectory]\nramp = 1", "unknown key trajectory.ramp"),
-    ("thrust_min_N = 1e9", "inverted bounds"),
-])
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
+        ("colour = 1", "unknown key plant.colour"),
+        ("[controller]", r"unknown section \[controller\]"),
+        ("[trajectory]\nramp = 1", "unknown key trajectory.ramp"),
+        ("thrust_min_N = 1e9", "inverted bounds"),
+    ],
+)
 def test_config_files_reject(extra: str, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         parse_config(CONFIG.format(extra=extra), "cfg.toml")
@@ -190,24 +233,27 @@ def test_config_rejects_bad_mask_and_pressure() -> None:
     zero_mass = CONFIG.format(extra="").replace("mass_kg = 970.0", "mass_kg = 0.0")
     with pytest.raises(ConfigError, match="mass_kg"):
         parse_config(zero_mass)
-    with pytest.raises(ConfigError, match="missing key plant.period_s"):
+    with pytest.raises(ConfigError, match=r"missing key plant\.period_s"):
         parse_config(CONFIG.format(extra="").replace("period_s = 0.08", ""))
 
 
 def test_bad_gains_in_a_law_table_name_the_file_and_the_law() -> None:
-    cfg = parse_config(CONFIG.format(extra='[laws.lugre]\nk1_per_s = -2.0'), "cfg.toml")
+    cfg = parse_config(CONFIG.format(extra="[laws.lugre]\nk1_per_s = -2.0"), "cfg.toml")
     with pytest.raises(ConfigError, match=r"law 'lugre' on cfg.toml: k1_per_s"):
         build_loop("lugre", cfg)
     with pytest.raises(ConfigError, match=r"has no \[laws.pid\]"):
         build_loop("pid", cfg)
 
 
-@pytest.mark.parametrize(("spec", "match"), [
-    ("nope", "expected one of"),
-    ("no_such_module_x:Law", "cannot import"),
-    ("controller.api:Missing", "has no 'Missing'"),
-    ("controller.api:Measurement", "lacks from_config"),
-])
+@pytest.mark.parametrize(
+    ("spec", "match"),
+    [
+        ("nope", "expected one of"),
+        ("no_such_module_x:Law", "cannot import"),
+        ("controller.api:Missing", "has no 'Missing'"),
+        ("controller.api:Measurement", "lacks from_config"),
+    ],
+)
 def test_unknown_or_incomplete_user_laws(spec: str, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         resolve(spec)
@@ -219,8 +265,7 @@ def test_shipped_configs_load_and_agree_with_the_paper() -> None:
     assert lab.group_mask == 1 and machine.group_mask == 15
     assert machine.driven_cylinders == 16
     for cfg in (lab, machine):
-        for law in ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited",
-                    "pid"):
+        for law in ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited", "pid"):
             build_loop(law, cfg)
     assert build_loop("lugre", lab).law.params.J10_N_per_m == 4e9  # "J1 was set to 4e6" N/mm
 

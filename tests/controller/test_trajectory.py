@@ -34,13 +34,21 @@ def test_exp1_reaches_235_mm_at_30_s_and_then_blends_to_the_new_speed() -> None:
 
 def _jumps(s: tr.TrajectoryState, at: float, eps: float = 1e-9) -> tuple[float, float, float]:
     a, b = tr.evaluate(s, at - eps), tr.evaluate(s, at + eps)
-    return (abs(b.x_d_m - a.x_d_m), abs(b.v_d_m_per_s - a.v_d_m_per_s),
-            abs(b.a_d_m_per_s2 - a.a_d_m_per_s2))
+    return (
+        abs(b.x_d_m - a.x_d_m),
+        abs(b.v_d_m_per_s - a.v_d_m_per_s),
+        abs(b.a_d_m_per_s2 - a.a_d_m_per_s2),
+    )
 
 
 @settings(max_examples=60, deadline=None)
-@given(v0=st.floats(-5e-3, 5e-3), v1=st.floats(-5e-3, 5e-3), v2=st.floats(-5e-3, 5e-3),
-       t1=st.floats(0.1, 30.0), dt2=st.floats(0.05, 5.0))
+@given(
+    v0=st.floats(-5e-3, 5e-3),
+    v1=st.floats(-5e-3, 5e-3),
+    v2=st.floats(-5e-3, 5e-3),
+    t1=st.floats(0.1, 30.0),
+    dt2=st.floats(0.05, 5.0),
+)
 def test_x_v_a_stay_continuous_even_with_a_change_mid_ramp(v0, v1, v2, t1, dt2) -> None:
     s = tr.start(0.0, 0.1, v0)
     s = tr.change_speed(P, s, t1, v1)
@@ -71,8 +79,13 @@ def test_a_zero_ramp_is_a_step_in_speed() -> None:
 
 
 @settings(max_examples=60, deadline=None)
-@given(v0=st.floats(-5e-3, 5e-3), v1=st.floats(-5e-3, 5e-3), v2=st.floats(-5e-3, 5e-3),
-       t1=st.floats(0.1, 30.0), dt2=st.floats(0.05, 5.0))
+@given(
+    v0=st.floats(-5e-3, 5e-3),
+    v1=st.floats(-5e-3, 5e-3),
+    v2=st.floats(-5e-3, 5e-3),
+    t1=st.floats(0.1, 30.0),
+    dt2=st.floats(0.05, 5.0),
+)
 def test_after_every_ramp_x_d_is_the_operators_unsmoothed_reference(v0, v1, v2, t1, dt2) -> None:
     """No lasting offset against the bench's piecewise-linear r(t), also after a change that
     arrives mid-ramp."""
