@@ -252,8 +252,14 @@ def write_export(run_dir: Path | str, out: Path | str | None = None, fmt: str = 
     if path.is_dir():
         raise ConfigError(f"-o {path}: is a folder; give a file name")
     if fmt == "parquet":
-        import pyarrow as pa
-        import pyarrow.parquet as pq
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError as err:
+            raise ConfigError(
+                "--format parquet needs pyarrow (pip install 'shield-hil[campaign]'); "
+                "--format csv needs nothing"
+            ) from err
 
         table = pa.table({k: (v.astype(np.int64) if k == "step" else v) for k, v in series.items()})
         pq.write_table(table, path)
