@@ -28,8 +28,8 @@ LOG = logging.getLogger("controller")
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
 
 
-def parser() -> OneLineParser:
-    p = OneLineParser(prog="python -m controller", description=__doc__.split("\n")[0])
+def parser(prog: str = "python -m controller") -> OneLineParser:
+    p = OneLineParser(prog=prog, description=__doc__.split("\n")[0])
     p.add_argument("--law", default="lugre",
                    help=f"{' | '.join(BUILTIN)} | module:Class (default: lugre)")
     p.add_argument("--bus", default="virtual",
@@ -50,10 +50,11 @@ def parser() -> OneLineParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None, *, stop_event: threading.Event | None = None) -> int:
+def main(argv: Sequence[str] | None = None, *, stop_event: threading.Event | None = None,
+         prog: str = "python -m controller") -> int:
     """Run the controller node until stopped; see the module docstring for the exit codes."""
     try:
-        args = parser().parse(list(argv) if argv is not None else None)
+        args = parser(prog).parse(list(argv) if argv is not None else None)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except ConfigError as err:

@@ -36,9 +36,9 @@ def _position_mm() -> Callable[[str], float]:
     return finite_float(float(lo), float(hi), unit="mm")
 
 
-def build_parser() -> OneLineParser:
+def build_parser(prog: str = "python -m rig_emulator") -> OneLineParser:
     parser = OneLineParser(
-        prog="python -m rig_emulator",
+        prog=prog,
         description=(
             "Emulated shield-machine thrust rig on a CAN bus: LuGre-friction plant, valves, encoder "
             "(0.005 mm) and 0-40 MPa gauges. Steps its plant on every BenchSync and answers "
@@ -99,13 +99,14 @@ def _signals(stop: threading.Event, why: list[str]) -> Iterator[None]:
             signal.signal(s, h)
 
 
-def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = None) -> int:
+def main(argv: list[str] | None = None, *, stop_event: threading.Event | None = None,
+         prog: str = "python -m rig_emulator") -> int:
     """Run the rig emulator; returns the exit status (0 ok, 1 runtime error, 2 bad options).
 
     :param stop_event: set it to stop the emulator from another thread (in-process use).
     """
     try:
-        args = build_parser().parse(argv)
+        args = build_parser(prog).parse(argv)
     except SystemExit as exc:  # --help; keep it an int for threads
         return int(exc.code or 0)
     except ConfigError as err:
