@@ -7,8 +7,9 @@ or by position (``from_mm``) and may end (``until_s``)::
     [faults]
     seed = 7                                   # optional; default: the emulator's --seed
     [[faults.encoder]]                         # kind "stuck": reading frozen at its trigger value
-    kind = "jump"                              # kind "jump": offset jump_mm; with repeat_s > 0 a new
-    from_s = 10.0                              #   seeded random jump in [-jump_mm, jump_mm] each repeat_s
+    kind = "jump"                              # kind "jump": offset jump_mm; with repeat_s > 0 a
+    from_s = 10.0                              #   new seeded random jump in [-jump_mm, jump_mm]
+                                               #   every repeat_s
     jump_mm = 0.2
     [[faults.gauge]]                           # bias and drift of a pressure gauge
     gauge = "thrust"                           # "thrust" | "load"
@@ -49,11 +50,15 @@ from rig_emulator.params import RigParams
 from rig_emulator.plant import PlantState
 
 
-def _check_window(origin: str, from_s: float | None, from_mm: float | None,
-                  until_s: float | None) -> None:
+def _check_window(
+    origin: str, from_s: float | None, from_mm: float | None, until_s: float | None
+) -> None:
     for key, value in (("from_s", from_s), ("from_mm", from_mm), ("until_s", until_s)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)
-                                  or not math.isfinite(value)):
+        if value is not None and (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not math.isfinite(value)
+        ):
             raise ConfigError(f"{origin}.{key}: expected a finite number, got {value!r}")
     if from_s is not None and from_mm is not None:
         raise ConfigError(f"{origin}: give from_s or from_mm, not both")
@@ -162,8 +167,13 @@ class FrictionZone:
             _number(o, key, getattr(self, key), 0.01, 100.0)
 
 
-_TABLES: dict[str, type] = {"encoder": EncoderFault, "gauge": GaugeFault, "valve": ValveFault,
-                            "load": LoadFault, "friction": FrictionZone}
+_TABLES: dict[str, type] = {
+    "encoder": EncoderFault,
+    "gauge": GaugeFault,
+    "valve": ValveFault,
+    "load": LoadFault,
+    "friction": FrictionZone,
+}
 
 
 @dataclass(frozen=True)
@@ -239,9 +249,11 @@ class FaultState:
     def _active(self, fault: Any, t_s: float, x_m: float) -> bool:
         key = id(fault)
         if key not in self.triggered:
-            hit = (fault.from_s is None and fault.from_mm is None) \
-                or (fault.from_s is not None and t_s >= fault.from_s - 1e-12) \
+            hit = (
+                (fault.from_s is None and fault.from_mm is None)
+                or (fault.from_s is not None and t_s >= fault.from_s - 1e-12)
                 or (fault.from_mm is not None and x_m * 1e3 >= fault.from_mm)
+            )
             if not hit:
                 return False
             self.triggered[key] = t_s if fault.from_s is None else max(fault.from_s, 0.0)
@@ -259,8 +271,9 @@ class FaultState:
                         out = edge
         return out
 
-    def plant_inputs(self, params: RigParams, plant: PlantState, t_s: float, pressure_Pa: float,
-                     load_N: float) -> tuple[RigParams, float, float]:
+    def plant_inputs(
+        self, params: RigParams, plant: PlantState, t_s: float, pressure_Pa: float, load_N: float
+    ) -> tuple[RigParams, float, float]:
         """Parameters and valve set-points of the segment starting at ``t_s``, with the faults."""
         if self.faults.empty:
             return params, pressure_Pa, load_N
@@ -271,39 +284,43 @@ class FaultState:
                 self.stuck_value.pop(id(f), None)
                 continue
             if f.kind == "lag":
-                name = "thrust_valve_time_constant_s" if f.valve == "thrust" \
+                name = (
+                    "thrust_valve_time_constant_s"
+                    if f.valve == "thrust"
                     else "load_valve_time_constant_s"
+                )
                 changes[name] = f.time_constant_s
             elif f.valve == "thrust":
                 pressure_Pa = self.stuck_value.setdefault(id(f), plant.thrust_pressure_Pa)
             else:
                 held = self.stuck_value.setdefault(id(f), plant.load_pressure_Pa)
                 load_N = held * params.load_area_m2
-        for f in self.faults.load:
-            if not self._active(f, t_s, x):
+        for lf in self.faults.load:
+            if not self._active(lf, t_s, x):
                 continue
-            extra = f.force_kN * 1e3
-            if f.kind == "ramp":
-                extra *= min(1.0, (t_s - self.triggered[id(f)]) / f.ramp_s)
+            extra = lf.force_kN * 1e3
+            if lf.kind == "ramp":
+                extra *= min(1.0, (t_s - self.triggered[id(lf)]) / lf.ramp_s)
             load_N = max(0.0, load_N + extra)
         for z in self.faults.friction:
             if z.from_mm <= x * 1e3 < z.until_mm:
                 changes["coulomb_force_N"] = params.coulomb_force_N * z.coulomb_scale
-                changes["stiction_force_N"] = max(params.stiction_force_N * z.stiction_scale,
-                                                  changes["coulomb_force_N"])
+                changes["stiction_force_N"] = max(
+                    params.stiction_force_N * z.stiction_scale, changes["coulomb_force_N"]
+                )
                 changes["sigma2_N_s_per_m"] = params.sigma2_N_s_per_m * z.viscous_scale
                 break
         if changes:
             key = (id(params), *sorted(changes.items()))
             hit = self._params_cache.get(key)
             if hit is None:
-                hit = replace(params, **changes)
+                hit = replace(params, **changes)  # type: ignore[arg-type]
                 self._params_cache[key] = hit
             params = hit
         return params, pressure_Pa, load_N
 
     def sensor_view(self, params: RigParams, plant: PlantState) -> tuple[float, float, float]:
-        """(position the encoder sees, thrust gauge bias Pa, load gauge bias Pa) at ``plant.t_s``."""
+        """(position the encoder sees, thrust and load gauge biases in Pa) at ``plant.t_s``."""
         x = plant.position_m
         if self.faults.empty:
             return x, 0.0, 0.0
@@ -321,8 +338,11 @@ class FaultState:
                 since = t - self.triggered[key]
                 due = 1 + (int(since // f.repeat_s) if f.repeat_s > 0 else 0)
                 while n_done < due:
-                    step = f.jump_mm if n_done == 0 or f.repeat_s <= 0 \
+                    step = (
+                        f.jump_mm
+                        if n_done == 0 or f.repeat_s <= 0
                         else float(self.rng.uniform(-abs(f.jump_mm), abs(f.jump_mm)))
+                    )
                     offset += step * 1e-3
                     n_done += 1
                 self.jumps[key] = (n_done, offset)
@@ -330,5 +350,6 @@ class FaultState:
         biases = {"thrust": 0.0, "load": 0.0}
         for g in self.faults.gauge:
             if self._active(g, t, x):
-                biases[g.gauge] += (g.bias_MPa + g.drift_MPa_per_s * (t - self.triggered[id(g)])) * 1e6
+                drift_MPa = g.drift_MPa_per_s * (t - self.triggered[id(g)])
+                biases[g.gauge] += (g.bias_MPa + drift_MPa) * 1e6
         return seen, biases["thrust"], biases["load"]
