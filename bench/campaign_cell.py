@@ -125,6 +125,7 @@ def command(spec: CellSpec, scenario_path: Path, run_dir: Path) -> list[str]:
         "--out",
         str(run_dir),
         "--quiet",
+        "--no-report",  # the campaign report writes the single-run reports of the worst cells
     ]
     return cmd if spec.rrd else [*cmd, "--no-rrd"]
 

@@ -47,6 +47,17 @@ def _run_link(out: Path, row: Row) -> str:
     return str(row["run_folder"])
 
 
+def _report_worst_runs(rows: Sequence[Row], out: Path) -> None:
+    """The single-run report (``bench report``) of each of the worst runs that left a run folder;
+    the other cells link to their ``summary.json`` (a report costs seconds a run)."""
+    from bench.report import write_report_safely
+
+    for row in worst_runs(rows):
+        folder = out / str(row["run_folder"])
+        if (folder / "summary.json").is_file() and not (folder / "report.html").is_file():
+            write_report_safely(folder)
+
+
 def _rank(row: Row) -> tuple[int, float]:
     value = next((row.get(m) for m in _RANK_BY if row.get(m) is not None), None)
     return _SEVERITY.get(str(row["outcome"]), 3), float(value) if value is not None else math.inf
@@ -182,6 +193,7 @@ def write_report(
     """Write ``out/report.html`` (and its PNGs under ``out/figures/``); return its path."""
     figures = out / FIGURES
     figures.mkdir(exist_ok=True)
+    _report_worst_runs(rows, out)
     metrics = metric_names(rows)
     images = []
     for metric in metrics:

@@ -73,6 +73,9 @@ def test_local_cluster_gives_16_rows_junit_and_report(local: tuple[Path, Path]) 
     report = (out / "report.html").read_text()
     assert "Pass rate" in report and report.count("2/2 100%") == 8
     assert 'href="runs/tiny_a__pid__nominal__seed1/summary.json"' in report
+    # the worst runs get their single-run report; every linked report exists
+    linked = re.findall(r'href="(runs/[^"]+/report\.html)"', report)
+    assert linked and all((out / link).is_file() for link in linked)
     pngs = sorted((out / "figures").glob("*.png"))
     assert {p.stem for p in pngs} >= {"final_error_mm", "max_error_mm"}
     assert all(p.read_bytes()[:8] == PNG_MAGIC for p in pngs)
