@@ -36,8 +36,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                        "emulator and the controller, drive the clock, record, judge.")
     p.add_argument("scenario", help="built-in name (see: bench scenarios) or path to a TOML file")
     p.add_argument("--controller", default="lugre",
-                   help="lugre | lugre-tuned | baseline | pid | module:Class | external "
-                   "(default: lugre)")
+                   help="lugre | baseline | lugre-limited | baseline-limited | lugre-tuned | pid | "
+                   "module:Class | external (default: lugre)")
     p.add_argument("--rig", default="emulated", choices=["emulated", "external"],
                    help="start the rig emulator, or use a rig already on the bus")
     p.add_argument("--bus", default="virtual",
@@ -59,6 +59,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--faults", type=Path, help="TOML with a [faults] table, merged over the "
                    "scenario's own")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-report", action="store_true",
+                   help="do not write report.html (bench report) into the run folder")
     p.set_defaults(func=_do_run)
 
 
@@ -89,6 +91,10 @@ def _do_run(args: argparse.Namespace) -> int:
           f"max_error_mm={_fmt(m['max_error_mm'])} peak_thrust_kN={_fmt(m['peak_thrust_kN'])} "
           f"realtime_factor={s['realtime_factor']}")
     print(f"folder: {result.folder}")
+    if not args.no_report:
+        from bench.report import write_report_safely
+
+        write_report_safely(result.folder)
     return result.exit_code
 
 
@@ -224,6 +230,10 @@ def build_parser() -> OneLineParser:
     _add_campaign(sub)
     _add_node(sub, "rig", "rig_emulator", "rig emulator")
     _add_node(sub, "controller", "controller", "controller")
+    from bench import compare, export, report, reproduce
+
+    for command in (export, report, compare, reproduce):
+        command.add_cli(sub)
     for name, command in sub.choices.items():
         if name not in NODE_COMMANDS:  # the nodes parse their own --log-level
             _add_log_options(command, top=False)
