@@ -26,15 +26,11 @@ from typing import Any
 from bench.campaign_cell import EVENT_TOPIC, CellOutput, run_cell
 from bench.campaign_cells import CellSpec
 from bench.campaign_results import NOT_RUN, Row, error_row, make_row, write_cell_folder
-from protocol.errors import HilError
+from protocol.errors import ClusterUnavailableError
 
 CONNECT_TIMEOUT_S = 30.0
 NO_WORKER_S = 120.0  # pending cells and no worker for this long: the rest cannot run
 POLL_S = 0.5
-
-
-class ClusterUnavailableError(HilError):
-    """The Dask cluster cannot be reached or has no worker: nothing could run."""
 
 
 def cores() -> int:

@@ -73,3 +73,7 @@ class PeerLostError(BusError):
 
 class SafetyError(HilError):
     """An interlock tripped (watchdog, stale feedback); the message says which and why."""
+
+
+class ClusterUnavailableError(HilError):
+    """The campaign's Dask cluster cannot be reached or has no worker: nothing could run."""
