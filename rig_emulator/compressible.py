@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rig_emulator import arrowhead
 from rig_emulator import hydraulics as hy
 from rig_emulator.integrator import phis
 from rig_emulator.plant import PlantState
@@ -172,23 +173,34 @@ def _phi13(hl: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
     return np.array(p1), np.array(p3)
 
 
+#: False: every substep through the general 7x7 eigen-decomposition (the reference path,
+#: ``benchmarks/plant.py`` measures both); True: the arrowhead closed forms where they hold.
+USE_ARROWHEAD = True
+
+
 def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[list[float], float]:
     """One exprb32 substep of length ``h``: the new state and its error estimate (metres)."""
     key = (*y, k.stop, *scale)
     if k.cache is not None and k.cache[0] == key:  # a retried or bisected substep from the same y
-        _, f0, js, sc, lam, vecs, vinv = k.cache
+        _, f0, ah, js, sc, lam, vecs, vinv = k.cache
     else:
         f0, jac = derivative(k, y, jacobian=True)
         assert jac is not None
-        # balance: pressures in position-equivalents (scale[i] m per Pa), unit scale elsewhere
-        sc = np.asarray(scale)
-        js = np.array(jac) * sc[:, None] / sc[None, :]
-        lam, vecs = np.linalg.eig(js)
-        try:
-            vinv = np.linalg.inv(vecs)
-        except np.linalg.LinAlgError:
-            return y, math.inf
-        k.cache = (key, f0, js, sc, lam, vecs, vinv)
+        ah = arrowhead.decompose(k, jac, scale) if USE_ARROWHEAD else None
+        if ah is None:
+            # balance: pressures in position-equivalents (scale[i] m per Pa), unit scale elsewhere
+            sc = np.asarray(scale)
+            js = np.array(jac) * sc[:, None] / sc[None, :]
+            lam, vecs = np.linalg.eig(js)
+            try:
+                vinv = np.linalg.inv(vecs)
+            except np.linalg.LinAlgError:
+                return y, math.inf
+        else:
+            js = sc = lam = vecs = vinv = None
+        k.cache = (key, f0, ah, js, sc, lam, vecs, vinv)
+    if ah is not None:
+        return arrowhead.step(k, ah, y, f0, h, scale)
     hl = h * lam
     if np.max(hl.real) > 40.0:
         return y, math.inf
