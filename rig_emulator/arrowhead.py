@@ -196,20 +196,22 @@ def decompose(k: Interval, jac: list[list[float]], scale: list[float]) -> Arrowh
     lam_s = _newton(ah, a + sum(bc[i] / (a - d[i]) for i in range(len(d))))
     if isinstance(lam_s, complex) or not math.isfinite(lam_s):
         return None
+    # backward deflation (from the constant term: stable for the largest root)
     if len(d) == 3:
         d0, d1, d2 = d
         e1, e2, e3 = d0 + d1 + d2, d0 * d1 + d0 * d2 + d1 * d2, d0 * d1 * d2
-        c3 = -e1 - a
-        c2 = e2 + a * e1 - bc[0] - bc[1] - bc[2]
-        c1 = -e3 - a * e2 + bc[0] * (d1 + d2) + bc[1] * (d0 + d2) + bc[2] * (d0 + d1)
-        r1 = c3 + lam_s
-        r2 = c2 + lam_s * r1
-        slow = _roots_cubic(r1, r2, c1 + lam_s * r2)
+        p1 = -e3 - a * e2 + bc[0] * (d1 + d2) + bc[1] * (d0 + d2) + bc[2] * (d0 + d1)
+        p0 = a * e3 - bc[0] * d1 * d2 - bc[1] * d0 * d2 - bc[2] * d0 * d1
+        q0 = -p0 / lam_s
+        q1 = (q0 - p1) / lam_s
+        q2 = (q1 - (e2 + a * e1 - bc[0] - bc[1] - bc[2])) / lam_s
+        slow = _roots_cubic(q2, q1, q0)
     else:
         d0, d1 = d
-        c2 = -d0 - d1 - a
-        r1 = c2 + lam_s
-        slow = _roots_quadratic(r1, d0 * d1 + a * (d0 + d1) - bc[0] - bc[1] + lam_s * r1)
+        p0 = -a * d0 * d1 + bc[0] * d1 + bc[1] * d0
+        q0 = -p0 / lam_s
+        q1 = (q0 - (d0 * d1 + a * (d0 + d1) - bc[0] - bc[1])) / lam_s
+        slow = _roots_quadratic(q1, q0)
     roots: list[tuple[Num, list[Num]]] = [(lam_s, [lam_s - q for q in d])]
     for r in slow:
         root = _anchored(ah, bc, r)

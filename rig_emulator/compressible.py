@@ -30,9 +30,9 @@ if TYPE_CHECKING:
     from rig_emulator.params import RigParams
 
 _N = 7
-#: Local error target per substep (m, position-equivalents): 1 nm keeps a 60 s lab run within
-#: 4 nm of Radau (0.4 nm at 0.1 nm per substep, at 1.5-2x the cost).
-DEFAULT_TOLERANCE_M = 1e-9
+#: Local error target per substep (m, position-equivalents): 10 nm keeps a 60 s lab run within
+#: 0.1 um of Radau, 10x inside the 1 um claim (1 nm: 4 nm, at 1.4x the substeps; 30 nm: 0.7 um).
+DEFAULT_TOLERANCE_M = 1e-8
 _MIN_SUBSTEP_S = 1e-7
 _MAX_SUBSTEPS = 20000
 
