@@ -6,7 +6,9 @@ on ``lab-hydraulic`` (compressible oil, relief valves), and 60 s of the machine 
 ``machine-hydraulic``, each with ``rig_emulator.plant.advance`` and with
 ``solve_ivp(method="Radau", rtol=1e-10)`` in the same process. Prints wall time, real-time
 factor, substeps per step, the speed ratio to Radau, the maximum position error and the
-compressible/ideal cost ratio. Targets: >= 1000x real time and <= 1 um on every rig.
+compressible/ideal cost ratio. Targets: >= 1000x real time and <= 1 um on every rig. The
+compressible rigs are also run with the integrator as it was before the arrowhead path ("before":
+the general 7x7 eigen-decomposition at every substep, 1 nm local tolerance), in the same run.
 
     python benchmarks/plant.py [--repeat N] [--no-radau]
 """
@@ -16,6 +18,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +41,26 @@ TARGET_RTF = 1000.0
 TARGET_ERR_M = 1e-6
 
 
-def _count_substeps(p: RigParams, commands: list[Command], x0: float) -> int:
-    """Substeps of one run (the ideal integrator's or the compressible one's)."""
+#: The compressible integrator as merged before the arrowhead path: the general 7x7 numpy
+#: eigen-decomposition at every substep, local tolerance 1 nm (measured beside today's).
+BEFORE_TOLERANCE_M = 1e-9
+
+
+@contextmanager
+def _variant(before: bool) -> Iterator[None]:
+    """Today's compressible integrator, or (``before``) the general one at the old tolerance."""
+    saved = compressible.USE_ARROWHEAD
+    compressible.USE_ARROWHEAD = not before
+    try:
+        yield
+    finally:
+        compressible.USE_ARROWHEAD = saved
+
+
+def _count_substeps(
+    p: RigParams, commands: list[Command], x0: float, tolerance_m: float | None
+) -> int:
+    """Substep attempts of one run (the ideal integrator's or the compressible one's)."""
     calls = 0
     module, name = (compressible, "step") if p.hydraulics.compressible else (plant, "_step")
     original = getattr(module, name)
@@ -50,47 +72,66 @@ def _count_substeps(p: RigParams, commands: list[Command], x0: float) -> int:
 
     setattr(module, name, counting)
     try:
-        run_plant(p, commands, PERIOD_S, x0)
+        run_plant(p, commands, PERIOD_S, x0, tolerance_m)
     finally:
         setattr(module, name, original)
     return calls
 
 
-def bench(
-    name: str, p: RigParams, commands: list[Command], x0: float, repeat: int, radau: bool
+def _timed(
+    label: str,
+    p: RigParams,
+    commands: list[Command],
+    x0: float,
+    repeat: int,
+    ref: np.ndarray | None,
+    tolerance_m: float | None = None,
 ) -> tuple[float, float | None]:
-    """Prints the figures of one rig; returns (wall time of advance s, max |x - x_Radau| m)."""
+    """One variant's figures; returns (best wall time s, max |x - x_Radau| m or None)."""
     duration = len(commands) * PERIOD_S
     times = []
     ours = None
     for _ in range(repeat):
         t0 = time.perf_counter()
-        ours = run_plant(p, commands, PERIOD_S, x0)
+        ours = run_plant(p, commands, PERIOD_S, x0, tolerance_m)
         times.append(time.perf_counter() - t0)
     t_ours = min(times)
     assert ours is not None
-    substeps = _count_substeps(p, commands, x0)
+    substeps = _count_substeps(p, commands, x0, tolerance_m)
     rtf = duration / t_ours
-    print(f"{name} ({p.hydraulics.model}): {duration:.0f} s simulated, {len(commands)} steps")
+    err = None if ref is None else float(np.max(np.abs(ours[:, 1] - ref[:, 1])))
+    err_text = "" if err is None else f"  max |x - x_Radau| = {err * 1e9:.2f} nm"
+    met = rtf >= TARGET_RTF and (err is None or err <= TARGET_ERR_M)
     print(
-        f"  plant.advance : {t_ours * 1e3:8.1f} ms (best of {repeat})  real-time x{rtf:,.0f}  "
-        f"{substeps} substeps ({substeps / len(commands):.1f}/step)"
+        f"  {label:<14}: {t_ours * 1e3:8.1f} ms (best of {repeat})  real-time x{rtf:,.0f}  "
+        f"{substeps / len(commands):.1f} substeps/step{err_text}  "
+        f"target {'met' if met else 'NOT met'}"
     )
-    err = None
+    return t_ours, err
+
+
+def bench(
+    name: str, p: RigParams, commands: list[Command], x0: float, repeat: int, radau: bool
+) -> float:
+    """Prints the figures of one rig (compressible: before and after); returns today's wall time."""
+    duration = len(commands) * PERIOD_S
+    print(f"{name} ({p.hydraulics.model}): {duration:.0f} s simulated, {len(commands)} steps")
+    ref = None
+    t_ref = 0.0
     if radau:
         t0 = time.perf_counter()
         ref = run_radau(p, commands, PERIOD_S, x0, rtol=1e-10)
         t_ref = time.perf_counter() - t0
-        err = float(np.max(np.abs(ours[:, 1] - ref[:, 1])))
+    if p.hydraulics.compressible:
+        with _variant(before=True):
+            _timed("before", p, commands, x0, repeat, ref, BEFORE_TOLERANCE_M)
+    t_ours, _err = _timed("plant.advance", p, commands, x0, repeat, ref)
+    if radau:
         print(
-            f"  Radau 1e-10   : {t_ref * 1e3:8.1f} ms                "
-            f"real-time x{duration / t_ref:,.1f}"
+            f"  Radau 1e-10   : {t_ref * 1e3:8.1f} ms  real-time x{duration / t_ref:,.1f}  "
+            f"(advance is {t_ref / t_ours:,.0f}x faster)"
         )
-        print(f"  ratio         : advance is {t_ref / t_ours:,.0f}x faster than Radau")
-        print(f"  max |x - x_Radau| = {err * 1e9:.2f} nm")
-    met = rtf >= TARGET_RTF and (err is None or err <= TARGET_ERR_M)
-    print(f"  target (>= {TARGET_RTF:.0f}x real time, <= 1 um): {'met' if met else 'NOT met'}")
-    return t_ours, err
+    return t_ours
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -102,11 +143,11 @@ def main(argv: list[str] | None = None) -> int:
     walls = {}
     for rig in ("lab", "lab-hydraulic"):
         p = load_rig(rig)
-        walls[rig] = bench(rig, p, scenario_lab_60s(p, PERIOD_S), 0.1995, args.repeat, radau)[0]
+        walls[rig] = bench(rig, p, scenario_lab_60s(p, PERIOD_S), 0.1995, args.repeat, radau)
     for rig in ("machine", "machine-hydraulic"):
         p = load_rig(rig)
         commands = machine_commands(p, 60.0, 11, 2.0, 30.0)
-        walls[rig] = bench(rig, p, commands, 0.1, args.repeat, radau)[0]
+        walls[rig] = bench(rig, p, commands, 0.1, args.repeat, radau)
     print(
         "compressible / ideal cost (same run): "
         f"lab x{walls['lab-hydraulic'] / walls['lab']:.1f}, "

@@ -173,22 +173,13 @@ def decompose(k: Interval, jac: list[list[float]], scale: list[float]) -> Arrowh
     ah = Arrowhead()
     jv = jac[1]
     a = ah.a = jv[1]
-    s3 = scale[3]
-    j2, j3 = jac[2], jac[3]
-    if k.cylinder:
-        s4 = scale[4]
-        j4 = jac[4]
-        ah.spokes = [2, 3, 4]
-        b = ah.b = [jv[2], jv[3] / s3, jv[4] / s4]
-        c = ah.c = [j2[1], j3[1] * s3, j4[1] * s4]
-        d = ah.d = [j2[2], j3[3], j4[4]]
-        ah.ex = [0.0, j3[0] * s3, j4[0] * s4]
-    else:
-        ah.spokes = [2, 3]
-        b = ah.b = [jv[2], jv[3] / s3]
-        c = ah.c = [j2[1], j3[1] * s3]
-        d = ah.d = [j2[2], j3[3]]
-        ah.ex = [0.0, j3[0] * s3]
+    # a bristle at its steady deflection (dz'/dv = 0) is driven by nothing: a driver of v
+    spokes = ([2] if jac[2][1] != 0.0 else []) + ([3, 4] if k.cylinder else [3])
+    ah.spokes = spokes
+    b = ah.b = [jv[j] / scale[j] for j in spokes]
+    c = ah.c = [jac[j][1] * scale[j] for j in spokes]
+    d = ah.d = [jac[j][j] for j in spokes]
+    ah.ex = [jac[j][0] * scale[j] for j in spokes]
     bc = [b[i] * c[i] for i in range(len(b))]
     if 0.0 in bc:
         return None
@@ -206,6 +197,8 @@ def decompose(k: Interval, jac: list[list[float]], scale: list[float]) -> Arrowh
         q1 = (q0 - p1) / lam_s
         q2 = (q1 - (e2 + a * e1 - bc[0] - bc[1] - bc[2])) / lam_s
         slow = _roots_cubic(q2, q1, q0)
+    elif len(d) == 1:
+        slow = [(a * d[0] - bc[0]) / lam_s]
     else:
         d0, d1 = d
         p0 = -a * d0 * d1 + bc[0] * d1 + bc[1] * d0
@@ -240,24 +233,29 @@ def decompose(k: Interval, jac: list[list[float]], scale: list[float]) -> Arrowh
         ah.right.append(right)
         ah.left.append(left)
         ah.norm.append(norm)
-    # the relief valves' cracking pressures: eigenvalue -r, feeding one chamber
-    for q, pos in ((5, 1), (6, 2)) if k.cylinder else ((5, 1),):
+    # drivers: the relief valves' cracking pressures (eigenvalue -r, feeding one chamber) and a
+    # steady bristle (feeding the speed, pos -1)
+    drivers = [(q, spokes.index(j)) for q, j in ((5, 3), (6, 4)) if j in spokes]
+    if spokes[0] != 2:
+        drivers.append((2, -1))
+    for q, pos in drivers:
         mu = jac[q][q]
         if mu == 0.0:
             continue  # constant over the interval: no motion of its own
         for li in ah.lam:
             if abs(li - mu) <= _MIN_SEPARATION * (abs(li) + abs(mu)):
                 return None
-        g = jac[ah.spokes[pos]][q] * scale[ah.spokes[pos]] / scale[q]
-        # core part of (J - mu) w = -g e_pos
+        row = 1 if pos < 0 else spokes[pos]
+        g = jac[row][q] * scale[row] / scale[q]
+        # core part of (J - mu) w = -g e_row
         sm = a - mu
         for i in range(n):
             sm -= bc[i] / (d[i] - mu)
-        wv = b[pos] * g / ((d[pos] - mu) * sm)
+        wv = -g / sm if pos < 0 else b[pos] * g / ((d[pos] - mu) * sm)
         w = [wv] + [((-g if i == pos else 0.0) - c[i] * wv) / (d[i] - mu) for i in range(n)]
         ah.drv.append((q, pos, g, mu, w))
         for i, li in enumerate(ah.lam):
-            ah.left[i].append(ah.left[i][pos] * g / (li - mu))
+            ah.left[i].append((1.0 if pos < 0 else ah.left[i][pos]) * g / (li - mu))
     return ah
 
 
@@ -337,7 +335,10 @@ def step(
         rsp.append((fu[j] - f0[j]) * scale[j] - ah.c[n] * dv - ah.d[n] * dsp[n] - ah.ex[n] * dx)
     rdr = []
     for m, (q, pos, g, mu, _w) in enumerate(drv):
-        rsp[pos] -= g * ddr[m]
+        if pos < 0:
+            rv -= g * ddr[m]
+        else:
+            rsp[pos] -= g * ddr[m]
         rdr.append((fu[q] - f0[q]) * scale[q] - mu * ddr[m])
     # ---- correction 2 h phi3(hJ) D (x: 2 h^2 phi4), the error estimate ------------------------
     cv: Num = 0.0
