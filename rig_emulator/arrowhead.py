@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import cmath
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from rig_emulator.integrator import phis
@@ -256,6 +257,8 @@ def decompose(k: Interval, jac: list[list[float]], scale: list[float]) -> Arrowh
         ah.drv.append((q, pos, g, mu, w))
         for i, li in enumerate(ah.lam):
             ah.left[i].append((1.0 if pos < 0 else ah.left[i][pos]) * g / (li - mu))
+    for i, norm in enumerate(ah.norm):  # l / (l . w): the projections need no division
+        ah.left[i] = [q / norm for q in ah.left[i]]
     return ah
 
 
@@ -266,10 +269,12 @@ def step(
     f0: list[float],
     h: float,
     scale: list[float],
+    derivative: Callable[[Interval, list[float]], tuple[list[float], Any]],
 ) -> tuple[list[float], float]:
-    """The exprb32 substep of ``rig_emulator.compressible.step`` on the arrowhead (same result)."""
-    from rig_emulator.compressible import derivative
+    """The exprb32 substep of ``rig_emulator.compressible.step`` on the arrowhead (same result).
 
+    ``derivative`` is ``rig_emulator.compressible.derivative`` (passed in: no import cycle).
+    """
     spokes, drv = ah.spokes, ah.drv
     ns = len(spokes)
     v0 = y[1]
@@ -290,16 +295,14 @@ def step(
     dsp: list[Num] = [0.0] * ns
     dx: Num = h * v0
     for i in range(len(ah.lam)):
-        left, norm = ah.left[i], ah.norm[i]
-        af = fv
+        left = ah.left[i]
+        af = fv / ah.norm[i]
         ag = 0.0
         for n in range(ns):
             af += left[n] * fsp[n]
             ag += left[n] * g1[n]
         for m in range(len(drv)):
             af += left[ns + m] * fdr[m]
-        af /= norm
-        ag /= norm
         p1, p2, p3, _p4 = ph[i]
         coef = h * p1 * af + h2 * p2 * ag
         dv += coef
@@ -346,12 +349,11 @@ def step(
     cx: Num = 0.0
     for i in range(len(ah.lam)):
         left = ah.left[i]
-        al = rv
+        al = rv / ah.norm[i]
         for n in range(ns):
             al += left[n] * rsp[n]
         for m in range(len(drv)):
             al += left[ns + m] * rdr[m]
-        al /= ah.norm[i]
         _p1, _p2, p3, p4 = ph[i]
         coef = 2.0 * h * p3 * al
         cv += coef

@@ -200,7 +200,7 @@ def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[lis
             js = sc = lam = vecs = vinv = None
         k.cache = (key, f0, ah, js, sc, lam, vecs, vinv)
     if ah is not None:
-        return arrowhead.step(k, ah, y, f0, h, scale)
+        return arrowhead.step(k, ah, y, f0, h, scale, derivative)
     hl = h * lam
     if np.max(hl.real) > 40.0:
         return y, math.inf

@@ -93,9 +93,10 @@ def test_eigenpairs_satisfy_the_scaled_jacobian(rig: str) -> None:
         js = np.array(jac) * sc[:, None] / sc[None, :]
         core = [1, *ah.spokes]
         a4 = js[np.ix_(core, core)]
-        for lam, right, left in zip(ah.lam, ah.right, ah.left, strict=True):
+        for lam, right, left, norm in zip(ah.lam, ah.right, ah.left, ah.norm, strict=True):
             w = np.array([1.0, *right])
-            ell = np.array([1.0, *left[: len(ah.spokes)]])
+            ell = np.array([1.0 / norm, *left[: len(ah.spokes)]])  # l / (l . w)
+            assert ell @ w == pytest.approx(1.0, rel=1e-9)
             scale_w = np.abs(a4) @ np.abs(w) + abs(lam) * np.abs(w)
             assert np.all(np.abs(a4 @ w - lam * w) <= 1e-9 * scale_w + 1e-300)
             scale_l = np.abs(ell) @ np.abs(a4) + abs(lam) * np.abs(ell)
