@@ -1,23 +1,18 @@
 """The compressible plant's substep without a general eigen-solver: its Jacobian is an arrowhead.
 
-Pure numerics, no I/O. In the states (v, z, p_t, p_l) the Jacobian of
-``rig_emulator.compressible.derivative`` has a full speed row and column and is diagonal
-elsewhere: the bristle and the chambers act on each other only through the speed. The relief
-valves' cracking pressures (c_t, c_l) are linear lags that feed one chamber each (block
-triangular), and the position is the integral of the speed (its small effect on the chambers
-through C(x) enters as a forcing linear in time, the rest as the nonlinear remainder). So the
-eigenvalues are the roots of the secular equation
-
-    F(lambda) = lambda - a - sum_j b_j c_j / (lambda - d_j) = 0
-
-(a the speed's own entry, b the speed row, c the speed column, d the diagonal): the stiff
-mass-damper root by Newton from ``a``, the slow ones from the deflated cubic or quadratic, all
-polished on ``F``. The eigenvectors are closed forms, ``w = (1, c_j / (lambda - d_j))`` and
-``l = (1, b_j / (lambda - d_j))`` with ``l . w = F'(lambda)``. A few hundred scalar operations
-instead of a 7x7 ``numpy.linalg.eig``: the same exprb32 substep (same stage, same correction, same
-error estimate), several times cheaper. ``decompose`` returns None where the structure does not
-hold (an end stop, no driven group, a direct load with a lag, clustered or ill-conditioned
-eigenvalues); the caller then uses the general decomposition.
+Pure numerics, no I/O. In (v, z, p_t, p_l) the Jacobian of ``compressible.derivative`` has a
+full speed row and column and is diagonal elsewhere (bristle and chambers act on each other only
+through the speed). The cracking pressures (c_t, c_l), and a bristle at its steady deflection,
+are linear lags feeding one row each (block triangular: "drivers"); the position is the integral
+of the speed, its small effect on the chambers through C(x) a forcing linear in time. So the
+eigenvalues are the roots of ``F(lambda) = lambda - a - sum_j b_j c_j / (lambda - d_j)`` (a, b, c,
+d: the speed's entry, row, column, the diagonal): the stiff root by Newton from ``a``, the slow
+ones from the backward-deflated polynomial, Newton-polished (near a pole on their offset from it)
+and verified. Eigenvectors are closed forms: ``w = (1, c_j / (lambda - d_j))``, ``l = (1, b_j /
+(lambda - d_j))``, ``l . w = F'(lambda)``. The same exprb32 substep as the general 7x7 path (same
+stage, correction and error estimate, within 2 nm), at less cost. ``decompose`` returns None
+where the structure does not hold (end stop, no driven group, a direct load with a lag, clustered
+or ill-conditioned eigenvalues): the caller then takes the general decomposition.
 """
 
 from __future__ import annotations

@@ -8,9 +8,10 @@ relief valves (spool lag). The equations are the plant's (paper eqs. 1-4) with `
 Integrator: exponential Rosenbrock exprb32 (as ``rig_emulator.integrator``, Hochbruck & Ostermann,
 Acta Numerica 2010, section 2.4) on the whole 7-state system: the Jacobian at the start of each
 substep is diagonalised (pressures scaled to position-equivalents C p / A so the matrix is
-balanced), the phi-functions are applied on its eigenvalues, the third-order correction is the
-error estimate. Stiff modes (the 20-50 us mass-damper mode, the oil column, the relief valve) are
-exact at any substep length. End stops and the SafeStop lock are hard stops as in the ideal plant.
+balanced), in closed form where it is an arrowhead (``rig_emulator.arrowhead``), else by numpy;
+the phi-functions are applied on its eigenvalues, the third-order correction is the error
+estimate. Stiff modes (the 20-50 us mass-damper mode, the oil column, the relief valve) are exact
+at any substep length. End stops and the SafeStop lock are hard stops as in the ideal plant.
 """
 
 from __future__ import annotations
