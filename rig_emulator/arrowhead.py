@@ -10,9 +10,10 @@ d: the speed's entry, row, column, the diagonal): the stiff root by Newton from 
 ones from the backward-deflated polynomial, Newton-polished (near a pole on their offset from it)
 and verified. Eigenvectors are closed forms: ``w = (1, c_j / (lambda - d_j))``, ``l = (1, b_j /
 (lambda - d_j))``, ``l . w = F'(lambda)``. The same exprb32 substep as the general 7x7 path (same
-stage, correction and error estimate, within 2 nm), at less cost. ``decompose`` returns None
-where the structure does not hold (end stop, no driven group, a direct load with a lag, clustered
-or ill-conditioned eigenvalues): the caller then takes the general decomposition.
+stage, correction and error estimate; C(x) follows the stroke as a forcing linear in time
+instead of a Jacobian column, within half the local tolerance), at less cost. ``decompose``
+returns None where the structure does not hold (end stop, no driven group, a direct load with a
+lag, clustered or ill-conditioned eigenvalues): the caller then takes the general decomposition.
 """
 
 from __future__ import annotations

@@ -295,7 +295,8 @@ def advance(
             stop = 0  # the net force pulls away from the stop
         k.stop = stop
         sc = scales(k, y[0])
-        hs = min(hs, dt_s - s)
+        rest = dt_s - s
+        hs = rest if hs > 0.8 * rest else hs  # no sliver of a substep at the end
         while True:
             y1, err = step(k, y, hs, sc)
             if err <= tolerance_m or hs <= _MIN_SUBSTEP_S:

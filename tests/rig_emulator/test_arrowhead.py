@@ -75,7 +75,8 @@ def test_the_closed_form_substep_is_the_general_one(rig: str) -> None:
             abs(a - b) * s * (0.1 if i == 1 else 1.0)
             for i, (a, b, s) in enumerate(zip(y_gen, y_fast, scale, strict=True))
         )
-        assert diff < 2e-9, (y, h, y_gen, y_fast)  # m (position-equivalents)
+        # m (position-equivalents): the two differ only in how C(x) follows the stroke
+        assert diff < 0.5 * compressible.DEFAULT_TOLERANCE_M, (y, h, y_gen, y_fast)
         assert e_fast == pytest.approx(e_gen, rel=0.05, abs=1e-11)
     assert fast >= 0.9 * len(samples)  # the closed form really carries the runs
     assert compared > 50
