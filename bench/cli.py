@@ -12,6 +12,7 @@ import os
 import sys
 from pathlib import Path
 
+from protocol.argparsing import SEED, OneLineParser, finite_float
 from protocol.errors import ConfigError, HilError
 
 EXIT_PASS, EXIT_FAIL, EXIT_USAGE, EXIT_ERROR = 0, 1, 2, 3
@@ -35,8 +36,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                        "emulator and the controller, drive the clock, record, judge.")
     p.add_argument("scenario", help="built-in name (see: bench scenarios) or path to a TOML file")
     p.add_argument("--controller", default="lugre",
-                   help="lugre | lugre-tuned | baseline | pid | module:Class | external "
-                   "(default: lugre)")
+                   help="lugre | baseline | lugre-limited | baseline-limited | lugre-tuned | pid | "
+                   "module:Class | external (default: lugre)")
     p.add_argument("--rig", default="emulated", choices=["emulated", "external"],
                    help="start the rig emulator, or use a rig already on the bus")
     p.add_argument("--bus", default="virtual",
@@ -44,23 +45,26 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    "(default: virtual, everything in this process)")
     p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
     p.add_argument("--out", type=Path, help="run folder (default: a new one under recordings/)")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")
+    p.add_argument("--seed", type=SEED, default=0,
+                   help="seed of every random source, 0 to 2**64-1 (default 0)")
     p.add_argument("--arm", action="store_true",
                    help="allow sending on a real CAN interface (required for anything but "
                    "virtual and zenoh)")
     p.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
-    p.add_argument("--latency-s", type=float, default=0.0,
+    p.add_argument("--latency-s", type=finite_float(0.0, 60.0, unit="s"), default=0.0,
                    help="lockstep: delay of the thrust command at the rig (default 0)")
-    p.add_argument("--peer-timeout-s", type=float, default=10.0,
+    p.add_argument("--peer-timeout-s", type=finite_float(0.001, 3600.0, unit="s"), default=10.0,
                    help="liveness guard: a step no peer answered for this long ends the run as "
                    "an error naming who was silent (default 10; never decides a result)")
-    p.add_argument("--startup-timeout-s", type=float, default=60.0,
+    p.add_argument("--startup-timeout-s", type=finite_float(0.001, 3600.0, unit="s"), default=60.0,
                    help="wait this long for the rig and the controller to be ready (default 60)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the run already in the --out folder")
     p.add_argument("--faults", type=Path, help="TOML with a [faults] table, merged over the "
                    "scenario's own")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-report", action="store_true",
+                   help="do not write report.html (bench report) into the run folder")
     p.set_defaults(func=_do_run)
 
 
@@ -69,6 +73,7 @@ def _do_run(args: argparse.Namespace) -> int:
     from bench.runner import RunOptions, run_scenario
     from bench.scenario import load_scenario, with_faults
 
+    _check_run_args(args)
     scenario = load_scenario(args.scenario)
     if args.faults is not None:
         scenario = with_faults(scenario, load_faults_file(args.faults))
@@ -95,7 +100,25 @@ def _do_run(args: argparse.Namespace) -> int:
           f"peak_thrust_kN={_fmt(m.get('peak_thrust_kN'))} "
           f"realtime_factor={s.get('realtime_factor')}")
     print(f"folder: {result.folder}")
+    if not args.no_report:
+        from bench.report import write_report_safely
+
+        write_report_safely(result.folder)
     return result.exit_code
+
+
+def _check_run_args(args: argparse.Namespace) -> None:
+    """What argparse cannot see: the run folder and a real interface must be usable."""
+    from protocol import bus as bus_mod
+
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise ConfigError(f"--out {args.out}: is a file; give a folder (new, or empty)")
+    if args.out is not None and not args.out.exists():
+        parent = next((p for p in args.out.parents if p.exists()), None)
+        if parent is not None and not parent.is_dir():
+            raise ConfigError(f"--out {args.out}: {parent} is a file, not a folder")
+    if bus_mod.is_real_interface(args.bus) and args.arm:  # can the interface be opened at all?
+        bus_mod.open_bus(args.bus, arm=False, role="bench").shutdown()
 
 
 def _fmt(x: float | None) -> str:
@@ -118,12 +141,14 @@ def _do_scenarios(args: argparse.Namespace) -> int:
 def _add_campaign(sub: argparse._SubParsersAction) -> None:
     from bench.campaign import add_arguments
 
-    p = sub.add_parser("campaign", help="run a matrix of runs on Dask, collect the results",
-                       description="Run every cell of a campaign FILE (scenarios x controllers x "
-                       "seeds x plants) as one bench run each, on a LocalCluster or an existing "
-                       "Dask cluster; write results.parquet/.csv, junit.xml and report.html. "
-                       "Exit 0 all passed, 1 some failed, 2 bad file or options, 3 some could "
-                       "not run.")
+    p = sub.add_parser(
+        "campaign",
+        help="run a matrix of runs on Dask, collect the results",
+        description="Run every cell of a campaign FILE (scenarios x controllers x seeds x "
+        "plants) as one bench run each, on a LocalCluster or an existing Dask cluster; write "
+        "results.parquet/.csv, junit.xml and report.html. Exit 0 all passed, 1 some failed, "
+        "2 bad file or options, 3 some could not run.",
+    )
     add_arguments(p)
     p.set_defaults(func=_do_campaign)
 
@@ -201,10 +226,10 @@ def _version() -> str:
     return f"bench (shield-hil) {package_version()}"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> OneLineParser:
     from bench import runs
 
-    parser = argparse.ArgumentParser(prog="bench", description=DESCRIPTION, epilog=EPILOG)
+    parser = OneLineParser(prog="bench", description=DESCRIPTION, epilog=EPILOG)
     parser.add_argument("--version", action="version", version=_version())
     _add_log_options(parser, top=True)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -214,6 +239,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_campaign(sub)
     _add_node(sub, "rig", "rig_emulator", "rig emulator")
     _add_node(sub, "controller", "controller", "controller")
+    from bench import compare, export, report, reproduce
+
+    for command in (export, report, compare, reproduce):
+        command.add_cli(sub)
     for name, command in sub.choices.items():
         if name not in NODE_COMMANDS:  # the nodes parse their own --log-level
             _add_log_options(command, top=False)
@@ -223,9 +252,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as exit_:
+        args = parser.parse(argv if argv is not None else sys.argv[1:])
+    except SystemExit as exit_:  # --help
         return EXIT_USAGE if exit_.code not in (0, None) else EXIT_PASS
+    except ConfigError as err:
+        print(f"bench: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
     if args.command not in NODE_COMMANDS:  # a node sets up its own logging
         logging.basicConfig(
             level=_log_level(args) or "WARNING",

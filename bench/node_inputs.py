@@ -2,10 +2,11 @@
 
 - The **rig emulator** gets ``rig.toml`` in the run folder: the scenario's rig file with the
   factors of its ``[rig.perturb]`` table applied (:mod:`bench.perturb`); unperturbed, a copy.
-- The **controller** (the DUT) gets its own datasheet, ``controller/configs/<family>.toml``, where
-  the family is the rig file's ``[rig] name`` (``lab``, ``machine``), or the scenario's
-  ``controller_datasheet``. Never the emulator's rig file: the emulated plant may differ from
-  what the DUT believes, as a real one does.
+- The **controller** (the DUT) gets its own datasheet, ``controller/configs/<family>.toml``,
+  where the family is the rig file's ``[rig] name`` up to its first ``-`` (``lab``, ``machine``;
+  ``lab-hydraulic`` is of the ``lab`` family), or the scenario's ``controller_datasheet``. Never
+  the emulator's rig file: the emulated plant may differ from what the DUT believes, as a real
+  one does.
 
 Both are checked with the nodes' own ``--check`` (their public ``main``) in this process, so a
 bad value is a one-line :class:`ConfigError` (exit 2) before anything starts.
@@ -16,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import io
-import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,7 +24,7 @@ from typing import Any
 from bench.perturb import apply_factors, rig_to_toml
 from bench.scenario import Scenario
 from protocol.errors import ConfigError
-from protocol.files import read_text, shipped_or_path
+from protocol.files import read_toml, shipped_names, shipped_or_path
 
 
 def _package_dir(package: str, sub: str) -> Path:
@@ -34,34 +34,44 @@ def _package_dir(package: str, sub: str) -> Path:
     return Path(next(iter(spec.submodule_search_locations))) / sub
 
 
-def _beside(scenario: Scenario, name: str) -> str:
+def rigs_dir() -> Path:
+    """The rig emulator's shipped rig files."""
+    return _package_dir("rig_emulator", "rigs")
+
+
+def configs_dir() -> Path:
+    """The controller's shipped datasheets."""
+    return _package_dir("controller", "configs")
+
+
+def _base(scenario: Scenario) -> Path | None:
     """A path named in a scenario is relative to the scenario file."""
-    if "/" not in name and not name.endswith(".toml") or not scenario.source:
-        return name
-    candidate = Path(scenario.source).parent / name
-    return str(candidate.resolve()) if candidate.is_file() else name
+    return Path(scenario.source).parent if scenario.source else None
 
 
 def rig_source(scenario: Scenario) -> Path:
     """The scenario's rig file (shipped by name, or a path relative to the scenario)."""
-    return shipped_or_path(_beside(scenario, scenario.rig), _package_dir("rig_emulator", "rigs"),
-                           "rig")
+    return shipped_or_path(scenario.rig, rigs_dir(), "rig", base=_base(scenario))
 
 
-def _rig_doc(path: Path) -> dict[str, Any]:
-    try:
-        return tomllib.loads(read_text(path, "rig"))
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"rig {path}: not valid TOML: {err}") from err
+def rig_is_shipped(scenario: Scenario) -> bool:
+    """True when the scenario's rig is a shipped one (every machine with the bench has it)."""
+    return rig_source(scenario).parent == rigs_dir()
+
+
+def rig_document(scenario: Scenario) -> dict[str, Any]:
+    """The scenario's rig file (unperturbed) as a TOML document."""
+    return read_toml(rig_source(scenario), "rig")
 
 
 def write_rig_file(scenario: Scenario, folder: Path) -> Path:
     """``folder/rig.toml``: the emulator's rig file of this run, perturbed as the scenario says."""
     source = rig_source(scenario)
-    doc = apply_factors(_rig_doc(source), scenario.rig_perturb)
+    doc = apply_factors(read_toml(source, "rig"), scenario.rig_perturb)
     factors = ", ".join(f"{k} x {v!r}" for k, v in scenario.rig_perturb.items())
-    header = (f"The emulated rig of this run: {source.name}"
-              + (f", perturbed by the scenario's [rig.perturb]: {factors}" if factors else ""))
+    header = f"The emulated rig of this run: {source.name}" + (
+        f", perturbed by the scenario's [rig.perturb]: {factors}" if factors else ""
+    )
     path = folder / "rig.toml"
     path.write_text(rig_to_toml(doc, header))
     return path
@@ -69,26 +79,47 @@ def write_rig_file(scenario: Scenario, folder: Path) -> Path:
 
 def controller_datasheet(scenario: Scenario) -> str:
     """The DUT's datasheet: the scenario's ``controller_datasheet``, else the rig's family."""
-    configs = _package_dir("controller", "configs")
+    configs = configs_dir()
     if scenario.controller_datasheet:
-        name = _beside(scenario, scenario.controller_datasheet)
-        return str(shipped_or_path(name, configs, "controller datasheet"))
-    rig = _rig_doc(rig_source(scenario)).get("rig", {})
-    family = rig.get("name") if isinstance(rig, dict) else None
-    path = configs / f"{family}.toml"
-    if not isinstance(family, str) or "/" in family or not path.is_file():
-        names = ", ".join(sorted(p.stem for p in configs.glob("*.toml")))
-        raise ConfigError(f"rig {scenario.rig!r} is of family {family!r}, which has no "
-                          f"controller datasheet ({names}); set controller_datasheet in the "
-                          "scenario")
-    return str(path)
+        path = shipped_or_path(
+            scenario.controller_datasheet, configs, "controller datasheet", base=_base(scenario)
+        )
+        return str(path)
+    rig = rig_document(scenario).get("rig", {})
+    rig_name = rig.get("name") if isinstance(rig, dict) else None
+    family = rig_name.split("-")[0] if isinstance(rig_name, str) else None
+    names = ", ".join(shipped_names(configs))
+    if family not in shipped_names(configs):
+        raise ConfigError(
+            f"rig {scenario.rig!r} (named {rig_name!r}) is of family {family!r}, "
+            f"which has no controller datasheet ({names}); set "
+            "controller_datasheet in the scenario"
+        )
+    return str(configs / f"{family}.toml")
 
 
 def check_node(main: Callable[..., int], argv: Sequence[str], who: str) -> None:
-    """Run a node's ``main([... , "--check"])`` here; its one-line complaint as ConfigError."""
+    """Run a node's ``main([... , "--check"])`` here; its one-line complaint (exit 2) as
+    ConfigError. Any other failure (a user's law that crashes while starting: exit 1) is the
+    node's own, and the run will show it."""
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         code = main([*argv, "--check"])
-    if code != 0:
+    if code == 2:
         lines = [line for line in err.getvalue().splitlines() if line.strip()]
         raise ConfigError(lines[-1] if lines else f"the {who} refuses its options (exit {code})")
+
+
+def check_rig_text(text: str, origin: str) -> None:
+    """:class:`ConfigError` unless ``text`` is a rig file the emulator accepts (its ``--check``)."""
+    import tempfile
+
+    from rig_emulator.cli import main
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "rig.toml"
+        path.write_text(text)
+        try:
+            check_node(main, ["--rig", str(path), "--bus", "virtual"], "rig emulator")
+        except ConfigError as err:
+            raise ConfigError(f"{origin}: {str(err).replace(str(path), 'rig.toml')}") from None

@@ -8,9 +8,10 @@ relief valves (spool lag). The equations are the plant's (paper eqs. 1-4) with `
 Integrator: exponential Rosenbrock exprb32 (as ``rig_emulator.integrator``, Hochbruck & Ostermann,
 Acta Numerica 2010, section 2.4) on the whole 7-state system: the Jacobian at the start of each
 substep is diagonalised (pressures scaled to position-equivalents C p / A so the matrix is
-balanced), the phi-functions are applied on its eigenvalues, the third-order correction is the
-error estimate. Stiff modes (the 20-50 us mass-damper mode, the oil column, the relief valve) are
-exact at any substep length. End stops and the SafeStop lock are hard stops as in the ideal plant.
+balanced), in closed form where it is an arrowhead (``rig_emulator.arrowhead``), else by numpy;
+the phi-functions are applied on its eigenvalues, the third-order correction is the error
+estimate. Stiff modes (the 20-50 us mass-damper mode, the oil column, the relief valve) are exact
+at any substep length. End stops and the SafeStop lock are hard stops as in the ideal plant.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rig_emulator import arrowhead
 from rig_emulator import hydraulics as hy
 from rig_emulator.integrator import phis
 from rig_emulator.plant import PlantState
@@ -29,9 +31,9 @@ if TYPE_CHECKING:
     from rig_emulator.params import RigParams
 
 _N = 7
-#: Local error target per substep (m, position-equivalents): 1 nm keeps a 60 s lab run within
-#: 4 nm of Radau (0.4 nm at 0.1 nm per substep, at 1.5-2x the cost).
-DEFAULT_TOLERANCE_M = 1e-9
+#: Local error target per substep (m, position-equivalents): 10 nm keeps a 60 s lab run within
+#: 0.1 um of Radau, 10x inside the 1 um claim (1 nm: 4 nm, at 1.4x the substeps; 30 nm: 0.7 um).
+DEFAULT_TOLERANCE_M = 1e-8
 _MIN_SUBSTEP_S = 1e-7
 _MAX_SUBSTEPS = 20000
 
@@ -172,23 +174,34 @@ def _phi13(hl: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
     return np.array(p1), np.array(p3)
 
 
+#: False: every substep through the general 7x7 eigen-decomposition (the reference path,
+#: ``benchmarks/plant.py`` measures both); True: the arrowhead closed forms where they hold.
+USE_ARROWHEAD = True
+
+
 def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[list[float], float]:
     """One exprb32 substep of length ``h``: the new state and its error estimate (metres)."""
     key = (*y, k.stop, *scale)
     if k.cache is not None and k.cache[0] == key:  # a retried or bisected substep from the same y
-        _, f0, js, sc, lam, vecs, vinv = k.cache
+        _, f0, ah, js, sc, lam, vecs, vinv = k.cache
     else:
         f0, jac = derivative(k, y, jacobian=True)
         assert jac is not None
-        # balance: pressures in position-equivalents (scale[i] m per Pa), unit scale elsewhere
-        sc = np.asarray(scale)
-        js = np.array(jac) * sc[:, None] / sc[None, :]
-        lam, vecs = np.linalg.eig(js)
-        try:
-            vinv = np.linalg.inv(vecs)
-        except np.linalg.LinAlgError:
-            return y, math.inf
-        k.cache = (key, f0, js, sc, lam, vecs, vinv)
+        ah = arrowhead.decompose(k, jac, scale) if USE_ARROWHEAD else None
+        if ah is None:
+            # balance: pressures in position-equivalents (scale[i] m per Pa), unit scale elsewhere
+            sc = np.asarray(scale)
+            js = np.array(jac) * sc[:, None] / sc[None, :]
+            lam, vecs = np.linalg.eig(js)
+            try:
+                vinv = np.linalg.inv(vecs)
+            except np.linalg.LinAlgError:
+                return y, math.inf
+        else:
+            js = sc = lam = vecs = vinv = None
+        k.cache = (key, f0, ah, js, sc, lam, vecs, vinv)
+    if ah is not None:
+        return arrowhead.step(k, ah, y, f0, h, scale, derivative)
     hl = h * lam
     if np.max(hl.real) > 40.0:
         return y, math.inf
@@ -282,7 +295,8 @@ def advance(
             stop = 0  # the net force pulls away from the stop
         k.stop = stop
         sc = scales(k, y[0])
-        hs = min(hs, dt_s - s)
+        rest = dt_s - s
+        hs = rest if hs > 0.8 * rest else hs  # no sliver of a substep at the end
         while True:
             y1, err = step(k, y, hs, sc)
             if err <= tolerance_m or hs <= _MIN_SUBSTEP_S:

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
-import math
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -21,6 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from bench.campaign_file import load_campaign, parse_campaign
 from bench.fault_tables import load_faults_file
 from bench.perturb import apply_factors, parse_factors
 from bench.scenario import load_scenario, parse_scenario
@@ -29,13 +28,17 @@ from controller.config import load_config, parse_config
 from controller.registry import build_loop
 from protocol.bus_faults import load_bus_faults, parse_bus_faults
 from protocol.errors import ConfigError
+from protocol.files import toml_key, toml_value
 from rig_emulator import cli as rig_cli
 from rig_emulator.params import load_rig, parse_rig
 from rig_emulator.plant_faults import load_faults, parse_faults
 
 REPO = Path(__file__).resolve().parents[1]
-FUZZ = settings(max_examples=120, deadline=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+FUZZ = settings(
+    max_examples=120,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 
 SCENARIO = (REPO / "bench" / "scenarios" / "sim3.toml").read_text()
 RIG = (REPO / "rig_emulator" / "rigs" / "lab.toml").read_text()
@@ -64,6 +67,29 @@ from_mm = 225.0
 until_mm = 240.0
 coulomb_scale = 1.5
 """
+CAMPAIGN = """
+name = "fuzz"
+scenarios = ["exp1", "sim3"]
+controllers = ["lugre", "pid"]
+seeds = [1, 2]
+draw_seed = 3
+cell_timeout_s = 600.0
+
+[[perturb]]
+name = "nominal"
+
+[[perturb]]
+name = "soft-friction"
+"friction.sigma2_N_s_per_m" = 0.5
+
+[[perturb]]
+name = "mc"
+draws = 4
+"rig.mass_kg" = [0.8, 1.2]
+
+[faults.bus]
+seed = 3
+"""
 BUS_FAULTS = """
 [faults.bus]
 seed = 3
@@ -85,39 +111,20 @@ def _nested(depth: int) -> Any:
 
 
 NASTY = st.one_of(
-    st.text(max_size=12), st.integers(), st.sampled_from([10**400, -(10**400), 2**64, -1, 0]),
-    st.floats(allow_nan=True, allow_infinity=True), st.booleans(),
+    st.text(max_size=12),
+    st.integers(),
+    st.sampled_from([10**400, -(10**400), 2**64, -1, 0]),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.booleans(),
     st.lists(st.one_of(st.integers(), st.text(max_size=4)), max_size=3),
     st.dictionaries(st.text(min_size=1, max_size=5), st.integers(), max_size=2),
     st.integers(1, 400).map(_nested),
 )
 
 
-def _toml_key(key: str) -> str:
-    return json.dumps(key, ensure_ascii=False).replace("\x7f", "\\u007f")
-
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf") \
-            if math.isinf(value) else repr(value)
-    if isinstance(value, str):
-        return _toml_key(value)
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) \
-            + "}"
-    return _toml_key(str(value))  # dates and times
-
-
 def dump(doc: dict[str, Any]) -> str:
     """Any parsed document back to TOML, every table inline (good enough for fuzzing)."""
-    return "\n".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in doc.items()) + "\n"
+    return "\n".join(f"{toml_key(k)} = {toml_value(v)}" for k, v in doc.items()) + "\n"
 
 
 @st.composite
@@ -171,6 +178,12 @@ def test_scenario_loader(text: str) -> None:
         parse_scenario(s.to_toml(), "resolved.toml")  # what the run folder keeps reads back
 
     one_line(load)
+
+
+@FUZZ
+@given(mutated(CAMPAIGN))
+def test_campaign_loader(text: str) -> None:
+    one_line(lambda: parse_campaign(text, "fuzz.toml"))
 
 
 @FUZZ
@@ -230,16 +243,31 @@ FILE_LOADERS: dict[str, tuple[str, Callable[[str], Any]]] = {
     "datasheet": (DATASHEET, load_config),
     "rig faults": (RIG_FAULTS, load_faults),
     "bus faults": (BUS_FAULTS, load_bus_faults),
-    "--faults": (RIG_FAULTS + BUS_FAULTS.replace("[faults.bus]", "[faults.bus]", 1),
-                 lambda p: load_faults_file(Path(p))),
+    "--faults": (
+        RIG_FAULTS + BUS_FAULTS.replace("[faults.bus]", "[faults.bus]", 1),
+        lambda p: load_faults_file(Path(p)),
+    ),
+    "campaign": (CAMPAIGN, load_campaign),
 }
 
 
 @pytest.mark.parametrize("what", sorted(FILE_LOADERS))
-@settings(max_examples=40, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(edits=st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), min_size=1,
-                      max_size=6))
+def test_a_file_nested_beyond_reason_is_one_line(tmp_path: Path, what: str) -> None:
+    text, loader = FILE_LOADERS[what]
+    path = tmp_path / "deep.toml"
+    path.write_text("deep = " + "[" * 5000 + "]" * 5000 + "\n" + text)
+    with pytest.raises(ConfigError, match="nested too deep") as err:
+        loader(str(path))
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("what", sorted(FILE_LOADERS))
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    edits=st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), min_size=1, max_size=6)
+)
 def test_files_with_bad_bytes(tmp_path: Path, what: str, edits: list[tuple[int, int]]) -> None:
     text, loader = FILE_LOADERS[what]
     path = tmp_path / "fuzz.toml"
@@ -252,8 +280,11 @@ def test_a_latin1_file_names_the_byte_and_the_fix(tmp_path: Path, what: str) -> 
     text, loader = FILE_LOADERS[what]
     path = tmp_path / "latin1.toml"
     path.write_bytes(("# Vortrieb: Schildmaschine, Gerät\n" + text).encode("latin-1"))
-    with pytest.raises(ConfigError, match=r"not UTF-8 text \(byte \d+: b'\\xe4'\); save it as "
-                                          r"UTF-8") as err:
+    with pytest.raises(
+        ConfigError,
+        match=r"not UTF-8 text \(byte \d+: b'\\xe4'\); save it as "
+        r"UTF-8",
+    ) as err:
         loader(str(path))
     assert "\n" not in str(err.value)
 
@@ -265,9 +296,27 @@ def _main(main: Callable[..., int], argv: list[str]) -> tuple[int, str]:
     return code, err.getvalue()
 
 
-ARG = st.one_of(st.sampled_from(["nan", "inf", "-inf", "-1", "1e400", "9" * 50, "", "x",
-                                 "0x10", "\udcff", "a\x00b", "lab", "machine", "1"]),
-                st.text(max_size=10))
+ARG = st.one_of(
+    st.sampled_from(
+        [
+            "nan",
+            "inf",
+            "-inf",
+            "-1",
+            "1e400",
+            "9" * 50,
+            "",
+            "x",
+            "0x10",
+            "\udcff",
+            "a\x00b",
+            "lab",
+            "machine",
+            "1",
+        ]
+    ),
+    st.text(max_size=10),
+)
 RIG_OPTIONS = ["--rig", "--start-position-mm", "--latency-s", "--seed", "--faults", "--log-level"]
 CTL_OPTIONS = ["--law", "--datasheet", "--gains", "--velocity", "--log-level"]
 

@@ -29,8 +29,9 @@ class _Base:
     def initial_state(self, measurement: Measurement, reference: Reference) -> int:
         return 0
 
-    def step(self, state: int, measurement: Measurement,
-             reference: Reference) -> tuple[int, Command]:
+    def step(
+        self, state: int, measurement: Measurement, reference: Reference
+    ) -> tuple[int, Command]:
         if state >= GOOD_STEPS:
             return state + 1, self.misbehave()
         return state + 1, Command(0.3 * self.plant.thrust_max_N)
@@ -93,3 +94,10 @@ class FailsToStart(_Base):
     @classmethod
     def from_config(cls, plant: PlantSpec, gains: Mapping[str, Any]) -> _Base:
         os._exit(4)
+
+
+class EatsMemory(_Base):
+    """Asks for 64 GiB at once: the law host's memory bound refuses it (MemoryError)."""
+
+    def misbehave(self) -> Any:
+        return Command(float(len(bytearray(64 << 30))))

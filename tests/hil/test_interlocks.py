@@ -28,7 +28,7 @@ def _decoded(folder: Path, name: str) -> list[dict]:
 
 
 def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -> None:
-    run = hil.run("exp1", controller="lugre", bus=hil.processes_bus,
+    run = hil.run("exp1", controller="lugre-limited", bus=hil.processes_bus,
                   faults={"bus": {"node": [{"node": "controller", "crash_after_frames": 2000}]}})
     assert run.summary["processes"]["controller"]["exit_code"] == -signal.SIGKILL
     last_cmd = max(int(c["Step"]) for c in _decoded(run.folder, "ThrustCmd"))
@@ -41,7 +41,7 @@ def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -
 
 
 def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hil) -> None:
-    run = hil.run("exp1", controller="lugre", bus=hil.processes_bus,
+    run = hil.run("exp1", controller="lugre-limited", bus=hil.processes_bus,
                   faults={"bus": {"node": [{"node": "rig", "crash_after_frames": 3000}]}})
     assert run.summary["processes"]["rig"]["exit_code"] == -signal.SIGKILL
     last_feedback = max(int(f["Step"]) for f in _decoded(run.folder, "RigFeedback"))
@@ -102,23 +102,23 @@ def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> No
 
 @pytest.mark.hardware
 def test_an_armed_session_reaches_the_real_interface(hil_bus: str) -> None:
-    """Runs only with --hil-bus <interface>:<channel> --hil-arm: the armed session may send."""
+    """Runs only with --hil-bus <interface>:<channel> --hil-arm. Unarmed, a send is refused;
+    armed, the frame goes out and the interface itself hands it back (receive_own_messages)."""
     from protocol.bus import open_bus
+    from protocol.errors import NotArmedError
 
+    msg = codec.Transmitter().message("Heartbeat_Bench", {
+        "NodeState": "Ready", "AliveCounter": 0, "Reason": "None", "CrcErrors": 0,
+        "CounterErrors": 0, "RejectedFrames": 0})
+    with open_bus(hil_bus, arm=False, role="bench") as bus, pytest.raises(NotArmedError):
+        bus.send(msg)
     with open_bus(hil_bus, arm=True, role="bench", receive_own_messages=True) as bus:
-        sent = codec.Transmitter().message("Heartbeat_Bench", {
-            "NodeState": "Ready", "AliveCounter": 0, "Reason": "None", "CrcErrors": 0,
-            "CounterErrors": 0, "RejectedFrames": 0})
-        bus.send(sent)
-        deadline = time.monotonic() + 5.0  # liveness only: the interface gives it back at once
-        back = None
-        while back is None and time.monotonic() < deadline:
-            msg = bus.recv(timeout=0.5)
-            if msg is not None and msg.arbitration_id == sent.arbitration_id \
-                    and getattr(msg, "is_rx", True) is False:
-                back = msg
-        assert back is not None, f"{hil_bus}: the frame never went out"
-        assert bytes(back.data) == bytes(sent.data)
+        bus.send(msg)
+        echo = bus.recv(timeout=2.0)  # liveness guard only
+        while echo is not None and echo.arbitration_id != msg.arbitration_id:
+            echo = bus.recv(timeout=2.0)
+    assert echo is not None, f"{hil_bus} did not hand the sent frame back"
+    assert bytes(echo.data) == bytes(msg.data)
 
 
 def test_a_real_interface_without_arming_sends_nothing_and_says_how(tmp_path: Path) -> None:
