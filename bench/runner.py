@@ -242,6 +242,10 @@ class BenchRun:
     def execute(self) -> RunResult:
         o = self.options
         started = time.perf_counter()
+        # the inputs first: a bad one is one ConfigError line (exit 2) before any node starts
+        rig_file = self._write_inputs()
+        self.bounds = load_bounds(rig_file)
+        self.nodes = self._make_nodes(rig_file)
         self.summary_file.reserve(with_outcome(self._summary_base(), "running", []))
         with _sigterm_raises():
             try:
@@ -277,9 +281,6 @@ class BenchRun:
 
     def _run(self) -> None:
         s, o = self.scenario, self.options
-        rig_file = self._write_inputs()
-        self.bounds = load_bounds(rig_file)
-        self.nodes = self._make_nodes(rig_file)
         try:  # a zenoh run gets its own authenticated mesh; the bench's bus is its hub
             self.mesh = bus_mod.make_run_mesh(self.bus_spec,
                                               roster=("bench", "rig", "controller"),

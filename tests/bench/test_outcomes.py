@@ -233,21 +233,12 @@ def test_out_holding_a_run_is_refused_unless_overwrite(tmp_path: Path) -> None:
 
 
 def test_a_bad_input_found_only_by_a_node_is_a_config_error(tmp_path: Path) -> None:
-    proc = _bench(
-        "run",
-        "exp1",
-        "--controller",
-        "no_such_module_xyz:Law",
-        "--out",
-        str(tmp_path / "run"),
-        "--quiet",
-        "--no-rrd",
-        timeout=120,
-    )
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    s = _summary(tmp_path / "run")
-    assert s["outcome"] == "config-error" and "no_such_module_xyz" in s["reasons"][0], s
-    assert "Traceback" not in proc.stderr
+    proc = _bench("run", "exp1", "--controller", "no_such_module_xyz:Law", "--out",
+                  str(tmp_path / "run"), "--quiet", "--no-rrd", timeout=120)
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr  # checked before any node starts
+    assert "no_such_module_xyz" in lines[0] and "Traceback" not in proc.stderr
+    assert not (tmp_path / "run" / "summary.json").exists()  # no run took place
 
 
 def test_a_silent_peer_at_start_up_is_an_error_naming_it(tmp_path: Path) -> None:
