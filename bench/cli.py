@@ -31,40 +31,73 @@ NODE_COMMANDS = {"rig": "rig_emulator", "controller": "controller"}
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("run", help="run a scenario against the rig and judge it",
-                       description="Run SCENARIO (a built-in name or a TOML path): start the rig "
-                       "emulator and the controller, drive the clock, record, judge.")
+    p = sub.add_parser(
+        "run",
+        help="run a scenario against the rig and judge it",
+        description="Run SCENARIO (a built-in name or a TOML path): start the rig "
+        "emulator and the controller, drive the clock, record, judge.",
+    )
     p.add_argument("scenario", help="built-in name (see: bench scenarios) or path to a TOML file")
-    p.add_argument("--controller", default="lugre",
-                   help="lugre | baseline | lugre-limited | baseline-limited | lugre-tuned | pid | "
-                   "module:Class | external (default: lugre)")
-    p.add_argument("--rig", default="emulated", choices=["emulated", "external"],
-                   help="start the rig emulator, or use a rig already on the bus")
-    p.add_argument("--bus", default="virtual",
-                   help="virtual | zenoh[:<channel>] | <python-can interface>:<channel> "
-                   "(default: virtual, everything in this process)")
+    p.add_argument(
+        "--controller",
+        default="lugre",
+        help="lugre | baseline | lugre-limited | baseline-limited | lugre-tuned | pid | "
+        "module:Class | external (default: lugre)",
+    )
+    p.add_argument(
+        "--rig",
+        default="emulated",
+        choices=["emulated", "external"],
+        help="start the rig emulator, or use a rig already on the bus",
+    )
+    p.add_argument(
+        "--bus",
+        default="virtual",
+        help="virtual | zenoh[:<channel>] | <python-can interface>:<channel> "
+        "(default: virtual, everything in this process)",
+    )
     p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
     p.add_argument("--out", type=Path, help="run folder (default: a new one under recordings/)")
-    p.add_argument("--seed", type=SEED, default=0,
-                   help="seed of every random source, 0 to 2**64-1 (default 0)")
-    p.add_argument("--arm", action="store_true",
-                   help="allow sending on a real CAN interface (required for anything but "
-                   "virtual and zenoh)")
+    p.add_argument(
+        "--seed", type=SEED, default=0, help="seed of every random source, 0 to 2**64-1 (default 0)"
+    )
+    p.add_argument(
+        "--arm",
+        action="store_true",
+        help="allow sending on a real CAN interface (required for anything but virtual and zenoh)",
+    )
     p.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
-    p.add_argument("--latency-s", type=finite_float(0.0, 60.0, unit="s"), default=0.0,
-                   help="lockstep: delay of the thrust command at the rig (default 0)")
-    p.add_argument("--peer-timeout-s", type=finite_float(0.001, 3600.0, unit="s"), default=10.0,
-                   help="liveness guard: a step no peer answered for this long ends the run as "
-                   "an error naming who was silent (default 10; never decides a result)")
-    p.add_argument("--startup-timeout-s", type=finite_float(0.001, 3600.0, unit="s"), default=60.0,
-                   help="wait this long for the rig and the controller to be ready (default 60)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace the run already in the --out folder")
-    p.add_argument("--faults", type=Path, help="TOML with a [faults] table, merged over the "
-                   "scenario's own")
+    p.add_argument(
+        "--latency-s",
+        type=finite_float(0.0, 60.0, unit="s"),
+        default=0.0,
+        help="lockstep: delay of the thrust command at the rig (default 0)",
+    )
+    p.add_argument(
+        "--peer-timeout-s",
+        type=finite_float(0.001, 3600.0, unit="s"),
+        default=10.0,
+        help="liveness guard: a step no peer answered for this long ends the run as "
+        "an error naming who was silent (default 10; never decides a result)",
+    )
+    p.add_argument(
+        "--startup-timeout-s",
+        type=finite_float(0.001, 3600.0, unit="s"),
+        default=60.0,
+        help="wait this long for the rig and the controller to be ready (default 60)",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace the run already in the --out folder"
+    )
+    p.add_argument(
+        "--faults", type=Path, help="TOML with a [faults] table, merged over the scenario's own"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--no-report", action="store_true",
-                   help="do not write report.html (bench report) into the run folder")
+    p.add_argument(
+        "--no-report",
+        action="store_true",
+        help="do not write report.html (bench report) into the run folder",
+    )
     p.set_defaults(func=_do_run)
 
 
@@ -78,14 +111,25 @@ def _do_run(args: argparse.Namespace) -> int:
     if args.faults is not None:
         scenario = with_faults(scenario, load_faults_file(args.faults))
     options = RunOptions(
-        controller=args.controller, rig=args.rig, bus=args.bus, mode=args.mode, out=args.out,
-        seed=args.seed, arm=args.arm, record_rrd=not args.no_rrd,
-        command_latency_s=args.latency_s, peer_timeout_s=args.peer_timeout_s,
-        startup_timeout_s=args.startup_timeout_s, overwrite=args.overwrite,
+        controller=args.controller,
+        rig=args.rig,
+        bus=args.bus,
+        mode=args.mode,
+        out=args.out,
+        seed=args.seed,
+        arm=args.arm,
+        record_rrd=not args.no_rrd,
+        command_latency_s=args.latency_s,
+        peer_timeout_s=args.peer_timeout_s,
+        startup_timeout_s=args.startup_timeout_s,
+        overwrite=args.overwrite,
         progress=not args.quiet and sys.stderr.isatty(),
     )
-    print(f"bench: running {scenario.name} with {options.controller} on {options.bus} "
-          f"({options.mode})", flush=True)
+    print(
+        f"bench: running {scenario.name} with {options.controller} on {options.bus} "
+        f"({options.mode})",
+        flush=True,
+    )
     result = run_scenario(scenario, options)
     s = result.summary
     m = s["metrics"]
@@ -94,11 +138,13 @@ def _do_run(args: argparse.Namespace) -> int:
         print(f"  - {failure}")
         if s["outcome"] in ("config-error", "error"):
             print(f"bench: {s['outcome']}: {failure}", file=sys.stderr)
-    print(f"  settle_time_s={m.get('settle_time_s')} "
-          f"final_error_mm={_fmt(m.get('final_error_mm'))} "
-          f"max_error_mm={_fmt(m.get('max_error_mm'))} "
-          f"peak_thrust_kN={_fmt(m.get('peak_thrust_kN'))} "
-          f"realtime_factor={s.get('realtime_factor')}")
+    print(
+        f"  settle_time_s={m.get('settle_time_s')} "
+        f"final_error_mm={_fmt(m.get('final_error_mm'))} "
+        f"max_error_mm={_fmt(m.get('max_error_mm'))} "
+        f"peak_thrust_kN={_fmt(m.get('peak_thrust_kN'))} "
+        f"realtime_factor={s.get('realtime_factor')}"
+    )
     print(f"folder: {result.folder}")
     if not args.no_report:
         from bench.report import write_report_safely
@@ -160,8 +206,12 @@ def _do_campaign(args: argparse.Namespace) -> int:
 
 
 def _add_node(sub: argparse._SubParsersAction, name: str, module: str, what: str) -> None:
-    p = sub.add_parser(name, help=f"start the {what} alone (its own options follow)",
-                       add_help=False, prefix_chars="\0")
+    p = sub.add_parser(
+        name,
+        help=f"start the {what} alone (its own options follow)",
+        add_help=False,
+        prefix_chars="\0",
+    )
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(func=lambda args: _do_node(name, args.rest, _log_level(args)))
 
@@ -241,11 +291,11 @@ def build_parser() -> OneLineParser:
     _add_node(sub, "controller", "controller", "controller")
     from bench import compare, export, report, reproduce
 
-    for command in (export, report, compare, reproduce):
-        command.add_cli(sub)
-    for name, command in sub.choices.items():
+    for module in (export, report, compare, reproduce):
+        module.add_cli(sub)
+    for name, command_parser in sub.choices.items():
         if name not in NODE_COMMANDS:  # the nodes parse their own --log-level
-            _add_log_options(command, top=False)
+            _add_log_options(command_parser, top=False)
     return parser
 
 

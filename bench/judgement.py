@@ -19,25 +19,35 @@ from bench.summary import frames_section, safety_section, stats
 NO_REPORT: dict[str, Any] = {"foreign_frames": {}, "foreign_sources": {}, "shed_frames": 0}
 
 
-def judge_run(scenario: Scenario, loop: BenchLoop, recorder: Recorder, bounds: RigBounds,
-              folder: Path, *, realtime: bool, last_step: int,
-              problems: Sequence[tuple[str, str]],
-              bus_report: dict[str, Any] | None) -> tuple[dict[str, Any], str, list[str],
-                                                          dict[str, Any]]:
+def judge_run(
+    scenario: Scenario,
+    loop: BenchLoop,
+    recorder: Recorder,
+    bounds: RigBounds,
+    folder: Path,
+    *,
+    realtime: bool,
+    last_step: int,
+    problems: Sequence[tuple[str, str]],
+    bus_report: dict[str, Any] | None,
+) -> tuple[dict[str, Any], str, list[str], dict[str, Any]]:
     """``(metrics, outcome, reasons, summary sections)``; writes ``series.npz`` and the derived
     series of the recording."""
     s = scenario
     ev = loop.ev
     found = list(loop.problems) + list(problems)
-    series = series_mod.build(s, ev.data, bounds, last_step, loop.clock.latency_ms,
-                              loop.clock.jitter_ms)
+    series = series_mod.build(
+        s, ev.data, bounds, last_step, loop.clock.latency_ms, loop.clock.jitter_ms
+    )
     for k in range(len(series["step"])):
         for name in ("reference_mm", "error_mm", "thrust_kN"):
             value = float(series[name][k])
             if math.isfinite(value):
                 recorder.derived(name, k, value)
-    for name, values in (("command_latency_ms", loop.clock.latency_ms),
-                         ("sync_jitter_ms", loop.clock.jitter_ms)):
+    for name, values in (
+        ("command_latency_ms", loop.clock.latency_ms),
+        ("sync_jitter_ms", loop.clock.jitter_ms),
+    ):
         for k, v in values.items():
             recorder.derived(name, k, v)
     try:
@@ -45,36 +55,65 @@ def judge_run(scenario: Scenario, loop: BenchLoop, recorder: Recorder, bounds: R
     except OSError as err:
         found.append(("error", f"the bench cannot write the run: {err}"))
     metrics = compute_metrics(
-        series["t_s"], series["error_mm"], position_mm=series["position_mm"],
-        thrust_kN=series["thrust_kN"], saturation=series["saturation"],
+        series["t_s"],
+        series["error_mm"],
+        position_mm=series["position_mm"],
+        thrust_kN=series["thrust_kN"],
+        saturation=series["saturation"],
         dut_reference_offset_mm=series["dut_desired_mm"] - series["reference_mm"],
         latency_ms=series["command_latency_ms"] if realtime else None,
-        jitter_ms=series["sync_jitter_ms"] if realtime else None)
+        jitter_ms=series["sync_jitter_ms"] if realtime else None,
+    )
     security = bus_report or NO_REPORT
     for name, count in sorted(security["foreign_frames"].items()):
         sources = ", ".join(security["foreign_sources"].get(name, ["?"]))
-        found.append(("error", f"foreign frames on {name} from session {sources} "
-                      f"({count} dropped): the run is invalid"))
+        found.append(
+            (
+                "error",
+                f"foreign frames on {name} from session {sources} "
+                f"({count} dropped): the run is invalid",
+            )
+        )
     if security["shed_frames"]:
-        found.append(("error", f"the bench's receive queue overflowed: "
-                      f"{security['shed_frames']} frames shed"))
+        found.append(
+            (
+                "error",
+                f"the bench's receive queue overflowed: {security['shed_frames']} frames shed",
+            )
+        )
     if last_step >= 0 and ev.last_feedback_step < 0 and not found:
         found.append(("error", "no rig feedback arrived"))
     thrust = {k: float(v) for k, v in enumerate(series["thrust_kN"]) if math.isfinite(v)}
-    sensor = stuck_encoder(ev.data.position_mm, ev.data.thrust_active, ev.data.end_stop,
-                           thrust, ev.data.load_kN, bounds.stiction_force_N * 1e-3)
-    findings = Findings(safe_stop=ev.safe_stop_step is not None, dut_fault=ev.dut_fault,
-                        sensor_fault=sensor, problems=tuple(found), realtime=realtime,
-                        period_s=s.period_s)
+    sensor = stuck_encoder(
+        ev.data.position_mm,
+        ev.data.thrust_active,
+        ev.data.end_stop,
+        thrust,
+        ev.data.load_kN,
+        bounds.stiction_force_N * 1e-3,
+    )
+    findings = Findings(
+        safe_stop=ev.safe_stop_step is not None,
+        dut_fault=ev.dut_fault,
+        sensor_fault=sensor,
+        problems=tuple(found),
+        realtime=realtime,
+        period_s=s.period_s,
+    )
     outcome, reasons = judge(metrics, s.expect, findings)
     sections = {
         "frames": frames_section(loop.sent, loop.received, recorder, loop.clock.missed_steps),
-        "timing": {"command_latency_ms": stats(loop.clock.latency_ms.values()),
-                   "sync_jitter_ms": stats(loop.clock.jitter_ms.values())},
+        "timing": {
+            "command_latency_ms": stats(loop.clock.latency_ms.values()),
+            "sync_jitter_ms": stats(loop.clock.jitter_ms.values()),
+        },
         "security": security,
         "safety": safety_section(ev.safe_stop_step, ev.safe_stop_reason, s.period_s),
-        "dut": {"last_state": ev.peers.get("controller"),
-                "last_reason": ev.peer_reason.get("controller"), "fault": ev.dut_fault},
+        "dut": {
+            "last_state": ev.peers.get("controller"),
+            "last_reason": ev.peer_reason.get("controller"),
+            "fault": ev.dut_fault,
+        },
         "ended_early": loop.ended_early,
         "notes": list(loop.notes),
     }

@@ -202,8 +202,9 @@ class BenchLoop:
         while time.perf_counter() < deadline:
             self.heartbeat("Ready")
             known = wanted <= set(self.ev.peers)  # then listen the whole 0.1 s (preflight)
-            self.pump(time.perf_counter() + 0.1,
-                      None if known else (lambda: wanted <= set(self.ev.peers)))
+            self.pump(
+                time.perf_counter() + 0.1, None if known else (lambda: wanted <= set(self.ev.peers))
+            )
             self.check_nodes()
             if self.ev.foreign_bench:
                 raise RunAbortError("error", f"another bench started on the bus {self.channel!r}")

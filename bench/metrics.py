@@ -100,18 +100,20 @@ def compute_metrics(
     t, e = t_all[ok], e_all[ok]
     latency = np.asarray([] if latency_ms is None else latency_ms, dtype=float)
     jitter = np.asarray([] if jitter_ms is None else jitter_ms, dtype=float)
-    timing = {"command_latency_ms_p99": _round(_percentile(latency, 99), TIME_MS),
-              "sync_jitter_ms_max": _round(float(np.max(jitter)) if jitter.size else None,
-                                           TIME_MS)}
+    timing = {
+        "command_latency_ms_p99": _round(_percentile(latency, 99), TIME_MS),
+        "sync_jitter_ms_max": _round(float(np.max(jitter)) if jitter.size else None, TIME_MS),
+    }
     if e.size == 0:
-        return Metrics(None, None, None, None, None, None, None, None, 0, None, None, None,
-                       **timing)
+        return Metrics(
+            None, None, None, None, None, None, None, None, 0, None, None, None, **timing
+        )
     settle_idx = _stays_inside(e, SETTLE_BAND_MM)
     site_idx = _stays_inside(e, SITE_TOLERANCE_MM)
     window = t >= t[-1] - FINAL_WINDOW_S + 1e-9
     after = e[settle_idx:] if settle_idx is not None else None
     first_in = np.flatnonzero(np.abs(e) < SETTLE_BAND_MM)
-    after_first = e[first_in[0]:] if first_in.size else None
+    after_first = e[first_in[0] :] if first_in.size else None
     peak = None
     if thrust_kN is not None and np.isfinite(thrust_kN).any():
         peak = float(np.nanmax(np.abs(thrust_kN)))
@@ -139,9 +141,11 @@ def compute_metrics(
         final_error_mm=_round(np.mean(np.abs(e[window])), LENGTH_MM),
         rms_error_mm=None if after is None else _round(np.sqrt(np.mean(after**2)), LENGTH_MM),
         max_error_mm=_round(np.max(np.abs(e)), LENGTH_MM),
-        max_error_after_settle_mm=None if after is None else _round(np.max(np.abs(after)),
-                                                                    LENGTH_MM),
-        max_error_after_first_settle_mm=None if after_first is None
+        max_error_after_settle_mm=None
+        if after is None
+        else _round(np.max(np.abs(after)), LENGTH_MM),
+        max_error_after_first_settle_mm=None
+        if after_first is None
         else _round(np.max(np.abs(after_first)), LENGTH_MM),
         peak_thrust_kN=_round(peak, FORCE_KN),
         saturated_fraction=_round(sat_fraction, FRACTION),
@@ -179,9 +183,14 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
         limit = findings.period_s * 1e3 if limit is None else limit
         jitter = metrics.sync_jitter_ms_max
         if jitter is not None and jitter > limit:
-            reasons.append(("error", f"the bench overran: a sync went out {jitter:.4g} ms late, "
-                            f"beyond its limit {limit:g} ms (sync_jitter_ms_max); the realtime "
-                            "run is invalid"))
+            reasons.append(
+                (
+                    "error",
+                    f"the bench overran: a sync went out {jitter:.4g} ms late, "
+                    f"beyond its limit {limit:g} ms (sync_jitter_ms_max); the realtime "
+                    "run is invalid",
+                )
+            )
     if any(kind in ("error", "config-error") for kind, _ in reasons):
         return _worst(reasons)  # an invalid run: its figures judge nobody
 
@@ -198,8 +207,12 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
 
     check("settle_time_s", metrics.settle_time_s, expect.settle_time_s_max, "s")
     check("final_error_mm", metrics.final_error_mm, expect.final_error_mm_max, "mm")
-    check("max_error_after_settle_mm", metrics.max_error_after_settle_mm,
-          expect.max_error_after_settle_mm_max, "mm")
+    check(
+        "max_error_after_settle_mm",
+        metrics.max_error_after_settle_mm,
+        expect.max_error_after_settle_mm_max,
+        "mm",
+    )
     check("rms_error_mm", metrics.rms_error_mm, expect.rms_error_mm_max, "mm")
     check("saturated_fraction", metrics.saturated_fraction, expect.saturated_fraction_max, "")
     if findings.safe_stop and not expect.safe_stop:
@@ -213,13 +226,21 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
     if not expect.safe_stop and not findings.safe_stop:
         if metrics.max_error_after_first_settle_mm is None and metrics.max_error_mm is not None:
             fail(f"the error never came inside the {SETTLE_BAND_MM} mm settle band")
-        elif metrics.max_error_after_first_settle_mm is not None \
-                and metrics.max_error_after_first_settle_mm > SITE_TOLERANCE_MM:
-            fail(f"|e| reached {metrics.max_error_after_first_settle_mm:.4g} mm after it first "
-                 f"settled, beyond the {SITE_TOLERANCE_MM} mm site tolerance")
+        elif (
+            metrics.max_error_after_first_settle_mm is not None
+            and metrics.max_error_after_first_settle_mm > SITE_TOLERANCE_MM
+        ):
+            fail(
+                f"|e| reached {metrics.max_error_after_first_settle_mm:.4g} mm after it first "
+                f"settled, beyond the {SITE_TOLERANCE_MM} mm site tolerance"
+            )
     if findings.realtime:
-        check("command_latency_ms_p99", metrics.command_latency_ms_p99,
-              expect.command_latency_ms_p99_max, "ms")
+        check(
+            "command_latency_ms_p99",
+            metrics.command_latency_ms_p99,
+            expect.command_latency_ms_p99_max,
+            "ms",
+        )
     return _worst(reasons)
 
 
@@ -231,10 +252,16 @@ def _worst(reasons: list[tuple[str, str]]) -> tuple[str, list[str]]:
     return outcome, [text for _, text in reasons]
 
 
-def stuck_encoder(position_mm: dict[int, float], active: dict[int, int],
-                  end_stop: dict[int, bool], thrust_kN: dict[int, float],
-                  load_kN: dict[int, float], stiction_kN: float,
-                  window: int = 12, margin: float = 1.2) -> str | None:
+def stuck_encoder(
+    position_mm: dict[int, float],
+    active: dict[int, int],
+    end_stop: dict[int, bool],
+    thrust_kN: dict[int, float],
+    load_kN: dict[int, float],
+    stiction_kN: float,
+    window: int = 12,
+    margin: float = 1.2,
+) -> str | None:
     """A sensor fault, from the evidence: the encoder reading frozen for ``window`` steps while
     the rig applied a commanded thrust that differs from the load by more than ``margin`` times
     the static friction F_S (no friction can hold the machine then: it must move)."""
@@ -243,8 +270,13 @@ def stuck_encoder(position_mm: dict[int, float], active: dict[int, int],
         x = position_mm[k]
         u = thrust_kN.get(k - 1)  # the command applied during the period before sample k
         f = load_kN.get(k)
-        pushed = (u is not None and f is not None and active.get(k) == 1
-                  and not end_stop.get(k, False) and abs(u - f) > margin * stiction_kN)
+        pushed = (
+            u is not None
+            and f is not None
+            and active.get(k) == 1
+            and not end_stop.get(k, False)
+            and abs(u - f) > margin * stiction_kN
+        )
         if pushed and x == run_value:
             count += 1
         elif pushed:
@@ -253,8 +285,10 @@ def stuck_encoder(position_mm: dict[int, float], active: dict[int, int],
             run_start, run_value, count = None, None, 0
         if count >= window and run_start is not None:
             assert u is not None and f is not None
-            return (f"sensor fault: the encoder reads {x:.3f} mm from step {run_start} to {k} "
-                    f"while the commanded thrust ({u:.0f} kN) and the load ({f:.0f} kN) differ "
-                    f"by more than the static friction ({stiction_kN:.0f} kN) can hold: the "
-                    "encoder is stuck")
+            return (
+                f"sensor fault: the encoder reads {x:.3f} mm from step {run_start} to {k} "
+                f"while the commanded thrust ({u:.0f} kN) and the load ({f:.0f} kN) differ "
+                f"by more than the static friction ({stiction_kN:.0f} kN) can hold: the "
+                "encoder is stuck"
+            )
     return None

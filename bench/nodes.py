@@ -60,8 +60,14 @@ class Node:
 class ProcessNode(Node):
     """A node as its own OS process; its stdout and stderr go to ``log_path``."""
 
-    def __init__(self, name: str, argv: Sequence[str], log_path: Path,
-                 env: dict[str, str] | None = None, pass_fds: Sequence[int] = ()) -> None:
+    def __init__(
+        self,
+        name: str,
+        argv: Sequence[str],
+        log_path: Path,
+        env: dict[str, str] | None = None,
+        pass_fds: Sequence[int] = (),
+    ) -> None:
         self.name = name
         self.argv = list(argv)
         self.log_path = Path(log_path)
@@ -74,8 +80,12 @@ class ProcessNode(Node):
         self._log = open(self.log_path, "ab")  # closed in stop()
         env = {**os.environ, "PYTHONUNBUFFERED": "1", **self.env}
         self._proc = subprocess.Popen(
-            self.argv, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            env=env, pass_fds=self.pass_fds,
+            self.argv,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            pass_fds=self.pass_fds,
         )
 
     @property
@@ -149,7 +159,6 @@ class ThreadNode(Node):
                 self._thread.join(timeout_s)
         return self.poll()
 
-
     def last_line(self) -> str:
         return ""  # in this process: the node printed its reason on this process's stderr
 
@@ -165,12 +174,29 @@ def wait_all(nodes: Sequence[Node], timeout_s: float) -> None:
         node.stop(max(0.1, deadline - time.monotonic()))
 
 
-def rig_args(scenario: Any, rig_file: str, bus: str, *, seed: int, latency_s: float,
-             faults_file: Path | None = None) -> list[str]:
+def rig_args(
+    scenario: Any,
+    rig_file: str,
+    bus: str,
+    *,
+    seed: int,
+    latency_s: float,
+    faults_file: Path | None = None,
+) -> list[str]:
     """Command line of the rig emulator for ``scenario``."""
-    args = ["--rig", rig_file, "--bus", bus, "--start-position-mm",
-            repr(scenario.start_position_mm), "--seed", str(seed), "--latency-s", repr(latency_s),
-            "--exit-on-stop"]
+    args = [
+        "--rig",
+        rig_file,
+        "--bus",
+        bus,
+        "--start-position-mm",
+        repr(scenario.start_position_mm),
+        "--seed",
+        str(seed),
+        "--latency-s",
+        repr(latency_s),
+        "--exit-on-stop",
+    ]
     if faults_file is not None:
         args += ["--faults", str(faults_file)]
     return args
@@ -181,8 +207,9 @@ def controller_args(law: str, datasheet: str, bus: str) -> list[str]:
     return ["--law", law, "--datasheet", datasheet, "--bus", bus, "--exit-on-stop"]
 
 
-def make_nodes(plans: Sequence[tuple[str, str, list[str]]], *, in_process: bool,
-               folder: Path) -> list[Node]:
+def make_nodes(
+    plans: Sequence[tuple[str, str, list[str]]], *, in_process: bool, folder: Path
+) -> list[Node]:
     """``(name, module, argv)`` each as a thread (virtual bus) or an OS process (logs in folder)."""
     made: list[Node] = []
     for name, module, args in plans:

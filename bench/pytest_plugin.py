@@ -32,14 +32,27 @@ from protocol.bus import is_real_interface, parse_bus_spec
 
 def pytest_addoption(parser: pytest.Parser) -> None:
     group = parser.getgroup("shield_hil", "Shield HIL bench")
-    group.addoption("--hil-bus", default="virtual",
-                    help="bus of the HIL runs: virtual | zenoh | <interface>:<channel>")
-    group.addoption("--hil-mode", default="lockstep", choices=["lockstep", "realtime"],
-                    help="lockstep (deterministic, fast) or realtime (80 ms of wall clock)")
-    group.addoption("--hil-arm", action="store_true",
-                    help="allow sending on a real CAN interface (nothing is sent without it)")
-    group.addoption("--hil-realtime", action="store_true",
-                    help="also run the tests marked realtime in a lockstep session")
+    group.addoption(
+        "--hil-bus",
+        default="virtual",
+        help="bus of the HIL runs: virtual | zenoh | <interface>:<channel>",
+    )
+    group.addoption(
+        "--hil-mode",
+        default="lockstep",
+        choices=["lockstep", "realtime"],
+        help="lockstep (deterministic, fast) or realtime (80 ms of wall clock)",
+    )
+    group.addoption(
+        "--hil-arm",
+        action="store_true",
+        help="allow sending on a real CAN interface (nothing is sent without it)",
+    )
+    group.addoption(
+        "--hil-realtime",
+        action="store_true",
+        help="also run the tests marked realtime in a lockstep session",
+    )
     group.addoption("--hil-out", default=None, help="keep every run folder under this directory")
 
 
@@ -56,11 +69,17 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     armed = config.getoption("--hil-arm")
     for item in items:
         if "realtime" in item.keywords and not realtime:
-            item.add_marker(pytest.mark.skip(
-                reason="needs the wall clock: run with --hil-mode realtime or --hil-realtime"))
+            item.add_marker(
+                pytest.mark.skip(
+                    reason="needs the wall clock: run with --hil-mode realtime or --hil-realtime"
+                )
+            )
         if "hardware" in item.keywords and not (real and armed):
-            why = "needs --hil-bus <interface>:<channel> of a real CAN interface" if not real \
+            why = (
+                "needs --hil-bus <interface>:<channel> of a real CAN interface"
+                if not real
                 else "needs --hil-arm to send on the real interface"
+            )
             item.add_marker(pytest.mark.skip(reason=why))
 
 
@@ -136,10 +155,18 @@ class Hil:
             changes["expect"] = Expect(**changes["expect"])
         return replace(scenario, **changes)
 
-    def run(self, scenario: str | Scenario, *, controller: str = "lugre",
-            faults: dict[str, Any] | None = None, mode: str | None = None,
-            seed: int | None = None, expect: dict[str, Any] | None = None,
-            bus: str | None = None, **options: Any) -> HilRun:
+    def run(
+        self,
+        scenario: str | Scenario,
+        *,
+        controller: str = "lugre",
+        faults: dict[str, Any] | None = None,
+        mode: str | None = None,
+        seed: int | None = None,
+        expect: dict[str, Any] | None = None,
+        bus: str | None = None,
+        **options: Any,
+    ) -> HilRun:
         """Run ``scenario`` (name, path or :class:`Scenario`) and return the :class:`HilRun`."""
         if isinstance(scenario, str):
             scenario = load_scenario(scenario)
@@ -149,9 +176,15 @@ class Hil:
             scenario = replace(scenario, expect=Expect(**expect))
         law = controller.replace(":", "_").replace(".", "_")
         folder = self.out / f"{scenario.name}_{law}_{uuid.uuid4().hex[:6]}"
-        run_options = RunOptions(controller=controller, bus=self._bus_for_run(bus),
-                                 mode=mode or self.mode, out=folder, arm=self.arm,
-                                 seed=self.seed if seed is None else seed, **options)
+        run_options = RunOptions(
+            controller=controller,
+            bus=self._bus_for_run(bus),
+            mode=mode or self.mode,
+            out=folder,
+            arm=self.arm,
+            seed=self.seed if seed is None else seed,
+            **options,
+        )
         return HilRun(run_scenario(scenario, run_options))
 
 
@@ -162,8 +195,12 @@ def hil(request: pytest.FixtureRequest, tmp_path: Path) -> Hil:
     out_opt = config.getoption("--hil-out")
     out = Path(out_opt) / request.node.name if out_opt else tmp_path
     out.mkdir(parents=True, exist_ok=True)
-    return Hil(bus=config.getoption("--hil-bus"), mode=config.getoption("--hil-mode"),
-               arm=config.getoption("--hil-arm"), out=out)
+    return Hil(
+        bus=config.getoption("--hil-bus"),
+        mode=config.getoption("--hil-mode"),
+        arm=config.getoption("--hil-arm"),
+        out=out,
+    )
 
 
 @pytest.fixture
@@ -184,16 +221,18 @@ class NodeUnderTest:
         return self.node.poll() is None
 
 
-def _node_fixture(request: pytest.FixtureRequest, tmp_path: Path, module: str,
-                  args: list[str]) -> Any:
+def _node_fixture(
+    request: pytest.FixtureRequest, tmp_path: Path, module: str, args: list[str]
+) -> Any:
     from bench.nodes import ProcessNode, python_module
 
     bus = request.config.getoption("--hil-bus")
     if parse_bus_spec(bus).interface == "virtual":  # a node of its own needs a real bus
         bus = f"zenoh:hil_{uuid.uuid4().hex[:8]}"
     arm = ["--arm"] if request.config.getoption("--hil-arm") and is_real_interface(bus) else []
-    node = ProcessNode(module, python_module(module, [*args, "--bus", bus, *arm]),
-                       tmp_path / f"{module}.log")
+    node = ProcessNode(
+        module, python_module(module, [*args, "--bus", bus, *arm]), tmp_path / f"{module}.log"
+    )
     node.start()
     return NodeUnderTest(bus, node)
 
@@ -214,7 +253,8 @@ def hil_rig(request: pytest.FixtureRequest, tmp_path: Path):
 def hil_controller(request: pytest.FixtureRequest, tmp_path: Path):
     """A controller (``lugre`` unless parametrised) as its own OS process; the test is the rest."""
     law = getattr(request, "param", "lugre")
-    handle = _node_fixture(request, tmp_path, "controller",
-                           ["--law", law, "--rig", "lab", "--exit-on-stop"])
+    handle = _node_fixture(
+        request, tmp_path, "controller", ["--law", law, "--rig", "lab", "--exit-on-stop"]
+    )
     yield handle
     handle.node.stop(5.0)

@@ -25,8 +25,9 @@ class Reference:
     :param period_s: the step period T (changes take effect on the step grid).
     """
 
-    def __init__(self, start_mm: float, speeds: Sequence[tuple[float, float]],
-                 period_s: float) -> None:
+    def __init__(
+        self, start_mm: float, speeds: Sequence[tuple[float, float]], period_s: float
+    ) -> None:
         self._segments: list[tuple[float, float, float]] = []  # (t_i, r(t_i), v_i)
         x, t_prev, v_prev = float(start_mm), 0.0, float(speeds[0][1])
         self._segments.append((0.0, x, v_prev))

@@ -48,8 +48,7 @@ from protocol.errors import ConfigError
 
 LOG = logging.getLogger(__name__)
 
-CONTROLLERS = ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited",
-               "pid")
+CONTROLLERS = ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited", "pid")
 MODES = ("lockstep", "realtime")
 RIGS = ("emulated", "external")
 START_TOLERANCE_MM = 0.5  # --rig external: how far from the scenario's start the rig may be
@@ -85,17 +84,24 @@ class RunOptions:
             )
         for name in ("peer_timeout_s", "startup_timeout_s"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) \
-                    or not math.isfinite(value) or not 0 < value <= 3600:
-                raise ConfigError(f"--{name.replace('_', '-')} {value!r}: expected seconds "
-                                  "in (0, 3600]")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not math.isfinite(value)
+                or not 0 < value <= 3600
+            ):
+                raise ConfigError(
+                    f"--{name.replace('_', '-')} {value!r}: expected seconds in (0, 3600]"
+                )
         if not (math.isfinite(self.command_latency_s) and 0 <= self.command_latency_s <= 10):
-            raise ConfigError(f"--latency-s {self.command_latency_s!r}: expected seconds in "
-                              "[0, 10]")
+            raise ConfigError(
+                f"--latency-s {self.command_latency_s!r}: expected seconds in [0, 10]"
+            )
         if bus_mod.is_real_interface(self.bus) and not self.arm:  # also rejects a bad spec
             raise ConfigError(
                 f"--bus {self.bus} is a real CAN interface: nothing is sent to it without --arm "
-                "(pass --arm once the rig is ready; in pytest, --hil-arm)")
+                "(pass --arm once the rig is ready; in pytest, --hil-arm)"
+            )
 
 
 @dataclass
@@ -149,8 +155,9 @@ class BenchRun:
         self.bus_spec = folder_mod.resolve_bus(options.bus, self.run_id)
         if scenario.faults:
             check_faults(scenario.faults, scenario.source or "faults")
-        self.folder = folder_mod.run_folder(scenario.name, options.controller, options.out,
-                                            overwrite=options.overwrite)
+        self.folder = folder_mod.run_folder(
+            scenario.name, options.controller, options.out, overwrite=options.overwrite
+        )
         self.summary_file = folder_mod.SummaryFile(self.folder)
         self.db = codec.load()
         self.nodes: list[nodes_mod.Node] = []
@@ -179,8 +186,10 @@ class BenchRun:
             if faults.get("bus"):
                 bus_faults = parse_bus_faults(faults["bus"], default_seed=self.options.seed)
                 if self._in_process and any(n.crash_after_frames >= 0 for n in bus_faults.nodes):
-                    raise ConfigError("faults.bus.node.crash_after_frames kills a process: it "
-                                      "needs a bus between processes (--bus zenoh), not virtual")
+                    raise ConfigError(
+                        "faults.bus.node.crash_after_frames kills a process: it "
+                        "needs a bus between processes (--bus zenoh), not virtual"
+                    )
                 self._bus_faults_path = path
         return node_inputs.write_rig_file(s, self.folder)  # perturbed as the scenario says
 
@@ -193,8 +202,11 @@ class BenchRun:
         if self._bus_faults_path is None:
             return self.bus_spec
         p = bus_mod.parse_bus_spec(self.bus_spec)
-        extra = (("faults", str(self._bus_faults_path)), ("fault_role", role),
-                 ("fault_seed", str(self.options.seed)))
+        extra = (
+            ("faults", str(self._bus_faults_path)),
+            ("fault_role", role),
+            ("fault_seed", str(self.options.seed)),
+        )
         return str(bus_mod.BusSpec(p.interface, p.channel, p.options + extra))
 
     def _make_nodes(self, rig_file: Path) -> list[nodes_mod.Node]:
@@ -206,13 +218,32 @@ class BenchRun:
             if rig_faults:
                 faults_file = self.folder / "rig_faults.toml"
                 faults_file.write_text("\n".join(faults_to_toml(rig_faults, "faults")) + "\n")
-            plans.append(("rig", "rig_emulator", nodes_mod.rig_args(
-                self.scenario, str(rig_file), self._node_bus("rig"), seed=o.seed,
-                latency_s=o.command_latency_s, faults_file=faults_file)))
+            plans.append(
+                (
+                    "rig",
+                    "rig_emulator",
+                    nodes_mod.rig_args(
+                        self.scenario,
+                        str(rig_file),
+                        self._node_bus("rig"),
+                        seed=o.seed,
+                        latency_s=o.command_latency_s,
+                        faults_file=faults_file,
+                    ),
+                )
+            )
         if o.controller != "external":
-            plans.append(("controller", "controller", nodes_mod.controller_args(
-                o.controller, node_inputs.controller_datasheet(self.scenario),
-                self._node_bus("controller"))))
+            plans.append(
+                (
+                    "controller",
+                    "controller",
+                    nodes_mod.controller_args(
+                        o.controller,
+                        node_inputs.controller_datasheet(self.scenario),
+                        self._node_bus("controller"),
+                    ),
+                )
+            )
         for _, module, args in plans:  # a bad input is a ConfigError before any node starts
             main = importlib.import_module(f"{module}.cli").main
             node_inputs.check_node(main, args, module)
@@ -232,9 +263,11 @@ class BenchRun:
         at = float(status["EncoderPosition"])
         start = self.scenario.start_position_mm
         if abs(at - start) > START_TOLERANCE_MM:
-            return (f"rig at the start position: it is at {at:.3f} mm, the scenario starts at "
-                    f"{start:.3f} mm (tolerance {START_TOLERANCE_MM} mm); move it there first "
-                    f"(an emulated rig: bench rig --start-position-mm {start})")
+            return (
+                f"rig at the start position: it is at {at:.3f} mm, the scenario starts at "
+                f"{start:.3f} mm (tolerance {START_TOLERANCE_MM} mm); move it there first "
+                f"(an emulated rig: bench rig --start-position-mm {start})"
+            )
         return None
 
     # -- the run ------------------------------------------------------------------------------
@@ -256,8 +289,9 @@ class BenchRun:
                 self.problems.append(("config-error", str(err)))
             except KeyboardInterrupt:
                 self.interrupted = True
-                self.problems.append(("error", f"interrupted by the user (SIGINT) at step "
-                                      f"{self._step_now()}"))
+                self.problems.append(
+                    ("error", f"interrupted by the user (SIGINT) at step {self._step_now()}")
+                )
             except Terminated:
                 self.interrupted = True
                 self.problems.append(("error", f"terminated (SIGTERM) at step {self._step_now()}"))
@@ -265,8 +299,9 @@ class BenchRun:
                 self.problems.append(("error", f"the bench cannot write the run: {err}"))
             except Exception as err:  # a bug of the bench: the run is invalid, and says why
                 LOG.error("bench internal error\n%s", traceback.format_exc())
-                self.problems.append(("error", f"bench internal error: {type(err).__name__}: "
-                                      f"{err}"))
+                self.problems.append(
+                    ("error", f"bench internal error: {type(err).__name__}: {err}")
+                )
             finally:
                 self._finish()
             summary = self._summary(time.perf_counter() - started)
@@ -282,23 +317,42 @@ class BenchRun:
     def _run(self) -> None:
         s, o = self.scenario, self.options
         try:  # a zenoh run gets its own authenticated mesh; the bench's bus is its hub
-            self.mesh = bus_mod.make_run_mesh(self.bus_spec,
-                                              roster=("bench", "rig", "controller"),
-                                              started=[n.name for n in self.nodes])
+            self.mesh = bus_mod.make_run_mesh(
+                self.bus_spec,
+                roster=("bench", "rig", "controller"),
+                started=[n.name for n in self.nodes],
+            )
         except ConfigError as err:  # the channel is taken: the run already there goes on
             raise RunAbortError("error", f"another run is on the bus: {err}") from err
-        self.bus = bus_mod.open_bus(self._node_bus("bench"), arm=o.arm, role="bench",
-                                    receive_own_messages=True)
-        self.recorder = Recorder(self.folder, run_name=f"{s.name} / {o.controller}",
-                                 recording_id=uuid.uuid4().hex, period_s=s.period_s,
-                                 rrd=o.record_rrd, db=self.db,
-                                 simulated_time=o.mode == "lockstep")
+        self.bus = bus_mod.open_bus(
+            self._node_bus("bench"), arm=o.arm, role="bench", receive_own_messages=True
+        )
+        self.recorder = Recorder(
+            self.folder,
+            run_name=f"{s.name} / {o.controller}",
+            recording_id=uuid.uuid4().hex,
+            period_s=s.period_s,
+            rrd=o.record_rrd,
+            db=self.db,
+            simulated_time=o.mode == "lockstep",
+        )
         if s.faults:
-            self.recorder.event(0, f"faults injected in this run (seed {o.seed}): "
-                                f"{json.dumps(s.faults, sort_keys=True)}", "WARN")
-        self.loop = BenchLoop(s, self.bus, self.recorder, mode=o.mode, nodes=[],
-                              peer_timeout_s=o.peer_timeout_s, on_step=self._progress,
-                              channel=bus_mod.parse_bus_spec(self.bus_spec).channel)
+            self.recorder.event(
+                0,
+                f"faults injected in this run (seed {o.seed}): "
+                f"{json.dumps(s.faults, sort_keys=True)}",
+                "WARN",
+            )
+        self.loop = BenchLoop(
+            s,
+            self.bus,
+            self.recorder,
+            mode=o.mode,
+            nodes=[],
+            peer_timeout_s=o.peer_timeout_s,
+            on_step=self._progress,
+            channel=bus_mod.parse_bus_spec(self.bus_spec).channel,
+        )
         self.loop.listen_for_other_bench()  # before anything is sent or started
         self.loop.nodes = self.nodes
         for node in self.nodes:
@@ -325,8 +379,12 @@ class BenchRun:
         bar = "#" * int(30 * k / max(1, s.steps))
         x = self.loop.ev.data.position_mm.get(k)
         err = "" if x is None else f"e = {x - s.reference_mm(t_s):+8.3f} mm"
-        print(f"\r[{bar:<30}] {t_s:6.1f}/{s.duration_s:.1f} s  {err}", end="", flush=True,
-              file=sys.stderr)
+        print(
+            f"\r[{bar:<30}] {t_s:6.1f}/{s.duration_s:.1f} s  {err}",
+            end="",
+            flush=True,
+            file=sys.stderr,
+        )
 
     def _finish(self) -> None:
         """Stop the nodes, close the bus; never raises (a second Ctrl-C is recorded)."""
@@ -353,20 +411,41 @@ class BenchRun:
 
     def _summary_base(self) -> dict[str, Any]:
         s, o = self.scenario, self.options
-        return {"scenario": s.name, "description": s.description, "controller": o.controller,
-                "rig": s.rig, "rig_source": o.rig, "bus": self.bus_spec, "mode": o.mode,
-                "seed": o.seed, "period_s": s.period_s, "duration_s": s.duration_s,
-                "folder": str(self.folder), "metrics": {}}
+        return {
+            "scenario": s.name,
+            "description": s.description,
+            "controller": o.controller,
+            "rig": s.rig,
+            "rig_source": o.rig,
+            "bus": self.bus_spec,
+            "mode": o.mode,
+            "seed": o.seed,
+            "period_s": s.period_s,
+            "duration_s": s.duration_s,
+            "folder": str(self.folder),
+            "metrics": {},
+        }
 
     def _judge(self) -> tuple[dict[str, Any], str, list[str], dict[str, Any]]:
         if self.loop is None or self.recorder is None:
             problems = list(self.problems) or [("error", "the run never started")]
-            outcome, reasons = judge(compute_metrics(np.zeros(0), np.zeros(0)),
-                                     self.scenario.expect, Findings(problems=tuple(problems)))
+            outcome, reasons = judge(
+                compute_metrics(np.zeros(0), np.zeros(0)),
+                self.scenario.expect,
+                Findings(problems=tuple(problems)),
+            )
             return {}, outcome, reasons, {}
-        return judge_run(self.scenario, self.loop, self.recorder, self.bounds, self.folder,
-                         realtime=self.options.mode == "realtime", last_step=self._last_step,
-                         problems=self.problems, bus_report=self.bus_report)
+        return judge_run(
+            self.scenario,
+            self.loop,
+            self.recorder,
+            self.bounds,
+            self.folder,
+            realtime=self.options.mode == "realtime",
+            last_step=self._last_step,
+            problems=self.problems,
+            bus_report=self.bus_report,
+        )
 
     def _summary(self, wall_s: float) -> dict[str, Any]:
         s = self.scenario
@@ -376,7 +455,8 @@ class BenchRun:
             LOG.error("judging the run failed\n%s", traceback.format_exc())
             metrics, outcome, sections = {}, "error", {}
             reasons = [text for _, text in self.problems] + [
-                f"bench internal error while judging: {type(err).__name__}: {err}"]
+                f"bench internal error while judging: {type(err).__name__}: {err}"
+            ]
         if self.recorder is not None:
             with contextlib.suppress(Exception):
                 self.recorder.close()
@@ -385,23 +465,30 @@ class BenchRun:
         sim_s = max(0, self._last_step) * s.period_s
         loop_wall = self._loop_wall_s or wall_s
         summary = self._summary_base()
-        summary.update({
-            "steps": steps_run,
-            "wall_s": round(wall_s, 4),
-            "loop_wall_s": round(loop_wall, 4),
-            "realtime_factor": round(sim_s / loop_wall, 2) if loop_wall > 0 else None,
-            "metrics": metrics,
-            **sections,
-            "processes": {
-                n.name: {"pid": n.pid, "exit_code": self.exit_codes.get(n.name),
-                         "died_at_step": next((d.step for d in self.loop.deaths
-                                               if d.node == n.name), None)
-                         if self.loop is not None else None}
-                for n in self.nodes
-            },
-            "interrupted": self.interrupted,
-            "files": sorted(p.name for p in self.folder.iterdir() if p.suffix != ".tmp"),
-        })
+        summary.update(
+            {
+                "steps": steps_run,
+                "wall_s": round(wall_s, 4),
+                "loop_wall_s": round(loop_wall, 4),
+                "realtime_factor": round(sim_s / loop_wall, 2) if loop_wall > 0 else None,
+                "metrics": metrics,
+                **sections,
+                "processes": {
+                    n.name: {
+                        "pid": n.pid,
+                        "exit_code": self.exit_codes.get(n.name),
+                        "died_at_step": next(
+                            (d.step for d in self.loop.deaths if d.node == n.name), None
+                        )
+                        if self.loop is not None
+                        else None,
+                    }
+                    for n in self.nodes
+                },
+                "interrupted": self.interrupted,
+                "files": sorted(p.name for p in self.folder.iterdir() if p.suffix != ".tmp"),
+            }
+        )
         return with_outcome(summary, outcome, reasons)
 
 

@@ -115,8 +115,6 @@ class Expect:
     max_error_after_settle_mm_max: float | None = None
     rms_error_mm_max: float | None = None
     saturated_fraction_max: float | None = None
-    command_latency_ms_p99_max: float | None = None
-    sync_jitter_ms_max: float | None = None
     safe_stop: bool = False
     command_latency_ms_p99_max: float | None = None  # realtime only
     sync_jitter_ms_max: float | None = None  # realtime only: beyond it the bench overran (error)
@@ -159,8 +157,9 @@ class Scenario:
         :mod:`bench.reference` (docs/hil.md), what the bench judges the controller against."""
         from bench.reference import Reference
 
-        return Reference(self.trajectory_start_mm, [(s.at_s, s.mm_per_s) for s in self.speeds],
-                         self.period_s).mm(t_s)
+        return Reference(
+            self.trajectory_start_mm, [(s.at_s, s.mm_per_s) for s in self.speeds], self.period_s
+        ).mm(t_s)
 
     def load_kN(self, t_s: float, position_mm: float | None, triggered: dict[int, float]) -> float:
         """The soil load (kN) at ``t_s``: changes by time, or from the moment the rig reached a

@@ -51,8 +51,15 @@ from protocol import codec
 LOG = logging.getLogger(__name__)
 
 STALE_PERIODS = 3
-RECEIVES = ("BenchSync", "RigFeedback", "RigPressures", "OperatorSetpoint", "Heartbeat_Rig",
-            "Heartbeat_Bench", "Status_Rig")
+RECEIVES = (
+    "BenchSync",
+    "RigFeedback",
+    "RigPressures",
+    "OperatorSetpoint",
+    "Heartbeat_Rig",
+    "Heartbeat_Bench",
+    "Status_Rig",
+)
 _MM = 1e-3
 
 
@@ -69,8 +76,14 @@ class ControllerNode:
     :param period_s: period until a BenchSync tells otherwise.
     """
 
-    def __init__(self, loop: ControlLoop, group_mask: int, *, period_s: float = 0.08,
-                 db: codec.ProtocolDatabase | None = None) -> None:
+    def __init__(
+        self,
+        loop: ControlLoop,
+        group_mask: int,
+        *,
+        period_s: float = 0.08,
+        db: codec.ProtocolDatabase | None = None,
+    ) -> None:
         self.loop = loop
         self.group_mask = int(group_mask)
         self.db = db or codec.load()
@@ -124,8 +137,9 @@ class ControllerNode:
             return self._on_feedback(sig, now_s)
         if decoded.name == "OperatorSetpoint":
             self._on_setpoint(sig)
-        elif decoded.name == "RigPressures" or (decoded.name == "Status_Rig"
-                                                and int(sig["Answered"]) == 1):
+        elif decoded.name == "RigPressures" or (
+            decoded.name == "Status_Rig" and int(sig["Answered"]) == 1
+        ):
             return self._on_rig_answered(int(sig["Step"]), now_s)
         return []
 
@@ -138,8 +152,9 @@ class ControllerNode:
         held = self._held_feedback
         if held is not None and full_step(int(held[0]["Step"]), reference) >= j:
             return []  # it arrived before its sync: not lost
-        if (self.answered is not None and j <= self.answered) or \
-                (self.last_feedback_step is not None and j <= self.last_feedback_step):
+        if (self.answered is not None and j <= self.answered) or (
+            self.last_feedback_step is not None and j <= self.last_feedback_step
+        ):
             return []
         if self.sync_step is not None and j > self.sync_step + 1:
             return []  # a step this node has not seen synced: nothing to prove yet
@@ -150,25 +165,41 @@ class ControllerNode:
         """``Status_Controller``: the last step this node answered in the run."""
         self._last_status_wall_s = now_s
         answered = self.answered is not None
-        return self.tx.message("Status_Controller", {
-            "NodeState": self.state, "Step": codec.step16(self.answered or 0),
-            "Answered": int(answered)})
+        return self.tx.message(
+            "Status_Controller",
+            {
+                "NodeState": self.state,
+                "Step": codec.step16(self.answered or 0),
+                "Answered": int(answered),
+            },
+        )
 
     def poll(self, now_s: float) -> list[can.Message]:
         """Wall-clock duties: the heartbeat while no BenchSync drives it, realtime staleness."""
         if self.state == "Init":
             self._set("Ready", "None")
         out: list[can.Message] = []
-        if (self.running and self.mode == "Realtime" and self.last_feedback_wall_s is not None
-                and now_s - self.last_feedback_wall_s > STALE_PERIODS * self.period_s):
-            self._latch("Fault", "FeedbackStale",
-                        f"no RigFeedback for {now_s - self.last_feedback_wall_s:.3f} s (realtime)")
-        sync_quiet = (self.last_sync_wall_s is None
-                      or now_s - self.last_sync_wall_s > 1.5 * self.period_s)
+        if (
+            self.running
+            and self.mode == "Realtime"
+            and self.last_feedback_wall_s is not None
+            and now_s - self.last_feedback_wall_s > STALE_PERIODS * self.period_s
+        ):
+            self._latch(
+                "Fault",
+                "FeedbackStale",
+                f"no RigFeedback for {now_s - self.last_feedback_wall_s:.3f} s (realtime)",
+            )
+        sync_quiet = (
+            self.last_sync_wall_s is None or now_s - self.last_sync_wall_s > 1.5 * self.period_s
+        )
         if sync_quiet and now_s - self._last_hb_wall_s >= self.period_s:
             out.append(self._heartbeat(now_s))
-        if self.mode == "Lockstep" and self.answered is not None \
-                and now_s - self._last_status_wall_s >= self.period_s:
+        if (
+            self.mode == "Lockstep"
+            and self.answered is not None
+            and now_s - self._last_status_wall_s >= self.period_s
+        ):
             out.append(self.status(now_s))  # waiting: repeat the proof (timing only)
         return out
 
@@ -207,8 +238,9 @@ class ControllerNode:
         if self.running:
             last = self.last_feedback_step if self.last_feedback_step is not None else k - 1
             if (k - 1) - last >= STALE_PERIODS:
-                self._latch("Fault", "FeedbackStale",
-                            f"no RigFeedback since step {last} at BenchSync({k})")
+                self._latch(
+                    "Fault", "FeedbackStale", f"no RigFeedback since step {last} at BenchSync({k})"
+                )
         out = [self._heartbeat(now_s)]
         held, self._held_feedback = self._held_feedback, None
         if held is not None:  # a RigFeedback that overtook this sync
@@ -219,8 +251,9 @@ class ControllerNode:
         reference = self.sync_step if self.sync_step is not None else int(sig["Step"])
         k = full_step(int(sig["Step"]), reference)
         if self.sync_step is not None and (
-                (self.last_feedback_step is not None and k <= self.last_feedback_step)
-                or (self.answered is not None and k <= self.answered)):
+            (self.last_feedback_step is not None and k <= self.last_feedback_step)
+            or (self.answered is not None and k <= self.answered)
+        ):
             self.rejected_extra += 1  # old or repeated feedback, or one already proven lost
             return []
         if self.sync_step is not None and k > self.sync_step + 1:
@@ -243,11 +276,17 @@ class ControllerNode:
         t_s = k * self.period_s
         if self.running and self.rig_state in ("SafeStop", "Fault") and self.enabled_steps > 0:
             self._latch("SafeStop", "RigSafeStop", f"the rig reports {self.rig_state} at step {k}")
-        if (not self.running and self.run_request and not self.require_release
-                and self.state in ("Ready", "Init") and self.start_position_m is not None
-                and self.desired_speed_m_per_s is not None):
-            self.loop_state = self.loop.start(t_s, self.start_position_m,
-                                              self.desired_speed_m_per_s)
+        if (
+            not self.running
+            and self.run_request
+            and not self.require_release
+            and self.state in ("Ready", "Init")
+            and self.start_position_m is not None
+            and self.desired_speed_m_per_s is not None
+        ):
+            self.loop_state = self.loop.start(
+                t_s, self.start_position_m, self.desired_speed_m_per_s
+            )
             self.enabled_steps = 0
             self._set("Running", "None")
         if not self.running or self.loop_state is None:
@@ -261,14 +300,19 @@ class ControllerNode:
         except Exception as err:  # a law's bug must stop the thrust, never the node
             LOG.error("control step failed at step %d: %s: %s", k, type(err).__name__, err)
             LOG.debug("the failed control step", exc_info=True)
-            self._latch("Fault", getattr(err, "node_reason", "InternalError"),
-                        f"{type(err).__name__}: {err}")
+            self._latch(
+                "Fault",
+                getattr(err, "node_reason", "InternalError"),
+                f"{type(err).__name__}: {err}",
+            )
             return [self._thrust(k, enable=False, pressure_Pa=0.0)]
         self.loop_state = state
         self.last_output = out
         self.enabled_steps += 1
-        return [self._thrust(k, enable=True, pressure_Pa=out.pressure_Pa),
-                *self._diagnostics(out, k)]
+        return [
+            self._thrust(k, enable=True, pressure_Pa=out.pressure_Pa),
+            *self._diagnostics(out, k),
+        ]
 
     # ---- state --------------------------------------------------------------------------------
 
@@ -289,14 +333,25 @@ class ControllerNode:
 
     def _thrust(self, k: int, *, enable: bool, pressure_Pa: float) -> can.Message:
         mpa = min(max(pressure_Pa * 1e-6, 0.0), 40.0) if enable else 0.0
-        return self.tx.message("ThrustCmd", {"ThrustEnable": int(enable), "Step": codec.step16(k),
-                                             "ThrustPressure": mpa, "GroupMask": self.group_mask})
+        return self.tx.message(
+            "ThrustCmd",
+            {
+                "ThrustEnable": int(enable),
+                "Step": codec.step16(k),
+                "ThrustPressure": mpa,
+                "GroupMask": self.group_mask,
+            },
+        )
 
     def _diag_ranges(self) -> dict[str, tuple[float, float]]:
         message = self.db.message("ControllerDiag")
-        return {s.name: (s.minimum if s.minimum is not None else -math.inf,
-                         s.maximum if s.maximum is not None else math.inf)
-                for s in message.signals}
+        return {
+            s.name: (
+                s.minimum if s.minimum is not None else -math.inf,
+                s.maximum if s.maximum is not None else math.inf,
+            )
+            for s in message.signals
+        }
 
     def _value(self, name: str, value: float) -> float:
         lo, hi = self._ranges[name]
@@ -310,41 +365,86 @@ class ControllerNode:
         r = out.reference
         v = self._value
         groups: tuple[tuple[str, dict[str, Any]], ...] = (
-            ("Trajectory", {"DesiredPosition": v("DesiredPosition", r.x_d_m / _MM),
-                            "DesiredSpeed": v("DesiredSpeed", r.v_d_m_per_s / _MM)}),
-            ("Errors", {"PositionError": v("PositionError",
-                                           (out.measurement.position_m - r.x_d_m) / _MM),
-                        "SpeedError": v("SpeedError", d.speed_error_m_per_s / _MM)}),
-            ("Forces", {"ThrustForce": v("ThrustForce", out.thrust_N * 1e-3),
-                        "LoadEstimate": v("LoadEstimate", d.load_estimate_N * 1e-3)}),
-            ("Friction", {"FrictionEstimate": v("FrictionEstimate", d.friction_estimate_N * 1e-3),
-                          "BristleEstimate": v("BristleEstimate", d.bristle_estimate_m * 1e6)}),
-            ("Parameters", {"J1Estimate": v("J1Estimate", d.j1_estimate_N_per_m * 1e-6),
-                            "J2Estimate": v("J2Estimate", d.j2_estimate_N_s_per_m * 1e-6)}),
-            ("State", {"VelocityEstimate": v("VelocityEstimate",
-                                             out.measurement.velocity_m_per_s / _MM),
-                       "ThrustSaturation": out.saturation,
-                       "AdaptationFrozen": int(bool(d.adaptation_frozen))}),
+            (
+                "Trajectory",
+                {
+                    "DesiredPosition": v("DesiredPosition", r.x_d_m / _MM),
+                    "DesiredSpeed": v("DesiredSpeed", r.v_d_m_per_s / _MM),
+                },
+            ),
+            (
+                "Errors",
+                {
+                    "PositionError": v(
+                        "PositionError", (out.measurement.position_m - r.x_d_m) / _MM
+                    ),
+                    "SpeedError": v("SpeedError", d.speed_error_m_per_s / _MM),
+                },
+            ),
+            (
+                "Forces",
+                {
+                    "ThrustForce": v("ThrustForce", out.thrust_N * 1e-3),
+                    "LoadEstimate": v("LoadEstimate", d.load_estimate_N * 1e-3),
+                },
+            ),
+            (
+                "Friction",
+                {
+                    "FrictionEstimate": v("FrictionEstimate", d.friction_estimate_N * 1e-3),
+                    "BristleEstimate": v("BristleEstimate", d.bristle_estimate_m * 1e6),
+                },
+            ),
+            (
+                "Parameters",
+                {
+                    "J1Estimate": v("J1Estimate", d.j1_estimate_N_per_m * 1e-6),
+                    "J2Estimate": v("J2Estimate", d.j2_estimate_N_s_per_m * 1e-6),
+                },
+            ),
+            (
+                "State",
+                {
+                    "VelocityEstimate": v(
+                        "VelocityEstimate", out.measurement.velocity_m_per_s / _MM
+                    ),
+                    "ThrustSaturation": out.saturation,
+                    "AdaptationFrozen": int(bool(d.adaptation_frozen)),
+                },
+            ),
         )
         step4 = k % 16  # lets the bench tell the step even when ThrustCmd(k) was lost
-        return [self.tx.message("ControllerDiag", {"DiagMux": mux, "DiagStep": step4, **signals})
-                for mux, signals in groups]
+        return [
+            self.tx.message("ControllerDiag", {"DiagMux": mux, "DiagStep": step4, **signals})
+            for mux, signals in groups
+        ]
 
     def _heartbeat(self, now_s: float) -> can.Message:
         st = self.rx.stats
-        msg = self.tx.message("Heartbeat_Controller", {
-            "NodeState": self.state, "AliveCounter": self._hb_alive, "Reason": self.reason,
-            "CrcErrors": min(st.crc_errors, 65535),
-            "CounterErrors": min(st.counter_errors, 65535),
-            "RejectedFrames": min(st.rejected + self.rejected_extra, 65535),
-        })
+        msg = self.tx.message(
+            "Heartbeat_Controller",
+            {
+                "NodeState": self.state,
+                "AliveCounter": self._hb_alive,
+                "Reason": self.reason,
+                "CrcErrors": min(st.crc_errors, 65535),
+                "CounterErrors": min(st.counter_errors, 65535),
+                "RejectedFrames": min(st.rejected + self.rejected_extra, 65535),
+            },
+        )
         self._hb_alive = (self._hb_alive + 1) % 16
         self._last_hb_wall_s = now_s
         return msg
 
 
-def run(bus: can.BusABC, node: ControllerNode, stop_event: threading.Event, *,
-        exit_on_stop: bool = False, poll_s: float = 0.02) -> str:
+def run(
+    bus: can.BusABC,
+    node: ControllerNode,
+    stop_event: threading.Event,
+    *,
+    exit_on_stop: bool = False,
+    poll_s: float = 0.02,
+) -> str:
     """Move frames between ``bus`` and ``node`` until ``stop_event`` is set, or a BenchSync Stop
     arrives with ``exit_on_stop``. Returns why it ended. It never sleeps on the wall clock: it
     blocks in ``bus.recv`` for at most ``poll_s``.

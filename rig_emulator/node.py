@@ -54,8 +54,14 @@ from rig_emulator.plant_faults import RigFaults
 LOG = logging.getLogger(__name__)
 
 WATCHDOG_PERIODS = 3
-_RECEIVES = ("BenchSync", "ThrustCmd", "LoadCmd", "Heartbeat_Controller", "ControllerDiag",
-             "Status_Controller")
+_RECEIVES = (
+    "BenchSync",
+    "ThrustCmd",
+    "LoadCmd",
+    "Heartbeat_Controller",
+    "ControllerDiag",
+    "Status_Controller",
+)
 _EPS_S = 1e-12
 
 
@@ -65,8 +71,6 @@ class _Command:
     pressure_Pa: float
     group_mask: int
     enabled: bool
-
-
 
 
 class RigNode:
@@ -190,15 +194,18 @@ class RigNode:
 
     def _should_hold(self, sig: dict[str, Any]) -> bool:
         """Lockstep: hold BenchSync(k) Run while the ThrustCmd(k-1) the bench has is in flight."""
-        if sig["SyncCommand"] != "Run" or sig["RunMode"] != "Lockstep" or not self.running \
-                or self.k_last is None:
+        if (
+            sig["SyncCommand"] != "Run"
+            or sig["RunMode"] != "Lockstep"
+            or not self.running
+            or self.k_last is None
+        ):
             return False
         k = int(sig["Step"])
         return k > self.k_last and self._answered < k - 1
 
     def _release_if_answered(self, now_s: float) -> list[can.Message]:
-        if self._held_sync is not None and \
-                self._answered >= int(self._held_sync[0]["Step"]) - 1:
+        if self._held_sync is not None and self._answered >= int(self._held_sync[0]["Step"]) - 1:
             return self._release_held(now_s)
         return []
 
@@ -221,13 +228,21 @@ class RigNode:
     def status(self) -> can.Message:
         """``Status_Rig``: the last step answered in this run, and the encoder position."""
         if self._encoder_mm is None:
-            self._encoder_mm = sensors.encoder_count(self.params, self.plant.position_m) \
-                * self.params.encoder_resolution_m * 1e3
+            self._encoder_mm = (
+                sensors.encoder_count(self.params, self.plant.position_m)
+                * self.params.encoder_resolution_m
+                * 1e3
+            )
         answered = self.running and self.k_last is not None
-        return self.tx.message("Status_Rig", {
-            "RigState": self.state, "Step": codec.step16(self.k_last or 0) if answered else 0,
-            "EncoderPosition": self._clip("Status_Rig", "EncoderPosition", self._encoder_mm),
-            "Answered": int(answered)})
+        return self.tx.message(
+            "Status_Rig",
+            {
+                "RigState": self.state,
+                "Step": codec.step16(self.k_last or 0) if answered else 0,
+                "EncoderPosition": self._clip("Status_Rig", "EncoderPosition", self._encoder_mm),
+                "Answered": int(answered),
+            },
+        )
 
     # ---- handlers -----------------------------------------------------------------------------
 
@@ -275,11 +290,13 @@ class RigNode:
         self._latched = False
         self._release_t_s = None
         self._reenable_armed = False
-        self._cmd = _Command(self.t_last_s, self.params.thrust_pressure_safe_Pa,
-                             self.params.all_groups_mask, False)
+        self._cmd = _Command(
+            self.t_last_s, self.params.thrust_pressure_safe_Pa, self.params.all_groups_mask, False
+        )
         self._pending_cmds.clear()
-        self._pending_loads = [(max(self.t_last_s + (j - k) * period, self.t_last_s), f)
-                               for j, f in self._prerun_loads]
+        self._pending_loads = [
+            (max(self.t_last_s + (j - k) * period, self.t_last_s), f) for j, f in self._prerun_loads
+        ]
         self._prerun_loads.clear()
         self._thrust_active = False
 
@@ -290,14 +307,18 @@ class RigNode:
         j = codec.nearest_step(int(sig["Step"]), self.k_last)
         lowest = self.k_last - 1 if self.mode == "Realtime" else self.k_last
         if not lowest <= j <= self.k_last or j <= self.cmd_step:
-            self._reject(f"ThrustCmd({j}) outside the accepted steps [{lowest}, {self.k_last}] "
-                         f"or not after the last one ({self.cmd_step})")
+            self._reject(
+                f"ThrustCmd({j}) outside the accepted steps [{lowest}, {self.k_last}] "
+                f"or not after the last one ({self.cmd_step})"
+            )
             return
         mask = int(sig["GroupMask"])
         if mask & ~self.params.all_groups_mask:
-            self._reject(f"ThrustCmd({j}) GroupMask {mask} drives a group rig "
-                         f"{self.params.name!r} does not have "
-                         f"(valid bits {self.params.all_groups_mask})")
+            self._reject(
+                f"ThrustCmd({j}) GroupMask {mask} drives a group rig "
+                f"{self.params.name!r} does not have "
+                f"(valid bits {self.params.all_groups_mask})"
+            )
             return
         enabled = int(sig["ThrustEnable"]) == 1
         if self.mode == "Realtime":
@@ -306,8 +327,9 @@ class RigNode:
             apply_t = self.t_last_s + (j - self.k_last) * self.period_s + self.latency_s
         self.cmd_step = j
         self._answered = max(self._answered, j)
-        cmd = _Command(max(apply_t, self.t_last_s), float(sig["ThrustPressure"]) * 1e6, mask,
-                       enabled)
+        cmd = _Command(
+            max(apply_t, self.t_last_s), float(sig["ThrustPressure"]) * 1e6, mask, enabled
+        )
         self._pending_cmds.append(cmd)
         self._pending_cmds.sort(key=lambda c: c.apply_t_s)
         if self._latched and self._release_t_s is None:
@@ -372,10 +394,17 @@ class RigNode:
                 pressure, mask, lock = self._cmd.pressure_Pa, self._cmd.group_mask, None
             self._thrust_active = not safe
             seg_params, pressure, load = self.fault_state.plant_inputs(
-                p, self.plant, t, pressure, self._load_N)
-            self.plant = advance(seg_params, self.plant, thrust_pressure_setpoint_Pa=pressure,
-                                 load_force_N=load, group_mask=mask, dt_s=t_next - t,
-                                 retract_lock_m=lock)
+                p, self.plant, t, pressure, self._load_N
+            )
+            self.plant = advance(
+                seg_params,
+                self.plant,
+                thrust_pressure_setpoint_Pa=pressure,
+                load_force_N=load,
+                group_mask=mask,
+                dt_s=t_next - t,
+                retract_lock_m=lock,
+            )
             t = t_next
         self.plant = with_time(self.plant, t_end)
         if self._latched and self._release_t_s is not None and self._release_t_s <= t_end + _EPS_S:
@@ -420,30 +449,55 @@ class RigNode:
         st = self.plant
         k = self.k_last if self.k_last is not None else 0
         seen_x, thrust_bias, load_bias = self.fault_state.sensor_view(p, st)
-        r = sensors.sample(p, st, rng=self.rng, position_m=seen_x, thrust_bias_Pa=thrust_bias,
-                           load_bias_Pa=load_bias)
+        r = sensors.sample(
+            p,
+            st,
+            rng=self.rng,
+            position_m=seen_x,
+            thrust_bias_Pa=thrust_bias,
+            load_bias_Pa=load_bias,
+        )
         step = codec.step16(k)
-        self._encoder_mm = self._clip("RigFeedback", "EncoderPosition",
-                                      r.encoder_position_m(p) * 1e3)
+        self._encoder_mm = self._clip(
+            "RigFeedback", "EncoderPosition", r.encoder_position_m(p) * 1e3
+        )
         out = [
-            self.tx.message("RigFeedback", {
-                "RigState": self.state, "Step": step,
-                "EncoderPosition": self._encoder_mm,
-                "EndStopRetracted": int(r.end_stop_retracted),
-                "EndStopExtended": int(r.end_stop_extended),
-                "ThrustActive": int(self._thrust_active and self.state == "Running"),
-            }),
-            self.tx.message("RigPressures", {
-                "Step": step,
-                "ThrustPressure": r.thrust_pressure_Pa * 1e-6,
-                "LoadPressure": r.load_pressure_Pa * 1e-6,
-            }),
-            self._truth(0, {"TruePosition": st.position_m * 1e3,
-                            "TrueVelocity": st.velocity_m_per_s * 1e3}),
-            self._truth(1, {"FrictionForce": friction_force_N(p, st) * 1e-3,
-                            "BristleDeflection": st.bristle_m * 1e6}),
-            self._truth(2, {"LoadForce": load_force_N(p, st) * 1e-3,
-                            "ThrustForce": thrust_force_N(p, st) * 1e-3}),
+            self.tx.message(
+                "RigFeedback",
+                {
+                    "RigState": self.state,
+                    "Step": step,
+                    "EncoderPosition": self._encoder_mm,
+                    "EndStopRetracted": int(r.end_stop_retracted),
+                    "EndStopExtended": int(r.end_stop_extended),
+                    "ThrustActive": int(self._thrust_active and self.state == "Running"),
+                },
+            ),
+            self.tx.message(
+                "RigPressures",
+                {
+                    "Step": step,
+                    "ThrustPressure": r.thrust_pressure_Pa * 1e-6,
+                    "LoadPressure": r.load_pressure_Pa * 1e-6,
+                },
+            ),
+            self._truth(
+                0, {"TruePosition": st.position_m * 1e3, "TrueVelocity": st.velocity_m_per_s * 1e3}
+            ),
+            self._truth(
+                1,
+                {
+                    "FrictionForce": friction_force_N(p, st) * 1e-3,
+                    "BristleDeflection": st.bristle_m * 1e6,
+                },
+            ),
+            self._truth(
+                2,
+                {
+                    "LoadForce": load_force_N(p, st) * 1e-3,
+                    "ThrustForce": thrust_force_N(p, st) * 1e-3,
+                },
+            ),
             self._heartbeat(now_s),
         ]
         return out
@@ -457,14 +511,17 @@ class RigNode:
 
     def _heartbeat(self, now_s: float) -> can.Message:
         st = self.rx.stats
-        msg = self.tx.message("Heartbeat_Rig", {
-            "NodeState": self.state if self.state != "Init" else "Init",
-            "AliveCounter": self._hb_alive,
-            "Reason": self.reason,
-            "CrcErrors": min(st.crc_errors, 65535),
-            "CounterErrors": min(st.counter_errors, 65535),
-            "RejectedFrames": min(st.rejected + self.rejected_extra, 65535),
-        })
+        msg = self.tx.message(
+            "Heartbeat_Rig",
+            {
+                "NodeState": self.state if self.state != "Init" else "Init",
+                "AliveCounter": self._hb_alive,
+                "Reason": self.reason,
+                "CrcErrors": min(st.crc_errors, 65535),
+                "CounterErrors": min(st.counter_errors, 65535),
+                "RejectedFrames": min(st.rejected + self.rejected_extra, 65535),
+            },
+        )
         self._hb_alive = (self._hb_alive + 1) % 16
         self._last_hb_wall_s = now_s
         return msg
@@ -473,12 +530,21 @@ class RigNode:
     def dropped_frames(self) -> dict[str, int]:
         """Counts of dropped frames, as the heartbeat reports them."""
         st = self.rx.stats
-        return {"crc_errors": st.crc_errors, "counter_errors": st.counter_errors,
-                "rejected": st.rejected + self.rejected_extra}
+        return {
+            "crc_errors": st.crc_errors,
+            "counter_errors": st.counter_errors,
+            "rejected": st.rejected + self.rejected_extra,
+        }
 
 
-def run(bus: can.BusABC, node: RigNode, stop_event: threading.Event, *,
-        exit_on_stop: bool = False, poll_s: float = 0.02) -> str:
+def run(
+    bus: can.BusABC,
+    node: RigNode,
+    stop_event: threading.Event,
+    *,
+    exit_on_stop: bool = False,
+    poll_s: float = 0.02,
+) -> str:
     """Move frames between ``bus`` and ``node`` until ``stop_event`` is set (or a BenchSync Stop
     arrives with ``exit_on_stop``). Returns why it ended. Never sleeps on the wall clock: it
     blocks in ``bus.recv`` for at most ``poll_s``.

@@ -21,8 +21,9 @@ def test_settle_time_final_error_and_rms_at_sensor_resolution() -> None:
     after = e[t >= 12.0]
     assert m.rms_error_mm == pytest.approx(np.sqrt(np.mean(after**2)), abs=5e-4)
     assert m.max_error_mm == 5.6
-    assert m.site_tolerance_time_s == pytest.approx(t[-5.0 * (1 - t / 12.0) - 0.6 > -2.0][0],
-                                                    abs=1e-3)
+    assert m.site_tolerance_time_s == pytest.approx(
+        t[-5.0 * (1 - t / 12.0) - 0.6 > -2.0][0], abs=1e-3
+    )
     for value in (m.final_error_mm, m.rms_error_mm, m.max_error_mm):
         assert value is not None and round(value, 3) == value  # no 1.8e-15 mm
 
@@ -68,14 +69,20 @@ def test_outcomes_rank_and_safe_stop() -> None:
     t = np.arange(0, 20, 0.08)
     m = compute_metrics(t, np.full(t.size, 0.1))
     assert judge(m, Expect(final_error_mm_max=0.2), Findings()) == ("pass", [])
-    outcome, reasons = judge(m, Expect(final_error_mm_max=0.05), Findings(
-        safe_stop=True, problems=(("fail", "the controller process died"),)))
+    outcome, reasons = judge(
+        m,
+        Expect(final_error_mm_max=0.05),
+        Findings(safe_stop=True, problems=(("fail", "the controller process died"),)),
+    )
     assert outcome == "fail" and reasons[0] == "the controller process died"
     assert any("final_error_mm = 0.1 mm exceeds 0.05 mm" in f for f in reasons)
     assert "the rig entered safe-stop" in reasons
     assert judge(m, Expect(safe_stop=True), Findings(safe_stop=True))[0] == "pass"
-    invalid = judge(m, Expect(final_error_mm_max=0.05),
-                    Findings(problems=(("fail", "x"), ("error", "terminated (SIGTERM)"))))
+    invalid = judge(
+        m,
+        Expect(final_error_mm_max=0.05),
+        Findings(problems=(("fail", "x"), ("error", "terminated (SIGTERM)"))),
+    )
     assert invalid == ("error", ["x", "terminated (SIGTERM)"])  # an invalid run judges nobody
     assert judge(m, Expect(), Findings(dut_fault="the controller latched Fault"))[0] == "fail"
 
@@ -83,16 +90,16 @@ def test_outcomes_rank_and_safe_stop() -> None:
 def test_realtime_overrun_of_the_bench_is_an_error_and_slow_commands_a_fail() -> None:
     t = np.arange(0, 20, 0.08)
     e = np.full(t.size, 0.1)
-    late = compute_metrics(t, e, jitter_ms=np.r_[np.zeros(t.size - 1), 358.0],
-                           latency_ms=np.full(t.size, 5.0))
+    late = compute_metrics(
+        t, e, jitter_ms=np.r_[np.zeros(t.size - 1), 358.0], latency_ms=np.full(t.size, 5.0)
+    )
     outcome, reasons = judge(late, Expect(), Findings(realtime=True))
     assert outcome == "error" and "the bench overran" in reasons[0] and "358" in reasons[0]
-    slow = compute_metrics(t, e, jitter_ms=np.full(t.size, 2.0),
-                           latency_ms=np.full(t.size, 30.0))
-    assert judge(slow, Expect(command_latency_ms_p99_max=40.0), Findings(realtime=True))[0] \
-        == "pass"
-    outcome, reasons = judge(slow, Expect(command_latency_ms_p99_max=20.0),
-                             Findings(realtime=True))
+    slow = compute_metrics(t, e, jitter_ms=np.full(t.size, 2.0), latency_ms=np.full(t.size, 30.0))
+    assert (
+        judge(slow, Expect(command_latency_ms_p99_max=40.0), Findings(realtime=True))[0] == "pass"
+    )
+    outcome, reasons = judge(slow, Expect(command_latency_ms_p99_max=20.0), Findings(realtime=True))
     assert outcome == "fail" and "command_latency_ms_p99 = 30 ms" in reasons[0]
     strict = judge(slow, Expect(sync_jitter_ms_max=1.0), Findings(realtime=True))
     assert strict[0] == "error"
@@ -108,8 +115,9 @@ def test_a_frozen_encoder_under_a_thrust_no_friction_holds_is_a_sensor_fault() -
     assert held is None  # 40 kN over the load: friction (60 kN) can hold the machine
     pushed = stuck_encoder(position, active, end, dict.fromkeys(steps, 500.0), load, 60.0)
     assert pushed is not None and "stuck" in pushed and "from step 20 to 31" in pushed
-    stopped = stuck_encoder(position, active, dict.fromkeys(steps, True),
-                            dict.fromkeys(steps, 500.0), load, 60.0)
+    stopped = stuck_encoder(
+        position, active, dict.fromkeys(steps, True), dict.fromkeys(steps, 500.0), load, 60.0
+    )
     assert stopped is None  # at an end stop the machine cannot move
 
 

@@ -233,8 +233,17 @@ def test_out_holding_a_run_is_refused_unless_overwrite(tmp_path: Path) -> None:
 
 
 def test_a_bad_input_found_only_by_a_node_is_a_config_error(tmp_path: Path) -> None:
-    proc = _bench("run", "exp1", "--controller", "no_such_module_xyz:Law", "--out",
-                  str(tmp_path / "run"), "--quiet", "--no-rrd", timeout=120)
+    proc = _bench(
+        "run",
+        "exp1",
+        "--controller",
+        "no_such_module_xyz:Law",
+        "--out",
+        str(tmp_path / "run"),
+        "--quiet",
+        "--no-rrd",
+        timeout=120,
+    )
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr  # checked before any node starts
     assert "no_such_module_xyz" in lines[0] and "Traceback" not in proc.stderr
@@ -316,6 +325,9 @@ def test_an_external_rig_away_from_the_start_position_is_refused_before_step_0(
     assert frames > 0
     sync = DB.frame_id("BenchSync")
     with can.LogReader(str(tmp_path / "run" / "can.log")) as reader:
-        commands = [DB.decode(sync, m.data).signals["SyncCommand"] for m in reader
-                    if m.arbitration_id == sync]
+        commands = [
+            DB.decode(sync, m.data).signals["SyncCommand"]
+            for m in reader
+            if m.arbitration_id == sync
+        ]
     assert commands and set(commands) == {"Stop"}  # step 0 never went out

@@ -22,8 +22,14 @@ DB = codec.load()
 
 
 def _bench(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "bench", *args], capture_output=True, text=True,
-                          timeout=timeout, env=ENV, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [sys.executable, "-m", "bench", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=ENV,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def _frames(path: Path) -> list[can.Message]:
@@ -39,20 +45,47 @@ def _last_encoder_mm(path: Path) -> float:
 
 def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = _bench("run", "exp1", "--bus", f"zenoh:e2e_{uuid.uuid4().hex[:8]}", "--out", str(out),
-                  "--controller", "lugre-tuned")
+    proc = _bench(
+        "run",
+        "exp1",
+        "--bus",
+        f"zenoh:e2e_{uuid.uuid4().hex[:8]}",
+        "--out",
+        str(out),
+        "--controller",
+        "lugre-tuned",
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "outcome: pass" in proc.stdout and f"folder: {out}" in proc.stdout
     summary = json.loads((out / "summary.json").read_text())
-    for key in ("scenario", "controller", "seed", "bus", "mode", "period_s", "duration_s",
-                "steps", "wall_s", "realtime_factor", "metrics", "frames", "safety", "outcome",
-                "reasons"):
+    for key in (
+        "scenario",
+        "controller",
+        "seed",
+        "bus",
+        "mode",
+        "period_s",
+        "duration_s",
+        "steps",
+        "wall_s",
+        "realtime_factor",
+        "metrics",
+        "frames",
+        "safety",
+        "outcome",
+        "reasons",
+    ):
         assert key in summary, key
     assert summary["outcome"] == "pass" and summary["reasons"] == []
     assert summary["steps"] == 751 and summary["mode"] == "lockstep"
     assert summary["processes"]["rig"]["pid"] != summary["processes"]["controller"]["pid"]
-    verify = subprocess.run(["rerun", "rrd", "verify", str(out / "run.rrd")], capture_output=True,
-                            text=True, env=ENV, timeout=120)
+    verify = subprocess.run(
+        ["rerun", "rrd", "verify", str(out / "run.rrd")],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=120,
+    )
     assert verify.returncode == 0, verify.stderr
     from rerun.chunk import RrdReader
 
@@ -60,7 +93,8 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
     assert [b.application_id for b in reader.blueprints()] == ["shield_hil_bench"]
     assert [r.application_id for r in reader.recordings()] == ["shield_hil_bench"]
     assert _last_encoder_mm(out / "can.log") == pytest.approx(
-        summary["metrics"]["final_position_mm"], abs=1e-9)
+        summary["metrics"]["final_position_mm"], abs=1e-9
+    )
     # every frame of the log decodes with the project's DBC
     for msg in _frames(out / "can.log"):
         DB.decode(msg.arbitration_id, msg.data)
@@ -74,9 +108,11 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
     reference = [resolved.reference_mm(t) for t in series["t_s"]]
     assert series["reference_mm"].tolist() == reference
     assert (series["error_mm"] == series["position_mm"] - series["reference_mm"]).all()
-    positions = [float(DB.decode(m.arbitration_id, m.data).signals["EncoderPosition"])
-                 for m in _frames(out / "can.log")
-                 if m.arbitration_id == DB.frame_id("RigFeedback")]
+    positions = [
+        float(DB.decode(m.arbitration_id, m.data).signals["EncoderPosition"])
+        for m in _frames(out / "can.log")
+        if m.arbitration_id == DB.frame_id("RigFeedback")
+    ]
     assert series["position_mm"].tolist() == positions
     # the controller's own trajectory, compared (never judged): it meets r after each blend
     assert 0.0 <= summary["metrics"]["dut_reference_offset_mm_max"] < 0.5
@@ -90,33 +126,51 @@ def _payloads(path: Path) -> dict[int, list[bytes]]:
 
 
 def test_lockstep_is_deterministic_for_a_seed(tmp_path: Path) -> None:
-    scenario = with_faults(load_scenario("exp2"),
-                           {"bus": {"rule": [{"message": "ThrustCmd", "drop_rate": 0.03}]},
-                            "rig": {"gauge": [{"gauge": "thrust", "bias_MPa": 0.2}]}})
-    runs = [run_scenario(scenario, RunOptions(out=tmp_path / f"r{i}", seed=7, record_rrd=False))
-            for i in range(2)]
+    scenario = with_faults(
+        load_scenario("exp2"),
+        {
+            "bus": {"rule": [{"message": "ThrustCmd", "drop_rate": 0.03}]},
+            "rig": {"gauge": [{"gauge": "thrust", "bias_MPa": 0.2}]},
+        },
+    )
+    runs = [
+        run_scenario(scenario, RunOptions(out=tmp_path / f"r{i}", seed=7, record_rrd=False))
+        for i in range(2)
+    ]
     first, second = (_payloads(r.folder / "can.log") for r in runs)
     heartbeats = {DB.frame_id(n) for n in DB.names if n.startswith(("Heartbeat_", "Status_"))}
     for fid in set(first) | set(second):
         if fid not in heartbeats:  # heartbeats and status repeats follow the wall clock
             assert first[fid] == second[fid], DB.message_by_id(fid).name
     other = run_scenario(scenario, RunOptions(out=tmp_path / "r3", seed=8, record_rrd=False))
-    assert _payloads(other.folder / "can.log")[DB.frame_id("RigFeedback")] != \
-        first[DB.frame_id("RigFeedback")]
+    assert (
+        _payloads(other.folder / "can.log")[DB.frame_id("RigFeedback")]
+        != first[DB.frame_id("RigFeedback")]
+    )
 
 
 def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> None:
     """Realtime applies each command when it arrives (a few ms after the sync); lockstep given the
     same latency must then give the same positions, to a few counts of 0.005 mm."""
     scenario = replace(load_scenario("exp1"), duration_s=8.0)
-    real = run_scenario(scenario, RunOptions(out=tmp_path / "real", mode="realtime",
-                                             record_rrd=False, controller="lugre-tuned"))
+    real = run_scenario(
+        scenario,
+        RunOptions(
+            out=tmp_path / "real", mode="realtime", record_rrd=False, controller="lugre-tuned"
+        ),
+    )
     if real.outcome == "error":  # the bench itself says its realtime run is invalid
         pytest.skip(f"no realtime reference on this machine now: {real.summary['reasons']}")
     latency_s = real.summary["timing"]["command_latency_ms"]["p50"] * 1e-3
-    lock = run_scenario(scenario, RunOptions(out=tmp_path / "lock", record_rrd=False,
-                                             controller="lugre-tuned",
-                                             command_latency_s=latency_s))
+    lock = run_scenario(
+        scenario,
+        RunOptions(
+            out=tmp_path / "lock",
+            record_rrd=False,
+            controller="lugre-tuned",
+            command_latency_s=latency_s,
+        ),
+    )
     fid = DB.frame_id("RigFeedback")
 
     def positions(folder: Path) -> dict[int, float]:
@@ -141,24 +195,36 @@ def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> No
 
 
 def test_killed_controller_trips_the_rig_and_fails_the_run_naming_it(tmp_path: Path) -> None:
-    scenario = with_faults(load_scenario("exp1"),
-                           {"bus": {"node": [{"node": "controller", "crash_after_frames": 1500}]}})
-    result = run_scenario(scenario, RunOptions(bus=f"zenoh:kill_{uuid.uuid4().hex[:8]}",
-                                               out=tmp_path / "kill"))
+    scenario = with_faults(
+        load_scenario("exp1"),
+        {"bus": {"node": [{"node": "controller", "crash_after_frames": 1500}]}},
+    )
+    result = run_scenario(
+        scenario, RunOptions(bus=f"zenoh:kill_{uuid.uuid4().hex[:8]}", out=tmp_path / "kill")
+    )
     s = result.summary
     assert result.exit_code == 1 and s["outcome"] == "fail"
     assert any("the controller process died" in f for f in s["reasons"]), s["reasons"]
     died = s["processes"]["controller"]["died_at_step"]
     assert s["processes"]["controller"]["exit_code"] == -9  # SIGKILL
-    assert s["safety"]["safe_stop"] and s["safety"]["reason"] in ("CommandTimeout",
-                                                                  "ControllerHeartbeatLost")
+    assert s["safety"]["safe_stop"] and s["safety"]["reason"] in (
+        "CommandTimeout",
+        "ControllerHeartbeatLost",
+    )
     # the controller's last command answered the step before it died: safe-stop <= 3 periods on
-    last_cmd = max(int(DB.decode(m.arbitration_id, m.data).signals["Step"])
-                   for m in _frames(result.folder / "can.log")
-                   if m.arbitration_id == DB.frame_id("ThrustCmd"))
+    last_cmd = max(
+        int(DB.decode(m.arbitration_id, m.data).signals["Step"])
+        for m in _frames(result.folder / "can.log")
+        if m.arbitration_id == DB.frame_id("ThrustCmd")
+    )
     assert s["safety"]["at_step"] - last_cmd - 1 <= 3, (s["safety"], last_cmd, died)
-    verify = subprocess.run(["rerun", "rrd", "verify", str(result.folder / "run.rrd")],
-                            capture_output=True, text=True, env=ENV, timeout=120)
+    verify = subprocess.run(
+        ["rerun", "rrd", "verify", str(result.folder / "run.rrd")],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=120,
+    )
     assert verify.returncode == 0, verify.stderr
     assert json.loads((result.folder / "summary.json").read_text())["outcome"] == "fail"
 
@@ -187,8 +253,13 @@ def test_usage_errors_exit_2_and_scenarios_are_listed() -> None:
     assert proc.returncode == 2 and "module:Class" in proc.stderr
     listed = _bench("scenarios", timeout=60)
     assert listed.returncode == 0
-    assert [line.split()[0] for line in listed.stdout.splitlines()] == \
-        ["exp1", "exp2", "sim1", "sim2", "sim3"]
+    assert [line.split()[0] for line in listed.stdout.splitlines()] == [
+        "exp1",
+        "exp2",
+        "sim1",
+        "sim2",
+        "sim3",
+    ]
 
 
 def test_ctrl_c_stops_the_run_cleanly_and_still_writes_everything(tmp_path: Path) -> None:
@@ -197,10 +268,26 @@ def test_ctrl_c_stops_the_run_cleanly_and_still_writes_everything(tmp_path: Path
 
     out = tmp_path / "run"
     bench = subprocess.Popen(
-        [sys.executable, "-m", "bench", "run", "exp1", "--bus", f"zenoh:int_{uuid.uuid4().hex[:8]}",
-         "--out", str(out), "--mode", "realtime", "--quiet"],
-        env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        stdin=subprocess.DEVNULL)
+        [
+            sys.executable,
+            "-m",
+            "bench",
+            "run",
+            "exp1",
+            "--bus",
+            f"zenoh:int_{uuid.uuid4().hex[:8]}",
+            "--out",
+            str(out),
+            "--mode",
+            "realtime",
+            "--quiet",
+        ],
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         log = out / "can.log"
@@ -214,8 +301,13 @@ def test_ctrl_c_stops_the_run_cleanly_and_still_writes_everything(tmp_path: Path
     assert summary["interrupted"] is True and summary["outcome"] == "error"
     assert any("interrupted by the user" in f for f in summary["reasons"])
     assert all(p["exit_code"] is not None for p in summary["processes"].values())
-    verify = subprocess.run(["rerun", "rrd", "verify", str(out / "run.rrd")], capture_output=True,
-                            text=True, env=ENV, timeout=120)
+    verify = subprocess.run(
+        ["rerun", "rrd", "verify", str(out / "run.rrd")],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=120,
+    )
     assert verify.returncode == 0, verify.stderr
     assert len(_frames(out / "can.log")) > 100
 

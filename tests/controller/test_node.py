@@ -24,17 +24,28 @@ class Peer:
         self.rx = codec.Receiver(names={"ThrustCmd", "ControllerDiag", "Heartbeat_Controller"})
 
     def setpoint(self, run: int = 1, speed_mm_s: float = 1.0, start_mm: float = 205.0):
-        return self.tx.message("OperatorSetpoint", {"RunRequest": run, "DesiredSpeed": speed_mm_s,
-                                                    "StartPosition": start_mm})
+        return self.tx.message(
+            "OperatorSetpoint",
+            {"RunRequest": run, "DesiredSpeed": speed_mm_s, "StartPosition": start_mm},
+        )
 
     def sync(self, k: int, mode: str = "Lockstep", command: str = "Run"):
-        return self.tx.message("BenchSync", {"RunMode": mode, "SyncCommand": command, "Step": k,
-                                             "Period": T * 1e3})
+        return self.tx.message(
+            "BenchSync", {"RunMode": mode, "SyncCommand": command, "Step": k, "Period": T * 1e3}
+        )
 
     def feedback(self, k: int, pos_mm: float, state: str = "Running"):
-        return self.tx.message("RigFeedback", {
-            "RigState": state, "Step": codec.step16(k), "EncoderPosition": pos_mm,
-            "EndStopRetracted": 0, "EndStopExtended": 0, "ThrustActive": 1})
+        return self.tx.message(
+            "RigFeedback",
+            {
+                "RigState": state,
+                "Step": codec.step16(k),
+                "EncoderPosition": pos_mm,
+                "EndStopRetracted": 0,
+                "EndStopExtended": 0,
+                "ThrustActive": 1,
+            },
+        )
 
     def decode(self, msgs: list[can.Message]) -> list[codec.Decoded]:
         out = [self.rx.accept(m) for m in msgs]
@@ -47,8 +58,14 @@ def _node(law: str = "lugre-tuned", rig: str = "lab") -> ControllerNode:
     return ControllerNode(build_loop(law, cfg), cfg.group_mask, period_s=cfg.period_s)
 
 
-def _step(node: ControllerNode, peer: Peer, k: int, pos_mm: float, state: str = "Running",
-          now: float | None = None) -> tuple[list[codec.Decoded], list[codec.Decoded]]:
+def _step(
+    node: ControllerNode,
+    peer: Peer,
+    k: int,
+    pos_mm: float,
+    state: str = "Running",
+    now: float | None = None,
+) -> tuple[list[codec.Decoded], list[codec.Decoded]]:
     now = k * T if now is None else now
     on_sync = peer.decode(node.on_frame(peer.sync(k), now))
     on_fb = peer.decode(node.on_frame(peer.feedback(k, pos_mm, state), now + 1e-3))
@@ -241,8 +258,9 @@ def test_bench_stop_ends_the_run_and_run_returns() -> None:
     bus_peer = can.Bus(interface="virtual", channel="ctl_node_test", receive_own_messages=False)
     stop = threading.Event()
     result: list[str] = []
-    thread = threading.Thread(target=lambda: result.append(
-        run(bus_ctl, node, stop, exit_on_stop=True, poll_s=0.01)))
+    thread = threading.Thread(
+        target=lambda: result.append(run(bus_ctl, node, stop, exit_on_stop=True, poll_s=0.01))
+    )
     thread.start()
     try:
         bus_peer.send(peer.setpoint())
@@ -292,8 +310,9 @@ def test_a_feedback_proven_lost_is_answered_by_a_status_without_a_command() -> N
     for k in range(3):
         _step(node, peer, k, 199.5)
     node.on_frame(peer.sync(3), 3 * T)
-    pressures = peer.tx.message("RigPressures", {"Step": 3, "ThrustPressure": 5.0,
-                                                 "LoadPressure": 5.0})
+    pressures = peer.tx.message(
+        "RigPressures", {"Step": 3, "ThrustPressure": 5.0, "LoadPressure": 5.0}
+    )
     out = node.on_frame(pressures, 3 * T + 1e-3)  # the rig answered 3: RigFeedback(3) was lost
     assert [s["Step"] for s in _status(out)] == [3] and len(out) == 1  # no ThrustCmd
     assert node.answered == 3
@@ -306,8 +325,9 @@ def test_a_held_feedback_is_not_taken_for_lost() -> None:
     node.on_frame(peer.setpoint(), 0.0)
     _step(node, peer, 0, 199.5)
     assert node.on_frame(peer.feedback(1, 199.5), T) == []  # overtook BenchSync(1): held
-    status = peer.tx.message("Status_Rig", {"RigState": "Running", "Step": 1,
-                                            "EncoderPosition": 199.5, "Answered": 1})
+    status = peer.tx.message(
+        "Status_Rig", {"RigState": "Running", "Step": 1, "EncoderPosition": 199.5, "Answered": 1}
+    )
     assert node.on_frame(status, T + 1e-3) == []
     on_sync = peer.decode(node.on_frame(peer.sync(1), T + 2e-3))
     assert [f.name for f in on_sync][:2] == ["Heartbeat_Controller", "ThrustCmd"]

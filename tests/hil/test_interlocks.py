@@ -28,21 +28,30 @@ def _decoded(folder: Path, name: str) -> list[dict]:
 
 
 def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -> None:
-    run = hil.run("exp1", controller="lugre-limited", bus=hil.processes_bus,
-                  faults={"bus": {"node": [{"node": "controller", "crash_after_frames": 2000}]}})
+    run = hil.run(
+        "exp1",
+        controller="lugre-limited",
+        bus=hil.processes_bus,
+        faults={"bus": {"node": [{"node": "controller", "crash_after_frames": 2000}]}},
+    )
     assert run.summary["processes"]["controller"]["exit_code"] == -signal.SIGKILL
     last_cmd = max(int(c["Step"]) for c in _decoded(run.folder, "ThrustCmd"))
     assert run.safety["safe_stop"]
     assert run.safety["at_step"] - last_cmd - 1 <= 3  # periods without a command
-    after = [p for p in _decoded(run.folder, "RigPressures")
-             if p["Step"] >= run.safety["at_step"] + 5]
+    after = [
+        p for p in _decoded(run.folder, "RigPressures") if p["Step"] >= run.safety["at_step"] + 5
+    ]
     assert after and max(p["ThrustPressure"] for p in after) < 0.5  # thrust at its safe value
     assert run.outcome == "fail" and any("controller process died" in f for f in run.reasons)
 
 
 def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hil) -> None:
-    run = hil.run("exp1", controller="lugre-limited", bus=hil.processes_bus,
-                  faults={"bus": {"node": [{"node": "rig", "crash_after_frames": 3000}]}})
+    run = hil.run(
+        "exp1",
+        controller="lugre-limited",
+        bus=hil.processes_bus,
+        faults={"bus": {"node": [{"node": "rig", "crash_after_frames": 3000}]}},
+    )
     assert run.summary["processes"]["rig"]["exit_code"] == -signal.SIGKILL
     last_feedback = max(int(f["Step"]) for f in _decoded(run.folder, "RigFeedback"))
     # the controller's heartbeats after the rig died: Fault, FeedbackStale, no more commands
@@ -55,8 +64,10 @@ def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hi
     # syncs and the controller's heartbeats says nothing about when it decided)
     import re
 
-    said = re.search(r"no RigFeedback since step (\d+) at BenchSync\((\d+)\)",
-                     (run.folder / "controller.log").read_text())
+    said = re.search(
+        r"no RigFeedback since step (\d+) at BenchSync\((\d+)\)",
+        (run.folder / "controller.log").read_text(),
+    )
     assert said is not None and int(said.group(1)) == last_feedback
     fault_at = int(said.group(2))
     assert fault_at is not None and fault_at - last_feedback - 1 <= 3
@@ -67,9 +78,25 @@ def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hi
 def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> None:
     out = tmp_path / "run"
     bench = subprocess.Popen(
-        [sys.executable, "-m", "bench", "run", "exp1", "--bus", f"zenoh:bk_{uuid.uuid4().hex[:8]}",
-         "--out", str(out), "--mode", "realtime", "--quiet"],
-        env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+        [
+            sys.executable,
+            "-m",
+            "bench",
+            "run",
+            "exp1",
+            "--bus",
+            f"zenoh:bk_{uuid.uuid4().hex[:8]}",
+            "--out",
+            str(out),
+            "--mode",
+            "realtime",
+            "--quiet",
+        ],
+        env=ENV,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        stdin=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 60
         children: list[psutil.Process] = []
@@ -95,8 +122,13 @@ def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> No
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] == "running"  # the bench never got to judge: it says so
     assert (out / "scenario.toml").read_text().startswith('name = "exp1"')
-    printed = subprocess.run(["rerun", "rrd", "print", str(out / "run.rrd")],
-                             capture_output=True, text=True, env=ENV, timeout=120)
+    printed = subprocess.run(
+        ["rerun", "rrd", "print", str(out / "run.rrd")],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=120,
+    )
     assert printed.returncode == 0, printed.stderr  # readable, though it has no footer
 
 
@@ -107,9 +139,17 @@ def test_an_armed_session_reaches_the_real_interface(hil_bus: str) -> None:
     from protocol.bus import open_bus
     from protocol.errors import NotArmedError
 
-    msg = codec.Transmitter().message("Heartbeat_Bench", {
-        "NodeState": "Ready", "AliveCounter": 0, "Reason": "None", "CrcErrors": 0,
-        "CounterErrors": 0, "RejectedFrames": 0})
+    msg = codec.Transmitter().message(
+        "Heartbeat_Bench",
+        {
+            "NodeState": "Ready",
+            "AliveCounter": 0,
+            "Reason": "None",
+            "CrcErrors": 0,
+            "CounterErrors": 0,
+            "RejectedFrames": 0,
+        },
+    )
     with open_bus(hil_bus, arm=False, role="bench") as bus, pytest.raises(NotArmedError):
         bus.send(msg)
     with open_bus(hil_bus, arm=True, role="bench", receive_own_messages=True) as bus:
@@ -123,9 +163,27 @@ def test_an_armed_session_reaches_the_real_interface(hil_bus: str) -> None:
 
 def test_a_real_interface_without_arming_sends_nothing_and_says_how(tmp_path: Path) -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "bench", "run", "exp1", "--bus", "socketcan:can9",
-         "--rig", "external", "--controller", "external", "--out", str(tmp_path / "r")],
-        capture_output=True, text=True, env=ENV, timeout=60, stdin=subprocess.DEVNULL)
+        [
+            sys.executable,
+            "-m",
+            "bench",
+            "run",
+            "exp1",
+            "--bus",
+            "socketcan:can9",
+            "--rig",
+            "external",
+            "--controller",
+            "external",
+            "--out",
+            str(tmp_path / "r"),
+        ],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=60,
+        stdin=subprocess.DEVNULL,
+    )
     assert proc.returncode == 2
     assert "--arm" in proc.stderr and "socketcan:can9" in proc.stderr
     assert not (tmp_path / "r").exists()  # refused before anything was opened or written

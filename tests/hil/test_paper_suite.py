@@ -15,14 +15,22 @@ CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
 
 # (scenario, controller) -> why it fails; every other pair passes its scenario's [expect].
 CANNOT = {
-    **{(s, "lugre"): "the paper's lab gains (J20 = 120 x the rig's J2) are unstable at 80 ms"
-       for s in ("exp1", "exp2")},
-    **{(s, "lugre"): "lambda as printed adapts slowly: no chatter, but > 0.2 mm after 80 s"
-       for s in ("sim1", "sim2", "sim3")},
-    **{(s, "baseline"): "eq. 20 with the paper's lab gains is unstable at 80 ms"
-       for s in ("exp1", "exp2")},
-    **{(s, "baseline"): "eq. 20 as printed stays 1.6-2.4 mm off on the full machine"
-       for s in ("sim1", "sim2", "sim3")},
+    **{
+        (s, "lugre"): "the paper's lab gains (J20 = 120 x the rig's J2) are unstable at 80 ms"
+        for s in ("exp1", "exp2")
+    },
+    **{
+        (s, "lugre"): "lambda as printed adapts slowly: no chatter, but > 0.2 mm after 80 s"
+        for s in ("sim1", "sim2", "sim3")
+    },
+    **{
+        (s, "baseline"): "eq. 20 with the paper's lab gains is unstable at 80 ms"
+        for s in ("exp1", "exp2")
+    },
+    **{
+        (s, "baseline"): "eq. 20 as printed stays 1.6-2.4 mm off on the full machine"
+        for s in ("sim1", "sim2", "sim3")
+    },
 }
 
 
@@ -31,8 +39,10 @@ CANNOT = {
 def test_paper_scenario(hil, scenario: str, controller: str) -> None:
     run = hil.run(scenario, controller=controller, record_rrd=False)
     m = run.metrics
-    figures = (f"settle {m['settle_time_s']} s, final |e| {m['final_error_mm']:.3g} mm, "
-               f"saturated {m['saturated_fraction']:.0%}, bound switches {m['bound_switches']}")
+    figures = (
+        f"settle {m['settle_time_s']} s, final |e| {m['final_error_mm']:.3g} mm, "
+        f"saturated {m['saturated_fraction']:.0%}, bound switches {m['bound_switches']}"
+    )
     assert not run.safety["safe_stop"], run.failures
     assert run.summary["frames"]["missed_steps"] == 0
     if (scenario, controller) in CANNOT:

@@ -34,34 +34,56 @@ class Peers:
     def sync(self, k: int, offset_s: float = 0.0) -> dict[str, dict[str, Any]]:
         """BenchSync(k) as the bench sends it: Run when it has ThrustCmd(k-1), else RunNoCommand."""
         command = "Run" if self.last_thrust >= k - 1 else "RunNoCommand"
-        msg = self.bench.message("BenchSync", {"RunMode": self.mode, "SyncCommand": command,
-                                               "Step": k, "Period": self.period_ms})
+        msg = self.bench.message(
+            "BenchSync",
+            {"RunMode": self.mode, "SyncCommand": command, "Step": k, "Period": self.period_ms},
+        )
         return self.decode(self.node.on_frame(msg, self.now(k, offset_s)))
 
     def stop(self) -> dict[str, dict[str, Any]]:
-        msg = self.bench.message("BenchSync", {"RunMode": self.mode, "SyncCommand": "Stop",
-                                               "Step": 0, "Period": self.period_ms})
+        msg = self.bench.message(
+            "BenchSync",
+            {"RunMode": self.mode, "SyncCommand": "Stop", "Step": 0, "Period": self.period_ms},
+        )
         return self.decode(self.node.on_frame(msg, 0.0))
 
     def thrust_msg(self, k: int, mpa: float, enable: int = 1, mask: int = 1) -> can.Message:
-        return self.ctl.message("ThrustCmd", {"ThrustEnable": enable, "Step": codec.step16(k),
-                                              "ThrustPressure": mpa, "GroupMask": mask})
+        return self.ctl.message(
+            "ThrustCmd",
+            {
+                "ThrustEnable": enable,
+                "Step": codec.step16(k),
+                "ThrustPressure": mpa,
+                "GroupMask": mask,
+            },
+        )
 
-    def thrust(self, k: int, mpa: float, enable: int = 1, mask: int = 1,
-               offset_s: float = 0.0) -> None:
-        assert self.node.on_frame(self.thrust_msg(k, mpa, enable, mask),
-                                  self.now(k, offset_s)) == []
+    def thrust(
+        self, k: int, mpa: float, enable: int = 1, mask: int = 1, offset_s: float = 0.0
+    ) -> None:
+        assert (
+            self.node.on_frame(self.thrust_msg(k, mpa, enable, mask), self.now(k, offset_s)) == []
+        )
         self.last_thrust = max(self.last_thrust, k)
 
     def heartbeat(self, k: int = 0) -> None:
-        msg = self.ctl.message("Heartbeat_Controller", {
-            "NodeState": "Running", "AliveCounter": k % 16, "Reason": "None", "CrcErrors": 0,
-            "CounterErrors": 0, "RejectedFrames": 0})
+        msg = self.ctl.message(
+            "Heartbeat_Controller",
+            {
+                "NodeState": "Running",
+                "AliveCounter": k % 16,
+                "Reason": "None",
+                "CrcErrors": 0,
+                "CounterErrors": 0,
+                "RejectedFrames": 0,
+            },
+        )
         self.node.on_frame(msg, self.now(k))
 
     def load(self, k: int, kn: float, offset_s: float = 0.0) -> None:
-        msg = self.bench.message("LoadCmd", {"LoadEnable": 1, "Step": codec.step16(k),
-                                             "LoadForce": kn})
+        msg = self.bench.message(
+            "LoadCmd", {"LoadEnable": 1, "Step": codec.step16(k), "LoadForce": kn}
+        )
         self.node.on_frame(msg, self.now(k, offset_s))
 
     def decode(self, out: list[can.Message]) -> dict[str, dict[str, Any]]:

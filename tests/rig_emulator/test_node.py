@@ -21,8 +21,14 @@ MPA_HOLD = 300e3 / LAB.piston_area_m2 * 1e-6  # balances 300 kN
 def test_sync_answers_feedback_pressures_truth_and_heartbeat(peers: Peers) -> None:
     peers.load(0, 300.0)
     out = peers.sync(0)
-    assert out["_order"]["names"] == ["RigFeedback", "RigPressures", "RigTruth", "RigTruth",
-                                      "RigTruth", "Heartbeat_Rig"]
+    assert out["_order"]["names"] == [
+        "RigFeedback",
+        "RigPressures",
+        "RigTruth",
+        "RigTruth",
+        "RigTruth",
+        "Heartbeat_Rig",
+    ]
     fb = out["RigFeedback"]
     assert fb["Step"] == 0 and fb["RigState"] == "Running"
     assert fb["EncoderPosition"] == pytest.approx(200.0)
@@ -38,11 +44,13 @@ def test_sync_answers_feedback_pressures_truth_and_heartbeat(peers: Peers) -> No
     assert fb["EncoderPosition"] > 200.1  # 16 MPa * 0.0254 m2 = 407 kN > 300 kN + friction
     assert fb["EncoderPosition"] / 0.005 == pytest.approx(round(fb["EncoderPosition"] / 0.005))
     assert out["RigPressures"]["ThrustPressure"] == pytest.approx(16.0, abs=0.002)
-    assert out["RigPressures"]["LoadPressure"] == pytest.approx(300e3 / LAB.load_area_m2 * 1e-6,
-                                                                abs=0.002)
+    assert out["RigPressures"]["LoadPressure"] == pytest.approx(
+        300e3 / LAB.load_area_m2 * 1e-6, abs=0.002
+    )
     assert out["RigTruth.Forces"]["LoadForce"] == pytest.approx(300.0, abs=0.01)
-    assert out["RigTruth.Forces"]["ThrustForce"] == pytest.approx(16e6 * LAB.piston_area_m2 / 1e3,
-                                                                  rel=1e-4)
+    assert out["RigTruth.Forces"]["ThrustForce"] == pytest.approx(
+        16e6 * LAB.piston_area_m2 / 1e3, rel=1e-4
+    )
 
 
 def _run_healthy(peers: Peers, until: int, mpa: float = 16.0) -> None:
@@ -118,20 +126,42 @@ def test_bad_frames_are_dropped_counted_and_never_reach_the_plant(peers: Peers) 
     out = peers.sync(3)
     peers.heartbeat(3)
     x3 = out["RigTruth.Motion"]["TruePosition"]
-    good = codec.Transmitter(db).message("ThrustCmd", {  # not from the controller's counter
-        "ThrustEnable": 1, "Step": 3, "ThrustPressure": 30.0, "GroupMask": 1})
-    corrupt = can.Message(arbitration_id=good.arbitration_id, is_extended_id=False,
-                          data=bytes([good.data[0] ^ 0xFF]) + bytes(good.data[1:]))
+    good = codec.Transmitter(db).message(
+        "ThrustCmd",
+        {  # not from the controller's counter
+            "ThrustEnable": 1,
+            "Step": 3,
+            "ThrustPressure": 30.0,
+            "GroupMask": 1,
+        },
+    )
+    corrupt = can.Message(
+        arbitration_id=good.arbitration_id,
+        is_extended_id=False,
+        data=bytes([good.data[0] ^ 0xFF]) + bytes(good.data[1:]),
+    )
     assert peers.node.on_frame(corrupt, peers.now(3)) == []  # CRC
     peers.thrust(2, 30.0)  # old step (2 < 3)
     peers.thrust(3, 30.0, mask=0b0010)  # a group the lab rig does not have
     # out of range: 45 MPa is outside the DBC range 0..40 (raw-encoded, with a valid CRC)
-    data = bytearray(db.message("ThrustCmd").encode(
-        {"E2E_CRC": 0, "E2E_Counter": 9, "ThrustEnable": 1, "Step": 3, "ThrustPressure": 45.0,
-         "GroupMask": 1}, strict=False))
+    data = bytearray(
+        db.message("ThrustCmd").encode(
+            {
+                "E2E_CRC": 0,
+                "E2E_Counter": 9,
+                "ThrustEnable": 1,
+                "Step": 3,
+                "ThrustPressure": 45.0,
+                "GroupMask": 1,
+            },
+            strict=False,
+        )
+    )
     data[0] = db._crc(data, db.info["ThrustCmd"].data_id_list)
-    peers.node.on_frame(can.Message(arbitration_id=good.arbitration_id, data=bytes(data),
-                                    is_extended_id=False), peers.now(3))
+    peers.node.on_frame(
+        can.Message(arbitration_id=good.arbitration_id, data=bytes(data), is_extended_id=False),
+        peers.now(3),
+    )
     for k in (4, 5):
         out = peers.sync(k)
         peers.heartbeat(k)
@@ -154,8 +184,13 @@ def test_repeated_counter_is_dropped(peers: Peers) -> None:
     assert out["Heartbeat_Rig"]["CounterErrors"] == 1
 
 
-def _run(node: RigNode, commands: list[float], *, realtime_offset_s: float | None = None,
-         latency_s: float = 0.0) -> float:
+def _run(
+    node: RigNode,
+    commands: list[float],
+    *,
+    realtime_offset_s: float | None = None,
+    latency_s: float = 0.0,
+) -> float:
     peers = Peers(node, mode="Realtime" if realtime_offset_s is not None else "Lockstep")
     peers.load(0, 300.0)
     x = 0.0
@@ -172,8 +207,15 @@ def _by_hand(segments: list[tuple[float, float]]) -> float:
     p = LAB
     s = plant.initial_state(p, 0.2)
     for dt, mpa in segments:
-        s = plant.advance(p, s, thrust_pressure_setpoint_Pa=mpa * 1e6, load_force_N=300e3,
-                          group_mask=1, dt_s=dt, retract_lock_m=None if mpa else s.position_m)
+        s = plant.advance(
+            p,
+            s,
+            thrust_pressure_setpoint_Pa=mpa * 1e6,
+            load_force_N=300e3,
+            group_mask=1,
+            dt_s=dt,
+            retract_lock_m=None if mpa else s.position_m,
+        )
     return s.position_m * 1e3
 
 
@@ -266,8 +308,10 @@ def test_lockstep_holds_a_sync_that_overtook_the_command_it_follows(peers: Peers
     _run_healthy(peers, 5)
     peers.sync(6)
     peers.heartbeat(6)
-    sync7 = peers.bench.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Run",
-                                              "Step": 7, "Period": peers.period_ms})
+    sync7 = peers.bench.message(
+        "BenchSync",
+        {"RunMode": "Lockstep", "SyncCommand": "Run", "Step": 7, "Period": peers.period_ms},
+    )
     assert peers.node.on_frame(sync7, peers.now(7)) == []  # held: ThrustCmd(6) is in flight
     out = peers.decode(peers.node.on_frame(peers.thrust_msg(6, 16.0), peers.now(7) + 0.001))
     assert out["RigFeedback"]["Step"] == 7  # released by the command, which reached the plant
@@ -278,12 +322,21 @@ def test_a_held_sync_is_released_by_the_diagnostics_of_a_lost_command(peers: Pee
     _run_healthy(peers, 5)
     peers.sync(6)
     peers.heartbeat(6)
-    sync7 = peers.bench.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Run",
-                                              "Step": 7, "Period": peers.period_ms})
+    sync7 = peers.bench.message(
+        "BenchSync",
+        {"RunMode": "Lockstep", "SyncCommand": "Run", "Step": 7, "Period": peers.period_ms},
+    )
     assert peers.node.on_frame(sync7, peers.now(7)) == []  # held for ThrustCmd(6)
-    diag = peers.ctl.message("ControllerDiag", {"DiagMux": "State", "DiagStep": 6,
-                                                "VelocityEstimate": 0.0, "ThrustSaturation": "None",
-                                                "AdaptationFrozen": 0})
+    diag = peers.ctl.message(
+        "ControllerDiag",
+        {
+            "DiagMux": "State",
+            "DiagStep": 6,
+            "VelocityEstimate": 0.0,
+            "ThrustSaturation": "None",
+            "AdaptationFrozen": 0,
+        },
+    )
     out = peers.decode(peers.node.on_frame(diag, peers.now(7) + 0.001))  # ThrustCmd(6) was lost
     assert out["RigFeedback"]["Step"] == 7 and peers.node.cmd_step == 5
 
@@ -292,28 +345,41 @@ def test_no_hold_when_the_diagnostics_already_told_the_command_was_lost(peers: P
     _run_healthy(peers, 5)
     peers.sync(6)
     peers.heartbeat(6)
-    diag = peers.ctl.message("ControllerDiag", {"DiagMux": "State", "DiagStep": 6,
-                                                "VelocityEstimate": 0.0, "ThrustSaturation": "None",
-                                                "AdaptationFrozen": 0})
+    diag = peers.ctl.message(
+        "ControllerDiag",
+        {
+            "DiagMux": "State",
+            "DiagStep": 6,
+            "VelocityEstimate": 0.0,
+            "ThrustSaturation": "None",
+            "AdaptationFrozen": 0,
+        },
+    )
     assert peers.node.on_frame(diag, peers.now(6) + 0.01) == []  # ThrustCmd(6) never came
-    sync7 = peers.bench.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Run",
-                                              "Step": 7, "Period": peers.period_ms})
+    sync7 = peers.bench.message(
+        "BenchSync",
+        {"RunMode": "Lockstep", "SyncCommand": "Run", "Step": 7, "Period": peers.period_ms},
+    )
     out = peers.decode(peers.node.on_frame(sync7, peers.now(7)))
     assert out["RigFeedback"]["Step"] == 7  # answered at once, no hold
 
 
 def test_a_held_sync_waits_for_ever_on_the_wall_clock_and_a_status_releases_it(
-        peers: Peers) -> None:
+    peers: Peers,
+) -> None:
     _run_healthy(peers, 5)
     peers.sync(6)
     peers.heartbeat(6)
-    sync7 = peers.bench.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Run",
-                                              "Step": 7, "Period": peers.period_ms})
+    sync7 = peers.bench.message(
+        "BenchSync",
+        {"RunMode": "Lockstep", "SyncCommand": "Run", "Step": 7, "Period": peers.period_ms},
+    )
     assert peers.node.on_frame(sync7, peers.now(7)) == []
     idle = peers.decode(peers.node.on_idle(peers.now(7) + 60.0))  # a minute later: still held
     assert "RigFeedback" not in idle and peers.node.k_last == 6
-    status = peers.ctl.message("Status_Controller", {"NodeState": "Running", "Step": 6,
-                                                     "Answered": 1})
+    status = peers.ctl.message(
+        "Status_Controller", {"NodeState": "Running", "Step": 6, "Answered": 1}
+    )
     out = peers.decode(peers.node.on_frame(status, peers.now(7) + 61.0))
     assert out["RigFeedback"]["Step"] == 7 and peers.node.cmd_step == 5
 
