@@ -16,6 +16,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -36,7 +37,15 @@ from bench import nodes as nodes_mod
 from bench.fault_tables import check_faults
 from bench.judgement import judge_run
 from bench.loop import BenchLoop, RunAbortError
-from bench.metrics import EXIT_CODES, Findings, compute_metrics, judge
+from bench.metrics import (
+    EXIT_CODES,
+    SETTLE_BAND_MM,
+    SITE_TOLERANCE_MM,
+    Findings,
+    compute_metrics,
+    judge,
+)
+from bench.provenance import provenance
 from bench.recorder import Recorder
 from bench.rigfile import load_bounds
 from bench.scenario import Scenario, faults_to_toml
@@ -151,6 +160,7 @@ class BenchRun:
     def __init__(self, scenario: Scenario, options: RunOptions) -> None:
         self.scenario = scenario
         self.options = options
+        self.provenance = provenance()  # started_at, command, version, commit, DBC sha256
         self.run_id = folder_mod.new_run_id()
         self.bus_spec = folder_mod.resolve_bus(options.bus, self.run_id)
         if scenario.faults:
@@ -191,6 +201,9 @@ class BenchRun:
                         "needs a bus between processes (--bus zenoh), not virtual"
                     )
                 self._bus_faults_path = path
+        if self.options.controller != "external":  # the DUT's own datasheet, as it got it
+            datasheet = Path(node_inputs.controller_datasheet(s))
+            shutil.copyfile(datasheet, self.folder / "controller.toml")
         return node_inputs.write_rig_file(s, self.folder)  # perturbed as the scenario says
 
     @property
@@ -336,6 +349,16 @@ class BenchRun:
             db=self.db,
             simulated_time=o.mode == "lockstep",
         )
+        if self.recorder.rerun is not None:  # the zoomed error view's bands, before any step
+            self.recorder.rerun.log_tolerance_bands(
+                {
+                    "settle": SETTLE_BAND_MM,
+                    "site": SITE_TOLERANCE_MM,
+                    "final": s.expect.final_error_mm_max,
+                },
+                s.steps,
+                s.period_s,
+            )
         if s.faults:
             self.recorder.event(
                 0,
@@ -412,6 +435,7 @@ class BenchRun:
     def _summary_base(self) -> dict[str, Any]:
         s, o = self.scenario, self.options
         return {
+            **self.provenance,
             "scenario": s.name,
             "description": s.description,
             "controller": o.controller,
@@ -457,10 +481,6 @@ class BenchRun:
             reasons = [text for _, text in self.problems] + [
                 f"bench internal error while judging: {type(err).__name__}: {err}"
             ]
-        if self.recorder is not None:
-            with contextlib.suppress(Exception):
-                self.recorder.close()
-            folder_mod.trim_partial_line(self.folder / "can.log")
         steps_run = self._last_step + 1
         sim_s = max(0, self._last_step) * s.period_s
         loop_wall = self._loop_wall_s or wall_s
@@ -486,10 +506,18 @@ class BenchRun:
                     for n in self.nodes
                 },
                 "interrupted": self.interrupted,
-                "files": sorted(p.name for p in self.folder.iterdir() if p.suffix != ".tmp"),
             }
         )
-        return with_outcome(summary, outcome, reasons)
+        summary = with_outcome(summary, outcome, reasons)
+        if self.recorder is not None:
+            if self.recorder.rerun is not None:  # the viewer's verdict panel
+                with contextlib.suppress(Exception):
+                    self.recorder.rerun.log_summary(summary)
+            with contextlib.suppress(Exception):
+                self.recorder.close()
+            folder_mod.trim_partial_line(self.folder / "can.log")
+        summary["files"] = sorted(p.name for p in self.folder.iterdir() if p.suffix != ".tmp")
+        return summary
 
 
 def run_scenario(scenario: Scenario, options: RunOptions) -> RunResult:

@@ -8,6 +8,7 @@ scenario as markdown.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -204,3 +205,14 @@ def test_bench_run_stores_this_blueprint(tmp_path: Path) -> None:
     )  # fmt: skip
     assert done.returncode in (0, 1), done.stderr
     check_blueprint(stored_views(out / "run.rrd"))
+    summary = json.loads((out / "summary.json").read_text())
+    (panel,) = stored_texts(out / "run.rrd", "/bench/summary")
+    assert summary["outcome"].upper() in panel and summary["scenario"] in panel
+    bands = RrdReader(out / "run.rrd").store().stream().filter(content="/bench/tolerance/**")
+    assert len(bands.to_chunks()) >= 4  # settle and site bands, upper and lower
+    # traceable: when, how, which code and protocol, and what the DUT was told
+    assert summary["started_at"].endswith("Z") or "+00:00" in summary["started_at"]
+    assert "bench run exp1" in summary["command"]
+    assert len(summary["dbc_sha256"]) == 64
+    datasheet = (out / "controller.toml").read_text()
+    assert datasheet == (REPO / "controller" / "configs" / "lab.toml").read_text()
