@@ -1,6 +1,6 @@
 """What the bench knows of a run, from the frames alone: one handler per message (a table).
 
-Frames of one sender keep their order (DESIGN.md "Time"). So the step k of a lockstep run is over
+Frames of one sender keep their order (docs/hil.md "Lockstep"). So step k of a lockstep run is over
 for the rig when its ``RigPressures(k)`` or its ``Status_Rig`` "answered k" arrived (its
 ``RigFeedback(k)`` came before them, or was lost), and for the controller when its last diagnostics
 of step k (``DiagMux`` State), its ``Status_Controller`` "answered k" or a ``ThrustCmd(k)`` with

@@ -5,7 +5,7 @@ returns the frames to send, ``poll(now_s)`` the frames due when nothing arrived.
 the thin loop between a ``can.BusABC`` and the node. Frames are encoded and decoded only through
 :mod:`protocol.codec`; DBC units on the wire (mm, mm/s, MPa, kN), SI inside.
 
-Protocol (DESIGN.md "Time"):
+Protocol (docs/hil.md "Lockstep"):
 
 * ``OperatorSetpoint``: ``RunRequest`` 1 starts a run at the next ``RigFeedback`` (t0 = its
   step time, x_d(t0) = ``StartPosition``); ``DesiredSpeed`` applies from the next step on

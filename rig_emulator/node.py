@@ -5,8 +5,8 @@ frames to send), so it is unit-tested by feeding it frames. :func:`run` is the t
 frames between a ``can.BusABC`` and the node. Frames are encoded and decoded only through
 :mod:`protocol.codec`; values are in DBC units on the wire and SI inside.
 
-Timing (DESIGN.md "Time"): on ``BenchSync(k)`` (Run) the plant advances to t_k = k*Period with the
-commands received. In lockstep, ``SyncCommand`` Run says the bench has received ``ThrustCmd(k-1)``:
+Timing (docs/hil.md "Lockstep"): on ``BenchSync(k)`` (Run) the plant advances to t_k = k*Period with
+the commands received. In lockstep, ``SyncCommand`` Run says the bench has ``ThrustCmd(k-1)``:
 if it has not reached the rig yet (frames of different senders are not ordered with respect to each
 other on zenoh or behind a gateway), the rig holds the sync until that command arrives, or until a
 later frame of the controller (its diagnostics or its ``Status_Controller``) proves it lost.
