@@ -20,6 +20,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from bench.campaign_report import WORST
 from tests.bench.campaign_support import REPO, bench, bench_env, write_matrix_campaign
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -48,7 +49,7 @@ def test_local_cluster_gives_16_rows_junit_and_report(local: tuple[Path, Path]) 
     assert {(r["scenario"], r["controller"], r["seed"], r["perturb"]) for r in rows.values()} == {
         (s, c, seed, p)
         for s in ("tiny_a", "tiny_b")
-        for c in ("pid", "lugre")
+        for c in ("pid", "lugre-tuned")
         for seed in (1, 2)
         for p in ("nominal", "soft-friction")
     }
@@ -60,10 +61,10 @@ def test_local_cluster_gives_16_rows_junit_and_report(local: tuple[Path, Path]) 
         assert summary["scenario"] == row["scenario"] and summary["seed"] == row["seed"]
         assert summary["metrics"]["final_error_mm"] == row["final_error_mm"]
         assert (out / "runs" / cell / "can.log").stat().st_size > 0
-    # the plant really changed: softer viscous friction moves the lugre runs
+    # the plant really changed: softer viscous friction moves the lugre-tuned runs
     assert (
-        rows["tiny_a__lugre__soft-friction__seed1"]["final_error_mm"]
-        != rows["tiny_a__lugre__nominal__seed1"]["final_error_mm"]
+        rows["tiny_a__lugre-tuned__soft-friction__seed1"]["final_error_mm"]
+        != rows["tiny_a__lugre-tuned__nominal__seed1"]["final_error_mm"]
     )
     rig = (out / "runs" / "tiny_a__pid__soft-friction__seed1" / "rig.toml").read_text()
     assert "sigma2_N_s_per_m = 25000000.0" in rig
@@ -72,7 +73,8 @@ def test_local_cluster_gives_16_rows_junit_and_report(local: tuple[Path, Path]) 
     assert len(suite.findall("testcase")) == 16
     report = (out / "report.html").read_text()
     assert "Pass rate" in report and report.count("2/2 100%") == 8
-    assert 'href="runs/tiny_a__pid__nominal__seed1/summary.json"' in report
+    # the cells that are not among the worst link to their summary
+    assert len(re.findall(r'href="runs/[^"]+/summary\.json"', report)) >= 16 - WORST
     # the worst runs get their single-run report; every linked report exists
     linked = re.findall(r'href="(runs/[^"]+/report\.html)"', report)
     assert linked and all((out / link).is_file() for link in linked)

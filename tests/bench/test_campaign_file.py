@@ -36,7 +36,7 @@ def test_matrix_expands_to_every_cell_in_order(tmp_path: Path) -> None:
     assert len(cells) == 16
     assert len({c.cell_id for c in cells}) == 16
     assert cells[0].cell_id == "tiny_a__pid__nominal__seed1"
-    assert cells[-1].cell_id == "tiny_b__lugre__soft-friction__seed2"
+    assert cells[-1].cell_id == "tiny_b__lugre-tuned__soft-friction__seed2"
     soft = [c for c in cells if c.perturb == "soft-friction"]
     assert all(dict(c.factors) == {"friction.sigma2_N_s_per_m": 0.5} for c in soft)
     # the plant's factors travel in the cell's scenario; the run applies them to its rig.toml

@@ -12,7 +12,7 @@ def test_zenoh_cells_run_side_by_side_on_their_own_channels(tmp_path: Path) -> N
     (tmp_path / "tiny.toml").write_text(scenario_toml("tiny"))
     path = tmp_path / "z.toml"
     path.write_text(
-        'name = "z"\nscenarios = ["tiny.toml"]\ncontrollers = ["pid", "lugre"]\n'
+        'name = "z"\nscenarios = ["tiny.toml"]\ncontrollers = ["pid", "lugre-tuned"]\n'
         'bus = "zenoh"\nrrd = false\ncell_timeout_s = 300\n'
     )
     out = tmp_path / "out"
