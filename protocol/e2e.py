@@ -7,7 +7,7 @@ counter, and counts what it drops. Both use the compiled codec of :mod:`protocol
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 import can
@@ -84,6 +84,7 @@ class ReceiveStats:
     unknown_id: int = 0
     malformed: int = 0
     out_of_range: int = 0
+    implausible: int = 0
     last_error: str = ""
     by_message: dict[str, int] = field(default_factory=dict)
 
@@ -95,7 +96,7 @@ class ReceiveStats:
     @property
     def rejected(self) -> int:
         """Frames dropped for reasons other than E2E: unknown id, malformed, out of range."""
-        return self.unknown_id + self.malformed + self.out_of_range
+        return self.unknown_id + self.malformed + self.out_of_range + self.implausible
 
     @property
     def dropped(self) -> int:
@@ -114,6 +115,7 @@ class ReceiveStats:
             "unknown_id": self.unknown_id,
             "malformed": self.malformed,
             "out_of_range": self.out_of_range,
+            "implausible": self.implausible,
             "last_error": self.last_error,
         }
 
@@ -132,6 +134,10 @@ class Receiver:
     frames can land in the window of the 4-bit counter; the nodes' ``Step`` check is what rejects
     it. A frame whose CRC fails, or with an unknown id, a wrong length or an out-of-range value is
     dropped and counted. Nothing raises: a garbage frame never stops a receiver.
+
+    A node may add what only it can check to a message (:attr:`plausible`, e.g. "a command is for a
+    step this rig has run"); that check runs before the counter's, so a garbage frame that passed
+    the CRC by chance (1 in 256) is dropped without moving the counter state either.
 
     :param db: the protocol database (default: :func:`~protocol.dbc.load`).
     :param names: the messages this node listens to; only these are decoded, others are ignored
@@ -165,6 +171,7 @@ class Receiver:
             )
         self.max_counter_jump = max_counter_jump
         self._last_counter: dict[int, int] = {}
+        self.plausible: dict[str, Callable[[Mapping[str, SignalValue]], bool]] = {}
         self.stats = ReceiveStats()
 
     def reset_counters(self) -> None:
@@ -204,6 +211,11 @@ class Receiver:
         signals = layout.unpack(word)
         if signals is None:
             self._refused(layout.explain(data, frame_id))
+            return None
+        check = self.plausible.get(name)
+        if check is not None and not check(signals):
+            stats.implausible += 1
+            stats.last_error = f"{name}: implausible for this node ({short_signals(signals)})"
             return None
         if ids is not None and not self._counter_ok(name, frame_id, word >> 8 & 0xF):
             return None
@@ -265,6 +277,12 @@ class Receiver:
         stats.frames_lost += delta - 1
         self._last_counter[frame_id] = counter
         return True
+
+
+def short_signals(signals: Mapping[str, SignalValue], limit: int = 80) -> str:
+    """``signals`` as ``k=v`` pairs, cut to ``limit`` characters (for one-line reasons)."""
+    text = ", ".join(f"{k}={v}" for k, v in signals.items())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 __all__ = ["COUNTER_SIGNAL", "DEFAULT_MAX_COUNTER_JUMP", "ReceiveStats", "Receiver", "Transmitter"]

@@ -31,6 +31,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,6 +55,7 @@ from rig_emulator.plant_faults import RigFaults
 LOG = logging.getLogger(__name__)
 
 WATCHDOG_PERIODS = 3
+COMMAND_STALE_STEPS = 16  # a command older than this is implausible (the watchdog trips at 3)
 _RECEIVES = (
     "BenchSync",
     "ThrustCmd",
@@ -104,6 +106,7 @@ class RigNode:
         self.db = db or codec.load()
         self.tx = codec.Transmitter(self.db)
         self.rx = codec.Receiver(self.db, names=_RECEIVES)
+        self.rx.plausible["ThrustCmd"] = self._command_step_plausible
         x0 = params.start_position_m if start_position_m is None else start_position_m
         self.plant: PlantState = initial_state(params, x0)
         self.latency_s = float(latency_s)
@@ -142,6 +145,14 @@ class RigNode:
         self._encoder_mm: float | None = None  # the last encoder reading sent
 
     # ---- public -------------------------------------------------------------------------------
+
+    def _command_step_plausible(self, signals: Mapping[str, Any]) -> bool:
+        """A command is for a step this rig has run, not ahead of it nor long stale: a garbage
+        frame that passed the CRC by chance is dropped before it moves the alive counter."""
+        if self.k_last is None:
+            return True
+        j = codec.nearest_step(int(signals["Step"]), self.k_last)
+        return self.k_last - COMMAND_STALE_STEPS <= j <= self.k_last
 
     @property
     def running(self) -> bool:

@@ -51,7 +51,8 @@ def test_the_dut_gets_its_datasheet_never_the_rig_file(tmp_path: Path) -> None:
         replace(SHORT, rig_perturb={"rig.mass_kg": 2.0}),
         RunOptions(out=tmp_path / "r", record_rrd=False),
     )
-    rig_args, ctl_args = run._node_args()
+    nodes = {node.name: node for node in run._make_nodes(run._write_inputs())}
+    rig_args, ctl_args = nodes["rig"].argv, nodes["controller"].argv
     assert rig_args[rig_args.index("--rig") + 1] == str(tmp_path / "r" / "rig.toml")
     datasheet = Path(ctl_args[ctl_args.index("--datasheet") + 1])
     assert datasheet.parts[-3:] == ("controller", "configs", "lab.toml")

@@ -161,11 +161,6 @@ def test_rig_faults_the_controller_holds(hil, rig_faults: dict) -> None:
     _holds_site_tolerance(run)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the bench does not yet tell a stuck encoder (a sensor "
-    "fault) from a controller that fails to track; strict: passes the day it does",
-)
 def test_a_stuck_encoder_fails_the_run_as_a_sensor_fault(hil) -> None:
     """A stuck encoder blinds every position controller: the bench must fail the run and name
     the sensor, not merely report a tracking error."""

@@ -407,3 +407,19 @@ def test_a_receiver_decodes_only_the_messages_it_subscribes_to() -> None:
     assert set(rx._subscribed) == {DB.frame_id("ThrustCmd")}
     everything = codec.Receiver(DB)
     assert everything.accept(garbage) is None and everything.stats.crc_errors == 1
+
+
+def test_a_frame_its_node_finds_implausible_never_moves_the_counter() -> None:
+    """A garbage frame that passed the CRC by chance (here: a command for a step not yet run)
+    is dropped before the counter check, so the genuine stream goes on undisturbed."""
+    tx = codec.Transmitter(DB)
+    rx = codec.Receiver(DB, names=["ThrustCmd"])
+    rx.plausible["ThrustCmd"] = lambda signals: int(signals["Step"]) <= 100
+    cmd = {"ThrustEnable": 1, "ThrustPressure": 10.0, "GroupMask": 1}
+    accepted = [
+        rx.accept(tx.message("ThrustCmd", {**cmd, "Step": step})) is not None
+        for step in (98, 99, 40000, 40001, 100)
+    ]
+    assert accepted == [True, True, False, False, True]
+    assert rx.stats.implausible == 2 and rx.stats.counter_errors == 0
+    assert "implausible" in rx.stats.last_error
