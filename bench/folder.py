@@ -27,8 +27,9 @@ RUN_FILES = ("summary.json", "can.log", "run.rrd", "scenario.toml", "series.npz"
 
 def resolve_bus(spec: str, run_id: str) -> str:
     """The bus of the run: ``virtual`` and ``zenoh`` without a channel get one unique to it."""
-    parsed = bus_mod.parse_bus_spec(spec)
-    if parsed.interface in ("virtual", "zenoh") and not parsed.channel:
+    parsed = bus_mod.parse_bus_spec(spec)  # fills in the default channel when none is named
+    named = ":" in spec.partition("?")[0]
+    if parsed.interface in ("virtual", "zenoh") and not named:
         return str(bus_mod.BusSpec(parsed.interface, f"run_{run_id}", parsed.options))
     return str(parsed)
 
