@@ -31,7 +31,8 @@ from controller.api import (
     check_positive,
     params_from_table,
 )
-from controller.lugre import check_box, pop_reading
+from controller.law_tables import pop_reading
+from controller.lugre_params import check_box
 from controller.paper import TABLE2
 from protocol.errors import ConfigError
 
