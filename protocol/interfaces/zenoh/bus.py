@@ -8,15 +8,17 @@ bus is a *client* of it. Gossip and scouting are off, so no session dials an add
 not given. Without ``connect=`` the channel's private mesh is used (``mesh.py``): the bench's
 hub, or an ad-hoc one the first bus makes; with ``connect=`` the first bus to bind that endpoint
 is the hub and the others its clients (no authentication unless ``config=`` sets it).
+
+This module is the :class:`can.BusABC`: options, the session's entities, send and shutdown. What
+is received waits in an :class:`~protocol.interfaces.zenoh.inbox.Inbox` (bounded, sender-checked);
+who else is on the channel is :class:`~protocol.interfaces.zenoh.presence.Presence`.
 """
 
 from __future__ import annotations
 
 import atexit
 import contextlib
-import json
 import logging
-import queue
 import threading
 import time
 import weakref
@@ -29,6 +31,8 @@ from protocol.errors import BusError, ConfigError
 from protocol.interfaces.zenoh import mesh as mesh_mod
 from protocol.interfaces.zenoh.binding import SenderBinding
 from protocol.interfaces.zenoh.config import parse_bool, parse_number
+from protocol.interfaces.zenoh.inbox import Inbox
+from protocol.interfaces.zenoh.presence import Presence
 from protocol.interfaces.zenoh.session import Opener
 from protocol.interfaces.zenoh.wire import (
     NAME_RE,
@@ -37,9 +41,7 @@ from protocol.interfaces.zenoh.wire import (
     channel_key,
     decode_frame,
     encode_frame,
-    frame_id,
     sender_key,
-    sender_of,
 )
 
 LOG = logging.getLogger(__name__)
@@ -138,9 +140,6 @@ class ZenohBus(can.BusABC):
         queue_size = int(parse_number(rx_queue_size, "rx_queue_size", 1, 10_000_000))
         self.channel_name = name
         self.key = channel_key(name)
-        self._rx: queue.Queue[bytes | can.Message] = queue.Queue(queue_size)
-        self._shed = 0
-        self._shed_lock = threading.Lock()
         opener = Opener(
             channel=name,
             key=self.key,
@@ -152,13 +151,14 @@ class ZenohBus(can.BusABC):
         self._session, self.mode = opener.open(connect, listen, mode_name)
         self.user = opener.user
         self.listen_endpoints, self.connect_endpoints = opener.listen, opener.connect
-        self._binding = None if opener.owners is None else SenderBinding(opener.owners)
+        binding = None if opener.owners is None else SenderBinding(opener.owners)
         self._made_mesh = opener.made_mesh
         self.zid = str(self._session.zid())
-        self._live: set[str] = set()
-        self._live_changed = threading.Condition()
+        # the receive queue with its sender check, and who else is on the channel
+        self._rx = Inbox(queue_size, name, binding, self.key)
+        self._presence = Presence(name, self.zid, self.key)
         self._declare()
-        self._settle_mesh(MESH_SETTLE_TIMEOUT_S)
+        self._presence.settle(self._session, MESH_SETTLE_TIMEOUT_S)
         self.channel_info = (
             f"zenoh {self.mode} {self.key} as {self.user} "
             f"listen={','.join(self.listen_endpoints) or '-'} "
@@ -183,17 +183,17 @@ class ZenohBus(can.BusABC):
             # thread keeps the interpreter from exiting (zenoh-python issue 434).
             self._subscriber = session.declare_subscriber(
                 f"{self.key}/**",
-                zenoh.handlers.Callback(self._on_sample, indirect=False),
+                zenoh.handlers.Callback(self._rx.on_sample, indirect=False),
                 allowed_origin=zenoh.Locality.REMOTE,
             )
             self._presence_sub = session.liveliness().declare_subscriber(
                 f"{presence}/*",
-                zenoh.handlers.Callback(self._on_presence, indirect=False),
+                zenoh.handlers.Callback(self._presence.on_presence, indirect=False),
                 history=True,
             )
             self._roster = session.declare_queryable(
                 f"{ROSTER_PREFIX}/{self.channel_name}/{self.zid}",
-                zenoh.handlers.Callback(self._on_roster_query, indirect=False),
+                zenoh.handlers.Callback(self._presence.on_roster_query, indirect=False),
             )
             # declared after the subscriber: whoever sees the token can already reach it
             self._token = session.liveliness().declare_token(f"{presence}/{self.zid}")
@@ -201,108 +201,34 @@ class ZenohBus(can.BusABC):
             self._close_session()
             raise BusError(f"zenoh bus {self.key}: cannot declare its entities: {exc}") from exc
 
-    # -- presence: who else is on this channel --------------------------------------------------
-
-    def _on_presence(self, sample: zenoh.Sample) -> None:
-        zid = str(sample.key_expr).rsplit("/", 1)[-1]
-        with self._live_changed:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._live.add(zid)
-            else:
-                self._live.discard(zid)
-            self._live_changed.notify_all()
-
-    def _on_roster_query(self, query: zenoh.Query) -> None:
-        with self._live_changed:
-            roster = sorted(self._live | {self.zid})
-        query.reply(f"{ROSTER_PREFIX}/{self.channel_name}/{self.zid}", json.dumps(roster))
-
-    def _settle_mesh(self, timeout_s: float) -> None:
-        """Wait until this bus sees every bus the others already see (declarations reach the
-        hub a few ms after open; frames sent before that would miss the newcomer)."""
-        expected: set[str] = set()
-        try:
-            replies = self._session.get(  # type: ignore[union-attr]
-                f"{ROSTER_PREFIX}/{self.channel_name}/*",
-                target=zenoh.QueryTarget.ALL,
-                consolidation=zenoh.ConsolidationMode.NONE,
-                timeout=timeout_s,
-            )
-            for reply in replies:
-                if reply.ok is not None:
-                    expected.update(json.loads(reply.ok.payload.to_bytes()))
-        except (zenoh.ZError, ValueError) as exc:
-            LOG.debug("%s: roster query failed: %s", self.key, exc)
-        expected.discard(self.zid)
-        with self._live_changed:
-            if not self._live_changed.wait_for(lambda: expected <= self._live, timeout_s):
-                LOG.info(
-                    "%s: %d bus(es) not yet seen after %.1f s",
-                    self.key,
-                    len(expected - self._live),
-                    timeout_s,
-                )
+    # -- who else is on this channel, and what the bus refused --------------------------------
 
     def peers(self) -> set[str]:
         """Zenoh ids of the other buses on this channel that this bus can reach."""
-        with self._live_changed:
-            return set(self._live) - {self.zid}
+        return self._presence.peers()
 
     def wait_for_peers(self, count: int, timeout_s: float) -> bool:
         """Block until at least ``count`` other buses are on this channel (or ``timeout_s``)."""
-        with self._live_changed:
-            return self._live_changed.wait_for(
-                lambda: len(self._live - {self.zid}) >= count, timeout_s
-            )
-
-    # -- what the bus refused ------------------------------------------------------------------
+        return self._presence.wait_for_peers(count, timeout_s)
 
     def foreign_frames(self) -> dict[str, int]:
         """Frames dropped because another node than the id's owner sent them, per message."""
-        return {} if self._binding is None else self._binding.counts()
+        return self._rx.foreign_frames()
 
     def foreign_sources(self) -> dict[str, list[str]]:
         """Per message, the sessions (``node/zid``) that sent foreign frames."""
-        return {} if self._binding is None else self._binding.sources()
+        return self._rx.foreign_sources()
 
     def shed_frames(self) -> int:
         """Frames dropped because the receive queue was full (``rx_queue_size``)."""
-        with self._shed_lock:
-            return self._shed
+        return self._rx.shed()
 
     # -- python-can contract ------------------------------------------------------------------
-
-    def _queue(self, item: bytes | can.Message) -> None:
-        try:
-            self._rx.put_nowait(item)
-        except queue.Full:
-            with self._shed_lock:
-                self._shed += 1
-
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        payload = sample.payload.to_bytes()
-        if self._binding is not None:
-            ident = frame_id(payload)
-            if ident is not None:
-                node, zid = sender_of(str(sample.key_expr), self.channel_name)
-                if not self._binding.accept(ident[0], ident[1], node, zid):
-                    return
-        self._queue(payload)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self._session is None:
             raise can.CanOperationError("zenoh bus is shut down")
-        try:
-            item = self._rx.get(timeout=timeout)
-        except queue.Empty:
-            return None, False
-        if isinstance(item, can.Message):  # own frame echoed by send()
-            return item, False
-        try:
-            return decode_frame(item, self.channel_name), False
-        except BusError as exc:
-            LOG.warning("%s: dropped a malformed frame: %s", self.key, exc)
-            return None, False
+        return self._rx.get(timeout), False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Publish ``msg``; stamps it with ``time.time()``. Blocks while zenoh's queue is full
@@ -324,7 +250,7 @@ class ZenohBus(can.BusABC):
         if self._receive_own:
             echo = decode_frame(payload, self.channel_name)
             echo.is_rx = False
-            self._queue(echo)
+            self._rx.put(echo)
 
     def _close_session(self, session: zenoh.Session | None = None) -> None:
         session, self._session = session or self._session, None
