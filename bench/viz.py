@@ -254,7 +254,8 @@ class RerunRecording:
     def columns(
         self, path: str, steps: np.ndarray, times_s: np.ndarray, values: np.ndarray
     ) -> None:
-        """Rows already batched by the caller: one ``send_columns`` for the whole column."""
+        """Rows already batched: one ``send_columns`` for the whole column (every scalar the
+        recording writes goes through here)."""
         self._rec.send_columns(
             path,
             indexes=[
@@ -289,14 +290,8 @@ class RerunRecording:
             if half_width is None:
                 continue
             for side, sign in (("upper", 1.0), ("lower", -1.0)):
-                self._rec.send_columns(
-                    tolerance(name, side),
-                    indexes=[
-                        rr.TimeColumn(STEP_TIMELINE, sequence=steps),
-                        rr.TimeColumn(TIME_TIMELINE, duration=steps * period_s),
-                    ],
-                    columns=rr.Scalars.columns(scalars=np.full(2, sign * half_width)),
-                )
+                edge = np.full(2, sign * half_width)
+                self.columns(tolerance(name, side), steps, steps * period_s, edge)
 
     def step_done(self, step: int) -> None:
         if step - self._last_flush_step >= self.flush_every:
@@ -307,14 +302,7 @@ class RerunRecording:
         for path, (steps, times, values) in self._rows.items():
             if not steps:
                 continue
-            self._rec.send_columns(
-                path,
-                indexes=[
-                    rr.TimeColumn(STEP_TIMELINE, sequence=np.asarray(steps)),
-                    rr.TimeColumn(TIME_TIMELINE, duration=np.asarray(times)),
-                ],
-                columns=rr.Scalars.columns(scalars=np.asarray(values)),
-            )
+            self.columns(path, np.asarray(steps), np.asarray(times), np.asarray(values))
             steps.clear()
             times.clear()
             values.clear()

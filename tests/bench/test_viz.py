@@ -88,13 +88,14 @@ def stored_views(rrd: Path) -> dict[str, View]:
     return views
 
 
-def stored_texts(rrd: Path, path: str) -> list[str]:
-    """Every text logged at ``path`` in the recording (TextLog or TextDocument)."""
+def stored_texts(rrd: Path, path: str, component: str = "text") -> list[str]:
+    """Every text logged at ``path`` in the recording (TextLog or TextDocument); ``component``
+    ``media_type`` gives a TextDocument's media types instead."""
     texts = []
     for chunk in RrdReader(rrd).store().stream().filter(content=path).to_chunks():
         batch = chunk.to_record_batch()
         for i, f in enumerate(batch.schema):
-            if f.name.endswith(":text"):
+            if f.name.endswith(f":{component}"):
                 texts += batch.column(i).to_pylist()
     return [t[0] if isinstance(t, list) else t for t in texts]
 
@@ -170,6 +171,7 @@ def test_a_recording_stores_the_blueprint_events_summary_and_bands(tmp_path: Pat
     assert stored_texts(rrd, EVENTS_ENTITY) == ["rig entered safe-stop at step 5"]
     (markdown,) = stored_texts(rrd, SUMMARY_ENTITY)
     assert markdown == summary_markdown(SUMMARY)
+    assert stored_texts(rrd, SUMMARY_ENTITY, "media_type") == ["text/markdown"]
     assert stored_texts(rrd, tolerance("unjudged", "upper")) == []
 
 
@@ -208,6 +210,8 @@ def test_bench_run_stores_this_blueprint(tmp_path: Path) -> None:
     summary = json.loads((out / "summary.json").read_text())
     (panel,) = stored_texts(out / "run.rrd", "/bench/summary")
     assert summary["outcome"].upper() in panel and summary["scenario"] in panel
+    assert all(f"| {name} |" in panel for name in summary["metrics"])  # every metric, by name
+    assert stored_texts(out / "run.rrd", "/bench/summary", "media_type") == ["text/markdown"]
     bands = RrdReader(out / "run.rrd").store().stream().filter(content="/bench/tolerance/**")
     assert len(bands.to_chunks()) >= 4  # settle and site bands, upper and lower
     # traceable: when, how, which code and protocol, and what the DUT was told
