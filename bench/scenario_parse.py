@@ -128,6 +128,111 @@ def _check_faults(src: Source, faults: dict[str, Any]) -> None:
         raise ScenarioError(f"{line}: {text}") from None
 
 
+def _speeds(
+    src: Source, trajectory: dict[str, Any], duration_s: float, ranges: _Ranges
+) -> list[SpeedChange]:
+    """The ``[[trajectory.speed]]`` changes: the first at 0 s, each later than the one before."""
+    raw_speeds = trajectory.get("speed")
+    if not isinstance(raw_speeds, list) or not raw_speeds:
+        raise src.error(
+            "trajectory.speed",
+            f"{short(raw_speeds)}: give at least one [[trajectory.speed]] table",
+            "trajectory",
+        )
+    speeds: list[SpeedChange] = []
+    v_lo, v_hi = ranges.speed_mm_per_s
+    for i, item in enumerate(raw_speeds):
+        path = f"trajectory.speed[{i}]"
+        check_keys(src, item, {"at_s", "mm_per_s"}, path, "trajectory.speed")
+        at_s = number(
+            src, item, "at_s", f"{path}.at_s", tbl="trajectory.speed", lo=0.0, hi=duration_s
+        )
+        v = number(
+            src, item, "mm_per_s", f"{path}.mm_per_s", tbl="trajectory.speed", lo=v_lo, hi=v_hi
+        )
+        assert at_s is not None and v is not None
+        if speeds and at_s <= speeds[-1].at_s:
+            raise src.error(
+                f"{path}.at_s",
+                f"{at_s} must be later than the previous change at {speeds[-1].at_s}",
+                "trajectory.speed",
+            )
+        speeds.append(SpeedChange(at_s, v))
+    if speeds[0].at_s != 0.0:
+        raise src.error(
+            "trajectory.speed[0].at_s", f"{speeds[0].at_s} must be 0.0", "trajectory.speed"
+        )
+    return speeds
+
+
+def _loads(
+    src: Source, data: dict[str, Any], duration_s: float, ranges: _Ranges
+) -> list[LoadChange]:
+    """The ``[[load]]`` changes, each by time (``at_s``) or by position (``from_mm``)."""
+    pos_lo, pos_hi = ranges.position_mm
+    loads: list[LoadChange] = []
+    raw_loads = data.get("load", [])
+    if not isinstance(raw_loads, list):
+        raise src.error(
+            "load",
+            f"{short(raw_loads)} is not an array of tables; give "
+            "[[load]] tables with force_kN and at_s or from_mm",
+        )
+    f_lo, f_hi = ranges.force_kN
+    for i, item in enumerate(raw_loads):
+        path = f"load[{i}]"
+        check_keys(src, item, {"at_s", "from_mm", "force_kN", "ramp_s"}, path, "load")
+        force = number(src, item, "force_kN", f"{path}.force_kN", tbl="load", lo=f_lo, hi=f_hi)
+        at_s = number(
+            src, item, "at_s", f"{path}.at_s", tbl="load", lo=0.0, hi=duration_s, required=False
+        )
+        from_mm = number(
+            src,
+            item,
+            "from_mm",
+            f"{path}.from_mm",
+            tbl="load",
+            lo=pos_lo,
+            hi=pos_hi,
+            required=False,
+        )
+        ramp_s = number(
+            src,
+            item,
+            "ramp_s",
+            f"{path}.ramp_s",
+            tbl="load",
+            lo=0.0,
+            hi=DURATION_MAX_S,
+            required=False,
+            default=0.0,
+        )
+        if (at_s is None) == (from_mm is None):
+            raise src.error(f"{path}.force_kN", "give exactly one of at_s or from_mm", "load")
+        assert force is not None and ramp_s is not None
+        loads.append(LoadChange(force, at_s, from_mm, ramp_s))
+    return loads
+
+
+def _expect(src: Source, data: dict[str, Any]) -> Expect:
+    """The ``[expect]`` thresholds (``None``: not judged)."""
+    expect_raw = data.get("expect", {})
+    allowed = {f.name for f in fields(Expect)}
+    check_keys(src, expect_raw, allowed, "expect", "expect")
+    expect_values: dict[str, Any] = {}
+    for key, value in expect_raw.items():
+        if key == "safe_stop":
+            if not isinstance(value, bool):
+                raise src.error(f"expect.{key}", f"{short(value)} must be true or false", "expect")
+            expect_values[key] = value
+        else:
+            hi = 1.0 if key == "saturated_fraction_max" else None
+            expect_values[key] = number(
+                src, expect_raw, key, f"expect.{key}", tbl="expect", lo=0.0, hi=hi
+            )
+    return Expect(**expect_values)
+
+
 def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     """Validate scenario TOML ``text``; ``origin`` names it in error messages.
 
@@ -202,93 +307,10 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     traj_start = number(
         src, trajectory, "start_mm", "trajectory.start_mm", tbl="trajectory", lo=pos_lo, hi=pos_hi
     )
-    raw_speeds = trajectory.get("speed")
-    if not isinstance(raw_speeds, list) or not raw_speeds:
-        raise src.error(
-            "trajectory.speed",
-            f"{short(raw_speeds)}: give at least one [[trajectory.speed]] table",
-            "trajectory",
-        )
-    speeds: list[SpeedChange] = []
-    v_lo, v_hi = ranges.speed_mm_per_s
-    for i, item in enumerate(raw_speeds):
-        path = f"trajectory.speed[{i}]"
-        check_keys(src, item, {"at_s", "mm_per_s"}, path, "trajectory.speed")
-        at_s = number(
-            src, item, "at_s", f"{path}.at_s", tbl="trajectory.speed", lo=0.0, hi=duration_s
-        )
-        v = number(
-            src, item, "mm_per_s", f"{path}.mm_per_s", tbl="trajectory.speed", lo=v_lo, hi=v_hi
-        )
-        assert at_s is not None and v is not None
-        if speeds and at_s <= speeds[-1].at_s:
-            raise src.error(
-                f"{path}.at_s",
-                f"{at_s} must be later than the previous change at {speeds[-1].at_s}",
-                "trajectory.speed",
-            )
-        speeds.append(SpeedChange(at_s, v))
-    if speeds[0].at_s != 0.0:
-        raise src.error(
-            "trajectory.speed[0].at_s", f"{speeds[0].at_s} must be 0.0", "trajectory.speed"
-        )
+    speeds = _speeds(src, trajectory, duration_s, ranges)
 
-    loads = []
-    raw_loads = data.get("load", [])
-    if not isinstance(raw_loads, list):
-        raise src.error(
-            "load",
-            f"{short(raw_loads)} is not an array of tables; give "
-            "[[load]] tables with force_kN and at_s or from_mm",
-        )
-    f_lo, f_hi = ranges.force_kN
-    for i, item in enumerate(raw_loads):
-        path = f"load[{i}]"
-        check_keys(src, item, {"at_s", "from_mm", "force_kN", "ramp_s"}, path, "load")
-        force = number(src, item, "force_kN", f"{path}.force_kN", tbl="load", lo=f_lo, hi=f_hi)
-        at_s = number(
-            src, item, "at_s", f"{path}.at_s", tbl="load", lo=0.0, hi=duration_s, required=False
-        )
-        from_mm = number(
-            src,
-            item,
-            "from_mm",
-            f"{path}.from_mm",
-            tbl="load",
-            lo=pos_lo,
-            hi=pos_hi,
-            required=False,
-        )
-        ramp_s = number(
-            src,
-            item,
-            "ramp_s",
-            f"{path}.ramp_s",
-            tbl="load",
-            lo=0.0,
-            hi=DURATION_MAX_S,
-            required=False,
-            default=0.0,
-        )
-        if (at_s is None) == (from_mm is None):
-            raise src.error(f"{path}.force_kN", "give exactly one of at_s or from_mm", "load")
-        assert force is not None and ramp_s is not None
-        loads.append(LoadChange(force, at_s, from_mm, ramp_s))
-
-    expect_raw = data.get("expect", {})
-    allowed = {f.name for f in fields(Expect)}
-    check_keys(src, expect_raw, allowed, "expect", "expect")
-    expect_values: dict[str, Any] = {}
-    for key, value in expect_raw.items():
-        if key == "safe_stop":
-            if not isinstance(value, bool):
-                raise src.error(f"expect.{key}", f"{short(value)} must be true or false", "expect")
-            expect_values[key] = value
-        else:
-            hi = 1.0 if key == "saturated_fraction_max" else None
-            expect_values[key] = number(
-                src, expect_raw, key, f"expect.{key}", tbl="expect", lo=0.0, hi=hi
-            )
+    loads = _loads(src, data, duration_s, ranges)
+    expect = _expect(src, data)
     faults = data.get("faults", {})
     if not isinstance(faults, dict):
         raise src.error("faults", f"{short(faults)} is not a table; give a [faults] table")
@@ -303,7 +325,7 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
         trajectory_start_mm=float(traj_start),  # type: ignore[arg-type]
         speeds=tuple(speeds),
         loads=tuple(loads),
-        expect=Expect(**expect_values),
+        expect=expect,
         faults=faults,
         source=origin,
         controller_datasheet=controller_datasheet,
