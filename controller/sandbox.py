@@ -34,7 +34,6 @@ from collections.abc import Mapping
 from typing import Any
 
 from controller.api import Command, Measurement, PlantSpec, Reference
-from controller.law_host import LAW_MEMORY_MAX_BYTES
 from controller.law_wire import (
     REPLY_MAX_BYTES,
     call_request,
@@ -47,7 +46,6 @@ from protocol.errors import ConfigError, LawError, LawOverrunError
 from protocol.tables import short
 
 __all__ = [
-    "LAW_MEMORY_MAX_BYTES",
     "REPLY_MAX_BYTES",
     "START_TIMEOUT_S",
     "LawError",
