@@ -1,29 +1,31 @@
-"""The compressible plant's substep without a general eigen-solver: its Jacobian is an arrowhead.
+"""The compressible plant's substeps as a scalar kernel: its Jacobian is an arrowhead.
 
 Pure numerics, no I/O. In (v, z, p_t, p_l) the Jacobian of ``compressible.derivative`` has a
 full speed row and column and is diagonal elsewhere (bristle and chambers act on each other only
-through the speed). The cracking pressures (c_t, c_l), and a bristle at its steady deflection,
-are linear lags feeding one row each (block triangular: "drivers"); the position is the integral
-of the speed, its small effect on the chambers through C(x) a forcing linear in time. So the
-eigenvalues are the roots of ``F(lambda) = lambda - a - sum_j b_j c_j / (lambda - d_j)`` (a, b, c,
-d: the speed's entry, row, column, the diagonal): the stiff root by Newton from ``a``, the slow
-ones from the backward-deflated polynomial, Newton-polished (near a pole on their offset from it)
-and verified. Eigenvectors are closed forms: ``w = (1, c_j / (lambda - d_j))``, ``l = (1, b_j /
-(lambda - d_j))``, ``l . w = F'(lambda)``. The same exprb32 substep as the general 7x7 path (same
-stage, correction and error estimate; C(x) follows the stroke as a forcing linear in time
-instead of a Jacobian column, within half the local tolerance), at less cost. ``decompose``
-returns None where the structure does not hold (end stop, no driven group, a direct load with a
-lag, clustered or ill-conditioned eigenvalues): the caller then takes the general decomposition.
+through the speed). The cracking pressures (c_t, c_l) are linear lags feeding one chamber each
+(block triangular: "drivers"); the position is the integral of the speed, its small effect on the
+chambers through C(x) a forcing linear in time. So the eigenvalues are the roots of ``F(lambda) =
+lambda - a - sum_j b_j c_j / (lambda - d_j)`` (a, b, c, d: the speed's entry, row, column, the
+diagonal): the stiff root by Newton, the slow ones from the deflated polynomial, polished and
+verified. Eigenvectors are closed forms: ``w = (1, c_j / (lambda - d_j))``, ``l = (1, b_j /
+(lambda - d_j))``, ``l . w = F'(lambda)``. The substep is exprb32 as in the general 7x7 path of
+``compressible.step`` (same stage, correction and error estimate, within half the local
+tolerance: C(x) follows the stroke as a forcing instead of a Jacobian column).
+
+Written for the interpreter: plain floats (complex only for an oscillatory pair), the rates
+inline, no object per substep, the whole loop of free substeps in :func:`run`. ``run`` hands
+back to the caller where the structure does not hold (steady bristle, clustered or
+ill-conditioned eigenvalues, a direct load with a lag) or an end stop is reached inside a
+substep; the caller takes that substep through the general decomposition.
 """
 
 from __future__ import annotations
 
-import cmath
 import math
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from rig_emulator.integrator import phis
+from rig_emulator.secular import anchored, polish, roots_cubic, roots_quadratic
 
 if TYPE_CHECKING:
     from rig_emulator.compressible import Interval
@@ -32,352 +34,306 @@ if TYPE_CHECKING:
 Num = Any
 _MAX_CONDITION = 1e8
 _MIN_SEPARATION = 1e-7
+_THIRD = 1.0 / 3.0
+_INF = math.inf
 
 
-class Arrowhead:
-    """The eigen-decomposition of one substep start's scaled Jacobian (see the module)."""
-
-    __slots__ = ("a", "b", "c", "d", "drv", "ex", "lam", "left", "norm", "right", "spokes")
-
-    def __init__(self) -> None:
-        self.spokes: list[int] = []  # state indices of the spokes (z, p_t[, p_l])
-        self.a = 0.0
-        self.b: list[float] = []
-        self.c: list[float] = []
-        self.d: list[float] = []
-        self.ex: list[float] = []  # d(spoke)/dx, scaled
-        #: drivers: (state index, spoke position it feeds, coupling g, eigenvalue mu,
-        #: core part of its right eigenvector (v, spokes...))
-        self.drv: list[tuple[int, int, float, float, list[Num]]] = []
-        self.lam: list[Num] = []
-        self.right: list[list[Num]] = []  # per core eigenvalue: spoke entries (v entry is 1)
-        self.left: list[list[Num]] = []  # per core eigenvalue: spokes, then drivers
-        self.norm: list[Num] = []  # l . w
+def constants(k: Interval) -> tuple[Any, ...]:
+    """The rig's and groups' constants in the order :func:`rates` and :func:`decompose` unpack
+    them (the interval's two cracking targets follow, added by :func:`run`)."""
+    return (
+        k.m, k.s0, k.s1, k.s2, k.fc, k.dfs, k.inv_vs2, k.at, k.al, k.qt, k.ql, k.gt, k.gl,
+        k.lt, k.ll, k.band * k.band, k.xmin, k.xmax, k.ct_slope, k.ct_base, k.cl_slope,
+        k.cl_base, k.cylinder, k.rt, k.rl,
+    )  # fmt: skip
 
 
-def _newton(ah: Arrowhead, lam: Num) -> Num:
-    """Newton on the characteristic polynomial p = F prod(x - d), evaluated in product form."""
-    a, b, c, d = ah.a, ah.b, ah.c, ah.d
-    n = len(d)
-    for _ in range(10):
-        f = lam - a
-        df = 1.0
-        inv = 0.0
-        for i in range(n):
-            r = 1.0 / (lam - d[i])
-            t = b[i] * c[i] * r
-            f -= t
-            df += t * r
-            inv += r
-        den = df + f * inv
-        if den == 0.0:
-            break
-        step = f / den
-        lam -= step
-        if abs(step) <= 1e-13 * abs(lam):
-            break
-    return lam
+def usable(k: Interval) -> bool:
+    """The kernel holds: a driven group, free motion, no lag on a direct load."""
+    return bool(k.n) and not k.stop and (k.cylinder or not k.rl)
 
 
-def _anchored(ah: Arrowhead, bc: list[float], r: Num) -> tuple[Num, list[Num]] | None:
-    """A slow root polished, with its differences lambda - d_k, verified; None: not a root.
-
-    Near a pole (a spoke almost decoupled from the speed) lambda = d_j + delta with delta tiny:
-    delta is solved for directly, delta G(delta) = b_j c_j, so c_j / (lambda - d_j) keeps its
-    digits; elsewhere Newton on the characteristic polynomial.
-    """
-    d = ah.d
-    n = len(d)
-    j = 0
-    for i in range(1, n):
-        if abs(r - d[i]) < abs(r - d[j]):
-            j = i
-    diffs: list[Num]
-    if abs(r - d[j]) <= 1e-3 * (abs(d[j]) + 1e-9):
-        delta: Num = r - d[j]
-        for _ in range(8):
-            g = d[j] + delta - ah.a
-            dg = 1.0
-            for i in range(n):
-                if i != j:
-                    t = bc[i] / ((d[j] - d[i]) + delta)
-                    g -= t
-                    dg += t / ((d[j] - d[i]) + delta)
-            dh = g + delta * dg
-            if dh == 0.0:
-                break
-            step = (delta * g - bc[j]) / dh
-            delta -= step
-            if abs(step) <= 1e-14 * abs(delta):
-                break
-        lam = d[j] + delta
-        diffs = [delta if i == j else (d[j] - d[i]) + delta for i in range(n)]
-        if _residual_ok(ah, bc, diffs, lam):
-            return lam, diffs
-    lam = _newton(ah, r)
-    diffs = [lam - q for q in d]
-    return (lam, diffs) if _residual_ok(ah, bc, diffs, lam) else None
+def rates(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[float, ...]:
+    """dy/dt of the free plant (``compressible.derivative`` without a stop or Jacobian)."""
+    m, s0, s1, s2, fc, dfs, ivs2, at, al, qt, ql, gt, gl, lt, ll, band2, xmin, xmax = c[:18]
+    x, v, z, pt, pl, ct, cl = y
+    a0 = (v if v >= 0.0 else -v) * s0 / (fc + dfs * math.exp(-v * v * ivs2))
+    fz = v - a0 * z
+    fv = (at * pt - al * pl - s0 * z - s1 * fz - s2 * v) / m
+    sx = x - xmin
+    dp = pt - ct
+    qr = 0.5 * gt * (dp + math.sqrt(dp * dp + band2))
+    fpt = (qt - qr - at * v - lt * pt) / (c[18] * sx + c[19] if sx > 0.0 else c[19])
+    if not c[22]:
+        return v, fv, fz, fpt, 0.0, c[23] * (c[25] - ct), 0.0
+    sx = xmax - x
+    dp = pl - cl
+    qr = 0.5 * gl * (dp + math.sqrt(dp * dp + band2))
+    fpl = (ql - qr + al * v - ll * pl) / (c[20] * sx + c[21] if sx > 0.0 else c[21])
+    return v, fv, fz, fpt, fpl, c[23] * (c[25] - ct), c[24] * (c[26] - cl)
 
 
-def _residual_ok(ah: Arrowhead, bc: list[float], diffs: list[Num], lam: Num) -> bool:
-    """F(lambda) = 0 to rounding, with the differences lambda - d_j as given."""
-    f = lam - ah.a
-    size = abs(lam) + abs(ah.a)
-    for q, dn in zip(bc, diffs, strict=True):
-        if dn == 0.0:
-            return False
-        t = q / dn
-        f -= t
-        size += abs(t)
-    return bool(abs(f) <= 1e-9 * size)
-
-
-def _roots_quadratic(b1: float, b0: float) -> list[Num]:
-    disc = b1 * b1 - 4.0 * b0
-    if disc >= 0.0:
-        r = -0.5 * (b1 + math.copysign(math.sqrt(disc), b1))
-        return [r, b0 / r] if r != 0.0 else [0.0, -b1]
-    s = cmath.sqrt(disc)
-    return [0.5 * (-b1 + s), 0.5 * (-b1 - s)]
-
-
-def _roots_cubic(c2: float, c1: float, c0: float) -> list[Num]:
-    """Roots of x^3 + c2 x^2 + c1 x + c0: one real root (Cardano, Newton-polished), deflated."""
-    p = c1 - c2 * c2 / 3.0
-    q = 2.0 * c2**3 / 27.0 - c2 * c1 / 3.0 + c0
-    disc = 0.25 * q * q + p**3 / 27.0
-    if disc >= 0.0:
-        s = math.sqrt(disc)
-        u, w = -0.5 * q + s, -0.5 * q - s
-        t = math.copysign(abs(u) ** (1.0 / 3.0), u) + math.copysign(abs(w) ** (1.0 / 3.0), w)
-    else:
-        r = math.sqrt(-p / 3.0)
-        t = 2.0 * r * math.cos(math.acos(max(-1.0, min(1.0, -0.5 * q / r**3))) / 3.0)
-    x = t - c2 / 3.0
-    for _ in range(3):
-        dfx = (3.0 * x + 2.0 * c2) * x + c1
-        if dfx == 0.0:
-            break
-        x -= (((x + c2) * x + c1) * x + c0) / dfx
-    e1 = c2 + x  # deflated: x^2 + e1 x + e0
-    return [x, *_roots_quadratic(e1, c1 + x * e1)]
-
-
-def decompose(k: Interval, jac: list[list[float]], scale: list[float]) -> Arrowhead | None:
-    """The arrowhead decomposition of the scaled Jacobian, or None (use the general one)."""
-    if k.stop or not k.n or (not k.cylinder and k.rl):
+def decompose(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[Any, ...] | None:
+    """Rates, Jacobian entries and eigen-decomposition at ``y``; None where they do not hold."""
+    (m, s0, s1, s2, fc, dfs, ivs2, at, al, qt, ql, gtc, glc, lt, ll, band2, xmin, xmax,
+     cts, ctb, cls, clb, cyl, rt, rl, ctt, clt) = c  # fmt: skip
+    x, v, z, pt, pl, ct, cl = y
+    av = v if v >= 0.0 else -v
+    e = math.exp(-v * v * ivs2)
+    gs = fc + dfs * e
+    a0 = av * s0 / gs
+    fz = v - a0 * z
+    force = at * pt - al * pl - s0 * z
+    fv = (force - s1 * fz - s2 * v) / m
+    sgn = (v > 0.0) - (v < 0.0)
+    if sgn == 0:
+        sgn = (force > 0.0) - (force < 0.0)
+    cz = 1.0 - s0 * (sgn / gs + av * dfs * e * 2.0 * v * ivs2 / (gs * gs)) * z  # dz'/dv
+    a = -(s1 * cz + s2) / m
+    bz = -(s0 - s1 * a0) / m
+    dz = -a0
+    sx = x - xmin
+    capt = cts * sx + ctb if sx > 0.0 else ctb
+    dp = pt - ct
+    root = math.sqrt(dp * dp + band2)
+    fpt = (qt - 0.5 * gtc * (dp + root) - at * v - lt * pt) / capt
+    dqr = 0.5 * gtc * (1.0 + dp / root)
+    st = capt / at
+    bt = at * at / (m * capt)  # scaled: the chamber's column is -1
+    dt = -(dqr + lt) / capt
+    ext = -fpt * cts / at if sx > 0.0 else 0.0
+    gt = dqr / capt
+    fct = rt * (ctt - ct)
+    bcz = bz * cz
+    if bcz == 0.0:
+        return None  # a bristle at its steady deflection: not a spoke (general path)
+    slow: list[Any]
+    if cyl:
+        sx = xmax - x
+        capl = cls * sx + clb if sx > 0.0 else clb
+        dp = pl - cl
+        root = math.sqrt(dp * dp + band2)
+        fpl = (ql - 0.5 * glc * (dp + root) + al * v - ll * pl) / capl
+        dqr = 0.5 * glc * (1.0 + dp / root)
+        sl = capl / al
+        bl = -al * al / (m * capl)  # scaled: the chamber's column is +1
+        dl = -(dqr + ll) / capl
+        exl = fpl * cls / al if sx > 0.0 else 0.0
+        gl = dqr / capl
+        fcl = rl * (clt - cl)
+        bc: tuple[float, ...] = (bcz, -bt, bl)
+        d: tuple[float, ...] = (dz, dt, dl)
+    else:  # direct load without a lag: the load pressure is a constant
+        sl, bl, dl, exl, gl, fpl, fcl = 1e-12, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        bc, d = (bcz, -bt), (dz, dt)
+    guess = a + bcz / (a - dz) - bt / (a - dt) + (bl / (a - dl) if cyl else 0.0)
+    lam_s = polish(a, bc, d, guess)
+    if lam_s is None or isinstance(lam_s, complex) or not math.isfinite(lam_s) or lam_s == 0.0:
         return None
-    ah = Arrowhead()
-    jv = jac[1]
-    a = ah.a = jv[1]
-    # a bristle at its steady deflection (dz'/dv = 0) is driven by nothing: a driver of v
-    spokes = ([2] if jac[2][1] != 0.0 else []) + ([3, 4] if k.cylinder else [3])
-    ah.spokes = spokes
-    b = ah.b = [jv[j] / scale[j] for j in spokes]
-    c = ah.c = [jac[j][1] * scale[j] for j in spokes]
-    d = ah.d = [jac[j][j] for j in spokes]
-    ah.ex = [jac[j][0] * scale[j] for j in spokes]
-    bc = [b[i] * c[i] for i in range(len(b))]
-    if 0.0 in bc:
-        return None
-    # the stiff root: Newton from a; then the deflated characteristic polynomial's roots
-    lam_s = _newton(ah, a + sum(bc[i] / (a - d[i]) for i in range(len(d))))
-    if isinstance(lam_s, complex) or not math.isfinite(lam_s):
-        return None
-    # backward deflation (from the constant term: stable for the largest root)
-    if len(d) == 3:
+    # backward deflation of the characteristic polynomial (from the constant term)
+    if cyl:
         d0, d1, d2 = d
-        e1, e2, e3 = d0 + d1 + d2, d0 * d1 + d0 * d2 + d1 * d2, d0 * d1 * d2
-        p1 = -e3 - a * e2 + bc[0] * (d1 + d2) + bc[1] * (d0 + d2) + bc[2] * (d0 + d1)
-        p0 = a * e3 - bc[0] * d1 * d2 - bc[1] * d0 * d2 - bc[2] * d0 * d1
-        q0 = -p0 / lam_s
-        q1 = (q0 - p1) / lam_s
-        q2 = (q1 - (e2 + a * e1 - bc[0] - bc[1] - bc[2])) / lam_s
-        slow = _roots_cubic(q2, q1, q0)
-    elif len(d) == 1:
-        slow = [(a * d[0] - bc[0]) / lam_s]
+        q0_, q1_, q2_ = bc
+        e2 = d0 * d1 + d0 * d2 + d1 * d2
+        e3 = d0 * d1 * d2
+        p1 = -e3 - a * e2 + q0_ * (d1 + d2) + q1_ * (d0 + d2) + q2_ * (d0 + d1)
+        p0 = a * e3 - q0_ * d1 * d2 - q1_ * d0 * d2 - q2_ * d0 * d1
+        k0 = -p0 / lam_s
+        k1 = (k0 - p1) / lam_s
+        k2 = (k1 - (e2 + a * (d0 + d1 + d2) - q0_ - q1_ - q2_)) / lam_s
+        slow = roots_cubic(k2, k1, k0)
     else:
         d0, d1 = d
-        p0 = -a * d0 * d1 + bc[0] * d1 + bc[1] * d0
-        q0 = -p0 / lam_s
-        q1 = (q0 - (d0 * d1 + a * (d0 + d1) - bc[0] - bc[1])) / lam_s
-        slow = _roots_quadratic(q1, q0)
-    roots: list[tuple[Num, list[Num]]] = [(lam_s, [lam_s - q for q in d])]
+        q0_, q1_ = bc
+        k0 = (a * d0 * d1 - q0_ * d1 - q1_ * d0) / lam_s
+        slow = roots_quadratic((k0 - (d0 * d1 + a * (d0 + d1) - q0_ - q1_)) / lam_s, k0)
+    roots: list[tuple[Num, list[Num] | None]] = [(lam_s, None)]
+    sizes = [abs(lam_s)]
     for r in slow:
-        root = _anchored(ah, bc, r)
-        if root is None:
+        found = anchored(a, bc, d, r)
+        if found is None:
             return None
-        roots.append(root)
-    for i in range(1, len(roots)):
-        li = roots[i][0]
-        for m in range(i):
-            lj = roots[m][0]
-            if abs(li - lj) <= _MIN_SEPARATION * (abs(li) + abs(lj) + 1e-3):
+        li = found[0]
+        size = abs(li)
+        for lj, sj in zip(roots, sizes, strict=True):
+            if abs(li - lj[0]) <= _MIN_SEPARATION * (size + sj + 1e-3):
                 return None
-    n = len(d)
+        roots.append(found)
+        sizes.append(size)
+    mut, mul = -rt, -rl
+    for mu in (mut, mul) if cyl else (mut,):
+        if mu != 0.0:
+            for lj, sj in zip(roots, sizes, strict=True):
+                if abs(lj[0] - mu) <= _MIN_SEPARATION * (sj - mu):
+                    return None
+    # the drivers' right eigenvectors: core part of (J - mu) w = -g e_chamber
+    wt = wl = None
+    if mut != 0.0:
+        sm = a - mut - bcz / (dz - mut) + bt / (dt - mut) - (bl / (dl - mut) if cyl else 0.0)
+        wv = bt * gt / ((dt - mut) * sm)
+        wt = (wv, -cz * wv / (dz - mut), (wv - gt) / (dt - mut), -wv / (dl - mut) if cyl else 0.0)
+    if cyl and mul != 0.0:
+        sm = a - mul - bcz / (dz - mul) + bt / (dt - mul) - bl / (dl - mul)
+        wv = bl * gl / ((dl - mul) * sm)
+        wl = (wv, -cz * wv / (dz - mul), wv / (dt - mul), (-gl - wv) / (dl - mul))
+    eig = []
     for li, diffs in roots:
-        right = [c[i] / diffs[i] for i in range(n)]
-        left = [b[i] / diffs[i] for i in range(n)]
-        norm = 1.0
-        sr = sl = 1.0
-        for i in range(n):
-            norm += right[i] * left[i]
-            sr += abs(right[i]) ** 2
-            sl += abs(left[i]) ** 2
-        if norm == 0.0 or sr * sl > (_MAX_CONDITION * abs(norm)) ** 2:
+        if diffs is None:
+            e0, e1 = li - dz, li - dt
+            e2 = li - dl if cyl else 1.0
+        else:
+            e0, e1 = diffs[0], diffs[1]
+            e2 = diffs[2] if cyl else 1.0
+        rz, lz = cz / e0, bz / e0
+        rtt, ltt = -1.0 / e1, bt / e1
+        rll, lll = (1.0 / e2, bl / e2) if cyl else (0.0, 0.0)
+        norm = 1.0 + rz * lz + rtt * ltt + rll * lll
+        if type(li) is float:
+            sr = 1.0 + rz * rz + rtt * rtt + rll * rll
+            sn = 1.0 + lz * lz + ltt * ltt + lll * lll
+        else:
+            sr = 1.0 + abs(rz) ** 2 + abs(rtt) ** 2 + abs(rll) ** 2
+            sn = 1.0 + abs(lz) ** 2 + abs(ltt) ** 2 + abs(lll) ** 2
+        if norm == 0.0 or sr * sn > (_MAX_CONDITION * abs(norm)) ** 2:
             return None
-        ah.lam.append(li)
-        ah.right.append(right)
-        ah.left.append(left)
-        ah.norm.append(norm)
-    # drivers: the relief valves' cracking pressures (eigenvalue -r, feeding one chamber) and a
-    # steady bristle (feeding the speed, pos -1)
-    drivers = [(q, spokes.index(j)) for q, j in ((5, 3), (6, 4)) if j in spokes]
-    if spokes[0] != 2:
-        drivers.append((2, -1))
-    for q, pos in drivers:
-        mu = jac[q][q]
-        if mu == 0.0:
-            continue  # constant over the interval: no motion of its own
-        for li in ah.lam:
-            if abs(li - mu) <= _MIN_SEPARATION * (abs(li) + abs(mu)):
-                return None
-        row = 1 if pos < 0 else spokes[pos]
-        g = jac[row][q] * scale[row] / scale[q]
-        # core part of (J - mu) w = -g e_row
-        sm = a - mu
-        for i in range(n):
-            sm -= bc[i] / (d[i] - mu)
-        wv = -g / sm if pos < 0 else b[pos] * g / ((d[pos] - mu) * sm)
-        w = [wv] + [((-g if i == pos else 0.0) - c[i] * wv) / (d[i] - mu) for i in range(n)]
-        ah.drv.append((q, pos, g, mu, w))
-        for i, li in enumerate(ah.lam):
-            ah.left[i].append((1.0 if pos < 0 else ah.left[i][pos]) * g / (li - mu))
-    for i, norm in enumerate(ah.norm):  # l / (l . w): the projections need no division
-        ah.left[i] = [q / norm for q in ah.left[i]]
-    return ah
+        inv = 1.0 / norm  # l / (l . w): the projections need no division
+        ldt = ltt * gt / (li - mut) * inv if wt is not None else 0.0
+        ldl = lll * gl / (li - mul) * inv if wl is not None else 0.0
+        eig.append((li, rz, rtt, rll, inv, lz * inv, ltt * inv, lll * inv, ldt, ldl))
+    f0 = (v, fv, fz, fpt, fpl, fct, fcl)
+    return (f0, st, sl, a, bz, bt, bl, cz, dz, dt, dl, ext, exl, gt, gl, mut, mul, eig, wt, wl)
 
 
-def step(
-    k: Interval,
-    ah: Arrowhead,
-    y: list[float],
-    f0: list[float],
-    h: float,
-    scale: list[float],
-    derivative: Callable[[Interval, list[float]], tuple[list[float], Any]],
-) -> tuple[list[float], float]:
-    """The exprb32 substep of ``rig_emulator.compressible.step`` on the arrowhead (same result).
-
-    ``derivative`` is ``rig_emulator.compressible.derivative`` (passed in: no import cycle).
-    """
-    spokes, drv = ah.spokes, ah.drv
-    ns = len(spokes)
-    v0 = y[1]
-    fv = f0[1]
-    fsp = [f0[j] * scale[j] for j in spokes]
-    fdr = [f0[q] * scale[q] for q, *_ in drv]
-    g1 = [e * v0 for e in ah.ex]  # the chambers' drift with the stroke, linear in time
-    ph = []
-    for li in ah.lam:
-        hl = h * li
-        if hl.real > 40.0:
-            return y, math.inf
-        ph.append(phis(hl))
-    phd = [phis(h * mu) for _q, _p, _g, mu, _w in drv]
+def stage(
+    c: tuple[Any, ...], dec: tuple[Any, ...], y: tuple[float, ...], h: float
+) -> tuple[tuple[float, ...], float]:
+    """One exprb32 substep of length ``h`` from ``y``: the new state and its error (metres)."""
+    (f0, st, sl, a, bz, bt, bl, cz, dz, dt, dl, ext, exl, gt, gl, mut, mul, eig, wt, wl) = dec
+    x, v, z, pt, pl, ct, cl = y
+    fv, fz = f0[1], f0[2]
+    fst, fsl, fdt, fdl = f0[3] * st, f0[4] * sl, f0[5] * st, f0[6] * sl
+    g1t, g1l = ext * v, exl * v  # the chambers' drift with the stroke, linear in time
     h2 = h * h
     # ---- stage: U - y0 = h phi1 f0 + h^2 phi2 g1; x picks up h^2 phi2 f0 + h^3 phi3 g1 --------
     dv: Num = 0.0
-    dsp: list[Num] = [0.0] * ns
-    dx: Num = h * v0
-    for i in range(len(ah.lam)):
-        left = ah.left[i]
-        af = fv / ah.norm[i]
-        ag = 0.0
-        for n in range(ns):
-            af += left[n] * fsp[n]
-            ag += left[n] * g1[n]
-        for m in range(len(drv)):
-            af += left[ns + m] * fdr[m]
-        p1, p2, p3, _p4 = ph[i]
+    dsz: Num = 0.0
+    dst: Num = 0.0
+    dsl: Num = 0.0
+    dx: Num = h * v
+    ph = []
+    for li, rz, rtt, rll, lv, lz, ltt, lll, ldt, ldl in eig:
+        hl = h * li
+        if hl.real > 40.0:
+            return y, _INF
+        p1, p2, p3, p4 = phis(hl)
+        ph.append((p3, p4))
+        af = lv * fv + lz * fz + ltt * fst + lll * fsl + ldt * fdt + ldl * fdl
+        ag = ltt * g1t + lll * g1l
         coef = h * p1 * af + h2 * p2 * ag
         dv += coef
-        right = ah.right[i]
-        for n in range(ns):
-            dsp[n] += coef * right[n]
+        dsz += coef * rz
+        dst += coef * rtt
+        dsl += coef * rll
         dx += h2 * (p2 * af + h * p3 * ag)
-    ddr = []
-    for m, (_q, _pos, _g, _mu, w) in enumerate(drv):
-        p1, p2, _p3, _p4 = phd[m]
-        coef = h * p1 * fdr[m]
-        ddr.append(coef)
-        dv += coef * w[0]
-        for n in range(ns):
-            dsp[n] += coef * w[n + 1]
-        dx += h2 * p2 * fdr[m] * w[0]
-    dv, dx = dv.real, dx.real
-    dsp = [q.real for q in dsp]
-    ddr = [q.real for q in ddr]
-    u = list(y)
-    u[0] += dx
-    u[1] += dv
-    for n, j in enumerate(spokes):
-        u[j] += dsp[n] / scale[j]
-    for m, (q, *_r) in enumerate(drv):
-        u[q] += ddr[m] / scale[q]
-    fu, _ = derivative(k, u)
+    ddt = ddl = 0.0
+    if wt is not None:
+        p1, p2, pt3, pt4 = phis(h * mut)
+        ddt = h * p1 * fdt
+        dv += ddt * wt[0]
+        dsz += ddt * wt[1]
+        dst += ddt * wt[2]
+        dsl += ddt * wt[3]
+        dx += h2 * p2 * fdt * wt[0]
+    if wl is not None:
+        p1, p2, pl3, pl4 = phis(h * mul)
+        ddl = h * p1 * fdl
+        dv += ddl * wl[0]
+        dsz += ddl * wl[1]
+        dst += ddl * wl[2]
+        dsl += ddl * wl[3]
+        dx += h2 * p2 * fdl * wl[0]
+    dv, dsz, dst, dsl, dx = dv.real, dsz.real, dst.real, dsl.real, dx.real
+    u = (x + dx, v + dv, z + dsz, pt + dst / st, pl + dsl / sl, ct + ddt / st, cl + ddl / sl)
+    fu = rates(c, u)
     # ---- nonlinear remainder at the stage end: f(U) - f(y0) - J (U - y0), scaled --------------
-    rv = fu[1] - fv - ah.a * dv
-    rsp = []
-    for n, j in enumerate(spokes):
-        rv -= ah.b[n] * dsp[n]
-        rsp.append((fu[j] - f0[j]) * scale[j] - ah.c[n] * dv - ah.d[n] * dsp[n] - ah.ex[n] * dx)
-    rdr = []
-    for m, (q, pos, g, mu, _w) in enumerate(drv):
-        if pos < 0:
-            rv -= g * ddr[m]
-        else:
-            rsp[pos] -= g * ddr[m]
-        rdr.append((fu[q] - f0[q]) * scale[q] - mu * ddr[m])
+    rv = fu[1] - fv - a * dv - bz * dsz - bt * dst - bl * dsl
+    rsz = fu[2] - fz - cz * dv - dz * dsz
+    rst = (fu[3] - f0[3]) * st + dv - dt * dst - ext * dx - gt * ddt
+    rsl = (fu[4] - f0[4]) * sl - dv - dl * dsl - exl * dx - gl * ddl if c[22] else 0.0
+    rdt = (fu[5] - f0[5]) * st - mut * ddt
+    rdl = (fu[6] - f0[6]) * sl - mul * ddl
     # ---- correction 2 h phi3(hJ) D (x: 2 h^2 phi4), the error estimate ------------------------
     cv: Num = 0.0
-    csp: list[Num] = [0.0] * ns
+    csz: Num = 0.0
+    cst: Num = 0.0
+    csl: Num = 0.0
     cx: Num = 0.0
-    for i in range(len(ah.lam)):
-        left = ah.left[i]
-        al = rv / ah.norm[i]
-        for n in range(ns):
-            al += left[n] * rsp[n]
-        for m in range(len(drv)):
-            al += left[ns + m] * rdr[m]
-        _p1, _p2, p3, p4 = ph[i]
-        coef = 2.0 * h * p3 * al
+    for (_li, rz, rtt, rll, lv, lz, ltt, lll, ldt, ldl), (p3, p4) in zip(eig, ph, strict=True):
+        al_ = lv * rv + lz * rsz + ltt * rst + lll * rsl + ldt * rdt + ldl * rdl
+        coef = 2.0 * h * p3 * al_
         cv += coef
-        right = ah.right[i]
-        for n in range(ns):
-            csp[n] += coef * right[n]
-        cx += 2.0 * h2 * p4 * al
-    cdr = []
-    for m, (_q, _pos, _g, _mu, w) in enumerate(drv):
-        _p1, _p2, p3, p4 = phd[m]
-        coef = 2.0 * h * p3 * rdr[m]
-        cdr.append(coef)
-        cv += coef * w[0]
-        for n in range(ns):
-            csp[n] += coef * w[n + 1]
-        cx += 2.0 * h2 * p4 * rdr[m] * w[0]
-    cv, cx = cv.real, cx.real
-    err = max(abs(cx), 0.1 * abs(cv))
-    u[0] += cx
-    u[1] += cv
-    for n, j in enumerate(spokes):
-        cj = csp[n].real
-        err = max(err, abs(cj))
-        u[j] += cj / scale[j]
-    for m, (q, *_r) in enumerate(drv):
-        cq = cdr[m].real
-        err = max(err, abs(cq))
-        u[q] += cq / scale[q]
-    if not math.isfinite(err):
-        return y, math.inf
-    return u, err
+        csz += coef * rz
+        cst += coef * rtt
+        csl += coef * rll
+        cx += 2.0 * h2 * p4 * al_
+    cdt = cdl = 0.0
+    if wt is not None:
+        cdt = 2.0 * h * pt3 * rdt
+        cv += cdt * wt[0]
+        csz += cdt * wt[1]
+        cst += cdt * wt[2]
+        csl += cdt * wt[3]
+        cx += 2.0 * h2 * pt4 * rdt * wt[0]
+    if wl is not None:
+        cdl = 2.0 * h * pl3 * rdl
+        cv += cdl * wl[0]
+        csz += cdl * wl[1]
+        cst += cdl * wl[2]
+        csl += cdl * wl[3]
+        cx += 2.0 * h2 * pl4 * rdl * wl[0]
+    cv, csz, cst, csl, cx = cv.real, csz.real, cst.real, csl.real, cx.real
+    err = max(abs(cx), 0.1 * abs(cv), abs(csz), abs(cst), abs(csl), abs(cdt), abs(cdl))
+    if not err < _INF:
+        return y, _INF
+    out = (u[0] + cx, u[1] + cv, u[2] + csz, u[3] + cst / st, u[4] + csl / sl)
+    return (*out, u[5] + cdt / st, u[6] + cdl / sl), err
+
+
+def run(
+    k: Interval,
+    y: list[float],
+    s: float,
+    dt_s: float,
+    hs: float,
+    tolerance_m: float,
+    bounds_m: tuple[float, float],
+    min_substep_s: float,
+) -> tuple[list[float], float, float, int]:
+    """Free substeps from ``s`` toward ``dt_s`` as ``compressible.advance`` takes them.
+
+    Returns (state, time reached, next substep, substeps taken). It stops early, before the
+    substep concerned, where the decomposition does not hold or the stroke's end is crossed.
+    """
+    c = (*k.kernel, k.ct_target, k.cl_target)
+    lower, upper = bounds_m
+    yt = tuple(y)
+    n = 0
+    while s < dt_s:
+        dec = decompose(c, yt)
+        if dec is None:
+            break
+        rest = dt_s - s
+        if hs > 0.8 * rest:
+            hs = rest  # no sliver of a substep at the end
+        while True:
+            y1, err = stage(c, dec, yt, hs)
+            if err <= tolerance_m or hs <= min_substep_s:
+                break
+            hs *= max(0.1, 0.8 * (tolerance_m / err) ** _THIRD) if err < _INF else 0.1
+        if not lower <= y1[0] <= upper:
+            break  # an end stop inside the substep: the caller finds it
+        yt = y1
+        s += hs
+        n += 1
+        hs *= 5.0 if err <= 1e-4 * tolerance_m else min(5.0, 0.9 * (tolerance_m / err) ** _THIRD)
+    return list(yt), s, hs, n

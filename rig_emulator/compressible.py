@@ -36,6 +36,8 @@ _N = 7
 DEFAULT_TOLERANCE_M = 1e-8
 _MIN_SUBSTEP_S = 1e-7
 _MAX_SUBSTEPS = 20000
+#: the rig- and mask-dependent part of Interval, per rig object and group mask
+_BASES: dict[tuple[int, int], tuple[RigParams, dict[str, Any]]] = {}
 
 
 class Interval:
@@ -49,6 +51,32 @@ class Interval:
         load_setting_Pa: float,
         load_setpoint_Pa: float,
     ) -> None:
+        hit = _BASES.get((id(p), group_mask))
+        if hit is not None and hit[0] is p:
+            self.__dict__.update(hit[1])
+        else:
+            self._base(p, group_mask)
+            if len(_BASES) > 64:
+                _BASES.clear()
+            _BASES[(id(p), group_mask)] = (p, dict(self.__dict__))
+        band = self.band
+        self.ct_target = (
+            hy.calibrated_cracking_Pa(thrust_setting_Pa, self.qt, self.lt, self.gt, band)
+            if self.n
+            else 0.0
+        )
+        if self.cylinder:
+            self.cl_target = hy.calibrated_cracking_Pa(
+                load_setting_Pa, self.ql, self.ll, self.gl, band
+            )
+        else:
+            self.cl_target = load_setpoint_Pa  # direct load: the ideal lag toward the set-point
+        self.stop = 0
+        #: the last substep start and its decomposition (key, f0, J, scales, eig, vectors, inverse)
+        self.cache: tuple[Any, ...] | None = None
+
+    def _base(self, p: RigParams, group_mask: int) -> None:
+        """What depends on the rig and the driven groups only (cached per rig object and mask)."""
         h = p.hydraulics
         self.m = p.mass_kg
         self.s0, self.s1, self.s2 = p.sigma0_N_per_m, p.sigma1_N_s_per_m, p.sigma2_N_s_per_m
@@ -75,20 +103,7 @@ class Interval:
         tau_t, tau_l = p.thrust_valve_time_constant_s, p.load_valve_time_constant_s
         self.rt = 1.0 / tau_t if tau_t > 0.0 else 0.0
         self.rl = 1.0 / tau_l if tau_l > 0.0 else 0.0
-        self.ct_target = (
-            hy.calibrated_cracking_Pa(thrust_setting_Pa, self.qt, self.lt, self.gt, self.band)
-            if self.n
-            else 0.0
-        )
-        if self.cylinder:
-            self.cl_target = hy.calibrated_cracking_Pa(
-                load_setting_Pa, self.ql, self.ll, self.gl, self.band
-            )
-        else:
-            self.cl_target = load_setpoint_Pa  # direct load: the ideal lag toward the set-point
-        self.stop = 0
-        #: the last substep start and its decomposition (key, f0, J, scales, eig, vectors, inverse)
-        self.cache: tuple[Any, ...] | None = None
+        self.kernel = arrowhead.constants(self)
 
     def capacitances(self, x: float) -> tuple[float, float]:
         return (
@@ -175,33 +190,27 @@ def _phi13(hl: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
 
 
 #: False: every substep through the general 7x7 eigen-decomposition (the reference path,
-#: ``benchmarks/plant.py`` measures both); True: the arrowhead closed forms where they hold.
+#: ``benchmarks/plant.py`` measures both); True: the arrowhead kernel where it holds.
 USE_ARROWHEAD = True
 
 
 def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[list[float], float]:
-    """One exprb32 substep of length ``h``: the new state and its error estimate (metres)."""
+    """One exprb32 substep of length ``h`` (general decomposition): new state, error (metres)."""
     key = (*y, k.stop, *scale)
     if k.cache is not None and k.cache[0] == key:  # a retried or bisected substep from the same y
-        _, f0, ah, js, sc, lam, vecs, vinv = k.cache
+        _, f0, js, sc, lam, vecs, vinv = k.cache
     else:
         f0, jac = derivative(k, y, jacobian=True)
         assert jac is not None
-        ah = arrowhead.decompose(k, jac, scale) if USE_ARROWHEAD else None
-        if ah is None:
-            # balance: pressures in position-equivalents (scale[i] m per Pa), unit scale elsewhere
-            sc = np.asarray(scale)
-            js = np.array(jac) * sc[:, None] / sc[None, :]
-            lam, vecs = np.linalg.eig(js)
-            try:
-                vinv = np.linalg.inv(vecs)
-            except np.linalg.LinAlgError:
-                return y, math.inf
-        else:
-            js = sc = lam = vecs = vinv = None
-        k.cache = (key, f0, ah, js, sc, lam, vecs, vinv)
-    if ah is not None:
-        return arrowhead.step(k, ah, y, f0, h, scale, derivative)
+        # balance: pressures in position-equivalents (scale[i] m per Pa), unit scale elsewhere
+        sc = np.asarray(scale)
+        js = np.array(jac) * sc[:, None] / sc[None, :]
+        lam, vecs = np.linalg.eig(js)
+        try:
+            vinv = np.linalg.inv(vecs)
+        except np.linalg.LinAlgError:
+            return y, math.inf
+        k.cache = (key, f0, js, sc, lam, vecs, vinv)
     hl = h * lam
     if np.max(hl.real) > 40.0:
         return y, math.inf
@@ -287,7 +296,16 @@ def advance(
     s = 0.0
     n = 0
     err = 0.0
+    fast = USE_ARROWHEAD and k.n and (k.cylinder or not k.rl)
     while s < dt_s:
+        if fast and not stop:
+            k.stop = 0
+            y, s, hs, taken = arrowhead.run(
+                k, y, s, dt_s, hs, tolerance_m, (lower_m, upper_m), _MIN_SUBSTEP_S
+            )
+            n += taken
+            if s >= dt_s:
+                break
         n += 1
         if n > _MAX_SUBSTEPS:
             raise RuntimeError(f"plant integrator: more than {_MAX_SUBSTEPS} substeps in {dt_s} s")

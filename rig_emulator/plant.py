@@ -146,14 +146,6 @@ def advance(
     m = p.mass_kg
     p_set = min(max(float(thrust_pressure_setpoint_Pa), 0.0), p.thrust_pressure_max_Pa)
     pl_set = min(max(float(load_force_N) / p.load_area_m2, 0.0), p.load_pressure_max_Pa)
-    ku = p.piston_area_m2 * p.cylinders_in(group_mask)  # u = ku * pressure
-    kl = p.load_area_m2
-    tau_t = p.thrust_valve_time_constant_s
-    tau_l = p.load_valve_time_constant_s
-    r1 = 1.0 / tau_t if tau_t > 0.0 else 0.0
-    r2 = 1.0 / tau_l if tau_l > 0.0 else 0.0
-    pt = state.thrust_pressure_Pa if tau_t > 0.0 else p_set
-    pl = state.load_pressure_Pa if tau_l > 0.0 else pl_set
     lower = p.stroke_min_m if retract_lock_m is None else max(p.stroke_min_m, retract_lock_m)
     upper = p.stroke_max_m
     if p.hydraulics.compressible:
@@ -170,6 +162,14 @@ def advance(
             upper_m=upper,
             tolerance_m=compressible.DEFAULT_TOLERANCE_M if tolerance_m is None else tolerance_m,
         )
+    ku = p.piston_area_m2 * p.cylinders_in(group_mask)  # u = ku * pressure
+    kl = p.load_area_m2
+    tau_t = p.thrust_valve_time_constant_s
+    tau_l = p.load_valve_time_constant_s
+    r1 = 1.0 / tau_t if tau_t > 0.0 else 0.0
+    r2 = 1.0 / tau_l if tau_l > 0.0 else 0.0
+    pt = state.thrust_pressure_Pa if tau_t > 0.0 else p_set
+    pl = state.load_pressure_Pa if tau_l > 0.0 else pl_set
     if tolerance_m is None:
         tolerance_m = DEFAULT_TOLERANCE_M
     k = _constants(p)

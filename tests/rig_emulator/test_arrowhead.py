@@ -1,76 +1,88 @@
-"""The compressible plant's closed-form (arrowhead) substep against the general 7x7 decomposition.
+"""The compressible plant's scalar kernel (arrowhead) against the general 7x7 decomposition.
 
 States are sampled from real runs of both hydraulic rigs (start-up, break-away, sliding with a
-command ripple, stick-slip); every sampled substep is taken both ways.
+command ripple, stick-slip, load steps, reversal); every sampled substep is taken both ways. An
+underdamped variant of the lab rig makes the oil column and the bristles oscillate (complex
+eigenvalues).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 import pytest
 
 from rig_emulator import arrowhead, compressible
-from rig_emulator.params import load_rig
+from rig_emulator.params import RigParams, load_rig
 from tests.rig_emulator.reference import (
     PERIOD_S,
+    Command,
     machine_commands,
     run_plant,
     scenario_lab_60s,
 )
 
+Sample = tuple[compressible.Interval, tuple[float, ...], float]
 
-def _samples(rig: str, steps: int) -> list[tuple[Any, list[float], float, list[float]]]:
-    p = load_rig(rig)
-    if rig == "lab-hydraulic":
-        commands, x0 = scenario_lab_60s(p, PERIOD_S), 0.1995
-    else:
-        commands, x0 = machine_commands(p, 60.0, 11, 2.0, 30.0), 0.1
-    seen: list[tuple[Any, list[float], float, list[float]]] = []
-    original = compressible.step
 
-    def spy(k: Any, y: list[float], h: float, scale: list[float]) -> tuple[list[float], float]:
-        seen.append((k, list(y), h, list(scale)))
-        return original(k, y, h, scale)
+def _underdamped() -> RigParams:
+    p = load_rig("lab-hydraulic")
+    return replace(p, sigma2_N_s_per_m=2e6)  # the oil column and the bristles ring
 
-    compressible.step = spy
+
+def _case(rig: str) -> tuple[RigParams, list[Command], float]:
+    if rig == "machine-hydraulic":
+        p = load_rig(rig)
+        return p, machine_commands(p, 60.0, 11, 2.0, 30.0), 0.1
+    p = _underdamped() if rig == "underdamped" else load_rig("lab-hydraulic")
+    return p, scenario_lab_60s(p, PERIOD_S), 0.1995
+
+
+def _samples(rig: str, every: int = 3) -> list[Sample]:
+    """(interval, state, substep length) of every ``every``-th substep the kernel took."""
+    p, commands, x0 = _case(rig)
+    seen: list[Sample] = []
+    current: list[compressible.Interval] = []
+    run, stage = arrowhead.run, arrowhead.stage
+
+    def spy_run(k: compressible.Interval, *args: Any) -> Any:
+        current[:] = [k]
+        return run(k, *args)
+
+    def spy_stage(c: Any, dec: Any, y: tuple[float, ...], h: float) -> Any:
+        seen.append((current[0], y, h))
+        return stage(c, dec, y, h)
+
+    arrowhead.run, arrowhead.stage = spy_run, spy_stage  # type: ignore[assignment]
     try:
-        # start-up and break-away, then stick-slip (lab: 18-30 s)
-        run_plant(p, commands[:steps], PERIOD_S, x0)
-        if rig == "lab-hydraulic":
-            run_plant(p, commands[225:300], PERIOD_S, x0)
+        run_plant(p, commands, PERIOD_S, x0)
     finally:
-        compressible.step = original
-    return seen[::3]
+        arrowhead.run, arrowhead.stage = run, stage
+    return seen[::every]
 
 
-def _both(k: Any, y: list[float], h: float, scale: list[float]) -> Iterator[tuple[Any, ...]]:
-    saved = compressible.USE_ARROWHEAD
-    try:
-        for fast in (False, True):
-            compressible.USE_ARROWHEAD = fast
-            k.cache = None
-            yield compressible.step(k, y, h, scale)
-    finally:
-        compressible.USE_ARROWHEAD = saved
+def _kernel(k: compressible.Interval, y: tuple[float, ...], h: float) -> Any:
+    c = (*k.kernel, k.ct_target, k.cl_target)
+    dec = arrowhead.decompose(c, y)
+    assert dec is not None
+    return dec, arrowhead.stage(c, dec, y, h)
 
 
-@pytest.mark.parametrize("rig", ["lab-hydraulic", "machine-hydraulic"])
-def test_the_closed_form_substep_is_the_general_one(rig: str) -> None:
-    samples = _samples(rig, 120)
-    fast = compared = 0
-    for k, y, h, scale in samples:
-        _f0, jac = compressible.derivative(k, y, jacobian=True)
-        assert jac is not None
-        if arrowhead.decompose(k, jac, scale) is None:
-            continue
-        fast += 1
-        (y_gen, e_gen), (y_fast, e_fast) = _both(k, y, h, scale)
+@pytest.mark.parametrize("rig", ["lab-hydraulic", "machine-hydraulic", "underdamped"])
+def test_the_kernel_substep_is_the_general_one(rig: str) -> None:
+    samples = _samples(rig)
+    compared = oscillating = 0
+    for k, y, h in samples:
+        dec, (y_fast, e_fast) = _kernel(k, y, h)
+        k.stop, k.cache = 0, None
+        scale = compressible.scales(k, y[0])
+        y_gen, e_gen = compressible.step(k, list(y), h, scale)
         if e_gen > compressible.DEFAULT_TOLERANCE_M:
             continue  # a rejected attempt: only its size matters
         compared += 1
+        oscillating += any(isinstance(e[0], complex) for e in dec[17])
         diff = max(
             abs(a - b) * s * (0.1 if i == 1 else 1.0)
             for i, (a, b, s) in enumerate(zip(y_gen, y_fast, scale, strict=True))
@@ -78,25 +90,25 @@ def test_the_closed_form_substep_is_the_general_one(rig: str) -> None:
         # m (position-equivalents): the two differ only in how C(x) follows the stroke
         assert diff < 0.5 * compressible.DEFAULT_TOLERANCE_M, (y, h, y_gen, y_fast)
         assert e_fast == pytest.approx(e_gen, rel=0.05, abs=1e-11)
-    assert fast >= 0.9 * len(samples)  # the closed form really carries the runs
     assert compared > 50
+    if rig == "underdamped":
+        assert oscillating > 10  # the complex arithmetic really ran
 
 
-@pytest.mark.parametrize("rig", ["lab-hydraulic", "machine-hydraulic"])
+@pytest.mark.parametrize("rig", ["lab-hydraulic", "machine-hydraulic", "underdamped"])
 def test_eigenpairs_satisfy_the_scaled_jacobian(rig: str) -> None:
-    for k, y, _h, scale in _samples(rig, 40)[::4]:
-        _f0, jac = compressible.derivative(k, y, jacobian=True)
+    for k, y, h in _samples(rig, every=40):
+        dec, _ = _kernel(k, y, h)
+        k.stop = 0
+        _f0, jac = compressible.derivative(k, list(y), jacobian=True)
         assert jac is not None
-        ah = arrowhead.decompose(k, jac, scale)
-        if ah is None:
-            continue
-        sc = np.asarray(scale)
+        sc = np.asarray(compressible.scales(k, y[0]))
         js = np.array(jac) * sc[:, None] / sc[None, :]
-        core = [1, *ah.spokes]
+        core = [1, 2, 3, 4] if k.cylinder else [1, 2, 3]
         a4 = js[np.ix_(core, core)]
-        for lam, right, left, norm in zip(ah.lam, ah.right, ah.left, ah.norm, strict=True):
-            w = np.array([1.0, *right])
-            ell = np.array([1.0 / norm, *left[: len(ah.spokes)]])  # l / (l . w)
+        for lam, rz, rt, rl, lv, lz, lt, ll, _ldt, _ldl in dec[17]:
+            w = np.array([1.0, rz, rt, rl][: len(core)])
+            ell = np.array([lv, lz, lt, ll][: len(core)])  # l / (l . w)
             assert ell @ w == pytest.approx(1.0, rel=1e-9)
             scale_w = np.abs(a4) @ np.abs(w) + abs(lam) * np.abs(w)
             assert np.all(np.abs(a4 @ w - lam * w) <= 1e-9 * scale_w + 1e-300)
@@ -104,37 +116,42 @@ def test_eigenpairs_satisfy_the_scaled_jacobian(rig: str) -> None:
             assert np.all(np.abs(ell @ a4 - lam * ell) <= 1e-9 * scale_l + 1e-300)
 
 
-def _interval(rig: str) -> compressible.Interval:
-    return compressible.Interval(load_rig(rig), 1, 10e6, 10e6, 10e6)
+@pytest.mark.parametrize("rig", ["lab-hydraulic", "machine-hydraulic"])
+def test_a_whole_run_with_the_kernel_is_the_run_without_it(rig: str) -> None:
+    p, commands, x0 = _case(rig)
+    fast = run_plant(p, commands, PERIOD_S, x0)
+    saved = compressible.USE_ARROWHEAD
+    compressible.USE_ARROWHEAD = False
+    try:
+        general = run_plant(p, commands, PERIOD_S, x0)
+    finally:
+        compressible.USE_ARROWHEAD = saved
+    assert np.max(np.abs(fast[:, 1] - general[:, 1])) < 0.2e-6  # m
+    assert np.max(np.abs(fast[:, 4] - general[:, 4])) < 2e3  # Pa, of 10-20 MPa
 
 
-def test_an_oscillatory_pair_is_decomposed_in_complex_arithmetic() -> None:
-    k = _interval("lab-hydraulic")
-    jac = [[0.0] * 7 for _ in range(7)]
-    jac[0][1] = 1.0
-    # a stiff speed (-5e4 /s) and a slow bristle-chamber pair that oscillates
-    jac[1][1], jac[1][2], jac[1][3], jac[1][4] = -5e4, -4e6, -9e4, -7e4
-    jac[2][1], jac[2][2] = 1.0, 78.0
-    jac[3][1], jac[3][3], jac[3][5] = -1.0, -0.03, 0.02
-    jac[4][1], jac[4][4], jac[4][6] = 1.0, -0.004, 0.003
-    jac[5][5], jac[6][6] = -33.3, -20.0
-    ah = arrowhead.decompose(k, jac, [1.0] * 7)
-    assert ah is not None
-    assert any(isinstance(lam, complex) and abs(lam.imag) > 1.0 for lam in ah.lam)
-    expected = np.linalg.eigvals(np.array(jac)[1:5, 1:5])
-    got = np.sort_complex(np.array(ah.lam, dtype=complex))
-    assert np.allclose(got, np.sort_complex(expected), rtol=1e-10)
+def test_the_rates_are_the_general_derivative() -> None:
+    for k, y, _h in _samples("lab-hydraulic", every=50):
+        k.stop = 0
+        expected, _ = compressible.derivative(k, list(y))
+        got = arrowhead.rates((*k.kernel, k.ct_target, k.cl_target), y)
+        assert got == pytest.approx(expected, rel=1e-12, abs=1e-12)
 
 
 def test_where_the_structure_does_not_hold_the_general_decomposition_is_used() -> None:
-    k = _interval("lab-hydraulic")
-    y = [0.2, 1e-3, 1e-5, 12e6, 10e6, 12e6, 10e6]
-    scale = compressible.scales(k, y[0])
-    _f0, jac = compressible.derivative(k, y, jacobian=True)
-    assert jac is not None
-    assert arrowhead.decompose(k, jac, scale) is not None
-    k.stop = 1  # held at an end stop: speed frozen, no arrow
-    _f0, jac = compressible.derivative(k, y, jacobian=True)
-    assert jac is not None
-    assert arrowhead.decompose(k, jac, scale) is None
-    assert np.isfinite(compressible.step(k, y, 0.01, scale)[1])
+    p = load_rig("lab-hydraulic")
+    k = compressible.Interval(p, 1, 10e6, 10e6, 10e6)
+    c = (*k.kernel, k.ct_target, k.cl_target)
+    y = (0.2, 1e-3, 1e-5, 12e6, 10e6, 12e6, 10e6)
+    assert arrowhead.decompose(c, y) is not None
+    # a bristle exactly at its steady deflection at rest: dz'/dv = 0, not a spoke
+    z_steady = p.stiction_force_N / p.sigma0_N_per_m
+    assert arrowhead.decompose(c, (0.2, 0.0, z_steady, 14e6, 10e6, 14e6, 10e6)) is None
+    # the plant still advances through the general path, finite and at rest
+    from rig_emulator.plant import PlantState, advance
+
+    state = PlantState(0.0, 0.2, 0.0, z_steady, 14e6, 10e6, 1)
+    out = advance(
+        p, state, thrust_pressure_setpoint_Pa=14e6, load_force_N=254e3, group_mask=1, dt_s=0.08
+    )
+    assert np.isfinite([out.position_m, out.velocity_m_per_s, out.thrust_pressure_Pa]).all()
