@@ -7,8 +7,9 @@ on ``lab-hydraulic`` (compressible oil, relief valves), and 60 s of the machine 
 ``solve_ivp(method="Radau", rtol=1e-10)`` in the same process. Prints wall time, real-time
 factor, substeps per step, the speed ratio to Radau, the maximum position error and the
 compressible/ideal cost ratio. Targets: >= 1000x real time and <= 1 um on every rig. The
-compressible rigs are also run with the integrator as it was before the arrowhead path ("before":
-the general 7x7 eigen-decomposition at every substep, 1 nm local tolerance), in the same run.
+compressible rigs are also run with the integrator as it was before the arrowhead kernel
+("before": the general 7x7 numpy eigen-decomposition at every substep, 1 nm local tolerance), in
+the same run; the ideal rigs are the baseline of the same work without the oil.
 
     python benchmarks/plant.py [--repeat N] [--no-radau]
 """
@@ -18,15 +19,16 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig_emulator import compressible, plant
+from rig_emulator import arrowhead, compressible, plant
 from rig_emulator.params import RigParams, load_rig
 from tests.rig_emulator.reference import (
     PERIOD_S,
@@ -41,7 +43,7 @@ TARGET_RTF = 1000.0
 TARGET_ERR_M = 1e-6
 
 
-#: The compressible integrator as merged before the arrowhead path: the general 7x7 numpy
+#: The compressible integrator as merged before the arrowhead kernel: the general 7x7 numpy
 #: eigen-decomposition at every substep, local tolerance 1 nm (measured beside today's).
 BEFORE_TOLERANCE_M = 1e-9
 
@@ -60,21 +62,29 @@ def _variant(before: bool) -> Iterator[None]:
 def _count_substeps(
     p: RigParams, commands: list[Command], x0: float, tolerance_m: float | None
 ) -> int:
-    """Substep attempts of one run (the ideal integrator's or the compressible one's)."""
+    """Substep attempts of one run (ideal; compressible: the kernel's and the general ones)."""
     calls = 0
-    module, name = (compressible, "step") if p.hydraulics.compressible else (plant, "_step")
-    original = getattr(module, name)
+    if p.hydraulics.compressible:
+        spied = [(compressible, "step"), (arrowhead, "stage")]
+    else:
+        spied = [(plant, "_step")]
+    originals = [getattr(module, name) for module, name in spied]
 
-    def counting(*args: object) -> object:
-        nonlocal calls
-        calls += 1
-        return original(*args)
+    def counting(original: Callable[..., Any]) -> Callable[..., Any]:
+        def count(*args: object) -> object:
+            nonlocal calls
+            calls += 1
+            return original(*args)
 
-    setattr(module, name, counting)
+        return count
+
+    for (module, name), original in zip(spied, originals, strict=True):
+        setattr(module, name, counting(original))
     try:
         run_plant(p, commands, PERIOD_S, x0, tolerance_m)
     finally:
-        setattr(module, name, original)
+        for (module, name), original in zip(spied, originals, strict=True):
+            setattr(module, name, original)
     return calls
 
 

@@ -25,7 +25,7 @@ import math
 from typing import TYPE_CHECKING, Any
 
 from rig_emulator.integrator import phis
-from rig_emulator.secular import anchored, polish, roots_cubic, roots_quadratic
+from rig_emulator.secular import anchored, polish3, roots_cubic, roots_quadratic
 
 if TYPE_CHECKING:
     from rig_emulator.compressible import Interval
@@ -36,6 +36,9 @@ _MAX_CONDITION = 1e8
 _MIN_SEPARATION = 1e-7
 _THIRD = 1.0 / 3.0
 _INF = math.inf
+_FAR = 1e300  # the pole of an absent spoke (its coupling is zero)
+#: phi-functions of the valve lags' h * mu: the same few substep lengths recur (whole steps)
+_DRIVER_PHIS: dict[float, tuple[float, float, float, float]] = {}
 
 
 def constants(k: Interval) -> tuple[Any, ...]:
@@ -126,8 +129,10 @@ def decompose(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[Any, ...] | Non
     else:  # direct load without a lag: the load pressure is a constant
         sl, bl, dl, exl, gl, fpl, fcl = 1e-12, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         bc, d = (bcz, -bt), (dz, dt)
-    guess = a + bcz / (a - dz) - bt / (a - dt) + (bl / (a - dl) if cyl else 0.0)
-    lam_s = polish(a, bc, d, guess)
+    bcl, pole = (bl, dl) if cyl else (0.0, _FAR)
+    guess = a + bcz / (a - dz) - bt / (a - dt) + bcl / (a - pole)
+    guess = a + bcz / (guess - dz) - bt / (guess - dt) + bcl / (guess - pole)
+    lam_s = polish3(a, bcz, -bt, bcl, dz, dt, pole, guess)
     if lam_s is None or isinstance(lam_s, complex) or not math.isfinite(lam_s) or lam_s == 0.0:
         return None
     # backward deflation of the characteristic polynomial (from the constant term)
@@ -149,8 +154,14 @@ def decompose(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[Any, ...] | Non
         slow = roots_quadratic((k0 - (d0 * d1 + a * (d0 + d1) - q0_ - q1_)) / lam_s, k0)
     roots: list[tuple[Num, list[Num] | None]] = [(lam_s, None)]
     sizes = [abs(lam_s)]
+    # near a pole: |r - d_j| <= 1e-3 |d_j| (every d_j <= 0: the chambers' and bristle's decay)
+    near_z, near_t, near_l = 1e-3 * (1e-9 - dz), 1e-3 * (1e-9 - dt), 1e-3 * (1e-9 + abs(pole))
     for r in slow:
-        found = anchored(a, bc, d, r)
+        if abs(r - dz) <= near_z or abs(r - dt) <= near_t or abs(r - pole) <= near_l:
+            found = anchored(a, bc, d, r)  # near a pole: keep c_j / (lambda - d_j)'s digits
+        else:
+            lam = polish3(a, bcz, -bt, bcl, dz, dt, pole, r)
+            found = None if lam is None else (lam, None)
         if found is None:
             return None
         li = found[0]
@@ -237,7 +248,13 @@ def stage(
         dx += h2 * (p2 * af + h * p3 * ag)
     ddt = ddl = 0.0
     if wt is not None:
-        p1, p2, pt3, pt4 = phis(h * mut)
+        hm = h * mut
+        pd = _DRIVER_PHIS.get(hm)
+        if pd is None:
+            if len(_DRIVER_PHIS) > 256:
+                _DRIVER_PHIS.clear()
+            pd = _DRIVER_PHIS[hm] = phis(hm)
+        p1, p2, pt3, pt4 = pd
         ddt = h * p1 * fdt
         dv += ddt * wt[0]
         dsz += ddt * wt[1]
@@ -245,7 +262,13 @@ def stage(
         dsl += ddt * wt[3]
         dx += h2 * p2 * fdt * wt[0]
     if wl is not None:
-        p1, p2, pl3, pl4 = phis(h * mul)
+        hm = h * mul
+        pd = _DRIVER_PHIS.get(hm)
+        if pd is None:
+            if len(_DRIVER_PHIS) > 256:
+                _DRIVER_PHIS.clear()
+            pd = _DRIVER_PHIS[hm] = phis(hm)
+        p1, p2, pl3, pl4 = pd
         ddl = h * p1 * fdl
         dv += ddl * wl[0]
         dsz += ddl * wl[1]

@@ -47,6 +47,30 @@ def polish(a: float, bc: tuple[float, ...], d: tuple[float, ...], lam: Num) -> N
     return lam if _residual_ok(a, bc, [lam - q for q in d], lam) else None
 
 
+def polish3(
+    a: float, q0: float, q1: float, q2: float, d0: float, d1: float, d2: float, lam: Num
+) -> Num | None:
+    """:func:`polish` unrolled for three poles (two: ``q2 = 0``, ``d2`` far away)."""
+    for _ in range(12):
+        e0 = lam - d0
+        e1 = lam - d1
+        e2 = lam - d2
+        if e0 == 0.0 or e1 == 0.0 or e2 == 0.0:
+            return None
+        t0 = q0 / e0
+        t1 = q1 / e1
+        t2 = q2 / e2
+        f = lam - a - t0 - t1 - t2
+        if abs(f) <= 1e-13 * (abs(lam) + abs(a) + abs(t0) + abs(t1) + abs(t2)):
+            return lam
+        den = 1.0 + t0 / e0 + t1 / e1 + t2 / e2 + f * (1.0 / e0 + 1.0 / e1 + 1.0 / e2)
+        if den == 0.0:
+            break
+        lam -= f / den
+    bc, d = (q0, q1, q2), (d0, d1, d2)
+    return lam if _residual_ok(a, bc, [lam - q for q in d], lam) else None
+
+
 def _residual_ok(a: float, bc: tuple[float, ...], diffs: list[Num], lam: Num) -> bool:
     """F(lambda) = 0 to rounding, with the differences lambda - d_j as given."""
     f = lam - a
