@@ -181,7 +181,7 @@ def test_unknown_scenario_and_rig_key_are_named_at_expansion(tmp_path: Path) -> 
     with pytest.raises(
         ConfigError,
         match=rf"^{path}:2: scenarios\[1\]: scenario: 'nope' is neither a shipped scenario "
-        r"\(exp1, exp2, sim1, sim2, sim3\) nor a TOML file$",
+        r"\(creep-hydraulic, exp1, exp2, sim1, sim2, sim3\) nor a TOML file$",
     ):
         expand(load_campaign(path))
     path.write_text(

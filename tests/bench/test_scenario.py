@@ -33,8 +33,8 @@ settle_time_s_max = 8.0
 """
 
 
-def test_builtins_are_the_papers_five() -> None:
-    assert builtin_names() == ["exp1", "exp2", "sim1", "sim2", "sim3"]
+def test_builtins_are_the_papers_five_and_the_hydraulic_creep() -> None:
+    assert builtin_names() == ["creep-hydraulic", "exp1", "exp2", "sim1", "sim2", "sim3"]
     exp1 = load_scenario("exp1")
     assert (exp1.rig, exp1.start_position_mm, exp1.trajectory_start_mm) == ("lab", 199.5, 205.0)
     assert exp1.reference_mm(30.0) == pytest.approx(235.0)  # the paper: 235 mm at 30 s
@@ -43,7 +43,7 @@ def test_builtins_are_the_papers_five() -> None:
     assert [(c.force_kN, c.from_mm) for c in sim3.loads] == [(4000.0, None), (5000.0, 40.0)]
 
 
-@pytest.mark.parametrize("name", ["exp1", "exp2", "sim1", "sim2", "sim3"])
+@pytest.mark.parametrize("name", ["creep-hydraulic", "exp1", "exp2", "sim1", "sim2", "sim3"])
 def test_resolved_scenario_round_trips(name: str) -> None:
     s = load_scenario(name)
     again = parse_scenario(s.to_toml(), "resolved")
@@ -102,7 +102,8 @@ def test_malformed_scenarios_name_the_key(edit, match) -> None:
 def test_unknown_builtin_lists_the_valid_ones() -> None:
     with pytest.raises(
         ScenarioError,
-        match=r"^scenario: 'exp3' is neither a shipped scenario \(exp1, exp2, sim1, sim2, sim3\)",
+        match=r"^scenario: 'exp3' is neither a shipped scenario "
+        r"\(creep-hydraulic, exp1, exp2, sim1, sim2, sim3\)",
     ):
         load_scenario("exp3")
 
