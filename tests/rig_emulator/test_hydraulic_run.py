@@ -1,7 +1,10 @@
-"""Experiment 1 on the hydraulic lab rig, end to end: ``bench run`` with ``lugre-tuned`` passes, and
-its rerun recording shows the chamber pressures lag the command (the oil fills at Q/C, not the
-ideal valve's 30 ms) and overshoot their steady value, which is the force balance of the ideal
-plant."""
+"""The hydraulic lab rig end to end through ``bench run`` and its rerun recording.
+
+Experiment 1 with ``lugre-tuned`` passes, and the chamber pressures lag the command (the oil
+fills at Q/C, not the ideal valve's 30 ms) and overshoot their steady value, which is the force
+balance of the ideal plant. The built-in ``creep-hydraulic`` (0.05 mm/s) stick-slips with ``pid``
+on a plant whose friction falls with speed behind a soft oil column (the boundary of docs/rig.md),
+and creeps smoothly on the shipped rig."""
 
 from __future__ import annotations
 
@@ -33,6 +36,20 @@ def _series(rrd: Path, path: str) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(steps)[order], np.asarray(values)[order]
 
 
+def _bench_run(scenario: str, controller: str, out: Path) -> tuple[int, Path]:
+    """``bench run`` in its own process; (exit code, the verified recording)."""
+    env = {**os.environ, "CI": "1", "PYTHONPATH": str(REPO)}
+    cmd = [sys.executable, "-m", "bench", "run", scenario, "--controller", controller]
+    cmd += ["--bus", "virtual", "--out", str(out), "--quiet"]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode in (0, 1), done.stdout + done.stderr  # a verdict, not an error
+    verify = subprocess.run(
+        ["rerun", "rrd", "verify", str(out / "run.rrd")], capture_output=True, text=True
+    )
+    assert verify.returncode == 0, verify.stderr
+    return done.returncode, out / "run.rrd"
+
+
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("exp1-hydraulic")
@@ -40,17 +57,9 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     assert 'rig = "lab"\n' in text
     scenario = folder / "exp1-hydraulic.toml"
     scenario.write_text(text.replace('rig = "lab"\n', 'rig = "lab-hydraulic"\n'))
-    out = folder / "run"
-    env = {**os.environ, "CI": "1", "PYTHONPATH": str(REPO)}
-    cmd = [sys.executable, "-m", "bench", "run", str(scenario), "--controller", "lugre-tuned"]
-    cmd += ["--bus", "virtual", "--out", str(out), "--quiet"]
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600, check=False)
-    assert done.returncode == 0, done.stdout + done.stderr  # it runs, and the DUT passes
-    verify = subprocess.run(
-        ["rerun", "rrd", "verify", str(out / "run.rrd")], capture_output=True, text=True
-    )
-    assert verify.returncode == 0, verify.stderr
-    return out / "run.rrd"
+    code, rrd = _bench_run(str(scenario), "lugre-tuned", folder / "run")
+    assert code == 0  # it runs, and the DUT passes
+    return rrd
 
 
 def test_chamber_pressures_lag_the_command_as_the_oil_fills(recording: Path) -> None:
@@ -90,3 +99,38 @@ def test_chamber_pressures_overshoot_then_settle_at_the_ideal_force_balance(
     assert float(np.mean(balance_N)) == pytest.approx(p.steady_friction_N(1e-3), rel=0.03)
     # the load chamber behind relief valve 13 holds the LoadCmd back-pressure (300 kN)
     assert float(np.mean(load[late])) * 1e6 * p.load_area_m2 == pytest.approx(300e3, rel=0.03)
+
+
+def _stick_slip(rrd: Path) -> tuple[float, int, float]:
+    """After 10 s: share of steps stuck (|v| < 2 um/s), stick-slip cycles, top speed (mm/s)."""
+    steps, v = _series(rrd, "/rig/RigTruth/TrueVelocity")
+    speed = np.abs(v[steps * 0.08 >= 10.0])
+    cycles, stuck = 0, False
+    for s in speed:
+        if s < 2e-3:
+            stuck = True
+        elif stuck and s > 10 * 0.05:  # a slip: ten times the set speed
+            cycles, stuck = cycles + 1, False
+    return float(np.mean(speed < 2e-3)), cycles, float(speed.max())
+
+
+def test_creep_stick_slips_where_the_friction_falls_behind_a_soft_oil_column(
+    tmp_path: Path,
+) -> None:
+    text = (REPO / "bench" / "scenarios" / "creep-hydraulic.toml").read_text(encoding="utf-8")
+    assert 'rig = "lab-hydraulic"\n' in text
+    scenario = tmp_path / "creep-soft.toml"
+    scenario.write_text(
+        text.replace('rig = "lab-hydraulic"\n', "")
+        + '\n[rig]\nname = "lab-hydraulic"\n[rig.perturb]\n'
+        + '"friction.sigma2_N_s_per_m" = 0.1\n'  # 5e6: the steady friction falls at 0.05 mm/s
+        + '"hydraulics.hose_bulk_modulus_Pa" = 0.2\n'  # air-laden hoses, 0.1 GPa
+        + '"hydraulics.thrust_hose_volume_m3" = 6.666666666666667\n'  # 10 L each
+        + '"hydraulics.load_hose_volume_m3" = 6.666666666666667\n'
+    )
+    _code, soft = _bench_run(str(scenario), "pid", tmp_path / "soft")
+    stuck, cycles, top = _stick_slip(soft)
+    assert stuck > 0.2 and cycles >= 2 and top > 20 * 0.05
+    _code, shipped = _bench_run("creep-hydraulic", "pid", tmp_path / "shipped")
+    stuck, cycles, top = _stick_slip(shipped)
+    assert stuck == 0.0 and cycles == 0 and top < 3 * 0.05
