@@ -6,7 +6,9 @@ on ``lab-hydraulic`` (compressible oil, relief valves), and 60 s of the machine 
 ``machine-hydraulic``, each with ``rig_emulator.plant.advance`` and with
 ``solve_ivp(method="Radau", rtol=1e-10)`` in the same process. Prints wall time, real-time
 factor, substeps per step, the speed ratio to Radau, the maximum position error and the
-compressible/ideal cost ratio. Targets: >= 1000x real time and <= 1 um on every rig. The
+compressible/ideal cost ratio. Targets: >= 1000x real time and <= 1 um on every rig, judged on
+the process's CPU time (best of ``--repeat``): on a shared machine the wall time also counts the
+waits for a core (both are printed, with the load average before and after). The
 compressible rigs are also run with the integrator as it was before the arrowhead kernel
 ("before": the general 7x7 numpy eigen-decomposition at every substep, 1 nm local tolerance), in
 the same run; the ideal rigs are the baseline of the same work without the oil.
@@ -17,6 +19,7 @@ the same run; the ideal rigs are the baseline of the same work without the oil.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -97,48 +100,51 @@ def _timed(
     ref: np.ndarray | None,
     tolerance_m: float | None = None,
 ) -> tuple[float, float | None]:
-    """One variant's figures; returns (best wall time s, max |x - x_Radau| m or None)."""
+    """One variant's figures; returns (best CPU time s, max |x - x_Radau| m or None)."""
     duration = len(commands) * PERIOD_S
-    times = []
+    walls = []
+    cpus = []
     ours = None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ours = run_plant(p, commands, PERIOD_S, x0, tolerance_m)
-        times.append(time.perf_counter() - t0)
-    t_ours = min(times)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    t_ours, t_cpu = min(walls), min(cpus)
     assert ours is not None
     substeps = _count_substeps(p, commands, x0, tolerance_m)
-    rtf = duration / t_ours
+    rtf, rtf_cpu = duration / t_ours, duration / t_cpu
     err = None if ref is None else float(np.max(np.abs(ours[:, 1] - ref[:, 1])))
     err_text = "" if err is None else f"  max |x - x_Radau| = {err * 1e9:.2f} nm"
-    met = rtf >= TARGET_RTF and (err is None or err <= TARGET_ERR_M)
+    met = rtf_cpu >= TARGET_RTF and (err is None or err <= TARGET_ERR_M)
     print(
-        f"  {label:<14}: {t_ours * 1e3:8.1f} ms (best of {repeat})  real-time x{rtf:,.0f}  "
+        f"  {label:<14}: {t_cpu * 1e3:6.1f} ms CPU, x{rtf_cpu:,.0f} real time; wall "
+        f"{t_ours * 1e3:6.1f} ms, x{rtf:,.0f} (best of {repeat})  "
         f"{substeps / len(commands):.1f} substeps/step{err_text}  "
         f"target {'met' if met else 'NOT met'}"
     )
-    return t_ours, err
+    return t_cpu, err
 
 
 def bench(
     name: str, p: RigParams, commands: list[Command], x0: float, repeat: int, radau: bool
 ) -> float:
-    """Prints the figures of one rig (compressible: before and after); returns today's wall time."""
+    """Prints the figures of one rig (compressible: before and after); returns its CPU time."""
     duration = len(commands) * PERIOD_S
     print(f"{name} ({p.hydraulics.model}): {duration:.0f} s simulated, {len(commands)} steps")
     ref = None
     t_ref = 0.0
     if radau:
-        t0 = time.perf_counter()
+        c0 = time.process_time()
         ref = run_radau(p, commands, PERIOD_S, x0, rtol=1e-10)
-        t_ref = time.perf_counter() - t0
+        t_ref = time.process_time() - c0
     if p.hydraulics.compressible:
         with _variant(before=True):
             _timed("before", p, commands, x0, repeat, ref, BEFORE_TOLERANCE_M)
     t_ours, _err = _timed("plant.advance", p, commands, x0, repeat, ref)
     if radau:
         print(
-            f"  Radau 1e-10   : {t_ref * 1e3:8.1f} ms  real-time x{duration / t_ref:,.1f}  "
+            f"  Radau 1e-10   : {t_ref * 1e3:6.1f} ms CPU, x{duration / t_ref:,.1f} real time  "
             f"(advance is {t_ref / t_ours:,.0f}x faster)"
         )
     return t_ours
@@ -150,19 +156,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-radau", action="store_true", help="skip the Radau references")
     args = parser.parse_args(argv)
     radau = not args.no_radau
-    walls = {}
+    print("load average (1, 5, 15 min): {:.1f} {:.1f} {:.1f}".format(*os.getloadavg()))
+    cpu = {}
     for rig in ("lab", "lab-hydraulic"):
         p = load_rig(rig)
-        walls[rig] = bench(rig, p, scenario_lab_60s(p, PERIOD_S), 0.1995, args.repeat, radau)
+        cpu[rig] = bench(rig, p, scenario_lab_60s(p, PERIOD_S), 0.1995, args.repeat, radau)
     for rig in ("machine", "machine-hydraulic"):
         p = load_rig(rig)
         commands = machine_commands(p, 60.0, 11, 2.0, 30.0)
-        walls[rig] = bench(rig, p, commands, 0.1, args.repeat, radau)
+        cpu[rig] = bench(rig, p, commands, 0.1, args.repeat, radau)
     print(
-        "compressible / ideal cost (same run): "
-        f"lab x{walls['lab-hydraulic'] / walls['lab']:.1f}, "
-        f"machine x{walls['machine-hydraulic'] / walls['machine']:.1f}"
+        "compressible / ideal CPU cost (same run): "
+        f"lab x{cpu['lab-hydraulic'] / cpu['lab']:.1f}, "
+        f"machine x{cpu['machine-hydraulic'] / cpu['machine']:.1f}"
     )
+    print("load average (1, 5, 15 min): {:.1f} {:.1f} {:.1f}".format(*os.getloadavg()))
     return 0
 
 
