@@ -25,7 +25,7 @@ import math
 from typing import TYPE_CHECKING, Any
 
 from rig_emulator.integrator import phis
-from rig_emulator.secular import anchored, polish3, roots_cubic, roots_quadratic
+from rig_emulator.secular import FAR_POLE, anchored, polish3, roots
 
 if TYPE_CHECKING:
     from rig_emulator.compressible import Interval
@@ -36,7 +36,7 @@ _MAX_CONDITION = 1e8
 _MIN_SEPARATION = 1e-7
 _THIRD = 1.0 / 3.0
 _INF = math.inf
-_FAR = 1e300  # the pole of an absent spoke (its coupling is zero)
+_SIXTH = 1.0 / 6.0
 #: phi-functions of the valve lags' h * mu: the same few substep lengths recur (whole steps)
 _DRIVER_PHIS: dict[float, tuple[float, float, float, float]] = {}
 
@@ -49,11 +49,6 @@ def constants(k: Interval) -> tuple[Any, ...]:
         k.lt, k.ll, k.band * k.band, k.xmin, k.xmax, k.ct_slope, k.ct_base, k.cl_slope,
         k.cl_base, k.cylinder, k.rt, k.rl,
     )  # fmt: skip
-
-
-def usable(k: Interval) -> bool:
-    """The kernel holds: a driven group, free motion, no lag on a direct load."""
-    return bool(k.n) and not k.stop and (k.cylinder or not k.rl)
 
 
 def rates(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[float, ...]:
@@ -124,35 +119,17 @@ def decompose(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[Any, ...] | Non
         exl = fpl * cls / al if sx > 0.0 else 0.0
         gl = dqr / capl
         fcl = rl * (clt - cl)
-        bc: tuple[float, ...] = (bcz, -bt, bl)
-        d: tuple[float, ...] = (dz, dt, dl)
+        bc = (bcz, -bt, bl)
+        d = (dz, dt, dl)
     else:  # direct load without a lag: the load pressure is a constant
         sl, bl, dl, exl, gl, fpl, fcl = 1e-12, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        bc, d = (bcz, -bt), (dz, dt)
-    bcl, pole = (bl, dl) if cyl else (0.0, _FAR)
-    guess = a + bcz / (a - dz) - bt / (a - dt) + bcl / (a - pole)
-    guess = a + bcz / (guess - dz) - bt / (guess - dt) + bcl / (guess - pole)
-    lam_s = polish3(a, bcz, -bt, bcl, dz, dt, pole, guess)
-    if lam_s is None or isinstance(lam_s, complex) or not math.isfinite(lam_s) or lam_s == 0.0:
+        bc, d = (bcz, -bt, 0.0), (dz, dt, FAR_POLE)
+    bcl, pole = (bl, dl) if cyl else (0.0, FAR_POLE)
+    found_roots = roots(a, bc, d, cyl)
+    if found_roots is None:
         return None
-    # backward deflation of the characteristic polynomial (from the constant term)
-    if cyl:
-        d0, d1, d2 = d
-        q0_, q1_, q2_ = bc
-        e2 = d0 * d1 + d0 * d2 + d1 * d2
-        e3 = d0 * d1 * d2
-        p1 = -e3 - a * e2 + q0_ * (d1 + d2) + q1_ * (d0 + d2) + q2_ * (d0 + d1)
-        p0 = a * e3 - q0_ * d1 * d2 - q1_ * d0 * d2 - q2_ * d0 * d1
-        k0 = -p0 / lam_s
-        k1 = (k0 - p1) / lam_s
-        k2 = (k1 - (e2 + a * (d0 + d1 + d2) - q0_ - q1_ - q2_)) / lam_s
-        slow = roots_cubic(k2, k1, k0)
-    else:
-        d0, d1 = d
-        q0_, q1_ = bc
-        k0 = (a * d0 * d1 - q0_ * d1 - q1_ * d0) / lam_s
-        slow = roots_quadratic((k0 - (d0 * d1 + a * (d0 + d1) - q0_ - q1_)) / lam_s, k0)
-    roots: list[tuple[Num, list[Num] | None]] = [(lam_s, None)]
+    lam_s, slow = found_roots
+    found_all: list[tuple[Num, tuple[Num, Num, Num] | None]] = [(lam_s, None)]
     sizes = [abs(lam_s)]
     # near a pole: |r - d_j| <= 1e-3 |d_j| (every d_j <= 0: the chambers' and bristle's decay)
     near_z, near_t, near_l = 1e-3 * (1e-9 - dz), 1e-3 * (1e-9 - dt), 1e-3 * (1e-9 + abs(pole))
@@ -166,15 +143,15 @@ def decompose(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[Any, ...] | Non
             return None
         li = found[0]
         size = abs(li)
-        for lj, sj in zip(roots, sizes, strict=True):
+        for lj, sj in zip(found_all, sizes, strict=True):
             if abs(li - lj[0]) <= _MIN_SEPARATION * (size + sj + 1e-3):
                 return None
-        roots.append(found)
+        found_all.append(found)
         sizes.append(size)
     mut, mul = -rt, -rl
     for mu in (mut, mul) if cyl else (mut,):
         if mu != 0.0:
-            for lj, sj in zip(roots, sizes, strict=True):
+            for lj, sj in zip(found_all, sizes, strict=True):
                 if abs(lj[0] - mu) <= _MIN_SEPARATION * (sj - mu):
                     return None
     # the drivers' right eigenvectors: core part of (J - mu) w = -g e_chamber
@@ -188,7 +165,7 @@ def decompose(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[Any, ...] | Non
         wv = bl * gl / ((dl - mul) * sm)
         wl = (wv, -cz * wv / (dz - mul), wv / (dt - mul), (-gl - wv) / (dl - mul))
     eig = []
-    for li, diffs in roots:
+    for li, diffs in found_all:
         if diffs is None:
             e0, e1 = li - dz, li - dt
             e2 = li - dl if cyl else 1.0
@@ -234,9 +211,15 @@ def stage(
     ph = []
     for li, rz, rtt, rll, lv, lz, ltt, lll, ldt, ldl in eig:
         hl = h * li
-        if hl.real > 40.0:
+        if type(hl) is float and hl <= -0.6:  # integrator.phis inline, its exp branch
+            p1 = (math.exp(hl) - 1.0) / hl
+            p2 = (p1 - 1.0) / hl
+            p3 = (p2 - 0.5) / hl
+            p4 = (p3 - _SIXTH) / hl
+        elif hl.real > 40.0:
             return y, _INF
-        p1, p2, p3, p4 = phis(hl)
+        else:
+            p1, p2, p3, p4 = phis(hl)
         ph.append((p3, p4))
         af = lv * fv + lz * fz + ltt * fst + lll * fsl + ldt * fdt + ldl * fdl
         ag = ltt * g1t + lll * g1l

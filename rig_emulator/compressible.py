@@ -8,10 +8,12 @@ relief valves (spool lag). The equations are the plant's (paper eqs. 1-4) with `
 Integrator: exponential Rosenbrock exprb32 (as ``rig_emulator.integrator``, Hochbruck & Ostermann,
 Acta Numerica 2010, section 2.4) on the whole 7-state system: the Jacobian at the start of each
 substep is diagonalised (pressures scaled to position-equivalents C p / A so the matrix is
-balanced), in closed form where it is an arrowhead (``rig_emulator.arrowhead``), else by numpy;
-the phi-functions are applied on its eigenvalues, the third-order correction is the error
-estimate. Stiff modes (the 20-50 us mass-damper mode, the oil column, the relief valve) are exact
-at any substep length. End stops and the SafeStop lock are hard stops as in the ideal plant.
+balanced), the phi-functions are applied on its eigenvalues, the third-order correction is the
+error estimate. Free substeps run in the scalar arrowhead kernel (``rig_emulator.arrowhead``);
+what it hands back (end stops, the SafeStop lock, a structure it does not cover) takes the
+general numpy decomposition of :func:`step`. Stiff modes (the 20-50 us mass-damper mode, the oil
+column, the relief valve) are exact at any substep length. End stops and the SafeStop lock are
+hard stops as in the ideal plant.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from rig_emulator import arrowhead
 from rig_emulator import hydraulics as hy
@@ -59,18 +60,15 @@ class Interval:
             if len(_BASES) > 64:
                 _BASES.clear()
             _BASES[(id(p), group_mask)] = (p, dict(self.__dict__))
-        band = self.band
+        crack, band = hy.calibrated_cracking_Pa, self.band
         self.ct_target = (
-            hy.calibrated_cracking_Pa(thrust_setting_Pa, self.qt, self.lt, self.gt, band)
-            if self.n
-            else 0.0
+            crack(thrust_setting_Pa, self.qt, self.lt, self.gt, band) if self.n else 0.0
         )
-        if self.cylinder:
-            self.cl_target = hy.calibrated_cracking_Pa(
-                load_setting_Pa, self.ql, self.ll, self.gl, band
-            )
-        else:
-            self.cl_target = load_setpoint_Pa  # direct load: the ideal lag toward the set-point
+        # a direct load lags toward the set-point, as in the ideal plant
+        cyl = self.cylinder
+        self.cl_target = (
+            crack(load_setting_Pa, self.ql, self.ll, self.gl, band) if cyl else load_setpoint_Pa
+        )
         self.stop = 0
         #: the last substep start and its decomposition (key, f0, J, scales, eig, vectors, inverse)
         self.cache: tuple[Any, ...] | None = None
@@ -178,17 +176,6 @@ def derivative(
     return [dx, dv, dz, dpt, dpl, dct, dcl], jac
 
 
-def _phi13(hl: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
-    """phi1 and phi3 of each eigenvalue (scalar loop: cheaper than numpy on seven numbers)."""
-    p1 = []
-    p3 = []
-    for z in hl.tolist():
-        f1, _f2, f3, _f4 = phis(z)
-        p1.append(f1)
-        p3.append(f3)
-    return np.array(p1), np.array(p3)
-
-
 #: False: every substep through the general 7x7 eigen-decomposition (the reference path,
 #: ``benchmarks/plant.py`` measures both); True: the arrowhead kernel where it holds.
 USE_ARROWHEAD = True
@@ -214,7 +201,8 @@ def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[lis
     hl = h * lam
     if np.max(hl.real) > 40.0:
         return y, math.inf
-    p1, p3 = _phi13(hl)
+    ph = [phis(z) for z in hl.tolist()]
+    p1, p3 = np.array([q[0] for q in ph]), np.array([q[2] for q in ph])
     fs = np.array(f0) * sc
     du = (vecs @ (p1 * (vinv @ fs))).real * h
     dul = du.tolist()
