@@ -2,21 +2,17 @@
 
 Pure numerics, no I/O. In (v, z, p_t, p_l) the Jacobian of ``compressible.derivative`` has a
 full speed row and column and is diagonal elsewhere (bristle and chambers act on each other only
-through the speed). The cracking pressures (c_t, c_l) are linear lags feeding one chamber each
-(block triangular: "drivers"); the position is the integral of the speed, its small effect on the
-chambers through C(x) a forcing linear in time. So the eigenvalues are the roots of ``F(lambda) =
-lambda - a - sum_j b_j c_j / (lambda - d_j)`` (a, b, c, d: the speed's entry, row, column, the
-diagonal): the stiff root by Newton, the slow ones from the deflated polynomial, polished and
-verified. Eigenvectors are closed forms: ``w = (1, c_j / (lambda - d_j))``, ``l = (1, b_j /
-(lambda - d_j))``, ``l . w = F'(lambda)``. The substep is exprb32 as in the general 7x7 path of
-``compressible.step`` (same stage, correction and error estimate, within half the local
-tolerance: C(x) follows the stroke as a forcing instead of a Jacobian column).
+through the speed); the cracking pressures (c_t, c_l) are lags feeding one chamber each
+("drivers"); the position is the integral of the speed, its effect on the chambers through C(x)
+a forcing linear in time. The eigenvalues are the roots of ``F(lambda) = lambda - a - sum_j b_j
+c_j / (lambda - d_j)`` (:mod:`rig_emulator.secular`); the eigenvectors are closed forms, ``w =
+(1, c_j / (lambda - d_j))``, ``l = (1, b_j / (lambda - d_j))``, ``l . w = F'(lambda)``. The
+substep is exprb32 as in ``compressible.step`` (same stage, correction and error estimate).
 
 Written for the interpreter: plain floats (complex only for an oscillatory pair), the rates
-inline, no object per substep, the whole loop of free substeps in :func:`run`. ``run`` hands
-back to the caller where the structure does not hold (steady bristle, clustered or
-ill-conditioned eigenvalues, a direct load with a lag) or an end stop is reached inside a
-substep; the caller takes that substep through the general decomposition.
+inline, no object per substep, the whole loop of free substeps in :func:`run`, which hands a
+substep back to the caller where the structure does not hold (steady bristle, clustered or
+ill-conditioned eigenvalues) or an end stop is reached inside it.
 """
 
 from __future__ import annotations
@@ -37,6 +33,7 @@ _MIN_SEPARATION = 1e-7
 _THIRD = 1.0 / 3.0
 _INF = math.inf
 _SIXTH = 1.0 / 6.0
+_PHI4_SERIES = tuple(1.0 / math.factorial(j + 4) for j in range(10))  # 1/(j+4)!
 #: phi-functions of the valve lags' h * mu: the same few substep lengths recur (whole steps)
 _DRIVER_PHIS: dict[float, tuple[float, float, float, float]] = {}
 
@@ -130,7 +127,7 @@ def decompose(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[Any, ...] | Non
         return None
     lam_s, slow = found_roots
     found_all: list[tuple[Num, tuple[Num, Num, Num] | None]] = [(lam_s, None)]
-    sizes = [abs(lam_s)]
+    lams, sizes = [lam_s], [abs(lam_s)]
     # near a pole: |r - d_j| <= 1e-3 |d_j| (every d_j <= 0: the chambers' and bristle's decay)
     near_z, near_t, near_l = 1e-3 * (1e-9 - dz), 1e-3 * (1e-9 - dt), 1e-3 * (1e-9 + abs(pole))
     for r in slow:
@@ -143,17 +140,13 @@ def decompose(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[Any, ...] | Non
             return None
         li = found[0]
         size = abs(li)
-        for lj, sj in zip(found_all, sizes, strict=True):
-            if abs(li - lj[0]) <= _MIN_SEPARATION * (size + sj + 1e-3):
+        for j in range(len(lams)):  # distinct: a polished guess may have found another's root
+            if abs(li - lams[j]) <= _MIN_SEPARATION * (size + sizes[j] + 1e-3):
                 return None
         found_all.append(found)
+        lams.append(li)
         sizes.append(size)
     mut, mul = -rt, -rl
-    for mu in (mut, mul) if cyl else (mut,):
-        if mu != 0.0:
-            for lj, sj in zip(found_all, sizes, strict=True):
-                if abs(lj[0] - mu) <= _MIN_SEPARATION * (sj - mu):
-                    return None
     # the drivers' right eigenvectors: core part of (J - mu) w = -g e_chamber
     wt = wl = None
     if mut != 0.0:
@@ -165,7 +158,7 @@ def decompose(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[Any, ...] | Non
         wv = bl * gl / ((dl - mul) * sm)
         wl = (wv, -cz * wv / (dz - mul), wv / (dt - mul), (-gl - wv) / (dl - mul))
     eig = []
-    for li, diffs in found_all:
+    for (li, diffs), size in zip(found_all, sizes, strict=True):
         if diffs is None:
             e0, e1 = li - dz, li - dt
             e2 = li - dl if cyl else 1.0
@@ -185,8 +178,17 @@ def decompose(c: tuple[Any, ...], y: tuple[float, ...]) -> tuple[Any, ...] | Non
         if norm == 0.0 or sr * sn > (_MAX_CONDITION * abs(norm)) ** 2:
             return None
         inv = 1.0 / norm  # l / (l . w): the projections need no division
-        ldt = ltt * gt / (li - mut) * inv if wt is not None else 0.0
-        ldl = lll * gl / (li - mul) * inv if wl is not None else 0.0
+        ldt = ldl = 0.0
+        if wt is not None:  # apart from the valve lags' eigenvalues: their terms divide by it
+            dm = li - mut
+            if abs(dm) <= _MIN_SEPARATION * (size - mut):
+                return None
+            ldt = ltt * gt / dm * inv
+        if wl is not None:
+            dm = li - mul
+            if abs(dm) <= _MIN_SEPARATION * (size - mul):
+                return None
+            ldl = lll * gl / dm * inv
         eig.append((li, rz, rtt, rll, inv, lz * inv, ltt * inv, lll * inv, ldt, ldl))
     f0 = (v, fv, fz, fpt, fpl, fct, fcl)
     return (f0, st, sl, a, bz, bt, bl, cz, dz, dt, dl, ext, exl, gt, gl, mut, mul, eig, wt, wl)
@@ -209,17 +211,26 @@ def stage(
     dsl: Num = 0.0
     dx: Num = h * v
     ph = []
+    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9 = _PHI4_SERIES
     for li, rz, rtt, rll, lv, lz, ltt, lll, ldt, ldl in eig:
         hl = h * li
-        if type(hl) is float and hl <= -0.6:  # integrator.phis inline, its exp branch
+        if type(hl) is not float:  # an oscillatory pair
+            if hl.real > 40.0:
+                return y, _INF
+            p1, p2, p3, p4 = phis(hl)
+        elif -0.25 < hl < 0.25:  # phi4's series to z^9 (1e-17), the others from it
+            p4 = k0 + hl * (k1 + hl * (k2 + hl * (k3 + hl * (k4 + hl * (k5 + hl * (k6 + hl * (
+                k7 + hl * (k8 + hl * k9))))))))  # fmt: skip
+            p3 = _SIXTH + hl * p4
+            p2 = 0.5 + hl * p3
+            p1 = 1.0 + hl * p2
+        elif hl > 40.0:
+            return y, _INF
+        else:  # phi_k(z) = (phi_{k-1}(z) - 1/(k-1)!) / z: 1e-12 at |z| = 0.25, where it is used
             p1 = (math.exp(hl) - 1.0) / hl
             p2 = (p1 - 1.0) / hl
             p3 = (p2 - 0.5) / hl
             p4 = (p3 - _SIXTH) / hl
-        elif hl.real > 40.0:
-            return y, _INF
-        else:
-            p1, p2, p3, p4 = phis(hl)
         ph.append((p3, p4))
         af = lv * fv + lz * fz + ltt * fst + lll * fsl + ldt * fdt + ldl * fdl
         ag = ltt * g1t + lll * g1l
