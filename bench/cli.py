@@ -12,8 +12,9 @@ import os
 import sys
 from pathlib import Path
 
-from protocol.argparsing import SEED, OneLineParser, finite_float
+from protocol.argparsing import SEED, OneLineParser, bounded_int, finite_float
 from protocol.errors import ConfigError, HilError
+from protocol.node import DIAG_EVERY_MAX
 
 EXIT_PASS, EXIT_FAIL, EXIT_USAGE, EXIT_ERROR = 0, 1, 2, 3
 # argparse prints these as they are: plain text, no reStructuredText markup
@@ -74,6 +75,14 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         help="lockstep: delay of the thrust command at the rig (default 0)",
     )
     p.add_argument(
+        "--diag-every",
+        type=bounded_int(1, DIAG_EVERY_MAX),
+        default=1,
+        metavar="N",
+        help="RigTruth and ControllerDiag only on steps k with k %% N == 0, heartbeats every N "
+        "steps in lockstep (default 1: every step; docs/hil.md 'Frame rates')",
+    )
+    p.add_argument(
         "--peer-timeout-s",
         type=finite_float(0.001, 3600.0, unit="s"),
         default=10.0,
@@ -120,6 +129,7 @@ def _do_run(args: argparse.Namespace) -> int:
         arm=args.arm,
         record_rrd=not args.no_rrd,
         command_latency_s=args.latency_s,
+        diag_every=args.diag_every,
         peer_timeout_s=args.peer_timeout_s,
         startup_timeout_s=args.startup_timeout_s,
         overwrite=args.overwrite,

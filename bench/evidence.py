@@ -4,8 +4,12 @@ Frames of one sender keep their order (docs/hil.md "Lockstep"). So step k of a l
 for the rig when its ``RigPressures(k)`` or its ``Status_Rig`` "answered k" arrived (its
 ``RigFeedback(k)`` came before them, or was lost), and for the controller when its last diagnostics
 of step k (``DiagMux`` State), its ``Status_Controller`` "answered k" or a ``ThrustCmd(k)`` with
-enable 0 (no diagnostics follow one) arrived. The bench's own frames come back from the bus in the
-order it sent them: a later frame back before ``BenchSync(k)`` proves that sync lost.
+enable 0 (no diagnostics follow one) arrived; on a step whose diagnostics are not due (k % N != 0
+with ``--diag-every N``, docs/hil.md "Frame rates") its ``ThrustCmd(k)`` is its last frame of
+the step, so it ends the step whatever its enable. The bench never waits for ``RigTruth``, the
+diagnostics of a step that does not send them, or a heartbeat. The bench's own frames come back
+from the bus in the order it sent them: a later frame back before ``BenchSync(k)`` proves that
+sync lost.
 """
 
 from __future__ import annotations
@@ -40,8 +44,9 @@ class StepData:
 class Evidence:
     """Consumes decoded frames; the loop asks it whether a step is over."""
 
-    def __init__(self) -> None:
+    def __init__(self, diag_every: int = 1) -> None:
         self.step = 0  # the step being run
+        self.diag_every = diag_every  # the controller sends ControllerDiag when k % this == 0
         self.data = StepData()
         self.rig_done = -1
         self.controller_done = -1
@@ -152,7 +157,7 @@ class Evidence:
         self.data.command[k] = (enable, float(sig["ThrustPressure"]), int(sig["GroupMask"]))
         self.thrust_at[k] = now_s
         self.last_thrust_step = max(self.last_thrust_step, k)
-        if not enable:  # no diagnostics follow a disabled command
+        if not enable or not self.diag_due(k):  # no diagnostics follow this command
             self.controller_done = max(self.controller_done, k)
 
     def _diag(self, sig: dict[str, Any], now_s: float) -> None:
@@ -194,6 +199,10 @@ class Evidence:
 
     def _foreign_bench(self, sig: dict[str, Any], now_s: float) -> None:
         self.foreign_bench = True  # not an own frame: another bench sends on this channel
+
+    def diag_due(self, k: int) -> bool:
+        """The controller sends its diagnostics of step ``k`` (when it commands)."""
+        return k % self.diag_every == 0
 
     # -- questions of the loop -----------------------------------------------------------------
 

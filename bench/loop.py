@@ -28,6 +28,7 @@ from bench.evidence import Evidence
 from bench.recorder import Recorder
 from bench.scenario import Scenario
 from protocol import codec
+from protocol.node import HeartbeatCounter, heartbeat_interval_steps
 
 POST_FAULT_STEPS = 10
 LISTEN_S = 0.5  # before sending anything: longer than any bench's heartbeat period
@@ -86,7 +87,8 @@ class BenchLoop:
         self.received = 0
         self.stopping = False
         self.ended_early: str | None = None
-        self._hb_alive = -1
+        self._heartbeat = HeartbeatCounter(recorder.db, "Heartbeat_Bench")
+        self.heartbeat_every = 1  # lockstep: steps between two heartbeats (--diag-every)
         self._triggered: dict[int, float] = {}
         self._last_hb_sent = -float("inf")
 
@@ -101,20 +103,30 @@ class BenchLoop:
         if name == "Heartbeat_Bench":
             self._last_hb_sent = time.perf_counter()
 
-    def heartbeat(self, state: str, reason: str = "None") -> None:
-        self._hb_alive = (self._hb_alive + 1) % 16
+    def heartbeat(self, state: str, reason: str = "None", *, step: int | None = None) -> None:
+        """``Heartbeat_Bench`` (:class:`protocol.node.HeartbeatCounter`). With ``step``: only when
+        due at that step (docs/hil.md "Frame rates"); without, always (start-up, waits, stop)."""
+        hb = self._heartbeat
+        if step is not None:
+            mode = "Realtime" if self.mode == "realtime" else "Lockstep"
+            interval = heartbeat_interval_steps(
+                self.recorder.db,
+                "Heartbeat_Bench",
+                mode=mode,
+                period_s=self.scenario.period_s,
+                every=self.heartbeat_every,
+            )
+            if not hb.due(step, interval, state, reason):
+                return
         st = self.recorder.receiver.stats
-        self.send(
-            "Heartbeat_Bench",
-            {
-                "NodeState": state,
-                "AliveCounter": self._hb_alive,
-                "Reason": reason,
-                "CrcErrors": min(st.crc_errors, 65535),
-                "CounterErrors": min(st.counter_errors, 65535),
-                "RejectedFrames": min(st.rejected, 65535),
-            },
+        signals = hb.signals(
+            state,
+            reason,
+            crc_errors=st.crc_errors,
+            counter_errors=st.counter_errors,
+            rejected=st.rejected,
         )
+        self.send("Heartbeat_Bench", signals)
 
     def pump(
         self, until: float, done: Callable[[], bool] | None = None, repeat_heartbeat: bool = False
@@ -298,7 +310,7 @@ class BenchLoop:
             },
             sync_step=k,
         )
-        self.heartbeat("Running")
+        self.heartbeat("Running", step=k)
         if realtime:
             # the command first; then the recorder's batch in the slack of the period
             end = self.clock.t0 + t_s + s.period_s

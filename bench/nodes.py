@@ -182,6 +182,7 @@ def rig_args(
     seed: int,
     latency_s: float,
     faults_file: Path | None = None,
+    diag_every: int = 1,
 ) -> list[str]:
     """Command line of the rig emulator for ``scenario``."""
     args = [
@@ -199,12 +200,17 @@ def rig_args(
     ]
     if faults_file is not None:
         args += ["--faults", str(faults_file)]
+    if diag_every != 1:
+        args += ["--diag-every", str(diag_every)]
     return args
 
 
-def controller_args(law: str, datasheet: str, bus: str) -> list[str]:
+def controller_args(law: str, datasheet: str, bus: str, *, diag_every: int = 1) -> list[str]:
     """Command line of the controller: its own datasheet, never the emulator's rig file."""
-    return ["--law", law, "--datasheet", datasheet, "--bus", bus, "--exit-on-stop"]
+    args = ["--law", law, "--datasheet", datasheet, "--bus", bus, "--exit-on-stop"]
+    if diag_every != 1:
+        args += ["--diag-every", str(diag_every)]
+    return args
 
 
 def make_nodes(

@@ -90,7 +90,8 @@ def _plot(ax: Any, run: Run, key: str, colour: str, label: str, **kw: Any) -> bo
     y = run.series.get(key)
     if y is None or not np.isfinite(y).any():
         return False
-    ax.plot(run.series["t_s"], y, color=colour, label=label, **kw)
+    seen = np.isfinite(y)  # a series sampled every N steps (--diag-every) joins its samples
+    ax.plot(run.series["t_s"][seen], y[seen], color=colour, label=label, **kw)
     return True
 
 

@@ -54,6 +54,7 @@ from protocol import bus as bus_mod
 from protocol import codec
 from protocol.bus_faults import parse_bus_faults
 from protocol.errors import ConfigError
+from protocol.node import check_every
 
 LOG = logging.getLogger(__name__)
 
@@ -78,6 +79,7 @@ class RunOptions:
     peer_timeout_s: float = 10.0
     startup_timeout_s: float = 60.0
     command_latency_s: float = 0.0
+    diag_every: int = 1  # RigTruth/ControllerDiag when k % N == 0; lockstep heartbeats every N
     progress: bool = False
     overwrite: bool = False
 
@@ -106,6 +108,7 @@ class RunOptions:
             raise ConfigError(
                 f"--latency-s {self.command_latency_s!r}: expected seconds in [0, 10]"
             )
+        check_every("--diag-every", self.diag_every)
         if bus_mod.is_real_interface(self.bus) and not self.arm:  # also rejects a bad spec
             raise ConfigError(
                 f"--bus {self.bus} is a real CAN interface: nothing is sent to it without --arm "
@@ -241,6 +244,7 @@ class BenchRun:
                         self._node_bus("rig"),
                         seed=o.seed,
                         latency_s=o.command_latency_s,
+                        diag_every=o.diag_every,
                         faults_file=faults_file,
                     ),
                 )
@@ -254,6 +258,7 @@ class BenchRun:
                         o.controller,
                         node_inputs.controller_datasheet(self.scenario),
                         self._node_bus("controller"),
+                        diag_every=o.diag_every,
                     ),
                 )
             )
@@ -376,6 +381,7 @@ class BenchRun:
             on_step=self._progress,
             channel=bus_mod.parse_bus_spec(self.bus_spec).channel,
         )
+        self.loop.ev.diag_every = self.loop.heartbeat_every = o.diag_every
         self.loop.listen_for_other_bench()  # before anything is sent or started
         self.loop.nodes = self.nodes
         for node in self.nodes:

@@ -5,9 +5,11 @@
 
 The controller's plant knowledge is its datasheet (``controller/configs/*.toml``), never the
 emulator's rig file. A user's law (``module:Class``) runs in its own process
-(:mod:`controller.sandbox`). ``main(argv)`` is also what the bench calls in a thread on the
-virtual bus. Exit codes: 0 after a clean stop, 2 for a bad option or configuration (one line on
-stderr naming it), 1 for a failure while running (a user's law that dies while starting).
+(:mod:`controller.sandbox`). ``build(argv)`` makes the node without opening a bus (the caller
+ends a user's law host with ``node.close()``); ``main(argv)`` builds, opens the bus and serves the
+node with :func:`protocol.node.serve`; the bench may call it in a thread. Exit codes: 0 after a
+clean stop, 2 for a bad option or configuration (one line on stderr naming it), 1 for a failure
+while running (a user's law that dies while starting).
 """
 
 from __future__ import annotations
@@ -18,13 +20,18 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from controller.config import RigConfig, load_config
 from controller.estimators import ESTIMATORS
 from controller.loop import ControlLoop
 from controller.registry import BUILTIN, build_loop, read_gains
-from protocol.argparsing import OneLineParser
+from protocol.argparsing import OneLineParser, bounded_int
 from protocol.errors import ConfigError, HilError
+from protocol.node import DIAG_EVERY_MAX
+
+if TYPE_CHECKING:
+    from controller.node import ControllerNode
 
 LOG = logging.getLogger("controller")
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
@@ -53,6 +60,14 @@ def parser(prog: str = "python -m controller") -> OneLineParser:
         choices=sorted(ESTIMATORS),
         help="override the law's velocity estimator",
     )
+    p.add_argument(
+        "--diag-every",
+        type=bounded_int(1, DIAG_EVERY_MAX),
+        default=1,
+        metavar="N",
+        help="send ControllerDiag only on steps k with k %% N == 0; in lockstep N is also the "
+        "heartbeat interval in steps (default 1: every step; docs/hil.md 'Frame rates')",
+    )
     p.add_argument("--arm", action="store_true", help="allow sending on a real CAN interface")
     p.add_argument(
         "--exit-on-stop", action="store_true", help="return when the bench sends BenchSync Stop"
@@ -71,6 +86,47 @@ def parser(prog: str = "python -m controller") -> OneLineParser:
     return p
 
 
+def _build(
+    argv: Sequence[str] | None, prog: str
+) -> tuple[ControllerNode, argparse.Namespace, RigConfig]:
+    """Parse ``argv``, build the law on its datasheet and make the node (no bus).
+
+    :raises ConfigError: a bad option, datasheet, gains file or law name.
+    :raises HilError: a user's law that failed while starting (the DUT's fault).
+    """
+    args = parser(prog).parse(list(argv) if argv is not None else None)
+    config = load_config(args.datasheet)
+    gains = read_gains(args.gains) if args.gains else None
+    loop = build_loop(args.law, config, gains=gains, velocity=args.velocity)
+    from controller.node import ControllerNode
+
+    try:
+        node = ControllerNode(
+            loop, config.group_mask, period_s=config.period_s, diag_every=args.diag_every
+        )
+    except BaseException:
+        _close_law(loop)
+        raise
+    return node, args, config
+
+
+def _close_law(loop: ControlLoop) -> None:
+    close = getattr(loop.law, "close", None)
+    if callable(close):
+        close()
+
+
+def build(argv: Sequence[str] | None) -> tuple[ControllerNode, str]:
+    """The controller node of ``argv`` and its bus spec, without opening a bus or serving. A user's
+    law runs in its own process from here on: end it with ``node.close()``.
+
+    :raises ConfigError: a bad option, datasheet, gains file or law name (one line).
+    :raises HilError: a user's law that failed while starting.
+    """
+    node, args, _ = _build(argv, "python -m controller")
+    return node, str(args.bus)
+
+
 def main(
     argv: Sequence[str] | None = None,
     *,
@@ -79,44 +135,35 @@ def main(
 ) -> int:
     """Run the controller node until stopped; see the module docstring for the exit codes."""
     try:
-        args = parser(prog).parse(list(argv) if argv is not None else None)
+        node, args, config = _build(argv, prog)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
-    except ConfigError as err:
-        print(f"controller: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
-    if threading.current_thread() is threading.main_thread():  # in a bench thread: not our logs
-        logging.basicConfig(
-            level=args.log_level, format="%(asctime)s controller %(levelname)s %(message)s"
-        )
-    try:
-        config = load_config(args.datasheet)
-        gains = read_gains(args.gains) if args.gains else None
-        loop = build_loop(args.law, config, gains=gains, velocity=args.velocity)
     except ConfigError as err:
         print(f"controller: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except HilError as err:  # a user's law that failed while starting: the DUT's fault
         print(f"controller: error: {err}", file=sys.stderr)
         return EXIT_ERROR
+    if threading.current_thread() is threading.main_thread():  # in a bench thread: not our logs
+        logging.basicConfig(
+            level=args.log_level, format="%(asctime)s controller %(levelname)s %(message)s"
+        )
     try:
-        return _serve(args, loop, config, stop_event)
+        return _serve(args, node, config, stop_event)
     finally:
-        close = getattr(loop.law, "close", None)
-        if callable(close):
-            close()
+        node.close()
 
 
 def _serve(
     args: argparse.Namespace,
-    loop: ControlLoop,
+    node: ControllerNode,
     config: RigConfig,
     stop_event: threading.Event | None,
 ) -> int:
     if args.check:
         return EXIT_OK
-    from controller.node import ControllerNode, run  # the bus machinery only for a run
-    from protocol.bus import open_bus
+    from protocol.bus import open_bus  # the bus machinery only for a run
+    from protocol.node import serve
 
     try:
         bus = open_bus(args.bus, arm=args.arm, role="controller")
@@ -126,10 +173,9 @@ def _serve(
     stop = stop_event or threading.Event()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    node = ControllerNode(loop, config.group_mask, period_s=config.period_s)
     LOG.info("law %s on %s (%s), bus %s", args.law, config.name, config.source, args.bus)
     try:
-        why = run(bus, node, stop, exit_on_stop=args.exit_on_stop)
+        why = serve(bus, node, stop, exit_on_stop=args.exit_on_stop)
         LOG.info("controller ends: %s", why)
         if node.last_error:
             print(f"controller: {node.state} ({node.reason}): {node.last_error}", file=sys.stderr)

@@ -1,21 +1,22 @@
 """The controller's CAN node: set-points and feedback in, thrust command and diagnostics out.
 
 :class:`ControllerNode` holds all the logic and never touches a bus: ``on_frame(msg, now_s)``
-returns the frames to send, ``poll(now_s)`` the frames due when nothing arrived. :func:`run` is
-the thin loop between a ``can.BusABC`` and the node. Frames are encoded and decoded only through
-:mod:`protocol.codec`; DBC units on the wire (mm, mm/s, MPa, kN), SI inside.
+returns the frames to send, ``on_idle(now_s)`` the frames due when time passed (it satisfies
+:class:`protocol.node.Node` and runs under :func:`protocol.node.serve`). Frames are encoded and
+decoded only through :mod:`protocol.codec`; DBC units on the wire (mm, mm/s, MPa, kN), SI inside.
 
 Protocol (docs/hil.md "Lockstep"):
 
 * ``OperatorSetpoint``: ``RunRequest`` 1 starts a run at the next ``RigFeedback`` (t0 = its
   step time, x_d(t0) = ``StartPosition``); ``DesiredSpeed`` applies from the next step on
   (smoothed, :mod:`controller.trajectory`); ``RunRequest`` 0 stops commanding (Ready).
-* ``RigFeedback(k)`` -> ``ThrustCmd(k)`` (enable 1, pressure, group mask), then the six
-  ``ControllerDiag`` frames of step k (``DiagStep`` = k mod 16). While not running it answers
-  ``ThrustCmd`` enable 0, pressure 0, so that a lockstep bench keeps its clock and the rig stays
-  disabled.
-* ``BenchSync(k)`` -> ``Heartbeat_Controller`` (one per period; before the first sync, and in
-  realtime when syncs stop, ``poll`` sends it on the wall clock).
+* ``RigFeedback(k)`` -> ``ThrustCmd(k)`` (enable 1, pressure, group mask), then on steps with
+  k % ``diag_every`` == 0 the six ``ControllerDiag`` frames (:mod:`controller.diagnostics`).
+  While not running it answers ``ThrustCmd`` enable 0, pressure 0, so that a lockstep bench keeps
+  its clock and the rig stays disabled.
+* ``BenchSync(k)`` -> ``Heartbeat_Controller`` every ``diag_every`` steps in lockstep, every DBC
+  cycle time in realtime, at once on a new state or reason (docs/hil.md "Frame rates"); before the
+  first sync, and when syncs stop, ``on_idle`` sends it on the wall clock.
 * Lockstep evidence: a ``RigPressures(k)`` or ``Status_Rig`` "answered k" without ``RigFeedback(k)``
   proves that feedback lost (frames of one sender keep their order): the node marks step k
   answered without a command and says so in ``Status_Controller`` at once. While it waits for the
@@ -39,14 +40,19 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
-import time
 from typing import Any
 
 import can
 
+from controller.frames import ControllerFrames
 from controller.loop import ControlLoop, LoopState, StepOutput
 from protocol import codec
+from protocol.node import (
+    check_every,
+    frame_ids,
+    heartbeat_interval_steps,
+    serve,
+)
 
 LOG = logging.getLogger(__name__)
 
@@ -68,13 +74,21 @@ def full_step(step16: int, reference: int) -> int:
     return codec.nearest_step(step16, reference)
 
 
+#: The one serve loop (kept under its older name).
+run = serve
+
+
 class ControllerNode:
     """The controller as a CAN node (no bus inside; see the module docstring).
 
     :param loop: the control loop (law, estimator, trajectory, force-to-pressure).
     :param group_mask: ThrustCmd.GroupMask (lab 1, machine 15).
     :param period_s: period until a BenchSync tells otherwise.
+    :param diag_every: ``ControllerDiag`` on steps k with k % diag_every == 0; in lockstep also the
+        heartbeat interval in steps (docs/hil.md "Frame rates").
     """
+
+    name = "controller"
 
     def __init__(
         self,
@@ -83,12 +97,16 @@ class ControllerNode:
         *,
         period_s: float = 0.08,
         db: codec.ProtocolDatabase | None = None,
+        diag_every: int = 1,
     ) -> None:
         self.loop = loop
+        self.diag_every = check_every("diag_every", diag_every)
         self.group_mask = int(group_mask)
         self.db = db or codec.load()
-        self.tx = codec.Transmitter(self.db)
+        self.frames = ControllerFrames(self.db)
+        self.tx = self.frames.tx
         self.rx = codec.Receiver(self.db, names=RECEIVES)
+        self.receives = frame_ids(self.db, RECEIVES)
         self.period_s = float(period_s)
         self.state = "Init"
         self.reason = "Startup"
@@ -105,16 +123,13 @@ class ControllerNode:
         self.last_feedback_step: int | None = None
         self.last_feedback_wall_s: float | None = None
         self.last_sync_wall_s: float | None = None
-        self._last_hb_wall_s = -math.inf
-        self._hb_alive = 0
+        self._hb = self.frames.heartbeat
         self.rejected_extra = 0
         # the run
         self.loop_state: LoopState | None = None
         self.enabled_steps = 0
         self.last_output: StepOutput | None = None
         self.rig_state = "Init"
-        self.clipped_diagnostics = 0
-        self._ranges = self._diag_ranges()
         self._held_feedback: tuple[dict[str, Any], float] | None = None
         self.answered: int | None = None  # the last step answered in this run
         self._last_status_wall_s = -math.inf
@@ -164,17 +179,24 @@ class ControllerNode:
     def status(self, now_s: float) -> can.Message:
         """``Status_Controller``: the last step this node answered in the run."""
         self._last_status_wall_s = now_s
-        answered = self.answered is not None
-        return self.tx.message(
-            "Status_Controller",
-            {
-                "NodeState": self.state,
-                "Step": codec.step16(self.answered or 0),
-                "Answered": int(answered),
-            },
-        )
+        return self.frames.status(self.state, self.answered)
+
+    def close(self) -> None:
+        """End what the node owns outside this process (a user's law host); idempotent."""
+        close = getattr(self.loop.law, "close", None)
+        if callable(close):
+            close()
+
+    @property
+    def clipped_diagnostics(self) -> int:
+        """Diagnostic values clipped into their DBC range."""
+        return self.frames.clipped
 
     def poll(self, now_s: float) -> list[can.Message]:
+        """The older name of :meth:`on_idle`."""
+        return self.on_idle(now_s)
+
+    def on_idle(self, now_s: float) -> list[can.Message]:
         """Wall-clock duties: the heartbeat while no BenchSync drives it, realtime staleness."""
         if self.state == "Init":
             self._set("Ready", "None")
@@ -193,7 +215,7 @@ class ControllerNode:
         sync_quiet = (
             self.last_sync_wall_s is None or now_s - self.last_sync_wall_s > 1.5 * self.period_s
         )
-        if sync_quiet and now_s - self._last_hb_wall_s >= self.period_s:
+        if sync_quiet and now_s - self._hb.sent_wall_s >= self.period_s:
             out.append(self._heartbeat(now_s))
         if (
             self.mode == "Lockstep"
@@ -241,7 +263,15 @@ class ControllerNode:
                 self._latch(
                     "Fault", "FeedbackStale", f"no RigFeedback since step {last} at BenchSync({k})"
                 )
-        out = [self._heartbeat(now_s)]
+        interval = heartbeat_interval_steps(
+            self.db,
+            "Heartbeat_Controller",
+            mode=self.mode,
+            period_s=self.period_s,
+            every=self.diag_every,
+        )
+        due = self._hb.due(k, interval, self.state, self.reason)
+        out = [self._heartbeat(now_s)] if due else []
         held, self._held_feedback = self._held_feedback, None
         if held is not None:  # a RigFeedback that overtook this sync
             out += self._on_feedback(*held)
@@ -309,10 +339,10 @@ class ControllerNode:
         self.loop_state = state
         self.last_output = out
         self.enabled_steps += 1
-        return [
-            self._thrust(k, enable=True, pressure_Pa=out.pressure_Pa),
-            *self._diagnostics(out, k),
-        ]
+        frames = [self._thrust(k, enable=True, pressure_Pa=out.pressure_Pa)]
+        if k % self.diag_every == 0:
+            frames += self.frames.diagnostics(out, k)
+        return frames
 
     # ---- state --------------------------------------------------------------------------------
 
@@ -332,132 +362,16 @@ class ControllerNode:
     # ---- frames -------------------------------------------------------------------------------
 
     def _thrust(self, k: int, *, enable: bool, pressure_Pa: float) -> can.Message:
-        mpa = min(max(pressure_Pa * 1e-6, 0.0), 40.0) if enable else 0.0
-        return self.tx.message(
-            "ThrustCmd",
-            {
-                "ThrustEnable": int(enable),
-                "Step": codec.step16(k),
-                "ThrustPressure": mpa,
-                "GroupMask": self.group_mask,
-            },
+        return self.frames.thrust(
+            k, enable=enable, pressure_Pa=pressure_Pa, group_mask=self.group_mask
         )
-
-    def _diag_ranges(self) -> dict[str, tuple[float, float]]:
-        message = self.db.message("ControllerDiag")
-        return {
-            s.name: (
-                s.minimum if s.minimum is not None else -math.inf,
-                s.maximum if s.maximum is not None else math.inf,
-            )
-            for s in message.signals
-        }
-
-    def _value(self, name: str, value: float) -> float:
-        lo, hi = self._ranges[name]
-        if not math.isfinite(value) or not lo <= value <= hi:
-            self.clipped_diagnostics += 1
-            return 0.0 if math.isnan(value) else min(max(value, lo), hi)
-        return value
-
-    def _diagnostics(self, out: StepOutput, k: int) -> list[can.Message]:
-        d = out.command.diagnostics
-        r = out.reference
-        v = self._value
-        groups: tuple[tuple[str, dict[str, Any]], ...] = (
-            (
-                "Trajectory",
-                {
-                    "DesiredPosition": v("DesiredPosition", r.x_d_m / _MM),
-                    "DesiredSpeed": v("DesiredSpeed", r.v_d_m_per_s / _MM),
-                },
-            ),
-            (
-                "Errors",
-                {
-                    "PositionError": v(
-                        "PositionError", (out.measurement.position_m - r.x_d_m) / _MM
-                    ),
-                    "SpeedError": v("SpeedError", d.speed_error_m_per_s / _MM),
-                },
-            ),
-            (
-                "Forces",
-                {
-                    "ThrustForce": v("ThrustForce", out.thrust_N * 1e-3),
-                    "LoadEstimate": v("LoadEstimate", d.load_estimate_N * 1e-3),
-                },
-            ),
-            (
-                "Friction",
-                {
-                    "FrictionEstimate": v("FrictionEstimate", d.friction_estimate_N * 1e-3),
-                    "BristleEstimate": v("BristleEstimate", d.bristle_estimate_m * 1e6),
-                },
-            ),
-            (
-                "Parameters",
-                {
-                    "J1Estimate": v("J1Estimate", d.j1_estimate_N_per_m * 1e-6),
-                    "J2Estimate": v("J2Estimate", d.j2_estimate_N_s_per_m * 1e-6),
-                },
-            ),
-            (
-                "State",
-                {
-                    "VelocityEstimate": v(
-                        "VelocityEstimate", out.measurement.velocity_m_per_s / _MM
-                    ),
-                    "ThrustSaturation": out.saturation,
-                    "AdaptationFrozen": int(bool(d.adaptation_frozen)),
-                },
-            ),
-        )
-        step4 = k % 16  # lets the bench tell the step even when ThrustCmd(k) was lost
-        return [
-            self.tx.message("ControllerDiag", {"DiagMux": mux, "DiagStep": step4, **signals})
-            for mux, signals in groups
-        ]
 
     def _heartbeat(self, now_s: float) -> can.Message:
-        st = self.rx.stats
-        msg = self.tx.message(
-            "Heartbeat_Controller",
-            {
-                "NodeState": self.state,
-                "AliveCounter": self._hb_alive,
-                "Reason": self.reason,
-                "CrcErrors": min(st.crc_errors, 65535),
-                "CounterErrors": min(st.counter_errors, 65535),
-                "RejectedFrames": min(st.rejected + self.rejected_extra, 65535),
-            },
+        return self._hb.message_for(
+            self.tx,
+            self.state,
+            self.reason,
+            self.rx.stats,
+            now_s,
+            rejected_extra=self.rejected_extra,
         )
-        self._hb_alive = (self._hb_alive + 1) % 16
-        self._last_hb_wall_s = now_s
-        return msg
-
-
-def run(
-    bus: can.BusABC,
-    node: ControllerNode,
-    stop_event: threading.Event,
-    *,
-    exit_on_stop: bool = False,
-    poll_s: float = 0.02,
-) -> str:
-    """Move frames between ``bus`` and ``node`` until ``stop_event`` is set, or a BenchSync Stop
-    arrives with ``exit_on_stop``. Returns why it ended. It never sleeps on the wall clock: it
-    blocks in ``bus.recv`` for at most ``poll_s``.
-    """
-    for m in node.poll(time.monotonic()):
-        bus.send(m)
-    while not stop_event.is_set():
-        msg = bus.recv(timeout=poll_s)
-        now = time.monotonic()
-        out = node.on_frame(msg, now) if msg is not None else []
-        out += node.poll(now)
-        for m in out:
-            bus.send(m)
-        if exit_on_stop and node.stopped:
-            return "stopped by the bench"
-    return "stop requested"

@@ -1,23 +1,31 @@
 """Command line of the rig emulator: ``python -m rig_emulator --rig lab --bus zenoh:rig1 ...``.
 
-``main(argv)`` parses the options, opens the bus through :func:`protocol.bus.open_bus`, runs a
-:class:`rig_emulator.node.RigNode` with :func:`rig_emulator.node.run` until SIGINT/SIGTERM (or a
-BenchSync Stop with ``--exit-on-stop``), shuts the bus down and prints why it ended. The bench calls
-``main([...])`` in a thread for the in-process ``virtual`` bus (no signal handlers there).
+``build(argv)`` parses the options and makes the :class:`rig_emulator.node.RigNode` without opening
+a bus (a bad input raises :class:`protocol.errors.ConfigError` with its one-line reason); it returns
+the node and its bus spec, for a caller that moves frames itself. ``main(argv)`` builds, opens the
+bus through :func:`protocol.bus.open_bus`, serves the node with :func:`protocol.node.serve` until
+SIGINT/SIGTERM (or a BenchSync Stop with ``--exit-on-stop``), shuts the bus down and prints why it
+ended. The bench may call ``main([...])`` in a thread (no signal handlers there).
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import TYPE_CHECKING
 
-from protocol.argparsing import SEED, OneLineParser, finite_float
+from protocol.argparsing import SEED, OneLineParser, bounded_int, finite_float
 from protocol.errors import ConfigError, HilError
+from protocol.node import DIAG_EVERY_MAX, signal_range
+
+if TYPE_CHECKING:
+    import argparse
+
+    from rig_emulator.node import RigNode
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -30,10 +38,8 @@ def _position_mm() -> Callable[[str], float]:
     """--start-position-mm: a finite number inside the DBC's EncoderPosition range."""
     from protocol import codec
 
-    sig = codec.load().message("RigFeedback").get_signal_by_name("EncoderPosition")
-    lo = sig.minimum if sig.minimum is not None else -math.inf
-    hi = sig.maximum if sig.maximum is not None else math.inf
-    return finite_float(float(lo), float(hi), unit="mm")
+    lo, hi = signal_range(codec.load(), "RigFeedback", "EncoderPosition")
+    return finite_float(lo, hi, unit="mm")
 
 
 def build_parser(prog: str = "python -m rig_emulator") -> OneLineParser:
@@ -93,6 +99,15 @@ def build_parser(prog: str = "python -m rig_emulator") -> OneLineParser:
         "load, friction tables; see rig_emulator/plant_faults.py)",
     )
     parser.add_argument(
+        "--diag-every",
+        type=bounded_int(1, DIAG_EVERY_MAX),
+        default=1,
+        metavar="N",
+        help="send RigTruth only on steps k with k %% N == 0; in lockstep N is also the "
+        "heartbeat interval in steps, the rig's own and the one its watchdog expects of the "
+        "controller (default 1: every step; see docs/hil.md 'Frame rates')",
+    )
+    parser.add_argument(
         "--exit-on-stop",
         action="store_true",
         help="exit with status 0 when a BenchSync Stop arrives (the bench uses "
@@ -138,6 +153,48 @@ def _signals(stop: threading.Event, why: list[str]) -> Iterator[None]:
             signal.signal(s, h)
 
 
+def _build(argv: list[str] | None, prog: str) -> tuple[RigNode, argparse.Namespace]:
+    """Parse ``argv`` and make the node; :class:`ConfigError` (or another :class:`HilError`) on a
+    bad input, ``SystemExit`` for ``--help``."""
+    args = build_parser(prog).parse(argv)
+    from rig_emulator.node import RigNode
+    from rig_emulator.params import load_rig
+    from rig_emulator.plant_faults import load_faults
+
+    params = load_rig(args.rig)
+    faults = load_faults(args.faults) if args.faults else None
+    start = None if args.start_position_mm is None else args.start_position_mm * 1e-3
+    if start is not None and not params.stroke_min_m <= start <= params.stroke_max_m:
+        raise ConfigError(
+            f"--start-position-mm {args.start_position_mm!r} is outside the stroke of rig "
+            f"{params.name!r}: [{params.stroke_min_m * 1e3:g}, {params.stroke_max_m * 1e3:g}]"
+            " mm"
+        )
+    node = RigNode(
+        params,
+        start_position_m=start,
+        latency_s=args.latency_s,
+        seed=args.seed,
+        faults=faults,
+        diag_every=args.diag_every,
+    )
+    return node, args
+
+
+def build(argv: list[str] | None) -> tuple[RigNode, str]:
+    """The rig node of ``argv`` and its bus spec, without opening a bus or serving.
+
+    :raises ConfigError: a bad option, rig file, faults file or start position (one line).
+    """
+    try:
+        node, args = _build(argv, "python -m rig_emulator")
+    except ConfigError:
+        raise
+    except HilError as err:
+        raise ConfigError(str(err)) from err
+    return node, str(args.bus)
+
+
 def main(
     argv: list[str] | None = None,
     *,
@@ -149,39 +206,21 @@ def main(
     :param stop_event: set it to stop the emulator from another thread (in-process use).
     """
     try:
-        args = build_parser(prog).parse(argv)
+        node, args = _build(argv, prog)
     except SystemExit as exc:  # --help; keep it an int for threads
         return int(exc.code or 0)
-    except ConfigError as err:
+    except HilError as err:
         print(f"rig_emulator: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     if threading.current_thread() is threading.main_thread():  # in a bench thread: not our logs
         logging.basicConfig(
             level=args.log_level, stream=sys.stderr, format="rig_emulator %(levelname)s %(message)s"
         )
-    from protocol.bus import open_bus
-    from rig_emulator.node import RigNode, run
-    from rig_emulator.params import load_rig
-    from rig_emulator.plant_faults import load_faults
-
-    try:
-        params = load_rig(args.rig)
-        faults = load_faults(args.faults) if args.faults else None
-        start = None if args.start_position_mm is None else args.start_position_mm * 1e-3
-        if start is not None and not params.stroke_min_m <= start <= params.stroke_max_m:
-            raise ConfigError(
-                f"--start-position-mm {args.start_position_mm!r} is outside the stroke of rig "
-                f"{params.name!r}: [{params.stroke_min_m * 1e3:g}, {params.stroke_max_m * 1e3:g}]"
-                " mm"
-            )
-        node = RigNode(
-            params, start_position_m=start, latency_s=args.latency_s, seed=args.seed, faults=faults
-        )
-    except HilError as err:
-        print(f"rig_emulator: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
     if args.check:
         return EXIT_OK
+    from protocol.bus import open_bus
+    from protocol.node import serve
+
     stop = stop_event or threading.Event()
     why: list[str] = []
     try:
@@ -192,7 +231,7 @@ def main(
     status = EXIT_OK
     try:
         with _signals(stop, why):
-            reason = run(bus, node, stop, exit_on_stop=args.exit_on_stop)
+            reason = serve(bus, node, stop, exit_on_stop=args.exit_on_stop)
         if why:
             reason = why[0]
     except HilError as err:

@@ -12,6 +12,7 @@ from controller.config import load_config
 from controller.node import ControllerNode, full_step, run
 from controller.registry import build_loop
 from protocol import codec
+from protocol.node import STOPPED_BY_BENCH
 
 T = 0.08
 
@@ -275,7 +276,7 @@ def test_bench_stop_ends_the_run_and_run_returns() -> None:
                 got.append(d)
         bus_peer.send(peer.sync(1, command="Stop"))
         thread.join(timeout=5.0)
-        assert not thread.is_alive() and result == ["stopped by the bench"]
+        assert not thread.is_alive() and result == [STOPPED_BY_BENCH]
         assert node.state == "Ready" and node.reason == "Stopped"
     finally:
         stop.set()
