@@ -341,3 +341,56 @@ def test_a_waiting_controller_repeats_the_last_step_it_answered_in_lockstep() ->
     assert _status(node.poll(10.01)) == []  # just answered: its answer is the proof
     repeats = [_status(node.poll(10.0 + 0.1 * i)) for i in range(1, 4)]
     assert all(r and r[0]["Step"] == 0 and r[0]["Answered"] == 1 for r in repeats), repeats
+
+
+def _diag_node(diag_every: int) -> ControllerNode:
+    cfg = load_config("lab")
+    loop = build_loop("lugre-tuned", cfg)
+    return ControllerNode(loop, cfg.group_mask, period_s=cfg.period_s, diag_every=diag_every)
+
+
+def test_diag_every_5_sends_diagnostics_and_heartbeats_only_on_multiples_of_5() -> None:
+    frames: dict[int, list[tuple[str, dict]]] = {}
+    for every in (1, 5):
+        node, peer = _diag_node(every), Peer()
+        node.on_frame(peer.setpoint(), 0.0)
+        diag_steps, hb_steps, commands = [], [], []
+        for k in range(23):
+            on_sync, on_fb = _step(node, peer, k, 199.5 + 0.01 * k)
+            if [f.name for f in on_sync] == ["Heartbeat_Controller"]:
+                hb_steps.append(k)
+            else:
+                assert on_sync == []
+            names = [f.name for f in on_fb]
+            assert names[0] == "ThrustCmd"
+            if len(names) > 1:
+                assert names[1:] == ["ControllerDiag"] * 6
+                assert {f.signals["DiagStep"] for f in on_fb[1:]} == {k % 16}
+                diag_steps.append(k)
+            commands.append(on_fb[0].signals)
+        wanted = list(range(0, 23, every))
+        assert diag_steps == wanted
+        assert hb_steps == sorted({*wanted, 1})  # and at once at 1: Ready became Running
+        frames[every] = commands
+    assert frames[5] == frames[1]  # the commands do not depend on the diagnostics' rate
+
+
+def test_diag_every_still_sends_a_heartbeat_at_once_on_a_latch() -> None:
+    node, peer = _diag_node(5), Peer()
+    node.on_frame(peer.setpoint(), 0.0)
+    for k in range(3):
+        _step(node, peer, k, 199.5)
+    on_sync, _ = _step(node, peer, 3, 199.5, state="SafeStop")  # latched after this feedback
+    assert on_sync == []
+    on_sync, _ = _step(node, peer, 4, 199.5, state="SafeStop")
+    (hb,) = on_sync  # step 4 is no multiple of 5, but the state changed
+    assert hb.signals["NodeState"] == "SafeStop" and hb.signals["Reason"] == "RigSafeStop"
+
+
+@pytest.mark.parametrize("bad", [0, -2, 1.5])
+def test_diag_every_must_be_a_positive_integer(bad: object) -> None:
+    from protocol.errors import ConfigError
+
+    cfg = load_config("lab")
+    with pytest.raises(ConfigError, match="diag_every"):
+        ControllerNode(build_loop("pid", cfg), cfg.group_mask, diag_every=bad)  # type: ignore[arg-type]

@@ -390,3 +390,84 @@ def test_run_without_command_advances_at_once(peers: Peers) -> None:
     peers.heartbeat(6)
     out = peers.sync(7)  # the fake bench never got ThrustCmd(6): RunNoCommand
     assert out["RigFeedback"]["Step"] == 7 and peers.node.cmd_step == 5
+
+
+def _every_5() -> Peers:
+    return Peers(RigNode(LAB, start_position_m=0.2, diag_every=5))
+
+
+def test_diag_every_5_sends_truth_and_heartbeat_only_on_multiples_of_5() -> None:
+    peers = _every_5()
+    peers.load(0, 300.0)
+    truth_steps, hb_steps = [], []
+    for k in range(31):
+        out = peers.sync(k)
+        names = out["_order"]["names"]
+        assert names[:2] == ["RigFeedback", "RigPressures"]
+        assert out["RigFeedback"]["RigState"] == "Running", k
+        if "RigTruth" in names:
+            assert names.count("RigTruth") == 3
+            truth_steps.append(k)
+        if "Heartbeat_Rig" in names:
+            hb_steps.append(k)
+        if k % 5 == 0:
+            peers.heartbeat(k // 5)  # the controller's heartbeat comes every 5 steps too
+        peers.thrust(k, 16.0)
+    assert truth_steps == hb_steps == list(range(0, 31, 5))
+
+
+def test_diag_every_5_heartbeat_watchdog_counts_three_intervals_of_5_steps() -> None:
+    peers = _every_5()
+    peers.load(0, 300.0)
+    for k in range(31):  # healthy: heartbeats at 0, 5, ..., 30
+        peers.sync(k)
+        if k % 5 == 0:
+            peers.heartbeat(k // 5)
+        peers.thrust(k, 16.0)
+    for k in range(31, 46):  # the heartbeats of 35, 40, 45 go missing; commands keep coming
+        out = peers.sync(k)
+        assert out["RigFeedback"]["RigState"] == "Running", k
+        peers.thrust(k, 16.0)
+    out = peers.sync(46)  # (46 - 1) - 30 = 15 = 3 intervals of 5 steps without a heartbeat
+    assert out["RigFeedback"]["RigState"] == "SafeStop"
+    assert out["Heartbeat_Rig"]["Reason"] == "ControllerHeartbeatLost"  # sent at once: new state
+
+
+def test_diag_every_5_keeps_the_command_watchdog_at_3_steps() -> None:
+    peers = _every_5()
+    peers.load(0, 300.0)
+    for k in range(6):
+        peers.sync(k)
+        if k % 5 == 0:
+            peers.heartbeat(k // 5)
+        peers.thrust(k, 16.0)
+    for k in (6, 7, 8):
+        assert peers.sync(k)["RigFeedback"]["RigState"] == "Running"
+    out = peers.sync(9)  # the third command missing, as with --diag-every 1
+    assert out["RigFeedback"]["RigState"] == "SafeStop"
+    assert out["Heartbeat_Rig"]["Reason"] == "CommandTimeout"
+
+
+def test_diag_every_5_changes_no_control_frame() -> None:
+    feedback = {}
+    for every in (1, 5):
+        peers = Peers(RigNode(LAB, start_position_m=0.2, diag_every=every, seed=3))
+        peers.load(0, 300.0)
+        seen = []
+        for k in range(40):
+            out = peers.sync(k)
+            seen.append((out["RigFeedback"], out["RigPressures"]))
+            peers.heartbeat(k)
+            peers.thrust(k, 16.0 if k < 20 else 11.0)
+        feedback[every] = seen
+    assert feedback[5] == feedback[1]
+
+
+def test_the_cli_builds_the_node_with_its_diag_rate_and_refuses_a_bad_one() -> None:
+    from protocol.errors import ConfigError
+    from rig_emulator.cli import build
+
+    node, bus = build(["--rig", "lab", "--bus", "virtual:abc", "--diag-every", "5"])
+    assert node.diag_every == 5 and bus == "virtual:abc" and node.stopped is False
+    with pytest.raises(ConfigError, match=r"--diag-every.*'0'.*\[1, 1000\]"):
+        build(["--rig", "lab", "--bus", "virtual", "--diag-every", "0"])
