@@ -9,12 +9,14 @@ from __future__ import annotations
 from typing import Any
 
 import can
+import numpy as np
 
 from protocol import codec
 from protocol.node import HeartbeatCounter, SignalRanges
 from rig_emulator import sensors
 from rig_emulator.params import RigParams
 from rig_emulator.plant import PlantState, friction_force_N, load_force_N, thrust_force_N
+from rig_emulator.plant_faults import FaultState
 
 _TRUTH_MUX = ("Motion", "Friction", "Forces")
 
@@ -26,6 +28,25 @@ class RigFrames:
         self.tx = codec.Transmitter(db)
         self.heartbeat = HeartbeatCounter(db, "Heartbeat_Rig")
         self.ranges = {m: SignalRanges(db, m) for m in ("RigFeedback", "RigTruth", "Status_Rig")}
+
+    def step(
+        self,
+        p: RigParams,
+        st: PlantState,
+        fault_state: FaultState,
+        rng: np.random.Generator,
+        state: str,
+        k: int,
+        thrust_active: bool,
+    ) -> tuple[list[can.Message], float]:
+        """The sensors sampled at step ``k`` (through the injected faults): ``RigFeedback(k)``
+        and ``RigPressures(k)``, and the encoder position sent (mm)."""
+        seen_x, thrust_bias, load_bias = fault_state.sensor_view(p, st)
+        r = sensors.sample(
+            p, st, rng=rng, position_m=seen_x, thrust_bias_Pa=thrust_bias, load_bias_Pa=load_bias
+        )
+        encoder_mm = self.encoder_mm(r, p)
+        return self.feedback(state, k, encoder_mm, r, thrust_active), encoder_mm
 
     def encoder_mm(self, reading: sensors.Readings, params: RigParams) -> float:
         """The encoder position as sent (mm, clipped into the DBC range)."""

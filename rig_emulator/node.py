@@ -44,7 +44,7 @@ from rig_emulator.params import RigParams
 from rig_emulator.plant import PlantState, initial_state, with_time
 from rig_emulator.plant_faults import RigFaults
 from rig_emulator.safety import WATCHDOG_PERIODS, SafetyLatch
-from rig_emulator.schedule import Command, Schedule, thrust_refusal
+from rig_emulator.schedule import Command, RunClock, Schedule, thrust_refusal
 
 LOG = logging.getLogger(__name__)
 
@@ -281,7 +281,7 @@ class RigNode:
             self._reject(why)
             return
         enabled = int(sig["ThrustEnable"]) == 1
-        apply_t = self.schedule.command_time_s(j, **self._clock(self.k_last, now_s))
+        apply_t = self.schedule.command_time_s(j, self._clock(self.k_last, now_s))
         self.cmd_step = j
         cmd = Command(apply_t, float(sig["ThrustPressure"]) * 1e6, mask, enabled)
         self.schedule.add_command(cmd)
@@ -300,20 +300,13 @@ class RigNode:
         if j < self.k_last:
             self._reject(f"LoadCmd({j}) for a step already done (last {self.k_last})")
             return
-        apply_t = self.schedule.load_time_s(j, **self._clock(self.k_last, now_s))
+        apply_t = self.schedule.load_time_s(j, self._clock(self.k_last, now_s))
         self.schedule.add_load(apply_t, force)
 
-    def _clock(self, k_last: int, now_s: float) -> dict[str, Any]:
+    def _clock(self, k_last: int, now_s: float) -> RunClock:
         """Where the run is, for the schedule's apply times."""
         realtime = self.mode == "Realtime"
-        since_sync_s = now_s - self.sync_wall_s
-        return {
-            "k_last": k_last,
-            "t_last_s": self.t_last_s,
-            "period_s": self.period_s,
-            "realtime": realtime,
-            "since_sync_s": since_sync_s,
-        }
+        return RunClock(k_last, self.t_last_s, self.period_s, realtime, now_s - self.sync_wall_s)
 
     def _reject(self, why: str) -> None:
         """Drop a decoded frame that must not reach the plant; counted as RejectedFrames."""
@@ -342,22 +335,13 @@ class RigNode:
     # ---- outputs ------------------------------------------------------------------------------
 
     def _outputs(self, now_s: float) -> list[can.Message]:
-        p = self.params
         k = self.k_last if self.k_last is not None else 0
-        seen_x, thrust_bias, load_bias = self.fault_state.sensor_view(p, self.plant)
-        r = sensors.sample(
-            p,
-            self.plant,
-            rng=self.rng,
-            position_m=seen_x,
-            thrust_bias_Pa=thrust_bias,
-            load_bias_Pa=load_bias,
-        )
-        self._encoder_mm = self.frames.encoder_mm(r, p)
         active = self._thrust_active and self.state == "Running"
-        out = self.frames.feedback(self.state, k, self._encoder_mm, r, active)
+        out, self._encoder_mm = self.frames.step(
+            self.params, self.plant, self.fault_state, self.rng, self.state, k, active
+        )
         if k % self.diag_every == 0:
-            out += self.frames.truth(p, self.plant)
+            out += self.frames.truth(self.params, self.plant)
         interval = self._heartbeat_interval("Heartbeat_Rig")
         if self.frames.heartbeat.due(k, interval, self.state, self.reason):
             out.append(self._heartbeat(now_s))

@@ -26,6 +26,18 @@ class Command:
     enabled: bool
 
 
+@dataclass(frozen=True)
+class RunClock:
+    """Where the run is when a frame arrives: the last step run, its plant time, the period, the
+    mode and the wall time since the last BenchSync arrived (realtime)."""
+
+    k_last: int
+    t_last_s: float
+    period_s: float
+    realtime: bool
+    since_sync_s: float
+
+
 class Schedule:
     """Pending commands and loads, ordered by their apply times, and the ones in force.
 
@@ -51,37 +63,20 @@ class Schedule:
 
     # ---- apply times --------------------------------------------------------------------------
 
-    def command_time_s(
-        self,
-        j: int,
-        *,
-        k_last: int,
-        t_last_s: float,
-        period_s: float,
-        realtime: bool,
-        since_sync_s: float,
-    ) -> float:
+    def command_time_s(self, j: int, clock: RunClock) -> float:
         """Plant time ``ThrustCmd(j)`` applies from (never before the last step's time)."""
-        if realtime:
-            apply_t = t_last_s + max(0.0, since_sync_s)
+        if clock.realtime:
+            apply_t = clock.t_last_s + max(0.0, clock.since_sync_s)
         else:
-            apply_t = t_last_s + (j - k_last) * period_s + self.latency_s
-        return max(apply_t, t_last_s)
+            apply_t = clock.t_last_s + (j - clock.k_last) * clock.period_s + self.latency_s
+        return max(apply_t, clock.t_last_s)
 
     @staticmethod
-    def load_time_s(
-        j: int,
-        *,
-        k_last: int,
-        t_last_s: float,
-        period_s: float,
-        realtime: bool,
-        since_sync_s: float,
-    ) -> float:
+    def load_time_s(j: int, clock: RunClock) -> float:
         """Plant time ``LoadCmd(j)`` applies from: t_j, or its arrival in realtime if later."""
-        apply_t = t_last_s + (j - k_last) * period_s
-        if realtime:
-            apply_t = max(apply_t, t_last_s + max(0.0, since_sync_s))
+        apply_t = clock.t_last_s + (j - clock.k_last) * clock.period_s
+        if clock.realtime:
+            apply_t = max(apply_t, clock.t_last_s + max(0.0, clock.since_sync_s))
         return apply_t
 
     # ---- queue --------------------------------------------------------------------------------
