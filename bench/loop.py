@@ -28,7 +28,7 @@ from bench.evidence import Evidence
 from bench.recorder import Recorder
 from bench.scenario import Scenario
 from protocol import codec
-from protocol.node import HeartbeatCounter, heartbeat_interval_steps
+from protocol.node import HeartbeatCounter
 
 POST_FAULT_STEPS = 10
 LISTEN_S = 0.5  # before sending anything: longer than any bench's heartbeat period
@@ -107,17 +107,12 @@ class BenchLoop:
         """``Heartbeat_Bench`` (:class:`protocol.node.HeartbeatCounter`). With ``step``: only when
         due at that step (docs/hil.md "Frame rates"); without, always (start-up, waits, stop)."""
         hb = self._heartbeat
-        if step is not None:
-            mode = "Realtime" if self.mode == "realtime" else "Lockstep"
-            interval = heartbeat_interval_steps(
-                self.recorder.db,
-                "Heartbeat_Bench",
-                mode=mode,
-                period_s=self.scenario.period_s,
-                every=self.heartbeat_every,
-            )
-            if not hb.due(step, interval, state, reason):
-                return
+        mode = "Realtime" if self.mode == "realtime" else "Lockstep"
+        if step is not None and not hb.due_at(
+            step, mode=mode, period_s=self.scenario.period_s, every=self.heartbeat_every,
+            state=state, reason=reason,
+        ):  # fmt: skip
+            return
         st = self.recorder.receiver.stats
         signals = hb.signals(
             state,

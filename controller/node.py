@@ -11,7 +11,7 @@ Protocol (docs/hil.md "Lockstep"):
   step time, x_d(t0) = ``StartPosition``); ``DesiredSpeed`` applies from the next step on
   (smoothed, :mod:`controller.trajectory`); ``RunRequest`` 0 stops commanding (Ready).
 * ``RigFeedback(k)`` -> ``ThrustCmd(k)`` (enable 1, pressure, group mask), then on steps with
-  k % ``diag_every`` == 0 the six ``ControllerDiag`` frames (:mod:`controller.diagnostics`).
+  k % ``diag_every`` == 0 the six ``ControllerDiag`` frames (:mod:`controller.frames`).
   While not running it answers ``ThrustCmd`` enable 0, pressure 0, so that a lockstep bench keeps
   its clock and the rig stays disabled.
 * ``BenchSync(k)`` -> ``Heartbeat_Controller`` every ``diag_every`` steps in lockstep, every DBC
@@ -50,7 +50,6 @@ from protocol import codec
 from protocol.node import (
     check_every,
     frame_ids,
-    heartbeat_interval_steps,
     serve,
 )
 
@@ -263,14 +262,10 @@ class ControllerNode:
                 self._latch(
                     "Fault", "FeedbackStale", f"no RigFeedback since step {last} at BenchSync({k})"
                 )
-        interval = heartbeat_interval_steps(
-            self.db,
-            "Heartbeat_Controller",
-            mode=self.mode,
-            period_s=self.period_s,
-            every=self.diag_every,
-        )
-        due = self._hb.due(k, interval, self.state, self.reason)
+        due = self._hb.due_at(
+            k, mode=self.mode, period_s=self.period_s, every=self.diag_every,
+            state=self.state, reason=self.reason,
+        )  # fmt: skip
         out = [self._heartbeat(now_s)] if due else []
         held, self._held_feedback = self._held_feedback, None
         if held is not None:  # a RigFeedback that overtook this sync

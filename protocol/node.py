@@ -152,6 +152,7 @@ class HeartbeatCounter:
 
     def __init__(self, db: codec.ProtocolDatabase, message: str) -> None:
         self.message = message
+        self.db = db
         self.ranges = SignalRanges(db, message)
         self.saturation = {name: int(self.ranges.bounds[name][1]) for name in COUNTER_SIGNALS}
         self.alive = 0  # the AliveCounter of the next heartbeat
@@ -199,3 +200,12 @@ class HeartbeatCounter:
     def due(self, step: int, interval_steps: int, state: str, reason: str) -> bool:
         """A heartbeat is due at ``step``: a multiple of the interval, or a new state or reason."""
         return step % max(1, interval_steps) == 0 or self.sent_state != (state, reason)
+
+    def due_at(
+        self, step: int, *, mode: str, period_s: float, every: int, state: str, reason: str
+    ) -> bool:
+        """:meth:`due` with the interval of :func:`heartbeat_interval_steps` for ``mode``."""
+        interval = heartbeat_interval_steps(
+            self.db, self.message, mode=mode, period_s=period_s, every=every
+        )
+        return self.due(step, interval, state, reason)

@@ -342,8 +342,10 @@ class RigNode:
         )
         if k % self.diag_every == 0:
             out += self.frames.truth(self.params, self.plant)
-        interval = self._heartbeat_interval("Heartbeat_Rig")
-        if self.frames.heartbeat.due(k, interval, self.state, self.reason):
+        if self.frames.heartbeat.due_at(
+            k, mode=self.mode, period_s=self.period_s, every=self.diag_every,
+            state=self.state, reason=self.reason,
+        ):  # fmt: skip
             out.append(self._heartbeat(now_s))
         return out
 
