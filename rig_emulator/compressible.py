@@ -8,10 +8,12 @@ relief valves (spool lag). The equations are the plant's (paper eqs. 1-4) with `
 Integrator: exponential Rosenbrock exprb32 (as ``rig_emulator.integrator``, Hochbruck & Ostermann,
 Acta Numerica 2010, section 2.4) on the whole 7-state system: the Jacobian at the start of each
 substep is diagonalised (pressures scaled to position-equivalents C p / A so the matrix is
-balanced), in closed form where it is an arrowhead (``rig_emulator.arrowhead``), else by numpy;
-the phi-functions are applied on its eigenvalues, the third-order correction is the error
-estimate. Stiff modes (the 20-50 us mass-damper mode, the oil column, the relief valve) are exact
-at any substep length. End stops and the SafeStop lock are hard stops as in the ideal plant.
+balanced), the phi-functions are applied on its eigenvalues, the third-order correction is the
+error estimate. Free substeps run in the scalar arrowhead kernel (``rig_emulator.arrowhead``);
+what it hands back (end stops, the SafeStop lock, a structure it does not cover) takes the
+general numpy decomposition of :func:`step`. Stiff modes (the 20-50 us mass-damper mode, the oil
+column, the relief valve) are exact at any substep length. End stops and the SafeStop lock are
+hard stops as in the ideal plant.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from rig_emulator import arrowhead
 from rig_emulator import hydraulics as hy
@@ -36,6 +37,8 @@ _N = 7
 DEFAULT_TOLERANCE_M = 1e-8
 _MIN_SUBSTEP_S = 1e-7
 _MAX_SUBSTEPS = 20000
+#: the rig- and mask-dependent part of Interval, per rig object and group mask
+_BASES: dict[tuple[int, int], tuple[RigParams, dict[str, Any]]] = {}
 
 
 class Interval:
@@ -49,6 +52,29 @@ class Interval:
         load_setting_Pa: float,
         load_setpoint_Pa: float,
     ) -> None:
+        hit = _BASES.get((id(p), group_mask))
+        if hit is not None and hit[0] is p:
+            self.__dict__.update(hit[1])
+        else:
+            self._base(p, group_mask)
+            if len(_BASES) > 64:
+                _BASES.clear()
+            _BASES[(id(p), group_mask)] = (p, dict(self.__dict__))
+        crack, band = hy.calibrated_cracking_Pa, self.band
+        self.ct_target = (
+            crack(thrust_setting_Pa, self.qt, self.lt, self.gt, band) if self.n else 0.0
+        )
+        # a direct load lags toward the set-point, as in the ideal plant
+        cyl = self.cylinder
+        self.cl_target = (
+            crack(load_setting_Pa, self.ql, self.ll, self.gl, band) if cyl else load_setpoint_Pa
+        )
+        self.stop = 0
+        #: the last substep start and its decomposition (key, f0, J, scales, eig, vectors, inverse)
+        self.cache: tuple[Any, ...] | None = None
+
+    def _base(self, p: RigParams, group_mask: int) -> None:
+        """What depends on the rig and the driven groups only (cached per rig object and mask)."""
         h = p.hydraulics
         self.m = p.mass_kg
         self.s0, self.s1, self.s2 = p.sigma0_N_per_m, p.sigma1_N_s_per_m, p.sigma2_N_s_per_m
@@ -75,20 +101,7 @@ class Interval:
         tau_t, tau_l = p.thrust_valve_time_constant_s, p.load_valve_time_constant_s
         self.rt = 1.0 / tau_t if tau_t > 0.0 else 0.0
         self.rl = 1.0 / tau_l if tau_l > 0.0 else 0.0
-        self.ct_target = (
-            hy.calibrated_cracking_Pa(thrust_setting_Pa, self.qt, self.lt, self.gt, self.band)
-            if self.n
-            else 0.0
-        )
-        if self.cylinder:
-            self.cl_target = hy.calibrated_cracking_Pa(
-                load_setting_Pa, self.ql, self.ll, self.gl, self.band
-            )
-        else:
-            self.cl_target = load_setpoint_Pa  # direct load: the ideal lag toward the set-point
-        self.stop = 0
-        #: the last substep start and its decomposition (key, f0, J, scales, eig, vectors, inverse)
-        self.cache: tuple[Any, ...] | None = None
+        self.kernel = arrowhead.constants(self)
 
     def capacitances(self, x: float) -> tuple[float, float]:
         return (
@@ -163,49 +176,33 @@ def derivative(
     return [dx, dv, dz, dpt, dpl, dct, dcl], jac
 
 
-def _phi13(hl: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
-    """phi1 and phi3 of each eigenvalue (scalar loop: cheaper than numpy on seven numbers)."""
-    p1 = []
-    p3 = []
-    for z in hl.tolist():
-        f1, _f2, f3, _f4 = phis(z)
-        p1.append(f1)
-        p3.append(f3)
-    return np.array(p1), np.array(p3)
-
-
 #: False: every substep through the general 7x7 eigen-decomposition (the reference path,
-#: ``benchmarks/plant.py`` measures both); True: the arrowhead closed forms where they hold.
+#: ``benchmarks/plant.py`` measures both); True: the arrowhead kernel where it holds.
 USE_ARROWHEAD = True
 
 
 def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[list[float], float]:
-    """One exprb32 substep of length ``h``: the new state and its error estimate (metres)."""
+    """One exprb32 substep of length ``h`` (general decomposition): new state, error (metres)."""
     key = (*y, k.stop, *scale)
     if k.cache is not None and k.cache[0] == key:  # a retried or bisected substep from the same y
-        _, f0, ah, js, sc, lam, vecs, vinv = k.cache
+        _, f0, js, sc, lam, vecs, vinv = k.cache
     else:
         f0, jac = derivative(k, y, jacobian=True)
         assert jac is not None
-        ah = arrowhead.decompose(k, jac, scale) if USE_ARROWHEAD else None
-        if ah is None:
-            # balance: pressures in position-equivalents (scale[i] m per Pa), unit scale elsewhere
-            sc = np.asarray(scale)
-            js = np.array(jac) * sc[:, None] / sc[None, :]
-            lam, vecs = np.linalg.eig(js)
-            try:
-                vinv = np.linalg.inv(vecs)
-            except np.linalg.LinAlgError:
-                return y, math.inf
-        else:
-            js = sc = lam = vecs = vinv = None
-        k.cache = (key, f0, ah, js, sc, lam, vecs, vinv)
-    if ah is not None:
-        return arrowhead.step(k, ah, y, f0, h, scale, derivative)
+        # balance: pressures in position-equivalents (scale[i] m per Pa), unit scale elsewhere
+        sc = np.asarray(scale)
+        js = np.array(jac) * sc[:, None] / sc[None, :]
+        lam, vecs = np.linalg.eig(js)
+        try:
+            vinv = np.linalg.inv(vecs)
+        except np.linalg.LinAlgError:
+            return y, math.inf
+        k.cache = (key, f0, js, sc, lam, vecs, vinv)
     hl = h * lam
     if np.max(hl.real) > 40.0:
         return y, math.inf
-    p1, p3 = _phi13(hl)
+    ph = [phis(z) for z in hl.tolist()]
+    p1, p3 = np.array([q[0] for q in ph]), np.array([q[2] for q in ph])
     fs = np.array(f0) * sc
     du = (vecs @ (p1 * (vinv @ fs))).real * h
     dul = du.tolist()
@@ -287,7 +284,16 @@ def advance(
     s = 0.0
     n = 0
     err = 0.0
+    fast = USE_ARROWHEAD and k.n and (k.cylinder or not k.rl)
     while s < dt_s:
+        if fast and not stop:
+            k.stop = 0
+            y, s, hs, taken = arrowhead.run(
+                k, y, s, dt_s, hs, tolerance_m, (lower_m, upper_m), _MIN_SUBSTEP_S
+            )
+            n += taken
+            if s >= dt_s:
+                break
         n += 1
         if n > _MAX_SUBSTEPS:
             raise RuntimeError(f"plant integrator: more than {_MAX_SUBSTEPS} substeps in {dt_s} s")
