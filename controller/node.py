@@ -34,6 +34,9 @@ Safety:
   0 also arms the rig's own re-enable, which needs ThrustEnable 0 then 1). The run then restarts
   from the operator's current ``StartPosition`` and speed, with fresh law and estimator states.
 * A law that raises or returns a non-finite thrust: ``Fault``/``InternalError``, same latch.
+
+Length: one class whose handlers share the node's state (~370 lines); the frames it builds are
+in :mod:`controller.frames`, the law and the sandbox in their own modules.
 """
 
 from __future__ import annotations

@@ -13,6 +13,9 @@ Written for the interpreter: plain floats (complex only for an oscillatory pair)
 inline, no object per substep, the whole loop of free substeps in :func:`run`, which hands a
 substep back to the caller where the structure does not hold (steady bristle, clustered or
 ill-conditioned eigenvalues) or an end stop is reached inside it.
+
+Length: the one substep kernel reads best whole (~360 lines): its stages share locals bound once
+for speed; the root finding is in :mod:`rig_emulator.secular`.
 """
 
 from __future__ import annotations

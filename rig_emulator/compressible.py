@@ -14,6 +14,8 @@ what it hands back (end stops, the SafeStop lock, a structure it does not cover)
 general numpy decomposition of :func:`step`. Stiff modes (the 20-50 us mass-damper mode, the oil
 column, the relief valve) are exact at any substep length. End stops and the SafeStop lock are
 hard stops as in the ideal plant.
+
+Length: the plant's derivative, its Jacobian and the general step belong together (~360 lines).
 """
 
 from __future__ import annotations

@@ -22,6 +22,9 @@ in lockstep (every DBC cycle time in realtime) and at once when its state or rea
 Safety (:mod:`rig_emulator.safety`): no valid ThrustCmd for 3 periods, or no controller heartbeat
 for 3 heartbeat intervals, latches SafeStop; only ThrustEnable 0 then 1 releases it. Frames failing
 E2E, for an old or future step, or out of range are dropped and counted in Heartbeat_Rig.
+
+Length: one class, the frame dispatch, whose handlers share the node's state (~370 lines); the
+safety latch, the schedule, the sync hold, the frames and the plant drive are each a module.
 """
 
 from __future__ import annotations
