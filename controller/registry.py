@@ -10,7 +10,9 @@ which the loop uses and the law never sees.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
+import math
 import re
 from collections.abc import Mapping
 from pathlib import Path
@@ -129,3 +131,42 @@ def build_loop(
         except AttributeError:
             pass
     return ControlLoop(law, estimator, plant, config.thrust_area_m2, config.trajectory)
+
+
+def _plain(value: Any) -> Any:
+    """``value`` as JSON-ready data: dataclasses as tables, tuples as lists, floats as floats."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)  # "inf", "-inf", "nan": JSON has no such numbers
+    if isinstance(value, (bool, int, float, str)) or value is None:
+        return value
+    return repr(value)
+
+
+def describe(spec: str, config: RigConfig) -> dict[str, Any]:
+    """The configuration law ``spec`` runs with on ``config``: what a run's trace records.
+
+    For a built-in law, the parameters after its table was resolved (the reading of the paper,
+    the datasheet values, the boxes), the velocity estimator, the plant view and the trajectory.
+    A user's law is not started for this: its table is recorded as given.
+    :raises ConfigError: as :func:`build_loop`.
+    """
+    base = {"law": spec, "datasheet": str(config.source)}
+    if spec not in BUILTIN:
+        return {**base, "class": spec, "table": _plain(config.law_table(spec))}
+    loop = build_loop(spec, config)
+    law = loop.law
+    return {
+        **base,
+        "class": f"{type(law).__module__}.{type(law).__qualname__}",
+        "params": _plain(getattr(law, "params", None)),
+        "velocity": {"estimator": type(loop.estimator).__name__, **_plain(loop.estimator)},
+        "plant": _plain(loop.plant),
+        "thrust_area_m2": loop.thrust_area_m2,
+        "trajectory": _plain(loop.trajectory),
+    }
