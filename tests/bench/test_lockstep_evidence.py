@@ -23,6 +23,8 @@ DB = codec.load()
 ENV = {**os.environ, "CI": "1"}
 #: repeats change timing only: heartbeats and the lockstep status frames are left out
 REPEATS = {DB.frame_id(n) for n in DB.names if n.startswith(("Heartbeat_", "Status_"))}
+#: a busy loop bounded by itself (600 s), so that a killed test run cannot leave it spinning
+BUSY = "import time\nend = time.monotonic() + 600\nwhile time.monotonic() < end: pass"
 SCENARIO = "sim3"  # the position-triggered 5 MN load step: decided from a known step
 CONTROLLER = "baseline"
 
@@ -142,7 +144,7 @@ def test_rig_and_controller_paused_3_s_each_change_nothing_but_the_duration(
 
 def test_a_loaded_machine_changes_nothing_but_the_duration(reference: Path, tmp_path: Path) -> None:
     busy = [
-        subprocess.Popen(["timeout", "600", sys.executable, "-c", "while True: pass"])
+        subprocess.Popen([sys.executable, "-c", BUSY])  # killed by pid: no wrapper to orphan it
         for _ in range(2)
     ]
     try:
