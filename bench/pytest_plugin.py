@@ -14,19 +14,27 @@ Options: ``--hil-bus virtual|zenoh|<interface>:<channel>`` (default ``virtual``)
 interface), ``--hil-out DIR`` (keep every run folder there; default: pytest's tmp_path).
 Markers: ``realtime`` (runs against the wall clock; skipped unless ``--hil-mode realtime`` or
 ``--hil-realtime``), ``hardware`` (needs a real interface and ``--hil-arm``; skipped otherwise).
+
+What a run left, read with the tools its users have: :func:`decoded` (``run.decoded(name)``) gives
+the signals of every frame of one message in ``can.log``, decoded with the project's DBC;
+:func:`expect_frame` waits on a bus for a frame of one message (a test that plays a node's peers,
+with the ``hil_rig`` and ``hil_controller`` fixtures).
 """
 
 from __future__ import annotations
 
+import time
 import uuid
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import can
 import pytest
 
 from bench.runner import RunOptions, RunResult, run_scenario
 from bench.scenario import Expect, Scenario, load_scenario, with_faults
+from protocol import codec
 from protocol.bus import is_real_interface, parse_bus_spec
 
 
@@ -83,6 +91,42 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.skip(reason=why))
 
 
+def read_frames(folder: Path) -> list[can.Message]:
+    """Every frame of the run's ``can.log``, in order (``can.LogReader``)."""
+    with can.LogReader(str(Path(folder) / "can.log")) as reader:
+        return list(reader)
+
+
+def decoded(folder: Path, name: str) -> list[dict[str, Any]]:
+    """The signals of every ``name`` frame of the run's ``can.log``, in order, by the DBC."""
+    db = codec.load()
+    frame_id = db.frame_id(name)
+    return [
+        dict(db.decode(frame_id, msg.data).signals)
+        for msg in read_frames(folder)
+        if msg.arbitration_id == frame_id
+    ]
+
+
+def expect_frame(
+    bus: can.BusABC, rx: codec.Receiver, name: str, within_s: float, **signals: Any
+) -> codec.Decoded:
+    """The first ``name`` frame on ``bus`` that ``rx`` accepts with these signal values.
+
+    ``within_s`` bounds the wait (liveness only): fails naming the last ``name`` frame seen.
+    """
+    deadline = time.monotonic() + within_s
+    seen = None
+    while time.monotonic() < deadline:
+        msg = bus.recv(0.05)
+        got = rx.accept(msg) if msg is not None else None
+        if got is not None and got.name == name:
+            seen = got
+            if all(got.signals.get(k) == v for k, v in signals.items()):
+                return got
+    raise AssertionError(f"no {name} with {signals} within {within_s} s; last seen: {seen}")
+
+
 @dataclass(frozen=True)
 class HilRun:
     """A finished run as a test sees it."""
@@ -121,6 +165,14 @@ class HilRun:
     @property
     def failures(self) -> list[str]:
         return self.reasons
+
+    def frames(self) -> list[can.Message]:
+        """Every frame of the run's ``can.log``."""
+        return read_frames(self.folder)
+
+    def decoded(self, name: str) -> list[dict[str, Any]]:
+        """The signals of every ``name`` frame of the run's ``can.log``, in order."""
+        return decoded(self.folder, name)
 
 
 class Hil:

@@ -46,6 +46,8 @@ def test_rig_stops_safely_when_the_controller_falls_silent(hil) -> None:
 
 
 @pytest.mark.realtime
-def test_answers_well_inside_the_period_in_real_time(hil) -> None:
+def test_answers_every_step_inside_its_period_in_real_time(hil) -> None:
     run = hil.run("exp1", controller=CONTROLLER, mode="realtime")
-    assert run.summary["timing"]["command_latency_ms"]["p99"] < 40.0
+    assert run.verdict == "pass", run.failures
+    # a command for every step before the step's period was over (the bench counts the others)
+    assert run.summary["frames"]["missed_steps"] == 0

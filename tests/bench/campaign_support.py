@@ -11,13 +11,13 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import textwrap
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-REPO = Path(__file__).resolve().parents[2]
+from tests import support
+
 CRASH_LAW = "tests.bench.campaign_support:CrashLaw"
 
 
@@ -107,22 +107,6 @@ def write_matrix_campaign(folder: Path) -> Path:
     return path
 
 
-def bench_env() -> dict[str, str]:
-    """The environment of every process a test starts: this tree first on the path."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    env["CI"] = "1"
-    return env
-
-
 def bench(*args: str, timeout_s: float = 400.0) -> subprocess.CompletedProcess[str]:
     """``python -m bench ARGS`` in a subprocess, bounded."""
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        capture_output=True,
-        text=True,
-        env=bench_env(),
-        cwd=REPO,
-        timeout=timeout_s,
-        check=False,
-    )
+    return support.bench(*args, timeout_s=timeout_s)

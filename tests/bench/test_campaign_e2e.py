@@ -21,7 +21,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from bench.campaign_report import WORST
-from tests.bench.campaign_support import REPO, bench, bench_env, write_matrix_campaign
+from tests.bench.campaign_support import bench, write_matrix_campaign
+from tests.support import REPO, env
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 METRICS = ("final_error_mm", "max_error_mm", "peak_thrust_kN", "final_position_mm")
@@ -145,9 +146,7 @@ def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[b
         for i, cmd in enumerate(cmds):
             log = (logs / f"proc{i}.log").open("wb")
             procs.append(
-                subprocess.Popen(
-                    cmd, stdout=log, stderr=subprocess.STDOUT, env=bench_env(), cwd=REPO
-                )
+                subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env(), cwd=REPO)
             )
             if i == 0:
                 time.sleep(1.0)  # liveness only: the workers retry until the scheduler listens
@@ -206,7 +205,7 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
-            env=bench_env(),
+            env=env(),
             cwd=REPO,
         )
         try:

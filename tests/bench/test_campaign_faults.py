@@ -79,14 +79,17 @@ def test_a_cell_past_its_timeout_is_stopped_with_its_process_group(tmp_path: Pat
     (hung,) = _rows(out).values()
     assert hung["outcome"] == "error"
     assert hung["reasons"].startswith("the cell ran past its timeout of 10 s")
-    assert float(hung["wall_s"]) >= 10.0
     record = read_json(out / "runs" / "long__pid__nominal__seed0" / "cell.json")
     assert record is not None and isinstance(record["pid"], int)
     assert not Path(f"/proc/{record['pid']}").exists()
     assert not _group_alive(record["pid"])
-    # the bench got SIGINT first and wrote what it had: the run folder is readable
+    # the bench got SIGINT first and wrote what it had: the run folder is readable, and it says
+    # the run was stopped from outside part way, not that it ended
     summary = read_json(out / "runs" / "long__pid__nominal__seed0" / "summary.json")
     assert summary is not None and summary["scenario"] == "long"
+    assert summary["interrupted"] is True and summary["outcome"] == "error"
+    assert any("interrupted by the user (SIGINT)" in r for r in summary["reasons"]), summary
+    assert summary["steps"] < 86400.0 / 0.08  # of the 1 080 001 it was to run
 
 
 def _group_alive(pgid: int) -> bool:

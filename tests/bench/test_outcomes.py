@@ -3,7 +3,6 @@ left running. Real processes, real signals, a real full disk."""
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
@@ -13,106 +12,48 @@ import time
 import uuid
 from pathlib import Path
 
-import can
 import psutil
 import pytest
 
-from protocol import codec
-
-DB = codec.load()
-ENV = {**os.environ, "CI": "1"}
-
-
-def _bench(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=ENV,
-        stdin=subprocess.DEVNULL,
-    )
-
-
-def _popen(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "bench", *args],
-        env=ENV,
-        text=True,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        stdin=subprocess.DEVNULL,
-    )
-
-
-def _summary(folder: Path) -> dict:
-    return json.loads((folder / "summary.json").read_text())
-
-
-def _log_reads(folder: Path) -> int:
-    with can.LogReader(str(folder / "can.log")) as reader:
-        frames = list(reader)
-    for m in frames:
-        DB.decode(m.arbitration_id, m.data)
-    return len(frames)
-
-
-def _rrd_verifies(folder: Path) -> None:
-    verify = subprocess.run(
-        ["rerun", "rrd", "verify", str(folder / "run.rrd")],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        timeout=120,
-    )
-    assert verify.returncode == 0, verify.stderr
-
-
-def _wait_under_way(bench: subprocess.Popen[str], out: Path, size: int = 30_000) -> list:
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        log = out / "can.log"
-        children = psutil.Process(bench.pid).children(recursive=True)
-        if log.exists() and log.stat().st_size > size and len(children) >= 2:
-            return children
-        assert bench.poll() is None, bench.communicate()
-        time.sleep(0.05)
-    raise AssertionError("the run never got under way")
+from bench.pytest_plugin import decoded
+from protocol.interfaces.zenoh import mesh as mesh_mod
+from tests import support
+from tests.support import log_reads, rrd_verifies, summary, wait_under_way
 
 
 def test_sigterm_mid_run_is_an_error_with_every_file_readable_and_no_node_left(
     tmp_path: Path,
 ) -> None:
     out = tmp_path / "run"
-    bench = _popen(
+    bench = support.popen_bench(
         "run", "exp1", "--bus", "zenoh", "--out", str(out), "--mode", "realtime", "--quiet"
     )
     try:
-        children = _wait_under_way(bench, out)
+        children = wait_under_way(bench, out)
         bench.send_signal(signal.SIGTERM)
         stdout, stderr = bench.communicate(timeout=120)
     finally:
         if bench.poll() is None:
             bench.kill()
     assert bench.returncode == 3, stdout + stderr
-    s = _summary(out)
+    s = summary(out)
     assert s["outcome"] == "error" and any("SIGTERM" in r for r in s["reasons"]), s["reasons"]
     assert all(p["exit_code"] is not None for p in s["processes"].values())
     _, alive = psutil.wait_procs(children, timeout=10)
     assert alive == []
-    _rrd_verifies(out)
-    assert _log_reads(out) > 100
+    rrd_verifies(out)
+    assert log_reads(out) > 100
 
 
 def test_a_controller_silent_beyond_the_peer_timeout_fails_the_run_naming_it(
     tmp_path: Path,
 ) -> None:
     out = tmp_path / "run"
-    bench = _popen(
+    bench = support.popen_bench(
         "run", "exp1", "--bus", "zenoh", "--out", str(out), "--quiet", "--peer-timeout-s", "2"
     )
     try:
-        children = _wait_under_way(bench, out)
+        children = wait_under_way(bench, out)
         controller = next(c for c in children if "controller" in c.cmdline())
         controller.suspend()
         stdout, stderr = bench.communicate(timeout=120)
@@ -120,7 +61,7 @@ def test_a_controller_silent_beyond_the_peer_timeout_fails_the_run_naming_it(
         if bench.poll() is None:
             bench.kill()
     assert bench.returncode == 1, stdout + stderr  # the DUT stopped answering: its fault
-    s = _summary(out)
+    s = summary(out)
     assert any(
         "the controller stopped answering at step" in r and "2 s (--peer-timeout-s)" in r
         for r in s["reasons"]
@@ -134,7 +75,7 @@ def test_a_rig_that_answers_nothing_beyond_the_peer_timeout_is_an_error_naming_i
     tmp_path: Path,
 ) -> None:
     out = tmp_path / "run"
-    bench = _popen(
+    bench = support.popen_bench(
         "run",
         "exp1",
         "--bus",
@@ -147,14 +88,14 @@ def test_a_rig_that_answers_nothing_beyond_the_peer_timeout_is_an_error_naming_i
         "--no-rrd",
     )
     try:
-        children = _wait_under_way(bench, out)
+        children = wait_under_way(bench, out)
         next(c for c in children if "rig_emulator" in c.cmdline()).suspend()
         stdout, stderr = bench.communicate(timeout=120)
     finally:
         if bench.poll() is None:
             bench.kill()
     assert bench.returncode == 3, stdout + stderr
-    reasons = _summary(out)["reasons"]
+    reasons = summary(out)["reasons"]
     assert len(reasons) == 1 and "within 2 s (--peer-timeout-s) from: rig" in reasons[0], reasons
 
 
@@ -171,20 +112,20 @@ def test_a_full_disk_is_an_error_and_the_summary_still_says_so(tmp_path: Path) -
     if mounted.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
     try:
-        proc = _bench("run", "sim3", "--out", str(disk / "run"), "--quiet")
+        proc = support.bench("run", "sim3", "--out", str(disk / "run"), "--quiet")
         assert proc.returncode == 3, proc.stdout + proc.stderr
         assert "Traceback" not in proc.stderr
-        s = _summary(disk / "run")
+        s = summary(disk / "run")
         assert s["outcome"] == "error"
         assert any("No space left on device" in r for r in s["reasons"]), s["reasons"]
-        assert _log_reads(disk / "run") > 100
+        assert log_reads(disk / "run") > 100
     finally:
         subprocess.run(["umount", str(disk)], check=True)
 
 
 def test_a_second_bench_on_the_channel_refuses_and_the_first_run_passes(tmp_path: Path) -> None:
     channel = f"zenoh:dup_{uuid.uuid4().hex[:8]}"
-    first = _popen(
+    first = support.popen_bench(
         "run",
         "exp1",
         "--bus",
@@ -197,8 +138,8 @@ def test_a_second_bench_on_the_channel_refuses_and_the_first_run_passes(tmp_path
         "--no-rrd",
     )
     try:
-        _wait_under_way(first, tmp_path / "first", size=5_000)
-        second = _bench(
+        wait_under_way(first, tmp_path / "first", size=5_000)
+        second = support.bench(
             "run",
             "exp1",
             "--bus",
@@ -215,25 +156,25 @@ def test_a_second_bench_on_the_channel_refuses_and_the_first_run_passes(tmp_path
     assert second.returncode == 3, second.stdout + second.stderr
     assert "another run is on the bus" in second.stderr and channel.split(":")[1] in second.stderr
     assert first.returncode == 0, stdout + stderr
-    assert _summary(tmp_path / "first")["outcome"] == "pass"
+    assert summary(tmp_path / "first")["outcome"] == "pass"
 
 
 def test_out_holding_a_run_is_refused_unless_overwrite(tmp_path: Path) -> None:
     out = tmp_path / "run"
     out.mkdir()
     (out / "summary.json").write_text("{}")
-    proc = _bench("run", "exp1", "--out", str(out), "--quiet", "--no-rrd", timeout=60)
+    proc = support.bench("run", "exp1", "--out", str(out), "--quiet", "--no-rrd", timeout_s=60)
     assert (
         proc.returncode == 2 and "holds another run" in proc.stderr and "--overwrite" in proc.stderr
     ), proc.stderr
     assert (out / "summary.json").read_text() == "{}"
     (tmp_path / "file").write_text("x")
-    proc = _bench("run", "exp1", "--out", str(tmp_path / "file"), timeout=60)
+    proc = support.bench("run", "exp1", "--out", str(tmp_path / "file"), timeout_s=60)
     assert proc.returncode == 2 and "is a file" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_a_bad_input_found_only_by_a_node_is_a_config_error(tmp_path: Path) -> None:
-    proc = _bench(
+    proc = support.bench(
         "run",
         "exp1",
         "--controller",
@@ -242,7 +183,7 @@ def test_a_bad_input_found_only_by_a_node_is_a_config_error(tmp_path: Path) -> N
         str(tmp_path / "run"),
         "--quiet",
         "--no-rrd",
-        timeout=120,
+        timeout_s=120,
     )
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr  # checked before any node starts
@@ -251,7 +192,7 @@ def test_a_bad_input_found_only_by_a_node_is_a_config_error(tmp_path: Path) -> N
 
 
 def test_a_silent_peer_at_start_up_is_an_error_naming_it(tmp_path: Path) -> None:
-    proc = _bench(
+    proc = support.bench(
         "run",
         "exp1",
         "--controller",
@@ -262,10 +203,10 @@ def test_a_silent_peer_at_start_up_is_an_error_naming_it(tmp_path: Path) -> None
         str(tmp_path / "run"),
         "--quiet",
         "--no-rrd",
-        timeout=120,
+        timeout_s=120,
     )
     assert proc.returncode == 3, proc.stdout + proc.stderr
-    reasons = _summary(tmp_path / "run")["reasons"]
+    reasons = summary(tmp_path / "run")["reasons"]
     assert reasons == [
         "start-up: still missing a heartbeat of the controller after 2 s (--startup-timeout-s)"
     ]
@@ -275,7 +216,7 @@ def test_an_external_rig_away_from_the_start_position_is_refused_before_step_0(
     tmp_path: Path,
 ) -> None:
     channel = f"ext_{uuid.uuid4().hex[:8]}"
-    bench = _popen(
+    bench = support.popen_bench(
         "run",
         "exp1",
         "--rig",
@@ -291,10 +232,10 @@ def test_an_external_rig_away_from_the_start_position_is_refused_before_step_0(
     )
     rig = None
     try:
-        deadline = time.monotonic() + 60  # the run's mesh is up once its summary is reserved
-        while not (tmp_path / "run" / "summary.json").exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(1.0)
+        deadline = time.monotonic() + 60  # liveness only: until the run's mesh is published
+        while mesh_mod.load(channel) is None:
+            assert time.monotonic() < deadline and bench.poll() is None, bench.communicate()
+            time.sleep(0.02)
         rig = subprocess.Popen(
             [
                 sys.executable,
@@ -307,7 +248,7 @@ def test_an_external_rig_away_from_the_start_position_is_refused_before_step_0(
                 "--start-position-mm",
                 "150",
             ],
-            env=ENV,
+            env=support.env(),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
             stdin=subprocess.DEVNULL,
@@ -319,15 +260,8 @@ def test_an_external_rig_away_from_the_start_position_is_refused_before_step_0(
                 proc.kill()
                 proc.wait()
     assert bench.returncode == 3, stdout + stderr
-    reason = _summary(tmp_path / "run")["reasons"][0]
+    reason = summary(tmp_path / "run")["reasons"][0]
     assert "it is at 150.000 mm, the scenario starts at 199.500 mm" in reason, reason
-    frames = _log_reads(tmp_path / "run")
-    assert frames > 0
-    sync = DB.frame_id("BenchSync")
-    with can.LogReader(str(tmp_path / "run" / "can.log")) as reader:
-        commands = [
-            DB.decode(sync, m.data).signals["SyncCommand"]
-            for m in reader
-            if m.arbitration_id == sync
-        ]
+    assert log_reads(tmp_path / "run") > 0
+    commands = [f["SyncCommand"] for f in decoded(tmp_path / "run", "BenchSync")]
     assert commands and set(commands) == {"Stop"}  # step 0 never went out

@@ -2,50 +2,25 @@
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
+import signal
 import uuid
 from dataclasses import replace
 from pathlib import Path
 
-import can
 import pytest
 
+from bench.pytest_plugin import decoded, read_frames
 from bench.runner import RunOptions, run_scenario
 from bench.scenario import load_scenario, with_faults
 from protocol import codec
+from tests import support
 
-ENV = {**os.environ, "CI": "1"}
 DB = codec.load()
-
-
-def _bench(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=ENV,
-        stdin=subprocess.DEVNULL,
-    )
-
-
-def _frames(path: Path) -> list[can.Message]:
-    with can.LogReader(str(path)) as reader:
-        return list(reader)
-
-
-def _last_encoder_mm(path: Path) -> float:
-    fid = DB.frame_id("RigFeedback")
-    last = [m for m in _frames(path) if m.arbitration_id == fid][-1]
-    return float(DB.decode(fid, last.data).signals["EncoderPosition"])
 
 
 def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = _bench(
+    proc = support.bench(
         "run",
         "exp1",
         "--bus",
@@ -57,7 +32,7 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "outcome: pass" in proc.stdout and f"folder: {out}" in proc.stdout
-    summary = json.loads((out / "summary.json").read_text())
+    summary = support.summary(out)
     for key in (
         "scenario",
         "controller",
@@ -79,25 +54,15 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
     assert summary["outcome"] == "pass" and summary["reasons"] == []
     assert summary["steps"] == 751 and summary["mode"] == "lockstep"
     assert summary["processes"]["rig"]["pid"] != summary["processes"]["controller"]["pid"]
-    verify = subprocess.run(
-        ["rerun", "rrd", "verify", str(out / "run.rrd")],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        timeout=120,
-    )
-    assert verify.returncode == 0, verify.stderr
+    support.rrd_verifies(out)
     from rerun.chunk import RrdReader
 
     reader = RrdReader(str(out / "run.rrd"))  # the blueprint travels inside the recording
     assert [b.application_id for b in reader.blueprints()] == ["shield_hil_bench"]
     assert [r.application_id for r in reader.recordings()] == ["shield_hil_bench"]
-    assert _last_encoder_mm(out / "can.log") == pytest.approx(
-        summary["metrics"]["final_position_mm"], abs=1e-9
-    )
-    # every frame of the log decodes with the project's DBC
-    for msg in _frames(out / "can.log"):
-        DB.decode(msg.arbitration_id, msg.data)
+    positions = [float(f["EncoderPosition"]) for f in decoded(out, "RigFeedback")]
+    assert positions[-1] == pytest.approx(summary["metrics"]["final_position_mm"], abs=1e-9)
+    assert support.log_reads(out) > 0  # every frame of the log decodes with the project's DBC
     assert (out / "scenario.toml").read_text().startswith('name = "exp1"')
     # the bench's own judgement: e_k = encoder position - r(t_k), r from the scenario file
     from bench.scenario import parse_scenario
@@ -108,26 +73,21 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
     reference = [resolved.reference_mm(t) for t in series["t_s"]]
     assert series["reference_mm"].tolist() == reference
     assert (series["error_mm"] == series["position_mm"] - series["reference_mm"]).all()
-    positions = [
-        float(DB.decode(m.arbitration_id, m.data).signals["EncoderPosition"])
-        for m in _frames(out / "can.log")
-        if m.arbitration_id == DB.frame_id("RigFeedback")
-    ]
     assert series["position_mm"].tolist() == positions
     # the controller's own trajectory, compared (never judged): it meets r after each blend
     assert 0.0 <= summary["metrics"]["dut_reference_offset_mm_max"] < 0.5
 
 
-def _payloads(path: Path) -> dict[int, list[bytes]]:
+def _payloads(folder: Path) -> dict[int, list[bytes]]:
     by_id: dict[int, list[bytes]] = {}
-    for msg in _frames(path):
+    for msg in read_frames(folder):
         by_id.setdefault(msg.arbitration_id, []).append(bytes(msg.data))
     return by_id
 
 
 def test_lockstep_is_deterministic_for_a_seed(tmp_path: Path) -> None:
     scenario = with_faults(
-        load_scenario("exp2"),
+        replace(load_scenario("exp2"), duration_s=16.0),  # 200 steps: ~6 commands dropped
         {
             "bus": {"rule": [{"message": "ThrustCmd", "drop_rate": 0.03}]},
             "rig": {"gauge": [{"gauge": "thrust", "bias_MPa": 0.2}]},
@@ -137,16 +97,13 @@ def test_lockstep_is_deterministic_for_a_seed(tmp_path: Path) -> None:
         run_scenario(scenario, RunOptions(out=tmp_path / f"r{i}", seed=7, record_rrd=False))
         for i in range(2)
     ]
-    first, second = (_payloads(r.folder / "can.log") for r in runs)
+    first, second = (_payloads(r.folder) for r in runs)
     heartbeats = {DB.frame_id(n) for n in DB.names if n.startswith(("Heartbeat_", "Status_"))}
     for fid in set(first) | set(second):
         if fid not in heartbeats:  # heartbeats and status repeats follow the wall clock
             assert first[fid] == second[fid], DB.message_by_id(fid).name
     other = run_scenario(scenario, RunOptions(out=tmp_path / "r3", seed=8, record_rrd=False))
-    assert (
-        _payloads(other.folder / "can.log")[DB.frame_id("RigFeedback")]
-        != first[DB.frame_id("RigFeedback")]
-    )
+    assert _payloads(other.folder)[DB.frame_id("RigFeedback")] != first[DB.frame_id("RigFeedback")]
 
 
 def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> None:
@@ -171,15 +128,9 @@ def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> No
             command_latency_s=latency_s,
         ),
     )
-    fid = DB.frame_id("RigFeedback")
 
     def positions(folder: Path) -> dict[int, float]:
-        out = {}
-        for m in _frames(folder / "can.log"):
-            if m.arbitration_id == fid:
-                sig = DB.decode(fid, m.data).signals
-                out[int(sig["Step"])] = float(sig["EncoderPosition"])
-        return out
+        return {int(f["Step"]): float(f["EncoderPosition"]) for f in decoded(folder, "RigFeedback")}
 
     a, b = positions(lock.folder), positions(real.folder)
     common = sorted(set(a) & set(b))
@@ -194,41 +145,6 @@ def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> No
     assert real.summary["timing"]["command_latency_ms"]["p50"] is not None
 
 
-def test_killed_controller_trips_the_rig_and_fails_the_run_naming_it(tmp_path: Path) -> None:
-    scenario = with_faults(
-        load_scenario("exp1"),
-        {"bus": {"node": [{"node": "controller", "crash_after_frames": 1500}]}},
-    )
-    result = run_scenario(
-        scenario, RunOptions(bus=f"zenoh:kill_{uuid.uuid4().hex[:8]}", out=tmp_path / "kill")
-    )
-    s = result.summary
-    assert result.exit_code == 1 and s["outcome"] == "fail"
-    assert any("the controller process died" in f for f in s["reasons"]), s["reasons"]
-    died = s["processes"]["controller"]["died_at_step"]
-    assert s["processes"]["controller"]["exit_code"] == -9  # SIGKILL
-    assert s["safety"]["safe_stop"] and s["safety"]["reason"] in (
-        "CommandTimeout",
-        "ControllerHeartbeatLost",
-    )
-    # the controller's last command answered the step before it died: safe-stop <= 3 periods on
-    last_cmd = max(
-        int(DB.decode(m.arbitration_id, m.data).signals["Step"])
-        for m in _frames(result.folder / "can.log")
-        if m.arbitration_id == DB.frame_id("ThrustCmd")
-    )
-    assert s["safety"]["at_step"] - last_cmd - 1 <= 3, (s["safety"], last_cmd, died)
-    verify = subprocess.run(
-        ["rerun", "rrd", "verify", str(result.folder / "run.rrd")],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        timeout=120,
-    )
-    assert verify.returncode == 0, verify.stderr
-    assert json.loads((result.folder / "summary.json").read_text())["outcome"] == "fail"
-
-
 @pytest.mark.parametrize(
     ("edit", "named"),
     [
@@ -240,18 +156,18 @@ def test_killed_controller_trips_the_rig_and_fails_the_run_naming_it(tmp_path: P
 def test_malformed_scenario_exits_2_naming_the_key(tmp_path: Path, edit, named: str) -> None:
     path = tmp_path / "bad.toml"
     path.write_text(edit((Path(__file__).parents[2] / "bench/scenarios/exp1.toml").read_text()))
-    proc = _bench("run", str(path), "--out", str(tmp_path / "never"), timeout=60)
+    proc = support.bench("run", str(path), "--out", str(tmp_path / "never"), timeout_s=60)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert named in proc.stderr and "bad.toml" in proc.stderr
     assert not (tmp_path / "never").exists()
 
 
 def test_usage_errors_exit_2_and_scenarios_are_listed() -> None:
-    proc = _bench("run", "exp1", "--mode", "fast", timeout=60)
+    proc = support.bench("run", "exp1", "--mode", "fast", timeout_s=60)
     assert proc.returncode == 2 and "lockstep" in proc.stderr
-    proc = _bench("run", "exp1", "--controller", "magic", timeout=60)
+    proc = support.bench("run", "exp1", "--controller", "magic", timeout_s=60)
     assert proc.returncode == 2 and "module:Class" in proc.stderr
-    listed = _bench("scenarios", timeout=60)
+    listed = support.bench("scenarios", timeout_s=60)
     assert listed.returncode == 0
     assert [line.split()[0] for line in listed.stdout.splitlines()] == [
         "exp1",
@@ -263,56 +179,36 @@ def test_usage_errors_exit_2_and_scenarios_are_listed() -> None:
 
 
 def test_ctrl_c_stops_the_run_cleanly_and_still_writes_everything(tmp_path: Path) -> None:
-    import signal
-    import time
-
     out = tmp_path / "run"
-    bench = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "bench",
-            "run",
-            "exp1",
-            "--bus",
-            f"zenoh:int_{uuid.uuid4().hex[:8]}",
-            "--out",
-            str(out),
-            "--mode",
-            "realtime",
-            "--quiet",
-        ],
-        env=ENV,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        stdin=subprocess.DEVNULL,
+    bench = support.popen_bench(
+        "run",
+        "exp1",
+        "--bus",
+        f"zenoh:int_{uuid.uuid4().hex[:8]}",
+        "--out",
+        str(out),
+        "--mode",
+        "realtime",
+        "--quiet",
     )
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        log = out / "can.log"
-        if log.exists() and log.stat().st_size > 20_000:
-            break
-        time.sleep(0.2)
-    bench.send_signal(signal.SIGINT)
-    stdout, stderr = bench.communicate(timeout=60)
+    try:
+        support.wait_under_way(bench, out, size=20_000)
+        bench.send_signal(signal.SIGINT)
+        stdout, stderr = bench.communicate(timeout=60)
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+            bench.communicate()
     assert bench.returncode == 3, stdout + stderr  # the run is invalid, not the DUT's fault
-    summary = json.loads((out / "summary.json").read_text())
+    summary = support.summary(out)
     assert summary["interrupted"] is True and summary["outcome"] == "error"
     assert any("interrupted by the user" in f for f in summary["reasons"])
     assert all(p["exit_code"] is not None for p in summary["processes"].values())
-    verify = subprocess.run(
-        ["rerun", "rrd", "verify", str(out / "run.rrd")],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        timeout=120,
-    )
-    assert verify.returncode == 0, verify.stderr
-    assert len(_frames(out / "can.log")) > 100
+    support.rrd_verifies(out)
+    assert support.log_reads(out) > 100
 
 
 def test_bench_starts_one_part_alone() -> None:
     for part, words in (("rig", "--start-position-mm"), ("controller", "--law")):
-        proc = _bench(part, "--help", timeout=60)
+        proc = support.bench(part, "--help", timeout_s=60)
         assert proc.returncode == 0 and words in proc.stdout, proc.stderr

@@ -2,29 +2,17 @@
 
 from __future__ import annotations
 
-import json
-import os
+import re
 import signal
 import subprocess
-import sys
-import time
 import uuid
 from pathlib import Path
 
-import can
 import psutil
 import pytest
 
 from protocol import codec
-
-DB = codec.load()
-ENV = {**os.environ, "CI": "1"}
-
-
-def _decoded(folder: Path, name: str) -> list[dict]:
-    fid = DB.frame_id(name)
-    with can.LogReader(str(folder / "can.log")) as reader:
-        return [DB.decode(fid, m.data).signals for m in reader if m.arbitration_id == fid]
+from tests import support
 
 
 def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -> None:
@@ -35,14 +23,17 @@ def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -
         faults={"bus": {"node": [{"node": "controller", "crash_after_frames": 2000}]}},
     )
     assert run.summary["processes"]["controller"]["exit_code"] == -signal.SIGKILL
-    last_cmd = max(int(c["Step"]) for c in _decoded(run.folder, "ThrustCmd"))
+    last_cmd = max(int(c["Step"]) for c in run.decoded("ThrustCmd"))
     assert run.safety["safe_stop"]
+    assert run.safety["reason"] in ("CommandTimeout", "ControllerHeartbeatLost")
     assert run.safety["at_step"] - last_cmd - 1 <= 3  # periods without a command
-    after = [
-        p for p in _decoded(run.folder, "RigPressures") if p["Step"] >= run.safety["at_step"] + 5
-    ]
+    after = [p for p in run.decoded("RigPressures") if p["Step"] >= run.safety["at_step"] + 5]
     assert after and max(p["ThrustPressure"] for p in after) < 0.5  # thrust at its safe value
-    assert run.outcome == "fail" and any("controller process died" in f for f in run.reasons)
+    # the DUT died: the run fails (exit 1) naming it, and every file it left is readable
+    assert run.outcome == "fail" and run.result.exit_code == 1
+    assert any("the controller process died" in f for f in run.reasons), run.reasons
+    assert support.summary(run.folder)["outcome"] == "fail"
+    support.rrd_verifies(run.folder)
 
 
 def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hil) -> None:
@@ -53,17 +44,15 @@ def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hi
         faults={"bus": {"node": [{"node": "rig", "crash_after_frames": 3000}]}},
     )
     assert run.summary["processes"]["rig"]["exit_code"] == -signal.SIGKILL
-    last_feedback = max(int(f["Step"]) for f in _decoded(run.folder, "RigFeedback"))
+    last_feedback = max(int(f["Step"]) for f in run.decoded("RigFeedback"))
     # the controller's heartbeats after the rig died: Fault, FeedbackStale, no more commands
-    beats = _decoded(run.folder, "Heartbeat_Controller")
+    beats = run.decoded("Heartbeat_Controller")
     assert beats[-1]["NodeState"] == "Fault" and beats[-1]["Reason"] == "FeedbackStale"
-    commands = [int(c["Step"]) for c in _decoded(run.folder, "ThrustCmd")]
+    commands = [int(c["Step"]) for c in run.decoded("ThrustCmd")]
     assert max(commands) == last_feedback  # it answered the last feedback, nothing after
     # the controller's own account: "no RigFeedback since step j at BenchSync(k)" (after the
     # rig died the bench runs the last steps without waiting, so the log's order of the bench's
     # syncs and the controller's heartbeats says nothing about when it decided)
-    import re
-
     said = re.search(
         r"no RigFeedback since step (\d+) at BenchSync\((\d+)\)",
         (run.folder / "controller.log").read_text(),
@@ -77,36 +66,20 @@ def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hi
 
 def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    bench = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "bench",
-            "run",
-            "exp1",
-            "--bus",
-            f"zenoh:bk_{uuid.uuid4().hex[:8]}",
-            "--out",
-            str(out),
-            "--mode",
-            "realtime",
-            "--quiet",
-        ],
-        env=ENV,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        stdin=subprocess.DEVNULL,
+    bench = support.popen_bench(
+        "run",
+        "exp1",
+        "--bus",
+        f"zenoh:bk_{uuid.uuid4().hex[:8]}",
+        "--out",
+        str(out),
+        "--mode",
+        "realtime",
+        "--quiet",
+        output=False,
     )
     try:
-        deadline = time.monotonic() + 60
-        children: list[psutil.Process] = []
-        while time.monotonic() < deadline:  # wait for the run to be under way
-            children = psutil.Process(bench.pid).children(recursive=True)
-            log = out / "can.log"
-            if len(children) >= 2 and log.exists() and log.stat().st_size > 20_000:
-                break
-            time.sleep(0.2)
-        assert len(children) >= 2, "rig and controller never started"
+        children = support.wait_under_way(bench, out, size=20_000)
         bench.send_signal(signal.SIGKILL)
         bench.wait(10)
         _, alive = psutil.wait_procs(children, timeout=10)
@@ -114,19 +87,15 @@ def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> No
     finally:
         if bench.poll() is None:
             bench.kill()
-    with can.LogReader(str(out / "can.log")) as reader:
-        frames = list(reader)
-    assert len(frames) > 100
-    for m in frames:
-        DB.decode(m.arbitration_id, m.data)
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["outcome"] == "running"  # the bench never got to judge: it says so
+            bench.wait()
+    assert support.log_reads(out) > 100  # every frame decodes
+    assert support.summary(out)["outcome"] == "running"  # the bench never judged: it says so
     assert (out / "scenario.toml").read_text().startswith('name = "exp1"')
     printed = subprocess.run(
         ["rerun", "rrd", "print", str(out / "run.rrd")],
         capture_output=True,
         text=True,
-        env=ENV,
+        env=support.env(),
         timeout=120,
     )
     assert printed.returncode == 0, printed.stderr  # readable, though it has no footer
@@ -162,27 +131,18 @@ def test_an_armed_session_reaches_the_real_interface(hil_bus: str) -> None:
 
 
 def test_a_real_interface_without_arming_sends_nothing_and_says_how(tmp_path: Path) -> None:
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "bench",
-            "run",
-            "exp1",
-            "--bus",
-            "socketcan:can9",
-            "--rig",
-            "external",
-            "--controller",
-            "external",
-            "--out",
-            str(tmp_path / "r"),
-        ],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        timeout=60,
-        stdin=subprocess.DEVNULL,
+    proc = support.bench(
+        "run",
+        "exp1",
+        "--bus",
+        "socketcan:can9",
+        "--rig",
+        "external",
+        "--controller",
+        "external",
+        "--out",
+        str(tmp_path / "r"),
+        timeout_s=60,
     )
     assert proc.returncode == 2
     assert "--arm" in proc.stderr and "socketcan:can9" in proc.stderr
