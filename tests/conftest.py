@@ -22,6 +22,8 @@ import can
 import psutil
 import pytest
 
+from bench.pytest_plugin import Hil, HilRun
+
 NODE_MODULES = frozenset({"rig_emulator", "controller", "bench", "protocol.zenoh_hub"})
 
 _tracked: list[list[can.BusABC]] = []  # the buses opened by the running test (a stack of one)
@@ -88,3 +90,33 @@ def no_leaked_bus_or_node() -> Iterator[None]:
     psutil.wait_procs([process for process, _ in nodes], timeout=30)
     if leaks:
         pytest.fail("the test leaked: " + "; ".join(leaks), pytrace=False)
+
+
+class PaperRuns:
+    """Each (scenario, controller) run once on the session's bus (seed 0, no ``run.rrd``)."""
+
+    def __init__(self, hil: Hil) -> None:
+        self._hil = hil
+        self._runs: dict[tuple[str, str], HilRun] = {}
+
+    def get(self, scenario: str, controller: str) -> HilRun:
+        key = (scenario, controller)
+        if key not in self._runs:
+            self._runs[key] = self._hil.run(scenario, controller=controller, record_rrd=False)
+        return self._runs[key]
+
+
+@pytest.fixture(scope="session")
+def paper_runs(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> PaperRuns:
+    """The shipped scenarios with the built-in controllers, each run once per session."""
+    config = request.config
+    return PaperRuns(
+        Hil(
+            bus=config.getoption("--hil-bus"),
+            mode=config.getoption("--hil-mode"),
+            arm=config.getoption("--hil-arm"),
+            out=tmp_path_factory.mktemp("paper_runs"),
+        )
+    )

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from protocol import codec
+
 SITE_TOLERANCE_MM = 2.0
 
 
@@ -59,8 +61,10 @@ def test_lugre_tuned_holds_the_site_tolerance_through_a_25_percent_earth_pressur
     assert max(loads) == pytest.approx(375.0, abs=1.0)  # 300 kN + 25 %
 
 
-def test_lugre_on_the_machine_earth_pressure_step_stays_inside_the_site_tolerance(hil) -> None:
-    run = hil.run("sim3", controller="lugre", record_rrd=False)  # 4 -> 5 MN at 40 mm
+def test_lugre_on_the_machine_earth_pressure_step_stays_inside_the_site_tolerance(
+    paper_runs,
+) -> None:
+    run = paper_runs.get("sim3", "lugre")  # 4 -> 5 MN at 40 mm; the paper suite's run
     _holds_site_tolerance(run)
 
 
@@ -74,15 +78,16 @@ def test_corrupted_commands_never_move_the_plant(hil) -> None:
     )
     truth = [t["TruePosition"] for t in run.decoded("RigTruth") if "TruePosition" in t]
     assert max(truth) - min(truth) < 0.02  # pre-sliding at most: nothing drove the cylinders
-    sent = len(run.decoded("ThrustCmd"))
+    thrust = codec.load().frame_id("ThrustCmd")  # counted, not decoded: their CRC is wrong
+    sent = sum(1 for m in run.frames() if m.arbitration_id == thrust)
     hb = run.decoded("Heartbeat_Rig")
     assert sent >= 10 and hb[-1]["CrcErrors"] >= sent - 2  # every command caught by the E2E CRC
     assert run.safety["safe_stop"] and run.safety["at_step"] <= 3
     assert run.verdict == "pass"  # the scenario expected the safe-stop
 
 
-def test_replayed_commands_are_dropped_and_change_nothing(hil) -> None:
-    clean = hil.run("exp2", controller="lugre-tuned", record_rrd=False)
+def test_replayed_commands_are_dropped_and_change_nothing(hil, paper_runs) -> None:
+    clean = paper_runs.get("exp2", "lugre-tuned")  # the paper suite's run
     replay = hil.run(
         "exp2",
         controller="lugre-tuned",

@@ -36,8 +36,8 @@ CANNOT = {
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
 @pytest.mark.parametrize("scenario", SCENARIOS)
-def test_paper_scenario(hil, scenario: str, controller: str) -> None:
-    run = hil.run(scenario, controller=controller, record_rrd=False)
+def test_paper_scenario(paper_runs, scenario: str, controller: str) -> None:
+    run = paper_runs.get(scenario, controller)
     m = run.metrics
     figures = (
         f"settle {m['settle_time_s']} s, final |e| {m['final_error_mm']:.3g} mm, "

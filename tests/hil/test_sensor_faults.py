@@ -18,7 +18,7 @@ def test_a_stuck_encoder_fails_the_run_as_a_sensor_fault(hil) -> None:
     assert 20.0 / 0.08 <= first <= 20.0 / 0.08 + 3
 
 
-def test_a_healthy_run_is_never_called_a_sensor_fault(hil) -> None:
+def test_a_healthy_run_is_never_called_a_sensor_fault(paper_runs) -> None:
     for scenario in ("exp1", "exp2", "sim3"):
-        run = hil.run(scenario, controller="lugre-tuned", record_rrd=False)
+        run = paper_runs.get(scenario, "lugre-tuned")  # the runs of the paper suite
         assert not any(r.startswith("sensor fault") for r in run.reasons), (scenario, run.reasons)
