@@ -8,7 +8,6 @@ notice: its frame stream equals a clean run's, and the summary names the foreign
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import uuid
@@ -17,15 +16,20 @@ from pathlib import Path
 import can
 import psutil
 
+from bench.runner import RunOptions, run_scenario
+from bench.scenario import load_scenario
 from protocol import codec
 from protocol.interfaces.zenoh import mesh as mesh_mod
+from tests import support
 
-ENV = {**os.environ, "CI": "1", "PYTHONUNBUFFERED": "1"}
+ENV = support.env(PYTHONUNBUFFERED="1")
 DB = codec.load()
 RIG_FRAMES = ("RigFeedback", "RigPressures", "RigTruth")
 
 ATTACKER = r"""
 import sys, time, can
+from bench.runner import RunOptions, run_scenario
+from bench.scenario import load_scenario
 from protocol import codec
 from protocol.interfaces.zenoh import mesh as mesh_mod
 channel, count = sys.argv[1], int(sys.argv[2])
@@ -98,9 +102,13 @@ def _listeners(root: int) -> set[tuple[str, int]]:
 
 
 def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path) -> None:
-    clean = _bench(f"clean_{uuid.uuid4().hex[:8]}", tmp_path / "clean")
-    out, err = clean.communicate(timeout=300)
-    assert clean.returncode == 0, out + err
+    # the reference: the same run, unattacked, on the in-process bus (its frame streams equal a
+    # zenoh run's: tests/bench/test_lockstep_evidence.py)
+    clean = run_scenario(
+        load_scenario("exp1"),
+        RunOptions(controller="lugre-tuned", seed=3, out=tmp_path / "clean", record_rrd=False),
+    )
+    assert clean.outcome == "pass", clean.summary["reasons"]
 
     channel = f"attacked_{uuid.uuid4().hex[:8]}"
     attacker = subprocess.Popen(
@@ -124,7 +132,7 @@ def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path
         sent = attacker.stdout.readline()
         assert sent.startswith("SENT"), attacker.stderr
         print(f"attacker: 20000 forged ThrustCmd + 2000 BenchSync Stop in {sent.split()[1]} s")
-        out, err = bench.communicate(timeout=300)
+        out, _ = bench.communicate(timeout=300)
     finally:
         for proc in (attacker, bench):
             if proc.poll() is None:
