@@ -23,6 +23,7 @@ import psutil
 import pytest
 
 from bench.pytest_plugin import Hil, HilRun
+from tests.support import CommandForks
 
 NODE_MODULES = frozenset({"rig_emulator", "controller", "bench", "protocol.zenoh_hub"})
 
@@ -120,3 +121,11 @@ def paper_runs(
             out=tmp_path_factory.mktemp("paper_runs"),
         )
     )
+
+
+@pytest.fixture(scope="session")
+def forks() -> Iterator[CommandForks]:
+    """``forks.run(module, *args)``: ``python -m MODULE ARGS`` without an interpreter start-up."""
+    commands = CommandForks()
+    yield commands
+    commands.close()

@@ -119,3 +119,108 @@ def rrd_verifies(folder: Path) -> None:
         check=False,
     )
     assert verify.returncode == 0, verify.stderr
+
+
+#: The fork server of :class:`CommandForks`: it imports the command-line modules once, then runs
+#: each request (one JSON line: module, argv as hex bytes, cwd, timeout_s) in a fork of itself
+#: exactly as ``python -m MODULE ARGS`` would (``runpy``, ``sys.argv`` decoded as the interpreter
+#: decodes it, the traceback of an uncaught exception on stderr), and answers one JSON line.
+FORK_SERVER = r"""
+import json, os, runpy, signal, sys, tempfile, time
+import bench.cli, controller.cli, rig_emulator.cli  # the start-up every request shares
+import bench.report, bench.runner, bench.scenario, controller.node, protocol.bus  # their lazy ones
+import rig_emulator.node, rig_emulator.params, rig_emulator.plant_faults
+
+def child(req, out_fd, err_fd):
+    code = 1
+    try:
+        os.chdir(req["cwd"])
+        os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
+        os.dup2(out_fd, 1)
+        os.dup2(err_fd, 2)
+        sys.argv = [req["module"], *(os.fsdecode(bytes.fromhex(a)) for a in req["args"])]
+        runpy.run_module(req["module"], run_name="__main__", alter_sys=True)
+        code = 0
+    except SystemExit as stop:
+        if stop.code is None or isinstance(stop.code, int):
+            code = stop.code or 0
+        else:
+            print(stop.code, file=sys.stderr)
+    except BaseException:
+        sys.excepthook(*sys.exc_info())
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+for line in sys.stdin:
+    req = json.loads(line)
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        sys.stdout.flush()
+        pid = os.fork()
+        if pid == 0:
+            child(req, out.fileno(), err.fileno())
+        deadline = time.monotonic() + req["timeout_s"]
+        while (done := os.waitpid(pid, os.WNOHANG))[0] == 0 and time.monotonic() < deadline:
+            time.sleep(0.002)
+        if done[0] == 0:  # liveness guard: a command that never ends
+            os.kill(pid, signal.SIGKILL)
+            done = os.waitpid(pid, 0)
+        out.seek(0)
+        err.seek(0)
+        answer = {"code": os.waitstatus_to_exitcode(done[1]), "stdout": out.read().hex(),
+                  "stderr": err.read().hex()}
+    print(json.dumps(answer), flush=True)
+"""
+
+
+class CommandForks:
+    """``python -m MODULE ARGS`` for ``bench``, ``rig_emulator`` and ``controller``, each in a
+    process of its own, forked from one that has imported them (no interpreter start-up each).
+
+    For the many bad-input cases of one command line; a test of the start-up itself (how the
+    interpreter decodes ``sys.argv``, the entry point) starts a real ``python -m``.
+    """
+
+    def __init__(self) -> None:
+        self._server = subprocess.Popen(
+            [sys.executable, "-c", FORK_SERVER],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env(),
+            cwd=REPO,
+            text=True,
+        )
+
+    def run(
+        self, module: str, *args: str | bytes, timeout_s: float = 120.0, cwd: Path = REPO
+    ) -> subprocess.CompletedProcess[bytes]:
+        assert self._server.stdin is not None and self._server.stdout is not None
+        raw = [a if isinstance(a, bytes) else os.fsencode(a) for a in args]
+        request = {"module": module, "args": [a.hex() for a in raw], "cwd": str(cwd)}
+        self._server.stdin.write(json.dumps({**request, "timeout_s": timeout_s}) + "\n")
+        self._server.stdin.flush()
+        answer = self._server.stdout.readline()
+        assert answer, f"the fork server ended (exit {self._server.poll()})"
+        got = json.loads(answer)
+        return subprocess.CompletedProcess(
+            [module, *raw], got["code"], bytes.fromhex(got["stdout"]), bytes.fromhex(got["stderr"])
+        )
+
+    def bench(self, *args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[str]:
+        """``python -m bench ARGS``, its output as text."""
+        done = self.run("bench", *args, timeout_s=timeout_s)
+        return subprocess.CompletedProcess(
+            done.args, done.returncode, done.stdout.decode(), done.stderr.decode()
+        )
+
+    def close(self) -> None:
+        if self._server.stdin is not None:
+            self._server.stdin.close()
+        try:
+            self._server.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self._server.kill()
+            self._server.wait()
+        if self._server.stdout is not None:
+            self._server.stdout.close()

@@ -1,22 +1,23 @@
 """Every command line answers a bad input with ONE line on stderr and exit 2, never a traceback.
 
-Real subprocesses of ``python -m bench``, ``python -m rig_emulator`` and ``python -m controller``
-(bounded: a fixed list and a few Hypothesis draws). The loaders are fuzzed in
+Each case is a process of its own running ``python -m bench``, ``python -m rig_emulator`` or
+``python -m controller`` (bounded: a fixed list and a few Hypothesis draws), forked from one that
+imported them (:class:`tests.support.CommandForks`); the interpreter's own decoding of a bad
+command line is shown by real ``python -m`` start-ups. The loaders are fuzzed in
 ``test_input_fuzz.py``.
 """
 
 from __future__ import annotations
 
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-REPO = Path(__file__).resolve().parents[1]
+from tests.support import CommandForks, run_module
+
 SHORT = """\
 name = "short"
 duration_s = 1.0
@@ -29,18 +30,6 @@ start_mm = 205.0
 at_s = 0.0
 mm_per_s = 1.0
 """
-
-
-def _run(module: str, *args: str | bytes, cwd: Path = REPO) -> subprocess.CompletedProcess[bytes]:
-    env = {**os.environ, "PYTHONPATH": str(REPO), "CI": "1"}
-    return subprocess.run(
-        [sys.executable, "-m", module, *args],
-        capture_output=True,
-        env=env,
-        cwd=cwd,
-        timeout=120,
-        check=False,
-    )
 
 
 def _one_line(proc: subprocess.CompletedProcess[bytes]) -> str:
@@ -111,27 +100,33 @@ BENCH_CASES = [  # (scenario edit, extra args, what the one line must say)
 
 
 @pytest.mark.parametrize(("edit", "args", "says"), BENCH_CASES)
-def test_bench_run_bad_input(tmp_path: Path, edit, args: list[str], says: str) -> None:
+def test_bench_run_bad_input(
+    forks: CommandForks, tmp_path: Path, edit, args: list[str], says: str
+) -> None:
     path = _scenario(tmp_path, edit(SHORT))
-    line = _one_line(_run("bench", "run", path, "--out", str(tmp_path / "run"), *args))
+    line = _one_line(forks.run("bench", "run", path, "--out", str(tmp_path / "run"), *args))
     assert says in line
 
 
-def test_bench_run_latin1_scenario_and_out_on_a_file(tmp_path: Path, a_file: str) -> None:
+def test_bench_run_latin1_scenario_and_out_on_a_file(
+    forks: CommandForks, tmp_path: Path, a_file: str
+) -> None:
     path = tmp_path / "latin1.toml"
     path.write_bytes(
         SHORT.replace('name = "short"', 'name = "short"\ndescription = "Gerät"').encode("latin-1")
     )
-    assert "not UTF-8 text (byte" in _one_line(_run("bench", "run", str(path)))
-    line = _one_line(_run("bench", "run", _scenario(tmp_path, SHORT), "--out", a_file))
+    assert "not UTF-8 text (byte" in _one_line(forks.run("bench", "run", str(path)))
+    line = _one_line(forks.run("bench", "run", _scenario(tmp_path, SHORT), "--out", a_file))
     assert f"--out {a_file}: is a file" in line
 
 
-def test_non_utf8_bytes_on_the_command_line(tmp_path: Path) -> None:
+def test_non_utf8_bytes_on_the_command_line() -> None:
+    """Real interpreter start-ups: the bytes are decoded by Python itself, then refused."""
     bad = b"caf\xe9.toml"
-    assert "'caf\\udce9.toml' is not valid text" in _one_line(_run("bench", "run", bad))
-    assert "not valid text" in _one_line(_run("rig_emulator", "--rig", bad, "--bus", "virtual"))
-    assert "not valid text" in _one_line(_run("controller", "--law", b"x\xff:Y"))
+    assert "'caf\\udce9.toml' is not valid text" in _one_line(run_module("bench", "run", bad))
+    rig = run_module("rig_emulator", "--rig", bad, "--bus", "virtual")
+    assert "not valid text" in _one_line(rig)
+    assert "not valid text" in _one_line(run_module("controller", "--law", b"x\xff:Y"))
 
 
 NODE_CASES = [
@@ -182,14 +177,14 @@ NODE_CASES = [
 
 
 @pytest.mark.parametrize(("module", "args", "says"), NODE_CASES)
-def test_node_bad_input(module: str, args: list[str], says: str) -> None:
-    assert says in _one_line(_run(module, *args))
+def test_node_bad_input(forks: CommandForks, module: str, args: list[str], says: str) -> None:
+    assert says in _one_line(forks.run(module, *args))
 
 
-def test_a_gains_file_with_bad_values(tmp_path: Path) -> None:
+def test_a_gains_file_with_bad_values(forks: CommandForks, tmp_path: Path) -> None:
     gains = tmp_path / "g.toml"
     gains.write_text("kp_N_per_m = 1" + "0" * 400 + "\nki_N_per_m_s = 0.0\n")
-    line = _one_line(_run("controller", "--law", "pid", "--gains", str(gains), "--check"))
+    line = _one_line(forks.run("controller", "--law", "pid", "--gains", str(gains), "--check"))
     assert "law 'pid'" in line and "kp_N_per_m" in line
 
 
@@ -229,8 +224,8 @@ VALUES = st.one_of(
 )
 @given(st.lists(st.tuples(st.sampled_from(OPTIONS), VALUES), min_size=1, max_size=3))
 def test_bench_run_random_options_end_in_one_line(
-    a_file: str, options: list[tuple[str, str]]
+    forks: CommandForks, a_file: str, options: list[tuple[str, str]]
 ) -> None:
     argv = [x for pair in options for x in pair]
     # --out on a file last: whatever the options, nothing runs, and the answer is one line
-    _one_line(_run("bench", "run", "exp1", *argv, "--out", a_file))
+    _one_line(forks.run("bench", "run", "exp1", *argv, "--out", a_file))

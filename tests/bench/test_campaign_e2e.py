@@ -1,5 +1,6 @@
-"""A 2 x 2 x 2 x 2 campaign end to end: on a LocalCluster, resumed, and on a scheduler and two
-workers started as separate processes with one worker SIGKILLed (by pid) in the middle of a cell.
+"""A 2 x 2 x 2 x 2 campaign end to end: on a LocalCluster, resumed, and (its first scenario's
+eight cells) on a scheduler and two workers started as separate processes with one worker
+SIGKILLed (by pid) in the middle of a cell.
 """
 
 from __future__ import annotations
@@ -166,7 +167,14 @@ def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[b
 def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
     local: tuple[Path, Path], tmp_path: Path
 ) -> None:
-    path, local_out = local
+    matrix, local_out = local
+    # the first scenario's half of the matrix, beside it: enough cells that each worker runs two
+    path = matrix.with_name("half.toml")
+    path.write_text(
+        matrix.read_text()
+        .replace('name = "matrix"', 'name = "half"')
+        .replace('scenarios = ["tiny_a.toml", "tiny_b.toml"]', 'scenarios = ["tiny_a.toml"]')
+    )
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     dask = [sys.executable, "-m", "dask"]
@@ -228,14 +236,14 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
                 campaign.wait()
         text = output.decode(errors="replace")
         assert campaign.returncode == 0, text
-        assert "16 cells: 16 pass" in text
+        assert "8 cells: 8 pass" in text
         # the killed worker's cell process died with it (no orphan run)
         deadline = time.monotonic() + 30
         while Path(f"/proc/{cell_pid}").exists() and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not Path(f"/proc/{cell_pid}").exists()
     rows = _table(out)
-    assert len(rows) == 16
+    assert sorted(rows) == sorted(c for c in _table(local_out) if c.startswith("tiny_a__"))
     assert {r["outcome"] for r in rows.values()} == {"pass"}
     # the cell the worker died in ran again, on the other worker; the cells the victim had
     # finished and the client had fetched before it died were not run again
@@ -245,7 +253,7 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
     assert killed["worker"] != victim_address
     assert {r["attempts"] for r in rows.values()} <= {1, 2}
     assert all(r["attempts"] == 1 for r in rows.values() if r["worker"] == victim_address)
-    assert len(ET.parse(out / "junit.xml").getroot().findall("testsuite/testcase")) == 16
+    assert len(ET.parse(out / "junit.xml").getroot().findall("testsuite/testcase")) == 8
     assert (out / "report.html").is_file()
     # the same cells give the same results on either cluster (lockstep is deterministic)
     local_rows = _table(local_out)

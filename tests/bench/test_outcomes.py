@@ -18,7 +18,7 @@ import pytest
 from bench.pytest_plugin import decoded
 from protocol.interfaces.zenoh import mesh as mesh_mod
 from tests import support
-from tests.support import log_reads, rrd_verifies, summary, wait_under_way
+from tests.support import CommandForks, log_reads, rrd_verifies, summary, wait_under_way
 
 
 def test_sigterm_mid_run_is_an_error_with_every_file_readable_and_no_node_left(
@@ -159,22 +159,24 @@ def test_a_second_bench_on_the_channel_refuses_and_the_first_run_passes(tmp_path
     assert summary(tmp_path / "first")["outcome"] == "pass"
 
 
-def test_out_holding_a_run_is_refused_unless_overwrite(tmp_path: Path) -> None:
+def test_out_holding_a_run_is_refused_unless_overwrite(forks: CommandForks, tmp_path: Path) -> None:
     out = tmp_path / "run"
     out.mkdir()
     (out / "summary.json").write_text("{}")
-    proc = support.bench("run", "exp1", "--out", str(out), "--quiet", "--no-rrd", timeout_s=60)
+    proc = forks.bench("run", "exp1", "--out", str(out), "--quiet", "--no-rrd")
     assert (
         proc.returncode == 2 and "holds another run" in proc.stderr and "--overwrite" in proc.stderr
     ), proc.stderr
     assert (out / "summary.json").read_text() == "{}"
     (tmp_path / "file").write_text("x")
-    proc = support.bench("run", "exp1", "--out", str(tmp_path / "file"), timeout_s=60)
+    proc = forks.bench("run", "exp1", "--out", str(tmp_path / "file"))
     assert proc.returncode == 2 and "is a file" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_a_bad_input_found_only_by_a_node_is_a_config_error(tmp_path: Path) -> None:
-    proc = support.bench(
+def test_a_bad_input_found_only_by_a_node_is_a_config_error(
+    forks: CommandForks, tmp_path: Path
+) -> None:
+    proc = forks.bench(
         "run",
         "exp1",
         "--controller",

@@ -14,6 +14,7 @@ from bench.runner import RunOptions, run_scenario
 from bench.scenario import load_scenario, with_faults
 from protocol import codec
 from tests import support
+from tests.support import CommandForks
 
 DB = codec.load()
 
@@ -153,21 +154,23 @@ def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> No
         (lambda t: t.split("[trajectory]")[0], "trajectory"),
     ],
 )
-def test_malformed_scenario_exits_2_naming_the_key(tmp_path: Path, edit, named: str) -> None:
+def test_malformed_scenario_exits_2_naming_the_key(
+    forks: CommandForks, tmp_path: Path, edit, named: str
+) -> None:
     path = tmp_path / "bad.toml"
     path.write_text(edit((Path(__file__).parents[2] / "bench/scenarios/exp1.toml").read_text()))
-    proc = support.bench("run", str(path), "--out", str(tmp_path / "never"), timeout_s=60)
+    proc = forks.bench("run", str(path), "--out", str(tmp_path / "never"))
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert named in proc.stderr and "bad.toml" in proc.stderr
     assert not (tmp_path / "never").exists()
 
 
-def test_usage_errors_exit_2_and_scenarios_are_listed() -> None:
-    proc = support.bench("run", "exp1", "--mode", "fast", timeout_s=60)
+def test_usage_errors_exit_2_and_scenarios_are_listed(forks: CommandForks) -> None:
+    proc = forks.bench("run", "exp1", "--mode", "fast")
     assert proc.returncode == 2 and "lockstep" in proc.stderr
-    proc = support.bench("run", "exp1", "--controller", "magic", timeout_s=60)
+    proc = forks.bench("run", "exp1", "--controller", "magic")
     assert proc.returncode == 2 and "module:Class" in proc.stderr
-    listed = support.bench("scenarios", timeout_s=60)
+    listed = forks.bench("scenarios")
     assert listed.returncode == 0
     assert [line.split()[0] for line in listed.stdout.splitlines()] == [
         "exp1",
@@ -208,7 +211,7 @@ def test_ctrl_c_stops_the_run_cleanly_and_still_writes_everything(tmp_path: Path
     assert support.log_reads(out) > 100
 
 
-def test_bench_starts_one_part_alone() -> None:
+def test_bench_starts_one_part_alone(forks: CommandForks) -> None:
     for part, words in (("rig", "--start-position-mm"), ("controller", "--law")):
-        proc = support.bench(part, "--help", timeout_s=60)
+        proc = forks.bench(part, "--help")
         assert proc.returncode == 0 and words in proc.stdout, proc.stderr
