@@ -50,7 +50,16 @@ def test_a_controller_silent_beyond_the_peer_timeout_fails_the_run_naming_it(
 ) -> None:
     out = tmp_path / "run"
     bench = support.popen_bench(
-        "run", "exp1", "--bus", "zenoh", "--out", str(out), "--quiet", "--peer-timeout-s", "2"
+        "run",
+        "exp1",
+        "--bus",
+        "zenoh",
+        "--out",
+        str(out),
+        "--quiet",
+        "--peer-timeout-s",
+        "2",
+        "--no-rrd",
     )
     try:
         children = wait_under_way(bench, out)

@@ -130,8 +130,10 @@ def test_an_armed_session_reaches_the_real_interface(hil_bus: str) -> None:
     assert bytes(echo.data) == bytes(msg.data)
 
 
-def test_a_real_interface_without_arming_sends_nothing_and_says_how(tmp_path: Path) -> None:
-    proc = support.bench(
+def test_a_real_interface_without_arming_sends_nothing_and_says_how(
+    forks: support.CommandForks, tmp_path: Path
+) -> None:
+    proc = forks.bench(
         "run",
         "exp1",
         "--bus",
@@ -142,7 +144,6 @@ def test_a_real_interface_without_arming_sends_nothing_and_says_how(tmp_path: Pa
         "external",
         "--out",
         str(tmp_path / "r"),
-        timeout_s=60,
     )
     assert proc.returncode == 2
     assert "--arm" in proc.stderr and "socketcan:can9" in proc.stderr
