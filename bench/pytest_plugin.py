@@ -67,7 +67,7 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "realtime: runs against the wall clock")
     config.addinivalue_line("markers", "hardware: needs a real CAN interface and --hil-arm")
-    config.addinivalue_line("markers", "slow: longer end-to-end runs")
+    config.addinivalue_line("markers", "slow: long end-to-end runs (deselect: -m 'not slow')")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

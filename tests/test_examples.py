@@ -8,6 +8,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # a pytest session of its own, four full runs
+
 REPO = Path(__file__).resolve().parents[1]
 
 

@@ -8,6 +8,10 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # a pytest session of its own that starts nodes
+
 REPO = Path(__file__).resolve().parents[1]
 
 INNER_TESTS = """

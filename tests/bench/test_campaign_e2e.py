@@ -25,6 +25,9 @@ from bench.campaign_report import WORST
 from tests.bench.campaign_support import bench, write_matrix_campaign
 from tests.support import REPO, env
 
+# slow: 16 + 1 + 8 cells, each a bench run; one xdist worker, so the matrix runs once
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("campaign_matrix")]
+
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 METRICS = ("final_error_mm", "max_error_mm", "peak_thrust_kN", "final_position_mm")
 

@@ -10,8 +10,12 @@ import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import pytest
+
 from bench.campaign_cell import read_json
 from tests.bench.campaign_support import CRASH_LAW, KILL_WORKER_LAW, bench, scenario_toml
+
+pytestmark = pytest.mark.slow  # real LocalClusters, a cell that hangs 10 s
 
 
 def _campaign(folder: Path, name: str, scenarios: list[str], controllers: list[str]) -> Path:

@@ -5,7 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from tests.bench.campaign_support import bench, scenario_toml
+
+pytestmark = pytest.mark.slow  # a LocalCluster, three processes a cell
 
 
 def test_zenoh_cells_run_side_by_side_on_their_own_channels(tmp_path: Path) -> None:

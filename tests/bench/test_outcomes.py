@@ -21,6 +21,7 @@ from tests import support
 from tests.support import CommandForks, log_reads, rrd_verifies, summary, wait_under_way
 
 
+@pytest.mark.slow
 def test_sigterm_mid_run_is_an_error_with_every_file_readable_and_no_node_left(
     tmp_path: Path,
 ) -> None:
@@ -45,6 +46,7 @@ def test_sigterm_mid_run_is_an_error_with_every_file_readable_and_no_node_left(
     assert log_reads(out) > 100
 
 
+@pytest.mark.slow
 def test_a_controller_silent_beyond_the_peer_timeout_fails_the_run_naming_it(
     tmp_path: Path,
 ) -> None:
@@ -80,6 +82,7 @@ def test_a_controller_silent_beyond_the_peer_timeout_fails_the_run_naming_it(
     assert alive == []
 
 
+@pytest.mark.slow
 def test_a_rig_that_answers_nothing_beyond_the_peer_timeout_is_an_error_naming_it(
     tmp_path: Path,
 ) -> None:
@@ -108,6 +111,7 @@ def test_a_rig_that_answers_nothing_beyond_the_peer_timeout_is_an_error_naming_i
     assert len(reasons) == 1 and "within 2 s (--peer-timeout-s) from: rig" in reasons[0], reasons
 
 
+@pytest.mark.slow
 def test_a_full_disk_is_an_error_and_the_summary_still_says_so(tmp_path: Path) -> None:
     if os.geteuid() != 0 or shutil.which("mount") is None:
         pytest.skip("mounting a small tmpfs needs root")
@@ -132,6 +136,7 @@ def test_a_full_disk_is_an_error_and_the_summary_still_says_so(tmp_path: Path) -
         subprocess.run(["umount", str(disk)], check=True)
 
 
+@pytest.mark.slow
 def test_a_second_bench_on_the_channel_refuses_and_the_first_run_passes(tmp_path: Path) -> None:
     channel = f"zenoh:dup_{uuid.uuid4().hex[:8]}"
     first = support.popen_bench(
@@ -223,6 +228,7 @@ def test_a_silent_peer_at_start_up_is_an_error_naming_it(tmp_path: Path) -> None
     ]
 
 
+@pytest.mark.slow
 def test_an_external_rig_away_from_the_start_position_is_refused_before_step_0(
     tmp_path: Path,
 ) -> None:

@@ -19,6 +19,7 @@ from tests.support import CommandForks
 DB = codec.load()
 
 
+@pytest.mark.slow
 def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = support.bench(
@@ -107,6 +108,7 @@ def test_lockstep_is_deterministic_for_a_seed(tmp_path: Path) -> None:
     assert _payloads(other.folder)[DB.frame_id("RigFeedback")] != first[DB.frame_id("RigFeedback")]
 
 
+@pytest.mark.slow
 def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> None:
     """Realtime applies each command when it arrives (a few ms after the sync); lockstep given the
     same latency must then give the same positions, to a few counts of 0.005 mm."""
@@ -181,6 +183,7 @@ def test_usage_errors_exit_2_and_scenarios_are_listed(forks: CommandForks) -> No
     ]
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_the_run_cleanly_and_still_writes_everything(tmp_path: Path) -> None:
     out = tmp_path / "run"
     bench = support.popen_bench(

@@ -15,12 +15,15 @@ from pathlib import Path
 
 import can
 import psutil
+import pytest
 
 from bench.runner import RunOptions, run_scenario
 from bench.scenario import load_scenario
 from protocol import codec
 from protocol.interfaces.zenoh import mesh as mesh_mod
 from tests import support
+
+pytestmark = pytest.mark.slow  # a zenoh run under a flood of 22 000 frames
 
 ENV = support.env(PYTHONUNBUFFERED="1")
 DB = codec.load()

@@ -61,6 +61,7 @@ def test_lugre_tuned_holds_the_site_tolerance_through_a_25_percent_earth_pressur
     assert max(loads) == pytest.approx(375.0, abs=1.0)  # 300 kN + 25 %
 
 
+@pytest.mark.xdist_group("paper_runs")
 def test_lugre_on_the_machine_earth_pressure_step_stays_inside_the_site_tolerance(
     paper_runs,
 ) -> None:
@@ -86,6 +87,7 @@ def test_corrupted_commands_never_move_the_plant(hil) -> None:
     assert run.verdict == "pass"  # the scenario expected the safe-stop
 
 
+@pytest.mark.xdist_group("paper_runs")
 def test_replayed_commands_are_dropped_and_change_nothing(hil, paper_runs) -> None:
     clean = paper_runs.get("exp2", "lugre-tuned")  # the paper suite's run
     replay = hil.run(

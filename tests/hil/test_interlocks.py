@@ -15,6 +15,7 @@ from protocol import codec
 from tests import support
 
 
+@pytest.mark.slow
 def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -> None:
     run = hil.run(
         "exp1",
@@ -36,6 +37,7 @@ def test_controller_killed_rig_safe_stops_within_3_periods_at_safe_thrust(hil) -
     support.rrd_verifies(run.folder)
 
 
+@pytest.mark.slow
 def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hil) -> None:
     run = hil.run(
         "exp1",
@@ -64,6 +66,7 @@ def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hi
     assert run.outcome == "error" and any("rig process died" in f for f in run.reasons)
 
 
+@pytest.mark.slow
 def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> None:
     out = tmp_path / "run"
     bench = support.popen_bench(

@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import pytest
 
+# slow: twenty full runs; one xdist worker, so each runs once (paper_runs)
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("paper_runs")]
+
 SCENARIOS = ("exp1", "exp2", "sim1", "sim2", "sim3")
 CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
 

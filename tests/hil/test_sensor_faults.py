@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 
 def test_a_stuck_encoder_fails_the_run_as_a_sensor_fault(hil) -> None:
     run = hil.run(
@@ -18,6 +20,7 @@ def test_a_stuck_encoder_fails_the_run_as_a_sensor_fault(hil) -> None:
     assert 20.0 / 0.08 <= first <= 20.0 / 0.08 + 3
 
 
+@pytest.mark.xdist_group("paper_runs")
 def test_a_healthy_run_is_never_called_a_sensor_fault(paper_runs) -> None:
     for scenario in ("exp1", "exp2", "sim3"):
         run = paper_runs.get(scenario, "lugre-tuned")  # the runs of the paper suite

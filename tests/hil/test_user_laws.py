@@ -72,6 +72,7 @@ def test_a_well_behaved_user_law_that_prints_passes(tmp_path: Path) -> None:
     assert not any("latched Fault" in r for r in reasons), reasons
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ["Raises", "Exits", "Sleeps"])
 def test_a_misbehaving_law_is_a_dut_fault_between_processes(tmp_path: Path, law: str) -> None:
     result = _run(tmp_path, law, "zenoh")
