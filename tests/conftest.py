@@ -9,21 +9,35 @@ Buses: every ``can.BusABC`` constructed during the test is tracked (python-can's
 the base constructor last, so a bus whose constructor raised is not tracked) and must be shut
 down by the test's end. Nodes: child processes running ``python -m <node>`` for the project's
 node modules that the test started and left running.
+
+Hypothesis runs under the ``ci`` profile when ``CI`` is set (derandomized: every run draws the same
+examples, whichever worker runs the test) and never with a deadline: how long an example takes on a
+loaded machine decides nothing.
+
+Shared by the tests: ``paper_runs``, the shipped scenarios with a built-in controller run once per
+session, for the tests that each read a different part of the same run; ``forks``, command lines
+run each in a process forked from one that imported them (:class:`tests.support.CommandForks`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import itertools
+import os
 from collections.abc import Iterator
 from typing import Any
 
 import can
 import psutil
 import pytest
+from hypothesis import settings
 
 from bench.pytest_plugin import Hil, HilRun
 from tests.support import CommandForks
+
+settings.register_profile("default", deadline=None)
+settings.register_profile("ci", deadline=None, derandomize=True, database=None)
+settings.load_profile("ci" if os.environ.get("CI") else "default")
 
 NODE_MODULES = frozenset({"rig_emulator", "controller", "bench", "protocol.zenoh_hub"})
 

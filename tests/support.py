@@ -12,7 +12,9 @@ import json
 import os
 import subprocess
 import sys
+import textwrap
 import time
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +25,43 @@ from protocol import codec
 
 REPO = Path(__file__).resolve().parents[1]
 DB = codec.load()
+
+
+def scenario_toml(
+    name: str,
+    *,
+    duration_s: float = 1.6,
+    position_mm: float = 199.9,
+    start_mm: float = 200.0,
+    load_kN: float = 0.0,
+    final_error_mm_max: float | None = 100.0,
+) -> str:
+    """A lab-rig scenario of a few lockstep steps at 1 mm/s; by default it starts inside the
+    0.5 mm settle band, so a short run can pass (``final_error_mm_max=None``: no ``[expect]``)."""
+    expect = (
+        ""
+        if final_error_mm_max is None
+        else f"[expect]\nfinal_error_mm_max = {final_error_mm_max}\n"
+    )
+    return (
+        textwrap.dedent(f"""\
+        name = "{name}"
+        description = "test scenario"
+        rig = "lab"
+        duration_s = {duration_s}
+        [start]
+        position_mm = {position_mm}
+        [trajectory]
+        start_mm = {start_mm}
+        [[trajectory.speed]]
+        at_s = 0.0
+        mm_per_s = 1.0
+        [[load]]
+        at_s = 0.0
+        force_kN = {load_kN}
+        """)
+        + expect
+    )
 
 
 def env(**extra: str) -> dict[str, str]:
@@ -93,6 +132,23 @@ def wait_under_way(
         assert bench_proc.poll() is None, bench_proc.communicate()
         time.sleep(0.05)
     raise AssertionError("the run never got under way")
+
+
+def realtime_run_under_way(
+    out: Path, *, output: bool = True
+) -> tuple[subprocess.Popen[str], list[psutil.Process]]:
+    """``bench run exp1`` in realtime, three processes on a zenoh channel of its own, once it is
+    under way (:func:`wait_under_way`): the bench and its node processes, for a test to stop."""
+    bench_proc = popen_bench(
+        "run", "exp1", "--bus", f"zenoh:rt_{uuid.uuid4().hex[:8]}", "--out", str(out),
+        "--mode", "realtime", "--quiet", output=output,
+    )  # fmt: skip
+    try:
+        return bench_proc, wait_under_way(bench_proc, out, size=20_000)
+    except BaseException:
+        bench_proc.kill()
+        bench_proc.communicate()
+        raise
 
 
 def summary(folder: Path) -> dict[str, Any]:

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from tests import support
+from tests.support import scenario_toml
 
 CRASH_LAW = "tests.bench.campaign_support:CrashLaw"
 
@@ -56,30 +57,7 @@ class KillWorkerLaw(CrashLaw):
 
 
 KILL_WORKER_LAW = "tests.bench.campaign_support:KillWorkerLaw"
-
-
-def scenario_toml(
-    name: str, *, duration_s: float = 1.6, load_kN: float = 0.0, final_error_mm_max: float = 100.0
-) -> str:
-    """A lab-rig scenario of a few lockstep steps."""
-    return textwrap.dedent(f"""\
-        name = "{name}"
-        description = "campaign test scenario"
-        rig = "lab"
-        duration_s = {duration_s}
-        [start]
-        position_mm = 199.9  # inside the 0.5 mm settle band: a short run can pass
-        [trajectory]
-        start_mm = 200.0
-        [[trajectory.speed]]
-        at_s = 0.0
-        mm_per_s = 1.0
-        [[load]]
-        at_s = 0.0
-        force_kN = {load_kN}
-        [expect]
-        final_error_mm_max = {final_error_mm_max}
-        """)
+__all__ = ["CRASH_LAW", "KILL_WORKER_LAW", "bench", "scenario_toml", "write_matrix_campaign"]
 
 
 def write_matrix_campaign(folder: Path) -> Path:

@@ -143,6 +143,17 @@ def _cell_of(cmdline: str) -> str:
     return scenario.parent.name.removeprefix("bench-cell-").rsplit("-", 1)[0]
 
 
+def _until_listening(port: str, proc: subprocess.Popen[bytes]) -> None:
+    """Until the scheduler accepts connections on ``port`` (liveness bound only)."""
+    deadline = time.monotonic() + 60
+    while True:
+        with socket.socket() as s, contextlib.suppress(OSError):
+            s.connect(("127.0.0.1", int(port)))
+            return
+        assert proc.poll() is None and time.monotonic() < deadline, "the scheduler never listened"
+        time.sleep(0.05)
+
+
 @contextlib.contextmanager
 def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[bytes]]]:
     procs: list[subprocess.Popen[bytes]] = []
@@ -153,7 +164,7 @@ def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[b
                 subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env(), cwd=REPO)
             )
             if i == 0:
-                time.sleep(1.0)  # liveness only: the workers retry until the scheduler listens
+                _until_listening(cmd[cmd.index("--port") + 1], procs[0])
         yield procs
     finally:
         for proc in reversed(procs):

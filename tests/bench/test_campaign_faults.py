@@ -18,11 +18,13 @@ from tests.bench.campaign_support import CRASH_LAW, KILL_WORKER_LAW, bench, scen
 pytestmark = pytest.mark.slow  # real LocalClusters, a cell that hangs 10 s
 
 
-def _campaign(folder: Path, name: str, scenarios: list[str], controllers: list[str]) -> Path:
+def _campaign(
+    folder: Path, name: str, scenarios: list[str], controllers: list[str], mode: str = "lockstep"
+) -> Path:
     path = folder / f"{name}.toml"
     path.write_text(
         f'name = "{name}"\nscenarios = {scenarios!r}\ncontrollers = {controllers!r}\n'
-        "rrd = false\ncell_timeout_s = 300\n".replace("'", '"')
+        f'mode = "{mode}"\nrrd = false\ncell_timeout_s = 300\n'.replace("'", '"')
     )
     return path
 
@@ -43,7 +45,8 @@ def test_pass_fail_and_crash_cells_are_rows_and_the_exit_is_3(tmp_path: Path) ->
     path = _campaign(tmp_path, "faulty", ["tiny.toml", "tight.toml"], ["pid", CRASH_LAW])
     out = tmp_path / "out"
     done = bench("campaign", str(path), "--out", str(out), "--workers", "2")
-    assert done.returncode == 3, done.stdout + done.stderr
+    assert done.returncode == 3, done.stdout + done.stderr  # errors: 3 (a fail alone is 1)
+    assert "4 cells: 1 pass, 1 fail, 2 error" in done.stdout
     rows = _rows(out)
     crash = CRASH_LAW.replace(":", "_")
     assert {cell: row["outcome"] for cell, row in rows.items()} == {
@@ -66,15 +69,11 @@ def test_pass_fail_and_crash_cells_are_rows_and_the_exit_is_3(tmp_path: Path) ->
     log = out / "runs" / f"tiny__{crash}__nominal__seed0" / "campaign-cell.log"
     assert "bench run" in log.read_text()
 
-    only_judged = _campaign(tmp_path, "judged", ["tiny.toml", "tight.toml"], ["pid"])
-    done = bench("campaign", str(only_judged), "--out", str(tmp_path / "out1"), "--workers", "1")
-    assert done.returncode == 1, done.stdout + done.stderr
-    assert "2 cells: 1 pass, 1 fail" in done.stdout
-
 
 def test_a_cell_past_its_timeout_is_stopped_with_its_process_group(tmp_path: Path) -> None:
     _scenarios(tmp_path)
-    path = _campaign(tmp_path, "hang", ["long.toml"], ["pid"])
+    # realtime: the hung cell waits on the wall clock instead of spinning a core for 10 s
+    path = _campaign(tmp_path, "hang", ["long.toml"], ["pid"], mode="realtime")
     out = tmp_path / "out"
     done = bench(
         "campaign", str(path), "--out", str(out), "--workers", "1", "--cell-timeout-s", "10"
@@ -118,5 +117,5 @@ def test_a_cell_that_kills_every_worker_it_runs_on_is_one_error_row(tmp_path: Pa
     )
     assert killer["attempts"] == "3"  # the LocalCluster allows 2 failures, the nanny restarts
     # the campaign went on on the restarted worker
-    assert rows["tiny__pid__nominal__seed0"]["outcome"] == "pass"
+    assert rows["tiny__pid__nominal__seed0"]["outcome"] == "pass", rows["tiny__pid__nominal__seed0"]
     assert (out / "runs" / killer["cell"] / "cell.json").is_file()

@@ -26,11 +26,8 @@ def test_sigterm_mid_run_is_an_error_with_every_file_readable_and_no_node_left(
     tmp_path: Path,
 ) -> None:
     out = tmp_path / "run"
-    bench = support.popen_bench(
-        "run", "exp1", "--bus", "zenoh", "--out", str(out), "--mode", "realtime", "--quiet"
-    )
+    bench, children = support.realtime_run_under_way(out)
     try:
-        children = wait_under_way(bench, out)
         bench.send_signal(signal.SIGTERM)
         stdout, stderr = bench.communicate(timeout=120)
     finally:
@@ -46,33 +43,31 @@ def test_sigterm_mid_run_is_an_error_with_every_file_readable_and_no_node_left(
     assert log_reads(out) > 100
 
 
-@pytest.mark.slow
-def test_a_controller_silent_beyond_the_peer_timeout_fails_the_run_naming_it(
-    tmp_path: Path,
-) -> None:
-    out = tmp_path / "run"
+def _suspend_mid_run(out: Path, module: str) -> tuple[int, str, list[psutil.Process]]:
+    """A lockstep exp1 over zenoh, ``--peer-timeout-s 2``, with the node process running
+    ``module`` stopped (SIGSTOP) once the run is under way: (exit code, output, its nodes)."""
     bench = support.popen_bench(
-        "run",
-        "exp1",
-        "--bus",
-        "zenoh",
-        "--out",
-        str(out),
-        "--quiet",
-        "--peer-timeout-s",
-        "2",
+        "run", "exp1", "--bus", "zenoh", "--out", str(out), "--quiet", "--peer-timeout-s", "2",
         "--no-rrd",
-    )
+    )  # fmt: skip
     try:
         children = wait_under_way(bench, out)
-        controller = next(c for c in children if "controller" in c.cmdline())
-        controller.suspend()
+        next(c for c in children if module in c.cmdline()).suspend()
         stdout, stderr = bench.communicate(timeout=120)
     finally:
         if bench.poll() is None:
             bench.kill()
-    assert bench.returncode == 1, stdout + stderr  # the DUT stopped answering: its fault
-    s = summary(out)
+            bench.communicate()
+    return bench.returncode, stdout + stderr, children
+
+
+@pytest.mark.slow
+def test_a_controller_silent_beyond_the_peer_timeout_fails_the_run_naming_it(
+    tmp_path: Path,
+) -> None:
+    code, output, children = _suspend_mid_run(tmp_path / "run", "controller")
+    assert code == 1, output  # the DUT stopped answering: its fault
+    s = summary(tmp_path / "run")
     assert any(
         "the controller stopped answering at step" in r and "2 s (--peer-timeout-s)" in r
         for r in s["reasons"]
@@ -86,28 +81,9 @@ def test_a_controller_silent_beyond_the_peer_timeout_fails_the_run_naming_it(
 def test_a_rig_that_answers_nothing_beyond_the_peer_timeout_is_an_error_naming_it(
     tmp_path: Path,
 ) -> None:
-    out = tmp_path / "run"
-    bench = support.popen_bench(
-        "run",
-        "exp1",
-        "--bus",
-        "zenoh",
-        "--out",
-        str(out),
-        "--quiet",
-        "--peer-timeout-s",
-        "2",
-        "--no-rrd",
-    )
-    try:
-        children = wait_under_way(bench, out)
-        next(c for c in children if "rig_emulator" in c.cmdline()).suspend()
-        stdout, stderr = bench.communicate(timeout=120)
-    finally:
-        if bench.poll() is None:
-            bench.kill()
-    assert bench.returncode == 3, stdout + stderr
-    reasons = summary(out)["reasons"]
+    code, output, _ = _suspend_mid_run(tmp_path / "run", "rig_emulator")
+    assert code == 3, output
+    reasons = summary(tmp_path / "run")["reasons"]
     assert len(reasons) == 1 and "within 2 s (--peer-timeout-s) from: rig" in reasons[0], reasons
 
 

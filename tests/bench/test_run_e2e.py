@@ -186,19 +186,8 @@ def test_usage_errors_exit_2_and_scenarios_are_listed(forks: CommandForks) -> No
 @pytest.mark.slow
 def test_ctrl_c_stops_the_run_cleanly_and_still_writes_everything(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    bench = support.popen_bench(
-        "run",
-        "exp1",
-        "--bus",
-        f"zenoh:int_{uuid.uuid4().hex[:8]}",
-        "--out",
-        str(out),
-        "--mode",
-        "realtime",
-        "--quiet",
-    )
+    bench, _ = support.realtime_run_under_way(out)
     try:
-        support.wait_under_way(bench, out, size=20_000)
         bench.send_signal(signal.SIGINT)
         stdout, stderr = bench.communicate(timeout=60)
     finally:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import re
 import signal
 import subprocess
-import uuid
 from pathlib import Path
 
 import psutil
@@ -69,20 +68,8 @@ def test_rig_killed_controller_stops_commanding_within_3_periods_and_says_why(hi
 @pytest.mark.slow
 def test_bench_killed_leaves_no_orphans_and_readable_files(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    bench = support.popen_bench(
-        "run",
-        "exp1",
-        "--bus",
-        f"zenoh:bk_{uuid.uuid4().hex[:8]}",
-        "--out",
-        str(out),
-        "--mode",
-        "realtime",
-        "--quiet",
-        output=False,
-    )
+    bench, children = support.realtime_run_under_way(out, output=False)
     try:
-        children = support.wait_under_way(bench, out, size=20_000)
         bench.send_signal(signal.SIGKILL)
         bench.wait(10)
         _, alive = psutil.wait_procs(children, timeout=10)

@@ -13,23 +13,17 @@ import pytest
 
 from bench.runner import RunOptions, run_scenario
 from bench.scenario import parse_scenario
+from tests.support import scenario_toml
 
 SHORT = parse_scenario(
-    """\
-name = "user-law"
-duration_s = 2.0
-rig = "lab"
-[start]
-position_mm = 199.5
-[trajectory]
-start_mm = 205.0
-[[trajectory.speed]]
-at_s = 0.0
-mm_per_s = 1.0
-[[load]]
-at_s = 0.0
-force_kN = 300.0
-""",
+    scenario_toml(
+        "user-law",
+        duration_s=2.0,
+        position_mm=199.5,
+        start_mm=205.0,
+        load_kN=300.0,
+        final_error_mm_max=None,
+    ),
     "user-law.toml",
 )
 LAWS = "tests.controller.misbehaving_laws"
