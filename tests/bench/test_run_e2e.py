@@ -174,13 +174,9 @@ def test_usage_errors_exit_2_and_scenarios_are_listed(forks: CommandForks) -> No
     assert proc.returncode == 2 and "module:Class" in proc.stderr
     listed = forks.bench("scenarios")
     assert listed.returncode == 0
-    assert [line.split()[0] for line in listed.stdout.splitlines()] == [
-        "exp1",
-        "exp2",
-        "sim1",
-        "sim2",
-        "sim3",
-    ]
+    shipped = sorted(p.stem for p in (support.REPO / "bench" / "scenarios").glob("*.toml"))
+    assert {"exp1", "exp2", "sim1", "sim2", "sim3"} <= set(shipped)  # the paper's five at least
+    assert [line.split()[0] for line in listed.stdout.splitlines()] == shipped
 
 
 @pytest.mark.slow
