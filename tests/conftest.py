@@ -9,18 +9,35 @@ Buses: every ``can.BusABC`` constructed during the test is tracked (python-can's
 the base constructor last, so a bus whose constructor raised is not tracked) and must be shut
 down by the test's end. Nodes: child processes running ``python -m <node>`` for the project's
 node modules that the test started and left running.
+
+Hypothesis runs under the ``ci`` profile when ``CI`` is set (derandomized: every run draws the same
+examples, whichever worker runs the test) and never with a deadline: how long an example takes on a
+loaded machine decides nothing.
+
+Shared by the tests: ``paper_runs``, the shipped scenarios with a built-in controller run once per
+session, for the tests that each read a different part of the same run; ``forks``, command lines
+run each in a process forked from one that imported them (:class:`tests.support.CommandForks`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import itertools
+import os
 from collections.abc import Iterator
 from typing import Any
 
 import can
 import psutil
 import pytest
+from hypothesis import settings
+
+from bench.pytest_plugin import Hil, HilRun
+from tests.support import CommandForks
+
+settings.register_profile("default", deadline=None)
+settings.register_profile("ci", deadline=None, derandomize=True, database=None)
+settings.load_profile("ci" if os.environ.get("CI") else "default")
 
 NODE_MODULES = frozenset({"rig_emulator", "controller", "bench", "protocol.zenoh_hub"})
 
@@ -88,3 +105,41 @@ def no_leaked_bus_or_node() -> Iterator[None]:
     psutil.wait_procs([process for process, _ in nodes], timeout=30)
     if leaks:
         pytest.fail("the test leaked: " + "; ".join(leaks), pytrace=False)
+
+
+class PaperRuns:
+    """Each (scenario, controller) run once on the session's bus (seed 0, no ``run.rrd``)."""
+
+    def __init__(self, hil: Hil) -> None:
+        self._hil = hil
+        self._runs: dict[tuple[str, str], HilRun] = {}
+
+    def get(self, scenario: str, controller: str) -> HilRun:
+        key = (scenario, controller)
+        if key not in self._runs:
+            self._runs[key] = self._hil.run(scenario, controller=controller, record_rrd=False)
+        return self._runs[key]
+
+
+@pytest.fixture(scope="session")
+def paper_runs(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> PaperRuns:
+    """The shipped scenarios with the built-in controllers, each run once per session."""
+    config = request.config
+    return PaperRuns(
+        Hil(
+            bus=config.getoption("--hil-bus"),
+            mode=config.getoption("--hil-mode"),
+            arm=config.getoption("--hil-arm"),
+            out=tmp_path_factory.mktemp("paper_runs"),
+        )
+    )
+
+
+@pytest.fixture(scope="session")
+def forks() -> Iterator[CommandForks]:
+    """``forks.run(module, *args)``: ``python -m MODULE ARGS`` without an interpreter start-up."""
+    commands = CommandForks()
+    yield commands
+    commands.close()

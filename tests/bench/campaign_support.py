@@ -11,13 +11,14 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import textwrap
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-REPO = Path(__file__).resolve().parents[2]
+from tests import support
+from tests.support import scenario_toml
+
 CRASH_LAW = "tests.bench.campaign_support:CrashLaw"
 
 
@@ -56,30 +57,7 @@ class KillWorkerLaw(CrashLaw):
 
 
 KILL_WORKER_LAW = "tests.bench.campaign_support:KillWorkerLaw"
-
-
-def scenario_toml(
-    name: str, *, duration_s: float = 1.6, load_kN: float = 0.0, final_error_mm_max: float = 100.0
-) -> str:
-    """A lab-rig scenario of a few lockstep steps."""
-    return textwrap.dedent(f"""\
-        name = "{name}"
-        description = "campaign test scenario"
-        rig = "lab"
-        duration_s = {duration_s}
-        [start]
-        position_mm = 199.9  # inside the 0.5 mm settle band: a short run can pass
-        [trajectory]
-        start_mm = 200.0
-        [[trajectory.speed]]
-        at_s = 0.0
-        mm_per_s = 1.0
-        [[load]]
-        at_s = 0.0
-        force_kN = {load_kN}
-        [expect]
-        final_error_mm_max = {final_error_mm_max}
-        """)
+__all__ = ["CRASH_LAW", "KILL_WORKER_LAW", "bench", "scenario_toml", "write_matrix_campaign"]
 
 
 def write_matrix_campaign(folder: Path) -> Path:
@@ -107,22 +85,6 @@ def write_matrix_campaign(folder: Path) -> Path:
     return path
 
 
-def bench_env() -> dict[str, str]:
-    """The environment of every process a test starts: this tree first on the path."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    env["CI"] = "1"
-    return env
-
-
 def bench(*args: str, timeout_s: float = 400.0) -> subprocess.CompletedProcess[str]:
     """``python -m bench ARGS`` in a subprocess, bounded."""
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        capture_output=True,
-        text=True,
-        env=bench_env(),
-        cwd=REPO,
-        timeout=timeout_s,
-        check=False,
-    )
+    return support.bench(*args, timeout_s=timeout_s)

@@ -1,5 +1,6 @@
-"""A 2 x 2 x 2 x 2 campaign end to end: on a LocalCluster, resumed, and on a scheduler and two
-workers started as separate processes with one worker SIGKILLed (by pid) in the middle of a cell.
+"""A 2 x 2 x 2 x 2 campaign end to end: on a LocalCluster, resumed, and (its first scenario's
+eight cells) on a scheduler and two workers started as separate processes with one worker
+SIGKILLed (by pid) in the middle of a cell.
 """
 
 from __future__ import annotations
@@ -21,7 +22,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from bench.campaign_report import WORST
-from tests.bench.campaign_support import REPO, bench, bench_env, write_matrix_campaign
+from tests.bench.campaign_support import bench, write_matrix_campaign
+from tests.support import REPO, env
+
+# slow: 16 + 1 + 8 cells, each a bench run; one xdist worker, so the matrix runs once
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("campaign_matrix")]
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 METRICS = ("final_error_mm", "max_error_mm", "peak_thrust_kN", "final_position_mm")
@@ -138,6 +143,17 @@ def _cell_of(cmdline: str) -> str:
     return scenario.parent.name.removeprefix("bench-cell-").rsplit("-", 1)[0]
 
 
+def _until_listening(port: str, proc: subprocess.Popen[bytes]) -> None:
+    """Until the scheduler accepts connections on ``port`` (liveness bound only)."""
+    deadline = time.monotonic() + 60
+    while True:
+        with socket.socket() as s, contextlib.suppress(OSError):
+            s.connect(("127.0.0.1", int(port)))
+            return
+        assert proc.poll() is None and time.monotonic() < deadline, "the scheduler never listened"
+        time.sleep(0.05)
+
+
 @contextlib.contextmanager
 def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[bytes]]]:
     procs: list[subprocess.Popen[bytes]] = []
@@ -145,12 +161,10 @@ def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[b
         for i, cmd in enumerate(cmds):
             log = (logs / f"proc{i}.log").open("wb")
             procs.append(
-                subprocess.Popen(
-                    cmd, stdout=log, stderr=subprocess.STDOUT, env=bench_env(), cwd=REPO
-                )
+                subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env(), cwd=REPO)
             )
             if i == 0:
-                time.sleep(1.0)  # liveness only: the workers retry until the scheduler listens
+                _until_listening(cmd[cmd.index("--port") + 1], procs[0])
         yield procs
     finally:
         for proc in reversed(procs):
@@ -167,7 +181,14 @@ def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[b
 def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
     local: tuple[Path, Path], tmp_path: Path
 ) -> None:
-    path, local_out = local
+    matrix, local_out = local
+    # the first scenario's half of the matrix, beside it: enough cells that each worker runs two
+    path = matrix.with_name("half.toml")
+    path.write_text(
+        matrix.read_text()
+        .replace('name = "matrix"', 'name = "half"')
+        .replace('scenarios = ["tiny_a.toml", "tiny_b.toml"]', 'scenarios = ["tiny_a.toml"]')
+    )
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     dask = [sys.executable, "-m", "dask"]
@@ -206,7 +227,7 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
-            env=bench_env(),
+            env=env(),
             cwd=REPO,
         )
         try:
@@ -229,14 +250,14 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
                 campaign.wait()
         text = output.decode(errors="replace")
         assert campaign.returncode == 0, text
-        assert "16 cells: 16 pass" in text
+        assert "8 cells: 8 pass" in text
         # the killed worker's cell process died with it (no orphan run)
         deadline = time.monotonic() + 30
         while Path(f"/proc/{cell_pid}").exists() and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not Path(f"/proc/{cell_pid}").exists()
     rows = _table(out)
-    assert len(rows) == 16
+    assert sorted(rows) == sorted(c for c in _table(local_out) if c.startswith("tiny_a__"))
     assert {r["outcome"] for r in rows.values()} == {"pass"}
     # the cell the worker died in ran again, on the other worker; the cells the victim had
     # finished and the client had fetched before it died were not run again
@@ -246,7 +267,7 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
     assert killed["worker"] != victim_address
     assert {r["attempts"] for r in rows.values()} <= {1, 2}
     assert all(r["attempts"] == 1 for r in rows.values() if r["worker"] == victim_address)
-    assert len(ET.parse(out / "junit.xml").getroot().findall("testsuite/testcase")) == 16
+    assert len(ET.parse(out / "junit.xml").getroot().findall("testsuite/testcase")) == 8
     assert (out / "report.html").is_file()
     # the same cells give the same results on either cluster (lockstep is deterministic)
     local_rows = _table(local_out)

@@ -13,23 +13,17 @@ import pytest
 
 from bench.runner import RunOptions, run_scenario
 from bench.scenario import parse_scenario
+from tests.support import scenario_toml
 
 SHORT = parse_scenario(
-    """\
-name = "user-law"
-duration_s = 2.0
-rig = "lab"
-[start]
-position_mm = 199.5
-[trajectory]
-start_mm = 205.0
-[[trajectory.speed]]
-at_s = 0.0
-mm_per_s = 1.0
-[[load]]
-at_s = 0.0
-force_kN = 300.0
-""",
+    scenario_toml(
+        "user-law",
+        duration_s=2.0,
+        position_mm=199.5,
+        start_mm=205.0,
+        load_kN=300.0,
+        final_error_mm_max=None,
+    ),
     "user-law.toml",
 )
 LAWS = "tests.controller.misbehaving_laws"
@@ -72,6 +66,7 @@ def test_a_well_behaved_user_law_that_prints_passes(tmp_path: Path) -> None:
     assert not any("latched Fault" in r for r in reasons), reasons
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ["Raises", "Exits", "Sleeps"])
 def test_a_misbehaving_law_is_a_dut_fault_between_processes(tmp_path: Path, law: str) -> None:
     result = _run(tmp_path, law, "zenoh")
