@@ -89,11 +89,13 @@ class BenchLoop:
         self._hb_alive = -1
         self._triggered: dict[int, float] = {}
         self._last_hb_sent = -float("inf")
+        self._stamp: Callable[[], float] = time.time  # a frame's timestamp when sent
+        self._now: Callable[[], float] = time.perf_counter  # when a frame arrived (evidence)
 
     # -- bus ----------------------------------------------------------------------------------
 
     def send(self, name: str, signals: dict[str, Any], sync_step: int | None = None) -> None:
-        msg = self.tx.message(name, signals, timestamp=time.time())
+        msg = self.tx.message(name, signals, timestamp=self._stamp())
         msg.channel = self.channel
         self.ev.sent(msg, sync_step)
         self.bus.send(msg)  # the bus gives back what really went out (after injected faults)
@@ -136,7 +138,7 @@ class BenchLoop:
         decoded = self.recorder.frame(msg)
         if getattr(msg, "is_rx", True) is not False:
             self.received += 1
-        self.ev.frame(msg, decoded, time.perf_counter())
+        self.ev.frame(msg, decoded, self._now())
 
     def check_nodes(self) -> None:
         if self.stopping:
@@ -282,7 +284,7 @@ class BenchLoop:
                 "StartPosition": s.trajectory_start_mm,
             },
         )
-        now = time.perf_counter()
+        now = self._now()
         self.clock.sync_sent_at[k] = now
         realtime = self.mode == "realtime"
         if realtime:
@@ -380,6 +382,12 @@ class BenchLoop:
 
     def stop(self) -> None:
         """BenchSync Stop, then let the nodes exit (they do on Stop)."""
+        self._send_stop()
+        deadline = time.perf_counter() + 3.0
+        while time.perf_counter() < deadline and any(n.poll() is None for n in self.nodes):
+            self.pump(time.perf_counter() + 0.05)
+
+    def _send_stop(self) -> None:
         self.stopping = True
         for _ in range(2):
             self.send(
@@ -392,6 +400,3 @@ class BenchLoop:
                 },
             )
         self.heartbeat("Ready", "Stopped")
-        deadline = time.perf_counter() + 3.0
-        while time.perf_counter() < deadline and any(n.poll() is None for n in self.nodes):
-            self.pump(time.perf_counter() + 0.05)

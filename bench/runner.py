@@ -1,22 +1,22 @@
 """One bench run: start the rig and the controller, drive the clock and the scenario, record, judge.
 
 The jobs live in their own modules: :mod:`bench.loop` (the clock, lockstep by evidence, realtime),
+:mod:`bench.sync_loop` and :mod:`bench.inprocess` (lockstep on the in-process switchboard),
 :mod:`bench.evidence` (what the frames prove), :mod:`bench.series` and :mod:`bench.metrics` (the
-bench's own judgement), :mod:`bench.summary`, :mod:`bench.folder` (run folder, channel) and
-:mod:`bench.nodes` (the node processes). This module ties them together so that every exit path —
-a bad input, a dead or silent node, Ctrl-C, SIGTERM, a full disk, a bug — ends with an outcome in
-``summary.json``, every file readable and no node left running.
+bench's own judgement), :mod:`bench.run_results` and :mod:`bench.summary` (the summary),
+:mod:`bench.folder` (run folder, channel), :mod:`bench.run_nodes` (inputs and node wiring) and
+:mod:`bench.nodes` (the node processes and threads). This module ties them together so that
+every exit path — a bad input, a dead or silent node, Ctrl-C, SIGTERM, a full disk, a bug — ends
+with an outcome in ``summary.json``, every file readable and no node left running.
 """
 
 from __future__ import annotations
 
 import contextlib
-import importlib
 import json
 import logging
 import math
 import os
-import shutil
 import signal
 import sys
 import threading
@@ -29,31 +29,26 @@ from pathlib import Path
 from typing import Any
 
 import can
-import numpy as np
 
 from bench import folder as folder_mod
-from bench import node_inputs
 from bench import nodes as nodes_mod
+from bench import run_nodes, run_results
 from bench.fault_tables import check_faults
-from bench.judgement import judge_run
+from bench.inprocess import Switchboard, bench_bus
 from bench.loop import BenchLoop, RunAbortError
-from bench.metrics import (
-    EXIT_CODES,
-    SETTLE_BAND_MM,
-    SITE_TOLERANCE_MM,
-    Findings,
-    compute_metrics,
-    judge,
-)
+from bench.metrics import SETTLE_BAND_MM, SITE_TOLERANCE_MM
 from bench.provenance import provenance
 from bench.recorder import Recorder
 from bench.rigfile import load_bounds
-from bench.scenario import Scenario, faults_to_toml
+from bench.run_results import RunResult
+from bench.scenario import Scenario
 from bench.summary import with_outcome
+from bench.sync_loop import SyncLoop
 from protocol import bus as bus_mod
 from protocol import codec
-from protocol.bus_faults import parse_bus_faults
 from protocol.errors import ConfigError
+
+__all__ = ["BenchRun", "RunAbortError", "RunOptions", "RunResult", "Terminated", "run_scenario"]
 
 LOG = logging.getLogger(__name__)
 
@@ -80,6 +75,9 @@ class RunOptions:
     command_latency_s: float = 0.0
     progress: bool = False
     overwrite: bool = False
+    #: lockstep on ``virtual`` with the nodes in threads instead of the synchronous switchboard
+    #: (what the in-process bus did before it; the baseline of benchmarks/bench_run.py)
+    node_threads: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -111,24 +109,6 @@ class RunOptions:
                 f"--bus {self.bus} is a real CAN interface: nothing is sent to it without --arm "
                 "(pass --arm once the rig is ready; in pytest, --hil-arm)"
             )
-
-
-@dataclass
-class RunResult:
-    folder: Path
-    summary: dict[str, Any]
-
-    @property
-    def outcome(self) -> str:
-        return str(self.summary["outcome"])
-
-    @property
-    def verdict(self) -> str:
-        return self.outcome
-
-    @property
-    def exit_code(self) -> int:
-        return EXIT_CODES.get(self.outcome, 3)
 
 
 class Terminated(BaseException):
@@ -176,90 +156,43 @@ class BenchRun:
         self.bus: can.BusABC | None = None
         self.recorder: Recorder | None = None
         self.loop: BenchLoop | None = None
+        self.board: Switchboard | None = None  # the in-process switchboard (synchronous runs)
         self.exit_codes: dict[str, int | None] = {}
-        self._bus_faults_path: Path | None = None
-        self._last_step = -1
-        self._loop_wall_s: float | None = None
+        self.inputs: run_nodes.Inputs | None = None
+        self.last_step = -1
+        self.loop_wall_s: float | None = None
         self.mesh: Any = None  # the run's private zenoh mesh (protocol.bus.make_run_mesh)
         self.bus_report: dict[str, Any] | None = None
 
     # -- set-up -------------------------------------------------------------------------------
 
     def _write_inputs(self) -> Path:
-        """scenario.toml and faults.toml of the run; returns the rig file the emulator gets."""
-        s = self.scenario
-        (self.folder / "scenario.toml").write_text(s.to_toml())
-        faults = s.faults
-        if faults:
-            path = self.folder / "faults.toml"
-            path.write_text("\n".join(faults_to_toml(faults, "faults")) + "\n")
-            if faults.get("bus"):
-                bus_faults = parse_bus_faults(faults["bus"], default_seed=self.options.seed)
-                if self._in_process and any(n.crash_after_frames >= 0 for n in bus_faults.nodes):
-                    raise ConfigError(
-                        "faults.bus.node.crash_after_frames kills a process: it "
-                        "needs a bus between processes (--bus zenoh), not virtual"
-                    )
-                self._bus_faults_path = path
-        if self.options.controller != "external":  # the DUT's own datasheet, as it got it
-            datasheet = Path(node_inputs.controller_datasheet(s))
-            shutil.copyfile(datasheet, self.folder / "controller.toml")
-        return node_inputs.write_rig_file(s, self.folder)  # perturbed as the scenario says
+        """The run's input files (:func:`bench.run_nodes.write_inputs`); the emulator's rig file."""
+        self.inputs = run_nodes.write_inputs(
+            self.scenario, self.options, self.folder, in_process=self._in_process
+        )
+        return self.inputs.rig_file
 
     @property
     def _in_process(self) -> bool:
         return bus_mod.parse_bus_spec(self.bus_spec).interface == "virtual"
 
+    @property
+    def synchronous(self) -> bool:
+        """The nodes run on the in-process switchboard, in this thread (:mod:`bench.inprocess`)."""
+        return run_nodes.synchronous(self.bus_spec, self.options, self.inputs)
+
     def _node_bus(self, role: str) -> str:
-        """The bus spec for ``role``: the run's bus, plus the fault table when there is one."""
-        if self._bus_faults_path is None:
-            return self.bus_spec
-        p = bus_mod.parse_bus_spec(self.bus_spec)
-        extra = (
-            ("faults", str(self._bus_faults_path)),
-            ("fault_role", role),
-            ("fault_seed", str(self.options.seed)),
-        )
-        return str(bus_mod.BusSpec(p.interface, p.channel, p.options + extra))
+        return run_nodes.role_bus(self.bus_spec, self.inputs, self.options.seed, role)
 
     def _make_nodes(self, rig_file: Path) -> list[nodes_mod.Node]:
-        o = self.options
-        plans = []
-        if o.rig == "emulated":
-            rig_faults = self.scenario.faults.get("rig")
-            faults_file = None
-            if rig_faults:
-                faults_file = self.folder / "rig_faults.toml"
-                faults_file.write_text("\n".join(faults_to_toml(rig_faults, "faults")) + "\n")
-            plans.append(
-                (
-                    "rig",
-                    "rig_emulator",
-                    nodes_mod.rig_args(
-                        self.scenario,
-                        str(rig_file),
-                        self._node_bus("rig"),
-                        seed=o.seed,
-                        latency_s=o.command_latency_s,
-                        faults_file=faults_file,
-                    ),
-                )
-            )
-        if o.controller != "external":
-            plans.append(
-                (
-                    "controller",
-                    "controller",
-                    nodes_mod.controller_args(
-                        o.controller,
-                        node_inputs.controller_datasheet(self.scenario),
-                        self._node_bus("controller"),
-                    ),
-                )
-            )
-        for _, module, args in plans:  # a bad input is a ConfigError before any node starts
-            main = importlib.import_module(f"{module}.cli").main
-            node_inputs.check_node(main, args, module)
+        assert self.inputs is not None and self.inputs.rig_file == rig_file
+        plans = run_nodes.plans(
+            self.scenario, self.options, self.folder, self.inputs, self.bus_spec
+        )
+        if self.synchronous:
+            self.board = Switchboard(bus_mod.parse_bus_spec(self.bus_spec).channel or "")
+            return run_nodes.sync_nodes(self.board, plans)
         return nodes_mod.make_nodes(plans, in_process=self._in_process, folder=self.folder)
 
     def _preflight(self) -> str | None:
@@ -292,7 +225,7 @@ class BenchRun:
         rig_file = self._write_inputs()
         self.bounds = load_bounds(rig_file)
         self.nodes = self._make_nodes(rig_file)
-        self.summary_file.reserve(with_outcome(self._summary_base(), "running", []))
+        self.summary_file.reserve(with_outcome(run_results.summary_base(self), "running", []))
         with _sigterm_raises():
             try:
                 self._run()
@@ -317,7 +250,7 @@ class BenchRun:
                 )
             finally:
                 self._finish()
-            summary = self._summary(time.perf_counter() - started)
+            summary = run_results.final_summary(self, time.perf_counter() - started)
             with contextlib.suppress(OSError):
                 self.summary_file.write(summary)
         if o.progress:
@@ -337,9 +270,12 @@ class BenchRun:
             )
         except ConfigError as err:  # the channel is taken: the run already there goes on
             raise RunAbortError("error", f"another run is on the bus: {err}") from err
-        self.bus = bus_mod.open_bus(
-            self._node_bus("bench"), arm=o.arm, role="bench", receive_own_messages=True
-        )
+        if self.board is not None:
+            self.bus = bench_bus(self.board, self._node_bus("bench"))
+        else:
+            self.bus = bus_mod.open_bus(
+                self._node_bus("bench"), arm=o.arm, role="bench", receive_own_messages=True
+            )
         self.recorder = Recorder(
             self.folder,
             run_name=f"{s.name} / {o.controller}",
@@ -366,16 +302,29 @@ class BenchRun:
                 f"{json.dumps(s.faults, sort_keys=True)}",
                 "WARN",
             )
-        self.loop = BenchLoop(
-            s,
-            self.bus,
-            self.recorder,
-            mode=o.mode,
-            nodes=[],
-            peer_timeout_s=o.peer_timeout_s,
-            on_step=self._progress,
-            channel=bus_mod.parse_bus_spec(self.bus_spec).channel,
-        )
+        channel = bus_mod.parse_bus_spec(self.bus_spec).channel
+        if self.board is not None:
+            self.loop = SyncLoop(
+                s,
+                self.bus,
+                self.recorder,
+                board=self.board,
+                nodes=[],
+                peer_timeout_s=o.peer_timeout_s,
+                on_step=self._progress,
+                channel=channel,
+            )
+        else:
+            self.loop = BenchLoop(
+                s,
+                self.bus,
+                self.recorder,
+                mode=o.mode,
+                nodes=[],
+                peer_timeout_s=o.peer_timeout_s,
+                on_step=self._progress,
+                channel=channel,
+            )
         self.loop.listen_for_other_bench()  # before anything is sent or started
         self.loop.nodes = self.nodes
         for node in self.nodes:
@@ -388,13 +337,13 @@ class BenchRun:
                 os.close(fd)
         self.loop.wait_for_peers({"rig", "controller"}, o.startup_timeout_s, self._preflight)
         loop_started = time.perf_counter()
-        self._last_step = self.loop.run()
+        self.last_step = self.loop.run()
         if o.mode == "realtime":
             self.loop.wait_last_answers()
-        self._loop_wall_s = time.perf_counter() - loop_started
+        self.loop_wall_s = time.perf_counter() - loop_started
 
     def _progress(self, k: int) -> None:
-        self._last_step = k
+        self.last_step = k
         if not self.options.progress or k % 6 or self.loop is None:
             return
         s = self.scenario
@@ -429,95 +378,8 @@ class BenchRun:
             if self.mesh is not None:
                 with contextlib.suppress(Exception):
                     self.mesh.close()
-
-    # -- results ------------------------------------------------------------------------------
-
-    def _summary_base(self) -> dict[str, Any]:
-        s, o = self.scenario, self.options
-        return {
-            **self.provenance,
-            "scenario": s.name,
-            "description": s.description,
-            "controller": o.controller,
-            "rig": s.rig,
-            "rig_source": o.rig,
-            "bus": self.bus_spec,
-            "mode": o.mode,
-            "seed": o.seed,
-            "period_s": s.period_s,
-            "duration_s": s.duration_s,
-            "folder": str(self.folder),
-            "metrics": {},
-        }
-
-    def _judge(self) -> tuple[dict[str, Any], str, list[str], dict[str, Any]]:
-        if self.loop is None or self.recorder is None:
-            problems = list(self.problems) or [("error", "the run never started")]
-            outcome, reasons = judge(
-                compute_metrics(np.zeros(0), np.zeros(0)),
-                self.scenario.expect,
-                Findings(problems=tuple(problems)),
-            )
-            return {}, outcome, reasons, {}
-        return judge_run(
-            self.scenario,
-            self.loop,
-            self.recorder,
-            self.bounds,
-            self.folder,
-            realtime=self.options.mode == "realtime",
-            last_step=self._last_step,
-            problems=self.problems,
-            bus_report=self.bus_report,
-        )
-
-    def _summary(self, wall_s: float) -> dict[str, Any]:
-        s = self.scenario
-        try:
-            metrics, outcome, reasons, sections = self._judge()
-        except Exception as err:  # judging must never lose the outcome
-            LOG.error("judging the run failed\n%s", traceback.format_exc())
-            metrics, outcome, sections = {}, "error", {}
-            reasons = [text for _, text in self.problems] + [
-                f"bench internal error while judging: {type(err).__name__}: {err}"
-            ]
-        steps_run = self._last_step + 1
-        sim_s = max(0, self._last_step) * s.period_s
-        loop_wall = self._loop_wall_s or wall_s
-        summary = self._summary_base()
-        summary.update(
-            {
-                "steps": steps_run,
-                "wall_s": round(wall_s, 4),
-                "loop_wall_s": round(loop_wall, 4),
-                "realtime_factor": round(sim_s / loop_wall, 2) if loop_wall > 0 else None,
-                "metrics": metrics,
-                **sections,
-                "processes": {
-                    n.name: {
-                        "pid": n.pid,
-                        "exit_code": self.exit_codes.get(n.name),
-                        "died_at_step": next(
-                            (d.step for d in self.loop.deaths if d.node == n.name), None
-                        )
-                        if self.loop is not None
-                        else None,
-                    }
-                    for n in self.nodes
-                },
-                "interrupted": self.interrupted,
-            }
-        )
-        summary = with_outcome(summary, outcome, reasons)
-        if self.recorder is not None:
-            if self.recorder.rerun is not None:  # the viewer's verdict panel
-                with contextlib.suppress(Exception):
-                    self.recorder.rerun.log_summary(summary)
-            with contextlib.suppress(Exception):
-                self.recorder.close()
-            folder_mod.trim_partial_line(self.folder / "can.log")
-        summary["files"] = sorted(p.name for p in self.folder.iterdir() if p.suffix != ".tmp")
-        return summary
+            if self.board is not None:
+                self.board.shutdown()
 
 
 def run_scenario(scenario: Scenario, options: RunOptions) -> RunResult:

@@ -228,13 +228,28 @@ def open_bus(
     )
     if real and not arm:
         bus = ReceiveOnlyBus(bus, parsed, role)
-    if faults_path is not None:
-        from protocol.bus_faults import FaultInjectingBus, load_bus_faults
+    return _wrap_faults(bus, faults_path, fault_role, fault_seed)
 
-        bus = FaultInjectingBus(
-            bus, load_bus_faults(str(faults_path), default_seed=fault_seed), fault_role
-        )
-    return bus
+
+def with_faults(bus: can.BusABC, spec: str | BusSpec, *, role: str | None = None) -> can.BusABC:
+    """``bus`` behind the fault table of ``spec`` (its ``faults=`` options), as :func:`open_bus`
+    wraps the bus it opens; ``bus`` itself when the spec names no fault table."""
+    parsed = spec if isinstance(spec, BusSpec) else parse_bus_spec(spec)
+    kwargs = parsed.kwargs
+    return _wrap_faults(
+        bus,
+        kwargs.get("faults"),
+        str(kwargs.get("fault_role", role or "bench")),
+        int(kwargs.get("fault_seed", 0)),
+    )
+
+
+def _wrap_faults(bus: can.BusABC, path: Any, role: str, seed: int) -> can.BusABC:
+    if path is None:
+        return bus
+    from protocol.bus_faults import FaultInjectingBus, load_bus_faults
+
+    return FaultInjectingBus(bus, load_bus_faults(str(path), default_seed=seed), role)
 
 
 def make_run_mesh(

@@ -154,7 +154,9 @@ def load_bus_faults(path: str, *, default_seed: int = 0) -> BusFaults:
 class FaultInjectingBus(can.BusABC):
     """Wraps ``inner`` and applies ``faults`` to what node ``role`` sends.
 
-    Receiving passes straight through. ``shutdown()`` stops the helper thread and shuts ``inner``.
+    Receiving passes straight through. A helper thread (started with the first delayed frame, or
+    at once for a babbling node) sends what is due later; ``shutdown()`` stops it and shuts
+    ``inner``.
     """
 
     def __init__(self, inner: can.BusABC, faults: BusFaults, role: str, **kwargs: Any) -> None:
@@ -178,10 +180,18 @@ class FaultInjectingBus(can.BusABC):
         self._stop = threading.Event()
         self.counts: dict[str, int] = defaultdict(int)
         self._node = next((n for n in faults.nodes if n.node == role), None)
-        self._thread = threading.Thread(target=self._worker, name=f"faults-{role}", daemon=True)
-        self._thread.start()
+        # the helper thread sends delayed frames and babble: started only when either is needed
+        self._thread: threading.Thread | None = None
+        if self._node is not None and self._node.babble_message:
+            self._start_worker()
         self.channel_info = f"faults({role}) over {inner.channel_info}"
         super().__init__(channel=getattr(inner, "channel", None), **kwargs)  # type: ignore[arg-type]
+
+    def _start_worker(self) -> None:
+        self._thread = threading.Thread(
+            target=self._worker, name=f"faults-{self.role}", daemon=True
+        )
+        self._thread.start()
 
     def _rules_for(self, frame_id: int) -> list[MessageRule]:
         name = self._db._by_id.get(frame_id)
@@ -233,6 +243,8 @@ class FaultInjectingBus(can.BusABC):
             out.append(held)  # the held frame goes out after the one that overtook it
         if delay > 0:
             self.counts["delayed"] += 1
+            if self._thread is None:
+                self._start_worker()
             with self._cond:
                 for m in out:
                     self._seq += 1
@@ -300,7 +312,8 @@ class FaultInjectingBus(can.BusABC):
         self._stop.set()
         with self._cond:
             self._cond.notify()
-        self._thread.join(1.0)
+        if self._thread is not None:
+            self._thread.join(1.0)
         super().shutdown()
         self.inner.shutdown()
 

@@ -1,0 +1,275 @@
+"""The synchronous in-process bus: the bench, the rig and the controller in one thread.
+
+On ``--bus virtual`` in lockstep the nodes are no threads: each stands behind its own python-can
+bus object (:class:`SwitchboardBus`, wrapped by the bus-fault table of the run when there is one,
+exactly as :func:`protocol.bus.open_bus` wraps any bus), and a frame one of them sends is handed to
+the :class:`Switchboard`. The switchboard keeps one FIFO of the frames sent and processes it until
+it is empty (never by recursion): each frame goes, by function call, to the bench and then to every
+node that subscribes to it (``node.receives``), in the order the ports were attached; what a node
+answers joins the end of the FIFO. The order is therefore the same in every run, and frames of one
+sender keep their order, as on any bus (docs/hil.md "Lockstep").
+
+Time is simulated: the nodes see :attr:`Switchboard.now_s`, which moves only when the bench waits
+(an idle round, :meth:`Switchboard.idle`: one period passes, every node's ``on_idle`` runs and its
+status repeats go out as they would on a real bus). A node that raises is dead from that moment
+(exit code 1), as a thread that dies.
+
+Every frame also goes out on a python-can ``virtual`` bus of the run's channel (the *tap*), so a
+tool of this process (a ``can.Notifier``, a logger) opened on that channel sees the whole bus, and a
+frame another bus sends on it (another bench) reaches this one.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import can
+import can.interfaces.virtual
+
+from bench import nodes as nodes_mod
+from protocol import bus as bus_mod
+from protocol import codec
+from protocol.bus_faults import BusFaults
+
+LOG = logging.getLogger(__name__)
+
+
+class SyncNodeLogic(Protocol):
+    """What the switchboard needs of a node (the sans-IO rig or controller)."""
+
+    name: str
+    receives: frozenset[int]
+
+    @property
+    def stopped(self) -> bool: ...
+
+    def on_frame(self, msg: can.Message, now_s: float) -> list[can.Message]: ...
+
+    def on_idle(self, now_s: float) -> list[can.Message]: ...
+
+
+@dataclass(eq=False)
+class Port:
+    """One attachment to the switchboard: the bench (every frame) or a node (what it receives)."""
+
+    name: str
+    receives: frozenset[int] | None  # None: every frame
+    handler: Callable[[can.Message], None] | None = None  # the bench's frame handler
+    node: SyncNode | None = None
+    own: bool = False  # the bench's own frames come back to it (is_rx False)
+    inbox: deque[can.Message] = field(default_factory=deque)
+
+
+class Switchboard:
+    """Delivers every frame sent by function call, in a deterministic order (see the module)."""
+
+    def __init__(self, channel: str) -> None:
+        self.channel = channel
+        self.now_s = 0.0
+        self.ports: list[Port] = []
+        self.delivered = 0
+        self._fifo: deque[tuple[Port | None, can.Message]] = deque()
+        self._routes: dict[int, tuple[Port, ...]] = {}
+        self.tap = can.interfaces.virtual.VirtualBus(channel=channel)
+
+    def attach(self, port: Port) -> Port:
+        self.ports.append(port)
+        self._routes.clear()
+        return port
+
+    def post(self, sender: Port | None, msg: can.Message) -> None:
+        """A frame sent by ``sender`` (None: from the tap); delivered by :meth:`run`."""
+        if sender is not None and sender.own:
+            msg.is_rx = False
+        self._fifo.append((sender, msg))
+
+    def _route(self, frame_id: int) -> tuple[Port, ...]:
+        ports = tuple(p for p in self.ports if p.receives is None or frame_id in p.receives)
+        self._routes[frame_id] = ports
+        return ports
+
+    def run(self) -> int:
+        """Deliver until nothing is left to deliver (quiescent); returns the frames delivered."""
+        fifo = self._fifo
+        routes = self._routes
+        tap = self.tap
+        n = 0
+        while fifo:
+            sender, msg = fifo.popleft()
+            n += 1
+            if sender is not None and len(tap.channel) > 1:  # someone else listens on the channel
+                tap.send(msg)
+            ports = routes.get(msg.arbitration_id)
+            if ports is None:
+                ports = self._route(msg.arbitration_id)
+            for port in ports:
+                if port is sender and not port.own:
+                    continue
+                if port.handler is not None:
+                    port.handler(msg)
+                elif port.node is not None:
+                    port.node.deliver(msg, self.now_s)
+                else:
+                    port.inbox.append(msg)
+        self.delivered += n
+        return n
+
+    def drain_tap(self) -> None:
+        """Frames other buses of this process sent on the run's channel join the FIFO."""
+        while True:
+            msg = self.tap.recv(0)
+            if msg is None:
+                return
+            self.post(None, msg)
+
+    def idle(self, period_s: float, nodes: Iterable[SyncNode]) -> None:
+        """One idle round: ``period_s`` of simulated time passes; each live node's idle duties."""
+        self.now_s += period_s
+        for node in nodes:
+            node.idle(self.now_s)
+
+    def shutdown(self) -> None:
+        self.tap.shutdown()
+
+
+class SwitchboardBus(can.BusABC):
+    """A node's (or the bench's) python-can bus on the switchboard.
+
+    ``send`` hands the frame to the switchboard; ``recv`` returns what was delivered to this port
+    (running the switchboard while nothing is there). Filters work as on any python-can bus.
+    """
+
+    def __init__(self, board: Switchboard, port: Port, **kwargs: Any) -> None:
+        self.board = board
+        self.port = port
+        self.channel_info = f"in-process switchboard {board.channel!r} ({port.name})"
+        super().__init__(channel=board.channel, **kwargs)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_open()
+        msg.channel = self.board.channel
+        self.board.post(self.port, msg)
+
+    def _check_open(self) -> None:
+        if self._is_shutdown:
+            raise can.CanOperationError(f"{self.channel_info} is shut down")
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        inbox = self.port.inbox
+        if not inbox:
+            self.board.run()
+        return (inbox.popleft() if inbox else None), False
+
+
+class SyncNode(nodes_mod.Node):
+    """A rig or controller driven by the switchboard (``poll()`` is None while it runs)."""
+
+    def __init__(
+        self,
+        logic: SyncNodeLogic,
+        bus: can.BusABC,
+        argv: list[str],
+        *,
+        exit_on_stop: bool,
+        close: Callable[[], None] | None = None,
+    ) -> None:
+        self.name = logic.name
+        self.logic = logic
+        self.bus = bus
+        self.argv = argv
+        self.exit_on_stop = exit_on_stop
+        self.returncode: int | None = None
+        self.error: BaseException | None = None
+        self._close = close
+        self._send = bus.send
+
+    def start(self) -> None:
+        self.idle(0.0)
+
+    def deliver(self, msg: can.Message, now_s: float) -> None:
+        if self.returncode is not None:
+            return
+        try:
+            out = self.logic.on_frame(msg, now_s)
+        except Exception as err:  # the node's death, as a thread's that raises
+            self._die(err)
+            return
+        send = self._send
+        for m in out:
+            send(m)
+        if self.exit_on_stop and self.logic.stopped:
+            self.returncode = 0
+
+    def idle(self, now_s: float) -> None:
+        if self.returncode is not None:
+            return
+        try:
+            out = self.logic.on_idle(now_s)
+        except Exception as err:
+            self._die(err)
+            return
+        for m in out:
+            self._send(m)
+
+    def _die(self, err: Exception) -> None:
+        LOG.error("the %s raised %s: %s", self.name, type(err).__name__, err, exc_info=err)
+        self.error = err
+        self.returncode = 1
+
+    def poll(self) -> int | None:
+        return self.returncode
+
+    def stop(self, timeout_s: float) -> int | None:
+        """Close the node's bus and what the node owns (a user law's host process)."""
+        if self.returncode is None:
+            self.returncode = 0
+        try:
+            self.bus.shutdown()
+        finally:
+            if self._close is not None:
+                close, self._close = self._close, None
+                close()
+        return self.returncode
+
+
+def wall_clock_faults(faults: BusFaults) -> list[str]:
+    """The parts of a bus-fault table defined on the wall clock (they need the threaded path)."""
+    why = [
+        f"{r.message}: delay_s/jitter_s" for r in faults.rules if r.delay_s > 0 or r.jitter_s > 0
+    ]
+    why += [f"{n.node}: babble_message" for n in faults.nodes if n.babble_message]
+    return why
+
+
+def attach_node(
+    board: Switchboard,
+    logic: SyncNodeLogic,
+    spec: str,
+    argv: list[str],
+    *,
+    exit_on_stop: bool,
+    close: Callable[[], None] | None = None,
+) -> SyncNode:
+    """``logic`` on ``board`` behind its own bus: a switchboard port, behind the run's fault
+    table if ``spec`` names one (as :func:`protocol.bus.open_bus` wraps any bus)."""
+    port = board.attach(Port(logic.name, frozenset(logic.receives)))
+    bus = bus_mod.with_faults(SwitchboardBus(board, port), spec, role=logic.name)
+    port.node = SyncNode(logic, bus, argv, exit_on_stop=exit_on_stop, close=close)
+    return port.node
+
+
+def bench_bus(
+    board: Switchboard, spec: str, handler: Callable[[can.Message], None] | None = None
+) -> can.BusABC:
+    """The bench's bus: every frame, its own ones included (``receive_own_messages``)."""
+    port = board.attach(Port("bench", None, handler=handler, own=True))
+    return bus_mod.with_faults(SwitchboardBus(board, port), spec, role="bench")
+
+
+def receives_ids(names: Iterable[str]) -> frozenset[int]:
+    db = codec.load()
+    return frozenset(db.frame_id(n) for n in names)
