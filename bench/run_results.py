@@ -51,6 +51,7 @@ def summary_base(run: BenchRun) -> dict[str, Any]:
         "rig_source": o.rig,
         "bus": run.bus_spec,
         "mode": o.mode,
+        "node_runner": run.node_runner,
         "seed": o.seed,
         "period_s": s.period_s,
         "duration_s": s.duration_s,

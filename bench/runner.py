@@ -182,6 +182,13 @@ class BenchRun:
         """The nodes run on the in-process switchboard, in this thread (:mod:`bench.inprocess`)."""
         return run_nodes.synchronous(self.bus_spec, self.options, self.inputs)
 
+    @property
+    def node_runner(self) -> str:
+        """How the nodes run: ``switchboard`` (this thread), ``threads`` or ``processes``."""
+        if not self._in_process:
+            return "processes"
+        return "switchboard" if self.synchronous else "threads"
+
     def _node_bus(self, role: str) -> str:
         return run_nodes.role_bus(self.bus_spec, self.inputs, self.options.seed, role)
 

@@ -1,7 +1,8 @@
 """Lockstep decided by evidence alone: the same scenario gives the same frames and the same figures
-on the in-process bus and on zenoh, with the rig and then the controller stopped (SIGSTOP) for 3 s
-each mid-run, and with the machine loaded by busy processes. No assertion here is timed: the
-pauses and the load only change how long a run takes."""
+on the in-process bus (the synchronous switchboard: bench, rig and controller in one thread, frames
+handed over by function call) and on zenoh (three OS processes), with the rig and then the
+controller stopped (SIGSTOP) for 3 s each mid-run, and with the machine loaded by busy processes.
+No assertion here is timed: the pauses and the load only change how long a run takes."""
 
 from __future__ import annotations
 
@@ -87,10 +88,12 @@ def _assert_same(run: Path, reference: Path) -> None:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The quiet run on the in-process bus."""
+    """The quiet run on the in-process bus: synchronous, no thread and no process for the nodes."""
     out = tmp_path_factory.mktemp("lockstep") / "virtual"
     _finish(_bench(out, "virtual"))
     s = _summary(out)
+    assert s["node_runner"] == "switchboard"
+    assert all(p["pid"] is None for p in s["processes"].values())
     assert s["frames"]["missed_steps"] == 0 and s["steps"] == 1001
     # the 5 MN step went out with the LoadCmd right after the first feedback at >= 40 mm
     loads = [DB.decode(DB.frame_id("LoadCmd"), p).signals for p in _streams(out)["LoadCmd"]]
@@ -107,6 +110,7 @@ def test_zenoh_three_processes_give_the_frames_and_figures_of_the_in_process_run
 ) -> None:
     out = tmp_path / "zenoh"
     _finish(_bench(out, "zenoh"))
+    assert _summary(out)["node_runner"] == "processes"
     _assert_same(out, reference)
 
 
