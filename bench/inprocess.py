@@ -64,6 +64,9 @@ class Port:
     inbox: deque[can.Message] = field(default_factory=deque)
 
 
+Route = tuple[tuple[Port, Callable[[can.Message], None]], ...]  # who gets a frame, and how
+
+
 class Switchboard:
     """Delivers every frame sent by function call, in a deterministic order (see the module)."""
 
@@ -73,7 +76,7 @@ class Switchboard:
         self.ports: list[Port] = []
         self.delivered = 0
         self._fifo: deque[tuple[Port | None, can.Message]] = deque()
-        self._routes: dict[int, tuple[Port, ...]] = {}
+        self._routes: dict[int, Route] = {}
         self.tap = can.interfaces.virtual.VirtualBus(channel=channel)
 
     def attach(self, port: Port) -> Port:
@@ -81,40 +84,57 @@ class Switchboard:
         self._routes.clear()
         return port
 
+    def set_handler(self, name: str, handler: Callable[[can.Message], None]) -> None:
+        """Frames for port ``name`` go to ``handler`` (the bench's frame handler)."""
+        for port in self.ports:
+            if port.name == name:
+                port.handler = handler
+        self._routes.clear()
+
     def post(self, sender: Port | None, msg: can.Message) -> None:
         """A frame sent by ``sender`` (None: from the tap); delivered by :meth:`run`."""
         if sender is not None and sender.own:
             msg.is_rx = False
         self._fifo.append((sender, msg))
 
-    def _route(self, frame_id: int) -> tuple[Port, ...]:
-        ports = tuple(p for p in self.ports if p.receives is None or frame_id in p.receives)
-        self._routes[frame_id] = ports
-        return ports
+    def _route(self, frame_id: int) -> Route:
+        """Who gets a frame of ``frame_id``, in attach order, and the call that hands it over."""
+        route = tuple(
+            (p, self._receiver(p))
+            for p in self.ports
+            if p.receives is None or frame_id in p.receives
+        )
+        self._routes[frame_id] = route
+        return route
+
+    def _receiver(self, port: Port) -> Callable[[can.Message], None]:
+        if port.handler is not None:
+            return port.handler
+        if port.node is not None:
+            return port.node.deliver
+        return port.inbox.append
 
     def run(self) -> int:
         """Deliver until nothing is left to deliver (quiescent); returns the frames delivered."""
         fifo = self._fifo
+        if not fifo:
+            return 0
+        popleft = fifo.popleft
         routes = self._routes
         tap = self.tap
+        tapped = len(tap.channel) > 1  # someone else listens on the run's channel
         n = 0
         while fifo:
-            sender, msg = fifo.popleft()
+            sender, msg = popleft()
             n += 1
-            if sender is not None and len(tap.channel) > 1:  # someone else listens on the channel
+            if tapped and sender is not None:
                 tap.send(msg)
-            ports = routes.get(msg.arbitration_id)
-            if ports is None:
-                ports = self._route(msg.arbitration_id)
-            for port in ports:
-                if port is sender and not port.own:
-                    continue
-                if port.handler is not None:
-                    port.handler(msg)
-                elif port.node is not None:
-                    port.node.deliver(msg, self.now_s)
-                else:
-                    port.inbox.append(msg)
+            route = routes.get(msg.arbitration_id)
+            if route is None:
+                route = self._route(msg.arbitration_id)
+            for port, receive in route:
+                if port.own or port is not sender:
+                    receive(msg)
         self.delivered += n
         return n
 
@@ -147,16 +167,18 @@ class SwitchboardBus(can.BusABC):
         self.board = board
         self.port = port
         self.channel_info = f"in-process switchboard {board.channel!r} ({port.name})"
+        self._channel = board.channel
+        self._own = port.own
+        self._append = board._fifo.append
         super().__init__(channel=board.channel, **kwargs)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._check_open()
-        msg.channel = self.board.channel
-        self.board.post(self.port, msg)
-
-    def _check_open(self) -> None:
         if self._is_shutdown:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
+        msg.channel = self._channel
+        if self._own:
+            msg.is_rx = False
+        self._append((self.port, msg))
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         inbox = self.port.inbox
@@ -170,6 +192,7 @@ class SyncNode(nodes_mod.Node):
 
     def __init__(
         self,
+        board: Switchboard,
         logic: SyncNodeLogic,
         bus: can.BusABC,
         argv: list[str],
@@ -186,15 +209,18 @@ class SyncNode(nodes_mod.Node):
         self.error: BaseException | None = None
         self._close = close
         self._send = bus.send
+        self._on_frame = logic.on_frame
+        self._board = board
 
     def start(self) -> None:
         self.idle(0.0)
 
-    def deliver(self, msg: can.Message, now_s: float) -> None:
+    def deliver(self, msg: can.Message) -> None:
+        """``msg`` to the node, at the switchboard's simulated time; what it answers is sent."""
         if self.returncode is not None:
             return
         try:
-            out = self.logic.on_frame(msg, now_s)
+            out = self._on_frame(msg, self._board.now_s)
         except Exception as err:  # the node's death, as a thread's that raises
             self._die(err)
             return
@@ -258,7 +284,7 @@ def attach_node(
     table if ``spec`` names one (as :func:`protocol.bus.open_bus` wraps any bus)."""
     port = board.attach(Port(logic.name, frozenset(logic.receives)))
     bus = bus_mod.with_faults(SwitchboardBus(board, port), spec, role=logic.name)
-    port.node = SyncNode(logic, bus, argv, exit_on_stop=exit_on_stop, close=close)
+    port.node = SyncNode(board, logic, bus, argv, exit_on_stop=exit_on_stop, close=close)
     return port.node
 
 

@@ -8,10 +8,15 @@ latest feedback of a step before k, so identically in every run), the operator s
   (:meth:`bench.evidence.Evidence.step_over`). ``BenchSync(k+1)`` says ``Run`` when the bench has
   ``ThrustCmd(k)`` (the rig applies it, waiting for it if needed) and ``RunNoCommand`` when it is
   proven lost or cannot come. While it waits, the bench repeats its heartbeat once per period
-  (timing only). The wall clock only guards liveness: a step not over after ``peer_timeout_s``
-  ends the run as an ``error`` that names who did not answer.
+  (timing only). Only liveness is guarded by time: a step not over after ``peer_timeout_s`` ends
+  the run as an ``error`` that names who did not answer.
 - **realtime**: until the next multiple of the period on the wall clock; the latency of every
   command and the jitter of every sync are measured.
+
+How the bench waits is a subclass's: :class:`bench.wall_loop.WallClockLoop` receives from a bus
+whose nodes answer in their own time (processes, threads, a real rig; liveness on the wall clock),
+:class:`bench.sync_loop.SyncLoop` runs the in-process switchboard until it is quiescent (lockstep
+in one thread; liveness in simulated time).
 """
 
 from __future__ import annotations
@@ -54,7 +59,8 @@ class Clock:
 
 
 class BenchLoop:
-    """Drives one run on ``bus``; frames go through ``recorder`` and into ``evidence``."""
+    """Drives one run on ``bus``; frames go through ``recorder`` and into ``evidence``. The
+    waiting is a subclass's (see the module docstring)."""
 
     def __init__(
         self,
@@ -118,22 +124,6 @@ class BenchLoop:
             },
         )
 
-    def pump(
-        self, until: float, done: Callable[[], bool] | None = None, repeat_heartbeat: bool = False
-    ) -> None:
-        """Receive frames until wall time ``until`` (perf_counter) or ``done()``."""
-        while not (done is not None and done()):
-            now = time.perf_counter()
-            if now >= until:
-                return
-            if repeat_heartbeat and now - self._last_hb_sent >= self.scenario.period_s:
-                self.heartbeat("Running")  # a waiting bench repeats its status: timing only
-            msg = self.bus.recv(timeout=min(until - now, 0.05))
-            if msg is None:
-                self.check_nodes()
-                continue
-            self.on_frame(msg)
-
     def on_frame(self, msg: can.Message) -> None:
         decoded = self.recorder.frame(msg)
         if getattr(msg, "is_rx", True) is not False:
@@ -183,49 +173,6 @@ class BenchLoop:
 
     def dead(self, name: str) -> bool:
         return any(d.node == name for d in self.deaths)
-
-    # -- start-up -----------------------------------------------------------------------------
-
-    def listen_for_other_bench(self) -> None:
-        """Before sending anything: a bench heartbeat on the channel means another run is on it."""
-        deadline = time.perf_counter() + LISTEN_S
-        self.pump(deadline, lambda: self.ev.foreign_bench)
-        if self.ev.foreign_bench:
-            raise RunAbortError(
-                "error",
-                f"another bench is running on the bus {self.channel!r} "
-                "(its heartbeat was heard before this run sent anything); this run "
-                "refuses, so that one goes on undisturbed: use another channel",
-            )
-
-    def wait_for_peers(
-        self, wanted: set[str], timeout_s: float, ready: Callable[[], str | None] | None = None
-    ) -> None:
-        """Until each of ``wanted`` sent a heartbeat (and ``ready()`` says nothing is missing)."""
-        deadline = time.perf_counter() + timeout_s
-        missing: list[str] = sorted(wanted)
-        while time.perf_counter() < deadline:
-            self.heartbeat("Ready")
-            known = wanted <= set(self.ev.peers)  # then listen the whole 0.1 s (preflight)
-            self.pump(
-                time.perf_counter() + 0.1, None if known else (lambda: wanted <= set(self.ev.peers))
-            )
-            self.check_nodes()
-            if self.ev.foreign_bench:
-                raise RunAbortError("error", f"another bench started on the bus {self.channel!r}")
-            if self.deaths:
-                raise RunAbortError(*self.problems[0])
-            missing = [f"a heartbeat of the {n}" for n in sorted(wanted - set(self.ev.peers))]
-            if not missing and ready is not None:
-                why = ready()
-                missing = [why] if why else []
-            if not missing:
-                return
-        raise RunAbortError(
-            "error",
-            f"start-up: still missing {'; '.join(missing)} after "
-            f"{timeout_s:g} s (--startup-timeout-s)",
-        )
 
     # -- the run ------------------------------------------------------------------------------
 
@@ -305,12 +252,7 @@ class BenchLoop:
         )
         self.heartbeat("Running")
         if realtime:
-            # the command first; then the recorder's batch in the slack of the period
-            end = self.clock.t0 + t_s + s.period_s
-            self.pump(end, lambda: ev.last_thrust_step >= k)
-            self.recorder.step_done(k)
-            self.pump(end)
-            self._check_silence()
+            self._wait_realtime(k, self.clock.t0 + t_s + s.period_s)
         else:
             self._wait_lockstep(k)
             self.recorder.step_done(k)
@@ -323,72 +265,41 @@ class BenchLoop:
             self.recorder.event(step, text, level)
         ev.events.clear()
 
+    # -- how the bench waits (bench.wall_loop: the wall clock; bench.sync_loop: in-process) ---
+
+    def listen_for_other_bench(self) -> None:
+        """Before sending anything: a bench heartbeat on the channel means another run is on it."""
+        raise NotImplementedError
+
+    def wait_for_peers(
+        self, wanted: set[str], timeout_s: float, ready: Callable[[], str | None] | None = None
+    ) -> None:
+        """Until each of ``wanted`` sent a heartbeat (and ``ready()`` says nothing is missing)."""
+        raise NotImplementedError
+
     def _wait_lockstep(self, k: int) -> None:
-        """Until step ``k`` is over. Liveness only: a waiting peer silent for ``peer_timeout_s``
-        (a silent controller is the DUT's failure; the bench runs on so the rig's interlock
-        shows), or peers that keep talking without ever finishing the step (an error)."""
-        started = time.perf_counter()
-        timeout = self.peer_timeout_s
-        while True:
-            now = time.perf_counter()
-            self.pump(
-                max(started + timeout, now + 0.1),
-                lambda: self.ev.step_over(k),
-                repeat_heartbeat=True,
-            )
-            self.check_nodes()
-            if self.ev.step_over(k):
-                return
-            now = time.perf_counter()
-            waiting = [w for w in self.ev.waiting_for(k) if w in ("rig", "controller")]
-            silence = {w: now - self.ev.heard_at.get(w, started) for w in waiting}
-            silent = [w for w, s in silence.items() if s >= timeout]
-            if silent == ["controller"]:
-                self.ev.controller_gone = True
-                text = (
-                    f"the controller stopped answering at step {k}: no frame for "
-                    f"{timeout:g} s (--peer-timeout-s)"
-                )
-                self._dut_lost(text)
-                self.recorder.event(k, text, "ERROR")
-                return
-            talking = all(s < 2 * self.scenario.period_s + 0.1 for s in silence.values())
-            if silent or (now - started >= timeout and talking):
-                raise RunAbortError("error", self._silence_text(k, started))
+        """Until step ``k`` is over (or its liveness guard ends the run)."""
+        raise NotImplementedError
 
-    def _silence_text(self, k: int, started: float) -> str:
-        now = time.perf_counter()
-        parts = []
-        for who in self.ev.waiting_for(k):
-            heard = self.ev.heard_at.get(who)
-            last = "never heard" if heard is None else f"last frame {now - heard:.1f} s ago"
-            parts.append(f"{who} ({last})")
-        return (
-            f"no answer to step {k} within {self.peer_timeout_s:g} s (--peer-timeout-s) "
-            f"from: {', '.join(parts)}"
-        )
-
-    def _check_silence(self) -> None:
-        now = time.perf_counter()
-        for node in ("rig", "controller"):
-            heard = self.ev.heard_at.get(node)
-            if heard is not None and now - heard > self.peer_timeout_s and not self.dead(node):
-                raise RunAbortError(
-                    "error",
-                    f"the {node} is silent for {now - heard:.1f} s "
-                    f"(--peer-timeout-s {self.peer_timeout_s:g})",
-                )
+    def _wait_realtime(self, k: int, end: float) -> None:
+        """Realtime: the frames of step ``k`` until wall time ``end`` (perf_counter)."""
+        raise NotImplementedError
 
     def wait_last_answers(self) -> None:
-        """Realtime: the answers to the last step, within one period (timing only)."""
-        self.pump(time.perf_counter() + self.scenario.period_s)
+        """The answers to the last step."""
 
     def stop(self) -> None:
         """BenchSync Stop, then let the nodes exit (they do on Stop)."""
         self._send_stop()
-        deadline = time.perf_counter() + 3.0
-        while time.perf_counter() < deadline and any(n.poll() is None for n in self.nodes):
-            self.pump(time.perf_counter() + 0.05)
+
+    def _refuse_foreign_bench(self) -> None:
+        if self.ev.foreign_bench:
+            raise RunAbortError(
+                "error",
+                f"another bench is running on the bus {self.channel!r} "
+                "(its heartbeat was heard before this run sent anything); this run "
+                "refuses, so that one goes on undisturbed: use another channel",
+            )
 
     def _send_stop(self) -> None:
         self.stopping = True

@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import math
 import os
 import signal
 import sys
@@ -24,7 +23,6 @@ import time
 import traceback
 import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,75 +38,31 @@ from bench.metrics import SETTLE_BAND_MM, SITE_TOLERANCE_MM
 from bench.provenance import provenance
 from bench.recorder import Recorder
 from bench.rigfile import load_bounds
+from bench.run_options import CONTROLLERS, MODES, RIGS, RunOptions
 from bench.run_results import RunResult
 from bench.scenario import Scenario
 from bench.summary import with_outcome
 from bench.sync_loop import SyncLoop
+from bench.wall_loop import WallClockLoop
 from protocol import bus as bus_mod
 from protocol import codec
 from protocol.errors import ConfigError
 
-__all__ = ["BenchRun", "RunAbortError", "RunOptions", "RunResult", "Terminated", "run_scenario"]
+__all__ = [
+    "CONTROLLERS",
+    "MODES",
+    "RIGS",
+    "BenchRun",
+    "RunAbortError",
+    "RunOptions",
+    "RunResult",
+    "Terminated",
+    "run_scenario",
+]
 
 LOG = logging.getLogger(__name__)
 
-CONTROLLERS = ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited", "pid")
-MODES = ("lockstep", "realtime")
-RIGS = ("emulated", "external")
 START_TOLERANCE_MM = 0.5  # --rig external: how far from the scenario's start the rig may be
-
-
-@dataclass(frozen=True)
-class RunOptions:
-    """How to run a scenario (the ``bench run`` options)."""
-
-    controller: str = "lugre"
-    rig: str = "emulated"
-    bus: str = "virtual"
-    mode: str = "lockstep"
-    out: Path | None = None
-    seed: int = 0
-    arm: bool = False
-    record_rrd: bool = True
-    peer_timeout_s: float = 10.0
-    startup_timeout_s: float = 60.0
-    command_latency_s: float = 0.0
-    progress: bool = False
-    overwrite: bool = False
-    #: lockstep on ``virtual`` with the nodes in threads instead of the synchronous switchboard
-    #: (what the in-process bus did before it; the baseline of benchmarks/bench_run.py)
-    node_threads: bool = False
-
-    def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ConfigError(f"--mode {self.mode!r} is not one of {list(MODES)}")
-        if self.rig not in RIGS:
-            raise ConfigError(f"--rig {self.rig!r} is not one of {list(RIGS)}")
-        if self.controller not in (*CONTROLLERS, "external") and ":" not in self.controller:
-            raise ConfigError(
-                f"--controller {self.controller!r} is not one of "
-                f"{[*CONTROLLERS, 'external']} or module:Class"
-            )
-        for name in ("peer_timeout_s", "startup_timeout_s"):
-            value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, int | float)
-                or not math.isfinite(value)
-                or not 0 < value <= 3600
-            ):
-                raise ConfigError(
-                    f"--{name.replace('_', '-')} {value!r}: expected seconds in (0, 3600]"
-                )
-        if not (math.isfinite(self.command_latency_s) and 0 <= self.command_latency_s <= 10):
-            raise ConfigError(
-                f"--latency-s {self.command_latency_s!r}: expected seconds in [0, 10]"
-            )
-        if bus_mod.is_real_interface(self.bus) and not self.arm:  # also rejects a bad spec
-            raise ConfigError(
-                f"--bus {self.bus} is a real CAN interface: nothing is sent to it without --arm "
-                "(pass --arm once the rig is ready; in pytest, --hil-arm)"
-            )
 
 
 class Terminated(BaseException):
@@ -322,7 +276,7 @@ class BenchRun:
                 channel=channel,
             )
         else:
-            self.loop = BenchLoop(
+            self.loop = WallClockLoop(
                 s,
                 self.bus,
                 self.recorder,

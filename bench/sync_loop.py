@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Any
 
 import can
 
@@ -52,9 +51,7 @@ class SyncLoop(BenchLoop):
         self.board = board
         self._stamp = self._now = self._simulated
         self.idle_rounds = 0  # in the whole run
-        for port in board.ports:
-            if port.name == "bench":
-                port.handler = self.on_frame
+        board.set_handler("bench", self.on_frame)
 
     def _simulated(self) -> float:
         return self.board.now_s
@@ -87,13 +84,7 @@ class SyncLoop(BenchLoop):
 
     def listen_for_other_bench(self) -> None:
         self._settle()
-        if self.ev.foreign_bench:
-            raise RunAbortError(
-                "error",
-                f"another bench is running on the bus {self.channel!r} "
-                "(its heartbeat was heard before this run sent anything); this run "
-                "refuses, so that one goes on undisturbed: use another channel",
-            )
+        self._refuse_foreign_bench()
 
     def wait_for_peers(
         self, wanted: set[str], timeout_s: float, ready: Callable[[], str | None] | None = None
@@ -169,7 +160,4 @@ class SyncLoop(BenchLoop):
     def stop(self) -> None:
         """BenchSync Stop; the nodes that exit on it are done once it is delivered."""
         self._send_stop()
-        self._settle()
-
-    def pump(self, *args: Any, **kwargs: Any) -> None:
         self._settle()

@@ -1,32 +1,31 @@
-"""Speed and timing of a whole ``bench run exp1``: zenoh (three processes) beside virtual (one).
+"""Speed and timing of a whole ``bench run exp1``: in-process (one thread) beside threads and zenoh.
 
     python benchmarks/bench_run.py [--repeat 3] [--realtime-s 20] [--no-realtime] [--no-profile]
 
 Method (every figure beside a baseline measured in this same run, ratios quoted):
-- lockstep, ``--repeat`` times each, interleaved, median reported: exp1 over ``zenoh:bm_<random>``
-  (bench, rig emulator and controller as three OS processes) and over ``virtual`` (all in this
-  process), each with the rerun recording and without it (``record_rrd=False``: the CAN log, the
-  decoding and the metrics stay, only ``run.rrd`` goes). Wall time is ``summary.wall_s`` (start
-  of the nodes to the last file closed); the real-time factor is ``summary.realtime_factor``
+- lockstep, ``--repeat`` times each, interleaved, median reported: exp1 (controller lugre-tuned)
+  on ``virtual`` with the synchronous switchboard (bench, rig and controller in one thread, frames
+  handed over by function call), with the rerun recording and without it (``record_rrd=False``:
+  the CAN log, the decoding and the metrics stay, only ``run.rrd`` goes); the baseline: the same
+  on ``virtual`` with the nodes in threads (``RunOptions(node_threads=True)``, python-can's virtual
+  bus between three threads); and over ``zenoh:bm_<random>`` (bench, rig emulator and controller
+  as three OS processes) with and without the recording. Wall time is ``summary.wall_s`` (start of
+  the nodes to the last file closed); the real-time factor is ``summary.realtime_factor``
   (simulated time over the wall time of the step loop, start-up excluded).
-- the previous codec: the virtual rrd case once more with ``protocol.codec``'s names pointed at
-  ``benchmarks/baseline/codec_legacy.py`` (cantools per frame, ``crccheck`` CRC) for the run's
-  duration: the whole-run effect of the compiled codec (in-process only; over zenoh the nodes are
-  other processes).
-- recorder cost, two ways: (a) the wall and loop times with rrd over those without (medians;
-  noisy on a loaded machine); (b) the time spent inside the recorder's calls (``frame``,
-  ``step_done``, ``derived``, ``event`` in the step loop; its construction and ``close`` apart,
-  as a fixed cost), timed around each call in the bench's process, as a share of the loop's wall
-  time: for the whole recorder (CAN log, decoding, series, rerun) and for its rerun part (the
-  rrd run's figure minus the no-rrd run's). On the virtual bus the nodes' threads share the GIL,
-  so a call's time can include theirs: (b) is an upper bound there.
-- realtime: one run of exp1 shortened to ``--realtime-s`` seconds over zenoh and over virtual;
-  p50 / p99 / max of the sync jitter (BenchSync sent vs its 80 ms slot) and of the command latency
-  (BenchSync(k) sent to ThrustCmd(k) received), from ``summary.timing``.
-- when the virtual run misses its target: a cProfile of one virtual run without the recorder,
-  every thread (bench, rig, controller) profiled and merged, top entries by tottime.
-Targets: >= 100x real time over zenoh, >= 1000x over virtual, the recorder (rerun) adding
-<= 5 % to the step loop, realtime p99 sync jitter and command latency <= 2 ms.
+- recorder cost: the time spent inside the recorder's calls (``frame``, ``step_done``,
+  ``derived``, ``event`` in the step loop; its construction and ``close`` apart, as a fixed cost),
+  timed around each call in the bench's process, as a share of the loop's wall time: the whole
+  recorder (CAN log, decoding, series, rerun) and its rerun part (the rrd run's figure minus the
+  no-rrd run's); beside it the loop times with and without rrd. In one thread the timed figure is
+  exact; with threads a call's time can include theirs.
+- realtime: one run of exp1 shortened to ``--realtime-s`` seconds over zenoh and over virtual
+  (threads: realtime keeps them); p50 / p99 / max of the sync jitter (BenchSync sent vs its 80 ms
+  slot) and of the command latency (BenchSync(k) sent to ThrustCmd(k) received).
+- a cProfile of one synchronous in-process run without the recorder (one thread: the profile is
+  the whole run), top entries by tottime and the project's functions by cumulative time.
+Targets: >= 1000x real time in-process with the recorder (aim 2000x), >= 100x over zenoh, the
+recorder (rerun) adding <= 5 % to the step loop, realtime p99 sync jitter and command latency
+<= 2 ms.
 """
 
 from __future__ import annotations
@@ -36,16 +35,13 @@ import os
 os.environ["CI"] = "1"  # before anything imports rerun
 
 import argparse
-import contextlib
 import cProfile
 import dataclasses
-import importlib
 import io
 import pstats
 import statistics
 import sys
 import tempfile
-import threading
 import time
 import uuid
 from collections.abc import Callable
@@ -57,15 +53,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench import recorder as recorder_mod
 from bench.runner import RunOptions, run_scenario
 from bench.scenario import Scenario, load_scenario
-from protocol import codec
 
 TARGET_RTF_ZENOH = 100.0
 TARGET_RTF_VIRTUAL = 1000.0
 TARGET_RECORDER_PCT = 5.0
 RECORDER_CALLS = ("__init__", "frame", "step_done", "derived", "event", "close")
 TARGET_P99_MS = 2.0
-LOOP_FUNCTIONS = ("main", "run", "execute", "run_scenario", "_step", "_pump", "wrapper")
-WAIT_FUNCTIONS = ("<method 'acquire' of '_thread.lock' objects>", "<built-in method time.sleep>")
+LOOP_FUNCTIONS = frozenset(
+    {"main", "run", "execute", "run_scenario", "_run", "_step", "_wait_lockstep", "_settle"}
+)
+CONTROLLER = "lugre-tuned"  # holds exp1 on the lab rig: every run passes
 
 
 def _met(ok: bool) -> str:
@@ -102,24 +99,6 @@ class _RecorderClock:
         return timed
 
 
-CODEC_NAMES = ("load", "ProtocolDatabase", "Transmitter", "Receiver", "Decoded", "ReceiveStats")
-
-
-class _PreviousCodec:
-    """``protocol.codec``'s public names pointed at the previous codec, while installed."""
-
-    def __enter__(self) -> None:
-        sys.path.insert(0, str(Path(__file__).resolve().parent / "baseline"))
-        legacy = importlib.import_module("codec_legacy")
-        self._saved = {name: getattr(codec, name) for name in CODEC_NAMES}
-        for name in CODEC_NAMES:
-            setattr(codec, name, getattr(legacy, name))
-
-    def __exit__(self, *exc: object) -> None:
-        for name, value in self._saved.items():
-            setattr(codec, name, value)
-
-
 def _outcome(s: dict[str, Any]) -> str:
     return str(s.get("outcome", s.get("verdict")))
 
@@ -131,14 +110,16 @@ def _run(
     bus: str,
     mode: str = "lockstep",
     rrd: bool = True,
-    previous_codec: bool = False,
+    threads: bool = False,
 ) -> dict[str, Any]:
     if bus == "zenoh":
         bus = f"zenoh:bm_{uuid.uuid4().hex[:10]}"  # a channel of its own: no cross-talk
     out = tmp / uuid.uuid4().hex[:8]
-    codec_swap = _PreviousCodec() if previous_codec else contextlib.nullcontext()
-    with codec_swap, _RecorderClock() as clock:
-        result = run_scenario(scenario, RunOptions(bus=bus, mode=mode, out=out, record_rrd=rrd))
+    options = RunOptions(
+        controller=CONTROLLER, bus=bus, mode=mode, out=out, record_rrd=rrd, node_threads=threads
+    )
+    with _RecorderClock() as clock:
+        result = run_scenario(scenario, options)
     s = dict(result.summary)
     fixed = ("__init__", "close")
     s["recorder_fixed_s"] = sum(clock.seconds[k] for k in fixed)
@@ -152,12 +133,18 @@ def _run(
     return s
 
 
-CASES = {  # name: (bus, rrd, previous codec)
-    "zenoh (3 processes, rrd)": ("zenoh", True, False),
-    "zenoh, no rrd": ("zenoh", False, False),
-    "virtual (1 process, rrd)": ("virtual", True, False),
-    "virtual, no rrd": ("virtual", False, False),
-    "virtual, rrd, previous codec": ("virtual", True, True),
+SYNC, SYNC_NO_RRD, THREADS = (
+    "in-process, 1 thread, rrd",
+    "in-process, 1 thread, no rrd",
+    ("in-process, 3 threads, rrd"),
+)
+ZENOH, ZENOH_NO_RRD = "zenoh, 3 processes, rrd", "zenoh, 3 processes, no rrd"
+CASES = {  # name: (bus, rrd, node threads)
+    SYNC: ("virtual", True, False),
+    SYNC_NO_RRD: ("virtual", False, False),
+    THREADS: ("virtual", True, True),
+    ZENOH: ("zenoh", True, False),
+    ZENOH_NO_RRD: ("zenoh", False, False),
 }
 KEYS = ("wall_s", "loop_wall_s", "realtime_factor", "recorder_loop_s", "recorder_fixed_s")
 
@@ -165,8 +152,8 @@ KEYS = ("wall_s", "loop_wall_s", "realtime_factor", "recorder_loop_s", "recorder
 def lockstep(scenario: Scenario, tmp: Path, repeat: int) -> dict[str, dict[str, float]]:
     runs: dict[str, list[dict[str, Any]]] = {name: [] for name in CASES}
     for _ in range(repeat):  # interleaved, so that a slow moment of the machine hits every case
-        for name, (bus, rrd, previous) in CASES.items():
-            runs[name].append(_run(scenario, tmp, bus=bus, rrd=rrd, previous_codec=previous))
+        for name, (bus, rrd, threads) in CASES.items():
+            runs[name].append(_run(scenario, tmp, bus=bus, rrd=rrd, threads=threads))
     med: dict[str, dict[str, float]] = {}
     for name, summaries in runs.items():
         med[name] = {key: statistics.median(float(s[key]) for s in summaries) for key in KEYS}
@@ -174,50 +161,53 @@ def lockstep(scenario: Scenario, tmp: Path, repeat: int) -> dict[str, dict[str, 
             100.0 * s["recorder_loop_s"] / s["loop_wall_s"] for s in summaries
         )
         med[name]["final_error_mm"] = summaries[-1]["metrics"]["final_error_mm"]
+        med[name]["frames"] = summaries[-1]["frames"]["logged"]
     print(
-        f"lockstep: {scenario.name}, {scenario.duration_s:.0f} s simulated "
+        f"lockstep: {scenario.name} with {CONTROLLER}, {scenario.duration_s:.0f} s simulated "
         f"({scenario.steps + 1} steps), median of {repeat}; recorder = time inside the "
         "recorder's calls in the step loop (fixed: its start and close)"
     )
     print(
-        f"  {'case':28s} {'wall_s':>8s} {'loop_s':>8s} {'x real time':>12s} "
-        f"{'recorder':>9s} {'% of loop':>10s} {'fixed s':>8s} {'final e mm':>11s}"
+        f"  {'case':30s} {'wall_s':>8s} {'loop_s':>8s} {'x real time':>12s} "
+        f"{'recorder':>9s} {'% of loop':>10s} {'fixed s':>8s} {'frames':>7s} {'final e mm':>11s}"
     )
     for name, m in med.items():
         print(
-            f"  {name:28s} {m['wall_s']:8.3f} {m['loop_wall_s']:8.3f} "
+            f"  {name:30s} {m['wall_s']:8.3f} {m['loop_wall_s']:8.3f} "
             f"{m['realtime_factor']:12.1f} {m['recorder_loop_s']:9.3f} {m['loop_pct']:10.1f} "
-            f"{m['recorder_fixed_s']:8.3f} {m['final_error_mm']:11.5f}"
+            f"{m['recorder_fixed_s']:8.3f} {m['frames']:7.0f} {m['final_error_mm']:11.5f}"
         )
-    z, zb, v, vb, vp = med.values()
+    v, vb, t, z, zb = (med[n] for n in (SYNC, SYNC_NO_RRD, THREADS, ZENOH, ZENOH_NO_RRD))
+    steps = scenario.steps + 1
     print(
-        f"  ratio: virtual is {v['realtime_factor'] / z['realtime_factor']:.2f}x zenoh "
-        f"(loop, rrd); zenoh wall is {z['wall_s'] / v['wall_s']:.2f}x virtual wall; the "
-        f"compiled codec runs virtual {v['realtime_factor'] / vp['realtime_factor']:.2f}x "
-        "faster than the previous one"
+        f"  ratio (loop, rrd): one thread is {v['realtime_factor'] / t['realtime_factor']:.2f}x "
+        f"the threads and {v['realtime_factor'] / z['realtime_factor']:.2f}x zenoh; per step "
+        f"{v['loop_wall_s'] / steps * 1e6:.0f} us in one thread, "
+        f"{t['loop_wall_s'] / steps * 1e6:.0f} us with threads, "
+        f"{z['loop_wall_s'] / steps * 1e6:.0f} us over zenoh"
     )
     pct: dict[str, float] = {}
-    for bus, on, off in (("zenoh", z, zb), ("virtual", v, vb)):
+    for bus, on, off in (("zenoh", z, zb), ("one thread", v, vb)):
         wall = (on["wall_s"] / off["wall_s"] - 1.0) * 100.0
         loop = (on["loop_wall_s"] / off["loop_wall_s"] - 1.0) * 100.0
         pct[bus] = (on["recorder_loop_s"] - off["recorder_loop_s"]) / on["loop_wall_s"] * 100.0
         fixed = on["recorder_fixed_s"] - off["recorder_fixed_s"]
         print(
-            f"  rerun recording over {bus}: rrd vs no rrd {wall:+.1f} % wall, {loop:+.1f} % "
+            f"  rerun recording, {bus}: rrd vs no rrd {wall:+.1f} % wall, {loop:+.1f} % "
             f"loop; timed {pct[bus]:.1f} % of the loop, plus {fixed:.3f} s to start and "
             f"close; the whole recorder {on['loop_pct']:.1f} % of the loop"
         )
     print(
-        f"  target >= {TARGET_RTF_ZENOH:.0f}x over zenoh   : x{z['realtime_factor']:.1f}  "
-        f"{_met(z['realtime_factor'] >= TARGET_RTF_ZENOH)}"
+        f"  target >= {TARGET_RTF_VIRTUAL:.0f}x in-process, rrd: x{v['realtime_factor']:.1f}  "
+        f"{_met(v['realtime_factor'] >= TARGET_RTF_VIRTUAL)}"
     )
     print(
-        f"  target >= {TARGET_RTF_VIRTUAL:.0f}x over virtual: x{v['realtime_factor']:.1f}  "
-        f"{_met(v['realtime_factor'] >= TARGET_RTF_VIRTUAL)}"
+        f"  target >= {TARGET_RTF_ZENOH:.0f}x over zenoh, rrd: x{z['realtime_factor']:.1f}  "
+        f"{_met(z['realtime_factor'] >= TARGET_RTF_ZENOH)}"
     )
     for bus, share in pct.items():
         print(
-            f"  target rerun recording <= {TARGET_RECORDER_PCT:.0f} % of the loop over {bus}: "
+            f"  target rerun recording <= {TARGET_RECORDER_PCT:.0f} % of the loop, {bus}: "
             f"{share:.1f} %  {_met(share <= TARGET_RECORDER_PCT)}"
         )
     med["_recorder_pct"] = {"wall": max(pct.values())}
@@ -228,7 +218,7 @@ def realtime(scenario: Scenario, tmp: Path, duration_s: float) -> dict[str, dict
     short = dataclasses.replace(scenario, duration_s=duration_s)
     out = {
         "zenoh": _run(short, tmp, bus="zenoh", mode="realtime"),
-        "virtual": _run(short, tmp, bus="virtual", mode="realtime"),
+        "virtual": _run(short, tmp, bus="virtual", mode="realtime"),  # realtime: threads
     }
     print(
         f"realtime: {scenario.name} shortened to {duration_s:.0f} s ({short.steps + 1} steps "
@@ -256,84 +246,43 @@ def realtime(scenario: Scenario, tmp: Path, duration_s: float) -> dict[str, dict
     return out
 
 
-def _profiled(main: Callable[..., int], profiles: list[cProfile.Profile]) -> Callable[..., int]:
-    def wrapper(*args: Any, **kwargs: Any) -> int:
-        if threading.current_thread() is threading.main_thread():
-            return main(*args, **kwargs)  # e.g. the bench checking a node's inputs: not a node
-        prof = cProfile.Profile()
-        profiles.append(prof)
-        return prof.runcall(main, *args, **kwargs)
-
-    return wrapper
-
-
-def profile_virtual(scenario: Scenario, tmp: Path, top: int = 8) -> None:
-    """cProfile every thread of one virtual run without the recorder; print the top by tottime."""
-    import controller.cli
-    import rig_emulator.cli
-
-    profiles: list[cProfile.Profile] = []
-    saved = rig_emulator.cli.main, controller.cli.main
-    rig_emulator.cli.main = _profiled(saved[0], profiles)
-    controller.cli.main = _profiled(saved[1], profiles)
-    bench_prof = cProfile.Profile()
-    try:
-        bench_prof.enable()
-        s = run_scenario(
-            scenario, RunOptions(bus="virtual", out=tmp / "profile", record_rrd=False)
-        ).summary
-        bench_prof.disable()
-    finally:
-        rig_emulator.cli.main, controller.cli.main = saved
-    names = ["bench", "rig", "controller"]
-    print(
-        f"profile: virtual, no rrd, {s['loop_wall_s']:.2f} s loop under cProfile "
-        f"(x{s['realtime_factor']:.1f}); tottime summed over the 3 threads"
+def profile_inprocess(scenario: Scenario, tmp: Path, top: int = 12) -> None:
+    """cProfile one synchronous in-process run without the recorder; print where the time goes."""
+    prof = cProfile.Profile()
+    options = RunOptions(
+        controller=CONTROLLER, bus="virtual", out=tmp / "profile", record_rrd=False
     )
-    stats = pstats.Stats(bench_prof, stream=io.StringIO())
-    for prof in profiles:
-        stats.add(prof)
-    per_thread = [
-        float(pstats.Stats(p, stream=io.StringIO()).total_tt)  # type: ignore[attr-defined]
-        for p in [bench_prof, *profiles]
-    ]
+    prof.enable()
+    s = run_scenario(scenario, options).summary
+    prof.disable()
+    stats = pstats.Stats(prof, stream=io.StringIO())
+    total = float(stats.total_tt)  # type: ignore[attr-defined]
     print(
-        "  thread totals: "
-        + ", ".join(f"{n} {t:.2f} s" for n, t in zip(names, per_thread, strict=False))
+        f"profile: in-process, one thread, no rrd: {s['loop_wall_s']:.2f} s loop under cProfile "
+        f"(x{s['realtime_factor']:.1f}), {total:.2f} s profiled, "
+        f"{s['frames']['logged']} frames ({s['frames']['logged'] / (s['steps'] or 1):.1f} a step)"
     )
-    items = stats.stats.items()  # type: ignore[attr-defined]
-    waits = [(k, v) for k, v in items if k[2] in WAIT_FUNCTIONS]
-    work = [(k, v) for k, v in items if k[2] not in WAIT_FUNCTIONS]
-    wait_s = sum(v[2] for _, v in waits)
-    work_s = sum(v[2] for _, v in work)
-    print(
-        f"  blocked in lock waits: {wait_s:.2f} s; running Python/C code: {work_s:.2f} s "
-        f"(of {sum(per_thread):.2f} s thread time)"
-    )
-    for (_f, _l, func), v in waits:
-        callers = sorted(v[4].items(), key=lambda kv: kv[1][2], reverse=True)[:3]
-        text = ", ".join(f"{Path(c[0]).name}:{c[1]} {c[2]} {cv[2]:.2f} s" for c, cv in callers)
-        print(f"    {func}: {v[2]:.2f} s, from {text}")
-    print(f"  top {top} by tottime, waits excluded:")
-    print(f"  {'tottime s':>9s} {'calls':>9s}  function")
+    items = list(stats.stats.items())  # type: ignore[attr-defined]
+    print(f"  top {top} by tottime:")
+    print(f"  {'tottime s':>9s} {'share':>6s} {'calls':>9s}  function")
     for (file, line, func), (_cc, nc, tt, _ct, _callers) in sorted(
-        work, key=lambda kv: kv[1][2], reverse=True
+        items, key=lambda kv: kv[1][2], reverse=True
     )[:top]:
         where = f"{Path(file).name}:{line}" if line else file
-        print(f"  {tt:9.3f} {nc:9d}  {func} ({where})")
+        print(f"  {tt:9.3f} {100 * tt / total:5.1f}% {nc:9d}  {func} ({where})")
     repo = str(Path(__file__).resolve().parents[1])
     mine = [
         (k, v)
-        for k, v in work
+        for k, v in items
         if k[0].startswith(repo) and "/benchmarks/" not in k[0] and k[2] not in LOOP_FUNCTIONS
     ]
-    print(f"  top {top} project functions by cumulative time (loops and waits excluded):")
-    print(f"  {'cumtime s':>9s} {'calls':>9s}  function")
+    print(f"  top {top} project functions by cumulative time (the loops left out):")
+    print(f"  {'cumtime s':>9s} {'share':>6s} {'calls':>9s}  function")
     for (file, line, func), (_cc, nc, _tt, ct, _callers) in sorted(
         mine, key=lambda kv: kv[1][3], reverse=True
     )[:top]:
-        print(f"  {ct:9.3f} {nc:9d}  {func} ({Path(file).relative_to(repo)}:{line})")
-    print("  (python-can's virtual bus deep-copies every frame for every receiver: deepcopy)")
+        rel = Path(file).relative_to(repo)
+        print(f"  {ct:9.3f} {100 * ct / total:5.1f}% {nc:9d}  {func} ({rel}:{line})")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -360,12 +309,12 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_realtime:
             print()
             rt = realtime(scenario, tmp, args.realtime_s)
-        virtual_rtf = med["virtual (1 process, rrd)"]["realtime_factor"]
-        if not args.no_profile and virtual_rtf < TARGET_RTF_VIRTUAL:
+        virtual_rtf = med[SYNC]["realtime_factor"]
+        if not args.no_profile:
             print()
-            profile_virtual(scenario, tmp)
+            profile_inprocess(scenario, tmp)
     ok = (
-        med["zenoh (3 processes, rrd)"]["realtime_factor"] >= TARGET_RTF_ZENOH
+        med[ZENOH]["realtime_factor"] >= TARGET_RTF_ZENOH
         and virtual_rtf >= TARGET_RTF_VIRTUAL
         and med["_recorder_pct"]["wall"] <= TARGET_RECORDER_PCT
         and all(

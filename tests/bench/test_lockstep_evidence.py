@@ -118,7 +118,10 @@ def _node_pid(bench: subprocess.Popen[str], module: str, out: Path) -> int:
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         for child in psutil.Process(bench.pid).children(recursive=True):
-            with_module = module in child.cmdline()
+            try:
+                with_module = module in child.cmdline()
+            except psutil.Error:  # a short-lived child already gone (or a zombie not yet reaped)
+                continue
             log = out / "can.log"
             if with_module and log.exists() and log.stat().st_size > 30_000:  # under way
                 return child.pid

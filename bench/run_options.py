@@ -1,0 +1,67 @@
+"""The ``bench run`` options: :class:`RunOptions`, checked when made (one ConfigError line)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from protocol import bus as bus_mod
+from protocol.errors import ConfigError
+
+CONTROLLERS = ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited", "pid")
+MODES = ("lockstep", "realtime")
+RIGS = ("emulated", "external")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How to run a scenario (the ``bench run`` options)."""
+
+    controller: str = "lugre"
+    rig: str = "emulated"
+    bus: str = "virtual"
+    mode: str = "lockstep"
+    out: Path | None = None
+    seed: int = 0
+    arm: bool = False
+    record_rrd: bool = True
+    peer_timeout_s: float = 10.0
+    startup_timeout_s: float = 60.0
+    command_latency_s: float = 0.0
+    progress: bool = False
+    overwrite: bool = False
+    #: lockstep on ``virtual`` with the nodes in threads instead of the synchronous switchboard
+    #: (what the in-process bus did before it; the baseline of benchmarks/bench_run.py)
+    node_threads: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"--mode {self.mode!r} is not one of {list(MODES)}")
+        if self.rig not in RIGS:
+            raise ConfigError(f"--rig {self.rig!r} is not one of {list(RIGS)}")
+        if self.controller not in (*CONTROLLERS, "external") and ":" not in self.controller:
+            raise ConfigError(
+                f"--controller {self.controller!r} is not one of "
+                f"{[*CONTROLLERS, 'external']} or module:Class"
+            )
+        for name in ("peer_timeout_s", "startup_timeout_s"):
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not math.isfinite(value)
+                or not 0 < value <= 3600
+            ):
+                raise ConfigError(
+                    f"--{name.replace('_', '-')} {value!r}: expected seconds in (0, 3600]"
+                )
+        if not (math.isfinite(self.command_latency_s) and 0 <= self.command_latency_s <= 10):
+            raise ConfigError(
+                f"--latency-s {self.command_latency_s!r}: expected seconds in [0, 10]"
+            )
+        if bus_mod.is_real_interface(self.bus) and not self.arm:  # also rejects a bad spec
+            raise ConfigError(
+                f"--bus {self.bus} is a real CAN interface: nothing is sent to it without --arm "
+                "(pass --arm once the rig is ready; in pytest, --hil-arm)"
+            )
