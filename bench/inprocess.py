@@ -77,7 +77,12 @@ class Switchboard:
         self.delivered = 0
         self._fifo: deque[tuple[Port | None, can.Message]] = deque()
         self._routes: dict[int, Route] = {}
-        self.tap = can.interfaces.virtual.VirtualBus(channel=channel)
+        self.tap: can.interfaces.virtual.VirtualBus | None = None  # opened by open()
+
+    def open(self) -> None:
+        """Open the tap: a python-can ``virtual`` bus on the run's channel."""
+        if self.tap is None:
+            self.tap = can.interfaces.virtual.VirtualBus(channel=self.channel)
 
     def attach(self, port: Port) -> Port:
         self.ports.append(port)
@@ -122,13 +127,13 @@ class Switchboard:
         popleft = fifo.popleft
         routes = self._routes
         tap = self.tap
-        tapped = len(tap.channel) > 1  # someone else listens on the run's channel
+        tapped = tap is not None and len(tap.channel) > 1  # another bus on the run's channel
         n = 0
         while fifo:
             sender, msg = popleft()
             n += 1
             if tapped and sender is not None:
-                tap.send(msg)
+                tap.send(msg)  # type: ignore[union-attr]
             route = routes.get(msg.arbitration_id)
             if route is None:
                 route = self._route(msg.arbitration_id)
@@ -140,7 +145,7 @@ class Switchboard:
 
     def drain_tap(self) -> None:
         """Frames other buses of this process sent on the run's channel join the FIFO."""
-        while True:
+        while self.tap is not None:
             msg = self.tap.recv(0)
             if msg is None:
                 return
@@ -153,7 +158,8 @@ class Switchboard:
             node.idle(self.now_s)
 
     def shutdown(self) -> None:
-        self.tap.shutdown()
+        if self.tap is not None:
+            self.tap.shutdown()
 
 
 class SwitchboardBus(can.BusABC):
@@ -187,33 +193,48 @@ class SwitchboardBus(can.BusABC):
         return (inbox.popleft() if inbox else None), False
 
 
+@dataclass
+class Built:
+    """A node built from its command line: its logic, bus spec, whether it exits on a BenchSync
+    Stop, and what to close at the end (a user law's host process)."""
+
+    logic: SyncNodeLogic
+    bus_spec: str
+    exit_on_stop: bool
+    close: Callable[[], None] | None = None
+
+
 class SyncNode(nodes_mod.Node):
-    """A rig or controller driven by the switchboard (``poll()`` is None while it runs)."""
+    """A rig or controller driven by the switchboard (``poll()`` is None while it runs).
+
+    :meth:`start` builds it (``build()``, as its package's ``main`` would) and attaches it to the
+    switchboard behind its own bus; :meth:`stop` closes both.
+    """
 
     def __init__(
-        self,
-        board: Switchboard,
-        logic: SyncNodeLogic,
-        bus: can.BusABC,
-        argv: list[str],
-        *,
-        exit_on_stop: bool,
-        close: Callable[[], None] | None = None,
+        self, board: Switchboard, name: str, argv: list[str], build: Callable[[], Built]
     ) -> None:
-        self.name = logic.name
-        self.logic = logic
-        self.bus = bus
+        self.name = name
         self.argv = argv
-        self.exit_on_stop = exit_on_stop
         self.returncode: int | None = None
         self.error: BaseException | None = None
-        self._close = close
-        self._send = bus.send
-        self._on_frame = logic.on_frame
+        self.logic: SyncNodeLogic | None = None
+        self.bus: can.BusABC | None = None
+        self.exit_on_stop = False
+        self._build = build
         self._board = board
+        self._close: Callable[[], None] | None = None
 
     def start(self) -> None:
-        self.idle(0.0)
+        built = self._build()
+        self.logic, self.exit_on_stop, self._close = built.logic, built.exit_on_stop, built.close
+        board = self._board
+        port = board.attach(Port(self.name, frozenset(built.logic.receives), node=self))
+        # the run's fault table at the node's edge, as protocol.bus.open_bus wraps any bus
+        self.bus = bus_mod.with_faults(SwitchboardBus(board, port), built.bus_spec, role=self.name)
+        self._send = self.bus.send
+        self._on_frame = built.logic.on_frame
+        self.idle(board.now_s)
 
     def deliver(self, msg: can.Message) -> None:
         """``msg`` to the node, at the switchboard's simulated time; what it answers is sent."""
@@ -227,11 +248,11 @@ class SyncNode(nodes_mod.Node):
         send = self._send
         for m in out:
             send(m)
-        if self.exit_on_stop and self.logic.stopped:
+        if self.exit_on_stop and self.logic is not None and self.logic.stopped:
             self.returncode = 0
 
     def idle(self, now_s: float) -> None:
-        if self.returncode is not None:
+        if self.returncode is not None or self.logic is None:
             return
         try:
             out = self.logic.on_idle(now_s)
@@ -251,10 +272,11 @@ class SyncNode(nodes_mod.Node):
 
     def stop(self, timeout_s: float) -> int | None:
         """Close the node's bus and what the node owns (a user law's host process)."""
-        if self.returncode is None:
+        if self.returncode is None and self.logic is not None:
             self.returncode = 0
         try:
-            self.bus.shutdown()
+            if self.bus is not None:
+                self.bus.shutdown()
         finally:
             if self._close is not None:
                 close, self._close = self._close, None
@@ -269,23 +291,6 @@ def wall_clock_faults(faults: BusFaults) -> list[str]:
     ]
     why += [f"{n.node}: babble_message" for n in faults.nodes if n.babble_message]
     return why
-
-
-def attach_node(
-    board: Switchboard,
-    logic: SyncNodeLogic,
-    spec: str,
-    argv: list[str],
-    *,
-    exit_on_stop: bool,
-    close: Callable[[], None] | None = None,
-) -> SyncNode:
-    """``logic`` on ``board`` behind its own bus: a switchboard port, behind the run's fault
-    table if ``spec`` names one (as :func:`protocol.bus.open_bus` wraps any bus)."""
-    port = board.attach(Port(logic.name, frozenset(logic.receives)))
-    bus = bus_mod.with_faults(SwitchboardBus(board, port), spec, role=logic.name)
-    port.node = SyncNode(board, logic, bus, argv, exit_on_stop=exit_on_stop, close=close)
-    return port.node
 
 
 def bench_bus(

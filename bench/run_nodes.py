@@ -8,6 +8,7 @@ node) or the run asks for threads (:attr:`bench.runner.RunOptions.node_threads`)
 
 from __future__ import annotations
 
+import functools
 import importlib
 import shutil
 from dataclasses import dataclass
@@ -16,7 +17,7 @@ from typing import Any
 
 from bench import node_inputs
 from bench import nodes as nodes_mod
-from bench.inprocess import Switchboard, attach_node
+from bench.inprocess import Switchboard, SyncNode
 from bench.scenario import Scenario, faults_to_toml
 from bench.sync_nodes import BUILDERS
 from protocol import bus as bus_mod
@@ -119,18 +120,8 @@ def synchronous(bus_spec: str, options: Any, inputs: Inputs | None) -> bool:
 
 
 def sync_nodes(board: Switchboard, node_plans: list[Plan]) -> list[nodes_mod.Node]:
-    """Each node built from its command line and attached to ``board`` behind its own bus."""
-    made: list[nodes_mod.Node] = []
-    for _name, module, args in node_plans:
-        built = BUILDERS[module](args)
-        made.append(
-            attach_node(
-                board,
-                built.logic,
-                built.bus_spec,
-                args,
-                exit_on_stop=built.exit_on_stop,
-                close=built.close,
-            )
-        )
-    return made
+    """Each node for ``board``: built from its command line when started, behind its own bus."""
+    return [
+        SyncNode(board, name, args, functools.partial(BUILDERS[module], args))
+        for name, module, args in node_plans
+    ]

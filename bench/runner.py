@@ -232,6 +232,7 @@ class BenchRun:
         except ConfigError as err:  # the channel is taken: the run already there goes on
             raise RunAbortError("error", f"another run is on the bus: {err}") from err
         if self.board is not None:
+            self.board.open()
             self.bus = bench_bus(self.board, self._node_bus("bench"))
         else:
             self.bus = bus_mod.open_bus(

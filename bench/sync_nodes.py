@@ -10,21 +10,12 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import can
 
-from bench.inprocess import receives_ids
+from bench.inprocess import Built, receives_ids
 from protocol.errors import ConfigError
-
-
-@dataclass
-class Built:
-    logic: Any  # a SyncNodeLogic
-    bus_spec: str
-    exit_on_stop: bool
-    close: Callable[[], None] | None
 
 
 class _Adapter:
