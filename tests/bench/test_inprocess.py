@@ -151,6 +151,67 @@ def test_a_controller_that_raises_fails_the_run_and_a_rig_that_raises_is_an_erro
     assert rig.summary["processes"]["rig"]["exit_code"] == 1
 
 
+class _Mute:
+    """From BenchSync(``at_step``) on, the node ignores every sync and its frames (and, with
+    ``idle``, its idle repeats) go nowhere."""
+
+    def __init__(self, cls: type, at_step: int, *, idle: bool) -> None:
+        self.muted = False
+        self.at_step = at_step
+        self.on_frame = cls.on_frame
+        self.idle_name = "on_idle" if hasattr(cls, "on_idle") else "poll"
+        self.on_idle = getattr(cls, self.idle_name)
+        self.idle = idle
+
+    def install(self, m: pytest.MonkeyPatch, cls: type) -> None:
+        mute = self
+
+        def on_frame(node: Any, msg: can.Message, now_s: float) -> list[can.Message]:
+            if msg.arbitration_id == DB.frame_id("BenchSync"):
+                sig = DB.decode(msg.arbitration_id, msg.data).signals
+                mute.muted |= sig["SyncCommand"] != "Stop" and int(sig["Step"]) >= mute.at_step
+                if mute.muted:
+                    return []  # the sync never reached it
+            out: list[can.Message] = mute.on_frame(node, msg, now_s)
+            return [] if mute.muted else out
+
+        def on_idle(node: Any, now_s: float) -> list[can.Message]:
+            out: list[can.Message] = mute.on_idle(node, now_s)
+            return [] if mute.muted and mute.idle else out
+
+        m.setattr(cls, "on_frame", on_frame)
+        m.setattr(cls, self.idle_name, on_idle)
+
+
+def test_a_step_that_cannot_end_is_an_error_naming_who_is_waiting(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The rig swallows the syncs from step 10 on but keeps its idle repeats: both nodes talk,
+    neither finishes step 10; the idle rounds are bounded by --peer-timeout-s (simulated)."""
+    with monkeypatch.context() as m:
+        _Mute(RigNode, 10, idle=False).install(m, RigNode)
+        result = _run(tmp_path, "stuck", peer_timeout_s=2.0)
+    assert result.outcome == "error", result.summary["reasons"]
+    reason = result.summary["reasons"][0]
+    assert reason.startswith("no answer to step 10 within 2 s of simulated waiting"), reason
+    assert "from: rig (last frame" in reason
+    assert result.summary["steps"] == 10  # steps 0 to 9 ran
+
+
+def test_a_controller_silent_for_the_peer_timeout_fails_the_run_naming_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    with monkeypatch.context() as m:
+        _Mute(ControllerNode, 10, idle=True).install(m, ControllerNode)
+        result = _run(tmp_path, "silent", peer_timeout_s=2.0)
+    assert result.outcome == "fail", result.summary["reasons"]
+    assert any(
+        r.startswith("the controller stopped answering at step 10")
+        for r in result.summary["reasons"]
+    ), result.summary["reasons"]
+    assert result.summary["safety"]["safe_stop"]  # the rig's interlock caught the lost controller
+
+
 def test_a_python_can_notifier_on_the_runs_channel_sees_every_frame(tmp_path: Path) -> None:
     channel = f"tap_{uuid.uuid4().hex[:8]}"
     listener = can.Bus(interface="virtual", channel=channel)
