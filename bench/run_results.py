@@ -116,6 +116,8 @@ def final_summary(run: BenchRun, wall_s: float) -> dict[str, Any]:
             "steps": steps_run,
             "wall_s": round(wall_s, 4),
             "loop_wall_s": round(loop_wall, 4),
+            # CPU of the bench's process in the step loop (in-process runs: the nodes' too)
+            "loop_cpu_s": None if run.loop_cpu_s is None else round(run.loop_cpu_s, 4),
             "realtime_factor": round(sim_s / loop_wall, 2) if loop_wall > 0 else None,
             "metrics": metrics,
             **sections,

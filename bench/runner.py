@@ -115,6 +115,7 @@ class BenchRun:
         self.inputs: run_nodes.Inputs | None = None
         self.last_step = -1
         self.loop_wall_s: float | None = None
+        self.loop_cpu_s: float | None = None  # CPU time of this process in the step loop
         self.mesh: Any = None  # the run's private zenoh mesh (protocol.bus.make_run_mesh)
         self.bus_report: dict[str, Any] | None = None
 
@@ -298,11 +299,12 @@ class BenchRun:
             if fd is not None:
                 os.close(fd)
         self.loop.wait_for_peers({"rig", "controller"}, o.startup_timeout_s, self._preflight)
-        loop_started = time.perf_counter()
+        loop_started, cpu_started = time.perf_counter(), time.process_time()
         self.last_step = self.loop.run()
         if o.mode == "realtime":
             self.loop.wait_last_answers()
         self.loop_wall_s = time.perf_counter() - loop_started
+        self.loop_cpu_s = time.process_time() - cpu_started
 
     def _progress(self, k: int) -> None:
         self.last_step = k

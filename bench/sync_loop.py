@@ -115,6 +115,10 @@ class SyncLoop(BenchLoop):
 
     # -- the run ------------------------------------------------------------------------------
 
+    def _step(self, k: int) -> None:
+        super()._step(k)
+        self.clock.latency_ms.pop(k, None)  # no wall clock here: no command latency to report
+
     def _wait_lockstep(self, k: int) -> None:
         """Until step ``k`` is over; see the module docstring for the idle rounds."""
         self._settle()

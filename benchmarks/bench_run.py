@@ -39,6 +39,7 @@ import cProfile
 import dataclasses
 import io
 import pstats
+import resource
 import statistics
 import sys
 import tempfile
@@ -99,6 +100,13 @@ class _RecorderClock:
         return timed
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its children that ended (the node processes)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def _outcome(s: dict[str, Any]) -> str:
     return str(s.get("outcome", s.get("verdict")))
 
@@ -118,9 +126,11 @@ def _run(
     options = RunOptions(
         controller=CONTROLLER, bus=bus, mode=mode, out=out, record_rrd=rrd, node_threads=threads
     )
+    cpu0 = _cpu_s()
     with _RecorderClock() as clock:
         result = run_scenario(scenario, options)
     s = dict(result.summary)
+    s["cpu_s"] = _cpu_s() - cpu0  # the whole run: this process and the node processes
     fixed = ("__init__", "close")
     s["recorder_fixed_s"] = sum(clock.seconds[k] for k in fixed)
     s["recorder_loop_s"] = sum(v for k, v in clock.seconds.items() if k not in fixed)
@@ -146,7 +156,15 @@ CASES = {  # name: (bus, rrd, node threads)
     ZENOH: ("zenoh", True, False),
     ZENOH_NO_RRD: ("zenoh", False, False),
 }
-KEYS = ("wall_s", "loop_wall_s", "realtime_factor", "recorder_loop_s", "recorder_fixed_s")
+KEYS = (
+    "wall_s",
+    "loop_wall_s",
+    "realtime_factor",
+    "recorder_loop_s",
+    "recorder_fixed_s",
+    "loop_cpu_s",
+    "cpu_s",
+)
 
 
 def lockstep(scenario: Scenario, tmp: Path, repeat: int) -> dict[str, dict[str, float]]:
@@ -177,8 +195,24 @@ def lockstep(scenario: Scenario, tmp: Path, repeat: int) -> dict[str, dict[str, 
             f"{m['realtime_factor']:12.1f} {m['recorder_loop_s']:9.3f} {m['loop_pct']:10.1f} "
             f"{m['recorder_fixed_s']:8.3f} {m['frames']:7.0f} {m['final_error_mm']:11.5f}"
         )
+    sim_s = scenario.steps * scenario.period_s
+    print(
+        "  CPU time (machine load aside): loop = the bench process in the step loop (in-process:"
+        " the nodes too); run = the whole run, node processes included"
+    )
+    print(f"  {'case':30s} {'loop cpu s':>10s} {'x per CPU s':>12s} {'run cpu s':>10s}")
+    for name, m in med.items():
+        per_cpu = (
+            f"{sim_s / m['loop_cpu_s']:12.1f}" if name.startswith("in-process") else (f"{'-':>12s}")
+        )
+        print(f"  {name:30s} {m['loop_cpu_s']:10.3f} {per_cpu} {m['cpu_s']:10.3f}")
     v, vb, t, z, zb = (med[n] for n in (SYNC, SYNC_NO_RRD, THREADS, ZENOH, ZENOH_NO_RRD))
     steps = scenario.steps + 1
+    print(
+        f"  ratio (loop CPU, rrd): one thread needs {v['loop_cpu_s'] / t['loop_cpu_s']:.2f}x the "
+        f"CPU of the threads: {v['loop_cpu_s'] / steps * 1e6:.0f} us a step against "
+        f"{t['loop_cpu_s'] / steps * 1e6:.0f} us"
+    )
     print(
         f"  ratio (loop, rrd): one thread is {v['realtime_factor'] / t['realtime_factor']:.2f}x "
         f"the threads and {v['realtime_factor'] / z['realtime_factor']:.2f}x zenoh; per step "
