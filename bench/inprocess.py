@@ -22,6 +22,7 @@ frame another bus sends on it (another bench) reaches this one.
 from __future__ import annotations
 
 import logging
+import sys
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -31,9 +32,11 @@ import can
 import can.interfaces.virtual
 
 from bench import nodes as nodes_mod
+from bench.nodes import EXIT_USAGE
 from protocol import bus as bus_mod
 from protocol import codec
 from protocol.bus_faults import BusFaults
+from protocol.errors import ConfigError
 
 LOG = logging.getLogger(__name__)
 
@@ -226,7 +229,12 @@ class SyncNode(nodes_mod.Node):
         self._close: Callable[[], None] | None = None
 
     def start(self) -> None:
-        built = self._build()
+        try:
+            built = self._build()
+        except Exception as err:  # as its main() would: one line, exit 2 (bad input) or 1
+            print(f"{self.name}: error: {err}", file=sys.stderr)
+            self.returncode = EXIT_USAGE if isinstance(err, ConfigError) else 1
+            return
         self.logic, self.exit_on_stop, self._close = built.logic, built.exit_on_stop, built.close
         board = self._board
         port = board.attach(Port(self.name, frozenset(built.logic.receives), node=self))

@@ -151,13 +151,13 @@ class BenchLoop:
                     "config-error",
                     f"the {node.name} refused its input (exit code 2){': ' + line if line else ''}",
                 )
-            error = getattr(node, "error", None)  # a node in this process that raised
-            how = (
-                f"died (exit code {code}: it raised {type(error).__name__}: {error})"
-                if error is not None
-                else f"process died (exit code {code})"
+            text = (
+                f"the {node.name} process died (exit code {code}) at step {k} "
+                f"(t = {k * self.scenario.period_s:.2f} s)"
             )
-            text = f"the {node.name} {how} at step {k} (t = {k * self.scenario.period_s:.2f} s)"
+            error = getattr(node, "error", None)  # a node in this process that raised
+            if error is not None:
+                text += f": it raised {type(error).__name__}: {error}"
             self._dut_lost(text) if node.name == "controller" else self.problems.append(
                 ("error", text)
             )

@@ -1,10 +1,12 @@
 """Starting, watching and stopping the rig emulator and the controller.
 
-On the ``virtual`` bus both run in this process, each in a thread calling its package's public
-``main(argv)``; on every other bus each is its own OS process (``python -m rig_emulator``,
-``python -m controller``), started with ``subprocess`` (never ``fork``: zenoh and rerun do not
-survive it) through :mod:`bench.child`, which ties it to the bench with ``PR_SET_PDEATHSIG`` so that
-a killed bench leaves no orphan. :func:`node_args` builds each node's command line.
+On the ``virtual`` bus in realtime both run in this process, each in a thread calling its
+package's public ``main(argv)`` (in lockstep they run in the bench's own thread on the switchboard
+of :mod:`bench.inprocess`); on every other bus each is its own OS process (``python -m
+rig_emulator``, ``python -m controller``), started with ``subprocess`` (never ``fork``: zenoh and
+rerun do not survive it) through :mod:`bench.child`, which ties it to the bench with
+``PR_SET_PDEATHSIG`` so that a killed bench leaves no orphan. :func:`node_args` builds each node's
+command line.
 """
 
 from __future__ import annotations
