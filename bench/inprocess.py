@@ -55,6 +55,14 @@ class SyncNodeLogic(Protocol):
     def on_idle(self, now_s: float) -> list[can.Message]: ...
 
 
+class Routes(dict[int, tuple[Callable[[can.Message], None], ...]]):
+    """Per frame id, the calls that hand a frame of one sender to its receivers (a cache)."""
+
+    def __init__(self, sender: Port | None) -> None:
+        super().__init__()
+        self.sender = sender
+
+
 @dataclass(eq=False)
 class Port:
     """One attachment to the switchboard: the bench (every frame) or a node (what it receives)."""
@@ -65,9 +73,10 @@ class Port:
     node: SyncNode | None = None
     own: bool = False  # the bench's own frames come back to it (is_rx False)
     inbox: deque[can.Message] = field(default_factory=deque)
+    routes: Routes = field(init=False)
 
-
-Route = tuple[tuple[Port, Callable[[can.Message], None]], ...]  # who gets a frame, and how
+    def __post_init__(self) -> None:
+        self.routes = Routes(self)
 
 
 class Switchboard:
@@ -78,8 +87,8 @@ class Switchboard:
         self.now_s = 0.0
         self.ports: list[Port] = []
         self.delivered = 0
-        self._fifo: deque[tuple[Port | None, can.Message]] = deque()
-        self._routes: dict[int, Route] = {}
+        self._fifo: deque[tuple[Routes, can.Message]] = deque()
+        self._foreign = Routes(None)  # the routes of frames from the tap
         self.tap: can.interfaces.virtual.VirtualBus | None = None  # opened by open()
 
     def open(self) -> None:
@@ -89,30 +98,36 @@ class Switchboard:
 
     def attach(self, port: Port) -> Port:
         self.ports.append(port)
-        self._routes.clear()
+        self._forget_routes()
         return port
+
+    def _forget_routes(self) -> None:
+        self._foreign.clear()
+        for port in self.ports:
+            port.routes.clear()
 
     def set_handler(self, name: str, handler: Callable[[can.Message], None]) -> None:
         """Frames for port ``name`` go to ``handler`` (the bench's frame handler)."""
         for port in self.ports:
             if port.name == name:
                 port.handler = handler
-        self._routes.clear()
+        self._forget_routes()
 
     def post(self, sender: Port | None, msg: can.Message) -> None:
         """A frame sent by ``sender`` (None: from the tap); delivered by :meth:`run`."""
         if sender is not None and sender.own:
             msg.is_rx = False
-        self._fifo.append((sender, msg))
+        self._fifo.append((self._foreign if sender is None else sender.routes, msg))
 
-    def _route(self, frame_id: int) -> Route:
-        """Who gets a frame of ``frame_id``, in attach order, and the call that hands it over."""
+    def _route(self, routes: Routes, frame_id: int) -> tuple[Callable[[can.Message], None], ...]:
+        """Who gets a frame of ``frame_id`` from ``routes.sender``, in attach order (never the
+        sender itself, but the bench its own frames), as the calls that hand it over."""
         route = tuple(
-            (p, self._receiver(p))
+            self._receiver(p)
             for p in self.ports
-            if p.receives is None or frame_id in p.receives
+            if (p.receives is None or frame_id in p.receives) and (p.own or p is not routes.sender)
         )
-        self._routes[frame_id] = route
+        routes[frame_id] = route
         return route
 
     def _receiver(self, port: Port) -> Callable[[can.Message], None]:
@@ -128,21 +143,20 @@ class Switchboard:
         if not fifo:
             return 0
         popleft = fifo.popleft
-        routes = self._routes
+        foreign = self._foreign
         tap = self.tap
         tapped = tap is not None and len(tap.channel) > 1  # another bus on the run's channel
         n = 0
         while fifo:
-            sender, msg = popleft()
+            routes, msg = popleft()
             n += 1
-            if tapped and sender is not None:
+            if tapped and routes is not foreign:
                 tap.send(msg)  # type: ignore[union-attr]
             route = routes.get(msg.arbitration_id)
             if route is None:
-                route = self._route(msg.arbitration_id)
-            for port, receive in route:
-                if port.own or port is not sender:
-                    receive(msg)
+                route = self._route(routes, msg.arbitration_id)
+            for receive in route:
+                receive(msg)
         self.delivered += n
         return n
 
@@ -179,6 +193,7 @@ class SwitchboardBus(can.BusABC):
         self._channel = board.channel
         self._own = port.own
         self._append = board._fifo.append
+        self._routes = port.routes
         super().__init__(channel=board.channel, **kwargs)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -187,7 +202,7 @@ class SwitchboardBus(can.BusABC):
         msg.channel = self._channel
         if self._own:
             msg.is_rx = False
-        self._append((self.port, msg))
+        self._append((self._routes, msg))
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         inbox = self.port.inbox
@@ -227,6 +242,7 @@ class SyncNode(nodes_mod.Node):
         self._build = build
         self._board = board
         self._close: Callable[[], None] | None = None
+        self._sync_id = codec.load().frame_id("BenchSync")
 
     def start(self) -> None:
         try:
@@ -256,8 +272,9 @@ class SyncNode(nodes_mod.Node):
         send = self._send
         for m in out:
             send(m)
-        if self.exit_on_stop and self.logic is not None and self.logic.stopped:
-            self.returncode = 0
+        if msg.arbitration_id == self._sync_id and self.exit_on_stop and self.logic is not None:
+            if self.logic.stopped:  # only a BenchSync stops a node
+                self.returncode = 0
 
     def idle(self, now_s: float) -> None:
         if self.returncode is not None or self.logic is None:
