@@ -226,10 +226,12 @@ def lockstep(scenario: Scenario, tmp: Path, repeat: int) -> dict[str, dict[str, 
         loop = (on["loop_wall_s"] / off["loop_wall_s"] - 1.0) * 100.0
         pct[bus] = (on["recorder_loop_s"] - off["recorder_loop_s"]) / on["loop_wall_s"] * 100.0
         fixed = on["recorder_fixed_s"] - off["recorder_fixed_s"]
+        cpu = (on["loop_cpu_s"] / off["loop_cpu_s"] - 1.0) * 100.0
         print(
             f"  rerun recording, {bus}: rrd vs no rrd {wall:+.1f} % wall, {loop:+.1f} % "
-            f"loop; timed {pct[bus]:.1f} % of the loop, plus {fixed:.3f} s to start and "
-            f"close; the whole recorder {on['loop_pct']:.1f} % of the loop"
+            f"loop, {cpu:+.1f} % loop CPU of the bench process (rerun's own threads included); "
+            f"timed {pct[bus]:.1f} % of the loop, plus {fixed:.3f} s to start and close; the "
+            f"whole recorder {on['loop_pct']:.1f} % of the loop"
         )
     print(
         f"  target >= {TARGET_RTF_VIRTUAL:.0f}x in-process, rrd: x{v['realtime_factor']:.1f}  "
