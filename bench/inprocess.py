@@ -10,9 +10,9 @@ answers joins the end of the FIFO. The order is therefore the same in every run,
 sender keep their order, as on any bus (docs/hil.md "Lockstep").
 
 Time is simulated: the nodes see :attr:`Switchboard.now_s`, which moves only when the bench waits
-(an idle round, :meth:`Switchboard.idle`: one period passes, every node's ``on_idle`` runs and its
-status repeats go out as they would on a real bus). A node that raises is dead from that moment
-(exit code 1), as a thread that dies.
+(an idle round of :class:`bench.sync_loop.SyncLoop`: one period passes, every node's ``on_idle``
+runs and its status repeats go out as they would on a real bus). A node that raises is dead from
+that moment (exit code 1), as a thread that dies.
 
 Every frame also goes out on a python-can ``virtual`` bus of the run's channel (the *tap*), so a
 tool of this process (a ``can.Notifier``, a logger) opened on that channel sees the whole bus, and a
@@ -167,12 +167,6 @@ class Switchboard:
             if msg is None:
                 return
             self.post(None, msg)
-
-    def idle(self, period_s: float, nodes: Iterable[SyncNode]) -> None:
-        """One idle round: ``period_s`` of simulated time passes; each live node's idle duties."""
-        self.now_s += period_s
-        for node in nodes:
-            node.idle(self.now_s)
 
     def shutdown(self) -> None:
         if self.tap is not None:
