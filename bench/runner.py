@@ -38,7 +38,10 @@ from bench.metrics import SETTLE_BAND_MM, SITE_TOLERANCE_MM
 from bench.provenance import provenance
 from bench.recorder import Recorder
 from bench.rigfile import load_bounds
-from bench.run_options import CONTROLLERS, MODES, RIGS, RunOptions
+from bench.run_options import CONTROLLERS as CONTROLLERS  # re-exported, as RunOptions
+from bench.run_options import MODES as MODES
+from bench.run_options import RIGS as RIGS
+from bench.run_options import RunOptions
 from bench.run_results import RunResult
 from bench.scenario import Scenario
 from bench.summary import with_outcome
@@ -47,18 +50,6 @@ from bench.wall_loop import WallClockLoop
 from protocol import bus as bus_mod
 from protocol import codec
 from protocol.errors import ConfigError
-
-__all__ = [
-    "CONTROLLERS",
-    "MODES",
-    "RIGS",
-    "BenchRun",
-    "RunAbortError",
-    "RunOptions",
-    "RunResult",
-    "Terminated",
-    "run_scenario",
-]
 
 LOG = logging.getLogger(__name__)
 
