@@ -109,8 +109,8 @@ class SyncLoop(BenchLoop):
                 return
         raise RunAbortError(
             "error",
-            f"start-up: still missing {'; '.join(missing)} after {timeout_s:g} s of simulated "
-            f"waiting ({rounds} idle rounds, --startup-timeout-s)",
+            f"start-up: still missing {'; '.join(missing)} after {timeout_s:g} s "
+            "(--startup-timeout-s)",  # simulated waiting: ``rounds`` idle rounds
         )
 
     # -- the run ------------------------------------------------------------------------------
