@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import sys
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -318,8 +318,3 @@ def bench_bus(
     """The bench's bus: every frame, its own ones included (``receive_own_messages``)."""
     port = board.attach(Port("bench", None, handler=handler, own=True))
     return bus_mod.with_faults(SwitchboardBus(board, port), spec, role="bench")
-
-
-def receives_ids(names: Iterable[str]) -> frozenset[int]:
-    db = codec.load()
-    return frozenset(db.frame_id(n) for n in names)

@@ -91,6 +91,7 @@ def plans(
             role_bus(bus_spec, inputs, o.seed, "rig"),
             seed=o.seed,
             latency_s=o.command_latency_s,
+            diag_every=o.diag_every,
             faults_file=faults_file,
         )
         out.append(("rig", "rig_emulator", args))
@@ -99,6 +100,7 @@ def plans(
             o.controller,
             node_inputs.controller_datasheet(scenario),
             role_bus(bus_spec, inputs, o.seed, "controller"),
+            diag_every=o.diag_every,
         )
         out.append(("controller", "controller", args))
     for _, module, args in out:

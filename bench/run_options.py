@@ -8,6 +8,7 @@ from pathlib import Path
 
 from protocol import bus as bus_mod
 from protocol.errors import ConfigError
+from protocol.node import check_every
 
 CONTROLLERS = ("lugre", "lugre-tuned", "lugre-limited", "baseline", "baseline-limited", "pid")
 MODES = ("lockstep", "realtime")
@@ -29,6 +30,7 @@ class RunOptions:
     peer_timeout_s: float = 10.0
     startup_timeout_s: float = 60.0
     command_latency_s: float = 0.0
+    diag_every: int = 1  # RigTruth/ControllerDiag when k % N == 0; lockstep heartbeats every N
     progress: bool = False
     overwrite: bool = False
     #: lockstep on ``virtual`` with the nodes in threads instead of the synchronous switchboard
@@ -60,6 +62,7 @@ class RunOptions:
             raise ConfigError(
                 f"--latency-s {self.command_latency_s!r}: expected seconds in [0, 10]"
             )
+        check_every("--diag-every", self.diag_every)
         if bus_mod.is_real_interface(self.bus) and not self.arm:  # also rejects a bad spec
             raise ConfigError(
                 f"--bus {self.bus} is a real CAN interface: nothing is sent to it without --arm "

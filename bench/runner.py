@@ -279,6 +279,7 @@ class BenchRun:
                 on_step=self._progress,
                 channel=channel,
             )
+        self.loop.ev.diag_every = self.loop.heartbeat_every = o.diag_every
         self.loop.listen_for_other_bench()  # before anything is sent or started
         self.loop.nodes = self.nodes
         for node in self.nodes:
