@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,7 @@ from bench import nodes as nodes_mod
 from bench.inprocess import Switchboard, SyncNode
 from bench.scenario import Scenario, faults_to_toml
 from bench.sync_nodes import BUILDERS
+from controller import cli as controller_cli
 from protocol import bus as bus_mod
 from protocol.bus_faults import BusFaults, parse_bus_faults
 from protocol.errors import ConfigError
@@ -37,7 +39,8 @@ class Inputs:
 
 
 def write_inputs(scenario: Scenario, options: Any, folder: Path, *, in_process: bool) -> Inputs:
-    """scenario.toml and faults.toml of the run, the DUT's datasheet, the (perturbed) rig file."""
+    """scenario.toml and faults.toml of the run, the DUT's datasheet and the configuration its law
+    resolves to (``controller_resolved.json``, a trace), the (perturbed) rig file."""
     s = scenario
     (folder / "scenario.toml").write_text(s.to_toml())
     faults = s.faults
@@ -56,6 +59,10 @@ def write_inputs(scenario: Scenario, options: Any, folder: Path, *, in_process: 
     if options.controller != "external":  # the DUT's own datasheet, as it got it
         datasheet = Path(node_inputs.controller_datasheet(s))
         shutil.copyfile(datasheet, folder / "controller.toml")
+        resolved = controller_cli.resolved_configuration(
+            options.controller, str(datasheet)
+        )  # the trace, not an input
+        (folder / "controller_resolved.json").write_text(json.dumps(resolved, indent=2) + "\n")
     inputs.rig_file = node_inputs.write_rig_file(s, folder)  # perturbed as the scenario says
     return inputs
 

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 from controller.config import RigConfig, load_config
 from controller.estimators import ESTIMATORS
 from controller.loop import ControlLoop
-from controller.registry import BUILTIN, build_loop, read_gains
+from controller.registry import BUILTIN, build_loop, describe, read_gains
 from protocol.argparsing import OneLineParser, bounded_int
 from protocol.errors import ConfigError, HilError
 from protocol.node import DIAG_EVERY_MAX
@@ -187,3 +187,9 @@ def _serve(
         return EXIT_ERROR
     finally:
         bus.shutdown()
+
+
+def resolved_configuration(law: str, datasheet: str) -> dict[str, object]:
+    """What ``--law LAW --datasheet DATASHEET`` runs with once its table is resolved (a run's trace;
+    :func:`controller.registry.describe`). :raises ConfigError: as the node would."""
+    return describe(law, load_config(datasheet))

@@ -8,7 +8,9 @@ that the next test starts clean.
 Buses: every ``can.BusABC`` constructed during the test is tracked (python-can's subclasses call
 the base constructor last, so a bus whose constructor raised is not tracked) and must be shut
 down by the test's end. Nodes: child processes running ``python -m <node>`` for the project's
-node modules that the test started and left running.
+node modules that the test started and left running. Orphans: any process the test body started
+(it inherited ``PYTEST_CURRENT_TEST`` naming this test's call) that still runs after the test,
+wherever it was reparented: killing a wrapper (``timeout``, a shell) leaves its child spinning.
 
 Hypothesis runs under the ``ci`` profile when ``CI`` is set (derandomized: every run draws the same
 examples, whichever worker runs the test) and never with a deadline: how long an example takes on a
@@ -25,6 +27,7 @@ import contextlib
 import itertools
 import os
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import can
@@ -81,9 +84,44 @@ def _running_nodes(me: psutil.Process, before: set[int]) -> list[tuple[psutil.Pr
     return found
 
 
+ORPHAN_GRACE_S = 10.0  # liveness only: a process the test just ended may take a moment to go
+
+
+def _started_by(marker: bytes) -> list[psutil.Process]:
+    """Running processes whose environment says they were started in the call named by
+    ``marker`` (``PYTEST_CURRENT_TEST=<nodeid> (call)``); Linux ``/proc`` only."""
+    found = []
+    for entry in Path("/proc").iterdir() if Path("/proc/self/environ").exists() else ():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if marker not in (entry / "environ").read_bytes().split(b"\0"):
+                continue
+            process = psutil.Process(int(entry.name))
+            if process.status() != psutil.STATUS_ZOMBIE:
+                found.append(process)
+        except (OSError, psutil.Error):
+            continue
+    return found
+
+
+def _orphans(nodeid: str) -> list[psutil.Process]:
+    marker = f"PYTEST_CURRENT_TEST={nodeid} (call)".encode()
+    left = _started_by(marker)
+    if left:
+        _, left = psutil.wait_procs(left, timeout=ORPHAN_GRACE_S)
+    return [p for p in left if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+
+
+def _describe(process: psutil.Process) -> str:
+    with contextlib.suppress(psutil.Error):
+        return f"process {process.pid} ({' '.join(process.cmdline())[:80]}) still running"
+    return f"process {process.pid} still running"
+
+
 @pytest.fixture(autouse=True)
-def no_leaked_bus_or_node() -> Iterator[None]:
-    """Fail the test if it leaves a python-can bus open or a node process running."""
+def no_leaked_bus_or_node(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Fail the test if it leaves a bus open, a node running or any process it started."""
     me = psutil.Process()
     before = {child.pid for child in me.children(recursive=True)}
     opened: list[can.BusABC] = []
@@ -103,6 +141,11 @@ def no_leaked_bus_or_node() -> Iterator[None]:
         with contextlib.suppress(psutil.Error):
             process.kill()
     psutil.wait_procs([process for process, _ in nodes], timeout=30)
+    orphans = _orphans(request.node.nodeid)
+    leaks += [_describe(process) for process in orphans]
+    for process in orphans:
+        with contextlib.suppress(psutil.Error):
+            process.kill()
     if leaks:
         pytest.fail("the test leaked: " + "; ".join(leaks), pytrace=False)
 

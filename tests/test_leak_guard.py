@@ -53,6 +53,10 @@ def test_waits_for_its_node():
                           capture_output=True, check=False)
     assert done.returncode == 0
 
+def test_leaks_an_orphan():  # the shell exits at once: its child is reparented, still running
+    subprocess.run(["sh", "-c", f"{sys.executable} -c 'import time; time.sleep(120)' &"],
+                   check=True)
+
 def test_after_the_leaks_all_is_clean():
     assert not [p for p in psutil.Process().children(recursive=True)
                 if "rig_emulator" in " ".join(p.cmdline())]
@@ -69,10 +73,12 @@ def test_the_guard_names_each_leak_and_only_the_leaks(tmp_path: Path) -> None:
     )  # fmt: skip
     out = done.stdout
     assert done.returncode == 1, out
-    assert "6 passed, 2 errors" in out, out
+    assert "7 passed, 3 errors" in out, out
     errors = [line for line in out.splitlines() if line.startswith("ERROR ")]
-    assert len(errors) == 2, out
+    assert len(errors) == 3, out
     (bus_line,) = [e for e in errors if "test_leaks_a_bus" in e]
     assert "VirtualBus" in bus_line and "open" in bus_line
     (node_line,) = [e for e in errors if "test_leaks_a_node" in e]
     assert "python -m rig_emulator" in node_line and "running" in node_line
+    (orphan_line,) = [e for e in errors if "test_leaks_an_orphan" in e]
+    assert "time.sleep(120)" in orphan_line and "still running" in orphan_line

@@ -220,3 +220,6 @@ def test_bench_run_stores_this_blueprint(tmp_path: Path) -> None:
     assert len(summary["dbc_sha256"]) == 64
     datasheet = (out / "controller.toml").read_text()
     assert datasheet == (REPO / "controller" / "configs" / "lab.toml").read_text()
+    resolved = json.loads((out / "controller_resolved.json").read_text())
+    assert resolved["law"] == "baseline" and resolved["class"].endswith("BaselineLaw")
+    assert resolved["plant"]["mass_kg"] == 970.0  # the lab datasheet's mass, as the law holds it
