@@ -26,6 +26,8 @@ Method (every figure beside a baseline measured in this same run, ratios quoted)
 Targets: >= 1000x real time in-process with the recorder (aim 2000x), >= 100x over zenoh, the
 recorder (rerun) adding <= 5 % to the step loop, realtime p99 sync jitter and command latency
 <= 2 ms.
+
+Length: one command measuring every case side by side, as the benchmarks do.
 """
 
 from __future__ import annotations

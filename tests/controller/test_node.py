@@ -1,4 +1,7 @@
-"""The CAN node, frame by frame (no bus): commands, diagnostics, heartbeat and interlocks."""
+"""The CAN node, frame by frame (no bus): commands, diagnostics, heartbeat and interlocks.
+
+Length: one test per documented behaviour of the node, sharing the frame helpers at the top.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""The codec against the DBC itself: round trips over every signal's range, errors, E2E."""
+"""The codec against the DBC itself: round trips over every signal's range, errors, E2E.
+
+Length: one test per rule of the codec, sharing the DBC and the strategies at the top.
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,8 @@
 """The python-can ``zenoh`` interface: real zenoh sessions on free loopback ports, real OS
-processes."""
+processes.
+
+Length: one test per documented behaviour of the interface, sharing its process fixtures.
+"""
 
 from __future__ import annotations
 

@@ -1,6 +1,8 @@
 """Who may reach a zenoh channel: the private mesh, authentication, sender binding, floods, TLS.
 
 Real zenoh sessions in real OS processes; a second OS user made for the test.
+
+Length: one test per threat, sharing the mesh and the throw-away user's fixtures.
 """
 
 from __future__ import annotations

@@ -1,4 +1,7 @@
-"""RigNode driven frame by frame (no bus, no sleeps): outputs, timing, watchdog, drops."""
+"""RigNode driven frame by frame (no bus, no sleeps): outputs, timing, watchdog, drops.
+
+Length: one test per documented behaviour of the node, sharing the frame helpers at the top.
+"""
 
 from __future__ import annotations
 
