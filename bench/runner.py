@@ -61,7 +61,10 @@ class Terminated(BaseException):
 
 
 @contextlib.contextmanager
-def _sigterm_raises() -> Iterator[None]:
+def _stop_signals_raise() -> Iterator[None]:
+    """SIGTERM raises :class:`Terminated`, SIGINT ``KeyboardInterrupt``, whatever the parent set:
+    a bench started as a background job of a script inherits SIGINT ignored, and a campaign
+    stops a cell with SIGINT first."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -73,10 +76,12 @@ def _sigterm_raises() -> Iterator[None]:
             raise Terminated()
 
     old = signal.signal(signal.SIGTERM, handler)
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGINT, old_int)
 
 
 class BenchRun:
@@ -179,7 +184,7 @@ class BenchRun:
         self.bounds = load_bounds(rig_file)
         self.nodes = self._make_nodes(rig_file)
         self.summary_file.reserve(with_outcome(run_results.summary_base(self), "running", []))
-        with _sigterm_raises():
+        with _stop_signals_raise():
             try:
                 self._run()
             except RunAbortError as err:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import os
+import signal
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,9 @@ from hypothesis import settings
 
 from bench.pytest_plugin import Hil, HilRun
 from tests.support import CommandForks
+
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:  # started as a background job: the tools the
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # tests stop by SIGINT inherit it
 
 settings.register_profile("default", deadline=None)
 settings.register_profile("ci", deadline=None, derandomize=True, database=None)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -102,8 +103,17 @@ def bench(*args: str, timeout_s: float = 300.0) -> subprocess.CompletedProcess[s
     )
 
 
-def popen_bench(*args: str, output: bool = True) -> subprocess.Popen[str]:
-    """``python -m bench ARGS`` started, not awaited (stdout/stderr piped, or discarded)."""
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def popen_bench(
+    *args: str, output: bool = True, sigint_ignored: bool = False
+) -> subprocess.Popen[str]:
+    """``python -m bench ARGS`` started, not awaited (stdout/stderr piped, or discarded).
+
+    :param sigint_ignored: start it with SIGINT ignored, as a script's background job starts.
+    """
     stream = subprocess.PIPE if output else subprocess.DEVNULL
     return subprocess.Popen(
         [sys.executable, "-m", "bench", *args],
@@ -113,6 +123,7 @@ def popen_bench(*args: str, output: bool = True) -> subprocess.Popen[str]:
         stdout=stream,
         stderr=stream,
         stdin=subprocess.DEVNULL,
+        preexec_fn=_ignore_sigint if sigint_ignored else None,
     )
 
 
@@ -135,13 +146,13 @@ def wait_under_way(
 
 
 def realtime_run_under_way(
-    out: Path, *, output: bool = True
+    out: Path, *, output: bool = True, sigint_ignored: bool = False
 ) -> tuple[subprocess.Popen[str], list[psutil.Process]]:
     """``bench run exp1`` in realtime, three processes on a zenoh channel of its own, once it is
     under way (:func:`wait_under_way`): the bench and its node processes, for a test to stop."""
     bench_proc = popen_bench(
         "run", "exp1", "--bus", f"zenoh:rt_{uuid.uuid4().hex[:8]}", "--out", str(out),
-        "--mode", "realtime", "--quiet", output=output,
+        "--mode", "realtime", "--quiet", output=output, sigint_ignored=sigint_ignored,
     )  # fmt: skip
     try:
         return bench_proc, wait_under_way(bench_proc, out, size=20_000)

@@ -182,7 +182,8 @@ def test_usage_errors_exit_2_and_scenarios_are_listed(forks: CommandForks) -> No
 @pytest.mark.slow
 def test_ctrl_c_stops_the_run_cleanly_and_still_writes_everything(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    bench, _ = support.realtime_run_under_way(out)
+    # started as a script's background job starts it, SIGINT ignored: the bench still stops
+    bench, _ = support.realtime_run_under_way(out, sigint_ignored=True)
     try:
         bench.send_signal(signal.SIGINT)
         stdout, stderr = bench.communicate(timeout=60)
