@@ -308,6 +308,43 @@ class BenchLoop:
                 "refuses, so that one goes on undisturbed: use another channel",
             )
 
+    def _peers_missing(self, wanted: set[str], ready: Callable[[], str | None] | None) -> list[str]:
+        """Start-up, after a round of listening: what is still missing (nothing: ready).
+        :raises RunAbortError: another bench started on the bus, or a node died."""
+        if self.ev.foreign_bench:
+            raise RunAbortError("error", f"another bench started on the bus {self.channel!r}")
+        if self.deaths:
+            raise RunAbortError(*(self.problems or [("fail", self.notes[0])])[0])
+        missing = [f"a heartbeat of the {n}" for n in sorted(wanted - set(self.ev.peers))]
+        if not missing and ready is not None:
+            why = ready()
+            missing = [why] if why else []
+        return missing
+
+    @staticmethod
+    def _startup_failed(missing: Sequence[str], timeout_s: float) -> RunAbortError:
+        return RunAbortError(
+            "error",
+            f"start-up: still missing {'; '.join(missing)} after {timeout_s:g} s "
+            "(--startup-timeout-s)",
+        )
+
+    def _controller_silent(self, k: int, waited: str) -> None:
+        """The controller did not answer step ``k`` for ``waited``: the DUT's failure (the bench
+        runs on so that the rig's interlock shows)."""
+        self.ev.controller_gone = True
+        text = f"the controller stopped answering at step {k}: no frame for {waited}"
+        self._dut_lost(text)
+        self.recorder.event(k, text, "ERROR")
+
+    def _silence_text(self, k: int, now: float, within: str) -> str:
+        parts = []
+        for who in self.ev.waiting_for(k):
+            heard = self.ev.heard_at.get(who)
+            last = "never heard" if heard is None else f"last frame {now - heard:.1f} s ago"
+            parts.append(f"{who} ({last})")
+        return f"no answer to step {k} within {within} from: {', '.join(parts)}"
+
     def _send_stop(self) -> None:
         self.stopping = True
         for _ in range(2):

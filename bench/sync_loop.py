@@ -97,21 +97,10 @@ class SyncLoop(BenchLoop):
             else:
                 self.heartbeat("Ready")
                 self._settle()
-            if self.ev.foreign_bench:
-                raise RunAbortError("error", f"another bench started on the bus {self.channel!r}")
-            if self.deaths:
-                raise RunAbortError(*(self.problems or [("fail", self.notes[0])])[0])
-            missing = [f"a heartbeat of the {n}" for n in sorted(wanted - set(self.ev.peers))]
-            if not missing and ready is not None:
-                why = ready()
-                missing = [why] if why else []
+            missing = self._peers_missing(wanted, ready)
             if not missing:
                 return
-        raise RunAbortError(
-            "error",
-            f"start-up: still missing {'; '.join(missing)} after {timeout_s:g} s "
-            "(--startup-timeout-s)",  # simulated waiting: ``rounds`` idle rounds
-        )
+        raise self._startup_failed(missing, timeout_s)  # simulated waiting: ``rounds`` rounds
 
     # -- the run ------------------------------------------------------------------------------
 
@@ -135,28 +124,15 @@ class SyncLoop(BenchLoop):
         waiting = [w for w in ev.waiting_for(k) if w in ("rig", "controller")]
         silent = [w for w in waiting if now - ev.heard_at.get(w, started) >= self.peer_timeout_s]
         if silent == ["controller"]:
-            ev.controller_gone = True
-            text = (
-                f"the controller stopped answering at step {k}: no frame for "
-                f"{self.peer_timeout_s:g} s of simulated waiting (--peer-timeout-s)"
+            self._controller_silent(
+                k, f"{self.peer_timeout_s:g} s of simulated waiting (--peer-timeout-s)"
             )
-            self._dut_lost(text)
-            self.recorder.event(k, text, "ERROR")
             return
-        raise RunAbortError("error", self._silence_text(k, started))
-
-    def _silence_text(self, k: int, started: float) -> str:
-        now = self.board.now_s
-        parts = []
-        for who in self.ev.waiting_for(k):
-            heard = self.ev.heard_at.get(who)
-            last = "never heard" if heard is None else f"last frame {now - heard:.1f} s ago"
-            parts.append(f"{who} ({last})")
-        return (
-            f"no answer to step {k} within {self.peer_timeout_s:g} s of simulated waiting "
-            f"({self._rounds(self.peer_timeout_s)} idle rounds, --peer-timeout-s) "
-            f"from: {', '.join(parts)}"
+        within = (
+            f"{self.peer_timeout_s:g} s of simulated waiting "
+            f"({rounds} idle rounds, --peer-timeout-s)"
         )
+        raise RunAbortError("error", self._silence_text(k, now, within))
 
     def wait_last_answers(self) -> None:
         self._settle()

@@ -53,21 +53,10 @@ class WallClockLoop(BenchLoop):
                 time.perf_counter() + 0.1, None if known else (lambda: wanted <= set(self.ev.peers))
             )
             self.check_nodes()
-            if self.ev.foreign_bench:
-                raise RunAbortError("error", f"another bench started on the bus {self.channel!r}")
-            if self.deaths:
-                raise RunAbortError(*self.problems[0])
-            missing = [f"a heartbeat of the {n}" for n in sorted(wanted - set(self.ev.peers))]
-            if not missing and ready is not None:
-                why = ready()
-                missing = [why] if why else []
+            missing = self._peers_missing(wanted, ready)
             if not missing:
                 return
-        raise RunAbortError(
-            "error",
-            f"start-up: still missing {'; '.join(missing)} after "
-            f"{timeout_s:g} s (--startup-timeout-s)",
-        )
+        raise self._startup_failed(missing, timeout_s)
 
     # -- waiting for a step -------------------------------------------------------------------
 
@@ -99,29 +88,14 @@ class WallClockLoop(BenchLoop):
             silence = {w: now - self.ev.heard_at.get(w, started) for w in waiting}
             silent = [w for w, s in silence.items() if s >= timeout]
             if silent == ["controller"]:
-                self.ev.controller_gone = True
-                text = (
-                    f"the controller stopped answering at step {k}: no frame for "
-                    f"{timeout:g} s (--peer-timeout-s)"
-                )
-                self._dut_lost(text)
-                self.recorder.event(k, text, "ERROR")
+                self._controller_silent(k, f"{timeout:g} s (--peer-timeout-s)")
                 return
             talking = all(s < 2 * self.scenario.period_s + 0.1 for s in silence.values())
             if silent or (now - started >= timeout and talking):
-                raise RunAbortError("error", self._silence_text(k, started))
-
-    def _silence_text(self, k: int, started: float) -> str:
-        now = time.perf_counter()
-        parts = []
-        for who in self.ev.waiting_for(k):
-            heard = self.ev.heard_at.get(who)
-            last = "never heard" if heard is None else f"last frame {now - heard:.1f} s ago"
-            parts.append(f"{who} ({last})")
-        return (
-            f"no answer to step {k} within {self.peer_timeout_s:g} s (--peer-timeout-s) "
-            f"from: {', '.join(parts)}"
-        )
+                raise RunAbortError(
+                    "error",
+                    self._silence_text(k, time.perf_counter(), f"{timeout:g} s (--peer-timeout-s)"),
+                )
 
     def _check_silence(self) -> None:
         now = time.perf_counter()
