@@ -234,6 +234,7 @@ def test_a_node_started_by_the_bench_reads_its_credential_from_a_pipe(
 #: setgroups, setuid) before it touches the mesh.
 OTHER_USER = r"""
 import json, os, sys, can, zenoh
+import protocol.zenoh_bus  # the entry point python-can loads, before the checkout is out of reach
 import protocol.interfaces.zenoh.bus, protocol.interfaces.zenoh.mesh as mesh_mod
 from protocol.interfaces.zenoh.config import Auth, build_config
 cfg = json.loads(sys.argv[1])
