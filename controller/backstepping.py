@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 
 from controller.api import Measurement, PlantSpec, Reference, Saturation
+from protocol.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,29 @@ def stable_viscous_box(
     centre = plant.mass_kg * (k1_per_s + k2_per_s)
     half = margin * plant.viscous_N_s_per_m
     return centre - half, centre + half
+
+
+def viscous_box(
+    plant: PlantSpec,
+    name: str,
+    box: tuple[float, float],
+    k1_per_s: float,
+    k2_per_s: float,
+    margin: float,
+) -> tuple[float, float]:
+    """A law's viscous-estimate box ``box`` (J2_hat or b_hat, N*s/m) cut to the stable box.
+
+    :param name: the estimate's name in the message (``J2`` or ``b``).
+    :raises ConfigError: the two boxes do not meet.
+    """
+    s_lo, s_hi = stable_viscous_box(plant, k1_per_s, k2_per_s, margin)
+    lo, hi = max(box[0], s_lo), min(box[1], s_hi)
+    if lo > hi:
+        raise ConfigError(
+            f"{name} box [{box[0]!r}, {box[1]!r}] N*s/m lies outside the stable box "
+            f"[{s_lo:.6g}, {s_hi:.6g}] = m(k1+k2) -+ {margin} * {plant.viscous_N_s_per_m:g} N*s/m"
+        )
+    return lo, hi
 
 
 def clip(value: float, lo: float, hi: float) -> float:

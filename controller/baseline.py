@@ -100,13 +100,9 @@ class BaselineLaw:
         f_max = plant.thrust_max_N if p.F2_max_N is None else p.F2_max_N
         check_box("F2_min_N", p.F2_min_N, "F2_max_N", f_max)
         margin = p.stability_margin if p.limits else 0.0
-        s_lo, s_hi = bs.stable_viscous_box(plant, p.k1_per_s, p.k2_per_s, margin)
-        b_box = (max(p.b_min_N_s_per_m, s_lo), min(p.b_max_N_s_per_m, s_hi))
-        if b_box[0] > b_box[1]:
-            raise ConfigError(
-                f"b box [{p.b_min_N_s_per_m!r}, {p.b_max_N_s_per_m!r}] N*s/m lies outside the "
-                f"stable box [{s_lo:.6g}, {s_hi:.6g}] N*s/m"
-            )
+        b_box = bs.viscous_box(
+            plant, "b", (p.b_min_N_s_per_m, p.b_max_N_s_per_m), p.k1_per_s, p.k2_per_s, margin
+        )
         self.params = p
         self.box_F2 = (p.F2_min_N, f_max)
         self.box_b = b_box

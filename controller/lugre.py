@@ -38,7 +38,6 @@ from controller.api import (
 from controller.law_tables import datasheet_table, paper_table, pop_reading
 from controller.lugre_observer import observer_step, observer_step_euler
 from controller.lugre_params import LuGreParams, LuGreState, check_box
-from protocol.errors import ConfigError
 
 __all__ = [
     "LuGreLaw",
@@ -70,14 +69,9 @@ class LuGreLaw:
         f_max = plant.thrust_max_N if p.F_max_N is None else p.F_max_N
         check_box("F_min_N", p.F_min_N, "F_max_N", f_max)
         margin = p.stability_margin if p.limits else 0.0
-        s_lo, s_hi = bs.stable_viscous_box(plant, p.k1_per_s, p.k2_per_s, margin)
-        j2 = (max(p.J2_min_N_s_per_m, s_lo), min(p.J2_max_N_s_per_m, s_hi))
-        if j2[0] > j2[1]:
-            raise ConfigError(
-                f"J2 box [{p.J2_min_N_s_per_m!r}, {p.J2_max_N_s_per_m!r}] N*s/m lies outside the "
-                f"stable box [{s_lo:.6g}, {s_hi:.6g}] = m(k1+k2) -+ {p.stability_margin} * "
-                f"{plant.viscous_N_s_per_m:g} N*s/m"
-            )
+        j2 = bs.viscous_box(
+            plant, "J2", (p.J2_min_N_s_per_m, p.J2_max_N_s_per_m), p.k1_per_s, p.k2_per_s, margin
+        )
         self.params = p
         self.box_F = (p.F_min_N, f_max)
         self.box_J1 = (p.J1_min_N_per_m, p.J1_max_N_per_m)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import pytest
 
@@ -59,9 +60,23 @@ def test_lugre_params_reject(kwargs: dict, match: str) -> None:
         LuGreParams(**kwargs)
 
 
-def test_lugre_rejects_a_j2_box_outside_the_stable_box() -> None:
-    with pytest.raises(ConfigError, match="stable box"):
-        LuGreLaw(LAB, LuGreParams(J2_min_N_s_per_m=5e7, J2_max_N_s_per_m=6e7))
+@pytest.mark.parametrize(
+    ("make", "name"),
+    [
+        (lambda: LuGreLaw(LAB, LuGreParams(J2_min_N_s_per_m=5e7, J2_max_N_s_per_m=6e7)), "J2"),
+        (lambda: BaselineLaw(LAB, BaselineParams(b_min_N_s_per_m=5e7, b_max_N_s_per_m=6e7)), "b"),
+    ],
+)
+def test_a_viscous_box_outside_the_stable_box_is_refused_in_one_line(
+    make: Callable[[], object], name: str
+) -> None:
+    with pytest.raises(ConfigError) as info:
+        make()
+    text = str(info.value)
+    assert "\n" not in text
+    head = f"{name} box [50000000.0, 60000000.0] N*s/m lies outside the stable box ["
+    assert text.startswith(head)
+    assert "= m(k1+k2) -+ " in text
 
 
 def test_lugre_rejects_a_load_box_above_the_thrust_bound() -> None:
