@@ -26,7 +26,15 @@ from pathlib import Path
 from typing import Any
 
 from bench.campaign_cells import CellSpec, expand
-from bench.campaign_dask import ClusterUnavailableError, Progress, collect, cores, dask_client
+from bench.campaign_dask import (
+    WORKER_WAIT_MAX_S,
+    WORKER_WAIT_S,
+    ClusterUnavailableError,
+    Progress,
+    collect,
+    cores,
+    dask_client,
+)
 from bench.campaign_file import CELL_TIMEOUT_MAX_S, Campaign, load_campaign
 from bench.campaign_results import (
     Row,
@@ -52,6 +60,7 @@ class CampaignOptions:
     cell_timeout_s: float | None = None
     resume: bool = False
     progress: bool = True
+    worker_wait_s: float = WORKER_WAIT_S
 
     def __post_init__(self) -> None:
         if self.scheduler is not None and not _ADDRESS.fullmatch(self.scheduler):
@@ -59,7 +68,13 @@ class CampaignOptions:
         if self.workers is not None and not 1 <= self.workers <= 1024:
             raise ConfigError(f"--workers {self.workers}: valid: 1 to 1024")
         if self.cell_timeout_s is not None and not 0 < self.cell_timeout_s < CELL_TIMEOUT_MAX_S:
-            raise ConfigError(f"--cell-timeout-s {self.cell_timeout_s}: must be > 0")
+            raise ConfigError(
+                f"--cell-timeout-s {self.cell_timeout_s}: valid: > 0 and < {CELL_TIMEOUT_MAX_S:g}"
+            )
+        if not 0 < self.worker_wait_s <= WORKER_WAIT_MAX_S:
+            raise ConfigError(
+                f"--worker-wait-s {self.worker_wait_s}: valid: > 0 and <= {WORKER_WAIT_MAX_S:g}"
+            )
 
 
 def run_campaign(
@@ -83,8 +98,8 @@ def run_campaign(
     started = time.perf_counter()
     try:
         if todo:
-            with dask_client(options.scheduler, options.workers) as client:
-                fresh = collect(client, todo, out, bar)
+            with dask_client(options.scheduler, options.workers, options.worker_wait_s) as client:
+                fresh = collect(client, todo, out, bar, options.worker_wait_s)
                 for spec in todo:  # attempts are known only now: keep them in cell.json too
                     update_record(out, spec, fresh[spec.cell_id])
         else:
@@ -136,6 +151,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="wall-clock limit of one cell (default: the file's cell_timeout_s)",
     )
     p.add_argument(
+        "--worker-wait-s",
+        type=float,
+        default=WORKER_WAIT_S,
+        metavar="S",
+        help="how long pending cells wait with no Dask worker connected (and, with --scheduler, "
+        f"for --workers at the start) before they are errors (default {WORKER_WAIT_S:g})",
+    )
+    p.add_argument(
         "--resume",
         action="store_true",
         help="skip cells whose run folder in --out is complete (pass or fail)",
@@ -164,6 +187,7 @@ def main(args: argparse.Namespace) -> int:
         cell_timeout_s=args.cell_timeout_s,
         resume=args.resume,
         progress=not args.quiet,
+        worker_wait_s=args.worker_wait_s,
     )
     cells = expand(campaign, options.cell_timeout_s)
     where = options.scheduler or f"a LocalCluster of {options.workers or cores()} worker(s)"

@@ -29,7 +29,9 @@ from bench.campaign_results import NOT_RUN, Row, error_row, make_row, write_cell
 from protocol.errors import ClusterUnavailableError
 
 CONNECT_TIMEOUT_S = 30.0
-NO_WORKER_S = 120.0  # pending cells and no worker for this long: the rest cannot run
+#: default of ``--worker-wait-s``: pending cells and no worker for this long, the rest cannot run
+WORKER_WAIT_S = 120.0
+WORKER_WAIT_MAX_S = 86400.0
 POLL_S = 0.5
 
 
@@ -41,8 +43,11 @@ def cores() -> int:
 
 
 @contextmanager
-def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
-    """A Dask client: on a new loopback ``LocalCluster``, or on the cluster at ``scheduler``."""
+def dask_client(
+    scheduler: str | None, workers: int | None, worker_wait_s: float = WORKER_WAIT_S
+) -> Iterator[Any]:
+    """A Dask client: on a new loopback ``LocalCluster``, or on the cluster at ``scheduler``
+    (which must have ``workers`` connected within ``worker_wait_s``)."""
     import dask
     from distributed import Client, LocalCluster
 
@@ -70,11 +75,11 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
         ) from err
     with client:
         try:
-            client.wait_for_workers(workers or 1, timeout=NO_WORKER_S)
+            client.wait_for_workers(workers or 1, timeout=worker_wait_s)
         except TimeoutError as err:
             raise ClusterUnavailableError(
                 f"the Dask cluster at {scheduler} has fewer than "
-                f"{workers or 1} worker(s) after {NO_WORKER_S:g} s"
+                f"{workers or 1} worker(s) after {worker_wait_s:g} s (--worker-wait-s)"
             ) from err
         yield client
 
@@ -161,8 +166,17 @@ def _threads(client: Any) -> int:
     return sum(client.nthreads().values())
 
 
-def collect(client: Any, todo: Sequence[CellSpec], out: Path, bar: Progress) -> dict[str, Row]:
+def collect(
+    client: Any,
+    todo: Sequence[CellSpec],
+    out: Path,
+    bar: Progress,
+    worker_wait_s: float = WORKER_WAIT_S,
+) -> dict[str, Row]:
     """Run ``todo``, unpack each cell's folder as it comes back; a row per cell, whatever happens.
+
+    A liveness guard only: pending cells with no worker connected for ``worker_wait_s`` are
+    ``error`` rows saying so.
 
     At most one cell per connected worker thread is submitted at a time: Dask counts a worker's
     death against every task assigned to it, queued ones too, so a cell that kills its worker
@@ -219,8 +233,11 @@ def collect(client: Any, todo: Sequence[CellSpec], out: Path, bar: Progress) -> 
                 bar.set_running(sum(starts[key] > 0 for key in in_flight))
             if threads:
                 last_worker = time.monotonic()
-            elif time.monotonic() - last_worker > NO_WORKER_S:
-                reason = f"could not run: no Dask worker was connected for {NO_WORKER_S:g} s"
+            elif time.monotonic() - last_worker > worker_wait_s:
+                reason = (
+                    f"could not run: no Dask worker was connected for {worker_wait_s:g} s "
+                    "(--worker-wait-s)"
+                )
                 _give_up(in_flight, waiting, rows, out, bar, reason)
     except KeyboardInterrupt:
         _give_up(in_flight, waiting, rows, out, bar, "not run: the campaign was interrupted")

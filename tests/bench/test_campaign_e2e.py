@@ -163,8 +163,8 @@ def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[b
             procs.append(
                 subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env(), cwd=REPO)
             )
-            if i == 0:
-                _until_listening(cmd[cmd.index("--port") + 1], procs[0])
+            if "--port" in cmd:
+                _until_listening(cmd[cmd.index("--port") + 1], procs[-1])
         yield procs
     finally:
         for proc in reversed(procs):
@@ -274,3 +274,68 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
     for cell, row in rows.items():
         for metric in METRICS:
             assert row[metric] == local_rows[cell][metric], (cell, metric)
+
+
+def test_cells_with_no_worker_left_become_errors_after_worker_wait_s(
+    local: tuple[Path, Path], tmp_path: Path
+) -> None:
+    matrix, _ = local
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    dask = [sys.executable, "-m", "dask"]
+    scheduler = [*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"]
+    worker = [*dask, "worker", address, "--nthreads", "1", "--no-dashboard", "--no-nanny"]
+    worker += ["--host", "127.0.0.1", "--local-directory", str(tmp_path / "w")]
+    run = [sys.executable, "-m", "bench", "campaign", str(matrix), "--scheduler", address]
+    run += ["--workers", "1", "--quiet", "--worker-wait-s"]
+    with _processes(scheduler, logs=tmp_path):
+        # no worker at all: the start gives up after --worker-wait-s, exit 3, nothing written
+        done = subprocess.run(
+            [*run, "2", "--out", str(tmp_path / "none")],
+            capture_output=True,
+            env=env(),
+            cwd=REPO,
+            timeout=120,
+        )
+        assert done.returncode == 3, done.stderr
+        assert (
+            done.stderr.decode()
+            .strip()
+            .endswith(
+                f"the Dask cluster at {address} has fewer than 1 worker(s) after 2 s (--worker-wait-s)"
+            )
+        )
+        assert not (tmp_path / "none" / "results.parquet").exists()
+        # the only worker dies in its first cell and never comes back: every cell left is an
+        # error saying why, the campaign still writes its tables, exit 3
+        (tmp_path / "worker").mkdir()
+        with _processes(worker, logs=tmp_path / "worker") as (victim,):
+            out = tmp_path / "out"
+            campaign = subprocess.Popen(
+                [*run, "3", "--out", str(out)],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                env=env(),
+                cwd=REPO,
+            )
+            try:
+                deadline = time.monotonic() + 240
+                while time.monotonic() < deadline and campaign.poll() is None:
+                    if any(" bench run " in _cmdline(pid) for pid in _children(victim.pid)):
+                        break
+                    time.sleep(0.05)
+                os.kill(victim.pid, signal.SIGKILL)
+                victim.wait(timeout=30)
+                output, _ = campaign.communicate(timeout=300)
+            finally:
+                if campaign.poll() is None:
+                    campaign.kill()
+                    campaign.wait()
+    text = output.decode(errors="replace")
+    assert campaign.returncode == 3, text
+    rows = _table(out)
+    assert len(rows) == 16
+    reason = "could not run: no Dask worker was connected for 3 s (--worker-wait-s)"
+    errors = [r for r in rows.values() if r["outcome"] == "error"]
+    assert errors and all(r["reasons"] == reason for r in errors), [r["reasons"] for r in errors]
+    assert {r["outcome"] for r in rows.values()} <= {"pass", "error"}

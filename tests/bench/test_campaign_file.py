@@ -243,3 +243,6 @@ def test_the_command_says_one_line_and_exits_2(tmp_path: Path) -> None:
     assert done.stderr.strip() == (
         "bench: error: --scheduler '127.0.0.1:8786': expected tcp://HOST:PORT"
     )
+    done = bench("campaign", str(path), "--worker-wait-s", "0", timeout_s=120)
+    assert done.returncode == 2
+    assert done.stderr.strip() == "bench: error: --worker-wait-s 0.0: valid: > 0 and <= 86400"
