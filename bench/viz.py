@@ -1,8 +1,9 @@
 """The rerun recording of a run: entity paths from DBC names, batched columns, the blueprint.
 
-This is the only module that imports rerun. Every decoded signal goes to
-``/<sender node>/<Message>/<Signal>`` (``/rig/RigFeedback/EncoderPosition``); the bench's own
-derived series go to ``/bench/derived/<name>``. Rows are buffered and sent with
+This is the only module that imports rerun, and it does so when a recording or a blueprint is
+made: a command that stops at bad input, or a run without ``run.rrd``, never loads it. Every
+decoded signal goes to ``/<sender node>/<Message>/<Signal>`` (``/rig/RigFeedback/EncoderPosition``);
+the bench's own derived series go to ``/bench/derived/<name>``. Rows are buffered and sent with
 ``send_columns`` every ``flush_every`` steps (one ``rr.log`` call costs ~40 us; a column batch is
 two orders of magnitude cheaper per row), and the stream is flushed to disk at each batch so that a
 crash loses at most one batch.
@@ -18,13 +19,14 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import rerun as rr
-import rerun.blueprint as rrb
-from rerun.blueprint.api import VisualizerLike
-from rerun.encodings import EntityPathLike
+
+if TYPE_CHECKING:
+    import rerun.blueprint as rrb
+    from rerun.blueprint.api import VisualizerLike
+    from rerun.encodings import EntityPathLike
 
 APPLICATION_ID = "shield_hil_bench"
 STEP_TIMELINE = "step"
@@ -75,6 +77,9 @@ def _series_view(
     """A time series view of ``(entity path, legend label, colour role)``, one colour a label."""
     label_of: dict[Rgb, str] = {}
     role_of: dict[str, str] = {}
+    import rerun as rr
+    import rerun.blueprint as rrb
+
     overrides: dict[EntityPathLike, VisualizerLike] = {}
     for path, label, role in series:
         colour = COLOURS[role]
@@ -104,6 +109,8 @@ def generate_blueprint() -> rrb.Blueprint:
     state, speed and timing. Every series in a view has its own colour and legend label.
     """
     rig, ctl, bench = "rig", "controller", "bench"
+    import rerun.blueprint as rrb
+
     zoom = rrb.ScalarAxis(range=(-ERROR_ZOOM_MM, ERROR_ZOOM_MM), zoom_lock=False)
     plots = rrb.Grid(
         _series_view(
@@ -236,6 +243,9 @@ class RerunRecording:
     ) -> None:
         self.path = Path(path)
         self.flush_every = flush_every
+        import rerun as rr
+
+        self._rr = rr
         self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         self._rec.save(str(self.path), default_blueprint=generate_blueprint())
         self._rec.send_recording_name(run_name)
@@ -259,21 +269,22 @@ class RerunRecording:
         self._rec.send_columns(
             path,
             indexes=[
-                rr.TimeColumn(STEP_TIMELINE, sequence=steps),
-                rr.TimeColumn(TIME_TIMELINE, duration=times_s),
+                self._rr.TimeColumn(STEP_TIMELINE, sequence=steps),
+                self._rr.TimeColumn(TIME_TIMELINE, duration=times_s),
             ],
-            columns=rr.Scalars.columns(scalars=values),
+            columns=self._rr.Scalars.columns(scalars=values),
         )
 
     def event(self, path: str, step: int, t_s: float, text: str, level: str = "WARN") -> None:
         """A text event (fault injected, process died, safe-stop) at ``step``."""
         self._rec.set_time(STEP_TIMELINE, sequence=step)
         self._rec.set_time(TIME_TIMELINE, duration=t_s)
-        self._rec.log(path, rr.TextLog(text, level=level))
+        self._rec.log(path, self._rr.TextLog(text, level=level))
 
     def log_summary(self, summary: Mapping[str, Any]) -> None:
         """The verdict panel: ``summary`` (as in ``summary.json``) as markdown, static."""
         text = summary_markdown(summary)
+        rr = self._rr
         self._rec.log(
             SUMMARY_ENTITY, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True
         )

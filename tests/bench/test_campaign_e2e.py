@@ -298,13 +298,8 @@ def test_cells_with_no_worker_left_become_errors_after_worker_wait_s(
             timeout=120,
         )
         assert done.returncode == 3, done.stderr
-        assert (
-            done.stderr.decode()
-            .strip()
-            .endswith(
-                f"the Dask cluster at {address} has fewer than 1 worker(s) after 2 s (--worker-wait-s)"
-            )
-        )
+        said = f"the Dask cluster at {address} has fewer than 1 worker(s) after 2 s"
+        assert done.stderr.decode().strip().endswith(f"{said} (--worker-wait-s)")
         assert not (tmp_path / "none" / "results.parquet").exists()
         # the only worker dies in its first cell and never comes back: every cell left is an
         # error saying why, the campaign still writes its tables, exit 3

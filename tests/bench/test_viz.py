@@ -32,6 +32,7 @@ from bench.viz import (
     summary_markdown,
     tolerance,
 )
+from tests.support import env
 
 REPO = Path(__file__).resolve().parents[2]
 _OVERRIDE = re.compile(r"^/view/([^/]+)/ViewContents/overrides(/.+)/visualizers/[^/]+$")
@@ -223,3 +224,25 @@ def test_bench_run_stores_this_blueprint(tmp_path: Path) -> None:
     resolved = json.loads((out / "controller_resolved.json").read_text())
     assert resolved["law"] == "baseline" and resolved["class"].endswith("BaselineLaw")
     assert resolved["plant"]["mass_kg"] == 970.0  # the lab datasheet's mass, as the law holds it
+
+
+def test_bad_input_and_a_run_without_rrd_never_load_rerun(tmp_path: Path) -> None:
+    code = (
+        "import sys\n"
+        "from bench.cli import main\n"
+        "bad = main(['run', 'no-such-scenario'])\n"
+        "print(bad, 'rerun' in sys.modules)\n"
+        "from bench.runner import RunOptions, run_scenario\n"
+        "from bench.scenario import load_scenario\n"
+        "from dataclasses import replace\n"
+        "sc = replace(load_scenario('exp1'), duration_s=0.8)\n"
+        f"r = run_scenario(sc, RunOptions(out={str(tmp_path / 'r')!r}, record_rrd=False))\n"
+        "print(r.summary['steps'], 'rerun' in sys.modules)\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env(), timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["2", "False", "11", "False"], done.stdout + done.stderr
+    assert (tmp_path / "r" / "can.log").is_file()
+    assert not (tmp_path / "r" / "run.rrd").exists()
