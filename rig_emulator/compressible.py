@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rig_emulator import arrowhead
+from rig_emulator import arrowhead, jit
 from rig_emulator import hydraulics as hy
 from rig_emulator.integrator import phis
 from rig_emulator.plant import PlantState
@@ -71,6 +71,8 @@ class Interval:
         self.cl_target = (
             crack(load_setting_Pa, self.ql, self.ll, self.gl, band) if cyl else load_setpoint_Pa
         )
+        #: the kernel's constants (``arrowhead.run``'s ``c``)
+        self.consts = (*self.kernel, float(self.ct_target), float(self.cl_target))
         self.stop = 0
         #: the last substep start and its decomposition (key, f0, J, scales, eig, vectors, inverse)
         self.cache: tuple[Any, ...] | None = None
@@ -181,6 +183,15 @@ def derivative(
 #: False: every substep through the general 7x7 eigen-decomposition (the reference path,
 #: ``benchmarks/plant.py`` measures both); True: the arrowhead kernel where it holds.
 USE_ARROWHEAD = True
+#: True: the arrowhead kernel compiled by numba (``rig_emulator.jit``); False: the same source in
+#: the interpreter (``arrowhead.run``, the compiled kernel's ``py_func``).
+USE_COMPILED = True
+
+
+def warm_up() -> float:
+    """Compile the kernel or load it from the cache now (a rig at start-up, before it announces
+    itself ready), so the first step does not pay it; returns the seconds it took."""
+    return jit.warm_up() if USE_ARROWHEAD and USE_COMPILED else 0.0
 
 
 def step(k: Interval, y: list[float], h: float, scale: list[float]) -> tuple[list[float], float]:
@@ -268,6 +279,7 @@ def advance(
         if not k.rl:
             pl = load_setpoint_Pa
     y = [state.position_m, state.velocity_m_per_s, state.bristle_m, pt, pl, ct, cl]
+    y = [float(q) for q in y]  # the compiled kernel takes floats
     stop = state.end_stop
     x = y[0]
     if stop == 0 and (x <= lower_m or x >= upper_m):
@@ -287,12 +299,22 @@ def advance(
     n = 0
     err = 0.0
     fast = USE_ARROWHEAD and k.n and (k.cylinder or not k.rl)
+    kernel = (jit.kernel() if USE_COMPILED else arrowhead.run) if fast else None
     while s < dt_s:
-        if fast and not stop:
+        if kernel is not None and not stop:
             k.stop = 0
-            y, s, hs, taken = arrowhead.run(
-                k, y, s, dt_s, hs, tolerance_m, (lower_m, upper_m), _MIN_SUBSTEP_S
+            yt, s, hs, taken = kernel(
+                k.consts,
+                (y[0], y[1], y[2], y[3], y[4], y[5], y[6]),
+                s,
+                dt_s,
+                hs,
+                tolerance_m,
+                lower_m,
+                upper_m,
+                _MIN_SUBSTEP_S,
             )
+            y = list(yt)
             n += taken
             if s >= dt_s:
                 break

@@ -62,6 +62,10 @@ def initial_state(params: RigParams, position_m: float) -> PlantState:
             f"position_m: {position_m!r} is outside the stroke "
             f"[{params.stroke_min_m:g}, {params.stroke_max_m:g}] m of rig {params.name!r}"
         )
+    if params.hydraulics.compressible:  # the compiled kernel now, not on the first step
+        from rig_emulator import compressible
+
+        compressible.warm_up()
     return PlantState(
         t_s=0.0,
         position_m=float(position_m),

@@ -41,33 +41,38 @@ def _case(rig: str) -> tuple[RigParams, list[Command], float]:
 
 
 def _samples(rig: str, every: int = 3) -> list[Sample]:
-    """(interval, state, substep length) of every ``every``-th substep the kernel took."""
+    """(interval, state, substep length) of every ``every``-th substep the kernel took (the
+    interpreter's kernel, whose calls can be watched)."""
     p, commands, x0 = _case(rig)
     seen: list[Sample] = []
     current: list[compressible.Interval] = []
-    run, stage = arrowhead.run, arrowhead.stage
+    interval, stage = compressible.Interval, arrowhead.stage
 
-    def spy_run(k: compressible.Interval, *args: Any) -> Any:
-        current[:] = [k]
-        return run(k, *args)
+    class Recorded(compressible.Interval):
+        def __init__(self, *args: Any) -> None:
+            super().__init__(*args)
+            current[:] = [self]
 
     def spy_stage(c: Any, dec: Any, y: tuple[float, ...], h: float) -> Any:
         seen.append((current[0], y, h))
         return stage(c, dec, y, h)
 
-    arrowhead.run, arrowhead.stage = spy_run, spy_stage  # type: ignore[assignment]
+    compressible.Interval = Recorded  # type: ignore[misc]
+    arrowhead.stage = spy_stage
+    saved = compressible.USE_COMPILED
+    compressible.USE_COMPILED = False
     try:
         run_plant(p, commands, PERIOD_S, x0)
     finally:
-        arrowhead.run, arrowhead.stage = run, stage
+        compressible.Interval, arrowhead.stage = interval, stage  # type: ignore[misc]
+        compressible.USE_COMPILED = saved
     return seen[::every]
 
 
 def _kernel(k: compressible.Interval, y: tuple[float, ...], h: float) -> Any:
-    c = (*k.kernel, k.ct_target, k.cl_target)
-    dec = arrowhead.decompose(c, y)
-    assert dec is not None
-    return dec, arrowhead.stage(c, dec, y, h)
+    dec = arrowhead.decompose(k.consts, y)
+    assert dec[0]
+    return dec, arrowhead.stage(k.consts, dec, y, h)
 
 
 @pytest.mark.parametrize("rig", ["lab-hydraulic", "machine-hydraulic", "underdamped"])
@@ -82,7 +87,7 @@ def test_the_kernel_substep_is_the_general_one(rig: str) -> None:
         if e_gen > compressible.DEFAULT_TOLERANCE_M:
             continue  # a rejected attempt: only its size matters
         compared += 1
-        oscillating += any(isinstance(e[0], complex) for e in dec[17])
+        oscillating += any(e[0].imag != 0.0 for e in dec[18])
         diff = max(
             abs(a - b) * s * (0.1 if i == 1 else 1.0)
             for i, (a, b, s) in enumerate(zip(y_gen, y_fast, scale, strict=True))
@@ -106,7 +111,7 @@ def test_eigenpairs_satisfy_the_scaled_jacobian(rig: str) -> None:
         js = np.array(jac) * sc[:, None] / sc[None, :]
         core = [1, 2, 3, 4] if k.cylinder else [1, 2, 3]
         a4 = js[np.ix_(core, core)]
-        for lam, rz, rt, rl, lv, lz, lt, ll, _ldt, _ldl in dec[17]:
+        for lam, rz, rt, rl, lv, lz, lt, ll, _ldt, _ldl in dec[18]:
             w = np.array([1.0, rz, rt, rl][: len(core)])
             ell = np.array([lv, lz, lt, ll][: len(core)])  # l / (l . w)
             assert ell @ w == pytest.approx(1.0, rel=1e-9)
@@ -134,19 +139,19 @@ def test_the_rates_are_the_general_derivative() -> None:
     for k, y, _h in _samples("lab-hydraulic", every=50):
         k.stop = 0
         expected, _ = compressible.derivative(k, list(y))
-        got = arrowhead.rates((*k.kernel, k.ct_target, k.cl_target), y)
+        got = arrowhead.rates(k.consts, y)
         assert got == pytest.approx(expected, rel=1e-12, abs=1e-12)
 
 
 def test_where_the_structure_does_not_hold_the_general_decomposition_is_used() -> None:
     p = load_rig("lab-hydraulic")
     k = compressible.Interval(p, 1, 10e6, 10e6, 10e6)
-    c = (*k.kernel, k.ct_target, k.cl_target)
+    c = k.consts
     y = (0.2, 1e-3, 1e-5, 12e6, 10e6, 12e6, 10e6)
-    assert arrowhead.decompose(c, y) is not None
+    assert arrowhead.decompose(c, y)[0]
     # a bristle exactly at its steady deflection at rest: dz'/dv = 0, not a spoke
     z_steady = p.stiction_force_N / p.sigma0_N_per_m
-    assert arrowhead.decompose(c, (0.2, 0.0, z_steady, 14e6, 10e6, 14e6, 10e6)) is None
+    assert not arrowhead.decompose(c, (0.2, 0.0, z_steady, 14e6, 10e6, 14e6, 10e6))[0]
     # the plant still advances through the general path, finite and at rest
     from rig_emulator.plant import PlantState, advance
 

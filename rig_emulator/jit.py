@@ -1,0 +1,135 @@
+"""The compressible plant's kernel compiled by numba, which is imported on first use only.
+
+:func:`kernel` returns :func:`rig_emulator.arrowhead.run` compiled with ``numba.njit`` (IEEE
+arithmetic: no fastmath) for the one signature ``compressible.advance`` calls it with; its
+``py_func`` is ``arrowhead.run`` itself, the interpreter's version of the same source. The
+functions it calls (``arrowhead``'s and ``secular``'s) are registered with numba's
+``register_jitable``: they stay plain Python functions for the interpreter and are compiled into
+the kernel. ``math.cbrt``, which numba does not provide, is numba's ``np.cbrt``. Nothing but the
+compressible plant imports this module, so the ideal rigs, the bench and the controller never
+import numba (~0.5 s).
+
+The compiled code is cached on disk (``cache=True``): in the package's ``__pycache__``, or where
+that is not writable in the user's cache directory (``NUMBA_CACHE_DIR`` overrides both); with no
+usable directory it is compiled in memory in every process. numba stamps the cache with the
+content of ``arrowhead.py`` only; the stamp here also covers ``secular.py`` and this file, so an
+edit of either recompiles. numba writes a cache file to a temporary name and renames it: processes
+compiling at once each compile, and one of their identical files stays.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any, Protocol, cast
+
+from rig_emulator import arrowhead, secular
+
+
+class RunKernel(Protocol):
+    """The type of :func:`rig_emulator.arrowhead.run`, compiled or not."""
+
+    def __call__(
+        self,
+        c: tuple[float, ...],
+        y: tuple[float, ...],
+        s: float,
+        dt_s: float,
+        hs: float,
+        tolerance_m: float,
+        lower_m: float,
+        upper_m: float,
+        min_substep_s: float,
+    ) -> tuple[tuple[float, ...], float, float, int]: ...
+
+
+#: arrowhead.run's arguments: 27 constants, 7 states, 7 scalars
+_N_CONSTS = 27
+_N_STATES = 7
+_HELPERS = (
+    secular.polish3,
+    secular.residual_ok,
+    secular.anchored,
+    secular.roots_quadratic,
+    secular.roots_cubic,
+    secular.roots,
+    arrowhead.phis_real,
+    arrowhead.phis_complex,
+    arrowhead.rates,
+    arrowhead._failed,
+    arrowhead.decompose,
+    arrowhead.stage,
+)
+_lock = threading.Lock()
+_compiled: list[Any] = []  # the dispatcher, once built
+#: how the kernel was obtained: "cached" or "in memory" and the seconds it took
+status: dict[str, Any] = {}
+
+
+def kernel() -> RunKernel:
+    """``arrowhead.run`` compiled (built on the first call: compiled or loaded from the cache)."""
+    if not _compiled:
+        with _lock:
+            if not _compiled:
+                t0 = time.perf_counter()
+                _compiled.append(_build())
+                status["seconds"] = time.perf_counter() - t0
+    return cast(RunKernel, _compiled[0])
+
+
+def warm_up() -> float:
+    """Build the kernel and run it once (nothing to integrate); returns the seconds it took."""
+    t0 = time.perf_counter()
+    run = kernel()
+    c = (1.0,) * _N_CONSTS
+    run(c, (0.0,) * _N_STATES, 0.0, 0.0, 1e-3, 1e-8, -1.0, 1.0, 1e-7)
+    return time.perf_counter() - t0
+
+
+def _sources_stamp() -> str:
+    """A hash of the kernel's other sources (numba's stamp covers ``arrowhead.py`` only)."""
+    digest = hashlib.sha256()
+    for path in (Path(secular.__file__), Path(__file__)):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _build() -> Any:
+    import numba
+    import numpy as np
+    from numba import types
+    from numba.extending import overload, register_jitable
+
+    @overload(math.cbrt)
+    def _cbrt(x: Any) -> Any:
+        def impl(x: Any) -> Any:  # the same parameters as the typing function's
+            return np.cbrt(x)
+
+        return impl if isinstance(x, types.Float) else None
+
+    for fn in _HELPERS:
+        register_jitable(fn)
+    f8 = types.float64
+    signature = (types.UniTuple(f8, _N_CONSTS), types.UniTuple(f8, _N_STATES), *(f8,) * 7)
+    try:
+        dispatcher = numba.njit(cache=True)(arrowhead.run)
+    except RuntimeError:  # no writable cache directory: compile in memory
+        dispatcher = numba.njit(arrowhead.run)
+        status["cache"] = "none"
+    else:
+        cache = getattr(dispatcher, "_cache", None)
+        index = getattr(cache, "_cache_file", None)
+        if index is not None and hasattr(index, "_source_stamp"):
+            index._source_stamp = (index._source_stamp, _sources_stamp())
+        status["cache"] = str(getattr(cache, "cache_path", "?"))
+    try:
+        dispatcher.compile(signature)
+    except OSError:  # the cache directory failed while writing: compile in memory
+        dispatcher = numba.njit(arrowhead.run)
+        dispatcher.compile(signature)
+        status["cache"] = "none"
+    dispatcher.disable_compile()
+    return dispatcher
