@@ -8,12 +8,17 @@ on ``lab-hydraulic`` (compressible oil, relief valves), and 60 s of the machine 
 factor, substeps per step, the speed ratio to Radau, the maximum position error and the
 compressible/ideal cost ratio. Targets: >= 1000x real time and <= 1 um on every rig, judged on
 the process's CPU time (best of ``--repeat``): on a shared machine the wall time also counts the
-waits for a core (both are printed, with the load average before and after). The
-compressible rigs are also run with the integrator as it was before the arrowhead kernel
-("before": the general 7x7 numpy eigen-decomposition at every substep, 1 nm local tolerance), in
-the same run; the ideal rigs are the baseline of the same work without the oil.
+waits for a core (both are printed, with the load average before and after).
 
-    python benchmarks/plant.py [--repeat N] [--no-radau]
+The compressible rigs run three ways in the same process: "compiled" (``plant.advance`` as
+shipped: the arrowhead kernel compiled by numba, ``rig_emulator.jit``), "interpreter" (the same
+kernel source in the interpreter: ``compressible.USE_COMPILED = False`` runs ``arrowhead.run``,
+the compiled kernel's ``py_func``) and "general" (the general 7x7 numpy eigen-decomposition at
+every substep, 1 nm local tolerance, the integrator before the arrowhead kernel; ``--no-general``
+leaves it out). The kernel is compiled or loaded from numba's cache before the timings, and the
+time that took is printed; the ideal rigs are the baseline of the same work without the oil.
+
+    python benchmarks/plant.py [--repeat N] [--no-radau] [--no-general]
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig_emulator import arrowhead, compressible, plant
+from rig_emulator import arrowhead, compressible, jit, plant
 from rig_emulator.params import RigParams, load_rig
 from tests.rig_emulator.reference import (
     PERIOD_S,
@@ -49,17 +54,23 @@ TARGET_ERR_M = 1e-6
 #: The compressible integrator as merged before the arrowhead kernel: the general 7x7 numpy
 #: eigen-decomposition at every substep, local tolerance 1 nm (measured beside today's).
 BEFORE_TOLERANCE_M = 1e-9
+#: the compressible plant's variants: (label, arrowhead kernel, compiled, local tolerance)
+VARIANTS = (
+    ("general", False, False, BEFORE_TOLERANCE_M),
+    ("interpreter", True, False, None),
+    ("compiled", True, True, None),
+)
 
 
 @contextmanager
-def _variant(before: bool) -> Iterator[None]:
-    """Today's compressible integrator, or (``before``) the general one at the old tolerance."""
-    saved = compressible.USE_ARROWHEAD
-    compressible.USE_ARROWHEAD = not before
+def _variant(use_arrowhead: bool, compiled: bool) -> Iterator[None]:
+    """The compressible integrator with or without the arrowhead kernel, compiled or not."""
+    saved = compressible.USE_ARROWHEAD, compressible.USE_COMPILED
+    compressible.USE_ARROWHEAD, compressible.USE_COMPILED = use_arrowhead, compiled
     try:
         yield
     finally:
-        compressible.USE_ARROWHEAD = saved
+        compressible.USE_ARROWHEAD, compressible.USE_COMPILED = saved
 
 
 def _count_substeps(
@@ -67,6 +78,8 @@ def _count_substeps(
 ) -> int:
     """Substep attempts of one run (ideal; compressible: the kernel's and the general ones)."""
     calls = 0
+    compiled = compressible.USE_COMPILED
+    compressible.USE_COMPILED = False  # the interpreter's kernel: the same substeps, watchable
     if p.hydraulics.compressible:
         spied = [(compressible, "step"), (arrowhead, "stage")]
     else:
@@ -88,6 +101,7 @@ def _count_substeps(
     finally:
         for (module, name), original in zip(spied, originals, strict=True):
             setattr(module, name, original)
+        compressible.USE_COMPILED = compiled
     return calls
 
 
@@ -127,9 +141,16 @@ def _timed(
 
 
 def bench(
-    name: str, p: RigParams, commands: list[Command], x0: float, repeat: int, radau: bool
-) -> float:
-    """Prints the figures of one rig (compressible: before and after); returns its CPU time."""
+    name: str,
+    p: RigParams,
+    commands: list[Command],
+    x0: float,
+    repeat: int,
+    radau: bool,
+    general: bool,
+) -> dict[str, float]:
+    """Prints the figures of one rig (compressible: each variant); returns CPU times by variant
+    ("advance" for an ideal rig)."""
     duration = len(commands) * PERIOD_S
     print(f"{name} ({p.hydraulics.model}): {duration:.0f} s simulated, {len(commands)} steps")
     ref = None
@@ -138,37 +159,60 @@ def bench(
         c0 = time.process_time()
         ref = run_radau(p, commands, PERIOD_S, x0, rtol=1e-10)
         t_ref = time.process_time() - c0
+    cpu: dict[str, float] = {}
     if p.hydraulics.compressible:
-        with _variant(before=True):
-            _timed("before", p, commands, x0, repeat, ref, BEFORE_TOLERANCE_M)
-    t_ours, _err = _timed("plant.advance", p, commands, x0, repeat, ref)
+        for label, use_arrowhead, compiled, tolerance_m in VARIANTS:
+            if label == "general" and not general:
+                continue
+            with _variant(use_arrowhead, compiled):
+                cpu[label], _err = _timed(label, p, commands, x0, repeat, ref, tolerance_m)
+        t_ours = cpu["compiled"]
+        print(
+            f"  compiled kernel / interpreter's (same run): "
+            f"{cpu['interpreter'] / cpu['compiled']:.1f}x faster"
+        )
+    else:
+        t_ours = cpu["advance"] = _timed("plant.advance", p, commands, x0, repeat, ref)[0]
     if radau:
         print(
             f"  Radau 1e-10   : {t_ref * 1e3:6.1f} ms CPU, x{duration / t_ref:,.1f} real time  "
             f"(advance is {t_ref / t_ours:,.0f}x faster)"
         )
-    return t_ours
+    return cpu
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="timed repetitions (best is kept)")
     parser.add_argument("--no-radau", action="store_true", help="skip the Radau references")
+    parser.add_argument(
+        "--no-general", action="store_true", help="skip the general (numpy) compressible path"
+    )
     args = parser.parse_args(argv)
-    radau = not args.no_radau
+    radau, general = not args.no_radau, not args.no_general
     print("load average (1, 5, 15 min): {:.1f} {:.1f} {:.1f}".format(*os.getloadavg()))
+    c0 = time.process_time()
+    jit.warm_up()
+    info = jit.info()
+    assert info is not None
+    print(
+        f"compiled kernel: {'loaded from the cache' if info.loaded else 'compiled'} in "
+        f"{info.seconds:.2f} s wall, {time.process_time() - c0:.2f} s CPU (numba import included; "
+        f"cache {info.cache_dir or 'none'})"
+    )
     cpu = {}
     for rig in ("lab", "lab-hydraulic"):
         p = load_rig(rig)
-        cpu[rig] = bench(rig, p, scenario_lab_60s(p, PERIOD_S), 0.1995, args.repeat, radau)
+        commands = scenario_lab_60s(p, PERIOD_S)
+        cpu[rig] = bench(rig, p, commands, 0.1995, args.repeat, radau, general)
     for rig in ("machine", "machine-hydraulic"):
         p = load_rig(rig)
         commands = machine_commands(p, 60.0, 11, 2.0, 30.0)
-        cpu[rig] = bench(rig, p, commands, 0.1, args.repeat, radau)
+        cpu[rig] = bench(rig, p, commands, 0.1, args.repeat, radau, general)
     print(
-        "compressible / ideal CPU cost (same run): "
-        f"lab x{cpu['lab-hydraulic'] / cpu['lab']:.1f}, "
-        f"machine x{cpu['machine-hydraulic'] / cpu['machine']:.1f}"
+        "compressible (compiled) / ideal CPU cost (same run): "
+        f"lab x{cpu['lab-hydraulic']['compiled'] / cpu['lab']['advance']:.2f}, "
+        f"machine x{cpu['machine-hydraulic']['compiled'] / cpu['machine']['advance']:.2f}"
     )
     print("load average (1, 5, 15 min): {:.1f} {:.1f} {:.1f}".format(*os.getloadavg()))
     return 0

@@ -23,6 +23,7 @@ import hashlib
 import math
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, cast
 
@@ -65,8 +66,18 @@ _HELPERS = (
 )
 _lock = threading.Lock()
 _compiled: list[Any] = []  # the dispatcher, once built
-#: how the kernel was obtained: "cached" or "in memory" and the seconds it took
-status: dict[str, Any] = {}
+
+
+@dataclass(frozen=True)
+class KernelInfo:
+    """How this process got its compiled kernel."""
+
+    cache_dir: str | None  #: where numba caches it (None: no usable directory, in memory)
+    loaded: bool  #: loaded from the cache (False: compiled here)
+    seconds: float  #: the time it took (import of numba included)
+
+
+_info: list[KernelInfo] = []
 
 
 def kernel() -> RunKernel:
@@ -75,9 +86,16 @@ def kernel() -> RunKernel:
         with _lock:
             if not _compiled:
                 t0 = time.perf_counter()
-                _compiled.append(_build())
-                status["seconds"] = time.perf_counter() - t0
+                dispatcher, cache_dir = _build()
+                loaded = sum(dispatcher.stats.cache_hits.values()) > 0
+                _info.append(KernelInfo(cache_dir, loaded, time.perf_counter() - t0))
+                _compiled.append(dispatcher)
     return cast(RunKernel, _compiled[0])
+
+
+def info() -> KernelInfo | None:
+    """How the kernel was obtained; None: not built in this process."""
+    return _info[0] if _info else None
 
 
 def warm_up() -> float:
@@ -97,7 +115,7 @@ def _sources_stamp() -> str:
     return digest.hexdigest()
 
 
-def _build() -> Any:
+def _build() -> tuple[Any, str | None]:
     import numba
     import numpy as np
     from numba import types
@@ -113,23 +131,24 @@ def _build() -> Any:
     for fn in _HELPERS:
         register_jitable(fn)
     f8 = types.float64
-    signature = (types.UniTuple(f8, _N_CONSTS), types.UniTuple(f8, _N_STATES), *(f8,) * 7)
+    tuple_of: Any = types.UniTuple  # numba's type constructors carry no annotations
+    signature = (tuple_of(f8, _N_CONSTS), tuple_of(f8, _N_STATES), *(f8,) * 7)
+    cache_dir: str | None = None
     try:
         dispatcher = numba.njit(cache=True)(arrowhead.run)
     except RuntimeError:  # no writable cache directory: compile in memory
         dispatcher = numba.njit(arrowhead.run)
-        status["cache"] = "none"
     else:
         cache = getattr(dispatcher, "_cache", None)
         index = getattr(cache, "_cache_file", None)
         if index is not None and hasattr(index, "_source_stamp"):
             index._source_stamp = (index._source_stamp, _sources_stamp())
-        status["cache"] = str(getattr(cache, "cache_path", "?"))
+        cache_dir = str(getattr(cache, "cache_path", "")) or None
     try:
         dispatcher.compile(signature)
     except OSError:  # the cache directory failed while writing: compile in memory
         dispatcher = numba.njit(arrowhead.run)
         dispatcher.compile(signature)
-        status["cache"] = "none"
+        cache_dir = None
     dispatcher.disable_compile()
-    return dispatcher
+    return dispatcher, cache_dir
