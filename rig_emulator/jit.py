@@ -111,7 +111,10 @@ def _sources_stamp() -> str:
     """A hash of the kernel's other sources (numba's stamp covers ``arrowhead.py`` only)."""
     digest = hashlib.sha256()
     for path in (Path(secular.__file__), Path(__file__)):
-        digest.update(path.read_bytes())
+        try:
+            digest.update(path.read_bytes())
+        except OSError:  # no source beside the code (a frozen or zipped install)
+            digest.update(path.name.encode())
     return digest.hexdigest()
 
 
