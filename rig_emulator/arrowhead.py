@@ -18,7 +18,7 @@ takes the whole loop of free substeps and hands a substep back to the caller whe
 does not hold (steady bristle, clustered or ill-conditioned eigenvalues) or an end stop is
 reached inside it.
 
-Length: the one substep kernel reads best whole (~400 lines): its stages share locals bound once
+Length: the one substep kernel reads best whole (~410 lines): its stages share locals bound once
 for speed; the root finding is in :mod:`rig_emulator.secular`.
 """
 

@@ -9,13 +9,13 @@ Integrator: exponential Rosenbrock exprb32 (as ``rig_emulator.integrator``, Hoch
 Acta Numerica 2010, section 2.4) on the whole 7-state system: the Jacobian at the start of each
 substep is diagonalised (pressures scaled to position-equivalents C p / A so the matrix is
 balanced), the phi-functions are applied on its eigenvalues, the third-order correction is the
-error estimate. Free substeps run in the scalar arrowhead kernel (``rig_emulator.arrowhead``);
-what it hands back (end stops, the SafeStop lock, a structure it does not cover) takes the
-general numpy decomposition of :func:`step`. Stiff modes (the 20-50 us mass-damper mode, the oil
-column, the relief valve) are exact at any substep length. End stops and the SafeStop lock are
-hard stops as in the ideal plant.
+error estimate. Free substeps run in the scalar arrowhead kernel (``rig_emulator.arrowhead``,
+compiled by numba: ``rig_emulator.jit``); what it hands back (end stops, the SafeStop lock, a
+structure it does not cover) takes the general numpy decomposition of :func:`step`. Stiff modes
+(the 20-50 us mass-damper mode, the oil column, the relief valve) are exact at any substep length.
+End stops and the SafeStop lock are hard stops as in the ideal plant.
 
-Length: the plant's derivative, its Jacobian and the general step belong together (~360 lines).
+Length: the plant's derivative, its Jacobian and the general step belong together (~380 lines).
 """
 
 from __future__ import annotations
