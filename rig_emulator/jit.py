@@ -14,7 +14,8 @@ that is not writable in the user's cache directory (``NUMBA_CACHE_DIR`` override
 usable directory it is compiled in memory in every process. numba stamps the cache with the
 content of ``arrowhead.py`` only; the stamp here also covers ``secular.py`` and this file, so an
 edit of either recompiles. numba writes a cache file to a temporary name and renames it: processes
-compiling at once each compile, and one of their identical files stays.
+compiling at once each compile, and one of their identical files stays. ``NUMBA_DISABLE_JIT=1``
+gives the interpreter's kernel.
 """
 
 from __future__ import annotations
@@ -87,7 +88,8 @@ def kernel() -> RunKernel:
             if not _compiled:
                 t0 = time.perf_counter()
                 dispatcher, cache_dir = _build()
-                loaded = sum(dispatcher.stats.cache_hits.values()) > 0
+                stats = getattr(dispatcher, "stats", None)  # NUMBA_DISABLE_JIT: none
+                loaded = stats is not None and sum(stats.cache_hits.values()) > 0
                 _info.append(KernelInfo(cache_dir, loaded, time.perf_counter() - t0))
                 _compiled.append(dispatcher)
     return cast(RunKernel, _compiled[0])
@@ -123,6 +125,9 @@ def _build() -> tuple[Any, str | None]:
     import numpy as np
     from numba import types
     from numba.extending import overload, register_jitable
+
+    if getattr(numba.config, "DISABLE_JIT", False):  # NUMBA_DISABLE_JIT=1: the interpreter's kernel
+        return arrowhead.run, None
 
     @overload(math.cbrt)
     def _cbrt(x: Any) -> Any:
