@@ -120,7 +120,7 @@ def rates(c: Consts, y: tuple[float, ...]) -> tuple[float, ...]:
     return v, fv, fz, fpt, fpl, c[23] * (c[25] - ct), c[24] * (c[26] - cl)
 
 
-def _failed(y: tuple[float, ...]) -> Decomposition:
+def no_decomposition(y: tuple[float, ...]) -> Decomposition:
     """What :func:`decompose` returns where its structure does not hold (typed as a success)."""
     return (False, y, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
             0.0, 0.0, [_NO_EIGEN], _ZERO4, _ZERO4, False, False)  # fmt: skip
@@ -161,7 +161,7 @@ def decompose(c: Consts, y: tuple[float, ...]) -> Decomposition:
     fct = rt * (ctt - ct)
     bcz = bz * cz
     if bcz == 0.0:
-        return _failed(y)  # a bristle at its steady deflection: not a spoke (general path)
+        return no_decomposition(y)  # a bristle at its steady deflection: not a spoke (general path)
     if cyl:
         sx = xmax - x
         capl = cls * sx + clb if sx > 0.0 else clb
@@ -184,7 +184,7 @@ def decompose(c: Consts, y: tuple[float, ...]) -> Decomposition:
         bcl, pole = 0.0, FAR_POLE
     ok, lam_s, slow = roots(a, bc, d, cyl)
     if not ok:
-        return _failed(y)
+        return no_decomposition(y)
     lams = [complex(lam_s, 0.0)]
     sizes = [abs(lam_s)]
     diffs = [(complex(lam_s - dz, 0.0), complex(lam_s - dt, 0.0), complex(lam_s - dl, 0.0))]
@@ -197,11 +197,11 @@ def decompose(c: Consts, y: tuple[float, ...]) -> Decomposition:
             ok, li = polish3(a, bcz, -bt, bcl, dz, dt, pole, r)
             dif = (li - dz, li - dt, li - dl)
         if not ok:
-            return _failed(y)
+            return no_decomposition(y)
         size = abs(li)
         for j in range(len(lams)):  # distinct: a polished guess may have found another's root
             if abs(li - lams[j]) <= _MIN_SEPARATION * (size + sizes[j] + 1e-3):
-                return _failed(y)
+                return no_decomposition(y)
         lams.append(li)
         sizes.append(size)
         diffs.append(dif)
@@ -243,18 +243,18 @@ def decompose(c: Consts, y: tuple[float, ...]) -> Decomposition:
             + (lll.real * lll.real + lll.imag * lll.imag)
         )
         if norm == 0.0 or sr * sn > (_MAX_CONDITION * abs(norm)) ** 2:
-            return _failed(y)
+            return no_decomposition(y)
         inv = 1.0 / norm  # l / (l . w): the projections need no division
         ldt = ldl = 0j
         if has_wt:  # apart from the valve lags' eigenvalues: their terms divide by it
             dm = li - mut
             if abs(dm) <= _MIN_SEPARATION * (size - mut):
-                return _failed(y)
+                return no_decomposition(y)
             ldt = ltt * gt / dm * inv
         if has_wl:
             dm = li - mul
             if abs(dm) <= _MIN_SEPARATION * (size - mul):
-                return _failed(y)
+                return no_decomposition(y)
             ldl = lll * gl / dm * inv
         eig.append((li, rz, rtt, rll, inv, lz * inv, ltt * inv, lll * inv, ldt, ldl))
     f0 = (v, fv, fz, fpt, fpl, fct, fcl)

@@ -14,8 +14,9 @@ that is not writable in the user's cache directory (``NUMBA_CACHE_DIR`` override
 usable directory it is compiled in memory in every process. numba stamps the cache with the
 content of ``arrowhead.py`` only; the stamp here also covers ``secular.py`` and this file, so an
 edit of either recompiles. numba writes a cache file to a temporary name and renames it: processes
-compiling at once each compile, and one of their identical files stays. ``NUMBA_DISABLE_JIT=1``
-gives the interpreter's kernel.
+compiling at once each compile, and one of their identical files stays; a kernel loaded from the
+cache is used only if it reproduces the interpreter's result on a probe (:func:`trusted`).
+``NUMBA_DISABLE_JIT=1`` gives the interpreter's kernel.
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ _HELPERS = (
     arrowhead.phis_real,
     arrowhead.phis_complex,
     arrowhead.rates,
-    arrowhead._failed,
+    arrowhead.no_decomposition,
     arrowhead.decompose,
     arrowhead.stage,
 )
@@ -79,6 +80,7 @@ class KernelInfo:
 
 
 _info: list[KernelInfo] = []
+_registered: list[bool] = []  # the helpers and math.cbrt are known to numba
 
 
 def kernel() -> RunKernel:
@@ -90,6 +92,8 @@ def kernel() -> RunKernel:
                 dispatcher, cache_dir = _build()
                 stats = getattr(dispatcher, "stats", None)  # NUMBA_DISABLE_JIT: none
                 loaded = stats is not None and sum(stats.cache_hits.values()) > 0
+                if loaded and not trusted(dispatcher):  # a stale or foreign cache entry
+                    dispatcher, cache_dir, loaded = _build(cache=False)[0], None, False
                 _info.append(KernelInfo(cache_dir, loaded, time.perf_counter() - t0))
                 _compiled.append(dispatcher)
     return cast(RunKernel, _compiled[0])
@@ -98,6 +102,21 @@ def kernel() -> RunKernel:
 def info() -> KernelInfo | None:
     """How the kernel was obtained; None: not built in this process."""
     return _info[0] if _info else None
+
+
+def trusted(run: RunKernel) -> bool:
+    """``run`` gives the interpreter's result bit for bit on a probe: 20 ms of the lab-hydraulic
+    rig pushing off (a dozen substeps). A kernel loaded from the cache is checked so: numba
+    writes a cache's index before its data, so a process starting while another one replaces an
+    outdated entry could otherwise load the old code under the new index."""
+    from rig_emulator.compressible import Interval
+    from rig_emulator.params import load_rig
+
+    p = load_rig("lab-hydraulic")
+    c = Interval(p, 1, 12e6, 10e6, 10e6).consts
+    y = (0.2, 1e-3, 1e-5, 11e6, 10e6, 12e6, 10e6)
+    args = (c, y, 0.0, 0.02, 1e-3, 1e-8, p.stroke_min_m, p.stroke_max_m, 1e-7)
+    return run(*args) == arrowhead.run(*args)
 
 
 def warm_up() -> float:
@@ -120,14 +139,50 @@ def _sources_stamp() -> str:
     return digest.hexdigest()
 
 
-def _build() -> tuple[Any, str | None]:
+def _build(cache: bool = True) -> tuple[Any, str | None]:
+    """The dispatcher of ``arrowhead.run`` for its one signature, compiled or loaded from the
+    cache (``cache`` False: compiled in memory), and its cache directory (None: no cache)."""
     import numba
-    import numpy as np
     from numba import types
-    from numba.extending import overload, register_jitable
 
     if getattr(numba.config, "DISABLE_JIT", False):  # NUMBA_DISABLE_JIT=1: the interpreter's kernel
         return arrowhead.run, None
+    if not _registered:
+        _register()
+        _registered.append(True)
+    f8 = types.float64
+    tuple_of: Any = types.UniTuple  # numba's type constructors carry no annotations
+    signature = (tuple_of(f8, _N_CONSTS), tuple_of(f8, _N_STATES), *(f8,) * 7)
+    cache_dir: str | None = None
+    dispatcher = None
+    if cache:
+        try:
+            dispatcher = numba.njit(cache=True)(arrowhead.run)
+        except RuntimeError:  # no writable cache directory: compile in memory
+            dispatcher = None
+        else:
+            cached = getattr(dispatcher, "_cache", None)  # numba's FunctionCache
+            files = getattr(cached, "_cache_file", None)
+            if files is not None and hasattr(files, "_source_stamp"):
+                files._source_stamp = (files._source_stamp, _sources_stamp())
+            cache_dir = str(getattr(cached, "cache_path", "")) or None
+    if dispatcher is not None:
+        try:
+            dispatcher.compile(signature)
+        except OSError:  # the cache directory failed while writing: compile in memory
+            dispatcher = None
+    if dispatcher is None:
+        dispatcher, cache_dir = numba.njit(arrowhead.run), None
+        dispatcher.compile(signature)
+    dispatcher.disable_compile()
+    return dispatcher, cache_dir
+
+
+def _register() -> None:
+    """Make the kernel's callees and ``math.cbrt`` known to numba (once per process)."""
+    import numpy as np
+    from numba import types
+    from numba.extending import overload, register_jitable
 
     @overload(math.cbrt)
     def _cbrt(x: Any) -> Any:
@@ -138,25 +193,3 @@ def _build() -> tuple[Any, str | None]:
 
     for fn in _HELPERS:
         register_jitable(fn)
-    f8 = types.float64
-    tuple_of: Any = types.UniTuple  # numba's type constructors carry no annotations
-    signature = (tuple_of(f8, _N_CONSTS), tuple_of(f8, _N_STATES), *(f8,) * 7)
-    cache_dir: str | None = None
-    try:
-        dispatcher = numba.njit(cache=True)(arrowhead.run)
-    except RuntimeError:  # no writable cache directory: compile in memory
-        dispatcher = numba.njit(arrowhead.run)
-    else:
-        cache = getattr(dispatcher, "_cache", None)
-        index = getattr(cache, "_cache_file", None)
-        if index is not None and hasattr(index, "_source_stamp"):
-            index._source_stamp = (index._source_stamp, _sources_stamp())
-        cache_dir = str(getattr(cache, "cache_path", "")) or None
-    try:
-        dispatcher.compile(signature)
-    except OSError:  # the cache directory failed while writing: compile in memory
-        dispatcher = numba.njit(arrowhead.run)
-        dispatcher.compile(signature)
-        cache_dir = None
-    dispatcher.disable_compile()
-    return dispatcher, cache_dir

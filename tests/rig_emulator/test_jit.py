@@ -3,8 +3,9 @@
 The compiled ``arrowhead.run`` and its ``py_func`` (the same source in the interpreter) are run on
 every kernel call of real runs of both hydraulic rigs and of an underdamped lab rig (complex
 eigenvalues): they agree bit for bit (no fastmath; the same libm). The cache is exercised in fresh
-processes: two compiling into one empty directory at once, a package directory that cannot hold
-a cache (numba's user directory instead), no usable directory at all (compiled in memory).
+processes: two compiling into one empty directory at once, a cached kernel failing the probe
+(compiled again), a package directory that cannot hold a cache (numba's user directory instead),
+no usable directory at all (compiled in memory).
 """
 
 from __future__ import annotations
@@ -101,6 +102,8 @@ p = load_rig("lab-hydraulic")
 k = compressible.Interval(p, 1, 12e6, 10e6, 10e6)
 y = (0.2, 1e-3, 1e-5, 11e6, 10e6, 12e6, 10e6)
 args = (k.consts, y, 0.0, 0.08, 1e-3, 1e-8, p.stroke_min_m, p.stroke_max_m, 1e-7)
+if sys.argv[1:] == ["distrust"]:  # as if the cache held another kernel
+    jit.trusted = lambda run: False
 jit.warm_up()
 info = jit.info()
 got = jit.kernel()(*args)
@@ -109,9 +112,9 @@ print(json.dumps({"cache_dir": info.cache_dir, "loaded": info.loaded,
 """
 
 
-def _probe(env: dict[str, str], cwd: Path) -> subprocess.Popen[str]:
+def _probe(env: dict[str, str], cwd: Path, *argv: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-c", _PROBE],
+        [sys.executable, "-c", _PROBE, *argv],
         cwd=cwd,
         env=env,
         stdout=subprocess.PIPE,
@@ -146,6 +149,20 @@ def test_two_processes_compiling_into_one_cache_at_once(tmp_path: Path) -> None:
     assert a["cache_dir"].startswith(str(tmp_path / "cache"))
     third = _result(_probe(env, tmp_path))
     assert third["loaded"] and third["compiled"] == a["compiled"]
+    # a cached kernel that fails the probe is compiled again, in memory
+    fourth = _result(_probe(env, tmp_path, "distrust"))
+    assert not fourth["loaded"] and fourth["cache_dir"] is None
+    assert fourth["compiled"] == a["compiled"]
+
+
+def test_a_kernel_is_trusted_only_if_it_gives_the_interpreters_result() -> None:
+    assert jit.trusted(jit.kernel())
+
+    def off_by_one_ulp(*args: Any) -> Any:
+        y, s, hs, n = arrowhead.run(*args)
+        return (np.nextafter(y[0], 1.0), *y[1:]), s, hs, n
+
+    assert not jit.trusted(off_by_one_ulp)
 
 
 def _package_copy(tmp_path: Path) -> Path:
