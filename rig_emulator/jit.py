@@ -52,7 +52,7 @@ class RunKernel(Protocol):
 #: arrowhead.run's arguments: 27 constants, 7 states, 7 scalars
 _N_CONSTS = 27
 _N_STATES = 7
-_HELPERS = (
+_CALLEES = (
     secular.polish3,
     secular.residual_ok,
     secular.anchored,
@@ -80,7 +80,7 @@ class KernelInfo:
 
 
 _info: list[KernelInfo] = []
-_registered: list[bool] = []  # the helpers and math.cbrt are known to numba
+_registered: list[bool] = []  # the callees and math.cbrt are known to numba
 
 
 def kernel() -> RunKernel:
@@ -191,5 +191,5 @@ def _register() -> None:
 
         return impl if isinstance(x, types.Float) else None
 
-    for fn in _HELPERS:
+    for fn in _CALLEES:
         register_jitable(fn)
