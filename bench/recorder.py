@@ -30,13 +30,16 @@ import time
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
 
 from bench.viz import RerunRecording, derived, entity
 from protocol import codec
+from protocol.dbc import nearest_step
 
 STEP_BY_SENDER_MESSAGE = {"Rig": "RigFeedback", "Controller": "ThrustCmd"}
 # what the metrics and the summary need per step; everything else goes to rerun only, so that the
@@ -76,11 +79,21 @@ class CanLog:
         self.channel = channel
         self.count = 0
         self._closed = False
+        self._pending: list[str] = []  # formatted lines not written yet (see write)
+        self._stamp: float | None = None
+        self._prefix = ""  # "(stamp) channel " of self._stamp
+        self._heads: dict[int, str] = {}  # frame id -> "ID#"
 
     def write(self, msg: can.Message, timestamp_s: float | None = None) -> None:
-        """Log ``msg`` (stamped ``timestamp_s`` if given, else its own time) on :attr:`channel`."""
+        """Log ``msg`` (stamped ``timestamp_s`` if given, else its own time) on :attr:`channel`.
+
+        Classic data frames are formatted here, exactly as python-can's candump writer does, and
+        written with the next :meth:`flush` (every ``flush_interval_s``, and at close): one write
+        per batch instead of one per frame; the line's time stamp and id are formatted once for
+        every frame that shares them (a lockstep step's frames share its time)."""
         stamp = msg.timestamp if timestamp_s is None else timestamp_s
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+            self._write_pending()  # python-can's writer writes to the file at once: keep order
             saved = msg.timestamp, msg.channel
             msg.timestamp, msg.channel = stamp, self.channel
             try:
@@ -88,9 +101,15 @@ class CanLog:
             finally:
                 msg.timestamp, msg.channel = saved
         else:  # a classic data frame, as python-can's candump writer formats it
-            self._file.write(
-                f"({stamp:f}) {self.channel} {msg.arbitration_id:03X}#{msg.data.hex().upper()}"
-                f"{' R' if msg.is_rx else ' T'}\n"
+            if stamp != self._stamp or not stamp:  # equal floats print alike, but -0.0 and 0.0
+                self._stamp = stamp
+                self._prefix = f"({stamp:f}) {self.channel} "
+            frame_id = msg.arbitration_id
+            head = self._heads.get(frame_id)
+            if head is None:
+                head = self._heads[frame_id] = f"{frame_id:03X}#"
+            self._pending.append(
+                f"{self._prefix}{head}{msg.data.hex().upper()}{' R' if msg.is_rx else ' T'}\n"
             )
         self.count += 1
         now = time.monotonic()
@@ -98,28 +117,50 @@ class CanLog:
             self.flush()
             self._last_flush = now
 
+    def _write_pending(self) -> None:
+        if self._pending:
+            self._file.write("".join(self._pending))
+            self._pending.clear()
+
     def flush(self) -> None:
         file = getattr(self._writer, "file", None)
         if file is not None:
+            self._write_pending()
             file.flush()
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
+            self._write_pending()
             self._writer.stop()
+
+
+_BY_STEP, _SYNC, _BENCH, _DIAG, _SENDER = range(5)  # how a plan finds a frame's step
 
 
 @dataclass
 class _Plan:
-    """How the frames of one message (and multiplexer group) are recorded; their buffered rows."""
+    """How the frames of one message (and multiplexer group) are recorded; their buffered rows
+    (raw decoded values: choice names become numbers when a batch is sent)."""
 
-    columns: list[tuple[str, Callable[[codec.SignalValue], float]]]  # signal, to float
+    sender: str
+    rule: int  # how the step of a frame is found (see Recorder.frame)
+    sets_sender_step: bool  # the sender's step message: its later frames belong to this step
+    values: Callable[[dict[str, codec.SignalValue]], tuple[codec.SignalValue, ...]]
+    numbers: list[dict[str, float] | None]  # per column: choice name -> number, or None
     paths: list[str]  # rerun entity per column
-    kept: list[tuple[int, str]]  # column index, series key
-    last: list[tuple[int, str]]  # column index, last-value key
+    kept: list[tuple[int, str, Callable[[codec.SignalValue], float]]]  # column, series, to float
+    last: list[tuple[int, str, Callable[[codec.SignalValue], float]]]  # column, key, to float
     steps: list[int] = field(default_factory=list)
-    times: list[float] = field(default_factory=list)
-    rows: list[tuple[float, ...]] = field(default_factory=list)
+    rows: list[tuple[codec.SignalValue, ...]] = field(default_factory=list)
+
+
+def _getter(names: list[str]) -> Callable[[dict[str, codec.SignalValue]], tuple[Any, ...]]:
+    """``signals -> tuple of the values of names`` (one C call)."""
+    if len(names) == 1:
+        name = names[0]
+        return lambda signals: (signals[name],)
+    return itemgetter(*names) if names else (lambda signals: ())
 
 
 class Recorder:
@@ -160,80 +201,105 @@ class Recorder:
         self._sender_step: dict[str, int] = {}
         self.current_step = 0
         self.frames_by_message: dict[str, int] = defaultdict(int)
-        self._plans: dict[tuple[str, tuple[str, ...]], _Plan] = {}
+        self._plans: dict[str | tuple[str, codec.SignalValue], _Plan] = {}  # name (, mux value)
+        self._mux = {n: (lay.mux.name if lay.mux else None) for n, lay in self.db.layouts.items()}
         self._rows_sent_step = 0
+        self._rrd = self.rerun is not None
+        self._log = self.can_log.write
+        self._accept = self.receiver.accept
 
     # -- frames -------------------------------------------------------------------------------
 
     def frame(self, msg: can.Message) -> codec.Decoded | None:
-        """Log, decode and keep one frame of the bus; returns it decoded (``None`` if dropped)."""
+        """Log, decode and keep one frame of the bus; returns it decoded (``None`` if dropped).
+
+        Step of a frame (see the module): its ``Step`` (an answer to a step not run yet is
+        logged but not kept), ``BenchSync``'s own, the step being run for the bench's frames, the
+        ``DiagStep`` nearest the bench's step, else its sender's last step message."""
         if self.simulated_time:
-            self.can_log.write(msg, self.current_step * self.period_s)
+            self._log(msg, self.current_step * self.period_s)
         else:
-            self.can_log.write(msg)
-        decoded = self.receiver.accept(msg)
+            self._log(msg)
+        decoded = self._accept(msg)
         if decoded is None:
             return None
-        self.frames_by_message[decoded.name] += 1
-        info = self.db.info[decoded.name]
-        sender = info.senders[0] if info.senders else "Bench"
+        name = decoded.name
         signals = decoded.signals
-        if "Step" in signals and decoded.name != "BenchSync":
-            step = codec.nearest_step(int(signals["Step"]), self.current_step)
-            if step > self.current_step:
-                return decoded  # logged, but an answer to a step not run yet is not kept
-            if STEP_BY_SENDER_MESSAGE.get(sender) == decoded.name:
-                self._sender_step[sender] = step
-        elif decoded.name == "BenchSync":
-            step = int(signals["Step"])
-        elif sender == "Bench":
-            step = self.current_step
-        elif "DiagStep" in signals:  # the step modulo 16, nearest the bench's step
-            step = codec.nearest_step(int(signals["DiagStep"]), self.current_step, 16)
-        else:
-            step = self._sender_step.get(sender, self.current_step)
-        self._keep(sender, decoded, step)
-        return decoded
-
-    def _plan(self, sender: str, decoded: codec.Decoded) -> _Plan:
-        key = (decoded.name, tuple(decoded.signals))
+        self.frames_by_message[name] += 1
+        mux = self._mux[name]
+        key = name if mux is None else (name, signals[mux])
         plan = self._plans.get(key)
         if plan is None:
-            plan = self._plans[key] = self._make_plan(sender, decoded.name, key[1])
-        return plan
+            plan = self._plans[key] = self._make_plan(name, tuple(signals))
+        rule = plan.rule
+        current = self.current_step
+        if rule == _BY_STEP:
+            step = nearest_step(int(signals["Step"]), current)
+            if step > current:
+                return decoded  # logged, but an answer to a step not run yet is not kept
+            if plan.sets_sender_step:
+                self._sender_step[plan.sender] = step
+        elif rule == _SYNC:
+            step = int(signals["Step"])
+        elif rule == _BENCH:
+            step = current
+        elif rule == _DIAG:  # the step modulo 16, nearest the bench's step
+            step = nearest_step(int(signals["DiagStep"]), current, 16)
+        else:
+            step = self._sender_step.get(plan.sender, current)
+        row = plan.values(signals)
+        if plan.kept:
+            series = self.series
+            for i, series_key, to_float in plan.kept:
+                series[series_key][step] = to_float(row[i])
+        if plan.last:
+            last = self.last
+            for i, last_key, to_float in plan.last:
+                last[last_key] = to_float(row[i])
+        if self._rrd and row:
+            plan.steps.append(step)
+            plan.rows.append(row)
+        return decoded
 
-    def _make_plan(self, sender: str, name: str, signals: tuple[str, ...]) -> _Plan:
+    def _make_plan(self, name: str, signals: tuple[str, ...]) -> _Plan:
+        info = self.db.info[name]
+        sender = info.senders[0] if info.senders else "Bench"
+        if "Step" in signals and name != "BenchSync":
+            rule = _BY_STEP
+        elif name == "BenchSync":
+            rule = _SYNC
+        elif sender == "Bench":
+            rule = _BENCH
+        elif "DiagStep" in signals:
+            rule = _DIAG
+        else:
+            rule = _SENDER
         message = self.db.message(name)
-        columns: list[tuple[str, Callable[[codec.SignalValue], float]]] = []
+        names: list[str] = []
+        numbers: list[dict[str, float] | None] = []
         for signal_name in signals:
             signal = message.get_signal_by_name(signal_name)
             if signal_name in NOT_RECORDED or signal.is_multiplexer:
                 continue
-            if signal.choices:
-                number = {str(v): float(k) for k, v in signal.choices.items()}
-                columns.append((signal_name, number.__getitem__))  # type: ignore[arg-type]
-            else:
-                columns.append((signal_name, float))
-        keys = [f"{name}.{s}" for s, _ in columns]
+            names.append(signal_name)
+            numbers.append(
+                {str(v): float(k) for k, v in signal.choices.items()} if signal.choices else None
+            )
+        keys = [f"{name}.{s}" for s in names]
+        convert: list[Callable[[codec.SignalValue], float]] = [
+            float if n is None else n.__getitem__  # type: ignore[misc]
+            for n in numbers
+        ]
         return _Plan(
-            columns=columns,
-            paths=[entity(sender, name, s) for s, _ in columns],
-            kept=[(i, k) for i, k in enumerate(keys) if k in KEPT_SERIES],
-            last=[(i, k) for i, k in enumerate(keys) if name in LAST_VALUE_MESSAGES],
+            sender=sender,
+            rule=rule,
+            sets_sender_step=STEP_BY_SENDER_MESSAGE.get(sender) == name,
+            values=_getter(names),
+            numbers=numbers,
+            paths=[entity(sender, name, s) for s in names],
+            kept=[(i, k, convert[i]) for i, k in enumerate(keys) if k in KEPT_SERIES],
+            last=[(i, k, convert[i]) for i, k in enumerate(keys) if name in LAST_VALUE_MESSAGES],
         )
-
-    def _keep(self, sender: str, decoded: codec.Decoded, step: int) -> None:
-        plan = self._plan(sender, decoded)
-        signals = decoded.signals
-        row = tuple([convert(signals[name]) for name, convert in plan.columns])
-        for i, key in plan.kept:
-            self.series[key][step] = row[i]
-        for i, key in plan.last:
-            self.last[key] = row[i]
-        if self.rerun is not None and row:
-            plan.steps.append(step)
-            plan.times.append(step * self.period_s)
-            plan.rows.append(row)
 
     def _send_rows(self) -> None:
         """Every buffered row to the recording, one column per signal."""
@@ -242,12 +308,15 @@ class Recorder:
             if not plan.rows:
                 continue
             steps = np.asarray(plan.steps, dtype=np.int64)
-            times = np.asarray(plan.times, dtype=np.float64)
-            values = np.asarray(plan.rows, dtype=np.float64)
-            for i, path in enumerate(plan.paths):
-                self.rerun.columns(path, steps, times, values[:, i])
+            times = steps * self.period_s  # k·T, as the frame's own step time
+            columns = list(zip(*plan.rows, strict=True))
+            for path, numbers, column in zip(plan.paths, plan.numbers, columns, strict=True):
+                values = np.array(
+                    column if numbers is None else [numbers[v] for v in column],
+                    dtype=np.float64,
+                )
+                self.rerun.columns(path, steps, times, values)
             plan.steps.clear()
-            plan.times.clear()
             plan.rows.clear()
 
     def derived(self, name: str, step: int, value: float) -> None:

@@ -30,6 +30,7 @@ DBC_PATH = Path(__file__).with_name("shield_hil.dbc")
 CRC_SIGNAL = "E2E_CRC"
 COUNTER_SIGNAL = "E2E_Counter"
 COUNTER_MODULO = 16
+MEMO_FRAMES = 64  # frames kept decoded for the other receivers of the same frame
 STEP16_MODULO = 1 << 16
 
 __all__ = [
@@ -39,6 +40,7 @@ __all__ = [
     "ProtocolDatabase",
     "SignalValue",
     "load",
+    "make_decoded",
     "nearest_step",
     "step16",
 ]
@@ -68,6 +70,27 @@ class Decoded:
     signals: dict[str, SignalValue]
     timestamp: float
     frame_id: int
+
+
+_new_object = object.__new__
+_slots: dict[str, Any] = dict(vars(Decoded))  # the slots' member descriptors
+_set_name = _slots["name"].__set__
+_set_signals = _slots["signals"].__set__
+_set_timestamp = _slots["timestamp"].__set__
+_set_frame_id = _slots["frame_id"].__set__
+
+
+def make_decoded(
+    name: str, signals: dict[str, SignalValue], timestamp: float, frame_id: int
+) -> Decoded:
+    """``Decoded(name, signals, timestamp, frame_id)``, built at half the cost of the frozen
+    dataclass's ``__init__`` (the receivers' hot path; the same object in every respect)."""
+    d: Decoded = _new_object(Decoded)
+    _set_name(d, name)
+    _set_signals(d, signals)
+    _set_timestamp(d, timestamp)
+    _set_frame_id(d, frame_id)
+    return d
 
 
 @dataclass(frozen=True)
@@ -109,6 +132,13 @@ class ProtocolDatabase:
             m.frame_id: (m.name, m.length, self.layouts[m.name], self._data_ids(m.name))
             for m in self.db.messages
         }
+        #: frames that passed the CRC and the range checks, decoded, keyed by
+        #: ``word << 11 | frame_id`` (the data as a little-endian integer, the 11-bit id): every
+        #: receiver of this database shares it, so a frame delivered to several receivers is
+        #: decoded once. Decoding is a pure function of id and bytes; the checks that depend on a
+        #: receiver (plausibility, alive counter) run in each receiver. At most
+        #: :data:`MEMO_FRAMES` entries; the values are shared: read them, never change them.
+        self.decoded_memo: dict[int, dict[str, SignalValue]] = {}
 
     @staticmethod
     def _attribute(message: Message, name: str) -> Any:

@@ -16,10 +16,12 @@ from protocol.crc import TABLE2, profile2_crc_word
 from protocol.dbc import (
     COUNTER_MODULO,
     COUNTER_SIGNAL,
+    MEMO_FRAMES,
     Decoded,
     ProtocolDatabase,
     SignalValue,
     load,
+    make_decoded,
 )
 from protocol.errors import DecodeError
 from protocol.layout import MessageLayout
@@ -173,13 +175,20 @@ class Receiver:
         self._last_counter: dict[int, int] = {}
         self.plausible: dict[str, Callable[[Mapping[str, SignalValue]], bool]] = {}
         self.stats = ReceiveStats()
+        self._memo = self.db.decoded_memo
 
     def reset_counters(self) -> None:
         """Forget the alive counters (e.g. after a peer restarted on purpose)."""
         self._last_counter.clear()
 
     def accept(self, msg: can.Message) -> Decoded | None:
-        """The decoded frame, or ``None`` when it is ignored or dropped (see :attr:`stats`)."""
+        """The decoded frame, or ``None`` when it is ignored or dropped (see :attr:`stats`).
+
+        CRC, unpacking and range checks are pure functions of the id and the bytes: a frame this
+        database has already decoded for another receiver (the bench and every node that
+        subscribes get the same frame) is taken from :attr:`ProtocolDatabase.decoded_memo`, with
+        the same result; plausibility and the alive counter are this receiver's own checks.
+        """
         frame_id = msg.arbitration_id
         entry = self._subscribed.get(frame_id)
         if entry is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
@@ -187,14 +196,57 @@ class Receiver:
             return None
         name, length, layout, ids = entry
         data = msg.data
-        stats = self.stats
         if len(data) != length:
-            stats.malformed += 1
-            stats.last_error = (
+            self.stats.malformed += 1
+            self.stats.last_error = (
                 f"{name} (0x{frame_id:03X}) must have {length} data bytes, got {len(data)}"
             )
             return None
         word = int.from_bytes(data, "little")
+        key = word << 11 | frame_id
+        memo = self._memo
+        signals = memo.get(key)
+        if signals is None:
+            signals = self._decode(name, length, layout, ids, data, word, frame_id)
+            if signals is None:
+                return None
+            if len(memo) >= MEMO_FRAMES:
+                memo.clear()
+            memo[key] = signals
+        if self.plausible:
+            check = self.plausible.get(name)
+            if check is not None and not check(signals):
+                self.stats.implausible += 1
+                self.stats.last_error = (
+                    f"{name}: implausible for this node ({short_signals(signals)})"
+                )
+                return None
+        stats = self.stats
+        if ids is not None:  # the alive counter (protocol profile 2), inlined from _counter_ok
+            counter = word >> 8 & 0xF
+            last_counter = self._last_counter
+            last = last_counter.get(frame_id)
+            if last is None or (counter - last) % COUNTER_MODULO != 1:
+                if not self._counter_ok(name, frame_id, counter):
+                    return None
+            else:
+                last_counter[frame_id] = counter
+        stats.accepted += 1
+        by_message = stats.by_message
+        by_message[name] = by_message.get(name, 0) + 1
+        return make_decoded(name, signals, msg.timestamp, frame_id)
+
+    def _decode(
+        self,
+        name: str,
+        length: int,
+        layout: MessageLayout,
+        ids: bytes | None,
+        data: bytes | bytearray,
+        word: int,
+        frame_id: int,
+    ) -> dict[str, SignalValue] | None:
+        """CRC and unpacking of a frame not in the memo; ``None`` (counted) when it fails."""
         if ids is not None:
             if length == 8:  # profile 2 CRC, inlined (protocol.crc.profile2_crc_word)
                 t = TABLE2
@@ -205,24 +257,15 @@ class Receiver:
             else:
                 crc = self.db._crc_word(word, length, ids[word >> 8 & 0xF])
             if word & 0xFF != crc:
-                stats.crc_errors += 1
-                stats.last_error = f"{name}: E2E CRC 0x{data[0]:02X} does not match 0x{crc:02X}"
+                self.stats.crc_errors += 1
+                self.stats.last_error = (
+                    f"{name}: E2E CRC 0x{data[0]:02X} does not match 0x{crc:02X}"
+                )
                 return None
         signals = layout.unpack(word)
         if signals is None:
             self._refused(layout.explain(data, frame_id))
-            return None
-        check = self.plausible.get(name)
-        if check is not None and not check(signals):
-            stats.implausible += 1
-            stats.last_error = f"{name}: implausible for this node ({short_signals(signals)})"
-            return None
-        if ids is not None and not self._counter_ok(name, frame_id, word >> 8 & 0xF):
-            return None
-        stats.accepted += 1
-        by_message = stats.by_message
-        by_message[name] = by_message.get(name, 0) + 1
-        return Decoded(name, signals, msg.timestamp, frame_id)
+        return signals
 
     def _not_subscribed(self, msg: can.Message) -> None:
         stats = self.stats
