@@ -25,6 +25,19 @@ import can
 from protocol import codec
 
 NEVER = math.inf
+_OWN_STEP = frozenset({"BenchSync", "Status_Rig", "Status_Controller"})  # not an answer's Step
+
+
+def _sender(name: str) -> str:
+    """Who sends message ``name``: rig, controller or bench (as :attr:`Evidence.heard_at` says)."""
+    if name in ("ThrustCmd", "ControllerDiag"):
+        return "controller"
+    if name.startswith("Rig"):
+        return "rig"
+    return name.removeprefix("Heartbeat_").removeprefix("Status_").lower()
+
+
+_SENDERS: dict[str, str] = {}  # message name -> _sender(name), filled as frames arrive
 
 
 @dataclass
@@ -87,6 +100,14 @@ class Evidence:
         self._outbox.append((msg.arbitration_id, bytes(msg.data), sync_step))
 
     def _own(self, msg: can.Message) -> None:
+        outbox = self._outbox
+        if outbox:  # the usual case: the oldest frame not back yet is this one
+            fid, data, sync = outbox[0]
+            if fid == msg.arbitration_id and data == msg.data:
+                outbox.popleft()
+                if sync is not None:
+                    self.sync_sent.setdefault(sync, True)
+                return
         key = (msg.arbitration_id, bytes(msg.data))
         for i, (fid, data, _) in enumerate(self._outbox):
             if (fid, data) == key:
@@ -108,20 +129,19 @@ class Evidence:
             return
         if decoded is None:
             return
-        sender = decoded.name.removeprefix("Heartbeat_").removeprefix("Status_").lower()
-        if decoded.name in ("ThrustCmd", "ControllerDiag"):
-            sender = "controller"
-        elif decoded.name.startswith("Rig"):
-            sender = "rig"
+        name = decoded.name
+        sender = _SENDERS.get(name)
+        if sender is None:
+            sender = _SENDERS[name] = _sender(name)
         self.heard_at[sender] = now_s
         sig = decoded.signals
         if (
-            "Step" in sig
-            and decoded.name not in ("BenchSync", "Status_Rig", "Status_Controller")
+            name not in _OWN_STEP
+            and "Step" in sig
             and codec.nearest_step(int(sig["Step"]), self.step) > self.step
         ):
             return  # an answer to a step not run yet: garbage that passed the CRC by chance
-        handler = self._table.get(decoded.name)
+        handler = self._table.get(name)
         if handler is not None:
             handler(sig, now_s)
 

@@ -162,6 +162,9 @@ class Switchboard:
 
     def drain_tap(self) -> None:
         """Frames other buses of this process sent on the run's channel join the FIFO."""
+        inbox = getattr(self.tap, "queue", None)  # the virtual bus's receive queue
+        if inbox is not None and inbox.empty():
+            return  # nothing came (a recv would raise and catch queue.Empty inside)
         while self.tap is not None:
             msg = self.tap.recv(0)
             if msg is None:

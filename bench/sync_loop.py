@@ -51,16 +51,18 @@ class SyncLoop(BenchLoop):
         self.board = board
         self._stamp = self._now = self._simulated
         self.idle_rounds = 0  # in the whole run
+        self._record = recorder.frame
+        self._evidence = self.ev.frame
         board.set_handler("bench", self.on_frame)
 
     def _simulated(self) -> float:
         return self.board.now_s
 
     def on_frame(self, msg: can.Message) -> None:
-        decoded = self.recorder.frame(msg)
+        decoded = self._record(msg)
         if msg.is_rx:
             self.received += 1
-        self.ev.frame(msg, decoded, self.board.now_s)
+        self._evidence(msg, decoded, self.board.now_s)
 
     def _rounds(self, timeout_s: float) -> int:
         return max(3, math.ceil(timeout_s / self.scenario.period_s - 1e-9))

@@ -76,10 +76,10 @@ class ControlLoop:
 
     def set_speed(self, state: LoopState, t_s: float, speed_m_per_s: float) -> LoopState:
         """The operator asked for ``speed_m_per_s`` from ``t_s`` on (smoothed)."""
-        return replace(
-            state,
-            trajectory=traj.change_speed(self.trajectory, state.trajectory, t_s, speed_m_per_s),
-        )
+        trajectory = traj.change_speed(self.trajectory, state.trajectory, t_s, speed_m_per_s)
+        if trajectory is state.trajectory:
+            return state  # the same speed: nothing changes (the state is frozen)
+        return replace(state, trajectory=trajectory)
 
     def step(self, state: LoopState, t_s: float, position_m: float) -> tuple[LoopState, StepOutput]:
         """The command for the sample ``position_m`` taken at ``t_s``.

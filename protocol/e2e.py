@@ -28,6 +28,46 @@ from protocol.layout import MessageLayout
 
 DEFAULT_MAX_COUNTER_JUMP = 3
 
+_new_object = object.__new__
+_Message = can.Message
+# the slots python-can's Message.__init__ sets (python-can 4.x); another set: use __init__
+_MESSAGE_SLOTS = frozenset(
+    (
+        "arbitration_id", "bitrate_switch", "channel", "data", "dlc", "error_state_indicator",
+        "is_error_frame", "is_extended_id", "is_fd", "is_remote_frame", "is_rx", "timestamp",
+    )
+)  # fmt: skip
+
+
+def new_message(frame_id: int, data: bytes, timestamp: float = 0.0) -> can.Message:
+    """``can.Message(arbitration_id=frame_id, data=data, is_extended_id=False,
+    timestamp=timestamp)``, every attribute set as its ``__init__`` sets it, at less than half
+    the cost (a node builds one per frame it sends)."""
+    m: can.Message = _new_object(_Message)
+    m.timestamp = timestamp
+    m.arbitration_id = frame_id
+    m.is_extended_id = False
+    m.is_remote_frame = False
+    m.is_error_frame = False
+    m.channel = None
+    m.is_fd = False
+    m.is_rx = True
+    m.bitrate_switch = False
+    m.error_state_indicator = False
+    m.data = bytearray(data)
+    m.dlc = len(data)
+    return m
+
+
+def _message_by_init(frame_id: int, data: bytes, timestamp: float = 0.0) -> can.Message:
+    return can.Message(
+        arbitration_id=frame_id, data=data, is_extended_id=False, timestamp=timestamp
+    )
+
+
+if frozenset(getattr(can.Message, "__slots__", ())) - {"__weakref__"} != _MESSAGE_SLOTS:
+    new_message = _message_by_init  # a python-can whose Message differs
+
 
 class Transmitter:
     """Encodes frames for one sending node and keeps its E2E alive counters.
@@ -67,9 +107,7 @@ class Transmitter:
     ) -> can.Message:
         """A python-can message (classic CAN, 11-bit id) for ``name``."""
         frame_id, data = self.encode(name, signals)
-        return can.Message(
-            arbitration_id=frame_id, data=data, is_extended_id=False, timestamp=timestamp
-        )
+        return new_message(frame_id, data, timestamp)
 
 
 @dataclass
