@@ -37,6 +37,7 @@ def _sender(name: str) -> str:
     return name.removeprefix("Heartbeat_").removeprefix("Status_").lower()
 
 
+_SATURATION = {"None": 0, "Lower": 1, "Upper": 2}  # ControllerDiag.ThrustSaturation
 _SENDERS: dict[str, str] = {}  # message name -> _sender(name), filled as frames arrive
 
 
@@ -188,9 +189,7 @@ class Evidence:
         elif mux == "State":
             sat = sig["ThrustSaturation"]
             self.data.dut_saturation[k] = float(
-                {"None": 0, "Lower": 1, "Upper": 2}.get(
-                    str(sat), sat if isinstance(sat, int | float) else 0
-                )
+                _SATURATION.get(str(sat), sat if isinstance(sat, int | float) else 0)
             )
             self.controller_done = max(self.controller_done, min(k, self.step))
 

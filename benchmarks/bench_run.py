@@ -1,6 +1,7 @@
 """Speed and timing of a whole ``bench run exp1``: in-process (one thread) beside threads and zenoh.
 
     python benchmarks/bench_run.py [--repeat 3] [--realtime-s 20] [--no-realtime] [--no-profile]
+                                   [--diag-every 1]
 
 Method (every figure beside a baseline measured in this same run, ratios quoted):
 - lockstep, ``--repeat`` times each, interleaved, median reported: exp1 (controller lugre-tuned)
@@ -66,6 +67,7 @@ LOOP_FUNCTIONS = frozenset(
     {"main", "run", "execute", "run_scenario", "_run", "_step", "_wait_lockstep", "_settle"}
 )
 CONTROLLER = "lugre-tuned"  # holds exp1 on the lab rig: every run passes
+DIAG_EVERY = [1]  # --diag-every of every run (frames a step: 18 at 1, about 6 at 1000)
 
 
 def _met(ok: bool) -> str:
@@ -126,7 +128,13 @@ def _run(
         bus = f"zenoh:bm_{uuid.uuid4().hex[:10]}"  # a channel of its own: no cross-talk
     out = tmp / uuid.uuid4().hex[:8]
     options = RunOptions(
-        controller=CONTROLLER, bus=bus, mode=mode, out=out, record_rrd=rrd, node_threads=threads
+        controller=CONTROLLER,
+        bus=bus,
+        mode=mode,
+        out=out,
+        record_rrd=rrd,
+        node_threads=threads,
+        diag_every=DIAG_EVERY[0],
     )
     cpu0 = _cpu_s()
     with _RecorderClock() as clock:
@@ -288,7 +296,11 @@ def profile_inprocess(scenario: Scenario, tmp: Path, top: int = 12) -> None:
     """cProfile one synchronous in-process run without the recorder; print where the time goes."""
     prof = cProfile.Profile()
     options = RunOptions(
-        controller=CONTROLLER, bus="virtual", out=tmp / "profile", record_rrd=False
+        controller=CONTROLLER,
+        bus="virtual",
+        out=tmp / "profile",
+        record_rrd=False,
+        diag_every=DIAG_EVERY[0],
     )
     prof.enable()
     s = run_scenario(scenario, options).summary
@@ -334,12 +346,25 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--no-profile", action="store_true", help="skip the cProfile hint")
     parser.add_argument("--no-realtime", action="store_true", help="skip the realtime runs")
+    parser.add_argument(
+        "--diag-every",
+        type=int,
+        default=1,
+        help="bench run --diag-every of every run (diagnostics and heartbeats every N steps)",
+    )
     args = parser.parse_args(argv)
-    if args.repeat < 1 or args.realtime_s <= 0:
-        print(f"--repeat {args.repeat} must be >= 1 and --realtime-s {args.realtime_s} > 0")
+    if args.repeat < 1 or args.realtime_s <= 0 or args.diag_every < 1:
+        print(
+            f"--repeat {args.repeat} and --diag-every {args.diag_every} must be >= 1 and "
+            f"--realtime-s {args.realtime_s} > 0"
+        )
         return 2
+    DIAG_EVERY[0] = args.diag_every
     scenario = load_scenario("exp1")
-    print(f"bench_run: python {sys.version.split()[0]}, {os.cpu_count()} cores")
+    print(
+        f"bench_run: python {sys.version.split()[0]}, {os.cpu_count()} cores, "
+        f"--diag-every {args.diag_every}"
+    )
     with tempfile.TemporaryDirectory(prefix="bench_run_") as tmp_name:
         tmp = Path(tmp_name)
         med = lockstep(scenario, tmp, args.repeat)

@@ -132,13 +132,13 @@ class ProtocolDatabase:
             m.frame_id: (m.name, m.length, self.layouts[m.name], self._data_ids(m.name))
             for m in self.db.messages
         }
-        #: frames that passed the CRC and the range checks, decoded, keyed by
+        #: frames that passed the CRC and the range checks, decoded (the first time stamp), keyed by
         #: ``word << 11 | frame_id`` (the data as a little-endian integer, the 11-bit id): every
         #: receiver of this database shares it, so a frame delivered to several receivers is
         #: decoded once. Decoding is a pure function of id and bytes; the checks that depend on a
         #: receiver (plausibility, alive counter) run in each receiver. At most
         #: :data:`MEMO_FRAMES` entries; the values are shared: read them, never change them.
-        self.decoded_memo: dict[int, dict[str, SignalValue]] = {}
+        self.decoded_memo: dict[int, Decoded] = {}
 
     @staticmethod
     def _attribute(message: Message, name: str) -> Any:

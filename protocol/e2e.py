@@ -225,7 +225,8 @@ class Receiver:
         CRC, unpacking and range checks are pure functions of the id and the bytes: a frame this
         database has already decoded for another receiver (the bench and every node that
         subscribes get the same frame) is taken from :attr:`ProtocolDatabase.decoded_memo`, with
-        the same result; plausibility and the alive counter are this receiver's own checks.
+        the same result (the same frozen :class:`Decoded` when the time stamp is the same too);
+        plausibility and the alive counter are this receiver's own checks.
         """
         frame_id = msg.arbitration_id
         entry = self._subscribed.get(frame_id)
@@ -243,14 +244,19 @@ class Receiver:
         word = int.from_bytes(data, "little")
         key = word << 11 | frame_id
         memo = self._memo
-        signals = memo.get(key)
-        if signals is None:
+        decoded = memo.get(key)
+        if decoded is None:
             signals = self._decode(name, length, layout, ids, data, word, frame_id)
             if signals is None:
                 return None
+            decoded = make_decoded(name, signals, msg.timestamp, frame_id)
             if len(memo) >= MEMO_FRAMES:
                 memo.clear()
-            memo[key] = signals
+            memo[key] = decoded
+        else:
+            signals = decoded.signals
+            if decoded.timestamp != msg.timestamp:  # the same bytes again, at another time
+                decoded = make_decoded(name, signals, msg.timestamp, frame_id)
         if self.plausible:
             check = self.plausible.get(name)
             if check is not None and not check(signals):
@@ -272,7 +278,7 @@ class Receiver:
         stats.accepted += 1
         by_message = stats.by_message
         by_message[name] = by_message.get(name, 0) + 1
-        return make_decoded(name, signals, msg.timestamp, frame_id)
+        return decoded
 
     def _decode(
         self,
