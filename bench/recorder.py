@@ -138,7 +138,7 @@ class CanLog:
 _BY_STEP, _SYNC, _BENCH, _DIAG, _SENDER = range(5)  # how a plan finds a frame's step
 
 
-@dataclass
+@dataclass(slots=True)
 class _Plan:
     """How the frames of one message (and multiplexer group) are recorded; their buffered rows
     (raw decoded values: choice names become numbers when a batch is sent)."""

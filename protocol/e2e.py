@@ -245,9 +245,22 @@ class Receiver:
         key = word << 11 | frame_id
         memo = self._memo
         decoded = memo.get(key)
-        if decoded is None:
-            signals = self._decode(name, length, layout, ids, data, word, frame_id)
+        if decoded is None:  # CRC and unpacking (see the docstring); a failure is counted
+            if ids is not None:
+                if length == 8:  # profile 2 CRC, inlined (protocol.crc.profile2_crc_word)
+                    t = TABLE2
+                    crc = t[(word >> 8 & 0xFFFF) ^ 0xFF]
+                    crc = t[(word >> 24 & 0xFFFF) ^ crc]
+                    crc = t[(word >> 40 & 0xFFFF) ^ crc]
+                    crc = t[(word >> 56 | ids[word >> 8 & 0xF] << 8) ^ crc] ^ 0xFF
+                else:
+                    crc = self.db._crc_word(word, length, ids[word >> 8 & 0xF])
+                if word & 0xFF != crc:
+                    self._crc_failed(name, data, crc)
+                    return None
+            signals = layout.unpack_word(word)
             if signals is None:
+                self._refused(layout.explain(data, frame_id))
                 return None
             decoded = make_decoded(name, signals, msg.timestamp, frame_id)
             if len(memo) >= MEMO_FRAMES:
@@ -280,36 +293,9 @@ class Receiver:
         by_message[name] = by_message.get(name, 0) + 1
         return decoded
 
-    def _decode(
-        self,
-        name: str,
-        length: int,
-        layout: MessageLayout,
-        ids: bytes | None,
-        data: bytes | bytearray,
-        word: int,
-        frame_id: int,
-    ) -> dict[str, SignalValue] | None:
-        """CRC and unpacking of a frame not in the memo; ``None`` (counted) when it fails."""
-        if ids is not None:
-            if length == 8:  # profile 2 CRC, inlined (protocol.crc.profile2_crc_word)
-                t = TABLE2
-                crc = t[(word >> 8 & 0xFFFF) ^ 0xFF]
-                crc = t[(word >> 24 & 0xFFFF) ^ crc]
-                crc = t[(word >> 40 & 0xFFFF) ^ crc]
-                crc = t[(word >> 56 | ids[word >> 8 & 0xF] << 8) ^ crc] ^ 0xFF
-            else:
-                crc = self.db._crc_word(word, length, ids[word >> 8 & 0xF])
-            if word & 0xFF != crc:
-                self.stats.crc_errors += 1
-                self.stats.last_error = (
-                    f"{name}: E2E CRC 0x{data[0]:02X} does not match 0x{crc:02X}"
-                )
-                return None
-        signals = layout.unpack(word)
-        if signals is None:
-            self._refused(layout.explain(data, frame_id))
-        return signals
+    def _crc_failed(self, name: str, data: bytes | bytearray, crc: int) -> None:
+        self.stats.crc_errors += 1
+        self.stats.last_error = f"{name}: E2E CRC 0x{data[0]:02X} does not match 0x{crc:02X}"
 
     def _not_subscribed(self, msg: can.Message) -> None:
         stats = self.stats

@@ -226,6 +226,10 @@ class MessageLayout:
         self._unpackers = {k: _unpacker(g) for k, g in self.groups.items()}
         self._pack_plain = self._packers.get(None)
         self._unpack_plain = self._unpackers.get(None)
+        #: :meth:`unpack`, as the generated function itself when the message has no multiplexer
+        self.unpack_word: Unpacker = (
+            self._unpack_plain if self._unpack_plain is not None else self.unpack
+        )
 
     # -- the fast path -------------------------------------------------------------------------
 
