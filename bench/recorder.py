@@ -1,9 +1,10 @@
 """What the bench keeps of a run: the raw CAN log, the per-step series, the rerun recording.
 
 Every frame the bench sends or receives passes through :meth:`Recorder.frame`: it is written to
-the CAN log (python-can's candump ``.log`` writer, flushed every ``flush_interval_s`` so that a
-crash of any process loses at most that much), decoded with the project's DBC, assigned to the
-step it belongs to, kept for the metrics and buffered for the rerun recording.
+the CAN log (python-can's candump ``.log`` format, byte for byte; the lines are buffered and
+written and flushed every ``flush_interval_s`` so that a crash of any process loses at most that
+much), decoded with the project's DBC, assigned to the step it belongs to, kept for the metrics
+and buffered for the rerun recording.
 
 Step of a frame: frames that carry ``Step`` say it; a controller's diagnostics and heartbeat
 belong to its last ``ThrustCmd``, the rig's truth and heartbeat to its last ``RigFeedback``, the
