@@ -141,7 +141,7 @@ class BenchLoop:
         if self.stopping:
             return  # after BenchSync Stop, nodes are expected to exit
         for node in self.nodes:
-            if any(d.node == node.name for d in self.deaths):
+            if self.deaths and any(d.node == node.name for d in self.deaths):
                 continue
             code = node.poll()
             if code is None:
@@ -179,7 +179,7 @@ class BenchLoop:
             self.problems.append(("fail", text))
 
     def dead(self, name: str) -> bool:
-        return any(d.node == name for d in self.deaths)
+        return bool(self.deaths) and any(d.node == name for d in self.deaths)
 
     # -- the run ------------------------------------------------------------------------------
 
