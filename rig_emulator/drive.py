@@ -55,6 +55,7 @@ def advance_to(
             retract_lock_m=lock,
         )
         t = t_next
-    plant = with_time(plant, t_end_s)
+    if plant.t_s != t_end_s:  # the segments' sum is usually t_end_s exactly: no copy then
+        plant = with_time(plant, t_end_s)
     released = safety.released_by(t_end_s)
     return plant, not safety.safe_at(t_end_s, schedule.command.enabled), released
