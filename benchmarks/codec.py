@@ -7,7 +7,9 @@ timings of ``--number`` calls (``timeit``'s rule: the least disturbed timing), i
 - encode: ``Transmitter.message`` (physical values to a python-can message, range checks, alive
   counter and E2E CRC);
 - accept: ``Receiver.accept`` of a stream of genuine frames (counter advancing: CRC, decode,
-  range checks, counter check, the ``Decoded`` result);
+  range checks, counter check, the ``Decoded`` result), as the first receiver of each frame: the
+  database's decode memo is emptied before every call (its clearing is in the figure); "again"
+  is the same frame accepted by another receiver (taken from the memo: counter check only);
 - cantools decode: bare ``Message.decode(data)`` of the same frame (the reference figure), and bare
   ``Message.encode(values, strict=False)`` beside it;
 - previous codec: ``benchmarks/baseline/codec_legacy.py``, the codec as it was before (cantools
@@ -68,6 +70,9 @@ FRAMES: dict[str, dict[str, Any]] = {
 }
 
 
+AGAIN_US: dict[str, float] = {}  # per message: accept by another receiver of the same frames
+
+
 def _us(fn: Callable[[], object], number: int, repeat: int) -> float:
     return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
 
@@ -82,7 +87,21 @@ def _codec_case(
     stream = [sender.message(name, values) for _ in range(16)]
     frames = iter(stream * (number * repeat // 16 + 2))
     rx = mod.Receiver(db, names={name})
-    accept_us = _us(lambda: rx.accept(next(frames)), number, repeat)
+    memo = getattr(db, "decoded_memo", None)
+    if memo is None:  # the previous codec: no memo
+        accept_us = _us(lambda: rx.accept(next(frames)), number, repeat)
+    else:
+        clear, accept = memo.clear, rx.accept
+        accept_us = _us(lambda: (clear(), accept(next(frames))), number, repeat)
+        again = mod.Receiver(db, names={name})
+        again_frames = iter(stream * (number * repeat // 16 + 2))
+        primer = mod.Receiver(db, names={name})
+        for msg in stream:
+            primer.accept(msg)  # in the memo: every frame of the stream
+        again_us = _us(lambda: again.accept(next(again_frames)), number, repeat)
+        AGAIN_US[name] = again_us
+        if again.stats.dropped:
+            raise SystemExit(f"{name} frames dropped again: {again.stats.last_error}")
     if rx.stats.dropped:
         raise SystemExit(f"{mod.__name__}: {name} frames dropped: {rx.stats.last_error}")
     return encode_us, accept_us, bytes(stream[0].data)
@@ -92,14 +111,14 @@ def frames_table(number: int, repeat: int) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     header = (
         f"  {'message':15s} {'cantools':>9s} {'cantools':>9s} {'previous':>9s} "
-        f"{'previous':>9s} {'compiled':>9s} {'compiled':>9s} {'enc/ct':>7s} {'acc/ct':>7s}"
-        f" {'speed-up':>9s}"
+        f"{'previous':>9s} {'compiled':>9s} {'compiled':>9s} {'compiled':>9s} {'enc/ct':>7s} "
+        f"{'acc/ct':>7s} {'speed-up':>9s}"
     )
     print("one frame, µs per call (best of repeats); ct = bare cantools decode")
     print(header)
     print(
         f"  {'':15s} {'decode':>9s} {'encode':>9s} {'encode':>9s} {'accept':>9s} "
-        f"{'encode':>9s} {'accept':>9s} {'':>7s} {'':>7s} {'enc/acc':>9s}",
+        f"{'encode':>9s} {'accept':>9s} {'again':>9s} {'':>7s} {'':>7s} {'enc/acc':>9s}",
         flush=True,
     )
     for name, values in FRAMES.items():
@@ -116,10 +135,12 @@ def frames_table(number: int, repeat: int) -> dict[str, dict[str, float]]:
             "old_accept": old_acc,
             "encode": new_enc,
             "accept": new_acc,
+            "accept_again": AGAIN_US[name],
         }
         print(
             f"  {name:15s} {ct_dec:9.2f} {ct_enc:9.2f} {old_enc:9.2f} {old_acc:9.2f} "
-            f"{new_enc:9.2f} {new_acc:9.2f} {new_enc / ct_dec:7.2f} {new_acc / ct_dec:7.2f} "
+            f"{new_enc:9.2f} {new_acc:9.2f} {AGAIN_US[name]:9.2f} {new_enc / ct_dec:7.2f} "
+            f"{new_acc / ct_dec:7.2f} "
             f"{old_enc / new_enc:4.1f}/{old_acc / new_acc:<4.1f}"
         )
     return out

@@ -64,7 +64,10 @@ def nearest_step(wire: int, reference: int, modulo: int = STEP16_MODULO) -> int:
 
 @dataclass(frozen=True, slots=True)
 class Decoded:
-    """A decoded frame: message name, physical signal values (choices as names), receive time."""
+    """A decoded frame: message name, physical signal values (choices as names), receive time.
+
+    A frame a :class:`~protocol.e2e.Receiver` accepts may be the same object (and ``signals`` the
+    same dict) for every receiver of that frame: read the signals, copy them to change them."""
 
     name: str
     signals: dict[str, SignalValue]
