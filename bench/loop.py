@@ -17,6 +17,8 @@ How the bench waits is a subclass's: :class:`bench.wall_loop.WallClockLoop` rece
 whose nodes answer in their own time (processes, threads, a real rig; liveness on the wall clock),
 :class:`bench.sync_loop.SyncLoop` runs the in-process switchboard until it is quiescent (lockstep
 in one thread; liveness in simulated time).
+
+Length: one class, the steps and the start-up and silence checks both loops share.
 """
 
 from __future__ import annotations

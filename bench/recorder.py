@@ -23,6 +23,9 @@ Rerun data is batched by columns: a frame adds one row (step, time, its signals'
 buffer of its message (and multiplexer group); every ``flush_every`` steps of the recording (100
 in realtime, 1000 in lockstep) each buffered signal is sent as one column (``rr.send_columns``),
 not one ``rr.log`` per scalar. Entity paths are those of :func:`bench.viz.entity`.
+
+Length: the CAN log and the recorder share one frame's hot path (log, decode, step, rows); split
+apart, every frame would pay one more call.
 """
 
 from __future__ import annotations

@@ -3,6 +3,9 @@
 A :class:`Transmitter` encodes a node's frames and advances one alive counter per protected
 message; a :class:`Receiver` decodes the frames a node subscribes to (only those), checks CRC and
 counter, and counts what it drops. Both use the compiled codec of :mod:`protocol.dbc`.
+
+Length: the sender, the receiver and the drop counts are one E2E session; the receiver's hot path
+stays inline (every frame of every node goes through it).
 """
 
 from __future__ import annotations
