@@ -137,8 +137,6 @@ class RigNode:
         self.tx = self.frames.tx
         self.hold = SyncHold()  # lockstep: a sync waits for the answer to the step before
         self._encoder_mm: float | None = None  # the last encoder reading sent
-        self._clock_key: tuple[Any, ...] | None = None  # the inputs of _run_clock
-        self._run_clock: RunClock | None = None
         self._intervals: dict[tuple[str, str, float, int], int] = {}  # _heartbeat_interval
 
     @property
@@ -315,13 +313,9 @@ class RigNode:
         self.schedule.add_load(apply_t, force)
 
     def _clock(self, k_last: int, now_s: float) -> RunClock:
-        """Where the run is, for the schedule's apply times (the same frozen clock for every frame
-        of a step in lockstep: built again only when one of its inputs changed)."""
-        key = (k_last, self.t_last_s, self.period_s, self.mode, now_s - self.sync_wall_s)
-        if key != self._clock_key:
-            self._clock_key = key
-            self._run_clock = RunClock(k_last, key[1], key[2], self.mode == "Realtime", key[4])
-        return self._run_clock  # type: ignore[return-value]
+        """Where the run is, for the schedule's apply times."""
+        realtime = self.mode == "Realtime"
+        return RunClock(k_last, self.t_last_s, self.period_s, realtime, now_s - self.sync_wall_s)
 
     def _reject(self, why: str) -> None:
         """Drop a decoded frame that must not reach the plant; counted as RejectedFrames."""
