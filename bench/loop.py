@@ -17,6 +17,8 @@ How the bench waits is a subclass's: :class:`bench.wall_loop.WallClockLoop` rece
 whose nodes answer in their own time (processes, threads, a real rig; liveness on the wall clock),
 :class:`bench.sync_loop.SyncLoop` runs the in-process switchboard until it is quiescent (lockstep
 in one thread; liveness in simulated time).
+
+Length: one class, the steps and the start-up and silence checks both loops share.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from bench.evidence import Evidence
 from bench.recorder import Recorder
 from bench.scenario import Scenario
 from protocol import codec
-from protocol.node import HeartbeatCounter
+from protocol.node import HeartbeatCounter, heartbeat_interval_steps
 
 POST_FAULT_STEPS = 10
 LISTEN_S = 0.5  # before sending anything: longer than any bench's heartbeat period
@@ -94,6 +96,7 @@ class BenchLoop:
         self.stopping = False
         self.ended_early: str | None = None
         self._heartbeat = HeartbeatCounter(recorder.db, "Heartbeat_Bench")
+        self._hb_intervals: dict[tuple[str, float, int], int] = {}
         self.heartbeat_every = 1  # lockstep: steps between two heartbeats (--diag-every)
         self._triggered: dict[int, float] = {}
         self._last_hb_sent = -float("inf")
@@ -116,11 +119,15 @@ class BenchLoop:
         due at that step (docs/hil.md "Frame rates"); without, always (start-up, waits, stop)."""
         hb = self._heartbeat
         mode = "Realtime" if self.mode == "realtime" else "Lockstep"
-        if step is not None and not hb.due_at(
-            step, mode=mode, period_s=self.scenario.period_s, every=self.heartbeat_every,
-            state=state, reason=reason,
-        ):  # fmt: skip
-            return
+        if step is not None:
+            key = (mode, self.scenario.period_s, self.heartbeat_every)
+            interval = self._hb_intervals.get(key)
+            if interval is None:  # a pure function of its inputs: kept per input
+                interval = self._hb_intervals[key] = heartbeat_interval_steps(
+                    self.recorder.db, hb.message, mode=mode, period_s=key[1], every=key[2]
+                )
+            if not hb.due(step, interval, state, reason):
+                return
         st = self.recorder.receiver.stats
         signals = hb.signals(
             state,
@@ -141,7 +148,7 @@ class BenchLoop:
         if self.stopping:
             return  # after BenchSync Stop, nodes are expected to exit
         for node in self.nodes:
-            if any(d.node == node.name for d in self.deaths):
+            if self.deaths and any(d.node == node.name for d in self.deaths):
                 continue
             code = node.poll()
             if code is None:
@@ -179,7 +186,7 @@ class BenchLoop:
             self.problems.append(("fail", text))
 
     def dead(self, name: str) -> bool:
-        return any(d.node == name for d in self.deaths)
+        return bool(self.deaths) and any(d.node == name for d in self.deaths)
 
     # -- the run ------------------------------------------------------------------------------
 

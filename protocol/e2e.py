@@ -3,6 +3,9 @@
 A :class:`Transmitter` encodes a node's frames and advances one alive counter per protected
 message; a :class:`Receiver` decodes the frames a node subscribes to (only those), checks CRC and
 counter, and counts what it drops. Both use the compiled codec of :mod:`protocol.dbc`.
+
+Length: the sender, the receiver and the drop counts are one E2E session; the receiver's hot path
+stays inline (every frame of every node goes through it).
 """
 
 from __future__ import annotations
@@ -16,15 +19,57 @@ from protocol.crc import TABLE2, profile2_crc_word
 from protocol.dbc import (
     COUNTER_MODULO,
     COUNTER_SIGNAL,
+    MEMO_FRAMES,
     Decoded,
     ProtocolDatabase,
     SignalValue,
     load,
+    make_decoded,
 )
 from protocol.errors import DecodeError
 from protocol.layout import MessageLayout
 
 DEFAULT_MAX_COUNTER_JUMP = 3
+
+_new_object = object.__new__
+_Message = can.Message
+# the slots python-can's Message.__init__ sets (python-can 4.x); another set: use __init__
+_MESSAGE_SLOTS = frozenset(
+    (
+        "arbitration_id", "bitrate_switch", "channel", "data", "dlc", "error_state_indicator",
+        "is_error_frame", "is_extended_id", "is_fd", "is_remote_frame", "is_rx", "timestamp",
+    )
+)  # fmt: skip
+
+
+def new_message(frame_id: int, data: bytes, timestamp: float = 0.0) -> can.Message:
+    """``can.Message(arbitration_id=frame_id, data=data, is_extended_id=False,
+    timestamp=timestamp)``, every attribute set as its ``__init__`` sets it, at less than half
+    the cost (a node builds one per frame it sends)."""
+    m: can.Message = _new_object(_Message)
+    m.timestamp = timestamp
+    m.arbitration_id = frame_id
+    m.is_extended_id = False
+    m.is_remote_frame = False
+    m.is_error_frame = False
+    m.channel = None
+    m.is_fd = False
+    m.is_rx = True
+    m.bitrate_switch = False
+    m.error_state_indicator = False
+    m.data = bytearray(data)
+    m.dlc = len(data)
+    return m
+
+
+def _message_by_init(frame_id: int, data: bytes, timestamp: float = 0.0) -> can.Message:
+    return can.Message(
+        arbitration_id=frame_id, data=data, is_extended_id=False, timestamp=timestamp
+    )
+
+
+if frozenset(getattr(can.Message, "__slots__", ())) - {"__weakref__"} != _MESSAGE_SLOTS:
+    new_message = _message_by_init  # a python-can whose Message differs
 
 
 class Transmitter:
@@ -65,9 +110,7 @@ class Transmitter:
     ) -> can.Message:
         """A python-can message (classic CAN, 11-bit id) for ``name``."""
         frame_id, data = self.encode(name, signals)
-        return can.Message(
-            arbitration_id=frame_id, data=data, is_extended_id=False, timestamp=timestamp
-        )
+        return new_message(frame_id, data, timestamp)
 
 
 @dataclass
@@ -173,13 +216,21 @@ class Receiver:
         self._last_counter: dict[int, int] = {}
         self.plausible: dict[str, Callable[[Mapping[str, SignalValue]], bool]] = {}
         self.stats = ReceiveStats()
+        self._memo = self.db.decoded_memo
 
     def reset_counters(self) -> None:
         """Forget the alive counters (e.g. after a peer restarted on purpose)."""
         self._last_counter.clear()
 
     def accept(self, msg: can.Message) -> Decoded | None:
-        """The decoded frame, or ``None`` when it is ignored or dropped (see :attr:`stats`)."""
+        """The decoded frame, or ``None`` when it is ignored or dropped (see :attr:`stats`).
+
+        CRC, unpacking and range checks are pure functions of the id and the bytes: a frame this
+        database has already decoded for another receiver (the bench and every node that
+        subscribes get the same frame) is taken from :attr:`ProtocolDatabase.decoded_memo`, with
+        the same result (the same frozen :class:`Decoded` when the time stamp is the same too);
+        plausibility and the alive counter are this receiver's own checks.
+        """
         frame_id = msg.arbitration_id
         entry = self._subscribed.get(frame_id)
         if entry is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
@@ -187,42 +238,67 @@ class Receiver:
             return None
         name, length, layout, ids = entry
         data = msg.data
-        stats = self.stats
         if len(data) != length:
-            stats.malformed += 1
-            stats.last_error = (
+            self.stats.malformed += 1
+            self.stats.last_error = (
                 f"{name} (0x{frame_id:03X}) must have {length} data bytes, got {len(data)}"
             )
             return None
         word = int.from_bytes(data, "little")
-        if ids is not None:
-            if length == 8:  # profile 2 CRC, inlined (protocol.crc.profile2_crc_word)
-                t = TABLE2
-                crc = t[(word >> 8 & 0xFFFF) ^ 0xFF]
-                crc = t[(word >> 24 & 0xFFFF) ^ crc]
-                crc = t[(word >> 40 & 0xFFFF) ^ crc]
-                crc = t[(word >> 56 | ids[word >> 8 & 0xF] << 8) ^ crc] ^ 0xFF
-            else:
-                crc = self.db._crc_word(word, length, ids[word >> 8 & 0xF])
-            if word & 0xFF != crc:
-                stats.crc_errors += 1
-                stats.last_error = f"{name}: E2E CRC 0x{data[0]:02X} does not match 0x{crc:02X}"
+        key = word << 11 | frame_id
+        memo = self._memo
+        decoded = memo.get(key)
+        if decoded is None:  # CRC and unpacking (see the docstring); a failure is counted
+            if ids is not None:
+                if length == 8:  # profile 2 CRC, inlined (protocol.crc.profile2_crc_word)
+                    t = TABLE2
+                    crc = t[(word >> 8 & 0xFFFF) ^ 0xFF]
+                    crc = t[(word >> 24 & 0xFFFF) ^ crc]
+                    crc = t[(word >> 40 & 0xFFFF) ^ crc]
+                    crc = t[(word >> 56 | ids[word >> 8 & 0xF] << 8) ^ crc] ^ 0xFF
+                else:
+                    crc = self.db._crc_word(word, length, ids[word >> 8 & 0xF])
+                if word & 0xFF != crc:
+                    self._crc_failed(name, data, crc)
+                    return None
+            signals = layout.unpack_word(word)
+            if signals is None:
+                self._refused(layout.explain(data, frame_id))
                 return None
-        signals = layout.unpack(word)
-        if signals is None:
-            self._refused(layout.explain(data, frame_id))
-            return None
-        check = self.plausible.get(name)
-        if check is not None and not check(signals):
-            stats.implausible += 1
-            stats.last_error = f"{name}: implausible for this node ({short_signals(signals)})"
-            return None
-        if ids is not None and not self._counter_ok(name, frame_id, word >> 8 & 0xF):
-            return None
+            decoded = make_decoded(name, signals, msg.timestamp, frame_id)
+            if len(memo) >= MEMO_FRAMES:
+                memo.clear()
+            memo[key] = decoded
+        else:
+            signals = decoded.signals
+            if decoded.timestamp != msg.timestamp:  # the same bytes again, at another time
+                decoded = make_decoded(name, signals, msg.timestamp, frame_id)
+        if self.plausible:
+            check = self.plausible.get(name)
+            if check is not None and not check(signals):
+                self.stats.implausible += 1
+                self.stats.last_error = (
+                    f"{name}: implausible for this node ({short_signals(signals)})"
+                )
+                return None
+        stats = self.stats
+        if ids is not None:  # the alive counter (protocol profile 2), inlined from _counter_ok
+            counter = word >> 8 & 0xF
+            last_counter = self._last_counter
+            last = last_counter.get(frame_id)
+            if last is None or (counter - last) % COUNTER_MODULO != 1:
+                if not self._counter_ok(name, frame_id, counter):
+                    return None
+            else:
+                last_counter[frame_id] = counter
         stats.accepted += 1
         by_message = stats.by_message
         by_message[name] = by_message.get(name, 0) + 1
-        return Decoded(name, signals, msg.timestamp, frame_id)
+        return decoded
+
+    def _crc_failed(self, name: str, data: bytes | bytearray, crc: int) -> None:
+        self.stats.crc_errors += 1
+        self.stats.last_error = f"{name}: E2E CRC 0x{data[0]:02X} does not match 0x{crc:02X}"
 
     def _not_subscribed(self, msg: can.Message) -> None:
         stats = self.stats
