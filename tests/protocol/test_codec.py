@@ -426,3 +426,69 @@ def test_a_frame_its_node_finds_implausible_never_moves_the_counter() -> None:
     assert accepted == [True, True, False, False, True]
     assert rx.stats.implausible == 2 and rx.stats.counter_errors == 0
     assert "implausible" in rx.stats.last_error
+
+
+# -- the fast path: messages built without __init__, one decode shared by the receivers --------
+
+
+@given(
+    frame_id=st.integers(0, 0x7FF),
+    data=st.binary(min_size=0, max_size=8),
+    timestamp=st.floats(0.0, 1e6, allow_nan=False),
+)
+def test_new_message_is_the_message_can_message_builds(
+    frame_id: int, data: bytes, timestamp: float
+) -> None:
+    from protocol.e2e import new_message
+
+    fast = new_message(frame_id, data, timestamp)
+    ref = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, timestamp=timestamp)
+    assert type(fast) is can.Message
+    for slot in can.Message.__slots__:
+        if slot != "__weakref__":
+            assert getattr(fast, slot) == getattr(ref, slot), slot
+    assert fast.equals(ref)
+    assert str(fast) == str(ref)
+
+
+def test_make_decoded_is_the_frozen_dataclass() -> None:
+    from protocol.dbc import Decoded, make_decoded
+
+    fast = make_decoded("ThrustCmd", {"ThrustPressure": 1.5}, 0.25, 0x101)
+    assert fast == Decoded("ThrustCmd", {"ThrustPressure": 1.5}, 0.25, 0x101)
+    with pytest.raises(AttributeError):
+        fast.name = "LoadCmd"  # type: ignore[misc]
+
+
+def test_receivers_of_one_frame_share_its_decode_but_keep_their_own_checks() -> None:
+    from protocol.dbc import MEMO_FRAMES
+
+    db = codec.load()
+    tx = codec.Transmitter(db)
+    a = codec.Receiver(db, names={"ThrustCmd"})
+    b = codec.Receiver(db, names={"ThrustCmd"})
+    msg = tx.message("ThrustCmd", _valid("ThrustCmd"))
+    da = a.accept(msg)
+    db_ = b.accept(msg)
+    assert da is not None and db_ is not None
+    assert db_ is da  # decoded once
+    assert da.signals == DB.decode(msg.arbitration_id, bytes(msg.data)).signals
+    # the same frame again: a repeat for both, each counts its own (the memo does not hide it)
+    assert a.accept(msg) is None and b.accept(msg) is None
+    assert (a.stats.counter_repeats, b.stats.counter_repeats) == (1, 1)
+    # a corrupted copy: a CRC error in every receiver, never kept in the memo
+    bad = bytearray(tx.message("ThrustCmd", _valid("ThrustCmd")).data)
+    bad[3] ^= 0x10
+    corrupt = can.Message(arbitration_id=msg.arbitration_id, data=bad, is_extended_id=False)
+    before = len(db.decoded_memo)
+    assert a.accept(corrupt) is None and b.accept(corrupt) is None
+    assert (a.stats.crc_errors, b.stats.crc_errors) == (1, 1)
+    assert len(db.decoded_memo) == before
+    # a receiver that never saw a frame still decodes it in full
+    c = codec.Receiver(db, names={"ThrustCmd"})
+    fresh = tx.message("ThrustCmd", _valid("ThrustCmd"))
+    assert c.accept(fresh) is not None and c.stats.accepted == 1
+    # bounded whatever the traffic
+    for _ in range(4 * MEMO_FRAMES):
+        assert a.accept(tx.message("ThrustCmd", _valid("ThrustCmd"))) is not None
+    assert len(db.decoded_memo) <= MEMO_FRAMES
