@@ -3,6 +3,10 @@
 The steps are those of :class:`bench.loop.BenchLoop`; this loop waits by receiving frames from the
 bus until a step is over (lockstep, liveness guarded by ``peer_timeout_s`` of wall clock) or until
 the step's slot on the wall clock ends (realtime).
+
+On a bus that can gather frames (``hold()`` / ``flush()``, the ``zenoh`` interface) the frames of
+a step go out as one batch when the bench starts waiting for the answers: the same frames in the
+same order, one sample on the wire instead of four.
 """
 
 from __future__ import annotations
@@ -16,10 +20,26 @@ from bench.loop import LISTEN_S, BenchLoop, RunAbortError
 class WallClockLoop(BenchLoop):
     """Drives one run whose nodes answer in their own time (processes, threads, a real rig)."""
 
+    def _step(self, k: int) -> None:
+        hold = getattr(self.bus, "hold", None)
+        if hold is not None:
+            hold()  # the step's frames leave together, when pump() starts waiting
+        try:
+            super()._step(k)
+        finally:
+            self._flush()
+
+    def _flush(self) -> None:
+        flush = getattr(self.bus, "flush", None)
+        if flush is not None:
+            flush()
+
     def pump(
         self, until: float, done: Callable[[], bool] | None = None, repeat_heartbeat: bool = False
     ) -> None:
-        """Receive frames until wall time ``until`` (perf_counter) or ``done()``."""
+        """Send what the step gathered, then receive frames until wall time ``until``
+        (perf_counter) or ``done()``."""
+        self._flush()
         while not (done is not None and done()):
             now = time.perf_counter()
             if now >= until:

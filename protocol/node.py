@@ -25,6 +25,8 @@ STOPPED_BY_BENCH = "BenchSync Stop received (--exit-on-stop)"
 STOP_REQUESTED = "stop requested"
 #: Largest ``--diag-every`` (steps between two diagnostics frames, and lockstep heartbeats).
 DIAG_EVERY_MAX = 1000
+#: Frames :func:`serve` handles at most before it sends the answers gathered (one batch).
+DRAIN_FRAMES = 64
 #: The heartbeat's counters of dropped frames, each saturating at its DBC maximum.
 COUNTER_SIGNALS = ("CrcErrors", "CounterErrors", "RejectedFrames")
 
@@ -61,16 +63,34 @@ def serve(
     arrives with ``exit_on_stop``. Returns why it ended. It never sleeps on the wall clock: it
     blocks in ``bus.recv`` for at most ``poll_s``. After each frame (or each empty wait) the node's
     ``on_idle`` runs, so wall-clock duties keep their pace while frames flow.
+
+    On a bus with ``pending()`` and ``send_batch()`` (the ``zenoh`` interface) the frames already
+    received are handled together (at most :data:`DRAIN_FRAMES`) and the answers go out in their
+    order as one batch; on any other bus each answer is sent as it comes.
     """
-    for m in node.on_idle(time.monotonic()):
-        bus.send(m)
+    pending = getattr(bus, "pending", None)
+    send_batch = getattr(bus, "send_batch", None)
+
+    def emit(out: list[can.Message]) -> None:
+        if send_batch is not None and len(out) > 1:
+            send_batch(out)
+        else:
+            for m in out:
+                bus.send(m)
+
+    emit(node.on_idle(time.monotonic()))
     while not stop_event.is_set():
         msg = bus.recv(timeout=poll_s)
-        now = time.monotonic()
-        out = node.on_frame(msg, now) if msg is not None else []
-        out += node.on_idle(now)
-        for m in out:
-            bus.send(m)
+        out: list[can.Message] = []
+        for _ in range(DRAIN_FRAMES):
+            now = time.monotonic()
+            if msg is not None:
+                out += node.on_frame(msg, now)
+            out += node.on_idle(now)
+            if msg is None or pending is None or not pending() or (exit_on_stop and node.stopped):
+                break
+            msg = bus.recv(timeout=0)
+        emit(out)
         if exit_on_stop and node.stopped:
             return STOPPED_BY_BENCH
     return STOP_REQUESTED

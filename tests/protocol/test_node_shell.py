@@ -106,6 +106,44 @@ def test_serve_answers_frames_sends_idle_frames_and_exits_on_stop() -> None:
         peer.shutdown()
 
 
+class _BatchingBus(can.interfaces.virtual.VirtualBus):  # type: ignore[misc]
+    """A virtual bus with the zenoh interface's ``pending`` and ``send_batch``."""
+
+    def __init__(self, channel: str) -> None:
+        super().__init__(channel=channel, receive_own_messages=False)
+        self.batches: list[list[int]] = []
+
+    def pending(self) -> bool:
+        return not self.queue.empty()
+
+    def send_batch(self, msgs: list[can.Message]) -> None:
+        self.batches.append([m.data[0] for m in msgs])
+        for m in msgs:
+            self.send(m)
+
+
+def test_serve_answers_the_frames_already_received_in_one_batch_in_order() -> None:
+    channel = f"shell-{uuid.uuid4().hex}"
+    node_bus, peer = _BatchingBus(channel), _bus(channel)
+    for value in (1, 2, 3):  # all waiting before serve looks
+        peer.send(can.Message(arbitration_id=0x123, data=[value], is_extended_id=False))
+    node = _Echo()
+    stop = threading.Event()
+    thread = threading.Thread(target=lambda: serve(node_bus, node, stop, poll_s=0.01))
+    thread.start()
+    try:
+        assert [list(_recv(peer, 0x124).data) for _ in range(3)] == [[2], [3], [4]]
+        peer.send(can.Message(arbitration_id=0x123, data=[9], is_extended_id=False))
+        assert list(_recv(peer, 0x124).data) == [10]  # alone: sent as a frame, no batch
+        assert node_bus.batches == [[2, 3, 4]]
+        assert [fid for fid, _ in node.frames] == [0x123] * 4
+    finally:
+        stop.set()
+        thread.join(timeout=10.0)
+        node_bus.shutdown()
+        peer.shutdown()
+
+
 def test_serve_returns_when_the_stop_event_is_set_without_exit_on_stop() -> None:
     channel = f"shell-{uuid.uuid4().hex}"
     node_bus, peer = _bus(channel), _bus(channel)

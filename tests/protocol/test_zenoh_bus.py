@@ -23,6 +23,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from protocol.errors import BusError, ConfigError
+from protocol.interfaces.zenoh.wire import decode_frames, encode_frames, frame_ids
 from protocol.zenoh_bus import (
     ZenohBus,
     check_endpoints,
@@ -322,6 +323,29 @@ def test_receive_own_messages_off_and_on(open_bus_here: Callable[..., ZenohBus])
     assert all(m is not None and m.is_rx for m in quiet_got)
 
 
+def test_batches_hold_and_flush_keep_the_order(open_bus_here: Callable[..., ZenohBus]) -> None:
+    tx = open_bus_here(receive_own_messages=True)
+    rx = open_bus_here()
+    assert tx.wait_for_peers(1, 20) and rx.wait_for_peers(1, 20)
+    frames = [can.Message(arbitration_id=i, data=bytes([i]), is_extended_id=False) for i in (1, 2)]
+    tx.send_batch(frames)
+    own = [tx.recv(20) for _ in range(2)]
+    tx.hold()
+    tx.send(can.Message(arbitration_id=3, is_extended_id=False))
+    tx.send_batch([can.Message(arbitration_id=4, is_extended_id=False)])
+    assert not tx.pending()  # held: nothing went out, nothing echoed yet
+    tx.flush()
+    assert tx.pending()
+    tx.send(can.Message(arbitration_id=5, is_extended_id=False))  # the hold ended
+    got = [rx.recv(20) for _ in range(5)]
+    assert [m.arbitration_id for m in got if m] == [1, 2, 3, 4, 5]
+    assert got[1] is not None and got[1].data == bytes([2]) and got[1].is_rx
+    own += [tx.recv(20) for _ in range(3)]
+    assert [m.arbitration_id for m in own if m] == [1, 2, 3, 4, 5]
+    assert all(m is not None and m.is_rx is False for m in own) and not tx.pending()
+    assert rx.recv(0) is None and not rx.pending()
+
+
 def test_filters_extended_ids_and_timestamps(open_bus_here: Callable[..., ZenohBus]) -> None:
     rx = open_bus_here(
         can_filters=[
@@ -548,6 +572,48 @@ def test_frame_encoding_round_trip(
     back = decode_frame(encode_frame(msg, stamp), "ch")
     assert back.equals(msg, timestamp_delta=None, check_channel=False, check_direction=False)
     assert back.timestamp == stamp and back.channel == "ch" and back.is_rx
+
+
+@given(
+    frames=st.lists(
+        st.tuples(st.integers(0, 0x1FFFFFFF), st.binary(max_size=64), st.booleans()),
+        min_size=1,
+        max_size=20,
+    ),
+    stamp=st.floats(0, 4e9),
+)
+def test_batch_encoding_round_trip(frames: list[tuple[int, bytes, bool]], stamp: float) -> None:
+    msgs = [
+        can.Message(
+            arbitration_id=ident if ext else ident & 0x7FF,
+            is_extended_id=ext,
+            is_fd=len(data) > 8,
+            data=data,
+            check=False,
+        )
+        for ident, data, ext in frames
+    ]
+    payload = encode_frames(msgs, stamp)
+    back = decode_frames(payload, "ch")
+    assert len(back) == len(msgs)
+    for got, sent in zip(back, msgs, strict=True):
+        assert got.equals(sent, timestamp_delta=None, check_channel=False, check_direction=False)
+        assert got.timestamp == stamp and got.channel == "ch" and got.is_rx
+    assert frame_ids(payload) == [(m.arbitration_id, m.is_extended_id) for m in msgs]
+    one = encode_frame(msgs[0], stamp)
+    assert decode_frames(one, "ch")[0].arbitration_id == msgs[0].arbitration_id
+    assert frame_ids(one) == [(msgs[0].arbitration_id, msgs[0].is_extended_id)]
+
+
+def test_malformed_batch_raises_bus_error() -> None:
+    msgs = [can.Message(arbitration_id=i, data=bytes(8), is_extended_id=False) for i in (1, 2)]
+    payload = encode_frames(msgs, 0.0)
+    for bad in (payload[:-1], payload + b"\x00", payload[:2], b"\x02\x00"):
+        with pytest.raises(BusError, match="batch"):
+            decode_frames(bad, "ch")
+        assert frame_ids(bad) is None
+    with pytest.raises(BusError, match="1 to 255"):
+        encode_frames([], 0.0)
 
 
 def test_malformed_payload_raises_bus_error() -> None:

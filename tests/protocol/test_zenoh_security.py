@@ -37,9 +37,10 @@ THRUST, SYNC = DB.frame_id("ThrustCmd"), DB.frame_id("BenchSync")
 UNKNOWN, MARKER = 0x7FF, 0x7F0
 
 #: One zenoh party in its own process. argv[1] is JSON: {channel, node?, frames: [[id, hex]],
-#: mark?, repeat?, forge_key?}. It opens ZenohBus(channel[, node]), prints READY <zid>,
+#: mark?, repeat?, forge_key?, batch?}. It opens ZenohBus(channel[, node]), prints READY <zid>,
 #: waits for a line, sends frames then one MARKER frame, prints DONE and waits for EXIT.
 #: forge_key: also put a ThrustCmd payload straight onto that key with the bus's session.
+#: batch: send the frames as one batch (``send_batch``), not one by one.
 PARTY = r"""
 import json, sys, can
 from protocol.interfaces.zenoh.wire import encode_frame
@@ -50,8 +51,14 @@ print("READY", bus.user, bus.zid, flush=True)
 sys.stdin.readline()
 import time
 t0 = time.perf_counter()
-for arb_id, data in cfg["frames"] * cfg.get("repeat", 1):
-    bus.send(can.Message(arbitration_id=arb_id, data=bytes.fromhex(data), is_extended_id=False))
+frames = [
+    can.Message(arbitration_id=arb_id, data=bytes.fromhex(data), is_extended_id=False)
+    for arb_id, data in cfg["frames"] * cfg.get("repeat", 1)
+]
+if cfg.get("batch"):
+    bus.send_batch(frames)
+for msg in [] if cfg.get("batch") else frames:
+    bus.send(msg)
 if cfg.get("forge_key"):
     msg = can.Message(arbitration_id=0x20, data=bytes(8), is_extended_id=False)
     bus._session.put(cfg["forge_key"], encode_frame(msg, 0.0))
@@ -147,12 +154,16 @@ def test_a_stale_descriptor_of_a_dead_hub_is_replaced(channel: str) -> None:
     assert mesh_mod.load(channel) is None
 
 
+@pytest.mark.parametrize("tool_batch", [False, True], ids=["frames", "batch"])
 def test_sender_binding_drops_and_names_foreign_frames_and_acl_stops_forged_keys(
     hub: ZenohBus,
     channel: str,
     spawn: Callable[..., Child],
     python: str,
+    tool_batch: bool,
 ) -> None:
+    """With ``batch`` the tool's foreign frames share one sample with a frame it may send: the
+    hub drops them one by one and keeps that frame."""
     cmd = bytes(8).hex()
     controller = _party(
         spawn,
@@ -168,6 +179,7 @@ def test_sender_binding_drops_and_names_foreign_frames_and_acl_stops_forged_keys
         channel=channel,
         mark=2,
         frames=[[THRUST, cmd]] * 5 + [[SYNC, cmd]] * 2 + [[UNKNOWN, "02"]],
+        batch=tool_batch,
     )
     forger = _party(
         spawn,

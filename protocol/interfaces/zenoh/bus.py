@@ -9,7 +9,11 @@ not given. Without ``connect=`` the channel's private mesh is used (``mesh.py``)
 hub, or an ad-hoc one the first bus makes; with ``connect=`` the first bus to bind that endpoint
 is the hub and the others its clients (no authentication unless ``config=`` sets it).
 
-This module is the :class:`can.BusABC`: options, the session's entities, send and shutdown. What
+This module is the :class:`can.BusABC`: options, the session's entities, send and shutdown.
+Beyond python-can's contract, :meth:`ZenohBus.send_batch` puts several frames in one zenoh sample
+(a node's answer to one frame), :meth:`ZenohBus.hold` / :meth:`ZenohBus.flush` gather the frames
+sent in between into one, and :meth:`ZenohBus.pending` says whether ``recv`` would return at
+once: a sample costs tens of microseconds of CPU on each side, a frame in it one. What
 is received waits in an :class:`~protocol.interfaces.zenoh.inbox.Inbox` (bounded, sender-checked);
 who else is on the channel is :class:`~protocol.interfaces.zenoh.presence.Presence`.
 """
@@ -22,6 +26,7 @@ import logging
 import threading
 import time
 import weakref
+from collections.abc import Iterable
 from typing import Any, Final
 
 import can
@@ -35,12 +40,14 @@ from protocol.interfaces.zenoh.inbox import Inbox
 from protocol.interfaces.zenoh.presence import Presence
 from protocol.interfaces.zenoh.session import Opener
 from protocol.interfaces.zenoh.wire import (
+    BATCH_MAX,
     NAME_RE,
     PRESENCE_PREFIX,
     ROSTER_PREFIX,
     channel_key,
-    decode_frame,
+    decode_frames,
     encode_frame,
+    encode_frames,
     sender_key,
 )
 
@@ -128,6 +135,7 @@ class ZenohBus(can.BusABC):
         if unknown:
             raise ConfigError(f"zenoh bus: unknown option(s) {unknown}; valid: {list(_OPTIONS)}")
         self._session: zenoh.Session | None = None
+        self._held: list[can.Message] | None = None  # frames gathered by hold() until flush()
         self._in_flight = 0  # sends inside zenoh; shutdown waits for them
         self._send_cv = threading.Condition()
         name = DEFAULT_CHANNEL if channel is None else str(channel)
@@ -231,10 +239,42 @@ class ZenohBus(can.BusABC):
         return self._rx.get(timeout), False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Publish ``msg``; stamps it with ``time.time()``. Blocks while zenoh's queue is full
-        (congestion control BLOCK); ``timeout`` is not used."""
+        """Publish ``msg`` (gathered instead while :meth:`hold` is on); stamps it with
+        ``time.time()``. Blocks while zenoh's queue is full (congestion control BLOCK);
+        ``timeout`` is not used."""
+        if self._held is not None:
+            self._held.append(msg)
+            return
+        self._put([msg])
+
+    def send_batch(self, msgs: Iterable[can.Message]) -> None:
+        """Publish ``msgs`` in this order as one zenoh sample (up to 255 frames a sample): every
+        receiver gets them in this order, as from :meth:`send` one by one, at once."""
+        batch = list(msgs)
+        if self._held is not None:
+            self._held.extend(batch)
+            return
+        for at in range(0, len(batch), BATCH_MAX):
+            self._put(batch[at : at + BATCH_MAX])
+
+    def hold(self) -> None:
+        """From now until :meth:`flush`, frames sent (by any thread) are gathered, not sent."""
+        if self._held is None:
+            self._held = []
+
+    def flush(self) -> None:
+        """Send the frames gathered since :meth:`hold`, in order, as one sample; end the hold."""
+        held, self._held = self._held, None
+        if held:
+            self.send_batch(held)
+
+    def pending(self) -> bool:
+        """A received frame is waiting: ``recv`` returns it without blocking."""
+        return self._rx.pending()
+
+    def _put(self, msgs: list[can.Message]) -> None:
         stamp = time.time()
-        payload = encode_frame(msg, stamp)
+        payload = encode_frame(msgs[0], stamp) if len(msgs) == 1 else encode_frames(msgs, stamp)
         with self._send_cv:
             if self._session is None:
                 raise can.CanOperationError("zenoh bus is shut down")
@@ -248,9 +288,9 @@ class ZenohBus(can.BusABC):
                 self._in_flight -= 1
                 self._send_cv.notify_all()
         if self._receive_own:
-            echo = decode_frame(payload, self.channel_name)
-            echo.is_rx = False
-            self._rx.put(echo)
+            for echo in decode_frames(payload, self.channel_name):
+                echo.is_rx = False
+                self._rx.put(echo)
 
     def _close_session(self, session: zenoh.Session | None = None) -> None:
         session, self._session = session or self._session, None
@@ -262,7 +302,12 @@ class ZenohBus(can.BusABC):
             self._made_mesh = None
 
     def shutdown(self) -> None:
-        """Stop periodic tasks, undeclare and close the zenoh session. Idempotent."""
+        """Send what :meth:`hold` gathered, stop periodic tasks, undeclare and close the zenoh
+        session. Idempotent."""
+        if self._held and self._session is not None:
+            with contextlib.suppress(can.CanError):
+                self.flush()
+        self._held = None
         super().shutdown()
         with self._send_cv:
             session, self._session = self._session, None

@@ -1,15 +1,20 @@
 """The receive side of a :class:`~protocol.interfaces.zenoh.bus.ZenohBus`: what is let in, and
 what waits for ``recv``.
 
-A sample from zenoh is checked against the sender binding (a frame on an owned id sent by
-another node is refused and counted, :mod:`~protocol.interfaces.zenoh.binding`) and put in a
-bounded queue; beyond ``size`` frames a new one is shed and counted, never blocking zenoh's
-thread. Payloads are decoded only when ``recv`` takes them; a malformed one is dropped with a
-warning. Thread-safe: zenoh delivers from its own threads.
+A sample from zenoh (one frame, or a batch of one sender's frames) is checked against the sender
+binding (a frame on an owned id sent by another node is refused and counted,
+:mod:`~protocol.interfaces.zenoh.binding`) and put in a bounded queue; beyond ``size`` samples
+a new one is shed and its frames counted, never blocking zenoh's thread. Payloads are decoded
+only when ``recv`` takes them; a malformed one is dropped with a warning. Thread-safe: zenoh
+delivers from its own threads; one thread receives.
+
+The queue is a :class:`queue.SimpleQueue` (C, no condition variable in Python): the hand-over
+from zenoh's thread to the receiving one is a single lock release.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
 import queue
 import threading
@@ -19,7 +24,7 @@ import zenoh
 
 from protocol.errors import BusError
 from protocol.interfaces.zenoh.binding import SenderBinding
-from protocol.interfaces.zenoh.wire import decode_frame, frame_id, sender_of
+from protocol.interfaces.zenoh.wire import decode_frames, frame_ids, is_batch, sender_of
 
 LOG = logging.getLogger(__name__)
 
@@ -27,7 +32,7 @@ LOG = logging.getLogger(__name__)
 class Inbox:
     """Frames (payloads, or the bus's own echoed messages) waiting for ``recv``.
 
-    :param size: frames held at most (``rx_queue_size``).
+    :param size: samples held at most (``rx_queue_size``; a sample is one frame or a batch).
     :param channel: the bus's channel (names the sender in a key, stamps decoded frames).
     :param binding: who may send which id (``None``: everyone).
     :param key: the bus's key, to name it in a warning.
@@ -40,50 +45,72 @@ class Inbox:
         self.channel = channel
         self.key = key or channel
         self._binding = binding
-        self._queue: queue.Queue[bytes | can.Message] = queue.Queue(size)
+        self._queue: queue.SimpleQueue[bytes | can.Message] = queue.SimpleQueue()
+        self._ready: collections.deque[can.Message] = collections.deque()  # rest of a batch
         self._shed = 0
-        self._shed_lock = threading.Lock()
+        self._put_lock = threading.Lock()
 
     def qsize(self) -> int:
-        """Frames waiting now."""
+        """Samples waiting now."""
         return self._queue.qsize()
 
+    def pending(self) -> bool:
+        """A frame can be taken now without waiting."""
+        return bool(self._ready) or not self._queue.empty()
+
     def put(self, item: bytes | can.Message) -> None:
-        """Queue ``item``, or shed it (counted) when the queue is full."""
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:
-            with self._shed_lock:
-                self._shed += 1
+        """Queue ``item``, or shed it (its frames counted) when the queue is full."""
+        with self._put_lock:
+            if self._queue.qsize() < self.maxsize:
+                self._queue.put(item)
+                return
+            self._shed += item[1] if isinstance(item, bytes) and is_batch(item) else 1
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        """A frame from zenoh: refused when its sender does not own its id, else queued."""
+        """Frames from zenoh: refused when their sender does not own their id, else queued."""
         payload = sample.payload.to_bytes()
         if self._binding is not None:
-            ident = frame_id(payload)
-            if ident is not None:
+            ids = frame_ids(payload)
+            if ids is not None:
                 node, zid = sender_of(str(sample.key_expr), self.channel)
-                if not self._binding.accept(ident[0], ident[1], node, zid):
+                accept = self._binding.accept
+                verdicts = [accept(ident, ext, node, zid) for ident, ext in ids]
+                if not all(verdicts):
+                    if len(verdicts) > 1 and any(verdicts):  # keep the owned frames of a batch
+                        kept = decode_frames(payload, self.channel)
+                        for msg, ok in zip(kept, verdicts, strict=True):
+                            if ok:
+                                self.put(msg)
                     return
         self.put(payload)
 
     def get(self, timeout: float | None) -> can.Message | None:
         """The next frame within ``timeout`` (``None``: none came, or it was malformed)."""
+        if self._ready:
+            return self._ready.popleft()
         try:
-            item = self._queue.get(timeout=timeout)
+            if timeout is None:
+                item = self._queue.get()
+            elif timeout <= 0:
+                item = self._queue.get_nowait()
+            else:
+                item = self._queue.get(timeout=timeout)
         except queue.Empty:
             return None
-        if isinstance(item, can.Message):  # own frame echoed by send()
+        if isinstance(item, can.Message):  # own frame echoed by send(), or a kept one
             return item
         try:
-            return decode_frame(item, self.channel)
+            frames = decode_frames(item, self.channel)
         except BusError as exc:
             LOG.warning("%s: dropped a malformed frame: %s", self.key, exc)
             return None
+        if len(frames) > 1:
+            self._ready.extend(frames[1:])
+        return frames[0]
 
     def shed(self) -> int:
         """Frames dropped because the queue was full."""
-        with self._shed_lock:
+        with self._put_lock:
             return self._shed
 
     def foreign_frames(self) -> dict[str, int]:
