@@ -69,6 +69,7 @@ _OPTIONS: Final = (
     "open_timeout_s",
     "rx_queue_size",
     "node",
+    "batch",
     "can_filters",
 )
 #: Options python-can itself injects (``can.cli``, ``can.rc``, config files); meaningless here.
@@ -111,6 +112,8 @@ class ZenohBus(can.BusABC):
         counted (:meth:`shed_frames`).
     :param node: the roster node this process plays (``rig``, ``controller``...): on a bench
         mesh that expects it as an external node, the bus joins with that node's credential.
+    :param batch: ``False``: :meth:`send_batch` and :meth:`hold` send each frame as its own
+        sample (as python-can's ``send`` alone would; a baseline for benchmarks).
     :raises ConfigError: a bad option, or an endpoint off loopback without ``allow_remote``.
     :raises BusError: the zenoh session could not be opened (e.g. refused credentials).
     """
@@ -128,6 +131,7 @@ class ZenohBus(can.BusABC):
         open_timeout_s: object = 10.0,
         rx_queue_size: object = 8192,
         node: object = None,
+        batch: object = True,
         can_filters: can.typechecking.CanFilters | None = None,
         **kwargs: Any,
     ) -> None:
@@ -145,6 +149,7 @@ class ZenohBus(can.BusABC):
         if mode_name not in MODES:
             raise ConfigError(f"zenoh bus option mode={mode!r}: expected one of {list(MODES)}")
         self._receive_own = parse_bool(receive_own_messages, "receive_own_messages")
+        self.batching = parse_bool(batch, "batch")
         queue_size = int(parse_number(rx_queue_size, "rx_queue_size", 1, 10_000_000))
         self.channel_name = name
         self.key = channel_key(name)
@@ -250,16 +255,18 @@ class ZenohBus(can.BusABC):
     def send_batch(self, msgs: Iterable[can.Message]) -> None:
         """Publish ``msgs`` in this order as one zenoh sample (up to 255 frames a sample): every
         receiver gets them in this order, as from :meth:`send` one by one, at once."""
-        batch = list(msgs)
+        frames = list(msgs)
         if self._held is not None:
-            self._held.extend(batch)
+            self._held.extend(frames)
             return
-        for at in range(0, len(batch), BATCH_MAX):
-            self._put(batch[at : at + BATCH_MAX])
+        step = BATCH_MAX if self.batching else 1
+        for at in range(0, len(frames), step):
+            self._put(frames[at : at + step])
 
     def hold(self) -> None:
-        """From now until :meth:`flush`, frames sent (by any thread) are gathered, not sent."""
-        if self._held is None:
+        """From now until :meth:`flush`, frames sent (by any thread) are gathered, not sent
+        (with ``batch=False``: nothing changes, each frame goes out as it is sent)."""
+        if self._held is None and self.batching:
             self._held = []
 
     def flush(self) -> None:
