@@ -100,9 +100,9 @@ class WallClockLoop(BenchLoop):
                 lambda: self.ev.step_over(k),
                 repeat_heartbeat=True,
             )
-            self.check_nodes()
             if self.ev.step_over(k):
-                return
+                return  # the step's own check_nodes() follows at once (BenchLoop._step)
+            self.check_nodes()
             now = time.perf_counter()
             waiting = [w for w in self.ev.waiting_for(k) if w in ("rig", "controller")]
             silence = {w: now - self.ev.heard_at.get(w, started) for w in waiting}
