@@ -80,7 +80,6 @@ _IGNORED_PYTHON_CAN_KEYS: Final = frozenset(
 _OPEN_BUSES: weakref.WeakSet[ZenohBus] = weakref.WeakSet()
 
 
-@atexit.register
 def _shutdown_open_buses() -> None:
     """Close sessions a script forgot, before the interpreter tears down (never hang exit)."""
     for bus in list(_OPEN_BUSES):
@@ -88,6 +87,14 @@ def _shutdown_open_buses() -> None:
             bus.shutdown()
         except Exception:  # pragma: no cover - best effort at exit
             LOG.debug("shutdown at exit failed", exc_info=True)
+
+
+atexit.register(_shutdown_open_buses)
+# A hub's frame callback runs in a (non-daemon) Python thread of zenoh's; the interpreter joins
+# such threads before it runs atexit, so close the sessions when threading shuts down, first.
+_register_thread_exit = getattr(threading, "_register_atexit", None)
+if _register_thread_exit is not None:
+    _register_thread_exit(_shutdown_open_buses)
 
 
 class ZenohBus(can.BusABC):
@@ -192,11 +199,14 @@ class ZenohBus(can.BusABC):
                 priority=zenoh.Priority.REAL_TIME,
                 allowed_destination=zenoh.Locality.REMOTE,
             )
-            # indirect=False: callbacks run in zenoh's own threads, so no non-daemon Python
-            # thread keeps the interpreter from exiting (zenoh-python issue 434).
+            # A client's frame callback runs in zenoh's own receiving thread (indirect=False):
+            # no thread hand-over. A hub's receiving thread also forwards every frame to the
+            # other buses, after the local callback: there the callback must not wait for the
+            # GIL, so it runs in a Python thread of zenoh's (indirect=True; closed at exit by
+            # the threading hook above, zenoh-python issue 434).
             self._subscriber = session.declare_subscriber(
                 f"{self.key}/**",
-                zenoh.handlers.Callback(self._rx.on_sample, indirect=False),
+                zenoh.handlers.Callback(self._rx.on_sample, indirect=self.mode == "router"),
                 allowed_origin=zenoh.Locality.REMOTE,
             )
             self._presence_sub = session.liveliness().declare_subscriber(
