@@ -80,9 +80,11 @@ _IGNORED_PYTHON_CAN_KEYS: Final = frozenset(
 _OPEN_BUSES: weakref.WeakSet[ZenohBus] = weakref.WeakSet()
 
 
-def _shutdown_open_buses() -> None:
+def _shutdown_open_buses(hubs_only: bool = False) -> None:
     """Close sessions a script forgot, before the interpreter tears down (never hang exit)."""
     for bus in list(_OPEN_BUSES):
+        if hubs_only and bus.mode != "router":
+            continue
         try:
             bus.shutdown()
         except Exception:  # pragma: no cover - best effort at exit
@@ -91,10 +93,11 @@ def _shutdown_open_buses() -> None:
 
 atexit.register(_shutdown_open_buses)
 # A hub's frame callback runs in a (non-daemon) Python thread of zenoh's; the interpreter joins
-# such threads before it runs atexit, so close the sessions when threading shuts down, first.
+# such threads before it runs atexit, so a hub still open closes when threading shuts down (the
+# main thread has returned), before that join; a client bus closes at atexit, as before.
 _register_thread_exit = getattr(threading, "_register_atexit", None)
 if _register_thread_exit is not None:
-    _register_thread_exit(_shutdown_open_buses)
+    _register_thread_exit(_shutdown_open_buses, hubs_only=True)
 
 
 class ZenohBus(can.BusABC):
