@@ -92,9 +92,8 @@ def _shutdown_open_buses(hubs_only: bool = False) -> None:
 
 
 atexit.register(_shutdown_open_buses)
-# A hub's frame callback runs in a (non-daemon) Python thread of zenoh's; the interpreter joins
-# such threads before it runs atexit, so a hub still open closes when threading shuts down (the
-# main thread has returned), before that join; a client bus closes at atexit, as before.
+# A hub's frame callback runs in a non-daemon Python thread of zenoh's, which the interpreter
+# joins before atexit: a hub still open closes when threading shuts down, before that join.
 _register_thread_exit = getattr(threading, "_register_atexit", None)
 if _register_thread_exit is not None:
     _register_thread_exit(_shutdown_open_buses, hubs_only=True)
@@ -202,11 +201,10 @@ class ZenohBus(can.BusABC):
                 priority=zenoh.Priority.REAL_TIME,
                 allowed_destination=zenoh.Locality.REMOTE,
             )
-            # A client's frame callback runs in zenoh's own receiving thread (indirect=False):
-            # no thread hand-over. A hub's receiving thread also forwards every frame to the
-            # other buses, after the local callback: there the callback must not wait for the
-            # GIL, so it runs in a Python thread of zenoh's (indirect=True; closed at exit by
-            # the threading hook above, zenoh-python issue 434).
+            # A client's frame callback runs in zenoh's receiving thread (no hand-over); a hub's
+            # receiving thread forwards each frame to the others only after the local callback,
+            # so there the callback runs in zenoh's Python thread and never holds it up waiting
+            # for the GIL (indirect=True; closed by the threading hook, zenoh-python issue 434).
             self._subscriber = session.declare_subscriber(
                 f"{self.key}/**",
                 zenoh.handlers.Callback(self._rx.on_sample, indirect=self.mode == "router"),
