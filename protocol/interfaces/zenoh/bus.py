@@ -9,7 +9,11 @@ not given. Without ``connect=`` the channel's private mesh is used (``mesh.py``)
 hub, or an ad-hoc one the first bus makes; with ``connect=`` the first bus to bind that endpoint
 is the hub and the others its clients (no authentication unless ``config=`` sets it).
 
-This module is the :class:`can.BusABC`: options, the session's entities, send and shutdown. What
+This module is the :class:`can.BusABC`: options, the session's entities, send and shutdown.
+Beyond python-can's contract, :meth:`ZenohBus.send_batch` puts several frames in one zenoh sample
+(a node's answer to one frame), :meth:`ZenohBus.hold` / :meth:`ZenohBus.flush` gather the frames
+sent in between into one, and :meth:`ZenohBus.pending` says whether ``recv`` would return at
+once: a sample costs tens of microseconds of CPU on each side, a frame in it one. What
 is received waits in an :class:`~protocol.interfaces.zenoh.inbox.Inbox` (bounded, sender-checked);
 who else is on the channel is :class:`~protocol.interfaces.zenoh.presence.Presence`.
 """
@@ -22,6 +26,7 @@ import logging
 import threading
 import time
 import weakref
+from collections.abc import Iterable
 from typing import Any, Final
 
 import can
@@ -35,12 +40,14 @@ from protocol.interfaces.zenoh.inbox import Inbox
 from protocol.interfaces.zenoh.presence import Presence
 from protocol.interfaces.zenoh.session import Opener
 from protocol.interfaces.zenoh.wire import (
+    BATCH_MAX,
     NAME_RE,
     PRESENCE_PREFIX,
     ROSTER_PREFIX,
     channel_key,
-    decode_frame,
+    decode_frames,
     encode_frame,
+    encode_frames,
     sender_key,
 )
 
@@ -62,6 +69,7 @@ _OPTIONS: Final = (
     "open_timeout_s",
     "rx_queue_size",
     "node",
+    "batch",
     "can_filters",
 )
 #: Options python-can itself injects (``can.cli``, ``can.rc``, config files); meaningless here.
@@ -72,14 +80,23 @@ _IGNORED_PYTHON_CAN_KEYS: Final = frozenset(
 _OPEN_BUSES: weakref.WeakSet[ZenohBus] = weakref.WeakSet()
 
 
-@atexit.register
-def _shutdown_open_buses() -> None:
+def _shutdown_open_buses(hubs_only: bool = False) -> None:
     """Close sessions a script forgot, before the interpreter tears down (never hang exit)."""
     for bus in list(_OPEN_BUSES):
+        if hubs_only and bus.mode != "router":
+            continue
         try:
             bus.shutdown()
         except Exception:  # pragma: no cover - best effort at exit
             LOG.debug("shutdown at exit failed", exc_info=True)
+
+
+atexit.register(_shutdown_open_buses)
+# A hub's frame callback runs in a non-daemon Python thread of zenoh's, which the interpreter
+# joins before atexit: a hub still open closes when threading shuts down, before that join.
+_register_thread_exit = getattr(threading, "_register_atexit", None)
+if _register_thread_exit is not None:
+    _register_thread_exit(_shutdown_open_buses, hubs_only=True)
 
 
 class ZenohBus(can.BusABC):
@@ -104,6 +121,8 @@ class ZenohBus(can.BusABC):
         counted (:meth:`shed_frames`).
     :param node: the roster node this process plays (``rig``, ``controller``...): on a bench
         mesh that expects it as an external node, the bus joins with that node's credential.
+    :param batch: ``False``: :meth:`send_batch` and :meth:`hold` send each frame as its own
+        sample (as python-can's ``send`` alone would; a baseline for benchmarks).
     :raises ConfigError: a bad option, or an endpoint off loopback without ``allow_remote``.
     :raises BusError: the zenoh session could not be opened (e.g. refused credentials).
     """
@@ -121,6 +140,7 @@ class ZenohBus(can.BusABC):
         open_timeout_s: object = 10.0,
         rx_queue_size: object = 8192,
         node: object = None,
+        batch: object = True,
         can_filters: can.typechecking.CanFilters | None = None,
         **kwargs: Any,
     ) -> None:
@@ -128,6 +148,7 @@ class ZenohBus(can.BusABC):
         if unknown:
             raise ConfigError(f"zenoh bus: unknown option(s) {unknown}; valid: {list(_OPTIONS)}")
         self._session: zenoh.Session | None = None
+        self._held: list[can.Message] | None = None  # frames gathered by hold() until flush()
         self._in_flight = 0  # sends inside zenoh; shutdown waits for them
         self._send_cv = threading.Condition()
         name = DEFAULT_CHANNEL if channel is None else str(channel)
@@ -137,6 +158,7 @@ class ZenohBus(can.BusABC):
         if mode_name not in MODES:
             raise ConfigError(f"zenoh bus option mode={mode!r}: expected one of {list(MODES)}")
         self._receive_own = parse_bool(receive_own_messages, "receive_own_messages")
+        self.batching = parse_bool(batch, "batch")
         queue_size = int(parse_number(rx_queue_size, "rx_queue_size", 1, 10_000_000))
         self.channel_name = name
         self.key = channel_key(name)
@@ -179,11 +201,13 @@ class ZenohBus(can.BusABC):
                 priority=zenoh.Priority.REAL_TIME,
                 allowed_destination=zenoh.Locality.REMOTE,
             )
-            # indirect=False: callbacks run in zenoh's own threads, so no non-daemon Python
-            # thread keeps the interpreter from exiting (zenoh-python issue 434).
+            # A client's frame callback runs in zenoh's receiving thread (no hand-over); a hub's
+            # receiving thread forwards each frame to the others only after the local callback,
+            # so there the callback runs in zenoh's Python thread and never holds it up waiting
+            # for the GIL (indirect=True; closed by the threading hook, zenoh-python issue 434).
             self._subscriber = session.declare_subscriber(
                 f"{self.key}/**",
-                zenoh.handlers.Callback(self._rx.on_sample, indirect=False),
+                zenoh.handlers.Callback(self._rx.on_sample, indirect=self.mode == "router"),
                 allowed_origin=zenoh.Locality.REMOTE,
             )
             self._presence_sub = session.liveliness().declare_subscriber(
@@ -231,10 +255,44 @@ class ZenohBus(can.BusABC):
         return self._rx.get(timeout), False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Publish ``msg``; stamps it with ``time.time()``. Blocks while zenoh's queue is full
-        (congestion control BLOCK); ``timeout`` is not used."""
+        """Publish ``msg`` (gathered instead while :meth:`hold` is on); stamps it with
+        ``time.time()``. Blocks while zenoh's queue is full (congestion control BLOCK);
+        ``timeout`` is not used."""
+        if self._held is not None:
+            self._held.append(msg)
+            return
+        self._put([msg])
+
+    def send_batch(self, msgs: Iterable[can.Message]) -> None:
+        """Publish ``msgs`` in this order as one zenoh sample (up to 255 frames a sample): every
+        receiver gets them in this order, as from :meth:`send` one by one, at once."""
+        frames = list(msgs)
+        if self._held is not None:
+            self._held.extend(frames)
+            return
+        step = BATCH_MAX if self.batching else 1
+        for at in range(0, len(frames), step):
+            self._put(frames[at : at + step])
+
+    def hold(self) -> None:
+        """From now until :meth:`flush`, frames sent (by any thread) are gathered, not sent
+        (with ``batch=False``: nothing changes, each frame goes out as it is sent)."""
+        if self._held is None and self.batching:
+            self._held = []
+
+    def flush(self) -> None:
+        """Send the frames gathered since :meth:`hold`, in order, as one sample; end the hold."""
+        held, self._held = self._held, None
+        if held:
+            self.send_batch(held)
+
+    def pending(self) -> bool:
+        """A received frame is waiting: ``recv`` returns it without blocking."""
+        return self._rx.pending()
+
+    def _put(self, msgs: list[can.Message]) -> None:
         stamp = time.time()
-        payload = encode_frame(msg, stamp)
+        payload = encode_frame(msgs[0], stamp) if len(msgs) == 1 else encode_frames(msgs, stamp)
         with self._send_cv:
             if self._session is None:
                 raise can.CanOperationError("zenoh bus is shut down")
@@ -248,9 +306,9 @@ class ZenohBus(can.BusABC):
                 self._in_flight -= 1
                 self._send_cv.notify_all()
         if self._receive_own:
-            echo = decode_frame(payload, self.channel_name)
-            echo.is_rx = False
-            self._rx.put(echo)
+            for echo in decode_frames(payload, self.channel_name):
+                echo.is_rx = False
+                self._rx.put(echo)
 
     def _close_session(self, session: zenoh.Session | None = None) -> None:
         session, self._session = session or self._session, None
@@ -262,7 +320,12 @@ class ZenohBus(can.BusABC):
             self._made_mesh = None
 
     def shutdown(self) -> None:
-        """Stop periodic tasks, undeclare and close the zenoh session. Idempotent."""
+        """Send what :meth:`hold` gathered, stop periodic tasks, undeclare and close the zenoh
+        session. Idempotent."""
+        if self._held and self._session is not None:
+            with contextlib.suppress(can.CanError):
+                self.flush()
+        self._held = None
         super().shutdown()
         with self._send_cv:
             session, self._session = self._session, None
