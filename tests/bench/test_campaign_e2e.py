@@ -178,6 +178,21 @@ def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[b
                 proc.wait()
 
 
+def _cells_started(
+    worker: subprocess.Popen[bytes], campaign: subprocess.Popen[bytes], n: int
+) -> list[int]:
+    """The pids of the first ``n`` cell processes (``bench run``) ``worker`` starts, as soon as it
+    has started them (fewer if the campaign ends or 240 s pass first)."""
+    seen: list[int] = []
+    deadline = time.monotonic() + 240
+    while len(seen) < n and time.monotonic() < deadline and campaign.poll() is None:
+        for pid in _children(worker.pid):
+            if pid not in seen and " bench run " in _cmdline(pid):
+                seen.append(pid)
+        time.sleep(0.05)
+    return seen[:n]
+
+
 def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
     local: tuple[Path, Path], tmp_path: Path
 ) -> None:
@@ -231,13 +246,7 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
             cwd=REPO,
         )
         try:
-            seen: list[int] = []  # the victim's cell processes; kill it during its second
-            deadline = time.monotonic() + 240
-            while len(seen) < 2 and time.monotonic() < deadline and campaign.poll() is None:
-                for pid in _children(victim.pid):
-                    if pid not in seen and " bench run " in _cmdline(pid):
-                        seen.append(pid)
-                time.sleep(0.05)
+            seen = _cells_started(victim, campaign, 2)  # kill the worker during its second
             assert len(seen) == 2, "the worker never ran a second cell"
             cell_pid = seen[1]
             killed_cell = _cell_of(_cmdline(cell_pid))
@@ -314,11 +323,7 @@ def test_cells_with_no_worker_left_become_errors_after_worker_wait_s(
                 cwd=REPO,
             )
             try:
-                deadline = time.monotonic() + 240
-                while time.monotonic() < deadline and campaign.poll() is None:
-                    if any(" bench run " in _cmdline(pid) for pid in _children(victim.pid)):
-                        break
-                    time.sleep(0.05)
+                assert _cells_started(victim, campaign, 1), "the worker never ran a cell"
                 os.kill(victim.pid, signal.SIGKILL)
                 victim.wait(timeout=30)
                 output, _ = campaign.communicate(timeout=300)
