@@ -14,6 +14,7 @@ sync lost.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from collections.abc import Callable
@@ -28,6 +29,7 @@ NEVER = math.inf
 _OWN_STEP = frozenset({"BenchSync", "Status_Rig", "Status_Controller"})  # not an answer's Step
 
 
+@functools.cache
 def _sender(name: str) -> str:
     """Who sends message ``name``: rig, controller or bench (as :attr:`Evidence.heard_at` says)."""
     if name in ("ThrustCmd", "ControllerDiag"):
@@ -38,7 +40,6 @@ def _sender(name: str) -> str:
 
 
 _SATURATION = {"None": 0, "Lower": 1, "Upper": 2}  # ControllerDiag.ThrustSaturation
-_SENDERS: dict[str, str] = {}  # message name -> _sender(name), filled as frames arrive
 
 
 @dataclass
@@ -131,9 +132,7 @@ class Evidence:
         if decoded is None:
             return
         name = decoded.name
-        sender = _SENDERS.get(name)
-        if sender is None:
-            sender = _SENDERS[name] = _sender(name)
+        sender = _sender(name)
         self.heard_at[sender] = now_s
         sig = decoded.signals
         if (

@@ -35,7 +35,7 @@ from bench.evidence import Evidence
 from bench.recorder import Recorder
 from bench.scenario import Scenario
 from protocol import codec
-from protocol.node import HeartbeatCounter, heartbeat_interval_steps
+from protocol.node import HeartbeatCounter
 
 POST_FAULT_STEPS = 10
 LISTEN_S = 0.5  # before sending anything: longer than any bench's heartbeat period
@@ -96,7 +96,6 @@ class BenchLoop:
         self.stopping = False
         self.ended_early: str | None = None
         self._heartbeat = HeartbeatCounter(recorder.db, "Heartbeat_Bench")
-        self._hb_intervals: dict[tuple[str, float, int], int] = {}
         self.heartbeat_every = 1  # lockstep: steps between two heartbeats (--diag-every)
         self._triggered: dict[int, float] = {}
         self._last_hb_sent = -float("inf")
@@ -119,15 +118,11 @@ class BenchLoop:
         due at that step (docs/hil.md "Frame rates"); without, always (start-up, waits, stop)."""
         hb = self._heartbeat
         mode = "Realtime" if self.mode == "realtime" else "Lockstep"
-        if step is not None:
-            key = (mode, self.scenario.period_s, self.heartbeat_every)
-            interval = self._hb_intervals.get(key)
-            if interval is None:  # a pure function of its inputs: kept per input
-                interval = self._hb_intervals[key] = heartbeat_interval_steps(
-                    self.recorder.db, hb.message, mode=mode, period_s=key[1], every=key[2]
-                )
-            if not hb.due(step, interval, state, reason):
-                return
+        if step is not None and not hb.due_at(
+            step, mode=mode, period_s=self.scenario.period_s, every=self.heartbeat_every,
+            state=state, reason=reason,
+        ):  # fmt: skip
+            return
         st = self.recorder.receiver.stats
         signals = hb.signals(
             state,

@@ -53,7 +53,6 @@ from protocol import codec
 from protocol.node import (
     check_every,
     frame_ids,
-    heartbeat_interval_steps,
     serve,
 )
 
@@ -136,7 +135,6 @@ class ControllerNode:
         self._held_feedback: tuple[dict[str, Any], float] | None = None
         self.answered: int | None = None  # the last step answered in this run
         self._last_status_wall_s = -math.inf
-        self._intervals: dict[tuple[str, float, int], int] = {}  # heartbeat interval per input
 
     # ---- public -------------------------------------------------------------------------------
 
@@ -267,14 +265,10 @@ class ControllerNode:
                 self._latch(
                     "Fault", "FeedbackStale", f"no RigFeedback since step {last} at BenchSync({k})"
                 )
-        key = (self.mode, self.period_s, self.diag_every)
-        interval = self._intervals.get(key)
-        if interval is None:  # heartbeat_interval_steps is a pure function: kept per input
-            interval = self._intervals[key] = heartbeat_interval_steps(
-                self.db, self._hb.message, mode=self.mode, period_s=self.period_s,
-                every=self.diag_every,
-            )  # fmt: skip
-        due = self._hb.due(k, interval, self.state, self.reason)
+        due = self._hb.due_at(
+            k, mode=self.mode, period_s=self.period_s, every=self.diag_every,
+            state=self.state, reason=self.reason,
+        )  # fmt: skip
         out = [self._heartbeat(now_s)] if due else []
         held, self._held_feedback = self._held_feedback, None
         if held is not None:  # a RigFeedback that overtook this sync

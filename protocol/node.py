@@ -10,6 +10,7 @@ function call. Frame rates (docs/hil.md "Frame rates"): a node's heartbeat goes 
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -149,11 +150,13 @@ class SignalRanges:
 # ---- heartbeat ----------------------------------------------------------------------------------
 
 
+@functools.lru_cache(maxsize=256)
 def heartbeat_interval_steps(
     db: codec.ProtocolDatabase, message: str, *, mode: str, period_s: float, every: int
 ) -> int:
     """Steps between two heartbeats of ``message``: ``every`` in lockstep; in realtime the DBC
-    cycle time (``GenMsgCycleTime``) in periods, rounded, at least 1 (1 when the DBC sets none)."""
+    cycle time (``GenMsgCycleTime``) in periods, rounded, at least 1 (1 when the DBC sets none).
+    A pure function of its inputs, kept per input (every node asks at every step)."""
     if mode != "Realtime":
         return max(1, int(every))
     cycle_ms = db.info[message].cycle_time_ms

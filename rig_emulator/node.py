@@ -137,7 +137,6 @@ class RigNode:
         self.tx = self.frames.tx
         self.hold = SyncHold()  # lockstep: a sync waits for the answer to the step before
         self._encoder_mm: float | None = None  # the last encoder reading sent
-        self._intervals: dict[tuple[str, str, float, int], int] = {}  # _heartbeat_interval
 
     @property
     def hb_step(self) -> int:
@@ -253,14 +252,9 @@ class RigNode:
         return self._outputs(now_s)
 
     def _heartbeat_interval(self, message: str) -> int:
-        """:func:`protocol.node.heartbeat_interval_steps` of ``message`` now (kept per input)."""
-        key = (message, self.mode, self.period_s, self.diag_every)
-        steps = self._intervals.get(key)
-        if steps is None:
-            steps = self._intervals[key] = heartbeat_interval_steps(
-                self.db, message, mode=self.mode, period_s=self.period_s, every=self.diag_every
-            )
-        return steps
+        return heartbeat_interval_steps(
+            self.db, message, mode=self.mode, period_s=self.period_s, every=self.diag_every
+        )
 
     def _start_run(self, k: int, period: float) -> None:
         self.state = "Running"
@@ -351,9 +345,10 @@ class RigNode:
         )
         if k % self.diag_every == 0:
             out += self.frames.truth(self.params, self.plant)
-        if self.frames.heartbeat.due(
-            k, self._heartbeat_interval("Heartbeat_Rig"), self.state, self.reason
-        ):
+        if self.frames.heartbeat.due_at(
+            k, mode=self.mode, period_s=self.period_s, every=self.diag_every,
+            state=self.state, reason=self.reason,
+        ):  # fmt: skip
             out.append(self._heartbeat(now_s))
         return out
 

@@ -16,6 +16,9 @@ sent in between into one, and :meth:`ZenohBus.pending` says whether ``recv`` wou
 once: a sample costs tens of microseconds of CPU on each side, a frame in it one. What
 is received waits in an :class:`~protocol.interfaces.zenoh.inbox.Inbox` (bounded, sender-checked);
 who else is on the channel is :class:`~protocol.interfaces.zenoh.presence.Presence`.
+
+Length: one python-can bus class (its options, session, send paths and shutdown) reads best
+whole; the inbox, the presence, the wire format and the session opener are modules of their own.
 """
 
 from __future__ import annotations
@@ -149,6 +152,7 @@ class ZenohBus(can.BusABC):
             raise ConfigError(f"zenoh bus: unknown option(s) {unknown}; valid: {list(_OPTIONS)}")
         self._session: zenoh.Session | None = None
         self._held: list[can.Message] | None = None  # frames gathered by hold() until flush()
+        self._held_lock = threading.Lock()
         self._in_flight = 0  # sends inside zenoh; shutdown waits for them
         self._send_cv = threading.Condition()
         name = DEFAULT_CHANNEL if channel is None else str(channel)
@@ -258,18 +262,20 @@ class ZenohBus(can.BusABC):
         """Publish ``msg`` (gathered instead while :meth:`hold` is on); stamps it with
         ``time.time()``. Blocks while zenoh's queue is full (congestion control BLOCK);
         ``timeout`` is not used."""
-        if self._held is not None:
-            self._held.append(msg)
-            return
+        with self._held_lock:
+            if self._held is not None:
+                self._held.append(msg)
+                return
         self._put([msg])
 
     def send_batch(self, msgs: Iterable[can.Message]) -> None:
         """Publish ``msgs`` in this order as one zenoh sample (up to 255 frames a sample): every
         receiver gets them in this order, as from :meth:`send` one by one, at once."""
         frames = list(msgs)
-        if self._held is not None:
-            self._held.extend(frames)
-            return
+        with self._held_lock:
+            if self._held is not None:
+                self._held.extend(frames)
+                return
         step = BATCH_MAX if self.batching else 1
         for at in range(0, len(frames), step):
             self._put(frames[at : at + step])
@@ -277,12 +283,14 @@ class ZenohBus(can.BusABC):
     def hold(self) -> None:
         """From now until :meth:`flush`, frames sent (by any thread) are gathered, not sent
         (with ``batch=False``: nothing changes, each frame goes out as it is sent)."""
-        if self._held is None and self.batching:
-            self._held = []
+        with self._held_lock:
+            if self._held is None and self.batching:
+                self._held = []
 
     def flush(self) -> None:
         """Send the frames gathered since :meth:`hold`, in order, as one sample; end the hold."""
-        held, self._held = self._held, None
+        with self._held_lock:
+            held, self._held = self._held, None
         if held:
             self.send_batch(held)
 

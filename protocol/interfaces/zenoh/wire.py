@@ -102,15 +102,11 @@ def frame_ids(payload: bytes) -> list[tuple[int, bool]] | None:
     if not is_batch(payload):
         ident = frame_id(payload)
         return None if ident is None else [ident]
-    out: list[tuple[int, bool]] = []
-    at, end, size, unpack = _BATCH.size, len(payload), _ITEM.size, _ITEM.unpack_from
-    for _ in range(payload[1]):
-        if at + size > end:
-            return None
-        flags, arbitration_id, _dlc, length, _ts = unpack(payload, at)
-        out.append((arbitration_id, bool(flags & _F_EXTENDED)))
-        at += size + length
-    return out if out and at == end else None
+    try:
+        items = _batch_items(payload)
+    except BusError:
+        return None
+    return [(arbitration_id, bool(flags & _F_EXTENDED)) for flags, arbitration_id, *_ in items]
 
 
 def is_batch(payload: bytes) -> bool:
@@ -125,8 +121,16 @@ def decode_frames(payload: bytes, channel: str) -> list[can.Message]:
     """
     if not is_batch(payload):
         return [decode_frame(payload, channel)]
+    return [_message(*item, channel) for item in _batch_items(payload)]
+
+
+def _batch_items(payload: bytes) -> list[tuple[int, int, int, float, bytes]]:
+    """(flags, arbitration id, dlc, timestamp, data) of every frame of a batch, in send order.
+
+    :raises BusError: the batch ends inside a frame, has bytes after its last one, or is empty.
+    """
     count = payload[1]
-    out: list[can.Message] = []
+    out: list[tuple[int, int, int, float, bytes]] = []
     at, end, size, unpack = _BATCH.size, len(payload), _ITEM.size, _ITEM.unpack_from
     for _ in range(count):
         if at + size > end:
@@ -135,8 +139,7 @@ def decode_frames(payload: bytes, channel: str) -> list[can.Message]:
         at += size
         if at + length > end:
             raise BusError(f"zenoh CAN batch of {end} bytes ends inside frame {len(out) + 1}")
-        data = payload[at : at + length]
-        out.append(_message(flags, arbitration_id, dlc, timestamp, data, channel))
+        out.append((flags, arbitration_id, dlc, timestamp, payload[at : at + length]))
         at += length
     if at != end or not out:
         raise BusError(f"zenoh CAN batch: {end - at} bytes after its {count} frames")
