@@ -22,10 +22,29 @@ SETTLE_BAND_MM = 0.5
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2")
 
 
+WIDTH_IN = 10.0
+# the margins, in inches, around the axes: the y label and its ticks on the left, the title on
+# top, the x label and its ticks below, both between two rows
+LEFT_IN, RIGHT_IN, TOP_IN, BOTTOM_IN, GAP_IN = 0.9, 0.15, 0.35, 0.55, 0.75
+
+
 def figure(rows: int, height: float = 2.6) -> Any:
+    """A figure of ``rows`` axes one above the other, ``height`` inches each (margins included).
+
+    The margins are fixed in inches: a layout engine measures every label at each save, which
+    was 40 % of a report's time, for the same look."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(10, height * rows), layout="constrained")
+    total_in = height * rows
+    fig = Figure(figsize=(WIDTH_IN, total_in))
+    axes_in = (total_in - TOP_IN - BOTTOM_IN - (rows - 1) * GAP_IN) / rows
+    fig.subplots_adjust(
+        left=LEFT_IN / WIDTH_IN,
+        right=1.0 - RIGHT_IN / WIDTH_IN,
+        top=1.0 - TOP_IN / total_in,
+        bottom=BOTTOM_IN / total_in,
+        hspace=GAP_IN / axes_in,
+    )
     axes = [fig.add_subplot(rows, 1, i + 1) for i in range(rows)]
     return fig, axes
 
