@@ -16,6 +16,7 @@ The blueprint also shows the run's events (``/bench/events``, a text log), the t
 
 from __future__ import annotations
 
+import threading
 from collections import defaultdict
 from collections.abc import Mapping
 from pathlib import Path
@@ -233,6 +234,12 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
 class RerunRecording:
     """Buffers scalar rows and writes them to ``path`` as one rerun recording.
 
+    The recording opens in a thread of its own (rerun's import and the file's start take about
+    0.4 s), so that a run can go on meanwhile: a wall-clock bench listens for another bench on the
+    channel and starts its nodes. The first call that sends something waits for it and raises
+    what opening raised (e.g. ``OSError``: the file cannot be written); rows and tolerance bands
+    are buffered until a flush.
+
     :param path: the ``.rrd`` file.
     :param recording_id: shared by every writer of the same run.
     :param flush_every: steps between column batches.
@@ -243,17 +250,49 @@ class RerunRecording:
     ) -> None:
         self.path = Path(path)
         self.flush_every = flush_every
-        import rerun as rr
-
-        self._rr = rr
-        self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
-        self._rec.save(str(self.path), default_blueprint=generate_blueprint())
-        self._rec.send_recording_name(run_name)
         self._rows: dict[str, tuple[list[int], list[float], list[float]]] = defaultdict(
             lambda: ([], [], [])
         )
         self._last_flush_step = 0
         self._closed = False
+        self._stream: tuple[Any, Any] | None = None  # (the rerun module, the recording stream)
+        self._open_error: BaseException | None = None
+        self._opener = threading.Thread(
+            target=self._open, args=(recording_id, run_name), name="rerun-open"
+        )
+        self._opener.start()
+
+    def _open(self, recording_id: str, run_name: str) -> None:
+        try:
+            import rerun as rr
+
+            rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+            rec.save(str(self.path), default_blueprint=generate_blueprint())
+            rec.send_recording_name(run_name)
+            self._stream = rr, rec
+        except BaseException as err:  # raised again by the first call that needs the stream
+            self._open_error = err
+
+    def wait_open(self) -> None:
+        """Until the recording is open; raises what opening it raised."""
+        self._opened()
+
+    def _opened(self) -> tuple[Any, Any]:
+        """(rerun, the recording stream), once the opening thread is done."""
+        if self._stream is None:
+            self._opener.join()
+            if self._open_error is not None:
+                raise self._open_error
+            assert self._stream is not None
+        return self._stream
+
+    @property
+    def _rr(self) -> Any:
+        return self._opened()[0]
+
+    @property
+    def _rec(self) -> Any:
+        return self._opened()[1]
 
     def scalar(self, path: str, step: int, t_s: float, value: float) -> None:
         steps, times, values = self._rows[path]
@@ -296,13 +335,15 @@ class RerunRecording:
 
         ``settle`` and ``final`` are the bands the zoomed error view shows; ``None`` skips one.
         """
-        steps = np.array([0, max(last_step, 0)])
+        steps = [0, max(last_step, 0)]
         for name, half_width in bands_mm.items():
             if half_width is None:
                 continue
             for side, sign in (("upper", 1.0), ("lower", -1.0)):
-                edge = np.full(2, sign * half_width)
-                self.columns(tolerance(name, side), steps, steps * period_s, edge)
+                rows = self._rows[tolerance(name, side)]  # sent with the next flush
+                rows[0].extend(steps)
+                rows[1].extend(k * period_s for k in steps)
+                rows[2].extend((sign * half_width, sign * half_width))
 
     def step_done(self, step: int) -> None:
         if step - self._last_flush_step >= self.flush_every:

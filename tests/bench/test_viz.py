@@ -174,6 +174,23 @@ def test_a_recording_stores_the_blueprint_events_summary_and_bands(tmp_path: Pat
     assert markdown == summary_markdown(SUMMARY)
     assert stored_texts(rrd, SUMMARY_ENTITY, "media_type") == ["text/markdown"]
     assert stored_texts(rrd, tolerance("unjudged", "upper")) == []
+    # the bands, buffered until the recording's flush, are stored over steps 0..19
+    assert stored_texts(rrd, tolerance("settle", "upper"), "scalars") == [0.5, 0.5]
+    assert stored_texts(rrd, tolerance("final", "lower"), "scalars") == [-0.02, -0.02]
+
+
+def test_a_recording_that_cannot_be_written_raises_at_its_first_use(tmp_path: Path) -> None:
+    """The recording opens in a thread of its own: the error of opening it (here ``run.rrd``
+    is a directory) is not lost, the first call that sends something raises it."""
+    rrd = tmp_path / "run.rrd"
+    rrd.mkdir()
+    rec = RerunRecording(rrd, recording_id="test-viz", run_name="exp1 / lugre")
+    rec.scalar(derived("error_mm"), 0, 0.0, 1.0)  # buffered: nothing to send yet
+    rec.log_tolerance_bands({"settle": 0.5}, 10, 0.08)
+    with pytest.raises(RuntimeError, match="Failed to create file"):
+        rec.wait_open()
+    with pytest.raises(RuntimeError, match="Failed to create file"):
+        rec.close()
 
 
 def test_summary_markdown_names_verdict_reasons_metrics_and_scenario() -> None:
