@@ -32,7 +32,7 @@ def figure(rows: int, height: float = 2.6) -> Any:
     """A figure of ``rows`` axes one above the other, ``height`` inches each (margins included).
 
     The margins are fixed in inches: a layout engine measures every label at each save, which
-    was 40 % of a report's time, for the same look."""
+    was 40 % of the figures' time, for the same look."""
     from matplotlib.figure import Figure
 
     total_in = height * rows

@@ -296,7 +296,7 @@ class BenchRun:
             if fd is not None:
                 os.close(fd)
         self.loop.wait_for_peers({"rig", "controller"}, o.startup_timeout_s, self._preflight)
-        if self.recorder.rerun is not None:  # opened meanwhile (an OSError ends the run here)
+        if self.recorder.rerun is not None:  # opened meanwhile; failing to, the run ends here
             self.recorder.rerun.wait_open()
         loop_started, cpu_started = time.perf_counter(), time.process_time()
         self.last_step = self.loop.run()

@@ -237,8 +237,8 @@ class RerunRecording:
     The recording opens in a thread of its own (rerun's import and the file's start take about
     0.4 s), so that a run can go on meanwhile: a wall-clock bench listens for another bench on the
     channel and starts its nodes. The first call that sends something waits for it and raises
-    what opening raised (e.g. ``OSError``: the file cannot be written); rows and tolerance bands
-    are buffered until a flush.
+    what opening raised (e.g. rerun's ``RuntimeError`` for a file it cannot create); rows and
+    tolerance bands are buffered until a flush.
 
     :param path: the ``.rrd`` file.
     :param recording_id: shared by every writer of the same run.
