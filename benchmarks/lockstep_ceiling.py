@@ -21,6 +21,11 @@ three-process lockstep over this transport can pass on this machine: the ceiling
 Beside it, in the same run (interleaved ``--repeat`` times, medians): the real ``bench run exp1``
 over zenoh (``lugre-tuned``, rrd) at ``--diag-every`` 1 and 10, and its share of the ceiling.
 ``--no-run`` measures the ceiling alone.
+
+The chain also runs from idle (``--idle-steps``, 0 to leave it out): the same steps with a 70 ms
+pause before each, as a realtime run's nodes sleep between two 80 ms steps. Each process then
+wakes from idle, and the step it takes is the floor of a realtime run's command latency over
+zenoh on this machine.
 """
 
 from __future__ import annotations
@@ -55,6 +60,8 @@ RELAYS = {"rig": (SYNC_ID, FEEDBACK_ID), "controller": (FEEDBACK_ID, THRUST_ID)}
 WARMUP = 200
 PERIOD_S = 0.08  # exp1's step
 TARGET_RTF_ZENOH = 100.0
+IDLE_S = 0.07  # a realtime run's nodes sleep about this long between two 80 ms steps
+IDLE_WARMUP = 20
 
 
 def _endpoint() -> str:
@@ -82,8 +89,12 @@ def relay_main(role: str, endpoint: str) -> None:
                 bus.send(can.Message(arbitration_id=out_id, is_extended_id=False, data=msg.data))
 
 
-def ceiling(steps: int) -> dict[str, float]:
-    """Step times of the no-work relay chain: the bench's side of the three processes."""
+def ceiling(steps: int, idle_s: float = 0.0, warmup: int = WARMUP) -> dict[str, float]:
+    """Step times of the no-work relay chain: the bench's side of the three processes.
+
+    :param idle_s: a pause before each step (not timed): 0 is lockstep, back to back; about
+        70 ms is a realtime run's idle time between its 80 ms steps.
+    """
     from protocol.interfaces.zenoh.bus import ZenohBus
 
     endpoint = _endpoint()
@@ -106,7 +117,9 @@ def ceiling(steps: int) -> dict[str, float]:
                 raise SystemExit("the relay processes are not reachable")
             step_ns: list[int] = []
             cpu0 = time.process_time()
-            for k in range(WARMUP + steps):
+            for k in range(warmup + steps):
+                if idle_s:
+                    time.sleep(idle_s)
                 t0 = time.perf_counter_ns()
                 data = struct.pack("<Q", k)
                 bus.send(can.Message(arbitration_id=SYNC_ID, is_extended_id=False, data=data))
@@ -116,7 +129,7 @@ def ceiling(steps: int) -> dict[str, float]:
                         raise SystemExit(f"no ThrustCmd for step {k} within 30 s")
                     if msg.arbitration_id == THRUST_ID and bytes(msg.data) == data:
                         break
-                if k >= WARMUP:
+                if k >= warmup:
                     step_ns.append(time.perf_counter_ns() - t0)
             bench_cpu_s = time.process_time() - cpu0
             bus.send(can.Message(arbitration_id=END_ID, is_extended_id=False, data=bytes(8)))
@@ -131,7 +144,7 @@ def ceiling(steps: int) -> dict[str, float]:
                     child.kill()
                     child.wait()
     mean_us = statistics.fmean(step_ns) / 1e3
-    chain = WARMUP + steps
+    chain = warmup + steps
     return {
         "bench_cpu_us": bench_cpu_s * 1e6 / chain,
         "node_cpu_us": node_cpu_s * 1e6 / chain,
@@ -163,19 +176,28 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3000, help="timed steps of the relay chain")
     parser.add_argument("--repeat", type=int, default=3, help="interleaved repetitions")
     parser.add_argument("--no-run", action="store_true", help="the ceiling only")
+    parser.add_argument(
+        "--idle-steps",
+        type=int,
+        default=200,
+        help="steps of the chain from idle, as in realtime (70 ms pause before each; 0: none)",
+    )
     parser.add_argument("--relay", nargs=2, metavar=("ROLE", "ENDPOINT"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.relay:
         relay_main(*args.relay)
         return
-    if args.steps < 100 or args.repeat < 1:
-        parser.error("--steps must be >= 100 and --repeat >= 1")
+    if args.steps < 100 or args.repeat < 1 or args.idle_steps < 0:
+        parser.error("--steps must be >= 100, --repeat >= 1 and --idle-steps >= 0")
     load_before = os.getloadavg()[0]
     ceilings: list[dict[str, float]] = []
+    idle: list[dict[str, float]] = []
     runs: dict[int, list[float]] = {1: [], 10: []}
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeat):  # interleaved: a slow moment of the machine hits every case
             ceilings.append(ceiling(args.steps))
+            if args.idle_steps:
+                idle.append(ceiling(args.idle_steps, IDLE_S, IDLE_WARMUP))
             if not args.no_run:
                 for n, rtfs in runs.items():
                     rtfs.append(bench_run(n, Path(tmp)))
@@ -202,6 +224,17 @@ def main() -> None:
                 f"(runs {', '.join(f'x{r:.1f}' for r in rtfs)}), {100 * med / rtf:.0f} % of "
                 "the ceiling"
             )
+    if idle:
+        idle_p50 = statistics.median(c["p50_us"] for c in idle)
+        print(
+            f"the same chain from idle ({IDLE_S * 1e3:.0f} ms pause before each step, as between "
+            f"realtime steps; {args.idle_steps} steps after {IDLE_WARMUP}): step p50 "
+            f"{idle_p50:.0f} us, mean {statistics.median(c['mean_us'] for c in idle):.0f} us, "
+            f"x{idle_p50 / p50:.2f} the back-to-back step; CPU a step: bench "
+            f"{statistics.median(c['bench_cpu_us'] for c in idle):.0f} us, rig + controller "
+            f"{statistics.median(c['node_cpu_us'] for c in idle):.0f} us (the floor of a "
+            "realtime run's command latency over zenoh)"
+        )
     verdict = "MET" if rtf >= TARGET_RTF_ZENOH else "NOT MET"
     print(
         f"a lockstep doing no work reaches x{TARGET_RTF_ZENOH:.0f} on this machine: {verdict} "
