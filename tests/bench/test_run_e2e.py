@@ -166,7 +166,7 @@ def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> No
         for k, d in zip(common, diffs, strict=True)
         if k * 0.08 >= 3.0 and not disturbed & set(range(k - MEMORY_STEPS, k + 1))
     ]
-    if len(settled) < 30:  # of 63 settled steps
+    if len(settled) < 10:  # of 63 settled steps (0.8 s)
         pytest.skip(f"the realtime reference kept its latency on {len(settled)} settled steps")
     assert sorted(diffs)[len(diffs) // 2] <= 1.0 + 1e-6, diffs
     assert max(settled) <= 4.0 + 1e-6, f"lockstep and realtime differ by {max(settled)} counts"
