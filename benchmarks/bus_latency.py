@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import statistics
 import struct
 import subprocess
@@ -33,6 +32,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import can
+
+from protocol.interfaces.zenoh.mesh import free_loopback_endpoint
 
 LAT_ID, BURST_ID, END_ID = 0x180, 0x200, 0x7FF  # ids the DBC does not define: nobody owns them
 WARMUP = 200
@@ -138,12 +139,6 @@ def run_virtual(frames: int, burst: int) -> Result:
     return summarize(out, burst)
 
 
-def _endpoint() -> str:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
-
-
 def _bus_kwargs(where: str) -> dict[str, Any]:
     """``where`` is an endpoint (no authentication) or ``mesh:<channel>`` (private mesh)."""
     if where.startswith("mesh:"):
@@ -152,7 +147,7 @@ def _bus_kwargs(where: str) -> dict[str, Any]:
 
 
 def run_zenoh(frames: int, burst: int, mesh: bool) -> Result:
-    where = f"mesh:lat_{os.getpid()}_{time.monotonic_ns()}" if mesh else _endpoint()
+    where = f"mesh:lat_{os.getpid()}_{time.monotonic_ns()}" if mesh else free_loopback_endpoint()
     child = subprocess.Popen(
         [
             sys.executable,
@@ -216,7 +211,7 @@ def open_times(opens: int) -> dict[str, tuple[float, float]]:
         )
     }
     for i in range(opens):
-        endpoint = _endpoint()
+        endpoint = free_loopback_endpoint()
         t0 = time.perf_counter()
         hub = ZenohBus("open", connect=endpoint)
         t1 = time.perf_counter()

@@ -35,14 +35,12 @@ import os
 os.environ["CI"] = "1"  # before anything imports rerun
 
 import argparse
-import socket
 import statistics
 import struct
 import subprocess
 import sys
 import tempfile
 import time
-import uuid
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -62,12 +60,6 @@ PERIOD_S = 0.08  # exp1's step
 TARGET_RTF_ZENOH = 100.0
 IDLE_S = 0.07  # a realtime run's nodes sleep about this long between two 80 ms steps
 IDLE_WARMUP = 20
-
-
-def _endpoint() -> str:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
 
 
 def relay_main(role: str, endpoint: str) -> None:
@@ -96,8 +88,9 @@ def ceiling(steps: int, idle_s: float = 0.0, warmup: int = WARMUP) -> dict[str, 
         70 ms is a realtime run's idle time between its 80 ms steps.
     """
     from protocol.interfaces.zenoh.bus import ZenohBus
+    from protocol.interfaces.zenoh.mesh import free_loopback_endpoint
 
-    endpoint = _endpoint()
+    endpoint = free_loopback_endpoint()
     with ZenohBus("ceiling", connect=endpoint) as bus:  # the first on the endpoint: the hub
         assert bus.mode == "router", bus.mode
         children = [
@@ -155,20 +148,12 @@ def ceiling(steps: int, idle_s: float = 0.0, warmup: int = WARMUP) -> dict[str, 
 
 
 def bench_run(diag_every: int, tmp: Path) -> float:
-    """Real-time factor of a real ``bench run exp1`` over zenoh (three processes, rrd)."""
-    from bench.runner import RunOptions, run_scenario
+    """Real-time factor of a real ``bench run exp1`` over zenoh (three processes, rrd), run as
+    ``benchmarks/zenoh_lockstep.py`` runs it."""
     from bench.scenario import load_scenario
+    from benchmarks.zenoh_lockstep import run_once
 
-    options = RunOptions(
-        controller="lugre-tuned",
-        bus=f"zenoh:lc_{uuid.uuid4().hex[:10]}",
-        out=tmp / uuid.uuid4().hex[:8],
-        diag_every=diag_every,
-    )
-    summary = run_scenario(load_scenario("exp1"), options).summary
-    if summary["verdict"] != "pass":
-        print(f"  warning: bench run exp1 --diag-every {diag_every}: {summary['verdict']}")
-    return float(summary["realtime_factor"])
+    return float(run_once(load_scenario("exp1"), tmp, "", diag_every)["realtime_factor"])
 
 
 def main() -> None:

@@ -50,7 +50,9 @@ def _children_cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def _run(scenario: Scenario, tmp: Path, options: str, diag_every: int) -> dict[str, Any]:
+def run_once(scenario: Scenario, tmp: Path, options: str, diag_every: int) -> dict[str, Any]:
+    """The summary of one ``bench run`` of ``scenario`` over zenoh (bus ``options``), with the
+    node processes' CPU time (``nodes_cpu_s``)."""
     bus = f"zenoh:zl_{uuid.uuid4().hex[:10]}{options}"  # a channel of its own: no cross-talk
     run = RunOptions(
         controller=CONTROLLER,
@@ -81,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(args.repeat):
             for n in args.diag_every:
                 for case, options in CASES.items():
-                    runs[(n, case)].append(_run(scenario, Path(tmp), options, n))
+                    runs[(n, case)].append(run_once(scenario, Path(tmp), options, n))
     print(
         f"lockstep over zenoh: {scenario.name} with {CONTROLLER}, rrd, {steps} steps, "
         f"3 processes, median of {args.repeat} interleaved runs"
