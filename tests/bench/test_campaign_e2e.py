@@ -193,6 +193,26 @@ def _cells_started(
     return seen[:n]
 
 
+def _kill_in_cell(
+    worker: subprocess.Popen[bytes], campaign: subprocess.Popen[bytes], n: int, timeout_s: float
+) -> tuple[str, list[tuple[int, str]]]:
+    """SIGKILL ``worker`` while it runs its ``n``-th cell: the campaign's output once it ended, and
+    the (pid, command line) of each cell process it had started, read before the kill (they die
+    with it). The campaign is killed if it is still running when this returns."""
+    try:
+        seen = _cells_started(worker, campaign, n)
+        assert len(seen) == n, f"the worker never ran {n} cell(s)"
+        started = [(pid, _cmdline(pid)) for pid in seen]
+        os.kill(worker.pid, signal.SIGKILL)  # mid-cell: its bench run is still going
+        worker.wait(timeout=30)
+        output, _ = campaign.communicate(timeout=timeout_s)
+    finally:
+        if campaign.poll() is None:
+            campaign.kill()
+            campaign.wait()
+    return output.decode(errors="replace"), started
+
+
 def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
     local: tuple[Path, Path], tmp_path: Path
 ) -> None:
@@ -245,19 +265,9 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
             env=env(),
             cwd=REPO,
         )
-        try:
-            seen = _cells_started(victim, campaign, 2)  # kill the worker during its second
-            assert len(seen) == 2, "the worker never ran a second cell"
-            cell_pid = seen[1]
-            killed_cell = _cell_of(_cmdline(cell_pid))
-            os.kill(victim.pid, signal.SIGKILL)  # mid-cell: its bench run is still going
-            victim.wait(timeout=30)
-            output, _ = campaign.communicate(timeout=400)
-        finally:
-            if campaign.poll() is None:
-                campaign.kill()
-                campaign.wait()
-        text = output.decode(errors="replace")
+        text, started = _kill_in_cell(victim, campaign, 2, 400)  # during its second cell
+        cell_pid, cmdline = started[1]
+        killed_cell = _cell_of(cmdline)
         assert campaign.returncode == 0, text
         assert "8 cells: 8 pass" in text
         # the killed worker's cell process died with it (no orphan run)
@@ -322,16 +332,7 @@ def test_cells_with_no_worker_left_become_errors_after_worker_wait_s(
                 env=env(),
                 cwd=REPO,
             )
-            try:
-                assert _cells_started(victim, campaign, 1), "the worker never ran a cell"
-                os.kill(victim.pid, signal.SIGKILL)
-                victim.wait(timeout=30)
-                output, _ = campaign.communicate(timeout=300)
-            finally:
-                if campaign.poll() is None:
-                    campaign.kill()
-                    campaign.wait()
-    text = output.decode(errors="replace")
+            text, _ = _kill_in_cell(victim, campaign, 1, 300)
     assert campaign.returncode == 3, text
     rows = _table(out)
     assert len(rows) == 16
