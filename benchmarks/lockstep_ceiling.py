@@ -1,6 +1,7 @@
 """How fast a lockstep over zenoh can go on this machine: a step's critical path doing no work.
 
     python benchmarks/lockstep_ceiling.py [--steps 3000] [--repeat 3] [--no-run]
+                                          [--zenoh-config FILE]
 
 Method: three OS processes on one zenoh mesh in a bench run's topology (the bench's bus is the
 hub, a zenoh router on a loopback port; the rig and the controller are its clients) relay one
@@ -26,6 +27,12 @@ The chain also runs from idle (``--idle-steps``, 0 to leave it out): the same st
 pause before each, as a realtime run's nodes sleep between two 80 ms steps. Each process then
 wakes from idle, and the step it takes is the floor of a realtime run's command latency over
 zenoh on this machine.
+
+``--zenoh-config FILE`` measures a transport configuration against the default one: a zenoh
+configuration file (JSON5) for the three sessions of a second chain, run beside the first in each
+repetition (``zenoh.Config.from_file``; the bus applies its loopback and no-scouting keys on top,
+as for the bus option ``config=``). For example ``{transport: {unicast: {lowlatency: true, qos:
+{enabled: false}}}}``, zenoh's low-latency transport.
 """
 
 from __future__ import annotations
@@ -62,12 +69,12 @@ IDLE_S = 0.07  # a realtime run's nodes sleep about this long between two 80 ms 
 IDLE_WARMUP = 20
 
 
-def relay_main(role: str, endpoint: str) -> None:
+def relay_main(role: str, endpoint: str, config: str | None) -> None:
     """A node's process: answer each frame of its input id with one frame of its output id."""
     from protocol.interfaces.zenoh.bus import ZenohBus
 
     in_id, out_id = RELAYS[role]
-    with ZenohBus("ceiling", connect=endpoint) as bus:
+    with ZenohBus("ceiling", connect=endpoint, config=config) as bus:
         print("READY", flush=True)
         cpu0 = time.process_time()
         while True:
@@ -81,21 +88,25 @@ def relay_main(role: str, endpoint: str) -> None:
                 bus.send(can.Message(arbitration_id=out_id, is_extended_id=False, data=msg.data))
 
 
-def ceiling(steps: int, idle_s: float = 0.0, warmup: int = WARMUP) -> dict[str, float]:
+def ceiling(
+    steps: int, idle_s: float = 0.0, warmup: int = WARMUP, config: str | None = None
+) -> dict[str, float]:
     """Step times of the no-work relay chain: the bench's side of the three processes.
 
     :param idle_s: a pause before each step (not timed): 0 is lockstep, back to back; about
         70 ms is a realtime run's idle time between its 80 ms steps.
+    :param config: a zenoh configuration file of the three sessions (``None``: the default).
     """
     from protocol.interfaces.zenoh.bus import ZenohBus
     from protocol.interfaces.zenoh.mesh import free_loopback_endpoint
 
     endpoint = free_loopback_endpoint()
-    with ZenohBus("ceiling", connect=endpoint) as bus:  # the first on the endpoint: the hub
+    relay_config = [] if config is None else ["--relay-config", config]
+    with ZenohBus("ceiling", connect=endpoint, config=config) as bus:  # the first: the hub
         assert bus.mode == "router", bus.mode
         children = [
             subprocess.Popen(
-                [sys.executable, __file__, "--relay", role, endpoint],
+                [sys.executable, __file__, "--relay", role, endpoint, *relay_config],
                 stdout=subprocess.PIPE,
                 text=True,
             )
@@ -167,20 +178,37 @@ def main() -> None:
         default=200,
         help="steps of the chain from idle, as in realtime (70 ms pause before each; 0: none)",
     )
+    parser.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="a zenoh configuration file: its chain runs beside the default one, compared",
+    )
     parser.add_argument("--relay", nargs=2, metavar=("ROLE", "ENDPOINT"), help=argparse.SUPPRESS)
+    parser.add_argument("--relay-config", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.relay:
-        relay_main(*args.relay)
+        relay_main(*args.relay, args.relay_config)
         return
     if args.steps < 100 or args.repeat < 1 or args.idle_steps < 0:
         parser.error("--steps must be >= 100, --repeat >= 1 and --idle-steps >= 0")
+    if args.zenoh_config is not None:
+        from protocol.errors import ConfigError
+        from protocol.interfaces.zenoh.config import load_file
+
+        try:
+            load_file(args.zenoh_config)
+        except ConfigError as exc:
+            parser.error(f"--zenoh-config: {exc}")
     load_before = os.getloadavg()[0]
     ceilings: list[dict[str, float]] = []
+    configured: list[dict[str, float]] = []  # the chain with --zenoh-config
     idle: list[dict[str, float]] = []
     runs: dict[int, list[float]] = {1: [], 10: []}
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeat):  # interleaved: a slow moment of the machine hits every case
             ceilings.append(ceiling(args.steps))
+            if args.zenoh_config is not None:
+                configured.append(ceiling(args.steps, config=args.zenoh_config))
             if args.idle_steps:
                 idle.append(ceiling(args.idle_steps, IDLE_S, IDLE_WARMUP))
             if not args.no_run:
@@ -201,6 +229,16 @@ def main() -> None:
     )
     each = ", ".join(f"x{c['rtf']:.1f}" for c in ceilings)
     print(f"  per run: {each}")
+    if configured:
+        c_p50 = statistics.median(c["p50_us"] for c in configured)
+        c_rtf = statistics.median(c["rtf"] for c in configured)
+        c_cpu = statistics.median(c["bench_cpu_us"] + c["node_cpu_us"] for c in configured)
+        c_each = ", ".join(f"x{c['rtf']:.1f}" for c in configured)
+        print(
+            f"the same chain with --zenoh-config {args.zenoh_config}: step p50 {c_p50:.0f} us "
+            f"(x{c_p50 / p50:.2f} the default's), ceiling x{c_rtf:.1f} (runs {c_each}), "
+            f"CPU a step {c_cpu:.0f} us against {bench_cpu + node_cpu:.0f} us"
+        )
     for n, rtfs in runs.items():
         if rtfs:
             med = statistics.median(rtfs)

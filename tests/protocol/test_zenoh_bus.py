@@ -519,6 +519,26 @@ def test_bad_options_raise_config_error(kwargs: dict[str, object], match: str) -
         ZenohBus("t", **kwargs)  # type: ignore[arg-type]
 
 
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("{ nonsense", r"syntax error at line:column 1:1: expected"),
+        ("{ mode: 3 }", r"invalid type: integer `3`.* \(at line:column 1:9\)"),
+        ('{ transport: { unicast: { lowlatency: "yes" } } }', r'string "yes", expected a boolean'),
+    ],
+)
+def test_a_bad_config_file_is_one_line_naming_it_and_where(
+    tmp_path: Path, text: str, match: str
+) -> None:
+    bad = tmp_path / "bad.json5"
+    bad.write_text(text)
+    with pytest.raises(ConfigError, match=match) as info:
+        ZenohBus("t", config=str(bad))
+    line = str(info.value)
+    assert line.startswith(f"zenoh bus option config={str(bad)!r}: ")
+    assert "\n" not in line and ".rs:" not in line  # not zenoh's excerpt nor its Rust source
+
+
 def test_config_file_endpoints_are_used_and_policed(tmp_path: Path, endpoint: str) -> None:
     remote = tmp_path / "remote.json5"
     remote.write_text('{ connect: { endpoints: ["tls/192.0.2.1:7447"] } }')

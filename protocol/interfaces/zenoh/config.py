@@ -146,11 +146,35 @@ def endpoints_from_config(cfg: zenoh.Config, key: str, mode: str) -> list[str]:
     return [str(item) for item in raw or []]
 
 
+_RUST_SOURCE = re.compile(r"\s+at \S+\.rs:\d+\.?\s*$")  # zenoh's own source location
+_PARSE_AT = re.compile(r"-->\s*(\d+:\d+)")  # json5's "--> line:column"
+#: serde's "Message { msg: "...", location: Some(Location { line: L, column: C }) }"
+_SERDE = re.compile(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), column: (\d+)')
+
+
+def zenoh_error_line(exc: BaseException) -> str:
+    """One line of a zenoh configuration error: its message and, for a syntax error, where in
+    the file (zenoh gives a multi-line excerpt and the location in its own Rust source)."""
+    text = _RUST_SOURCE.sub("", str(exc)).replace("\\n", "\n")
+    lines = [line.strip(" |") for line in text.splitlines() if line.strip(" |^-")]
+    reason = next((line[1:].strip() for line in lines if line.startswith("=")), None)
+    where = _PARSE_AT.search(text)
+    if reason is not None and where is not None:
+        return f"syntax error at line:column {where.group(1)}: {reason}"
+    serde = _SERDE.search(text)
+    if serde is not None:
+        message = serde.group(1).replace('\\"', '"')
+        return f"{message} (at line:column {serde.group(2)}:{serde.group(3)})"
+    return " ".join(lines) or type(exc).__name__
+
+
 def load_file(config_path: str) -> zenoh.Config:
     try:
         return zenoh.Config.from_file(config_path)
     except zenoh.ZError as exc:
-        raise ConfigError(f"zenoh bus option config={config_path!r}: {exc}") from exc
+        raise ConfigError(
+            f"zenoh bus option config={config_path!r}: {zenoh_error_line(exc)}"
+        ) from exc
 
 
 def _insert(cfg: zenoh.Config, key: str, value: object) -> None:
