@@ -53,6 +53,9 @@ from protocol.errors import ConfigError
 
 LOG = logging.getLogger(__name__)
 
+#: summary.json "security" / "alone_on_bus": how the run knew that no other bench was on its bus
+ALONE_OWN_MESH = "its own zenoh mesh"
+ALONE_LISTENED = "no other bench heard before sending"
 START_TOLERANCE_MM = 0.5  # --rig external: how far from the scenario's start the rig may be
 
 
@@ -114,6 +117,7 @@ class BenchRun:
         self.loop_cpu_s: float | None = None  # CPU time of this process in the step loop
         self.mesh: Any = None  # the run's private zenoh mesh (protocol.bus.make_run_mesh)
         self.bus_report: dict[str, Any] | None = None
+        self.alone_on_bus: str | None = None  # how the run knew no other bench was on its bus
 
     # -- set-up -------------------------------------------------------------------------------
 
@@ -285,7 +289,12 @@ class BenchRun:
                 channel=channel,
             )
         self.loop.ev.diag_every = self.loop.heartbeat_every = o.diag_every
-        self.loop.listen_for_other_bench()  # before anything is sent or started
+        if self.mesh is None:  # before anything is sent or started
+            self.loop.listen_for_other_bench()
+            self.alone_on_bus = ALONE_LISTENED
+        else:  # make_run_mesh refused the channel if another run held it, only this run's
+            # credentials join its mesh, and the hub refuses a bench frame from any other node
+            self.alone_on_bus = ALONE_OWN_MESH
         self.loop.nodes = self.nodes
         for node in self.nodes:
             fd = None
@@ -335,7 +344,10 @@ class BenchRun:
             self.exit_codes = {n.name: n.poll() for n in self.nodes}
             if self.bus is not None:
                 with contextlib.suppress(Exception):
-                    self.bus_report = bus_mod.bus_report(self.bus)
+                    self.bus_report = {
+                        **bus_mod.bus_report(self.bus),
+                        "alone_on_bus": self.alone_on_bus,
+                    }
                 with contextlib.suppress(Exception):
                     self.bus.shutdown()
             if self.mesh is not None:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from bench.pytest_plugin import decoded, read_frames
-from bench.runner import RunOptions, run_scenario
+from bench.runner import ALONE_OWN_MESH, RunOptions, run_scenario
 from bench.scenario import load_scenario, with_faults
 from protocol import codec
 from tests import support
@@ -57,6 +57,7 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
     assert summary["outcome"] == "pass" and summary["reasons"] == []
     assert summary["steps"] == 751 and summary["mode"] == "lockstep"
     assert summary["processes"]["rig"]["pid"] != summary["processes"]["controller"]["pid"]
+    assert summary["security"]["alone_on_bus"] == ALONE_OWN_MESH
     support.rrd_verifies(out)
     from rerun.chunk import RrdReader
 

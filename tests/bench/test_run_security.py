@@ -17,7 +17,7 @@ import can
 import psutil
 import pytest
 
-from bench.runner import RunOptions, run_scenario
+from bench.runner import ALONE_LISTENED, ALONE_OWN_MESH, RunOptions, run_scenario
 from bench.scenario import load_scenario
 from protocol import codec
 from protocol.interfaces.zenoh import mesh as mesh_mod
@@ -112,6 +112,7 @@ def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path
         RunOptions(controller="lugre-tuned", seed=3, out=tmp_path / "clean", record_rrd=False),
     )
     assert clean.outcome == "pass", clean.summary["reasons"]
+    assert clean.summary["security"]["alone_on_bus"] == ALONE_LISTENED  # in-process: it listened
 
     channel = f"attacked_{uuid.uuid4().hex[:8]}"
     attacker = subprocess.Popen(
@@ -146,6 +147,9 @@ def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path
         assert (summary["outcome"], bench.returncode) == ("error", 3), out
     else:
         assert bench.returncode != 0, out
+    # no listening for another bench on the run's own mesh: the forged BenchSync frames of a
+    # same-user session were refused by the hub, as another bench's would be
+    assert summary["security"]["alone_on_bus"] == ALONE_OWN_MESH
     foreign = summary["security"]["foreign_frames"]
     assert foreign.get("ThrustCmd", 0) > 0 and foreign.get("BenchSync", 0) > 0, foreign
     assert sum(foreign.values()) <= 22000
