@@ -57,9 +57,13 @@ def write_report(run_dirs: Sequence[Path], out_dir: Path) -> Path:
 
 def write_report_safely(folder: Path) -> Path | None:
     """``bench run``'s report into its folder; a failure is one line on stderr, never the run's
-    outcome (the run's evidence is already on disk)."""
+    outcome (the run's evidence is already on disk). A run refused before it opened its bus (a
+    configuration error: no CAN log) has nothing to report: no report, and no warning beside the
+    error that already said why."""
     import sys
 
+    if not (Path(folder) / "can.log").exists():
+        return None
     try:
         return write_report([folder], folder)
     except Exception as err:  # the report must never change the verdict

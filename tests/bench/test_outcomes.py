@@ -183,6 +183,20 @@ def test_a_bad_input_found_only_by_a_node_is_a_config_error(
     assert not (tmp_path / "run" / "summary.json").exists()  # no run took place
 
 
+def test_a_bad_bus_option_is_one_line_and_a_config_error_summary(
+    forks: CommandForks, tmp_path: Path
+) -> None:
+    """Found when the bus opens, after the run folder was made: the folder keeps the summary,
+    and stderr says why in one line (no report is attempted for a run that never started)."""
+    bus = f"zenoh:opt_{uuid.uuid4().hex[:8]}?rx_queue_size=0"
+    proc = forks.bench("run", "exp1", "--bus", bus, "--out", str(tmp_path / "run"), "--quiet")
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert "rx_queue_size=0" in lines[0] and "an integer 1..10000000" in lines[0], lines
+    assert summary(tmp_path / "run")["outcome"] == "config-error"
+    assert not (tmp_path / "run" / "report.html").exists()
+
+
 def test_a_silent_peer_at_start_up_is_an_error_naming_it(tmp_path: Path) -> None:
     proc = support.bench(
         "run",

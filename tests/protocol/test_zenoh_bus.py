@@ -401,8 +401,9 @@ def test_clients_reconnect_to_the_successor_of_a_hub_that_left(
 def test_client_mode_retries_until_someone_listens(
     open_bus_here: Callable[..., ZenohBus], endpoint: str
 ) -> None:
-    with pytest.raises(BusError, match="could not open"):
+    with pytest.raises(BusError, match="could not open") as info:
         ZenohBus("t", mode="client", connect=endpoint, open_timeout_s=0.2)
+    assert ".rs:" not in str(info.value) and "\n" not in str(info.value)  # one line, zenoh's why
     opened: list[ZenohBus] = []
     thread = threading.Thread(
         target=lambda: opened.append(open_bus_here(mode="client", open_timeout_s=20))
@@ -509,6 +510,9 @@ def test_endpoint_policy_helpers() -> None:
         ({"allow_remote": "maybe"}, "allow_remote"),
         ({"receive_own_messages": 2}, "receive_own_messages"),
         ({"open_timeout_s": "soon"}, "open_timeout_s"),
+        ({"rx_queue_size": 0}, r"rx_queue_size=0: expected an integer 1\.\.10000000"),
+        ({"rx_queue_size": 1.5}, r"rx_queue_size=1\.5: expected an integer"),  # not truncated
+        ({"rx_queue_size": "many"}, "rx_queue_size='many'"),
         ({"conect": "tcp/127.0.0.1:1"}, "unknown option"),
         ({"mode": "client", "listen": "tcp/127.0.0.1:1"}, "client cannot listen"),
         ({"connect": "127.0.0.1:7458"}, "proto/address"),

@@ -38,7 +38,12 @@ import zenoh
 from protocol.errors import BusError, ConfigError
 from protocol.interfaces.zenoh import mesh as mesh_mod
 from protocol.interfaces.zenoh.binding import SenderBinding
-from protocol.interfaces.zenoh.config import parse_bool, parse_number
+from protocol.interfaces.zenoh.config import (
+    parse_bool,
+    parse_int,
+    parse_number,
+    zenoh_error_line,
+)
 from protocol.interfaces.zenoh.inbox import Inbox
 from protocol.interfaces.zenoh.presence import Presence
 from protocol.interfaces.zenoh.session import Opener
@@ -163,7 +168,7 @@ class ZenohBus(can.BusABC):
             raise ConfigError(f"zenoh bus option mode={mode!r}: expected one of {list(MODES)}")
         self._receive_own = parse_bool(receive_own_messages, "receive_own_messages")
         self.batching = parse_bool(batch, "batch")
-        queue_size = int(parse_number(rx_queue_size, "rx_queue_size", 1, 10_000_000))
+        queue_size = parse_int(rx_queue_size, "rx_queue_size", 1, 10_000_000)
         self.channel_name = name
         self.key = channel_key(name)
         opener = Opener(
@@ -227,7 +232,9 @@ class ZenohBus(can.BusABC):
             self._token = session.liveliness().declare_token(f"{presence}/{self.zid}")
         except zenoh.ZError as exc:
             self._close_session()
-            raise BusError(f"zenoh bus {self.key}: cannot declare its entities: {exc}") from exc
+            raise BusError(
+                f"zenoh bus {self.key}: cannot declare its entities: {zenoh_error_line(exc)}"
+            ) from exc
 
     # -- who else is on this channel, and what the bus refused --------------------------------
 
@@ -308,7 +315,9 @@ class ZenohBus(can.BusABC):
         try:
             self._publisher.put(payload)
         except zenoh.ZError as exc:
-            raise can.CanOperationError(f"zenoh bus {self.key}: send failed: {exc}") from exc
+            raise can.CanOperationError(
+                f"zenoh bus {self.key}: send failed: {zenoh_error_line(exc)}"
+            ) from exc
         finally:
             with self._send_cv:
                 self._in_flight -= 1

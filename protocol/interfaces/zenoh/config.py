@@ -54,6 +54,19 @@ def parse_number(value: object, key: str, lo: float, hi: float) -> float:
     return number
 
 
+def parse_int(value: object, key: str, lo: int, hi: int) -> int:
+    """An integer in ``[lo, hi]`` (strings of one accepted); ConfigError naming the range
+    otherwise (1.5 is refused, not truncated)."""
+    number: int | None = None
+    if isinstance(value, int) and not isinstance(value, bool):
+        number = value
+    elif isinstance(value, str) and value.strip().lstrip("+-").isdigit():
+        number = int(value)
+    if number is None or not lo <= number <= hi:
+        raise ConfigError(f"zenoh bus option {key}={value!r}: expected an integer {lo}..{hi}")
+    return number
+
+
 def parse_endpoints(value: object, key: str) -> list[str]:
     """A comma-separated string (or a sequence) of zenoh endpoints; "" / "none" -> []."""
     if value is None:

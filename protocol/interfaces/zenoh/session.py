@@ -27,6 +27,7 @@ from protocol.interfaces.zenoh.config import (
     is_loopback_endpoint,
     load_file,
     parse_endpoints,
+    zenoh_error_line,
 )
 
 
@@ -132,7 +133,7 @@ class Opener:
                 who = f" as {auth.user}" if auth and auth.user else ""
                 raise BusError(
                     f"zenoh bus {self.key} ({mode}{who}) could not open: listen="
-                    f"{listen} connect={connect}: {exc}"
+                    f"{listen} connect={connect}: {zenoh_error_line(exc)}"
                 ) from exc
             self.listen, self.connect = list(listen), list(connect)
             return session
