@@ -110,6 +110,23 @@ def check_node(main: Callable[..., int], argv: Sequence[str], who: str) -> None:
         raise ConfigError(lines[-1] if lines else f"the {who} refuses its options (exit {code})")
 
 
+def rig_file_error(
+    scenario: Scenario, err: ConfigError, rig_main: Callable[..., int]
+) -> ConfigError:
+    """The rig emulator refused this run's ``rig.toml`` (``err``): the same check of the
+    scenario's own rig file, so the line names the user's file and its line; if that file passes,
+    the scenario's ``[rig.perturb]`` made the value bad, and ``err`` says so."""
+    source = rig_source(scenario)
+    try:
+        check_node(rig_main, ["--rig", str(source), "--bus", "virtual"], "rig_emulator")
+    except ConfigError as own:
+        return own
+    factors = ", ".join(f"{k} x {v!r}" for k, v in scenario.rig_perturb.items())
+    return ConfigError(
+        f"{err} ({source.name} perturbed by the scenario's [rig.perturb]: {factors})"
+    )
+
+
 def check_rig_text(text: str, origin: str) -> None:
     """:class:`ConfigError` unless ``text`` is a rig file the emulator accepts (its ``--check``)."""
     import tempfile

@@ -110,9 +110,14 @@ def plans(
             diag_every=o.diag_every,
         )
         out.append(("controller", "controller", args))
-    for _, module, args in out:
+    for name, module, args in out:
         main = importlib.import_module(f"{module}.cli").main
-        node_inputs.check_node(main, args, module)
+        try:
+            node_inputs.check_node(main, args, module)
+        except ConfigError as err:
+            if name == "rig":  # the complaint names this run's copy: say it of the user's file
+                raise node_inputs.rig_file_error(scenario, err, main) from None
+            raise
     return out
 
 

@@ -52,8 +52,10 @@ def number(
             raise ScenarioError(f"{src.origin}: {path}: missing (required)")
         return default
     value = table[key]
-    rng = f"[{'' if lo is None else lo}, {'' if hi is None else hi}]"
-    bound = f"> {lo}" if lo_open else f"in {rng}"
+    if lo_open:  # (lo, hi]
+        bound = f"> {lo}" if hi is None else f"in ({lo}, {hi}]"
+    else:
+        bound = f"in [{'' if lo is None else lo}, {'' if hi is None else hi}]"
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise src.error(path, f"{short(value)} is not a number; valid: {bound}", tbl)
     try:

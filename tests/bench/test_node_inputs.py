@@ -93,12 +93,28 @@ def test_a_perturbation_that_breaks_the_rig_is_refused_before_the_run(tmp_path: 
     with pytest.raises(
         ConfigError,
         match=r"stiction_force_N: .* \(stiction must not be below "
-        "the Coulomb force\\)",
+        "the Coulomb force\\) \\(lab.toml perturbed by the scenario's \\[rig.perturb\\]: "
+        "friction.coulomb_force_N x 2.0\\)",
     ):
         run_scenario(s, RunOptions(out=tmp_path / "r", record_rrd=False))
     assert not (tmp_path / "r" / "can.log").exists()  # nothing ran
     with pytest.raises(ConfigError, match=r"^mine: .*stiction"):
         check_rig_text((tmp_path / "r" / "rig.toml").read_text(), "mine")
+
+
+def test_a_bad_value_in_the_users_rig_file_names_that_file_and_line(tmp_path: Path) -> None:
+    """Not this run's copy of it (re-written without comments, so its lines differ)."""
+    shipped = (Path(load_rig.__code__.co_filename).parent / "rigs" / "lab.toml").read_text()
+    mine = tmp_path / "mine.toml"
+    mine.write_text(shipped.replace("mass_kg = 970.0", "mass_kg = -5.0"))
+    line = 1 + shipped.splitlines().index(
+        next(x for x in shipped.splitlines() if x.startswith("mass_kg = 970.0"))
+    )
+    with pytest.raises(ConfigError, match=rf"{mine}:{line}: mass_kg: -5.0 is outside"):
+        run_scenario(
+            replace(SHORT, rig=str(mine)), RunOptions(out=tmp_path / "r", record_rrd=False)
+        )
+    assert not (tmp_path / "r" / "can.log").exists()  # nothing ran
 
 
 def test_the_perturbed_plant_changes_the_run(tmp_path: Path) -> None:

@@ -67,6 +67,10 @@ def test_good_scenario_defaults_and_reference() -> None:
             lambda t: t.replace("duration_s = 10.0", "duration_s = -1.0"),
             r"good.toml:4: duration_s: -1.0 is out of range",
         ),
+        (  # the bound it names holds the value refused
+            lambda t: t.replace("duration_s = 10.0", "duration_s = 1e8"),
+            r"good.toml:4: duration_s: 100000000.0 is out of range; valid: in \(0.0, 86400.0\]",
+        ),
         (
             lambda t: t.replace("[start]\nposition_mm", "[start]\nposition_m"),
             r"good.toml:6: start.position_m: unknown key; valid keys: \['position_mm'\]",
