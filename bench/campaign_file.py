@@ -15,6 +15,7 @@ from typing import Any
 
 from bench.fault_tables import check_faults
 from bench.perturb import parse_factors
+from bench.run_options import CONTROLLERS
 from protocol.errors import ConfigError
 from protocol.files import parse_toml, read_text, where
 from protocol.tables import short
@@ -147,6 +148,13 @@ def parse_campaign(text: str, origin: str = "<campaign>") -> Campaign:
         data, "scenarios", re.compile(r"\S(.*\S)?"), "a built-in scenario name or a TOML path"
     )
     controllers = chk.names(data, "controllers", _CONTROLLER, "a controller name or module:Class")
+    for i, controller in enumerate(controllers):  # a module:Class is imported by its cells
+        if ":" not in controller and controller not in CONTROLLERS:
+            raise chk.error(
+                "controllers",
+                f"{short(controller)} is not one of {list(CONTROLLERS)} or module:Class",
+                label=f"controllers[{i}]",
+            )
     seeds_raw = data.get("seeds", [0])
     if not isinstance(seeds_raw, list) or not seeds_raw:
         raise chk.error("seeds", f"{short(seeds_raw)} must be a non-empty list of integers")

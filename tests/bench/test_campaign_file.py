@@ -117,6 +117,15 @@ BAD = [
         'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid", "pid"]\n',
         r"^<campaign>:3: controllers\[1\]: 'pid' is listed twice",
     ),
+    (  # caught here, not as a config-error in every cell after a cluster started
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid", "lugre-tunde"]\n',
+        r"^<campaign>:3: controllers\[1\]: 'lugre-tunde' is not one of \['lugre', "
+        r"'lugre-tuned', .*\] or module:Class$",
+    ),
+    (
+        'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["external"]\n',
+        r"^<campaign>:3: controllers\[0\]: 'external' is not one of",  # no DUT by hand here
+    ),
     (
         'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\nbus = "can0"\n',
         r"^<campaign>:4: bus: 'can0' is not one of \['virtual', 'zenoh'\]",
@@ -204,8 +213,8 @@ def test_unknown_scenario_and_rig_key_are_named_at_expansion(tmp_path: Path) -> 
 
 
 def test_cells_whose_folder_names_would_clash_are_refused() -> None:
-    text = 'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["my.laws:Law", "my.laws_Law"]\n'
-    with pytest.raises(ConfigError, match=r"two cells are named 'exp1__my.laws_Law__nominal"):
+    text = 'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["my.laws:Law_A", "my.laws_Law:A"]\n'
+    with pytest.raises(ConfigError, match=r"two cells are named 'exp1__my.laws_Law_A__nominal"):
         expand(parse_campaign(text))
 
 
