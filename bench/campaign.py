@@ -44,6 +44,7 @@ from bench.campaign_results import (
     write_junit,
     write_tables,
 )
+from bench.folder import output_folder
 from protocol.errors import ConfigError
 
 EXIT_UNAVAILABLE = 3
@@ -83,8 +84,7 @@ def run_campaign(
     """Run every cell not already complete (with ``resume``); write the results; exit code."""
     from bench.campaign_report import write_report
 
-    out = options.out
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(options.out)
     source = Path(campaign.source)
     if source.is_file() and source.resolve() != (out / "campaign.toml").resolve():
         shutil.copyfile(source, out / "campaign.toml")

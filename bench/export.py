@@ -243,7 +243,7 @@ def write_export(run_dir: Path | str, out: Path | str | None = None, fmt: str = 
     """Write the series of ``run_dir`` as CSV or Parquet; returns the file written.
 
     :param out: the file (default: ``series.csv`` / ``series.parquet`` in the run folder).
-    :raises ConfigError: unknown format, not a run folder.
+    :raises ConfigError: unknown format, not a run folder, a file that cannot be written.
     """
     if fmt not in FORMATS:
         raise ConfigError(f"--format {fmt!r} is not one of {', '.join(FORMATS)}")
@@ -251,6 +251,13 @@ def write_export(run_dir: Path | str, out: Path | str | None = None, fmt: str = 
     path = Path(out) if out is not None else Path(run_dir) / f"series.{fmt}"
     if path.is_dir():
         raise ConfigError(f"-o {path}: is a folder; give a file name")
+    try:
+        return _write(series, path, fmt)
+    except OSError as err:  # a folder that is not there, a file, no permission, a full disk
+        raise ConfigError(f"-o {path}: cannot write it: {err.strerror or err}") from err
+
+
+def _write(series: dict[str, np.ndarray], path: Path, fmt: str) -> Path:
     if fmt == "parquet":
         try:
             import pyarrow as pa

@@ -38,6 +38,24 @@ def new_run_id() -> str:
     return uuid.uuid4().hex[:10]
 
 
+def output_folder(path: Path | str, option: str = "--out") -> Path:
+    """Create a command's output folder ``path`` (and its parents); returns it.
+
+    :raises ConfigError: ``path`` is a file, or cannot be created (with the system's reason),
+        named as the command-line ``option`` that gave it.
+    """
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"{option} {folder}: is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(
+            f"{option} {folder}: cannot create the folder: {err.strerror or err}"
+        ) from err
+    return folder
+
+
 def run_folder(
     scenario: str, controller: str, out: Path | None, *, overwrite: bool, root: Path | None = None
 ) -> Path:
@@ -68,11 +86,7 @@ def run_folder(
         while folder.exists():
             n += 1
             folder = base / f"{stamp}_{scenario}_{law}_{n}"
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ConfigError(f"--out {folder}: cannot create the run folder: {err}") from err
-    return folder
+    return output_folder(folder)
 
 
 class SummaryFile:

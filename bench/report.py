@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from bench.folder import output_folder
 from bench.report_html import esc, figures_html, fmt, page, runs_html, scenario_rows, table
 from bench.report_plots import COLOURS, SETTLE_BAND_MM, SITE_TOLERANCE_MM, write_figures
 from bench.run_data import Run, read_run
@@ -44,8 +45,7 @@ def write_report(run_dirs: Sequence[Path], out_dir: Path) -> Path:
     if not run_dirs:
         raise ConfigError("bench report: give at least one run folder")
     runs = [read_run(d) for d in run_dirs]
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_folder(out_dir, "-o")
     single = len(runs) == 1 and out_dir.resolve() == runs[0].folder.resolve()
     prefix = "report_" if single else ""
     figures = write_figures(runs, out_dir, prefix)

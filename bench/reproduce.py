@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bench.claim_measures import metric, mm
+from bench.folder import output_folder
 from bench.paper_claims import (
     CHANGE_S,
     EXPERIMENTS,
@@ -106,7 +107,7 @@ def run_cells(
 
 def write_reproduction(cells: Cells, out_dir: Path) -> Path:
     """index.html (figures, claims table, every run's verdict) and claims.md in ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    output_folder(out_dir)
     claims = measure_claims(cells)
     (out_dir / "claims.md").write_text(claims_markdown(claims), encoding="utf-8")
     figures = paper_figures(cells, out_dir)
@@ -209,7 +210,7 @@ def _do_reproduce(args: argparse.Namespace) -> int:
     laws = [law for law in args.laws.split(",") if law]
     if not laws:
         raise ConfigError("--laws: give at least one controller")
-    path = reproduce(args.out, scenarios, laws, args.quiet)
+    path = reproduce(output_folder(args.out), scenarios, laws, args.quiet)
     print(f"reproduction: {path}")
     print((args.out / "claims.md").read_text(encoding="utf-8"))
     return 0

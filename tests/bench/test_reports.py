@@ -133,6 +133,36 @@ def test_export_rejects_bad_input_with_exit_2(runs, tmp_path, capsys) -> None:
     assert "not a run folder" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["report", "{run}", "-o", "{out}"],
+        ["compare", "{run}", "{run}", "-o", "{out}"],
+        ["export", "{run}", "-o", "{out}/series.csv"],
+        ["export", "{run}", "--format", "parquet", "-o", "{out}/series.parquet"],
+        ["reproduce", "--out", "{out}", "--scenarios", "exp1", "--laws", "pid"],
+        ["campaign", "{campaign}", "--out", "{out}"],
+    ],
+)
+@pytest.mark.parametrize("out_is", ["a file", "under a file"])
+def test_an_output_path_that_cannot_be_made_is_one_line_and_exit_2(
+    runs, tmp_path, capsys, command: list[str], out_is: str
+) -> None:
+    """Before any work (no run, no cluster): the option, the path and the system's reason."""
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    out = blocker if out_is == "a file" else blocker / "sub"
+    campaign = tmp_path / "c.toml"
+    campaign.write_text('name = "c"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n')
+    fill = {"run": str(runs["tuned"]), "out": str(out), "campaign": str(campaign)}
+    assert main([part.format(**fill) for part in command]) == 2
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("bench: error: "), err
+    assert str(out) in lines[0] and "Traceback" not in err
+    assert blocker.read_text() == "not a folder"  # loses nothing
+
+
 def _check_html(path: Path) -> list[str]:
     text = path.read_text(encoding="utf-8")
     images = re.findall(r'<img src="([^"]+)"', text)
