@@ -240,10 +240,10 @@ def parse_config(text: str, source: str = "<string>") -> RigConfig:
 
 
 def load_config(name_or_path: str | Path) -> RigConfig:
-    """``"lab"``, ``"machine"`` (shipped configs) or a path to a TOML file.
+    """``"lab"``, ``"machine"`` (shipped datasheets) or a path to a TOML file.
 
     :raises ConfigError: unknown name, unreadable or invalid file.
     """
-    path = shipped_or_path(name_or_path, CONFIGS_DIR, "config", "--rig")
-    text = read_text(path, "--rig")
+    path = shipped_or_path(name_or_path, CONFIGS_DIR, "datasheet", "--datasheet")
+    text = read_text(path, "--datasheet")
     return parse_config(text, source=str(path))

@@ -171,7 +171,7 @@ NODE_CASES = [
     (
         "bench",
         ["controller", "--law", "pid", "--datasheet", "no-such-sheet"],
-        "'no-such-sheet' is neither a shipped config (lab, machine) nor a TOML file",
+        "--datasheet 'no-such-sheet' is neither a shipped datasheet (lab, machine) nor a TOML file",
     ),
 ]
 

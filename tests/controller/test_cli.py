@@ -18,7 +18,8 @@ from tests.controller.test_node import Peer
     ("argv", "text"),
     [
         (["--law", "nope"], "expected one of"),
-        (["--rig", "no-such-rig"], "neither a shipped config"),
+        (["--rig", "no-such-rig"], "--datasheet 'no-such-rig' is neither a shipped datasheet"),
+        (["--datasheet", "/no/such.toml"], "--datasheet '/no/such.toml' is neither a shipped"),
         (["--law", "no_such_mod:Law"], "cannot import"),
         (["--bus", "udp_multicast"], "not allowed"),
     ],
