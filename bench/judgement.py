@@ -16,7 +16,13 @@ from bench.rigfile import RigBounds
 from bench.scenario import Scenario
 from bench.summary import frames_section, safety_section, stats
 
-NO_REPORT: dict[str, Any] = {"foreign_frames": {}, "foreign_sources": {}, "shed_frames": 0}
+#: the security section when the bus could not report (the run ended before it was read)
+NO_REPORT: dict[str, Any] = {
+    "foreign_frames": {},
+    "foreign_sources": {},
+    "shed_frames": 0,
+    "alone_on_bus": None,
+}
 
 
 def judge_run(

@@ -111,16 +111,22 @@ def check_node(main: Callable[..., int], argv: Sequence[str], who: str) -> None:
 
 
 def rig_file_error(
-    scenario: Scenario, err: ConfigError, rig_main: Callable[..., int]
+    scenario: Scenario, err: ConfigError, rig_main: Callable[..., int], argv: Sequence[str]
 ) -> ConfigError:
-    """The rig emulator refused this run's ``rig.toml`` (``err``): the same check of the
-    scenario's own rig file, so the line names the user's file and its line; if that file passes,
-    the scenario's ``[rig.perturb]`` made the value bad, and ``err`` says so."""
+    """The rig emulator refused its command line ``argv`` (``err``), whose ``--rig`` is this
+    run's re-written copy of the scenario's rig file. The same check with the scenario's own file
+    in its place names the user's file and line (or refuses what is not the file, as before); if
+    that passes and the scenario perturbs the rig, ``[rig.perturb]`` made the value bad, and the
+    complaint says so."""
     source = rig_source(scenario)
+    own_argv = list(argv)
+    own_argv[own_argv.index("--rig") + 1] = str(source)
     try:
-        check_node(rig_main, ["--rig", str(source), "--bus", "virtual"], "rig_emulator")
+        check_node(rig_main, own_argv, "rig_emulator")
     except ConfigError as own:
         return own
+    if not scenario.rig_perturb:
+        return err
     factors = ", ".join(f"{k} x {v!r}" for k, v in scenario.rig_perturb.items())
     return ConfigError(
         f"{err} ({source.name} perturbed by the scenario's [rig.perturb]: {factors})"

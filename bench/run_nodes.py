@@ -116,7 +116,7 @@ def plans(
             node_inputs.check_node(main, args, module)
         except ConfigError as err:
             if name == "rig":  # the complaint names this run's copy: say it of the user's file
-                raise node_inputs.rig_file_error(scenario, err, main) from None
+                raise node_inputs.rig_file_error(scenario, err, main, args) from None
             raise
     return out
 

@@ -6,12 +6,12 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from controller.registry import BUILTIN
+from controller.cli import LAW_NAMES
 from protocol import bus as bus_mod
 from protocol.errors import ConfigError
 from protocol.node import check_every
 
-CONTROLLERS = tuple(BUILTIN)  # the controller's built-in law names
+CONTROLLERS = LAW_NAMES  # the controller's built-in law names
 MODES = ("lockstep", "realtime")
 RIGS = ("emulated", "external")
 

@@ -292,8 +292,9 @@ class BenchRun:
         if self.mesh is None:  # before anything is sent or started
             self.loop.listen_for_other_bench()
             self.alone_on_bus = ALONE_LISTENED
-        else:  # make_run_mesh refused the channel if another run held it, only this run's
-            # credentials join its mesh, and the hub refuses a bench frame from any other node
+        else:  # make_run_mesh refused the channel if another run held it, and only this
+            # process holds the bench's credential: every node's bus, this one's too, drops a
+            # bench frame that another session sent (sender binding), so none can be heard here
             self.alone_on_bus = ALONE_OWN_MESH
         self.loop.nodes = self.nodes
         for node in self.nodes:

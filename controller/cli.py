@@ -35,6 +35,8 @@ if TYPE_CHECKING:
 
 LOG = logging.getLogger("controller")
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
+#: the built-in ``--law`` names (any other law is a ``module:Class``)
+LAW_NAMES: tuple[str, ...] = tuple(BUILTIN)
 
 
 def parser(prog: str = "python -m controller") -> OneLineParser:

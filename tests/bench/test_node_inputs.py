@@ -117,6 +117,19 @@ def test_a_bad_value_in_the_users_rig_file_names_that_file_and_line(tmp_path: Pa
     assert not (tmp_path / "r" / "can.log").exists()  # nothing ran
 
 
+def test_a_refusal_that_is_not_the_rig_files_is_passed_on_as_it_is(tmp_path: Path) -> None:
+    for scenario in (
+        replace(SHORT, start_position_mm=5000.0),
+        replace(SHORT, start_position_mm=5000.0, rig_perturb={"rig.mass_kg": 2.0}),
+    ):
+        with pytest.raises(ConfigError) as info:
+            run_scenario(scenario, RunOptions(out=tmp_path / "r", record_rrd=False, overwrite=True))
+        assert str(info.value) == (
+            "rig_emulator: error: --start-position-mm 5000.0 is outside the stroke of rig "
+            "'lab': [0, 500] mm"
+        )  # nothing about the rig file or its perturbation
+
+
 def test_the_perturbed_plant_changes_the_run(tmp_path: Path) -> None:
     longer = replace(SHORT, duration_s=6.0)
     nominal = run_scenario(longer, RunOptions(out=tmp_path / "n", record_rrd=False))

@@ -7,6 +7,7 @@ notice: its frame stream equals a clean run's, and the summary names the foreign
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -19,6 +20,7 @@ import pytest
 
 from bench.runner import ALONE_LISTENED, ALONE_OWN_MESH, RunOptions, run_scenario
 from bench.scenario import load_scenario
+from bench.wall_loop import WallClockLoop
 from protocol import codec
 from protocol.interfaces.zenoh import mesh as mesh_mod
 from tests import support
@@ -148,7 +150,7 @@ def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path
     else:
         assert bench.returncode != 0, out
     # no listening for another bench on the run's own mesh: the forged BenchSync frames of a
-    # same-user session were refused by the hub, as another bench's would be
+    # same-user session were dropped as foreign (counted below), as another bench's would be
     assert summary["security"]["alone_on_bus"] == ALONE_OWN_MESH
     foreign = summary["security"]["foreign_frames"]
     assert foreign.get("ThrustCmd", 0) > 0 and foreign.get("BenchSync", 0) > 0, foreign
@@ -161,3 +163,29 @@ def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path
     assert _rig_stream(tmp_path / "attacked") == _rig_stream(tmp_path / "clean")
     assert mesh_mod.load(channel) is None  # the run removed its descriptor
     assert not mesh_mod.descriptor_path(channel).exists()
+
+
+def test_only_a_run_without_a_mesh_of_its_own_listens_for_another_bench(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    listened: list[str | None] = []
+    listen = WallClockLoop.listen_for_other_bench
+
+    def spy(self: WallClockLoop) -> None:
+        listened.append(self.channel)
+        listen(self)
+
+    monkeypatch.setattr(WallClockLoop, "listen_for_other_bench", spy)
+    short = dataclasses.replace(load_scenario("exp1"), duration_s=0.8)
+    shared = f"threads_{uuid.uuid4().hex[:8]}"
+    own = run_scenario(short, RunOptions(bus="zenoh", out=tmp_path / "own", record_rrd=False))
+    threads = run_scenario(  # python-can's virtual bus between threads: no mesh, no binding
+        short,
+        RunOptions(
+            bus=f"virtual:{shared}", node_threads=True, out=tmp_path / "threads", record_rrd=False
+        ),
+    )
+    assert own.summary["steps"] == threads.summary["steps"] == short.steps + 1  # every step ran
+    assert listened == [shared]  # the zenoh run's own mesh started its nodes at once
+    assert own.summary["security"]["alone_on_bus"] == ALONE_OWN_MESH
+    assert threads.summary["security"]["alone_on_bus"] == ALONE_LISTENED

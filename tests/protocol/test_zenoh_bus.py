@@ -23,6 +23,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from protocol.errors import BusError, ConfigError
+from protocol.interfaces.zenoh.config import zenoh_error_line
 from protocol.interfaces.zenoh.wire import decode_frames, encode_frames, frame_ids
 from protocol.zenoh_bus import (
     ZenohBus,
@@ -513,6 +514,7 @@ def test_endpoint_policy_helpers() -> None:
         ({"rx_queue_size": 0}, r"rx_queue_size=0: expected an integer 1\.\.10000000"),
         ({"rx_queue_size": 1.5}, r"rx_queue_size=1\.5: expected an integer"),  # not truncated
         ({"rx_queue_size": "many"}, "rx_queue_size='many'"),
+        ({"rx_queue_size": "+-5"}, r"rx_queue_size='\+-5': expected an integer"),
         ({"conect": "tcp/127.0.0.1:1"}, "unknown option"),
         ({"mode": "client", "listen": "tcp/127.0.0.1:1"}, "client cannot listen"),
         ({"connect": "127.0.0.1:7458"}, "proto/address"),
@@ -541,6 +543,21 @@ def test_a_bad_config_file_is_one_line_naming_it_and_where(
     line = str(info.value)
     assert line.startswith(f"zenoh bus option config={str(bad)!r}: ")
     assert "\n" not in line and ".rs:" not in line  # not zenoh's excerpt nor its Rust source
+
+
+class FakeZenohError(Exception):  # stands for zenoh.ZError: only its text counts
+    pass
+
+
+def test_zenoh_error_line_keeps_the_reasons_and_drops_the_rust_locations() -> None:
+    chained = FakeZenohError("cannot open at /src/a.rs:12. caused by: refused at /src/b.rs:3.")
+    assert zenoh_error_line(chained) == "cannot open caused by: refused"
+    serde = FakeZenohError(
+        'JSON error: Message { msg: "bad\\nvalue \\"x\\"", location: Some(Location { line: 2,'
+        " column: 5 }) } at /src/lib.rs:1484."
+    )
+    assert zenoh_error_line(serde) == 'bad value "x" (at line:column 2:5)'
+    assert zenoh_error_line(FakeZenohError("")) == "FakeZenohError"
 
 
 def test_config_file_endpoints_are_used_and_policed(tmp_path: Path, endpoint: str) -> None:

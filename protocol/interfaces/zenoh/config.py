@@ -54,13 +54,18 @@ def parse_number(value: object, key: str, lo: float, hi: float) -> float:
     return number
 
 
+_INTEGER = re.compile(r"[+-]?[0-9]+")
+
+
 def parse_int(value: object, key: str, lo: int, hi: int) -> int:
-    """An integer in ``[lo, hi]`` (strings of one accepted); ConfigError naming the range
-    otherwise (1.5 is refused, not truncated)."""
+    """An integer in ``[lo, hi]`` (a string of one, or a float with no fraction, accepted);
+    ConfigError naming the range otherwise (1.5 is refused, not truncated)."""
     number: int | None = None
     if isinstance(value, int) and not isinstance(value, bool):
         number = value
-    elif isinstance(value, str) and value.strip().lstrip("+-").isdigit():
+    elif isinstance(value, float) and value.is_integer():
+        number = int(value)
+    elif isinstance(value, str) and _INTEGER.fullmatch(value.strip()):
         number = int(value)
     if number is None or not lo <= number <= hi:
         raise ConfigError(f"zenoh bus option {key}={value!r}: expected an integer {lo}..{hi}")
@@ -159,7 +164,7 @@ def endpoints_from_config(cfg: zenoh.Config, key: str, mode: str) -> list[str]:
     return [str(item) for item in raw or []]
 
 
-_RUST_SOURCE = re.compile(r"\s+at \S+\.rs:\d+\.?\s*$")  # zenoh's own source location
+_RUST_SOURCE = re.compile(r"\s+at \S+\.rs:\d+\.?(?=\s|$)")  # zenoh's own source locations
 _PARSE_AT = re.compile(r"-->\s*(\d+:\d+)")  # json5's "--> line:column"
 #: serde's "Message { msg: "...", location: Some(Location { line: L, column: C }) }"
 _SERDE = re.compile(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), column: (\d+)')
@@ -168,16 +173,17 @@ _SERDE = re.compile(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), col
 def zenoh_error_line(exc: BaseException) -> str:
     """One line of a zenoh configuration error: its message and, for a syntax error, where in
     the file (zenoh gives a multi-line excerpt and the location in its own Rust source)."""
-    text = _RUST_SOURCE.sub("", str(exc)).replace("\\n", "\n")
+    raw = _RUST_SOURCE.sub("", str(exc))
+    serde = _SERDE.search(raw)
+    if serde is not None:
+        message = serde.group(1).replace('\\"', '"').replace("\\n", " ")
+        return f"{message} (at line:column {serde.group(2)}:{serde.group(3)})"
+    text = raw.replace("\\n", "\n")
     lines = [line.strip(" |") for line in text.splitlines() if line.strip(" |^-")]
     reason = next((line[1:].strip() for line in lines if line.startswith("=")), None)
     where = _PARSE_AT.search(text)
     if reason is not None and where is not None:
         return f"syntax error at line:column {where.group(1)}: {reason}"
-    serde = _SERDE.search(text)
-    if serde is not None:
-        message = serde.group(1).replace('\\"', '"')
-        return f"{message} (at line:column {serde.group(2)}:{serde.group(3)})"
     return " ".join(lines) or type(exc).__name__
 
 
