@@ -143,6 +143,29 @@ class Frame:
     data: bytes
 
 
+def _log_messages(path: Path) -> Iterator[can.Message]:
+    """The frames of the candump log ``path`` (python-can's reader).
+
+    :raises ConfigError: a line python-can cannot read, named by its number (the log is the run's
+        evidence: a damaged one is bad input, not a crash).
+    """
+    with can.LogReader(str(path)) as reader:
+        messages = iter(reader)
+        count = 0
+        while True:
+            try:
+                msg = next(messages)
+            except StopIteration:
+                return
+            except (UnicodeDecodeError, ValueError) as err:
+                raise ConfigError(
+                    f"{path}: not a candump log after frame {count} (python-can: {err}); "
+                    "the run folder's log is damaged"
+                ) from None
+            count += 1
+            yield msg
+
+
 def frames(run_dir: Path) -> Iterator[Frame]:
     """The accepted frames of ``run_dir``'s CAN log in order, each with its step.
 
@@ -156,7 +179,7 @@ def frames(run_dir: Path) -> Iterator[Frame]:
     db = codec.load()
     receiver = codec.Receiver(db, max_counter_jump=codec.COUNTER_MODULO - 2)
     last = {"Bench": 0, "Rig": 0, "Controller": 0}
-    for index, msg in enumerate(can.LogReader(str(path))):
+    for index, msg in enumerate(_log_messages(path)):
         decoded = receiver.accept(msg)
         if decoded is None:
             continue

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import re
+import shutil
 import tomllib
 from pathlib import Path
 
@@ -161,6 +162,22 @@ def test_an_output_path_that_cannot_be_made_is_one_line_and_exit_2(
     assert len(lines) == 1 and lines[0].startswith("bench: error: "), err
     assert str(out) in lines[0] and "Traceback" not in err
     assert blocker.read_text() == "not a folder"  # loses nothing
+
+
+@pytest.mark.parametrize(
+    "damage", [b"\x00\xff not text\n", b"(1.0) can0 ZZZ#GG R\n"], ids=["binary", "bad line"]
+)
+def test_a_damaged_can_log_is_one_line_naming_it(runs, tmp_path, capsys, damage: bytes) -> None:
+    run = tmp_path / "damaged"
+    shutil.copytree(runs["tuned"], run)
+    log = run / "can.log"
+    log.write_bytes(log.read_bytes() + damage)
+    for command in (["report", str(run)], ["export", str(run)], ["compare", str(run), str(run)]):
+        assert main(command) == 2, command
+        err = capsys.readouterr().err
+        lines = [line for line in err.splitlines() if line.strip()]
+        assert len(lines) == 1 and lines[0].startswith(f"bench: error: {log}: not a candump log")
+        assert "after frame " in lines[0] and "Traceback" not in err
 
 
 def _check_html(path: Path) -> list[str]:
