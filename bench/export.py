@@ -149,21 +149,17 @@ def _log_messages(path: Path) -> Iterator[can.Message]:
     :raises ConfigError: a line python-can cannot read, named by its number (the log is the run's
         evidence: a damaged one is bad input, not a crash).
     """
-    with can.LogReader(str(path)) as reader:
-        messages = iter(reader)
-        count = 0
-        while True:
-            try:
-                msg = next(messages)
-            except StopIteration:
-                return
-            except (UnicodeDecodeError, ValueError) as err:
-                raise ConfigError(
-                    f"{path}: not a candump log after frame {count} (python-can: {err}); "
-                    "the run folder's log is damaged"
-                ) from None
-            count += 1
-            yield msg
+    count = 0
+    try:
+        with can.LogReader(str(path)) as reader:
+            for msg in reader:
+                yield msg
+                count += 1
+    except (UnicodeDecodeError, ValueError) as err:  # raised by the reader, not by the consumer
+        raise ConfigError(
+            f"{path}: not a candump log after frame {count} (python-can: {err}); "
+            "the run folder's log is damaged"
+        ) from None
 
 
 def frames(run_dir: Path) -> Iterator[Frame]:

@@ -107,7 +107,7 @@ def run_cells(
 
 def write_reproduction(cells: Cells, out_dir: Path) -> Path:
     """index.html (figures, claims table, every run's verdict) and claims.md in ``out_dir``."""
-    output_folder(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     claims = measure_claims(cells)
     (out_dir / "claims.md").write_text(claims_markdown(claims), encoding="utf-8")
     figures = paper_figures(cells, out_dir)
@@ -168,7 +168,11 @@ def reproduce(
     laws: Sequence[str] = LAWS,
     quiet: bool = False,
 ) -> Path:
-    """Run the cells and write the reproduction report; returns index.html."""
+    """Run the cells and write the reproduction report; returns index.html.
+
+    :raises ConfigError: ``out_dir`` cannot be made (before any cell runs).
+    """
+    out_dir = output_folder(out_dir)
     folders = run_cells(out_dir, scenarios, laws, quiet)
     cells = {key: read_run(folder) for key, folder in folders.items()}
     return write_reproduction(cells, out_dir)
@@ -210,7 +214,7 @@ def _do_reproduce(args: argparse.Namespace) -> int:
     laws = [law for law in args.laws.split(",") if law]
     if not laws:
         raise ConfigError("--laws: give at least one controller")
-    path = reproduce(output_folder(args.out), scenarios, laws, args.quiet)
+    path = reproduce(args.out, scenarios, laws, args.quiet)
     print(f"reproduction: {path}")
     print((args.out / "claims.md").read_text(encoding="utf-8"))
     return 0
