@@ -69,6 +69,7 @@ def judge_run(
         dut_reference_offset_mm=series["dut_desired_mm"] - series["reference_mm"],
         latency_ms=series["command_latency_ms"] if realtime else None,
         jitter_ms=series["sync_jitter_ms"] if realtime else None,
+        settle_dwell_s=s.expect.settle_dwell_s,
     )
     security = bus_report or NO_REPORT
     for name, count in sorted(security["foreign_frames"].items()):

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from bench.scenario import Expect
+from bench.scenario_model import SETTLE_DWELL_S
 
 SETTLE_BAND_MM = 0.5
 FINAL_WINDOW_S = 5.0
@@ -63,12 +64,23 @@ def _round(x: float | np.floating | None, step: float) -> float | None:
     return 0.0 if value == 0 else value  # no -0.0
 
 
-def _stays_inside(e: np.ndarray, band_mm: float) -> int | None:
-    """Index from which |e| < band to the end; None if the last sample is outside."""
+def settle_index(
+    t_s: np.ndarray, error_mm: np.ndarray, band_mm: float, dwell_s: float = SETTLE_DWELL_S
+) -> int | None:
+    """Index from which |e| < band to the end *and* at least ``dwell_s`` of the run remains
+    after it; None otherwise (never settled). The one rule of settling: metrics, claims,
+    reports and campaign tables all read it. NaN samples (no feedback) are left out first."""
+    t = np.asarray(t_s, dtype=float)
+    e = np.asarray(error_mm, dtype=float)
+    ok = np.isfinite(e)
+    t, e = t[ok], e[ok]
+    if e.size == 0:
+        return None
     outside = np.flatnonzero(np.abs(e) >= band_mm)
-    if outside.size == 0:
-        return 0
-    return int(outside[-1] + 1) if outside[-1] + 1 < e.size else None
+    idx = 0 if outside.size == 0 else int(outside[-1] + 1)
+    if idx >= e.size or t[-1] - t[idx] < dwell_s - 1e-9:
+        return None
+    return idx
 
 
 def _percentile(values: np.ndarray, q: float) -> float | None:
@@ -86,6 +98,7 @@ def compute_metrics(
     dut_reference_offset_mm: np.ndarray | None = None,
     latency_ms: np.ndarray | None = None,
     jitter_ms: np.ndarray | None = None,
+    settle_dwell_s: float = SETTLE_DWELL_S,
 ) -> Metrics:
     """Metrics of one run from samples at the feedback steps.
 
@@ -93,6 +106,8 @@ def compute_metrics(
     :param error_mm: e_k (NaN where no feedback arrived).
     :param thrust_kN: the commanded thrust (NaN where no enabled command arrived).
     :param saturation: 0 inside the rig's thrust bounds, 1 at the lower, 2 at the upper bound.
+    :param settle_dwell_s: settled (and inside the site tolerance) only with at least this much
+        of the run left after it (:func:`settle_index`).
     """
     t_all = np.asarray(t_s, dtype=float)
     e_all = np.asarray(error_mm, dtype=float)
@@ -108,8 +123,8 @@ def compute_metrics(
         return Metrics(
             None, None, None, None, None, None, None, None, 0, None, None, None, **timing
         )
-    settle_idx = _stays_inside(e, SETTLE_BAND_MM)
-    site_idx = _stays_inside(e, SITE_TOLERANCE_MM)
+    settle_idx = settle_index(t, e, SETTLE_BAND_MM, settle_dwell_s)
+    site_idx = settle_index(t, e, SITE_TOLERANCE_MM, settle_dwell_s)
     window = t >= t[-1] - FINAL_WINDOW_S + 1e-9
     after = e[settle_idx:] if settle_idx is not None else None
     first_in = np.flatnonzero(np.abs(e) < SETTLE_BAND_MM)

@@ -30,8 +30,17 @@ SIMULATIONS = ("sim1", "sim2", "sim3")
 EXPERIMENTS = ("exp1", "exp2")
 SCENARIOS = (*SIMULATIONS, *EXPERIMENTS)
 LAWS = ("lugre", "baseline", "lugre-tuned")
-CHANGE_S = {"sim1": 40.0, "sim2": 40.0, "exp1": 30.0, "exp2": 30.0}
 Cells = Mapping[tuple[str, str], Run]
+
+
+def change_s(run: Run) -> float:
+    """When the operator's speed changes in ``run`` (its scenario's second set-point)."""
+    speeds = run.scenario.speeds
+    return speeds[1].at_s if len(speeds) > 1 else float("nan")
+
+
+def end_s(run: Run) -> float:
+    return float(run.scenario.duration_s)
 
 
 @dataclass(frozen=True)
@@ -88,25 +97,26 @@ def _claims_simulations(cells: Cells) -> list[Claim]:
     )
     conv = {}
     for s, law, r in runs:
-        mid, end = mean_abs_error(r, 45.0, 50.0), mean_abs_error(r, 75.0, 80.0)
-        conv[(s, law)] = (mid, end, bound_switches_after(r, 10.0))
-    shrinking = [end < mid and sw == 0 for mid, end, sw in conv.values()]
-    zero = [end < 0.2 for _, end, _ in conv.values()]  # the scenarios' final_error_mm_max
+        c, t_end = change_s(r), end_s(r)
+        mid, end = mean_abs_error(r, c + 5.0, c + 10.0), mean_abs_error(r, t_end - 5.0, t_end)
+        conv[(s, law)] = (mid, end, bound_switches_after(r, 10.0), c, t_end)
+    shrinking = [end < mid and sw == 0 for mid, end, sw, _, _ in conv.values()]
+    zero = [end < 0.2 for _, end, _, _, _ in conv.values()]  # the scenarios' final_error_mm_max
     out.append(
         Claim(
             "4, sim1-2",
             "Both controllers make the tracking error converge to zero",
             "; ".join(
-                f"{s} {law}: mean |e| {mid:.3f} mm (45-50 s) -> {end:.3f} mm (75-80 s), "
-                f"{sw} bound switches after 10 s"
-                for (s, law), (mid, end, sw) in conv.items()
+                f"{s} {law}: mean |e| {mid:.3f} mm ({c + 5:.0f}-{c + 10:.0f} s) -> {end:.3f} mm "
+                f"({t_end - 5:.0f}-{t_end:.0f} s), {sw} bound switches after 10 s"
+                for (s, law), (mid, end, sw, c, t_end) in conv.items()
             ),
             "yes"
             if shrinking and all(shrinking) and all(zero)
             else ("partly" if shrinking and all(shrinking) else "no"),
         )
     )
-    exc = {(s, law): excursion(r, CHANGE_S[s]) for s, law, r in runs}
+    exc = {(s, law): excursion(r, change_s(r)) for s, law, r in runs}
     small = [
         abs(exc[(s, "lugre")]) < 0.2
         and abs(exc[(s, "lugre")]) < abs(exc.get((s, "baseline"), np.inf)) / 3
@@ -135,7 +145,7 @@ def _claims_simulations(cells: Cells) -> list[Claim]:
             "yes" if b1 is not None and b2 is not None and b1 < 0 < b2 else "no",
         )
     )
-    du = {(s, law): excursion(r, CHANGE_S[s], "thrust_kN") for s, law, r in runs}
+    du = {(s, law): excursion(r, change_s(r), "thrust_kN") for s, law, r in runs}
     over = abs(du.get(("sim2", "baseline"), 0.0)) > abs(du.get(("sim2", "lugre"), np.inf)) and abs(
         du.get(("sim2", "lugre"), 0.0)
     ) >= abs(du.get(("sim1", "lugre"), np.inf))
@@ -154,7 +164,7 @@ def _claims_simulations(cells: Cells) -> list[Claim]:
     for _, law, r in runs3:
         at = load_step_s(r)
         exc3[law] = excursion(r, at) if at is not None else float("nan")
-        final3[law] = mean_abs_error(r, 75.0, 80.0)
+        final3[law] = mean_abs_error(r, end_s(r) - 5.0, end_s(r))
     ok3 = "lugre" in exc3 and "baseline" in exc3 and abs(exc3["lugre"]) < abs(exc3["baseline"])
     out.append(
         Claim(
@@ -162,7 +172,8 @@ def _claims_simulations(cells: Cells) -> list[Claim]:
             "Earth pressure 4 -> 5 MN at 40 mm: little effect with LuGre, a transient "
             "without; both track asymptotically",
             "; ".join(
-                f"{law}: excursion {exc3[law]:+.3f} mm, mean |e| 75-80 s {final3[law]:.3f} mm"
+                f"{law}: excursion {exc3[law]:+.3f} mm, mean |e| over the last 5 s "
+                f"{final3[law]:.3f} mm"
                 for law in exc3
             ),
             ("yes" if all(final3[k] < 0.2 for k in final3) else "partly") if ok3 else "no",
@@ -187,15 +198,15 @@ def _claims_experiments(cells: Cells) -> list[Claim]:
             "yes" if settle and all(v is not None and v <= 30.0 for v in settle.values()) else "no",
         )
     )
-    after = {s: metric(r, "max_error_after_settle_mm") for s, r in lugre.items()}
+    after = {s: metric(r, "max_error_after_first_settle_mm") for s, r in lugre.items()}
     out.append(
         Claim(
             "5",
             "Within the 2 mm site tolerance",
             "; ".join(
-                f"{s}: max |e| after settling {mm(v)} mm"
+                f"{s}: max |e| after it first came within 0.5 mm {mm(v)} mm"
                 if v is not None
-                else f"{s}: never settles"
+                else f"{s}: never within 0.5 mm"
                 for s, v in after.items()
             ),
             "yes" if after and all(v is not None and v < 2.0 for v in after.values()) else "no",
@@ -220,7 +231,7 @@ def _claims_experiments(cells: Cells) -> list[Claim]:
             "yes" if settled and f1 is not None and f2 is not None and f1 < f2 else "no",
         )
     )
-    exc = {s: excursion(r, CHANGE_S[s]) for s, r in lugre.items()}
+    exc = {s: excursion(r, change_s(r)) for s, r in lugre.items()}
     out.append(
         Claim(
             "5",
@@ -255,18 +266,28 @@ WHY: dict[str, str] = {
         "5 kN/s per mm/s of e2 on the machine): the error shrinks steadily, without chatter, "
         "but is not zero within the 80 s of the scenario"
     ),
-    "Within the 2 mm": "the paper's lab law never settles here (above)",
-    "Both tracking errors below": "the paper's lab law never settles here (above)",
-    "The error of experiment 1": "not meaningful: the paper's lab law never settles here",
-    "At 30 s": "not meaningful: the paper's lab law never settles here",
+    "Within the 2 mm": (
+        "the paper's lab law leaves the 2 mm band after it first came within 0.5 mm "
+        "(docs/controller.md, 'The lab reading')"
+    ),
+    "Both tracking errors below": (
+        "the paper's lab law ends above 0.2 mm here (docs/controller.md, 'The lab reading')"
+    ),
+    "The error of experiment 1": (
+        "exp1's speed-down to 0.33 mm/s leaves an offset of about 0.35 mm that the adaptation "
+        "(lambda = 1000) takes down only slowly (mean |e| 0.25, 0.15, 0.12 mm over 30-40, "
+        "50-55, 55-60 s), while exp2's speed-up to 1 mm/s is at 0.000 mm from 50 s: on this "
+        "rig the low-speed end is the slower one, the opposite of the paper's guess"
+    ),
+    "At 30 s": ("the speed change moves the error of exp1 at least as much as that of exp2 here"),
     "Earth pressure": (
         "the step is taken up by the 1.65 MN/mm feedback before the slow adaptation reacts; "
         "the error after it shrinks but stays above 0.2 mm within the run"
     ),
     "About 20 s": (
-        "the lab gains with Table 2's J20 = 6e6 N/(mm/s), 120 times the rig's viscous "
-        "coefficient, make the sampled loop unstable; with the thrust bounds only it never "
-        "settles (lugre-limited and lugre-tuned do)"
+        "the paper's lab law does not settle (|e| < 0.5 mm to the end, 5 s dwell) within 30 s "
+        "here; with Table 2's values as printed (J20 = 6e6 N/(mm/s), 120 times the rig's "
+        "viscous coefficient) the sampled loop is unstable (docs/controller.md, 'The lab reading')"
     ),
 }
 

@@ -8,6 +8,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from bench.paper_claims import EXPERIMENTS, LAWS, SIMULATIONS, Cells
 from bench.report_plots import COLOURS, figure, finish, save
 from bench.run_data import Run
@@ -76,7 +78,11 @@ def paper_figures(cells: Cells, out_dir: Path) -> list[tuple[str, str]]:
         fig, axes = figure(2, 2.8)
         for ax, (s, runs) in zip(axes, exp_runs, strict=True):
             _overlay(ax, runs, "error_mm", "tracking error (mm)", f"{s}: tracking error")
-            ax.set_ylim(-6, 6)
+            peak = max(
+                (float(np.nanmax(np.abs(r.series["error_mm"]))) for _, r in runs), default=1.0
+            )
+            lim = 1.1 * peak if np.isfinite(peak) and peak > 0 else 1.0
+            ax.set_ylim(-lim, lim)
         name = save(fig, out_dir, "experiments_error.png")
         out.append(("Fig. 16: tracking error of the experiments", name))
     return out

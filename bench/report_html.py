@@ -12,7 +12,9 @@ from bench.scenario import Scenario
 STYLE = """body{font-family:sans-serif;max-width:1100px;margin:1em auto;color:#222}
 table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #ccc;padding:2px 6px;
 font-size:13px;text-align:left}th{background:#f3f3f3}.pass{color:#080}.fail{color:#b00}
-.error,.config-error{color:#a60}img{max-width:100%}"""
+.error,.config-error{color:#a60}img{max-width:100%}
+td.yes{background:#dff3df;color:#060;font-weight:bold}td.partly{background:#fff1cc;color:#850;
+font-weight:bold}td.no{background:#f8dcdc;color:#a00;font-weight:bold}"""
 
 
 def esc(value: object) -> str:

@@ -15,10 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from bench.metrics import SETTLE_BAND_MM, SITE_TOLERANCE_MM, settle_index
 from bench.run_data import Run
 
-SITE_TOLERANCE_MM = 2.0
-SETTLE_BAND_MM = 0.5
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2")
 
 
@@ -68,16 +67,14 @@ def finish(ax: Any, ylabel: str, title: str | None = None) -> None:
 
 
 def settle_time_s(run: Run) -> float | None:
-    """The summary's settle time, else the first time after which |e| < 0.5 mm for good."""
-    value = run.metrics.get("settle_time_s")
-    if isinstance(value, int | float):
-        return float(value)
-    e = np.abs(run.series["error_mm"])
-    ok = np.isfinite(e)
-    outside = np.flatnonzero(ok & (e >= SETTLE_BAND_MM))
-    if not ok.any() or (outside.size and outside[-1] + 1 >= e.size):
-        return None
-    return float(run.series["t_s"][outside[-1] + 1]) if outside.size else 0.0
+    """The summary's settle time, else the metrics' rule (:func:`bench.metrics.settle_index`)
+    applied to the series; None when the run never settled."""
+    if "settle_time_s" in run.metrics:
+        value = run.metrics["settle_time_s"]
+        return float(value) if isinstance(value, int | float) else None
+    t, e = run.series["t_s"], run.series["error_mm"]
+    idx = settle_index(t, e, SETTLE_BAND_MM, run.scenario.expect.settle_dwell_s)
+    return None if idx is None else float(t[np.isfinite(e)][idx])
 
 
 def fig_displacement(runs: Sequence[Run], ax: Any) -> None:
@@ -120,7 +117,12 @@ def fig_error(runs: Sequence[Run], ax: Any, zoom: bool) -> None:
     peak = max((float(np.nanmax(a)) for a in after if np.isfinite(a).any()), default=1.0)
     lim = max(min(peak * 1.2, 2.5 * SITE_TOLERANCE_MM), 0.01)
     ax.set_ylim(-lim, lim)
-    finish(ax, "error (mm)", f"tracking error after settling (from {start:.2f} s)")
+    title = (
+        f"tracking error after settling (from {start:.2f} s)"
+        if settle
+        else "tracking error against its bands (never settled)"
+    )
+    finish(ax, "error (mm)", title)
 
 
 def fig_thrust(runs: Sequence[Run], ax: Any) -> None:

@@ -34,9 +34,14 @@ class LoadChange:
     ramp_s: float = 0.0
 
 
+#: Settled means settled: |e| inside the band to the end, with at least this much of the run left.
+SETTLE_DWELL_S = 5.0
+
+
 @dataclass(frozen=True)
 class Expect:
-    """Verdict thresholds; ``None`` means not judged."""
+    """Verdict thresholds; ``None`` means not judged. ``settle_dwell_s`` is part of what settled
+    means (:func:`bench.metrics.settle_index`), for every run, judged or not."""
 
     settle_time_s_max: float | None = None
     final_error_mm_max: float | None = None
@@ -46,6 +51,7 @@ class Expect:
     safe_stop: bool = False
     command_latency_ms_p99_max: float | None = None  # realtime only
     sync_jitter_ms_max: float | None = None  # realtime only: beyond it the bench overran (error)
+    settle_dwell_s: float = SETTLE_DWELL_S
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.metrics import SETTLE_BAND_MM
+
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
     from rerun.blueprint.api import VisualizerLike
@@ -48,7 +50,6 @@ EVENTS_ENTITY = "/bench/events"
 SUMMARY_ENTITY = "/bench/summary"
 TOLERANCE_ROOT = "/bench/tolerance"
 # the zoomed error view spans 1.2 times the settle band (|e| < 0.5 mm) either side of zero
-SETTLE_BAND_MM = 0.5
 ERROR_ZOOM_MM = 1.2 * SETTLE_BAND_MM
 
 Rgb = tuple[int, int, int]

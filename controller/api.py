@@ -84,6 +84,8 @@ class PlantSpec:
     :param coulomb_N: datasheet Coulomb friction F_C (0: unknown).
     :param stiction_N: datasheet stiction F_S (0: unknown).
     :param stribeck_m_per_s: datasheet Stribeck velocity v_s (0: unknown).
+    :param load_N: the nominal load the plant works against, F of eq. 1 (0: unknown): on the lab
+        rig the setting of the load-simulation cylinders.
     """
 
     mass_kg: float
@@ -96,6 +98,7 @@ class PlantSpec:
     coulomb_N: float = 0.0
     stiction_N: float = 0.0
     stribeck_m_per_s: float = 0.0
+    load_N: float = 0.0
 
     def __post_init__(self) -> None:
         check_positive("mass_kg", self.mass_kg)
@@ -110,6 +113,7 @@ class PlantSpec:
             "coulomb_N",
             "stiction_N",
             "stribeck_m_per_s",
+            "load_N",
         ):
             check_nonnegative(name, getattr(self, name))
 

@@ -31,7 +31,7 @@ from controller.api import (
     check_positive,
     params_from_table,
 )
-from controller.law_tables import pop_reading
+from controller.law_tables import estimates_table, pop_reading
 from controller.lugre_params import check_box
 from controller.paper import TABLE2
 from protocol.errors import ConfigError
@@ -113,7 +113,7 @@ class BaselineLaw:
     @classmethod
     def from_config(cls, plant: PlantSpec, gains: Mapping[str, Any]) -> BaselineLaw:
         """The law from a config table of :class:`BaselineParams` fields, or lambda5/lambda6."""
-        table = dict(gains)
+        table = estimates_table(gains, plant, cls.name, "baseline")
         reading = pop_reading(table, cls.name)
         if "lambda5" in table or "lambda6" in table:
             if not ("lambda5" in table and "lambda6" in table):

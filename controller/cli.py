@@ -20,9 +20,10 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING
 
-from controller.config import RigConfig, load_config
+from controller.config import CONFIGS_DIR, RigConfig, load_config
 from controller.estimators import ESTIMATORS
 from controller.loop import ControlLoop
 from controller.registry import BUILTIN, build_loop, describe, read_gains
@@ -189,6 +190,11 @@ def _serve(
         return EXIT_ERROR
     finally:
         bus.shutdown()
+
+
+def datasheet_path(name: str) -> Path:
+    """The file a shipped datasheet name (``lab``, ``machine``) stands for in ``--datasheet``."""
+    return CONFIGS_DIR / f"{name}.toml"
 
 
 def resolved_configuration(law: str, datasheet: str) -> dict[str, object]:

@@ -46,6 +46,7 @@ PLANT_KEYS: dict[str, bool] = {  # key -> required
     "stiction_N": False,
     "stribeck_m_per_s": False,
     "top_speed_m_per_s": False,
+    "load_N": False,
 }
 
 
@@ -68,6 +69,7 @@ class RigConfig:
     stiction_N: float = 0.0
     stribeck_m_per_s: float = 0.0
     top_speed_m_per_s: float = 0.0
+    load_N: float = 0.0
     trajectory: TrajectoryParams = field(default_factory=TrajectoryParams)
     laws: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     source: str = "<built>"
@@ -116,6 +118,7 @@ class RigConfig:
             "stiction_N",
             "stribeck_m_per_s",
             "top_speed_m_per_s",
+            "load_N",
         ):
             check_nonnegative(f"plant.{key}", getattr(self, key))
         if self.thrust_pressure_max_Pa > DBC_PRESSURE_MAX_PA:
@@ -161,6 +164,7 @@ class RigConfig:
             coulomb_N=self.coulomb_N,
             stiction_N=self.stiction_N,
             stribeck_m_per_s=self.stribeck_m_per_s,
+            load_N=self.load_N,
         )
 
     def law_table(self, name: str) -> dict[str, Any]:

@@ -1,6 +1,8 @@
 """A law's config table resolved into its parameter fields: the paper's ``lambda1``-``lambda4``
-under a named ``reading`` (docs/controller.md, "readings of eq. 16") and the switches that take
-values from the controller's datasheet of the rig (``datasheet``, ``viscous_match``).
+under a named ``reading`` (docs/controller.md, "readings of eq. 16"), the initial estimates under a
+named ``estimates`` reading (Table 2's values, or Table 2's ratios against the datasheet), and the
+switches that take values from the controller's datasheet of the rig (``datasheet``,
+``viscous_match``).
 
 Pure functions of the table and the datasheet; every bad value is a
 :class:`~protocol.errors.ConfigError` naming the law and the key.
@@ -54,6 +56,77 @@ def paper_table(table: Mapping[str, Any], mass_kg: float, what: str) -> dict[str
         gain_z=g_z,
         feedback_mass_kg=m_fb,
     )
+    return out
+
+
+#: The fields each law's ``estimates`` reading sets, and where each comes from.
+_ESTIMATE_FIELDS = {
+    "lugre": (
+        "J10_N_per_m",
+        "J20_N_s_per_m",
+        "F0_N",
+        "sigma0_N_per_m",
+        "coulomb_N",
+        "stiction_N",
+        "stribeck_m_per_s",
+    ),
+    "baseline": ("F20_N", "b0_N_s_per_m"),
+}
+
+
+def estimates_table(
+    table: Mapping[str, Any], plant: PlantSpec, what: str, family: str
+) -> dict[str, Any]:
+    """Resolve a law table's ``estimates`` key: how the initial estimates (and, for ``lugre``,
+    the nominal friction of the observer's g(v)) are chosen.
+
+    * ``table2-values`` (the default): Table 2's numbers as printed (the parameters' defaults).
+    * ``table2-ratios``: each estimate carries Table 2's ratio to the true value
+      (:data:`controller.paper.TABLE2_RATIOS`), taken against the controller's datasheet of this
+      rig: J1_hat(0) = 0.8 sigma0, J2_hat(0) = 0.75 J2, F_hat(0) = 1.125 F (``load_N``),
+      b_hat(0) = sigma2 (``viscous_N_s_per_m``); g(v) is the datasheet's friction. Section 5:
+      "the other parameters were set the same way as those in simulations".
+
+    A field the table gives itself overrides the reading's value (one at a time: how the
+    sensitivity of docs/controller.md was measured). ``family`` is ``lugre`` or ``baseline``.
+    """
+    out = dict(table)
+    estimates = out.pop("estimates", "table2-values")
+    if estimates not in paper.ESTIMATES:
+        raise ConfigError(
+            f"{what}: estimates = {estimates!r} is not one of {', '.join(paper.ESTIMATES)}"
+        )
+    if estimates == "table2-values":
+        return out
+    ratios = paper.TABLE2_RATIOS
+    needs = {
+        "sigma0_N_per_m, coulomb_N, stiction_N, stribeck_m_per_s": plant.has_friction_datasheet,
+        "viscous_N_s_per_m": plant.viscous_N_s_per_m > 0.0,
+        "load_N": plant.load_N > 0.0,
+    }
+    missing = [key for key, known in needs.items() if not known]
+    if missing:
+        raise ConfigError(
+            f"{what}: estimates = 'table2-ratios' needs {missing[0]} in the datasheet's [plant]"
+        )
+    values: dict[str, float] = (
+        {
+            "J10_N_per_m": ratios["J10_per_sigma0"] * plant.sigma0_N_per_m,
+            "J20_N_s_per_m": ratios["J20_per_J2"] * plant.viscous_N_s_per_m,
+            "F0_N": ratios["F0_per_F"] * plant.load_N,
+            "sigma0_N_per_m": plant.sigma0_N_per_m,
+            "coulomb_N": plant.coulomb_N,
+            "stiction_N": plant.stiction_N,
+            "stribeck_m_per_s": plant.stribeck_m_per_s,
+        }
+        if family == "lugre"
+        else {
+            "F20_N": ratios["F0_per_F"] * plant.load_N,
+            "b0_N_s_per_m": ratios["b0_per_sigma2"] * plant.viscous_N_s_per_m,
+        }
+    )
+    for key in _ESTIMATE_FIELDS[family]:
+        out.setdefault(key, values[key])
     return out
 
 

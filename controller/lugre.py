@@ -35,7 +35,7 @@ from controller.api import (
     Reference,
     params_from_table,
 )
-from controller.law_tables import datasheet_table, paper_table, pop_reading
+from controller.law_tables import datasheet_table, estimates_table, paper_table, pop_reading
 from controller.lugre_observer import observer_step, observer_step_euler
 from controller.lugre_params import LuGreParams, LuGreState, check_box
 
@@ -83,9 +83,11 @@ class LuGreLaw:
     @classmethod
     def from_config(cls, plant: PlantSpec, gains: Mapping[str, Any]) -> LuGreLaw:
         """The law from a config table: :class:`LuGreParams` fields, or the paper's
-        ``lambda1``-``lambda4`` instead of the ``gain_*`` fields, and the switches ``datasheet`` and
-        ``viscous_match`` (:func:`datasheet_table`)."""
-        table = paper_table(datasheet_table(gains, plant, cls.name), plant.mass_kg, cls.name)
+        ``lambda1``-``lambda4`` instead of the ``gain_*`` fields, the ``estimates`` reading
+        (:func:`estimates_table`) and the switches ``datasheet`` and ``viscous_match``
+        (:func:`datasheet_table`)."""
+        table = estimates_table(gains, plant, cls.name, "lugre")
+        table = paper_table(datasheet_table(table, plant, cls.name), plant.mass_kg, cls.name)
         return cls(plant, LuGreParams(**params_from_table(LuGreParams, table, cls.name)))
 
     def initial_state(self, measurement: Measurement, reference: Reference) -> LuGreState:

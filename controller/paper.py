@@ -57,6 +57,22 @@ TABLE2: Final[dict[str, float]] = {
     "F0_N": 4.5e6,
 }
 
+#: How Table 2 chose each initial estimate against the machine's own value: J1_hat(0) = 0.8 sigma0,
+#: J2_hat(0) = 0.75 (sigma1 + sigma2), F_hat(0) = 1.125 F, b_hat(0) = sigma2. The reading
+#: ``table2-ratios`` (section 5: "the other parameters were set the same way as those in
+#: simulations") gives a rig's laws the same ratios against the controller's datasheet of that
+#: rig; ``table2-values`` keeps Table 2's numbers as printed.
+TABLE2_RATIOS: Final[dict[str, float]] = {
+    "J10_per_sigma0": TABLE2["J10_N_per_m"] / TABLE2["sigma0_N_per_m"],
+    "J20_per_J2": TABLE2["J20_N_s_per_m"]
+    / (TABLE2["sigma1_N_s_per_m"] + TABLE2["sigma2_N_s_per_m"]),
+    "F0_per_F": TABLE2["F0_N"] / TABLE2["load_N"],
+    "b0_per_sigma2": TABLE2["b_N_s_per_m"] / TABLE2["sigma2_N_s_per_m"],
+}
+
+#: The readings of the initial estimates and of g(v) (a law table's ``estimates`` key).
+ESTIMATES: Final = ("table2-values", "table2-ratios")
+
 #: Section 5: the lab rig's controller settings ("the other parameters ... as in simulations").
 LAB: Final[dict[str, float]] = {
     "mass_kg": 970.0,

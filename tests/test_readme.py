@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
+
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 TEST_SENTENCE = "Set up and run the tests"
@@ -50,3 +55,54 @@ def test_the_readers_find_a_changed_command() -> None:
     script = "#!/usr/bin/env bash\nset -e\n# the command:\npip install -e . && pytest -x\n"
     assert readme_test_command(readme) == "pip install -e . && pytest"
     assert ci_commands(script)[-1] != readme_test_command(readme)
+
+
+MAIN_SENTENCE = "Set up on a fresh machine and run the main job"
+
+
+def readme_main_command(readme: str) -> str:
+    """The bench command of the main job (after its ``pip install ... &&``)."""
+    at = readme.find(MAIN_SENTENCE)
+    assert at >= 0, f"README has no {MAIN_SENTENCE!r} sentence"
+    block = re.search(r"```(?:bash|sh)?\n(.*?)```", readme[at:], re.S)
+    assert block, "no fenced block after the main-job sentence"
+    return block.group(1).strip().split("&&")[-1].strip()
+
+
+def using_it_runs(readme: str) -> list[tuple[str, int]]:
+    """``(command, exit code)`` of each ``bench run`` line of "Using it" that states its exit code
+    and runs in one process (the virtual bus, lockstep)."""
+    section = readme[readme.index("## Using it") :]
+    block = re.search(r"```(?:bash|sh)?\n(.*?)```", section, re.S)
+    assert block
+    out = []
+    for line in block.group(1).splitlines():
+        command, _, comment = line.partition("#")
+        said = re.search(r"exit (\d)", comment)
+        if command.startswith("bench run") and said and "--bus" not in command:
+            out.append((command.strip(), int(said.group(1))))
+    return out
+
+
+@pytest.mark.slow
+def test_the_readmes_commands_end_as_it_says(tmp_path: Path) -> None:
+    """The main job (the paper's law on exp1 over zenoh) passes, and every one-process
+    ``bench run`` of "Using it" ends with the exit code its line states. (The realtime and
+    real-bus lines are not run here: the realtime one takes 80 s of wall clock.)"""
+    readme = (REPO / "README.md").read_text()
+    main = readme_main_command(readme)
+    assert main.startswith("python3 -m bench run exp1"), main
+    cases = [(main.removeprefix("python3 -m "), 0), *using_it_runs(readme)]
+    assert len(cases) >= 3, cases
+    for i, (command, code) in enumerate(cases):
+        argv = [*command.split()[1:], "--out", str(tmp_path / str(i)), "--no-rrd", "--no-report"]
+        done = subprocess.run(
+            [sys.executable, "-m", "bench", *argv, "--quiet"],
+            capture_output=True,
+            text=True,
+            cwd=tmp_path,
+            env={**os.environ, "CI": "1"},
+            timeout=300,
+            check=False,
+        )
+        assert done.returncode == code, f"{command}: exit {done.returncode}\n{done.stdout[-800:]}"

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from bench.metrics import Findings, compute_metrics, judge, stuck_encoder
 from bench.reference import Reference
 from bench.rigfile import load_bounds, rig_path
-from bench.scenario import Expect, load_scenario
+from bench.scenario import BUILTIN_DIR, Expect, load_scenario
+from protocol.errors import ConfigError
 
 
 def test_settle_time_final_error_and_rms_at_sensor_resolution() -> None:
@@ -26,6 +29,46 @@ def test_settle_time_final_error_and_rms_at_sensor_resolution() -> None:
     )
     for value in (m.final_error_mm, m.rms_error_mm, m.max_error_mm):
         assert value is not None and round(value, 3) == value  # no 1.8e-15 mm
+
+
+@pytest.mark.parametrize(
+    ("entered_s", "dwell_s", "settled"),
+    [
+        (55.0, 5.0, True),  # exactly the dwell left: settled
+        (55.1, 5.0, False),  # one period short of the dwell: never settled
+        (59.6, 5.0, False),  # the band entered in the last 0.4 s is not settling
+        (59.6, 0.4, True),  # unless the scenario's dwell says so
+        (0.0, 60.0, True),
+    ],
+)
+def test_settled_needs_the_dwell_left_after_it(
+    entered_s: float, dwell_s: float, settled: bool
+) -> None:
+    t = np.round(np.arange(0, 60.0 + 1e-9, 0.1), 6)
+    e = np.where(t < entered_s - 1e-9, 1.81, 0.1)
+    m = compute_metrics(t, e, settle_dwell_s=dwell_s)
+    if settled:
+        assert m.settle_time_s == pytest.approx(t[t >= entered_s - 1e-9][0], abs=1e-3)
+        assert m.max_error_after_settle_mm == 0.1 and m.rms_error_mm == 0.1
+    else:
+        assert m.settle_time_s is None and m.max_error_after_settle_mm is None
+        outcome, reasons = judge(m, Expect(settle_time_s_max=60.0), Findings())
+        assert outcome == "fail" and "settle_time_s never reached" in reasons[0]
+
+
+def test_the_dwell_is_a_scenario_key_and_reaches_the_metrics(tmp_path: Path) -> None:
+    body = (
+        (BUILTIN_DIR / "exp1.toml")
+        .read_text(encoding="utf-8")
+        .replace("[expect]\n", "[expect]\nsettle_dwell_s = 0.4\n")
+    )
+    (tmp_path / "s.toml").write_text(body, encoding="utf-8")
+    assert load_scenario(str(tmp_path / "s.toml")).expect.settle_dwell_s == 0.4
+    assert load_scenario("exp1").expect.settle_dwell_s == 5.0
+    bad = body.replace("settle_dwell_s = 0.4", "settle_dwell_s = -1.0")
+    (tmp_path / "bad.toml").write_text(bad, encoding="utf-8")
+    with pytest.raises(ConfigError, match="settle_dwell_s"):
+        load_scenario(str(tmp_path / "bad.toml"))
 
 
 def test_a_perfect_track_reports_zero_not_float_noise() -> None:
@@ -58,7 +101,7 @@ def test_missing_samples_are_ignored_and_saturation_counted() -> None:
     t = np.arange(10) * 0.08
     e = np.array([1.0, np.nan, 0.6, 0.4, 0.1, np.nan, 0.0, 0.0, 0.1, 0.0])
     sat = np.array([2, 2, 1, 2, 0, 0, 0, 0, 0, 0])
-    m = compute_metrics(t, e, saturation=sat, thrust_kN=np.linspace(0, 900, 10))
+    m = compute_metrics(t, e, saturation=sat, thrust_kN=np.linspace(0, 900, 10), settle_dwell_s=0.4)
     assert m.settle_time_s == pytest.approx(t[3])
     assert m.saturated_fraction == pytest.approx(0.4)
     assert m.bound_switches == 2  # upper -> lower -> upper

@@ -262,16 +262,29 @@ def test_compare_tolerance(runs, capsys) -> None:
     assert "--tolerance" in capsys.readouterr().err
 
 
-def test_reproduce_writes_the_paper_layout_and_the_claims(tmp_path) -> None:
+def test_reproduce_writes_the_paper_layout_the_claims_and_the_unknowns(tmp_path) -> None:
     from bench.reproduce import reproduce
 
-    html = reproduce(
-        tmp_path / "rep", scenarios=("exp1", "exp2"), laws=("lugre-tuned", "baseline"), quiet=True
-    )
+    html = reproduce(tmp_path / "rep", scenarios=("exp1",), laws=("lugre", "baseline"), quiet=True)
     images = _check_html(html)
     assert "exp1_displacement.png" in images and "experiments_error.png" in images
+    page = html.read_text()
     claims = (tmp_path / "rep" / "claims.md").read_text()
-    assert "| claim of the paper | measured | reproduced? |" in claims
-    assert "About 20 s" in claims and "Within the 2 mm site tolerance" in claims
-    for line in claims.splitlines()[2:]:
+    table, _, unknowns = claims.partition("\n\n")
+    assert table.startswith("| section | claim of the paper | measured | reproduced? |")
+    assert "About 20 s" in table and "Within the 2 mm site tolerance" in table
+    for line in table.splitlines()[2:]:
         assert line.count(" | ") == 3, line  # no stray pipes inside a cell
+    # the paper's law on the lab, the lab reading: settled well inside 20 s, under 0.2 mm
+    about_20 = next(line for line in table.splitlines() if "About 20 s" in line)
+    assert about_20.endswith("| yes |"), about_20
+    # what the paper does not give: the lab friction's alternative was run for exp1
+    assert "the lab rig's friction" in unknowns and "x1.5" in unknowns
+    assert (tmp_path / "rep" / "runs" / "lab-friction" / "exp1_lugre" / "summary.json").is_file()
+    # verdict words coloured; each run links its own report and recording, which exist
+    assert '<td class="yes">yes</td>' in page
+    for law in ("lugre", "baseline"):
+        for name in ("report.html", "run.rrd"):
+            assert f'href="runs/exp1_{law}/{name}"' in page
+            assert (tmp_path / "rep" / "runs" / f"exp1_{law}" / name).is_file()
+    assert "0.0000" not in page  # figures at the sensor's resolution

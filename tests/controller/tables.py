@@ -5,7 +5,8 @@
 
 Each cell is ``python -m bench run <scenario file> --controller C`` (lockstep, virtual bus, the
 rig emulator), judged by the bench. Readings: a copy of the shipped controller config with the law
-table's ``reading`` changed (thrust bounds only, as ``lugre``), given as the scenario's
+table's ``reading`` changed and Table 2's initial values as printed (``estimates =
+"table2-values"``; thrust bounds only, as ``lugre``), given as the scenario's
 ``controller_datasheet``. Perturbed plants: the scenario's ``[rig.perturb]`` (or its soil load
 times 1.25), while the controller keeps its shipped datasheet.
 """
@@ -104,6 +105,8 @@ def readings(out: Path) -> None:
                 section = cfg_text.index(f"[laws.{law}]")
                 head, tail = cfg_text[:section], cfg_text[section:]
                 tail = tail.replace('reading = "errors-in-mm"', f'reading = "{reading}"', 1)
+                # the readings table keeps Table 2's initial values as printed (docs/controller.md)
+                tail = tail.replace('estimates = "table2-ratios"', 'estimates = "table2-values"', 1)
                 cfg = out / f"{sc.rig}_{law}_{reading}.toml"
                 cfg.write_text(head + tail)
                 path = out / f"{name}_{law}_{reading}.toml"

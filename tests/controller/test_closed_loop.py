@@ -110,12 +110,29 @@ def test_the_paper_lugre_converges_on_the_machine_without_chatter(scenario) -> N
     assert tr.final_error_m < 1e-3
 
 
-def test_the_paper_laws_do_not_converge_on_the_lab(lab_runs) -> None:
-    """Section 5's lab gains with Table 2's J20 = 6e6 N/(mm/s): 120 times the rig's viscous
-    coefficient; with nothing but the thrust bounds neither law settles (docs/controller.md)."""
-    for law in ("lugre", "baseline"):
-        for exp in ("exp1", "exp2"):
-            assert lab_runs[(law, exp)].settle_time_s is None
+def _table2_values(law: str) -> dict:
+    table = load_config("lab").law_table(law)
+    assert table.pop("estimates") == "table2-ratios"  # the lab's default reading
+    return {**table, "estimates": "table2-values"}
+
+
+def test_the_paper_lugre_settles_on_the_lab_with_the_lab_reading(lab_runs) -> None:
+    """Section 5's gains with the initial estimates "set the same way" (Table 2's ratios against
+    the lab datasheet): the paper's law settles within its 20 s and ends below 0.2 mm."""
+    for exp in ("exp1", "exp2"):
+        tr = lab_runs[("lugre", exp)]
+        assert tr.settle_time_s is not None and tr.settle_time_s <= 20.0
+        assert tr.final_error_m < 0.2e-3
+
+
+@pytest.mark.parametrize("law", ["lugre", "baseline"])
+def test_table2_values_as_printed_do_not_converge_on_the_lab(law: str) -> None:
+    """Table 2's J20 = 6e6 N/(mm/s) (120 times the rig's viscous coefficient) and F0 = 4.5 MN
+    (5.6 times the lab's u_max): with nothing but the thrust bounds neither law settles."""
+    for sc in (EXP1, EXP2):
+        tr = run(law, sc, gains=_table2_values(law))
+        assert tr.settle_time_s is None
+        assert tr.final_error_m > 1e-3
 
 
 def test_a_user_law_from_module_class_closes_the_loop() -> None:

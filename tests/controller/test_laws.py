@@ -18,6 +18,7 @@ from controller.config import load_config
 from controller.lugre import LuGreLaw, LuGreParams, LuGreState
 from controller.pid import PidLaw, PidParams
 from controller.registry import build_loop
+from protocol.errors import ConfigError
 
 T = 0.08
 LAB = load_config("lab")
@@ -174,14 +175,51 @@ def test_viscous_match_cancels_the_velocity_in_the_thrust() -> None:
     assert u[0] == pytest.approx(u[1], rel=1e-9)
 
 
+@pytest.mark.parametrize(
+    ("name", "fields"),
+    [
+        ("lugre", ("J10_N_per_m", "J20_N_s_per_m", "F0_N", "sigma0_N_per_m", "stiction_N")),
+        ("baseline", ("F20_N", "b0_N_s_per_m")),
+    ],
+)
+def test_the_lab_reading_sets_the_estimates_as_table2_chose_them(
+    name: str, fields: tuple[str, ...]
+) -> None:
+    """``table2-ratios``: Table 2's ratio of each initial estimate to the true value, taken
+    against the lab datasheet (never the emulator's file); a field given overrides it."""
+    p = _law(name).params
+    expected = {
+        "J10_N_per_m": 0.8 * LAB.sigma0_N_per_m,  # = the paper's lab J1 = 4e6 N/mm
+        "J20_N_s_per_m": 6e9 / (2e5 + 8e9) * LAB.viscous_N_s_per_m,
+        "F0_N": 1.125 * LAB.load_N,
+        "F20_N": 1.125 * LAB.load_N,
+        "b0_N_s_per_m": LAB.viscous_N_s_per_m,
+        "sigma0_N_per_m": LAB.sigma0_N_per_m,
+        "stiction_N": LAB.stiction_N,
+    }
+    for field in fields:
+        assert getattr(p, field) == pytest.approx(expected[field], rel=1e-12), field
+    key = fields[1]
+    table = {**LAB.law_table(name), key: 1.0e8}
+    assert getattr(build_loop(name, LAB, gains=table).law.params, key) == 1.0e8
+    bad = {**LAB.law_table(name), "estimates": "as-printed"}
+    with pytest.raises(ConfigError, match="estimates = 'as-printed' is not one of"):
+        build_loop(name, LAB, gains=bad)
+    no_load = dataclasses.replace(LAB, load_N=0.0)
+    with pytest.raises(ConfigError, match="needs load_N"):
+        build_loop(name, no_load)
+
+
 @pytest.mark.parametrize("name", ["lugre", "baseline"])
 def test_the_paper_laws_keep_only_the_thrust_bounds(name: str) -> None:
     """``lugre``/``baseline``: the paper's initial estimates unprojected, no freeze, and the
     estimate winds up beyond the thrust bound while the rig is stuck (no anti-windup)."""
-    law = _law(name)
-    s = law.initial_state(Measurement(0.0, 0.2, 0.0, 0.0), Reference(0.205, 1e-3))
+    table = {**LAB.law_table(name), "estimates": "table2-values"}
+    unprojected = build_loop(name, LAB, gains=table).law
+    s = unprojected.initial_state(Measurement(0.0, 0.2, 0.0, 0.0), Reference(0.205, 1e-3))
     load0 = s.F2_hat_N if name == "baseline" else s.F_hat_N
     assert load0 == 4.5e6 > SPEC.thrust_max_N  # F0 as printed, above the lab's u_max
+    law = _law(name)
     s, cmd = _lagging(law, 400, lag_m=0.5)
     assert cmd.thrust_N == SPEC.thrust_max_N and not cmd.diagnostics.adaptation_frozen
     load = s.F2_hat_N if name == "baseline" else s.F_hat_N

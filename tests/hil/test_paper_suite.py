@@ -19,15 +19,13 @@ CONTROLLERS = ("lugre", "lugre-tuned", "baseline", "pid")
 # (scenario, controller) -> why it fails; every other pair passes its scenario's [expect].
 CANNOT = {
     **{
-        (s, "lugre"): "the paper's lab gains (J20 = 120 x the rig's J2) are unstable at 80 ms"
-        for s in ("exp1", "exp2")
-    },
-    **{
         (s, "lugre"): "lambda as printed adapts slowly: no chatter, but > 0.2 mm after 80 s"
         for s in ("sim1", "sim2", "sim3")
     },
     **{
-        (s, "baseline"): "eq. 20 with the paper's lab gains is unstable at 80 ms"
+        (s, "baseline"): "eq. 20 has no friction model: its first approach overshoots beyond "
+        "the 2 mm site tolerance (2.7 / 2.4 mm 5-10 s after entering the band), and on exp1 "
+        "stick-slip after the speed-down keeps |e| up to 1.1 mm to the end"
         for s in ("exp1", "exp2")
     },
     **{
