@@ -1,10 +1,11 @@
 """The controller's configuration: its datasheet view of the rig and the gains of each law.
 
-One TOML file per rig (``controller/configs/lab.toml``, ``machine.toml``) with three parts::
+One TOML file per rig (``controller/configs/lab.toml``, ``machine.toml``) with these parts::
 
     [plant]          mass, thrust cylinders, pressure bound, period, encoder, friction datasheet
     [trajectory]     smoothing of speed changes
     [laws.<name>]    one table per law configuration (lugre, lugre-tuned, baseline, pid, ...)
+    [fmu]            (optional) an FMU controller's variables (controller/fmu_model.py)
 
 The controller never imports the rig emulator and never reads its rig file: these are the values
 a control engineer would take from the rig's datasheet, and the emulated (or real) plant may
@@ -70,6 +71,7 @@ class RigConfig:
     top_speed_m_per_s: float = 0.0
     trajectory: TrajectoryParams = field(default_factory=TrajectoryParams)
     laws: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    fmu: Mapping[str, Any] = field(default_factory=dict)
     source: str = "<built>"
 
     def __post_init__(self) -> None:
@@ -193,10 +195,11 @@ def parse_config(text: str, source: str = "<string>") -> RigConfig:
             "the controller gets its own ([plant], [trajectory], [laws.*]), e.g. "
             f"{', '.join(shipped_names(CONFIGS_DIR))}"
         )
-    unknown = sorted(set(doc) - {"plant", "trajectory", "laws"})
+    unknown = sorted(set(doc) - {"plant", "trajectory", "laws", "fmu"})
     if unknown:
         raise ConfigError(
-            f"{source}: unknown section [{unknown[0]}] (valid: [plant], [trajectory], [laws.*])"
+            f"{source}: unknown section [{unknown[0]}] "
+            "(valid: [plant], [trajectory], [laws.*], [fmu])"
         )
     plant = doc.get("plant")
     if not isinstance(plant, dict):
@@ -229,9 +232,16 @@ def parse_config(text: str, source: str = "<string>") -> RigConfig:
     laws = doc.get("laws", {})
     if not isinstance(laws, dict) or not all(isinstance(v, dict) for v in laws.values()):
         raise ConfigError(f"{source}: [laws] must hold tables [laws.<name>]")
+    fmu = doc.get("fmu", {})
+    if not isinstance(fmu, dict):
+        raise ConfigError(f"{source}: [fmu] must be a table, got {short(fmu)}")
     try:
         return RigConfig(
-            **plant, trajectory=TrajectoryParams(**trajectory), laws=laws, source=source
+            **plant,
+            trajectory=TrajectoryParams(**trajectory),
+            laws=laws,
+            fmu=fmu,
+            source=source,
         )
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}") from err

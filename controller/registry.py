@@ -4,6 +4,8 @@ Built-in names are configurations, not just classes: ``lugre`` and ``lugre-tuned
 class with different tables of the controller config. A user's law is any importable class with
 ``from_config(plant, gains)``, ``initial_state`` and ``step`` (:mod:`controller.api`); its gains
 come from the config's ``[laws.<module:Class>]`` table, or from ``--gains FILE`` (a TOML table).
+A co-simulation FMU is ``fmu:PATH.fmu`` (:mod:`controller.fmu_law`); its table is the config's
+``[fmu]`` (:mod:`controller.fmu_model`), or ``--gains FILE``.
 Every table may carry ``velocity`` (an estimator name or table, :mod:`controller.estimators`),
 which the loop uses and the law never sees.
 """
@@ -18,10 +20,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from controller.api import ControlLaw
+from controller.api import ControlLaw, LawFactory
 from controller.baseline import BaselineLaw
 from controller.config import RigConfig
 from controller.estimators import VelocityEstimator, make_estimator
+from controller.fmu_model import FMU_PREFIX
 from controller.loop import ControlLoop
 from controller.lugre import LuGreLaw
 from controller.pid import PidLaw
@@ -40,13 +43,18 @@ _REQUIRED = ("from_config", "initial_state", "step")
 _DOTTED = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 
-def resolve(spec: str) -> type[Any]:
-    """The law class for a built-in name or ``package.module:Class``.
+def resolve(spec: str) -> type[Any] | LawFactory:
+    """The law class for a built-in name or ``package.module:Class``; for ``fmu:PATH`` the
+    factory of :class:`controller.fmu_law.FmuLaw` (fmpy is imported only then).
 
     :raises ConfigError: unknown name, module that does not import, missing class or method.
     """
     if spec in BUILTIN:
         return BUILTIN[spec]
+    if spec.startswith(FMU_PREFIX):
+        from controller.fmu_law import FmuLawFactory
+
+        return FmuLawFactory(spec)
     module_name, class_name = _check_spec(spec)
     try:
         module = importlib.import_module(module_name)
@@ -71,7 +79,8 @@ def _check_spec(spec: str) -> tuple[str, str]:
     module_name, sep, class_name = spec.partition(":")
     if not sep or not _DOTTED.fullmatch(module_name) or not class_name.isidentifier():
         raise ConfigError(
-            f"--law {spec[:80]!r}: expected one of {', '.join(BUILTIN)} or module:Class"
+            f"--law {spec[:80]!r}: expected one of {', '.join(BUILTIN)}, module:Class "
+            "or fmu:PATH.fmu"
         )
     return module_name, class_name
 
@@ -94,7 +103,11 @@ def build_loop(
     :param velocity: overrides the table's velocity estimator.
     :raises ConfigError: unknown law, bad gains (the key and valid values named).
     """
-    table = dict(gains) if gains is not None else config.law_table(spec)
+    fmu = spec.startswith(FMU_PREFIX)
+    if gains is not None:
+        table = dict(gains)
+    else:
+        table = dict(config.fmu) if fmu else config.law_table(spec)
     if spec in BUILTIN and not table and gains is None:
         raise ConfigError(f"{config.source}: has no [laws.{spec}] table")
     for key, value in table.items():  # a TOML integer beyond any float names itself
@@ -113,7 +126,12 @@ def build_loop(
         raise ConfigError(f"law {spec!r} on {config.source}: velocity: {err}") from None
     plant = config.plant_spec()
     if spec not in BUILTIN:  # a user's code: in its own process (controller/sandbox.py)
-        _check_spec(spec)
+        if fmu:  # its model description read here (no native code): a misfit is exit 2 now
+            from controller.fmu_model import check_spec
+
+            check_spec(spec, table)
+        else:
+            _check_spec(spec)
         from controller.sandbox import SandboxedLaw
 
         user = SandboxedLaw(spec, plant, table)
@@ -157,6 +175,16 @@ def describe(spec: str, config: RigConfig) -> dict[str, Any]:
     :raises ConfigError: as :func:`build_loop`.
     """
     base = {"law": spec, "datasheet": str(config.source)}
+    if spec.startswith(FMU_PREFIX):
+        from controller.fmu_model import check_spec
+
+        table = dict(config.fmu)
+        return {
+            **base,
+            "class": "fmu",
+            "table": _plain(table),
+            "fmu": check_spec(spec, table).summary(),
+        }
     if spec not in BUILTIN:
         return {**base, "class": spec, "table": _plain(config.law_table(spec))}
     loop = build_loop(spec, config)

@@ -27,6 +27,7 @@ import json
 import math
 import os
 import select
+import signal
 import subprocess
 import sys
 import time
@@ -138,7 +139,11 @@ class SandboxedLaw:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 code = proc.wait(timeout=1.0)  # it closed its pipe: it is ending or ended
         self.close()
-        return LawError(f"law {self.spec!r}: its process ended (exit code {code})")
+        how = f"exit code {code}"
+        if code is not None and code < 0:  # killed by a signal: a crash in native code, say
+            with contextlib.suppress(ValueError):
+                how += f", {signal.Signals(-code).name}"
+        return LawError(f"law {self.spec!r}: its process ended ({how})")
 
     def _reply(self, timeout_s: float, *, budget: bool) -> dict[str, Any]:
         """The next reply line. With ``budget``: stop the host once its compute time, measured
