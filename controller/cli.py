@@ -1,15 +1,15 @@
 """``python -m controller``: run one control law as a node on a CAN bus.
 
-    python -m controller --law lugre|lugre-tuned|baseline|pid|module:Class --bus BUS \\
+    python -m controller --law lugre|lugre-tuned|baseline|pid|module:Class|fmu:PATH.fmu --bus BUS \\
                          --datasheet lab|machine|FILE [--gains FILE] [--velocity NAME] [--arm]
 
 The controller's plant knowledge is its datasheet (``controller/configs/*.toml``), never the
-emulator's rig file. A user's law (``module:Class``) runs in its own process
-(:mod:`controller.sandbox`). ``build(argv)`` makes the node without opening a bus (the caller
-ends a user's law host with ``node.close()``); ``main(argv)`` builds, opens the bus and serves the
-node with :func:`protocol.node.serve`; the bench may call it in a thread. Exit codes: 0 after a
-clean stop, 2 for a bad option or configuration (one line on stderr naming it), 1 for a failure
-while running (a user's law that dies while starting).
+emulator's rig file. A user's law (``module:Class``) or a co-simulation FMU (``fmu:PATH.fmu``,
+docs/fmi.md) runs in its own process (:mod:`controller.sandbox`). ``build(argv)`` makes the node
+without opening a bus (the caller ends a user's law host with ``node.close()``); ``main(argv)``
+builds, opens the bus and serves the node with :func:`protocol.node.serve`; the bench may call it
+in a thread. Exit codes: 0 after a clean stop, 2 for a bad option or configuration (one line on
+stderr naming it), 1 for a failure while running (a user's law that dies while starting).
 """
 
 from __future__ import annotations
@@ -42,7 +42,9 @@ LAW_NAMES: tuple[str, ...] = tuple(BUILTIN)
 def parser(prog: str = "python -m controller") -> OneLineParser:
     p = OneLineParser(prog=prog, description=__doc__.split("\n")[0])
     p.add_argument(
-        "--law", default="lugre", help=f"{' | '.join(BUILTIN)} | module:Class (default: lugre)"
+        "--law",
+        default="lugre",
+        help=f"{' | '.join(BUILTIN)} | module:Class | fmu:PATH.fmu (default: lugre)",
     )
     p.add_argument(
         "--bus", default="virtual", help="bus spec, e.g. virtual, zenoh:rig1?connect=..."

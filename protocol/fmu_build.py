@@ -21,6 +21,17 @@ from pathlib import Path
 from protocol.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
+#: Instantiations of one FMU that one process may make. pythonfmu 0.7's native slave drops a
+#: reference to the slave module's globals it never took (``findClass`` releases the borrowed
+#: ``PyModule_GetDict``) at every ``fmi2Instantiate``: with no spare references the module's
+#: namespace is freed under it after the first one, and the next instantiation in the same process
+#: finds another module's namespace there. Each generated module keeps this many spare references.
+SPARE_INSTANTIATIONS = 4096
+_EPILOGUE = f"""
+
+# pythonfmu 0.7 drops one reference to this namespace per fmi2Instantiate (protocol/fmu_build.py)
+_SPARE_REFERENCES = [globals()] * {SPARE_INSTANTIATIONS}
+"""
 _KEPT = ("*.py", "*.toml", "*.dbc", "py.typed")
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
@@ -76,7 +87,7 @@ def build_fmu(identifier: str, module_text: str, out_path: Path, packages: Seque
         script_dir = Path(tmp) / "script"
         script_dir.mkdir()
         script = script_dir / f"{identifier}.py"
-        script.write_text(module_text)
+        script.write_text(module_text + _EPILOGUE)
         staged = _stage(packages, Path(tmp) / "packages")
         path_before = list(sys.path)
         try:
