@@ -47,7 +47,13 @@ def child_env() -> dict[str, str]:
 class Child:
     """A subprocess whose stdout lines are read by a thread, so reads can time out."""
 
-    def __init__(self, argv: Sequence[str], cwd: Path | None = None) -> None:
+    def __init__(
+        self,
+        argv: Sequence[str],
+        cwd: Path | None = None,
+        env: dict[str, str] | None = None,
+        pass_fds: Sequence[int] = (),
+    ) -> None:
         self.argv = list(argv)
         self.proc = subprocess.Popen(
             self.argv,
@@ -55,8 +61,9 @@ class Child:
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
-            env=child_env(),
+            env={**child_env(), **(env or {})},
             cwd=cwd,
+            pass_fds=tuple(pass_fds),
         )
         self.lines: queue.Queue[str | None] = queue.Queue()
         self.seen: list[str] = []
@@ -112,11 +119,17 @@ class Child:
 
 @pytest.fixture
 def spawn() -> Iterator[Callable[..., Child]]:
-    """Start child processes (``spawn(argv)``); any still running at teardown is killed."""
+    """Start child processes (``spawn(argv, cwd=, env=, pass_fds=)``; ``env`` adds to the
+    test's environment); any still running at teardown is killed."""
     children: list[Child] = []
 
-    def _spawn(argv: Sequence[str], cwd: Path | None = None) -> Child:
-        child = Child(argv, cwd=cwd)
+    def _spawn(
+        argv: Sequence[str],
+        cwd: Path | None = None,
+        env: dict[str, str] | None = None,
+        pass_fds: Sequence[int] = (),
+    ) -> Child:
+        child = Child(argv, cwd=cwd, env=env, pass_fds=pass_fds)
         children.append(child)
         return child
 

@@ -28,7 +28,9 @@ from protocol.bus import bus_report, make_run_mesh
 from protocol.errors import BusError, ConfigError
 from protocol.interfaces.zenoh import mesh as mesh_mod
 from protocol.interfaces.zenoh.bus import ZenohBus
+from protocol.interfaces.zenoh.config import Auth, build_config
 from protocol.interfaces.zenoh.mesh import RunMesh
+from protocol.interfaces.zenoh.wire import encode_frame, sender_of
 
 from .conftest import Child, child_env, free_loopback_port
 
@@ -43,7 +45,7 @@ UNKNOWN, MARKER = 0x7FF, 0x7F0
 #: batch: send the frames as one batch (``send_batch``), not one by one.
 PARTY = r"""
 import json, sys, can
-from protocol.interfaces.zenoh.wire import encode_frame
+from protocol.interfaces.zenoh.wire import encode_frame, sender_of
 cfg = json.loads(sys.argv[1])
 kw = {"node": cfg["node"]} if cfg.get("node") else {}
 bus = can.Bus(interface="zenoh", channel=cfg["channel"], **kw)
@@ -209,6 +211,139 @@ def test_sender_binding_drops_and_names_foreign_frames_and_acl_stops_forged_keys
     for child in (controller, tool, forger, listener):
         child.write("EXIT")
         assert child.wait() == 0
+
+
+@pytest.mark.parametrize(
+    ("key", "sender"),
+    [
+        ("shield_hil/can/ch/rig/0a1b", ("rig", "0a1b")),
+        ("shield_hil/can/ch/*/0a1b", None),
+        ("shield_hil/can/c$*/rig/0a1b", None),
+        ("shield_hil/can/ch/r$*/0a1b", None),
+        ("shield_hil/can/ch/rig/*", None),
+        ("shield_hil/can/ch/rig/$*1b", None),
+        ("shield_hil/can/ch/**", None),
+        ("shield_hil/can/ch/rig/0a1b/x", None),
+        ("shield_hil/can/ch/rig", None),
+        ("shield_hil/can/chx/rig/0a1b", None),
+        ("shield_hil/can/ch/rig/0a1b\n", None),
+    ],
+)
+def test_only_a_literal_sender_key_of_the_channel_names_a_sender(
+    key: str, sender: tuple[str, str] | None
+) -> None:
+    assert sender_of(key, "ch") == sender
+
+
+#: A node the bench started (its credential from the pipe): prints READY <user> <zid>, receives
+#: until a MARKER frame comes, prints GOT {ids, foreign, sources} and waits for a line.
+NODE = r"""
+import json, sys, can
+bus = can.Bus(interface="zenoh", channel=sys.argv[1])
+print("READY", bus.user, bus.zid, flush=True)
+ids = []
+while not ids or ids[-1] != 0x7F0:
+    msg = bus.recv(60.0)
+    assert msg is not None, ids
+    ids.append(msg.arbitration_id)
+doc = {"ids": ids, "foreign": bus.foreign_frames(), "sources": bus.foreign_sources()}
+print("GOT", json.dumps(doc), flush=True)
+sys.stdin.readline()
+bus.shutdown()
+"""
+
+#: Every message a roster node owns, and its owner.
+OWNED = {"ThrustCmd": "controller", "BenchSync": "bench", "RigFeedback": "rig"}
+
+
+def _forged_keys(channel: str, owner: str, zid: str) -> dict[str, str]:
+    """The keys a session holding the tool credential (session ``zid``) tries, to pass for
+    ``owner``: every form a subscriber of the channel would match, and two it would not."""
+    base = f"shield_hil/can/{channel}"
+    return {
+        "role *": f"{base}/*/{zid}",
+        "channel $*": f"shield_hil/can/{channel[:-2]}$*/{owner}/{zid}",
+        "role $*": f"{base}/{owner[:-2]}$*/{zid}",
+        "channel **": f"{base}/**",
+        "prefix **": "shield_hil/can/**",
+        "all **": "**",
+        "own role, zid *": f"{base}/tool/*",
+        "own role, extra chunk": f"{base}/tool/{zid}/{owner}",
+        "own role, not its zid": f"{base}/tool/{'0' * 31}1",  # source_info says who it is
+        "own key": f"{base}/tool/{zid}",
+        "no role": f"{base}/{zid}",
+        # never delivered to anyone: refused by the hub's access control, or another channel
+        "another role": f"{base}/{owner}/{zid}",
+        "another channel": f"shield_hil/can/{channel}x/{owner}/{zid}",
+    }
+
+
+#: forms that reach no session but the hub (its access control passes on only plain role keys)
+HUB_ONLY = {"role *", "channel $*", "role $*", "channel **", "prefix **", "all **"}
+HUB_ONLY |= {"own role, extra chunk", "no role"}
+#: forms the hub passes on: the role chunk is the tool's own, every node drops them itself
+PASSED_ON = {"own role, zid *", "own role, not its zid", "own key"}
+
+
+def test_a_session_sends_only_on_its_own_literal_key(
+    run_mesh: RunMesh,
+    hub: ZenohBus,
+    channel: str,
+    spawn: Callable[..., Child],
+    python: str,
+) -> None:
+    """A raw zenoh session with the tool credential forges every owned message under every key
+    form: nothing reaches the hub's or a node's receive queue; each frame is counted and named
+    by the key it came on (or the tool's session) by everyone who saw it."""
+    env, fd = run_mesh.child_secret("rig")
+    try:
+        rig = spawn([python, "-c", NODE, channel], env=env, pass_fds=(fd,))
+        assert rig.expect("READY").split()[1] == "rig"
+    finally:
+        os.close(fd)
+    found = mesh_mod.load(channel)
+    assert found is not None
+    cfg = build_config(
+        mode="client",
+        listen=[],
+        connect=[found.endpoint],
+        config_path=None,
+        auth=Auth(found.tool.user, found.tool.password),
+    )
+    keys: dict[tuple[str, str], str] = {}
+    with zenoh.open(cfg) as tool:
+        zid = str(tool.zid())
+        me = tool.declare_publisher(f"shield_hil/can/{channel}/tool/{zid}")
+        for message, owner in OWNED.items():
+            frame = can.Message(arbitration_id=DB.frame_id(message), is_extended_id=False)
+            payload = encode_frame(frame, 0.0)
+            for form, key in _forged_keys(channel, owner, zid).items():
+                keys[message, form] = key
+                info = zenoh.SourceInfo(me.id, 1) if form == "own role, not its zid" else None
+                tool.put(key, payload, source_info=info)
+        me.put(encode_frame(can.Message(arbitration_id=MARKER, is_extended_id=False), 0.0))
+        got = _until_markers(hub, 1)
+        node = json.loads(rig.expect("GOT").split(" ", 1)[1])
+    assert [m.arbitration_id for m in got] == [MARKER]  # nothing forged reached the hub's queue
+    assert node["ids"] == [MARKER]  # nor the rig's
+    for seen, forms, where in (
+        (hub.foreign_frames(), HUB_ONLY | PASSED_ON, hub.foreign_sources()),
+        (node["foreign"], PASSED_ON, node["sources"]),
+    ):
+        assert seen == {message: len(forms) for message in OWNED}, (forms, seen)
+        for message in OWNED:
+            named = set(where[message])
+            for form in forms:
+                key = keys[message, form]
+                name = {
+                    "own key": f"tool/{zid}",
+                    "own role, not its zid": f"{key} from {zid}",
+                }.get(form, key)
+                assert name in named, (message, form, named)
+    report = bus_report(hub)
+    assert report["foreign_frames"] == hub.foreign_frames()
+    rig.write("EXIT")
+    assert rig.wait() == 0
 
 
 def test_a_node_started_by_the_bench_reads_its_credential_from_a_pipe(

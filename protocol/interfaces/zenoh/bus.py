@@ -182,7 +182,9 @@ class ZenohBus(can.BusABC):
         self._session, self.mode = opener.open(connect, listen, mode_name)
         self.user = opener.user
         self.listen_endpoints, self.connect_endpoints = opener.listen, opener.connect
-        binding = None if opener.owners is None else SenderBinding(opener.owners)
+        owners = opener.owners
+        nodes = None if owners is None else {n for n, _ in owners.values()} | mesh_mod.USERS
+        binding = SenderBinding(name, owners or {}, nodes)
         self._made_mesh = opener.made_mesh
         self.zid = str(self._session.zid())
         # the receive queue with its sender check, and who else is on the channel
@@ -247,11 +249,13 @@ class ZenohBus(can.BusABC):
         return self._presence.wait_for_peers(count, timeout_s)
 
     def foreign_frames(self) -> dict[str, int]:
-        """Frames dropped because another node than the id's owner sent them, per message."""
+        """Frames dropped because their key was not their sender's own (a wildcard chunk,
+        another role or channel) or another node than the id's owner sent them, per message."""
         return self._rx.foreign_frames()
 
     def foreign_sources(self) -> dict[str, list[str]]:
-        """Per message, the sessions (``node/zid``) that sent foreign frames."""
+        """Per message, the sessions (``node/zid``, or the foreign key) that sent foreign
+        frames."""
         return self._rx.foreign_sources()
 
     def shed_frames(self) -> int:

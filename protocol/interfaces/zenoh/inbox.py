@@ -2,11 +2,11 @@
 what waits for ``recv``.
 
 A sample from zenoh (one frame, or a batch of one sender's frames) is checked against the sender
-binding (a frame on an owned id sent by another node is refused and counted,
-:mod:`~protocol.interfaces.zenoh.binding`) and put in a bounded queue; beyond ``size`` samples
-a new one is shed and its frames counted, never blocking zenoh's thread. Payloads are decoded
-only when ``recv`` takes them; a malformed one is dropped with a warning. Thread-safe: zenoh
-delivers from its own threads; one thread receives.
+binding (a sample on any key but a sender's own literal one, or a frame on an owned id sent by
+another node, is refused and counted, :mod:`~protocol.interfaces.zenoh.binding`) and put in a
+bounded queue; beyond ``size`` samples a new one is shed and its frames counted, never blocking
+zenoh's thread. Payloads are decoded only when ``recv`` takes them; a malformed one is dropped
+with a warning. Thread-safe: zenoh delivers from its own threads; one thread receives.
 
 The queue is a :class:`queue.SimpleQueue` (C, no condition variable in Python): the hand-over
 from zenoh's thread to the receiving one is a single lock release.
@@ -24,7 +24,7 @@ import zenoh
 
 from protocol.errors import BusError
 from protocol.interfaces.zenoh.binding import SenderBinding
-from protocol.interfaces.zenoh.wire import decode_frames, frame_ids, is_batch, sender_of
+from protocol.interfaces.zenoh.wire import decode_frames, frame_ids, is_batch
 
 LOG = logging.getLogger(__name__)
 
@@ -34,7 +34,7 @@ class Inbox:
 
     :param size: samples held at most (``rx_queue_size``; a sample is one frame or a batch).
     :param channel: the bus's channel (names the sender in a key, stamps decoded frames).
-    :param binding: who may send which id (``None``: everyone).
+    :param binding: who may send on which key and which id (``None``: anyone, anything).
     :param key: the bus's key, to name it in a warning.
     """
 
@@ -67,21 +67,32 @@ class Inbox:
             self._shed += item[1] if isinstance(item, bytes) and is_batch(item) else 1
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        """Frames from zenoh: refused when their sender does not own their id, else queued."""
+        """Frames from zenoh: refused when their key is not a sender's own or their sender does
+        not own their id, else queued."""
         payload = sample.payload.to_bytes()
-        if self._binding is not None:
-            ids = frame_ids(payload)
-            if ids is not None:
-                node, zid = sender_of(str(sample.key_expr), self.channel)
-                accept = self._binding.accept
-                verdicts = [accept(ident, ext, node, zid) for ident, ext in ids]
-                if not all(verdicts):
-                    if len(verdicts) > 1 and any(verdicts):  # keep the owned frames of a batch
-                        kept = decode_frames(payload, self.channel)
-                        for msg, ok in zip(kept, verdicts, strict=True):
-                            if ok:
-                                self.put(msg)
-                    return
+        binding = self._binding
+        if binding is None:
+            self.put(payload)
+            return
+        key = str(sample.key_expr)
+        info = sample.source_info
+        source_zid = None if info is None else str(info.source_id.zid)
+        ids = frame_ids(payload)
+        sender = binding.sender(key, source_zid)
+        if sender is None:
+            binding.refuse(ids, key, source_zid)
+            return
+        if ids is not None:
+            node, zid = sender
+            accept = binding.accept
+            verdicts = [accept(ident, ext, node, zid) for ident, ext in ids]
+            if not all(verdicts):
+                if len(verdicts) > 1 and any(verdicts):  # keep the owned frames of a batch
+                    kept = decode_frames(payload, self.channel)
+                    for msg, ok in zip(kept, verdicts, strict=True):
+                        if ok:
+                            self.put(msg)
+                return
         self.put(payload)
 
     def get(self, timeout: float | None) -> can.Message | None:
@@ -114,9 +125,11 @@ class Inbox:
             return self._shed
 
     def foreign_frames(self) -> dict[str, int]:
-        """Frames refused because another node than the id's owner sent them, per message."""
+        """Frames refused because their key was not their sender's or another node than the id's
+        owner sent them, per message."""
         return {} if self._binding is None else self._binding.counts()
 
     def foreign_sources(self) -> dict[str, list[str]]:
-        """Per message, the sessions (``node/zid``) that sent foreign frames."""
+        """Per message, the sessions (``node/zid``, or the foreign key) that sent foreign
+        frames."""
         return {} if self._binding is None else self._binding.sources()

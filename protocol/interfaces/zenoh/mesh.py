@@ -41,6 +41,8 @@ from protocol.interfaces.zenoh.wire import KEY_PREFIX
 SECRET_FD_ENV: Final = "SHIELD_HIL_ZENOH_SECRET_FD"
 TOOL_USER: Final = "tool"
 HUB_USER: Final = "bench"
+#: the users of every bench mesh besides its roster's nodes
+USERS: Final = frozenset({HUB_USER, TOOL_USER})
 
 
 @dataclass(frozen=True)
@@ -234,14 +236,57 @@ def new_password() -> str:
     return secrets.token_urlsafe(24)
 
 
+#: zenoh messages that are not frames: declarations, queries, replies, liveliness
+_CONTROL_MESSAGES: Final = (
+    "declare_subscriber",
+    "declare_queryable",
+    "query",
+    "reply",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+)
+
+
 def access_control(channel: str, users: Sequence[str]) -> dict[str, Any]:
-    """The hub's ACL: only the session authenticated as ``u`` may publish frames under
-    ``shield_hil/can/<channel>/<u>/**``."""
+    """The hub's ACL (everything it does not allow is refused):
+
+    - declarations, queries, replies and liveliness: every user, any key;
+    - frames *into* the hub: any key, except that the session authenticated as ``u`` may not
+      put under another user's ``shield_hil/can/<channel>/<o>``, ``.../<o>/**`` (refused at
+      the door: never routed, so never counted by anyone);
+    - frames *out of* the hub to the other sessions: only keys ``.../<u>/<one chunk>`` of a
+      user ``u``. A key with a wildcard (or any other) channel or role chunk, more chunks, or
+      another channel reaches nobody but the hub's own bus, whose sender binding counts it.
+    """
     base = f"{KEY_PREFIX}/{channel}"
     return {
         "enabled": True,
-        "default_permission": "allow",
+        "default_permission": "deny",
         "rules": [
+            {
+                "id": "control",
+                "messages": list(_CONTROL_MESSAGES),
+                "flows": ["ingress", "egress"],
+                "permission": "allow",
+                "key_exprs": ["**"],
+            },
+            {
+                "id": "frames_in",
+                "messages": ["put"],
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": ["**"],
+            },
+            {
+                "id": "frames_out",
+                "messages": ["put"],
+                "flows": ["egress"],
+                "permission": "allow",
+                "key_exprs": [f"{base}/{u}/*" for u in users],
+            },
+        ]
+        + [
             {
                 "id": f"frames_of_{u}",
                 "messages": ["put", "delete"],
@@ -251,8 +296,16 @@ def access_control(channel: str, users: Sequence[str]) -> dict[str, Any]:
             }
             for u in users
         ],
-        "subjects": [{"id": f"not_{u}", "usernames": [o for o in users if o != u]} for u in users],
+        "subjects": [{"id": "anyone", "usernames": list(users)}]
+        + [{"id": f"not_{u}", "usernames": [o for o in users if o != u]} for u in users],
         "policies": [
+            {
+                "id": "everyone",
+                "rules": ["control", "frames_in", "frames_out"],
+                "subjects": ["anyone"],
+            }
+        ]
+        + [
             {"id": f"only_{u}", "rules": [f"frames_of_{u}"], "subjects": [f"not_{u}"]}
             for u in users
         ],

@@ -2,10 +2,12 @@
 
 Keys: a bus publishes its frames on ``shield_hil/can/<channel>/<node>/<zid>`` and subscribes to
 ``shield_hil/can/<channel>/**``. On a mesh the bench made, the hub's access control lets only the
-session authenticated as ``<node>`` publish under ``.../<node>/**``, so the receiver learns the
-sender from the key (see ``binding.py``). The payload is one frame (:func:`encode_frame`,
-version 1) or several frames of one sender in send order (:func:`encode_frames`, version 2: the
-frames a node sends in answer to one frame go out as one zenoh sample).
+session authenticated as ``<node>`` publish under ``.../<node>/**`` and passes on to the other
+sessions only keys of one plain role chunk, so the receiver learns the sender from the key
+(:func:`sender_of`; any other key is foreign, see ``binding.py``). The payload is one frame
+(:func:`encode_frame`, version 1) or several frames of one sender in send order
+(:func:`encode_frames`, version 2: the frames a node sends in answer to one frame go out as one
+zenoh sample).
 """
 
 from __future__ import annotations
@@ -49,11 +51,17 @@ def sender_key(channel: str, node: str, zid: str) -> str:
     return f"{KEY_PREFIX}/{channel}/{node}/{zid}"
 
 
-def sender_of(key: str, channel: str) -> tuple[str, str]:
-    """``(node, zid)`` from a frame key of ``channel`` (``("?", "?")`` for a foreign layout)."""
-    rest = key[len(KEY_PREFIX) + len(channel) + 2 :]
-    node, _, zid = rest.partition("/")
-    return (node or "?", zid or "?")
+def sender_of(key: str, channel: str) -> tuple[str, str] | None:
+    """``(node, zid)`` when ``key`` is literally a sender key of ``channel``
+    (``shield_hil/can/<channel>/<node>/<zid>``, both names plain chunks); None for anything
+    else: a wildcard chunk (``*``, ``$*``, ``**``), another channel, more or fewer chunks."""
+    prefix = f"{KEY_PREFIX}/{channel}/"
+    if not key.startswith(prefix):
+        return None
+    node, sep, zid = key[len(prefix) :].partition("/")
+    if not sep or not NAME_RE.fullmatch(node) or not NAME_RE.fullmatch(zid):
+        return None
+    return node, zid
 
 
 def _flags(msg: can.Message) -> int:
