@@ -468,6 +468,76 @@ def test_another_os_user_cannot_read_the_descriptor_join_or_inject(
     assert marker.wait() == 0
 
 
+#: The victim: opens the channel's mesh twice (hub and client), sends a frame from one to the
+#: other, prints RESULT {mode, runtime directory, frame id}.
+VICTIM = r"""
+import json, os, sys, can
+from protocol.interfaces.zenoh import mesh as mesh_mod
+with can.Bus(interface="zenoh", channel=sys.argv[1]) as hub, \
+        can.Bus(interface="zenoh", channel=sys.argv[1]) as client:
+    client.send(can.Message(arbitration_id=0x123, is_extended_id=False))
+    msg = hub.recv(30.0)
+    used = mesh_mod.runtime_dir()
+    out = {"modes": [hub.mode, client.mode], "dir": str(used), "uid": used.stat().st_uid,
+           "mode": used.stat().st_mode & 0o777, "id": None if msg is None else msg.arbitration_id}
+print("RESULT", json.dumps(out), flush=True)
+"""
+
+
+def _as_user(user: pwd.struct_passwd, *argv: str) -> None:
+    subprocess.run(["runuser", "-u", user.pw_name, "--", *argv], check=True, timeout=30)
+
+
+@pytest.mark.parametrize("home", ["private", "squatted"])
+def test_another_user_who_makes_the_runtime_directory_first_never_blocks_a_run(
+    other_user: pwd.struct_passwd, channel: str, python: str, home: str
+) -> None:
+    """Without ``XDG_RUNTIME_DIR``, another user makes the predictable ``<tmp>/shield_hil-<uid>``
+    first (a directory of theirs; with a squatted home also a link, and the home's cache
+    folder). The victim's buses still meet: in their private home folder, or else in a fresh
+    private directory of the process, with one warning line."""
+    shared = Path(tempfile.mkdtemp(prefix="shx-tmp-"))  # a second /tmp: root's, sticky, 1777
+    try:
+        shared.chmod(0o1777)
+        predictable = shared / f"shield_hil-{os.getuid()}"
+        if home == "private":
+            _as_user(other_user, "mkdir", "-m", "700", str(predictable))
+            home_dir = shared / "home-of-the-victim"
+            home_dir.mkdir(mode=0o700)
+        else:
+            _as_user(other_user, "mkdir", "-m", "777", str(shared / "theirs"))
+            _as_user(other_user, "ln", "-s", str(shared / "theirs"), str(predictable))
+            home_dir = shared / "shared-home"  # a home another user owns (HOME=/tmp, say)
+            _as_user(other_user, "mkdir", "-m", "777", str(home_dir))
+            _as_user(other_user, "mkdir", "-p", "-m", "777", str(home_dir / ".cache/shield_hil"))
+        env = {k: v for k, v in child_env().items() if not k.startswith("XDG_")}
+        env.update(TMPDIR=str(shared), HOME=str(home_dir))
+        done = subprocess.run(
+            [python, "-c", VICTIM, channel],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env=env,
+        )
+        assert done.returncode == 0, done.stderr
+        out = json.loads(done.stdout.split("RESULT ", 1)[1])
+        assert out["modes"] == ["router", "client"] and out["id"] == 0x123
+        used = Path(out["dir"])
+        assert (out["uid"], out["mode"]) == (os.getuid(), 0o700)
+        if home == "private":
+            assert used == home_dir / ".cache" / "shield_hil" / "run"
+            assert done.stderr.strip() == ""
+        else:
+            assert used.parent == shared and used.name.startswith(f"shield_hil-{os.getuid()}-")
+            assert not used.exists()  # removed at exit
+            lines = done.stderr.strip().splitlines()
+            assert len(lines) == 1 and "zenoh runtime directory" in lines[0], done.stderr
+            assert str(predictable) in lines[0] and str(home_dir) in lines[0]
+            assert not any((shared / "theirs").iterdir())  # nothing of ours in theirs
+    finally:
+        shutil.rmtree(shared, ignore_errors=True)
+
+
 def test_addresses_learned_from_peers_are_never_dialled(channel: str) -> None:
     """A credentialed peer that listens on 127.0.0.2 and gossips: nobody of ours dials it."""
     rogue_port = free_loopback_port()

@@ -21,9 +21,11 @@ Without a bench, the first bus to open a channel makes an ad-hoc mesh (tool cred
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import fcntl
 import json
+import logging
 import os
 import secrets
 import socket
@@ -36,6 +38,8 @@ from typing import Any, Final
 
 from protocol.errors import BusError, ConfigError
 from protocol.interfaces.zenoh.wire import KEY_PREFIX
+
+LOG = logging.getLogger(__name__)
 
 #: environment variable naming the inherited pipe fd that carries a node's credential
 SECRET_FD_ENV: Final = "SHIELD_HIL_ZENOH_SECRET_FD"
@@ -110,28 +114,101 @@ class NodeSecret:
 
 
 _HUBS: dict[str, Hub] = {}  # channel -> the hub this process holds
+_FALLBACK: Path | None = None  # the private runtime directory of this process, once made
 _NODE_SECRETS: dict[str, NodeSecret] = {}
 _fd_read = False
 
 
 def runtime_dir() -> Path:
-    """The per-user runtime directory (``$XDG_RUNTIME_DIR/shield_hil``, else
-    ``<tmp>/shield_hil-<uid>``), created 0700; refused if another user owns it or it is open."""
+    """The per-user runtime directory: the first of these that is private (a directory of this
+    user, not a link, mode 0700, under directories no other user can rename it out of):
+
+    1. ``$XDG_RUNTIME_DIR/shield_hil``, when that variable names such a directory;
+    2. ``$XDG_CACHE_HOME/shield_hil/run`` (default ``~/.cache/shield_hil/run``, when the home
+       exists);
+    3. ``<tmp>/shield_hil-<uid>``;
+    4. else (another user made those first, or there is no home): a fresh private directory of
+       this process (:func:`tempfile.mkdtemp`), with one warning line. The run works; only tools
+       of this user in other processes do not find its mesh.
+
+    Each is created (mode 0700) if missing.
+    """
+    global _FALLBACK
+    if _FALLBACK is not None:
+        return _FALLBACK
+    refused: list[str] = []
+    for path in _candidates():
+        why = _make_private(path)
+        if why is None:
+            return path
+        refused.append(why)
+    _FALLBACK = Path(tempfile.mkdtemp(prefix=f"shield_hil-{os.getuid()}-"))
+    atexit.register(_remove_fallback, _FALLBACK)
+    LOG.warning(
+        "zenoh runtime directory: %s; using %s for this process (other processes of this "
+        "user will not find its mesh)",
+        "; ".join(refused),
+        _FALLBACK,
+    )
+    return _FALLBACK
+
+
+def _candidates() -> list[Path]:
+    out: list[Path] = []
     base = os.environ.get("XDG_RUNTIME_DIR", "")
+    if os.path.isabs(base) and _private_dir(Path(base)):
+        out.append(Path(base) / "shield_hil")
+    cache = os.environ.get("XDG_CACHE_HOME", "")
+    if not os.path.isabs(cache):
+        home = os.path.expanduser("~")
+        cache = os.path.join(home, ".cache") if os.path.isabs(home) and os.path.isdir(home) else ""
+    if cache:
+        out.append(Path(cache) / "shield_hil" / "run")
+    out.append(Path(tempfile.gettempdir()) / f"shield_hil-{os.getuid()}")
+    return out
+
+
+def _private_dir(path: Path) -> bool:
+    """``path`` is a directory (not a link) of this user with mode 0700."""
+    try:
+        info = os.lstat(path)
+    except OSError:
+        return False
+    return stat.S_ISDIR(info.st_mode) and info.st_uid == os.getuid() and not info.st_mode & 0o077
+
+
+def _make_private(path: Path) -> str | None:
+    """Make ``path`` (0700) if missing; None if it is private, else why it is not (one
+    phrase)."""
     uid = os.getuid()
-    if base and os.path.isdir(base) and os.stat(base).st_uid == uid:
-        path = Path(base) / "shield_hil"
-    else:
-        path = Path(tempfile.gettempdir()) / f"shield_hil-{uid}"
-    with contextlib.suppress(FileExistsError):
-        path.mkdir(mode=0o700)
-    info = os.lstat(path)
+    try:
+        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        with contextlib.suppress(FileExistsError):
+            path.mkdir(mode=0o700)
+        info = os.lstat(path)
+    except OSError as exc:
+        return f"cannot make {path} ({exc.strerror or exc})"
     if not stat.S_ISDIR(info.st_mode) or info.st_uid != uid or info.st_mode & 0o077:
-        raise BusError(
-            f"runtime directory {path} must be a directory of uid {uid} with mode "
-            f"0700 (found mode {stat.S_IMODE(info.st_mode):o}, uid {info.st_uid})"
+        kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a directory"
+        return (
+            f"{path} is {kind} of uid {info.st_uid} with mode "
+            f"{stat.S_IMODE(info.st_mode):o} (needs uid {uid}, mode 700)"
         )
-    return path
+    real = Path(os.path.realpath(path.parent))
+    for parent in (real, *real.parents):
+        try:
+            pinfo = os.stat(parent)
+        except OSError as exc:
+            return f"cannot check {parent} ({exc.strerror or exc})"
+        shared = pinfo.st_mode & 0o022 and not pinfo.st_mode & stat.S_ISVTX
+        if pinfo.st_uid not in (0, uid) or shared:
+            return f"{path} lies in {parent}, which uid {pinfo.st_uid} or others may change"
+    return None
+
+
+def _remove_fallback(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        path.rmdir()  # only when empty: a live descriptor is never removed here
 
 
 def descriptor_path(channel: str) -> Path:
