@@ -23,6 +23,11 @@ bus). The table is the ``[faults.bus]`` of a scenario::
     babble_after_frames = 100
     crash_after_frames = 300      # the node's process dies (SIGKILL) when it sends this frame
 
+A babbling node floods from its own bus: on a zenoh mesh its garbage goes out from its own
+session on its own key, so garbage under an id the node owns (a babbling controller's ThrustCmd)
+reaches every receiver's E2E check and is counted there (CrcErrors), while garbage under another
+node's id is dropped before that by every receiver's sender binding and counted as foreign.
+
 Every decision comes from a ``numpy`` generator per message seeded by ``(seed, node, id)``, so a
 lockstep run with the same seed injects the same faults into the same frames. What was injected
 is counted in :attr:`counts`.

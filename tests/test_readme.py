@@ -7,6 +7,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 TEST_SENTENCE = "Set up and run the tests"
+#: what CI runs after README's test command: the HIL suite on the zenoh bus, as README shows it
+ZENOH_HIL = "CI=1 python3 -m pytest tests/hil --hil-bus zenoh"
 
 
 def readme_test_command(readme: str) -> str:
@@ -32,10 +34,15 @@ def ci_commands(script: str) -> list[str]:
 
 
 def test_ci_runs_exactly_readmes_test_command() -> None:
-    command = readme_test_command((REPO / "README.md").read_text())
+    """`.ci/run` runs README's test command, then only README's zenoh HIL command."""
+    readme = (REPO / "README.md").read_text()
+    command = readme_test_command(readme)
     commands = ci_commands((REPO / ".ci" / "run").read_text())
     assert commands, ".ci/run runs nothing"
-    assert commands[-1] == command, f".ci/run ends with {commands[-1]!r}, README says {command!r}"
+    assert command in commands, f".ci/run does not run README's {command!r}: {commands}"
+    after = commands[commands.index(command) + 1 :]
+    assert after == [ZENOH_HIL], f".ci/run runs {after!r} after README's test command"
+    assert re.search(rf"^{re.escape(ZENOH_HIL)}\s", readme, re.M), f"README lacks {ZENOH_HIL!r}"
 
 
 def test_ci_installs_with_the_constraints_file() -> None:

@@ -104,11 +104,16 @@ def test_replayed_commands_are_dropped_and_change_nothing(hil, paper_runs) -> No
 
 
 def test_a_babbling_node_is_counted_and_does_not_move_the_plant(hil) -> None:
+    """The controller's own bus babbles: garbage ThrustCmd from the controller's session, on its
+    key, under its id, so it passes every sender check of every bus and reaches the rig's E2E
+    receiver, which counts it and lets none of it move the plant. (Garbage under an id the
+    babbling node does not own never gets that far on a zenoh mesh: every receiver's sender
+    binding drops it as foreign, see docs/zenoh-bus.md.)"""
     babble = {
         "bus": {
             "node": [
                 {
-                    "node": "bench",
+                    "node": "controller",
                     "babble_message": "ThrustCmd",
                     "babble_rate_hz": 500.0,
                     "babble_after_frames": 40,
@@ -117,9 +122,16 @@ def test_a_babbling_node_is_counted_and_does_not_move_the_plant(hil) -> None:
         }
     }
     run = hil.run("exp1", controller="lugre-tuned", faults=babble, record_rrd=False)
+    thrust = codec.load().frame_id("ThrustCmd")
+    rx = codec.Receiver(names=["ThrustCmd"])  # the bench's can.log, checked as the rig does
+    commands = [m for m in run.frames() if m.arbitration_id == thrust]
+    babbled = len(commands) - sum(rx.accept(m) is not None for m in commands)
     hb = run.decoded("Heartbeat_Rig")[-1]
-    assert hb["CrcErrors"] + hb["CounterErrors"] + hb["RejectedFrames"] > 100, hb
+    caught = hb["CrcErrors"] + hb["CounterErrors"] + hb["RejectedFrames"]
+    print(f"{babbled} ThrustCmd babbled, {caught} counted by the rig ({hb})")
+    assert 100 < caught <= babbled, (hb, babbled)  # the rig counted the babble it received
     assert run.verdict == "pass", run.failures  # garbage never reached the plant
+    assert run.summary["security"]["foreign_frames"] == {}  # the controller's own key and id
 
 
 def test_a_silent_controller_sends_the_rig_to_safe_stop_within_3_periods(hil) -> None:
