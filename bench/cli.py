@@ -111,9 +111,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_run(args: argparse.Namespace) -> int:
-    from bench.fault_tables import load_faults_file
-    from bench.runner import RunOptions, run_scenario
-    from bench.scenario import load_scenario, with_faults
+    from bench.run.runner import RunOptions, run_scenario
+    from bench.scenario.fault_tables import load_faults_file
+    from bench.scenario.load import load_scenario, with_faults
 
     _check_run_args(args)
     scenario = load_scenario(args.scenario)
@@ -157,7 +157,7 @@ def _do_run(args: argparse.Namespace) -> int:
     )
     print(f"folder: {result.folder}")
     if not args.no_report:
-        from bench.report import write_report_safely
+        from bench.report.run_report import write_report_safely
 
         write_report_safely(result.folder)
     return result.exit_code
@@ -187,7 +187,7 @@ def _add_scenarios(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_scenarios(args: argparse.Namespace) -> int:
-    from bench.scenario import builtin_names, load_scenario
+    from bench.scenario.load import builtin_names, load_scenario
 
     for name in builtin_names():
         print(f"{name:8s} {load_scenario(name).description}")
@@ -195,7 +195,7 @@ def _do_scenarios(args: argparse.Namespace) -> int:
 
 
 def _add_campaign(sub: argparse._SubParsersAction) -> None:
-    from bench.campaign import add_arguments
+    from bench.campaign.command import add_arguments
 
     p = sub.add_parser(
         "campaign",
@@ -210,7 +210,7 @@ def _add_campaign(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_campaign(args: argparse.Namespace) -> int:
-    from bench.campaign import main as campaign_main
+    from bench.campaign.command import main as campaign_main
 
     return campaign_main(args)
 
@@ -281,13 +281,13 @@ def _node_log_options(rest: list[str], level: str | None) -> list[str]:
 
 
 def _version() -> str:
-    from bench.provenance import package_version
+    from bench.record.provenance import package_version
 
     return f"bench (shield-hil) {package_version()}"
 
 
 def build_parser() -> OneLineParser:
-    from bench import runs
+    from bench.record import runs
 
     parser = OneLineParser(prog="bench", description=DESCRIPTION, epilog=EPILOG)
     parser.add_argument("--version", action="version", version=_version())
@@ -299,7 +299,9 @@ def build_parser() -> OneLineParser:
     _add_campaign(sub)
     _add_node(sub, "rig", "rig_emulator", "rig emulator")
     _add_node(sub, "controller", "controller", "controller")
-    from bench import compare, export, report, reproduce
+    from bench.record import export
+    from bench.report import compare, reproduce
+    from bench.report import run_report as report
 
     for module in (export, report, compare, reproduce):
         module.add_cli(sub)

@@ -32,8 +32,8 @@ from typing import Any
 import can
 import pytest
 
-from bench.runner import RunOptions, RunResult, run_scenario
-from bench.scenario import Expect, Scenario, load_scenario, with_faults
+from bench.run.runner import RunOptions, RunResult, run_scenario
+from bench.scenario.load import Expect, Scenario, load_scenario, with_faults
 from protocol import codec
 from protocol.bus import is_real_interface, parse_bus_spec
 
@@ -276,7 +276,7 @@ class NodeUnderTest:
 def _node_fixture(
     request: pytest.FixtureRequest, tmp_path: Path, module: str, args: list[str]
 ) -> Any:
-    from bench.nodes import ProcessNode, python_module
+    from bench.run.nodes import ProcessNode, python_module
 
     bus = request.config.getoption("--hil-bus")
     if parse_bus_spec(bus).interface == "virtual":  # a node of its own needs a real bus

@@ -54,9 +54,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench import recorder as recorder_mod
-from bench.runner import RunOptions, run_scenario
-from bench.scenario import Scenario, load_scenario
+from bench.record import recorder as recorder_mod
+from bench.run.runner import RunOptions, run_scenario
+from bench.scenario.load import Scenario, load_scenario
 
 TARGET_RTF_ZENOH = 100.0
 TARGET_RTF_VIRTUAL = 1000.0

@@ -6,9 +6,9 @@ Method (every figure beside a baseline measured in this same run):
 - the cells: a short lab-rig scenario (``--duration-s`` of simulated time, lockstep, virtual
   bus, no rerun recording) x the ``pid`` and ``lugre`` controllers x seeds, ``--cells`` in all;
 - baseline, a plain loop: the same cells one after another in this process, each through the
-  same worker function (:func:`bench.campaign_cell.run_cell`: one ``bench run`` subprocess,
+  same worker function (:func:`bench.campaign.cell.run_cell`: one ``bench run`` subprocess,
   its run folder zipped), no Dask;
-- the engine: ``bench campaign``'s :func:`bench.campaign.run_campaign` on a fresh
+- the engine: ``bench campaign``'s :func:`bench.campaign.command.run_campaign` on a fresh
   ``LocalCluster`` of 1 and then 2 workers, wall time from the call to the last file written
   (cluster start, every cell, unpacking, results.parquet/csv, junit.xml, report.html);
 - the engine's overhead: engine with 1 worker against the loop, in total and per cell, split
@@ -67,10 +67,10 @@ def _campaign_file(folder: Path, cells: int, duration_s: float) -> Path:
 
 
 def main() -> int:
-    from bench.campaign import CampaignOptions, run_campaign
-    from bench.campaign_cell import run_cell
-    from bench.campaign_cells import expand
-    from bench.campaign_file import load_campaign
+    from bench.campaign.cell import run_cell
+    from bench.campaign.cells import expand
+    from bench.campaign.command import CampaignOptions, run_campaign
+    from bench.campaign.file import load_campaign
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", type=int, default=8, help="cells per measurement (even)")
@@ -92,8 +92,8 @@ def main() -> int:
 
         from distributed import Client, LocalCluster
 
-        from bench.campaign_report import write_report
-        from bench.campaign_results import write_junit, write_tables
+        from bench.campaign.report import write_report
+        from bench.campaign.results import write_junit, write_tables
 
         walls: dict[str, list[float]] = {k: [] for k in ("loop", "1", "2", "cluster", "results")}
         failed: list[str] = []

@@ -56,7 +56,7 @@ def prepare(out: Path) -> list[Path]:
     """Scenario copies and the three campaign files; returns the campaign files."""
     scen = out / "scenarios"
     scen.mkdir(parents=True, exist_ok=True)
-    builtin = ROOT / "bench" / "scenarios"
+    builtin = ROOT / "bench" / "scenario" / "builtin"
     for name, family in HYDRAULIC.items():
         (scen / f"{name}-hydraulic.toml").write_text(
             _copy(builtin / f"{name}.toml", f"{name}-hydraulic", f"{family}-hydraulic", family)

@@ -161,7 +161,7 @@ def ceiling(
 def bench_run(diag_every: int, tmp: Path) -> float:
     """Real-time factor of a real ``bench run exp1`` over zenoh (three processes, rrd), run as
     ``benchmarks/zenoh_lockstep.py`` runs it."""
-    from bench.scenario import load_scenario
+    from bench.scenario.load import load_scenario
     from benchmarks.zenoh_lockstep import run_once
 
     return float(run_once(load_scenario("exp1"), tmp, "", diag_every)["realtime_factor"])

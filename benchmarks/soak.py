@@ -34,7 +34,7 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.scenario import Scenario, SpeedChange, load_scenario
+from bench.scenario.load import Scenario, SpeedChange, load_scenario
 from rig_emulator.params import load_rig
 
 CYCLE = ((30.0, 0.5), (30.0, 0.1))  # (seconds, mm/s), repeated after exp1's first 30 s

@@ -11,7 +11,7 @@ each ``--diag-every`` N, in two cases measured in this same run, interleaved ``-
   as python-can's ``send`` alone does;
 - ``batched``: the default: a node's answers to the frames it already received leave as one
   sample (``protocol.node.serve``), and so do the bench's frames of a step
-  (``bench.wall_loop.WallClockLoop``): the same frames in the same order.
+  (``bench.run.wall_loop.WallClockLoop``): the same frames in the same order.
 
 Figures: x real time (simulated time over the wall time of the step loop), the step loop's wall
 time per step, the bench process's CPU in the loop per step, the node processes' CPU per step
@@ -37,8 +37,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.runner import RunOptions, run_scenario
-from bench.scenario import Scenario, load_scenario
+from bench.run.runner import RunOptions, run_scenario
+from bench.scenario.load import Scenario, load_scenario
 
 TARGET_RTF = 100.0
 CONTROLLER = "lugre-tuned"

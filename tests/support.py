@@ -195,7 +195,8 @@ def rrd_verifies(folder: Path) -> None:
 FORK_SERVER = r"""
 import json, os, runpy, signal, sys, tempfile, time
 import bench.cli, controller.cli, rig_emulator.cli  # the start-up every request shares
-import bench.report, bench.runner, bench.scenario, controller.node, protocol.bus  # their lazy ones
+import bench.report.run_report, bench.run.runner, bench.scenario.load  # their lazy ones
+import controller.node, protocol.bus
 import rig_emulator.node, rig_emulator.params, rig_emulator.plant_faults
 
 def child(req, out_fd, err_fd):

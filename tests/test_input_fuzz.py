@@ -19,10 +19,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.campaign_file import load_campaign, parse_campaign
-from bench.fault_tables import load_faults_file
-from bench.perturb import apply_factors, parse_factors
-from bench.scenario import load_scenario, parse_scenario
+from bench.campaign.file import load_campaign, parse_campaign
+from bench.scenario.fault_tables import load_faults_file
+from bench.scenario.load import load_scenario, parse_scenario
+from bench.scenario.perturb import apply_factors, parse_factors
 from controller import cli as controller_cli
 from controller.config import load_config, parse_config
 from controller.registry import build_loop
@@ -40,7 +40,7 @@ FUZZ = settings(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 
-SCENARIO = (REPO / "bench" / "scenarios" / "sim3.toml").read_text()
+SCENARIO = (REPO / "bench" / "scenario" / "builtin" / "sim3.toml").read_text()
 RIG = (REPO / "rig_emulator" / "rigs" / "lab.toml").read_text()
 DATASHEET = (REPO / "controller" / "configs" / "lab.toml").read_text()
 RIG_FAULTS = """

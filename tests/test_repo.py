@@ -79,7 +79,7 @@ def test_packages_import_only_what_they_may() -> None:
         ("bench", "from controller import config\n", ["controller.config"]),
         ("bench", "from rig_emulator.cli import main\nfrom controller import cli\n", []),
         ("controller", "from rig_emulator.params import RigParams\n", ["rig_emulator"]),
-        ("protocol", "import bench.runner\n", ["bench"]),
+        ("protocol", "import bench.run.runner\n", ["bench"]),
         ("rig_emulator", "from protocol import codec\n", []),
     ],
 )
@@ -107,4 +107,4 @@ def test_rerun_is_used_in_one_place() -> None:
         for p in (REPO / pkg).rglob("*.py")
         if "rerun" in _imports(p)
     )
-    assert users == ["bench/viz.py"]
+    assert users == ["bench/record/viz.py"]

@@ -21,7 +21,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from bench.campaign_report import WORST
+from bench.campaign.report import WORST
 from tests.bench.campaign_support import bench, write_matrix_campaign
 from tests.support import REPO, env
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.campaign_cell import read_json
+from bench.campaign.cell import read_json
 from tests.bench.campaign_support import CRASH_LAW, KILL_WORKER_LAW, bench, scenario_toml
 
 pytestmark = pytest.mark.slow  # real LocalClusters, a cell that hangs 10 s

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from bench.campaign_cells import draw_plants, expand
-from bench.campaign_file import Perturbation, load_campaign, parse_campaign
-from bench.node_inputs import rig_document
-from bench.perturb import rig_to_toml
-from bench.scenario import Scenario, load_scenario
+from bench.campaign.cells import draw_plants, expand
+from bench.campaign.file import Perturbation, load_campaign, parse_campaign
+from bench.scenario.load import Scenario, load_scenario
+from bench.scenario.node_inputs import rig_document
+from bench.scenario.perturb import rig_to_toml
 from protocol.errors import ConfigError
 from tests.bench.campaign_support import bench, scenario_toml, write_matrix_campaign
 

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from bench.campaign_cell import CellOutput
-from bench.campaign_cells import expand
-from bench.campaign_file import parse_campaign
-from bench.campaign_results import (
+from bench.campaign.cell import CellOutput
+from bench.campaign.cells import expand
+from bench.campaign.file import parse_campaign
+from bench.campaign.results import (
     exit_code,
     judge_output,
     make_row,

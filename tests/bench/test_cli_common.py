@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from bench.cli import _node_log_options, build_parser, main
-from bench.provenance import package_version
+from bench.record.provenance import package_version
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from bench.folder import new_run_id, resolve_bus
+from bench.record.folder import new_run_id, resolve_bus
 
 
 @pytest.mark.parametrize("spec", ["virtual", "zenoh", "zenoh?open_timeout_s=5"])

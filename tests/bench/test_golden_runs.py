@@ -25,7 +25,7 @@ from protocol import codec
 from tests.support import REPO, env
 
 GOLDEN = Path(__file__).with_name("golden") / "runs.json"
-SCENARIOS = sorted(p.stem for p in (REPO / "bench" / "scenarios").glob("*.toml"))
+SCENARIOS = sorted(p.stem for p in (REPO / "bench" / "scenario" / "builtin").glob("*.toml"))
 
 #: summary.json keys that say what the run was and what the bench measured (not when or where).
 KEPT = ("scenario", "controller", "rig", "mode", "seed", "period_s", "duration_s", "steps")

@@ -15,8 +15,8 @@ from typing import Any
 import can
 import pytest
 
-from bench.runner import RunOptions, RunResult, run_scenario
-from bench.scenario import parse_scenario
+from bench.run.runner import RunOptions, RunResult, run_scenario
+from bench.scenario.load import parse_scenario
 from controller.node import ControllerNode
 from protocol import codec
 from rig_emulator.node import RigNode

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.metrics import Findings, compute_metrics, judge, stuck_encoder
-from bench.reference import Reference
-from bench.rigfile import load_bounds, rig_path
-from bench.scenario import Expect, load_scenario
+from bench.run.metrics import Findings, compute_metrics, judge, stuck_encoder
+from bench.scenario.load import Expect, load_scenario
+from bench.scenario.reference import Reference
+from bench.scenario.rigfile import load_bounds, rig_path
 
 
 def test_settle_time_final_error_and_rms_at_sensor_resolution() -> None:

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from bench.node_inputs import check_rig_text, controller_datasheet, write_rig_file
-from bench.runner import BenchRun, RunOptions, run_scenario
-from bench.scenario import parse_scenario
+from bench.run.runner import BenchRun, RunOptions, run_scenario
+from bench.scenario.load import parse_scenario
+from bench.scenario.node_inputs import check_rig_text, controller_datasheet, write_rig_file
 from protocol.errors import ConfigError
 from rig_emulator.params import load_rig
 

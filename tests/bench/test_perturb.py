@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from bench.perturb import apply_factors, parse_factors, perturbable_keys, rig_to_toml
-from bench.scenario import ScenarioError, load_scenario, parse_scenario
+from bench.scenario.load import ScenarioError, load_scenario, parse_scenario
+from bench.scenario.perturb import apply_factors, parse_factors, perturbable_keys, rig_to_toml
 from protocol.errors import ConfigError
 
 LAB = Path(__file__).resolve().parents[2] / "rig_emulator" / "rigs" / "lab.toml"

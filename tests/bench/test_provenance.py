@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.provenance import DBC_PATH, git_commit, package_version, provenance
+from bench.record.provenance import DBC_PATH, git_commit, package_version, provenance
 
 
 def test_provenance_names_time_command_version_and_dbc() -> None:

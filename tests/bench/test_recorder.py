@@ -10,7 +10,7 @@ import can
 import pytest
 from rerun.chunk import RrdReader
 
-from bench.recorder import LOG_CHANNEL, Recorder
+from bench.record.recorder import LOG_CHANNEL, Recorder
 from protocol import codec
 
 PERIOD_S = 0.08
@@ -148,7 +148,7 @@ def test_rerun_gets_every_signal_of_every_step_as_columns(tmp_path: Path) -> Non
 
 
 def test_can_log_writes_every_kind_of_frame_as_python_can_reads_it(tmp_path: Path) -> None:
-    from bench.recorder import CanLog
+    from bench.record.recorder import CanLog
 
     frames = [
         can.Message(arbitration_id=0x30, data=bytes(range(8)), is_extended_id=False, is_rx=True),

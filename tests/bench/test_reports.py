@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from bench.export import load_series, write_export
+from bench.record.export import load_series, write_export
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -218,7 +218,7 @@ def test_compare_a_run_with_itself_reports_no_difference(runs, capsys) -> None:
 
 
 def test_compare_two_runs_of_the_same_seed_are_identical(runs) -> None:
-    from bench.compare import compare_runs
+    from bench.report.compare import compare_runs
 
     c = compare_runs(runs["tuned"], runs["tuned_again"])
     assert c.identical, (c.differing, [d.text() for d in c.divergences])
@@ -237,7 +237,7 @@ def test_compare_lugre_against_lugre_tuned_names_what_differs(runs, tmp_path, ca
 
 
 def test_compare_tolerance(runs, capsys) -> None:
-    from bench.compare import Tolerance, compare_metrics, parse_tolerance
+    from bench.report.compare import Tolerance, compare_metrics, parse_tolerance
 
     tol = parse_tolerance(["0.1", "final_error_mm=0.5"])
     assert tol == Tolerance(0.1, {"final_error_mm": 0.5})
@@ -263,7 +263,7 @@ def test_compare_tolerance(runs, capsys) -> None:
 
 
 def test_reproduce_writes_the_paper_layout_and_the_claims(tmp_path) -> None:
-    from bench.reproduce import reproduce
+    from bench.report.reproduce import reproduce
 
     html = reproduce(
         tmp_path / "rep", scenarios=("exp1", "exp2"), laws=("lugre-tuned", "baseline"), quiet=True

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from bench.pytest_plugin import decoded, read_frames
-from bench.runner import ALONE_OWN_MESH, RunOptions, run_scenario
-from bench.scenario import load_scenario, with_faults
+from bench.run.runner import ALONE_OWN_MESH, RunOptions, run_scenario
+from bench.scenario.load import load_scenario, with_faults
 from protocol import codec
 from tests import support
 from tests.support import CommandForks
@@ -69,8 +69,8 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
     assert support.log_reads(out) > 0  # every frame of the log decodes with the project's DBC
     assert (out / "scenario.toml").read_text().startswith('name = "exp1"')
     # the bench's own judgement: e_k = encoder position - r(t_k), r from the scenario file
-    from bench.scenario import parse_scenario
-    from bench.series import load_series
+    from bench.run.series import load_series
+    from bench.scenario.load import parse_scenario
 
     series = load_series(out)
     resolved = parse_scenario((out / "scenario.toml").read_text(), "scenario.toml")
@@ -187,7 +187,9 @@ def test_malformed_scenario_exits_2_naming_the_key(
     forks: CommandForks, tmp_path: Path, edit, named: str
 ) -> None:
     path = tmp_path / "bad.toml"
-    path.write_text(edit((Path(__file__).parents[2] / "bench/scenarios/exp1.toml").read_text()))
+    path.write_text(
+        edit((Path(__file__).parents[2] / "bench/scenario/builtin/exp1.toml").read_text())
+    )
     proc = forks.bench("run", str(path), "--out", str(tmp_path / "never"))
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert named in proc.stderr and "bad.toml" in proc.stderr
@@ -201,7 +203,9 @@ def test_usage_errors_exit_2_and_scenarios_are_listed(forks: CommandForks) -> No
     assert proc.returncode == 2 and "module:Class" in proc.stderr
     listed = forks.bench("scenarios")
     assert listed.returncode == 0
-    shipped = sorted(p.stem for p in (support.REPO / "bench" / "scenarios").glob("*.toml"))
+    shipped = sorted(
+        p.stem for p in (support.REPO / "bench" / "scenario" / "builtin").glob("*.toml")
+    )
     assert {"exp1", "exp2", "sim1", "sim2", "sim3"} <= set(shipped)  # the paper's five at least
     assert [line.split()[0] for line in listed.stdout.splitlines()] == shipped
 

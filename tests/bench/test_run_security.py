@@ -18,9 +18,9 @@ import can
 import psutil
 import pytest
 
-from bench.runner import ALONE_LISTENED, ALONE_OWN_MESH, RunOptions, run_scenario
-from bench.scenario import load_scenario
-from bench.wall_loop import WallClockLoop
+from bench.run.runner import ALONE_LISTENED, ALONE_OWN_MESH, RunOptions, run_scenario
+from bench.run.wall_loop import WallClockLoop
+from bench.scenario.load import load_scenario
 from protocol import codec
 from protocol.interfaces.zenoh import mesh as mesh_mod
 from tests import support
@@ -33,8 +33,8 @@ RIG_FRAMES = ("RigFeedback", "RigPressures", "RigTruth")
 
 ATTACKER = r"""
 import sys, time, can
-from bench.runner import RunOptions, run_scenario
-from bench.scenario import load_scenario
+from bench.run.runner import RunOptions, run_scenario
+from bench.scenario.load import load_scenario
 from protocol import codec
 from protocol.interfaces.zenoh import mesh as mesh_mod
 channel, count = sys.argv[1], int(sys.argv[2])

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
-from bench.runs import find_runs, format_table, read_run
+from bench.record.runs import find_runs, format_table, read_run
 
 
 def _run(root: Path, name: str, summary: object | str, mtime: float | None = None) -> Path:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from bench.scenario import ScenarioError, builtin_names, load_scenario, parse_scenario
+from bench.scenario.load import ScenarioError, builtin_names, load_scenario, parse_scenario
 
 GOOD = """\
 name = "t1"
@@ -55,7 +55,7 @@ def test_good_scenario_defaults_and_reference() -> None:
     s = parse_scenario(GOOD, "good.toml")
     assert s.period_s == 0.08 and s.steps == 125
     assert s.speed_at(4.99) == 1.0 and s.speed_at(5.0) == 0.5
-    # the change at 5 s takes effect at the next step, 5.04 s (bench.reference)
+    # the change at 5 s takes effect at the next step, 5.04 s (bench.scenario.reference)
     assert s.reference_mm(9.0) == pytest.approx(205.0 + 5.04 + 0.5 * (9.0 - 5.04))
     assert s.loads[1].ramp_s == 2.0
 

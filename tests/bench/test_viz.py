@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 from rerun.chunk import RrdReader
 
-from bench.viz import (
+from bench.record.viz import (
     COLOURS,
     ERROR_ZOOM_MM,
     EVENTS_ENTITY,
@@ -249,8 +249,8 @@ def test_bad_input_and_a_run_without_rrd_never_load_rerun(tmp_path: Path) -> Non
         "from bench.cli import main\n"
         "bad = main(['run', 'no-such-scenario'])\n"
         "print(bad, 'rerun' in sys.modules)\n"
-        "from bench.runner import RunOptions, run_scenario\n"
-        "from bench.scenario import load_scenario\n"
+        "from bench.run.runner import RunOptions, run_scenario\n"
+        "from bench.scenario.load import load_scenario\n"
         "from dataclasses import replace\n"
         "sc = replace(load_scenario('exp1'), duration_s=0.8)\n"
         f"r = run_scenario(sc, RunOptions(out={str(tmp_path / 'r')!r}, record_rrd=False))\n"

@@ -3,7 +3,7 @@
 Tests may import the emulator's plant (controller code may not): on each step k the encoder
 position (rounded to 0.005 mm counts) goes into :class:`controller.loop.ControlLoop`, whose valve
 set-point the plant then holds for one period. The paper's experiments (section 5) and
-simulations (section 4) are given as :class:`Scenario`; metrics follow ``bench.metrics``
+simulations (section 4) are given as :class:`Scenario`; metrics follow ``bench.run.metrics``
 (settle = first time after which |e| < 0.5 mm for good; final = mean |e| over the last 5 s).
 """
 

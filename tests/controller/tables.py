@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.scenario import load_scenario
+from bench.scenario.load import load_scenario
 
 RERUN = os.environ.get("TABLES_RERUN", "1") != "0"
 
@@ -64,7 +64,7 @@ def run_cell(scenario_path: Path, controller: str, out: Path) -> dict:
 
 def _cell_text(summary: dict, folder: Path | None = None) -> str:
     """verdict: settle, final |e|, switches between the bounds of the thrust actually commanded
-    (``ThrustCmd``, decoded from the CAN log by :func:`bench.export.load_series`)."""
+    (``ThrustCmd``, decoded from the CAN log by :func:`bench.record.export.load_series`)."""
     if "error" in summary:
         return f"error {summary['error']}"
     m = summary["metrics"]
@@ -73,7 +73,7 @@ def _cell_text(summary: dict, folder: Path | None = None) -> str:
     verdict = summary.get("outcome", summary.get("verdict"))
     switches = m["bound_switches"]
     if folder is not None:
-        from bench.export import load_series
+        from bench.record.export import load_series
 
         sat = load_series(folder)["saturation"]
         at = sat[np.isfinite(sat) & (sat > 0)]

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from bench.runner import RunOptions, run_scenario
-from bench.scenario import parse_scenario
+from bench.run.runner import RunOptions, run_scenario
+from bench.scenario.load import parse_scenario
 from tests.support import scenario_toml
 
 SHORT = parse_scenario(

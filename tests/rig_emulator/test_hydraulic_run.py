@@ -53,7 +53,7 @@ def _bench_run(scenario: str, controller: str, out: Path) -> tuple[int, Path]:
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("exp1-hydraulic")
-    text = (REPO / "bench" / "scenarios" / "exp1.toml").read_text(encoding="utf-8")
+    text = (REPO / "bench" / "scenario" / "builtin" / "exp1.toml").read_text(encoding="utf-8")
     assert 'rig = "lab"\n' in text
     scenario = folder / "exp1-hydraulic.toml"
     scenario.write_text(text.replace('rig = "lab"\n', 'rig = "lab-hydraulic"\n'))
@@ -117,7 +117,9 @@ def _stick_slip(rrd: Path) -> tuple[float, int, float]:
 def test_creep_stick_slips_where_the_friction_falls_behind_a_soft_oil_column(
     tmp_path: Path,
 ) -> None:
-    text = (REPO / "bench" / "scenarios" / "creep-hydraulic.toml").read_text(encoding="utf-8")
+    text = (REPO / "bench" / "scenario" / "builtin" / "creep-hydraulic.toml").read_text(
+        encoding="utf-8"
+    )
     assert 'rig = "lab-hydraulic"\n' in text
     scenario = tmp_path / "creep-soft.toml"
     scenario.write_text(

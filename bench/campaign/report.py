@@ -1,0 +1,228 @@
+"""The campaign report: ``report.html`` with the pass-rate matrix, metric distributions per
+controller and perturbation (matplotlib PNGs, Agg, no display), the worst runs and every cell.
+
+Each run is linked to its own ``report.html`` when the run left one, else to its
+``summary.json``; this page does not redo the report of a single run.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from bench.campaign.file import Campaign
+from bench.campaign.results import FIXED_COLUMNS, NOT_RUN, Row
+
+WORST = 10
+FIGURES = "figures"
+_SEVERITY = {"error": 3, "config-error": 3, "fail": 2, "pass": 0}
+# the metric that ranks runs of equal outcome, first one present
+_RANK_BY = ("max_error_mm", "final_error_mm", "rms_error_mm")
+_CSS = """body{font-family:sans-serif;margin:2em;max-width:80em}table{border-collapse:collapse;
+margin:1em 0}td,th{border:1px solid #bbb;padding:.25em .6em;text-align:right}th{background:#eee}
+td.l,th.l{text-align:left}.pass{color:#1a7f37}.fail{color:#b35900}.error,.config-error{
+color:#c00}img{max-width:100%;border:1px solid #ddd;margin:.5em 0}"""
+
+
+def metric_names(rows: Sequence[Row]) -> list[str]:
+    """Metric columns with at least one finite value, in order of first appearance."""
+    names: dict[str, None] = {}
+    for row in rows:
+        for key, value in row.items():
+            if key in FIXED_COLUMNS or key.startswith("factor.") or key in names:
+                continue
+            if isinstance(value, int | float) and math.isfinite(value):
+                names[key] = None
+    return list(names)
+
+
+def _run_link(out: Path, row: Row) -> str:
+    folder = out / str(row["run_folder"])
+    for name in ("report.html", "summary.json", "cell.json"):
+        if (folder / name).is_file():
+            return f"{row['run_folder']}/{name}"
+    return str(row["run_folder"])
+
+
+def _report_worst_runs(rows: Sequence[Row], out: Path) -> None:
+    """The single-run report (``bench report``) of each of the worst runs that left a run folder;
+    the other cells link to their ``summary.json`` (a report costs seconds a run)."""
+    from bench.report.run_report import write_report_safely
+
+    for row in worst_runs(rows):
+        folder = out / str(row["run_folder"])
+        if (folder / "summary.json").is_file() and not (folder / "report.html").is_file():
+            write_report_safely(folder)
+
+
+def _rank(row: Row) -> tuple[int, float]:
+    value = next((row.get(m) for m in _RANK_BY if row.get(m) is not None), None)
+    return _SEVERITY.get(str(row["outcome"]), 3), float(value) if value is not None else math.inf
+
+
+def worst_runs(rows: Sequence[Row], n: int = WORST) -> list[Row]:
+    """Could not run first, then failed, then the largest error."""
+    return sorted(rows, key=_rank, reverse=True)[:n]
+
+
+def _pass_matrix(rows: Sequence[Row], campaign: Campaign) -> str:
+    controllers = list(dict.fromkeys(str(r["controller"]) for r in rows))
+    groups = list(dict.fromkeys((str(r["scenario"]), str(r["perturb"])) for r in rows))
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in controllers)
+    body = []
+    for scenario, perturb in groups:
+        cells = []
+        for controller in controllers:
+            sel = [
+                r
+                for r in rows
+                if (r["scenario"], r["perturb"], r["controller"]) == (scenario, perturb, controller)
+            ]
+            passed = sum(r["outcome"] == "pass" for r in sel)
+            not_run = sum(r["outcome"] in NOT_RUN for r in sel)
+            share = passed / len(sel) if sel else 0.0
+            shade = f"hsl({int(120 * share)},60%,85%)"
+            extra = f" ({not_run} could not run)" if not_run else ""
+            cells.append(
+                f'<td style="background:{shade}">{passed}/{len(sel)} {100 * share:.0f}%{extra}</td>'
+            )
+        body.append(
+            f'<tr><td class="l">{html.escape(scenario)}</td><td class="l">'
+            f"{html.escape(perturb)}</td>{''.join(cells)}</tr>"
+        )
+    return (
+        f'<table><tr><th class="l">scenario</th><th class="l">perturbation</th>{head}'
+        f"</tr>{''.join(body)}</table>"
+    )
+
+
+def _values(rows: Sequence[Row], metric: str, **where: str) -> list[float]:
+    return [
+        float(r[metric])
+        for r in rows
+        if all(r[key] == value for key, value in where.items())
+        and isinstance(r.get(metric), int | float)
+        and math.isfinite(r[metric])
+    ]
+
+
+def _figure(rows: Sequence[Row], metric: str, path: Path) -> bool:
+    """Box plots of ``metric`` per perturbation (groups) and controller (boxes, points on top),
+    one panel per scenario (scenarios differ in scale); False when no run has the metric."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    scenarios = [
+        s
+        for s in dict.fromkeys(str(r["scenario"]) for r in rows)
+        if _values(rows, metric, scenario=s)
+    ]
+    if not scenarios:
+        return False
+    perturbs = list(dict.fromkeys(str(r["perturb"]) for r in rows))
+    controllers = list(dict.fromkeys(str(r["controller"]) for r in rows))
+    width = 0.8 / len(controllers)
+    fig = Figure(
+        figsize=(max(5.0, 0.8 * len(perturbs) * len(controllers)), 0.6 + 2.8 * len(scenarios))
+    )
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(scenarios), 1, squeeze=False)[:, 0]
+    for ax, scenario in zip(axes, scenarios, strict=True):
+        for j, controller in enumerate(controllers):
+            colour = f"C{j % 10}"
+            for i, perturb in enumerate(perturbs):
+                values = _values(
+                    rows, metric, scenario=scenario, perturb=perturb, controller=controller
+                )
+                if not values:
+                    continue
+                x = i - 0.4 + width * (j + 0.5)
+                ax.boxplot(
+                    [values],
+                    positions=[x],
+                    widths=width * 0.8,
+                    showfliers=False,
+                    patch_artist=True,
+                    boxprops={"facecolor": colour, "alpha": 0.35},
+                    medianprops={"color": colour},
+                )
+                spread = [x + width * 0.3 * ((k * 0.618) % 1 - 0.5) for k in range(len(values))]
+                ax.plot(spread, values, "o", color=colour, markersize=3, label=controller)
+        ax.set_xticks(range(len(perturbs)), perturbs, rotation=20 if len(perturbs) > 4 else 0)
+        ax.set_xlim(-0.6, len(perturbs) - 0.4)
+        ax.set_ylabel(metric)
+        ax.set_title(f"{scenario}: {metric} per perturbation and controller", fontsize="medium")
+        handles, labels = ax.get_legend_handles_labels()
+        unique = dict(zip(labels, handles, strict=True))
+        ax.legend(unique.values(), unique.keys(), fontsize="small")
+        ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    return True
+
+
+def _row_table(rows: Sequence[Row], out: Path, metrics: Sequence[str]) -> str:
+    head = "".join(f"<th>{html.escape(m)}</th>" for m in metrics)
+    lines = []
+    for row in rows:
+        outcome = html.escape(str(row["outcome"]))
+        values = "".join(f"<td>{_fmt(row.get(m))}</td>" for m in metrics)
+        lines.append(
+            f'<tr><td class="l"><a href="{html.escape(_run_link(out, row))}">'
+            f'{html.escape(str(row["cell"]))}</a></td><td class="l {outcome}">{outcome}</td>'
+            f'{values}<td class="l">{html.escape(str(row.get("reasons") or ""))}</td></tr>'
+        )
+    return (
+        f'<table><tr><th class="l">cell</th><th class="l">outcome</th>{head}'
+        f'<th class="l">reasons</th></tr>{"".join(lines)}</table>'
+    )
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, int | float) and math.isfinite(value):
+        return f"{value:.4g}"
+    return ""
+
+
+def write_report(
+    rows: Sequence[Row], out: Path, campaign: Campaign, info: Mapping[str, Any]
+) -> Path:
+    """Write ``out/report.html`` (and its PNGs under ``out/figures/``); return its path."""
+    figures = out / FIGURES
+    figures.mkdir(exist_ok=True)
+    _report_worst_runs(rows, out)
+    metrics = metric_names(rows)
+    images = []
+    for metric in metrics:
+        png = figures / f"{metric}.png"
+        if _figure(rows, metric, png):
+            images.append(f'<img src="{FIGURES}/{png.name}" alt="{html.escape(metric)}">')
+    outcomes = ", ".join(f"{n} {html.escape(k)}" for k, n in sorted(info["outcomes"].items()))
+    shown = metrics[:4]
+    page = f"""<!DOCTYPE html>
+<html><head><meta charset="utf-8"><title>campaign {html.escape(campaign.name)}</title>
+<style>{_CSS}</style></head><body>
+<h1>Campaign {html.escape(campaign.name)}</h1>
+<p>{html.escape(campaign.description)}</p>
+<p>{len(rows)} cells: {outcomes}. Exit code {info["exit_code"]}. Bus {html.escape(campaign.bus)},
+mode {html.escape(campaign.mode)}, seeds {list(campaign.seeds)}, Monte-Carlo draw seed
+{campaign.draw_seed}. Ran on {html.escape(str(info["scheduler"]))} in {info["wall_s"]:.1f} s
+({info["ran"]} cells run, {info["resumed"]} complete from before). Table:
+<a href="results.csv">results.csv</a>, <a href="results.parquet">results.parquet</a>,
+<a href="junit.xml">junit.xml</a>.</p>
+<h2>Pass rate</h2>
+{_pass_matrix(rows, campaign)}
+<h2>Worst runs</h2>
+{_row_table(worst_runs(rows), out, shown)}
+<h2>Metric distributions</h2>
+{"".join(images) or "<p>No run produced metrics.</p>"}
+<h2>Every cell</h2>
+{_row_table(rows, out, shown)}
+</body></html>
+"""
+    path = out / "report.html"
+    path.write_text(page, encoding="utf-8")
+    return path

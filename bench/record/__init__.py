@@ -1,0 +1,9 @@
+"""What the bench keeps of a run, and reading it back.
+
+Holds the recorder (:mod:`.recorder`: ``can.log``, the rerun recording of :mod:`.viz`), the run
+folder (:mod:`.folder`), ``summary.json`` (:mod:`.summary`) and the provenance it carries
+(:mod:`.provenance`), the per-step series decoded from a run's ``can.log`` (:mod:`.export`), one
+run folder read (:mod:`.run_data`) and the list of past runs (:mod:`.runs`).
+
+May import: ``protocol``, :mod:`bench.scenario`.
+"""

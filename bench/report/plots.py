@@ -1,0 +1,226 @@
+"""The report's figures: PNGs of one run or several overlaid, against the simulated time.
+
+Everything is plotted against t_k = k T, so that a run in realtime and one in lockstep look the
+same. Displacement against the bench's reference; tracking error (the whole run, and zoomed after
+settling with the 2 mm site tolerance and the scenario's thresholds drawn); thrust with its
+bounds; pressures; the DUT's friction, load and bristle estimates against the emulator's truth;
+speed. Matplotlib draws on its Agg canvas (no display, no pyplot state).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.record.run_data import Run
+
+SITE_TOLERANCE_MM = 2.0
+SETTLE_BAND_MM = 0.5
+COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2")
+
+
+WIDTH_IN = 10.0
+# the margins, in inches, around the axes: the y label and its ticks on the left, the title on
+# top, the x label and its ticks below, both between two rows
+LEFT_IN, RIGHT_IN, TOP_IN, BOTTOM_IN, GAP_IN = 0.9, 0.15, 0.35, 0.55, 0.75
+
+
+def figure(rows: int, height: float = 2.6) -> Any:
+    """A figure of ``rows`` axes one above the other, ``height`` inches each (margins included).
+
+    The margins are fixed in inches: a layout engine measures every label at each save, which
+    was 40 % of the figures' time, for the same look."""
+    from matplotlib.figure import Figure
+
+    total_in = height * rows
+    fig = Figure(figsize=(WIDTH_IN, total_in))
+    axes_in = (total_in - TOP_IN - BOTTOM_IN - (rows - 1) * GAP_IN) / rows
+    fig.subplots_adjust(
+        left=LEFT_IN / WIDTH_IN,
+        right=1.0 - RIGHT_IN / WIDTH_IN,
+        top=1.0 - TOP_IN / total_in,
+        bottom=BOTTOM_IN / total_in,
+        hspace=GAP_IN / axes_in,
+    )
+    axes = [fig.add_subplot(rows, 1, i + 1) for i in range(rows)]
+    return fig, axes
+
+
+def plot(ax: Any, run: Run, key: str, colour: str, label: str, **kw: Any) -> bool:
+    y = run.series.get(key)
+    if y is None or not np.isfinite(y).any():
+        return False
+    seen = np.isfinite(y)  # a series sampled every N steps (--diag-every) joins its samples
+    ax.plot(run.series["t_s"][seen], y[seen], color=colour, label=label, **kw)
+    return True
+
+
+def finish(ax: Any, ylabel: str, title: str | None = None) -> None:
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    if title:
+        ax.set_title(title, fontsize=10)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="best")
+
+
+def settle_time_s(run: Run) -> float | None:
+    """The summary's settle time, else the first time after which |e| < 0.5 mm for good."""
+    value = run.metrics.get("settle_time_s")
+    if isinstance(value, int | float):
+        return float(value)
+    e = np.abs(run.series["error_mm"])
+    ok = np.isfinite(e)
+    outside = np.flatnonzero(ok & (e >= SETTLE_BAND_MM))
+    if not ok.any() or (outside.size and outside[-1] + 1 >= e.size):
+        return None
+    return float(run.series["t_s"][outside[-1] + 1]) if outside.size else 0.0
+
+
+def fig_displacement(runs: Sequence[Run], ax: Any) -> None:
+    for i, run in enumerate(runs):
+        c = COLOURS[i % len(COLOURS)]
+        plot(ax, run, "position_mm", c, f"{run.label}: encoder")
+    ref = runs[0]
+    plot(ax, ref, "reference_mm", "black", "reference r(t)", linestyle="--", linewidth=1)
+    finish(ax, "displacement (mm)", "displacement against the bench's reference")
+
+
+def fig_error(runs: Sequence[Run], ax: Any, zoom: bool) -> None:
+    settle: list[float] = []
+    for i, run in enumerate(runs):
+        plot(ax, run, "error_mm", COLOURS[i % len(COLOURS)], run.label, linewidth=1)
+        s = settle_time_s(run)
+        if s is not None:
+            settle.append(s)
+    if not zoom:
+        finish(ax, "error (mm)", "tracking error e = encoder - r(t)")
+        return
+    start = min(settle) if settle else 0.0
+    t_end = max(float(r.series["t_s"][-1]) for r in runs) if runs else 1.0
+    ax.set_xlim(start, max(t_end, start + 1e-3))
+    lines = {"site tolerance 2 mm": SITE_TOLERANCE_MM, "settle band 0.5 mm": SETTLE_BAND_MM}
+    expect = runs[0].scenario.expect
+    for name, value in (
+        ("final_error_mm_max", expect.final_error_mm_max),
+        ("max_error_after_settle_mm_max", expect.max_error_after_settle_mm_max),
+        ("rms_error_mm_max", expect.rms_error_mm_max),
+    ):
+        if value is not None:
+            lines[f"{name} = {value} mm"] = float(value)
+    styles = ("-", "--", ":", "-.", (0, (5, 1)))
+    for j, (name, value) in enumerate(lines.items()):
+        ls = styles[j % len(styles)]
+        ax.axhline(value, color="grey", linestyle=ls, linewidth=1, label=name)
+        ax.axhline(-value, color="grey", linestyle=ls, linewidth=1)
+    after = [np.abs(r.series["error_mm"][r.series["t_s"] >= start]) for r in runs]
+    peak = max((float(np.nanmax(a)) for a in after if np.isfinite(a).any()), default=1.0)
+    lim = max(min(peak * 1.2, 2.5 * SITE_TOLERANCE_MM), 0.01)
+    ax.set_ylim(-lim, lim)
+    finish(ax, "error (mm)", f"tracking error after settling (from {start:.2f} s)")
+
+
+def fig_thrust(runs: Sequence[Run], ax: Any) -> None:
+    for i, run in enumerate(runs):
+        c = COLOURS[i % len(COLOURS)]
+        plot(ax, run, "thrust_kN", c, f"{run.label}: commanded (ThrustCmd)", linewidth=1)
+    for run in runs[:1]:
+        plot(ax, run, "thrust_max_kN", "black", "bounds of Assumption 1", linestyle=":")
+        plot(ax, run, "thrust_min_kN", "black", "", linestyle=":")
+    finish(ax, "thrust (kN)", "thrust with its bounds")
+
+
+def fig_pressures(runs: Sequence[Run], axes: Sequence[Any]) -> None:
+    for i, run in enumerate(runs):
+        c = COLOURS[i % len(COLOURS)]
+        plot(axes[0], run, "thrust_pressure_MPa", c, f"{run.label}: set-point", linewidth=1)
+        plot(
+            axes[0], run, "thrust_gauge_MPa", c, f"{run.label}: gauge", linestyle="--", linewidth=1
+        )
+        plot(axes[1], run, "load_gauge_MPa", c, f"{run.label}: load gauge", linewidth=1)
+    finish(axes[0], "thrust pressure (MPa)", "pressures")
+    finish(axes[1], "load pressure (MPa)")
+
+
+def fig_estimates(runs: Sequence[Run], axes: Sequence[Any]) -> None:
+    pairs = (
+        ("dut_load_estimate_kN", "truth_load_kN", "load (kN)"),
+        ("dut_friction_estimate_kN", "truth_friction_kN", "friction (kN)"),
+        ("dut_bristle_estimate_um", "truth_bristle_um", "bristle z (um)"),
+    )
+    for ax, (est, truth, unit) in zip(axes, pairs, strict=True):
+        for i, run in enumerate(runs):
+            c = COLOURS[i % len(COLOURS)]
+            plot(ax, run, est, c, f"{run.label}: estimate", linewidth=1)
+            plot(
+                ax,
+                run,
+                truth,
+                c,
+                f"{run.label}: emulator truth",
+                linestyle="--",
+                linewidth=1,
+                alpha=0.8,
+            )
+        finish(ax, unit)
+    axes[0].set_title("the DUT's estimates against the emulator's truth", fontsize=10)
+
+
+def fig_speed(runs: Sequence[Run], ax: Any) -> None:
+    for i, run in enumerate(runs):
+        c = COLOURS[i % len(COLOURS)]
+        plot(ax, run, "truth_velocity_mm_per_s", c, f"{run.label}: true", linewidth=1)
+        plot(
+            ax,
+            run,
+            "dut_velocity_estimate_mm_per_s",
+            c,
+            f"{run.label}: DUT estimate",
+            linestyle=":",
+            linewidth=0.8,
+        )
+    plot(
+        ax,
+        runs[0],
+        "desired_speed_mm_per_s",
+        "black",
+        "operator set-point",
+        linestyle="--",
+        linewidth=1,
+    )
+    finish(ax, "speed (mm/s)", "speed")
+
+
+def save(fig: Any, out_dir: Path, name: str) -> str:
+    for ax in fig.axes:
+        ax.set_xlabel("simulated time t (s)")
+    fig.savefig(out_dir / name, dpi=90)
+    return name
+
+
+def write_figures(runs: Sequence[Run], out_dir: Path, prefix: str = "") -> list[tuple[str, str]]:
+    """The standard figures of ``runs`` as PNGs in ``out_dir``: [(title, file name)]."""
+    out: list[tuple[str, str]] = []
+    fig, (ax,) = figure(1, 3.4)
+    fig_displacement(runs, ax)
+    out.append(("Displacement", save(fig, out_dir, f"{prefix}displacement.png")))
+    fig, axes = figure(2, 3.0)
+    fig_error(runs, axes[0], zoom=False)
+    fig_error(runs, axes[1], zoom=True)
+    out.append(("Tracking error", save(fig, out_dir, f"{prefix}error.png")))
+    fig, (ax,) = figure(1, 3.2)
+    fig_thrust(runs, ax)
+    out.append(("Thrust", save(fig, out_dir, f"{prefix}thrust.png")))
+    fig, axes = figure(2, 2.4)
+    fig_pressures(runs, axes)
+    out.append(("Pressures", save(fig, out_dir, f"{prefix}pressures.png")))
+    fig, axes = figure(3, 2.3)
+    fig_estimates(runs, axes)
+    out.append(("Estimates against the truth", save(fig, out_dir, f"{prefix}estimates.png")))
+    fig, (ax,) = figure(1, 3.0)
+    fig_speed(runs, ax)
+    out.append(("Speed", save(fig, out_dir, f"{prefix}speed.png")))
+    return out
