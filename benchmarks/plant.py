@@ -11,12 +11,13 @@ the process's CPU time (best of ``--repeat``): on a shared machine the wall time
 waits for a core (both are printed, with the load average before and after).
 
 The compressible rigs run three ways in the same process: "compiled" (``plant.advance`` as
-shipped: the arrowhead kernel compiled by numba, ``rig_emulator.jit``), "interpreter" (the same
-kernel source in the interpreter: ``compressible.USE_COMPILED = False`` runs ``arrowhead.run``,
-the compiled kernel's ``py_func``) and "general" (the general 7x7 numpy eigen-decomposition at
-every substep, 1 nm local tolerance, the integrator before the arrowhead kernel; ``--no-general``
-leaves it out). The kernel is compiled or loaded from numba's cache before the timings, and the
-time that took is printed; the ideal rigs are the baseline of the same work without the oil.
+shipped: the arrowhead kernel compiled by numba, ``rig_emulator.numerics.compiled_kernel``),
+"interpreter" (the same kernel source in the interpreter: ``compressible.USE_COMPILED = False`` runs
+``arrowhead.run``, the compiled kernel's ``py_func``) and "general" (the general 7x7 numpy
+eigen-decomposition at every substep, 1 nm local tolerance, the integrator before the arrowhead
+kernel; ``--no-general`` leaves it out). The kernel is compiled or loaded from numba's cache before
+the timings, and the time that took is printed; the ideal rigs are the baseline of the same work
+without the oil.
 
     python benchmarks/plant.py [--repeat N] [--no-radau] [--no-general]
 """
@@ -36,7 +37,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig_emulator import arrowhead, compressible, jit, plant
+from rig_emulator import compressible, plant
+from rig_emulator.numerics import compiled_kernel as jit
+from rig_emulator.numerics import compressible_substep as arrowhead
 from rig_emulator.params import RigParams, load_rig
 from tests.rig_emulator.reference import (
     PERIOD_S,

@@ -5,15 +5,16 @@ bristle, thrust and load chamber pressures, and the cracking pressures of the th
 relief valves (spool lag). The equations are the plant's (paper eqs. 1-4) with ``u = A_t p_t`` and
 ``F = A_l p_l``, and the chamber laws of :mod:`rig_emulator.hydraulics`.
 
-Integrator: exponential Rosenbrock exprb32 (as ``rig_emulator.integrator``, Hochbruck & Ostermann,
-Acta Numerica 2010, section 2.4) on the whole 7-state system: the Jacobian at the start of each
-substep is diagonalised (pressures scaled to position-equivalents C p / A so the matrix is
+Integrator: exponential Rosenbrock exprb32 (as ``rig_emulator.numerics.ideal_substep``, Hochbruck &
+Ostermann, Acta Numerica 2010, section 2.4) on the whole 7-state system: the Jacobian at the start
+of each substep is diagonalised (pressures scaled to position-equivalents C p / A so the matrix is
 balanced), the phi-functions are applied on its eigenvalues, the third-order correction is the
-error estimate. Free substeps run in the scalar arrowhead kernel (``rig_emulator.arrowhead``,
-compiled by numba: ``rig_emulator.jit``); what it hands back (end stops, the SafeStop lock, a
-structure it does not cover) takes the general numpy decomposition of :func:`step`. Stiff modes
-(the 20-50 us mass-damper mode, the oil column, the relief valve) are exact at any substep length.
-End stops and the SafeStop lock are hard stops as in the ideal plant.
+error estimate. Free substeps run in the scalar arrowhead kernel
+(``rig_emulator.numerics.compressible_substep``, compiled by numba:
+``rig_emulator.numerics.compiled_kernel``); what it hands back (end stops, the SafeStop lock, a
+structure it does not cover) takes the general numpy decomposition of :func:`step`. Stiff modes (the
+20-50 us mass-damper mode, the oil column, the relief valve) are exact at any substep length. End
+stops and the SafeStop lock are hard stops as in the ideal plant.
 
 Length: the plant's derivative, its Jacobian and the general step belong together (~380 lines).
 """
@@ -25,9 +26,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rig_emulator import arrowhead, jit
 from rig_emulator import hydraulics as hy
-from rig_emulator.integrator import phis
+from rig_emulator.numerics import compiled_kernel as jit
+from rig_emulator.numerics import compressible_substep as arrowhead
+from rig_emulator.numerics.ideal_substep import phis
 from rig_emulator.plant import PlantState
 
 if TYPE_CHECKING:
@@ -183,8 +185,8 @@ def derivative(
 #: False: every substep through the general 7x7 eigen-decomposition (the reference path,
 #: ``benchmarks/plant.py`` measures both); True: the arrowhead kernel where it holds.
 USE_ARROWHEAD = True
-#: True: the arrowhead kernel compiled by numba (``rig_emulator.jit``); False: the same source in
-#: the interpreter (``arrowhead.run``, the compiled kernel's ``py_func``).
+#: True: the arrowhead kernel compiled by numba (``rig_emulator.numerics.compiled_kernel``); False:
+#: the same source in the interpreter (``arrowhead.run``, the compiled kernel's ``py_func``).
 USE_COMPILED = True
 
 

@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from rig_emulator import arrowhead, compressible
+from rig_emulator import compressible
+from rig_emulator.numerics import compressible_substep as arrowhead
 from rig_emulator.params import RigParams, load_rig
 from tests.rig_emulator.reference import (
     PERIOD_S,

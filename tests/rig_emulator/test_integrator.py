@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig_emulator.integrator import phis
+from rig_emulator.numerics.ideal_substep import phis
 from tests.rig_emulator.reference import commands_from_array, radau_case_params, run_plant
 
 PERIOD_S = 0.08

@@ -1,4 +1,4 @@
-"""The compiled kernel (``rig_emulator.jit``) against the interpreter's, its cache, its laziness.
+"""The compiled kernel (``numerics.compiled_kernel``) against the interpreter's: cache, laziness.
 
 The compiled ``arrowhead.run`` and its ``py_func`` (the same source in the interpreter) are run on
 every kernel call of real runs of both hydraulic rigs and of an underdamped lab rig (complex
@@ -22,7 +22,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from rig_emulator import arrowhead, compressible, jit
+from rig_emulator import compressible
+from rig_emulator.numerics import compiled_kernel as jit
+from rig_emulator.numerics import compressible_substep as arrowhead
 from rig_emulator.params import RigParams, load_rig
 from tests.rig_emulator.reference import (
     PERIOD_S,
@@ -95,7 +97,9 @@ def test_compiled_and_interpreted_kernels_agree_bit_for_bit(rig: str) -> None:
 
 _PROBE = """
 import json, sys
-from rig_emulator import arrowhead, compressible, jit
+from rig_emulator import compressible
+from rig_emulator.numerics import compressible_substep as arrowhead
+from rig_emulator.numerics import compiled_kernel as jit
 from rig_emulator.params import load_rig
 
 p = load_rig("lab-hydraulic")
@@ -173,7 +177,8 @@ def _package_copy(tmp_path: Path) -> Path:
         shutil.copytree(
             REPO / package, root / package, ignore=shutil.ignore_patterns("__pycache__")
         )
-        (root / package / "__pycache__").write_text("")
+        for init in (root / package).rglob("__init__.py"):  # the package and its sub-packages
+            (init.parent / "__pycache__").write_text("")
     return root
 
 
@@ -210,7 +215,7 @@ state = plant.advance(lab, state, thrust_pressure_setpoint_Pa=5e6, load_force_N=
                       group_mask=1, dt_s=0.08)
 ideal = "numba" in sys.modules
 plant.initial_state(load_rig("lab-hydraulic"), 0.2)
-from rig_emulator import jit
+from rig_emulator.numerics import compiled_kernel as jit
 print(json.dumps({"ideal": ideal, "hydraulic": "numba" in sys.modules,
                   "built": jit.info() is not None}))
 """

@@ -1,14 +1,15 @@
-"""Roots of the secular equation of an arrowhead matrix, for ``rig_emulator.arrowhead``.
+"""Roots of the secular equation of an arrowhead matrix: the eigenvalues of the compressible
+substep's Jacobian (``rig_emulator.numerics.compressible_substep``).
 
 Pure numerics, no I/O. ``F(lambda) = lambda - a - sum_j bc_j / (lambda - d_j)``: Newton on the
 characteristic polynomial in product form (stopping once the root is verified), a slow root
 polished on its offset from the nearest pole and verified, and the closed-form roots of the
 deflated quadratic and cubic.
 
-Part of the compiled kernel (``rig_emulator.jit``): every function is type-stable for numba. A
-result that may fail is ``(ok, value...)`` with the values typed as on success; the slow roots
-are complex (imaginary part zero for a real one: the same digits as float arithmetic); a
-function taking a root is compiled once for a float and once for a complex one.
+Part of the compiled kernel (``rig_emulator.numerics.compiled_kernel``): every function is
+type-stable for numba. A result that may fail is ``(ok, value...)`` with the values typed as on
+success; the slow roots are complex (imaginary part zero for a real one: the same digits as float
+arithmetic); a function taking a root is compiled once for a float and once for a complex one.
 """
 
 from __future__ import annotations

@@ -5,21 +5,21 @@ full speed row and column and is diagonal elsewhere (bristle and chambers act on
 through the speed); the cracking pressures (c_t, c_l) are lags feeding one chamber each
 ("drivers"); the position is the integral of the speed, its effect on the chambers through C(x)
 a forcing linear in time. The eigenvalues are the roots of ``F(lambda) = lambda - a - sum_j b_j
-c_j / (lambda - d_j)`` (:mod:`rig_emulator.secular`); the eigenvectors are closed forms, ``w =
-(1, c_j / (lambda - d_j))``, ``l = (1, b_j / (lambda - d_j))``, ``l . w = F'(lambda)``. The
-substep is exprb32 as in ``compressible.step`` (same stage, correction and error estimate).
+c_j / (lambda - d_j)`` (:mod:`rig_emulator.numerics.eigenvalues`); the eigenvectors are closed
+forms, ``w = (1, c_j / (lambda - d_j))``, ``l = (1, b_j / (lambda - d_j))``, ``l . w = F'(lambda)``.
+The substep is exprb32 as in ``compressible.step`` (same stage, correction and error estimate).
 
-One source for numba and the interpreter: :mod:`rig_emulator.jit` compiles :func:`run` and
-everything it calls (``numba.njit``, IEEE arithmetic); ``run`` itself is the interpreter's
-version. So the kernel is type-stable: floats and tuples of floats in and out, the eigenvalues and
-eigenvector entries complex throughout (a real one has a zero imaginary part and the same digits
-as in float arithmetic), no object, no cache, ``(ok, ...)`` where a step may fail. :func:`run`
-takes the whole loop of free substeps and hands a substep back to the caller where the structure
-does not hold (steady bristle, clustered or ill-conditioned eigenvalues) or an end stop is
+One source for numba and the interpreter: :mod:`rig_emulator.numerics.compiled_kernel` compiles
+:func:`run` and everything it calls (``numba.njit``, IEEE arithmetic); ``run`` itself is the
+interpreter's version. So the kernel is type-stable: floats and tuples of floats in and out, the
+eigenvalues and eigenvector entries complex throughout (a real one has a zero imaginary part and the
+same digits as in float arithmetic), no object, no cache, ``(ok, ...)`` where a step may fail.
+:func:`run` takes the whole loop of free substeps and hands a substep back to the caller where the
+structure does not hold (steady bristle, clustered or ill-conditioned eigenvalues) or an end stop is
 reached inside it.
 
 Length: the one substep kernel reads best whole (~410 lines): its stages share locals bound once
-for speed; the root finding is in :mod:`rig_emulator.secular`.
+for speed; the root finding is in :mod:`rig_emulator.numerics.eigenvalues`.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import cmath
 import math
 from typing import TYPE_CHECKING, Any
 
-from rig_emulator.secular import FAR_POLE, anchored, polish3, roots
+from rig_emulator.numerics.eigenvalues import FAR_POLE, anchored, polish3, roots
 
 if TYPE_CHECKING:
     from rig_emulator.compressible import Interval

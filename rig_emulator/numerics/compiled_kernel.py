@@ -1,9 +1,9 @@
 """The compressible plant's kernel compiled by numba, which is imported on first use only.
 
-:func:`kernel` returns :func:`rig_emulator.arrowhead.run` compiled with ``numba.njit`` (IEEE
-arithmetic: no fastmath) for the one signature ``compressible.advance`` calls it with; its
-``py_func`` is ``arrowhead.run`` itself, the interpreter's version of the same source. The
-functions it calls (``arrowhead``'s and ``secular``'s) are registered with numba's
+:func:`kernel` returns :func:`rig_emulator.numerics.compressible_substep.run` compiled with
+``numba.njit`` (IEEE arithmetic: no fastmath) for the one signature ``compressible.advance`` calls
+it with; its ``py_func`` is ``arrowhead.run`` itself, the interpreter's version of the same source.
+The functions it calls (``arrowhead``'s and ``secular``'s) are registered with numba's
 ``register_jitable``: they stay plain Python functions for the interpreter and are compiled into
 the kernel. ``math.cbrt``, which numba does not provide, is numba's ``np.cbrt``. Nothing but the
 compressible plant imports this module, so the ideal rigs, the bench and the controller never
@@ -29,11 +29,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, cast
 
-from rig_emulator import arrowhead, secular
+from rig_emulator.numerics import compressible_substep as arrowhead
+from rig_emulator.numerics import eigenvalues as secular
 
 
 class RunKernel(Protocol):
-    """The type of :func:`rig_emulator.arrowhead.run`, compiled or not."""
+    """The type of :func:`rig_emulator.numerics.compressible_substep.run`, compiled or not."""
 
     def __call__(
         self,
