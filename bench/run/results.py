@@ -7,7 +7,7 @@ import logging
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -17,7 +17,52 @@ from bench.run.judgement import judge_run
 from bench.run.metrics import EXIT_CODES, Findings, compute_metrics, judge
 
 if TYPE_CHECKING:
-    from bench.run.runner import BenchRun
+    from bench.record.recorder import Recorder
+    from bench.run.loop import BenchLoop
+    from bench.run.nodes import Node
+    from bench.run.options import RunOptions
+    from bench.scenario.model import Scenario
+    from bench.scenario.rigfile import RigBounds
+
+
+class BenchRun(Protocol):
+    """What the summary reads of a run: :class:`bench.run.runner.BenchRun` as it ends."""
+
+    @property
+    def scenario(self) -> Scenario: ...
+    @property
+    def options(self) -> RunOptions: ...
+    @property
+    def provenance(self) -> dict[str, Any]: ...
+    @property
+    def bus_spec(self) -> str: ...
+    @property
+    def node_runner(self) -> str: ...
+    @property
+    def folder(self) -> Path: ...
+    @property
+    def nodes(self) -> list[Node]: ...
+    @property
+    def problems(self) -> list[tuple[str, str]]: ...
+    @property
+    def interrupted(self) -> bool: ...
+    @property
+    def recorder(self) -> Recorder | None: ...
+    @property
+    def loop(self) -> BenchLoop | None: ...
+    @property
+    def bounds(self) -> RigBounds: ...
+    @property
+    def exit_codes(self) -> dict[str, int | None]: ...
+    @property
+    def last_step(self) -> int: ...
+    @property
+    def loop_wall_s(self) -> float | None: ...
+    @property
+    def loop_cpu_s(self) -> float | None: ...
+    @property
+    def bus_report(self) -> dict[str, Any] | None: ...
+
 
 LOG = logging.getLogger("bench.run.runner")
 

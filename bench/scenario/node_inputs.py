@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from bench.scenario.load import Scenario
+from bench.scenario.model import Scenario
 from bench.scenario.perturb import apply_factors, rig_to_toml
 from protocol.errors import ConfigError
 from protocol.files import read_toml, shipped_names, shipped_or_path
