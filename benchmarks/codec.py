@@ -12,8 +12,10 @@ timings of ``--number`` calls (``timeit``'s rule: the least disturbed timing), i
   is the same frame accepted by another receiver (taken from the memo: counter check only);
 - cantools decode: bare ``Message.decode(data)`` of the same frame (the reference figure), and bare
   ``Message.encode(values, strict=False)`` beside it;
-- previous codec: ``benchmarks/baseline/codec_legacy.py``, the codec as it was before (cantools
-  per frame, range checks on physical values, ``cantools.autosar`` profile 2 CRC on ``crccheck``).
+- previous codec: ``protocol/codec.py`` of the revision before the codec was compiled
+  (:data:`PREVIOUS_REV`, ``--previous REV`` for another), checked out from git into a temporary
+  folder and imported from there on today's DBC: cantools per frame, range checks on physical
+  values, ``cantools.autosar`` profile 2 CRC on ``crccheck``. It needs the git history (a clone).
 CRC-8H2F variants over one 8-byte frame: cantools' ``compute_profile2_crc`` (``crccheck``, bit by
 bit), the 256-entry table one byte a lookup, the 64 KiB table two bytes a lookup on the frame as
 an integer (the one the codec uses), and the C code of ``autosar-e2e`` (``e2e.crc``, if installed).
@@ -24,23 +26,28 @@ decode of the same frame.
 from __future__ import annotations
 
 import argparse
-import importlib
+import importlib.util
 import os
 import platform
+import shutil
+import subprocess
 import sys
+import tempfile
 import timeit
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent / "baseline"))
 
 from cantools.autosar.end_to_end import compute_profile2_crc
 
 from protocol import codec, crc
 
-legacy: Any = importlib.import_module("codec_legacy")  # benchmarks/baseline
+ROOT = Path(__file__).resolve().parents[1]
+#: The revision whose ``protocol/codec.py`` is the previous codec: the parent of the commit that
+#: compiled it (per-message packers, table-driven CRC).
+PREVIOUS_REV = "334cf5c2ef71a71054a7a66fdff196464fc10043"
 TARGET_US = 10.0
 TARGET_RATIO = 3.0
 FRAMES: dict[str, dict[str, Any]] = {
@@ -107,7 +114,35 @@ def _codec_case(
     return encode_us, accept_us, bytes(stream[0].data)
 
 
-def frames_table(number: int, repeat: int) -> dict[str, dict[str, float]]:
+def previous_codec(rev: str, folder: Path) -> Any:
+    """``protocol/codec.py`` of ``rev``, checked out from git into ``folder`` beside today's DBC
+    and imported from there (``codec_previous``); its imports (``protocol.errors``) are today's.
+    :class:`LookupError` (one line) when git or the revision is not there."""
+    try:
+        done = subprocess.run(
+            ["git", "-C", str(ROOT), "show", f"{rev}:protocol/codec.py"],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+    except OSError as err:
+        raise LookupError(
+            f"the previous codec needs git (a clone of the repository): {err}"
+        ) from None
+    if done.returncode != 0:
+        raise LookupError(f"--previous {rev}: not a revision of this clone ({done.stderr.strip()})")
+    path = folder / "codec_previous.py"
+    path.write_text(done.stdout)
+    shutil.copy(codec.DBC_PATH, folder / "shield_hil.dbc")  # DBC_PATH = its file's neighbour
+    spec = importlib.util.spec_from_file_location("codec_previous", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def frames_table(number: int, repeat: int, legacy: Any) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     header = (
         f"  {'message':15s} {'cantools':>9s} {'cantools':>9s} {'previous':>9s} "
@@ -181,12 +216,22 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--number", type=int, default=20000, help="calls per timing")
     parser.add_argument("--repeat", type=int, default=7, help="timings per figure (best kept)")
+    parser.add_argument(
+        "--previous", default=PREVIOUS_REV, metavar="REV", help="the previous codec's revision"
+    )
     args = parser.parse_args(argv)
     if args.number < 16 or args.repeat < 1:
         print(f"--number {args.number} / --repeat {args.repeat}: need >= 16 and >= 1")
         return 2
     print(f"codec: python {platform.python_version()}, {os.cpu_count()} cores")
-    table = frames_table(args.number, args.repeat)
+    with tempfile.TemporaryDirectory(prefix="codec-previous-") as tmp:
+        try:
+            previous = previous_codec(args.previous, Path(tmp))
+        except LookupError as err:
+            print(f"codec: {err}", file=sys.stderr)
+            return 2
+        print(f"previous codec: protocol/codec.py of {args.previous[:12]}")
+        table = frames_table(args.number, args.repeat, previous)
     print()
     crc_table(args.number, args.repeat)
     print()
