@@ -59,3 +59,19 @@ def test_license_file_is_the_declared_license() -> None:
 def test_each_package_says_it_is_typed(package: str) -> None:
     assert (REPO / package / "py.typed").is_file()
     assert "py.typed" in PROJECT["tool"]["setuptools"]["package-data"][package]
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_every_package_data_pattern_ships_a_file(package: str) -> None:
+    """A pattern that matches nothing (a data folder moved, its pattern not) ships nothing."""
+    for pattern in PROJECT["tool"]["setuptools"]["package-data"][package]:
+        assert list((REPO / package).glob(pattern)), f"{package}: {pattern} matches no file"
+
+
+def test_every_folder_of_python_code_is_a_package() -> None:
+    """``packages.find`` ships a folder only if it has an ``__init__.py``."""
+    include = PROJECT["tool"]["setuptools"]["packages"]["find"]["include"]
+    assert include == [f"{p}*" for p in ("bench", "rig_emulator", "controller", "protocol")]
+    for package in PACKAGES:
+        for path in (REPO / package).rglob("*.py"):
+            assert (path.parent / "__init__.py").is_file(), f"{path.parent} is no package"
