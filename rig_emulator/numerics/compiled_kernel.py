@@ -12,11 +12,11 @@ import numba (~0.5 s).
 The compiled code is cached on disk (``cache=True``): in the package's ``__pycache__``, or where
 that is not writable in the user's cache directory (``NUMBA_CACHE_DIR`` overrides both); with no
 usable directory it is compiled in memory in every process. numba stamps the cache with the
-content of ``arrowhead.py`` only; the stamp here also covers ``secular.py`` and this file, so an
-edit of either recompiles. numba writes a cache file to a temporary name and renames it: processes
-compiling at once each compile, and one of their identical files stays; a kernel loaded from the
-cache is used only if it reproduces the interpreter's result on a probe (:func:`trusted`).
-``NUMBA_DISABLE_JIT=1`` gives the interpreter's kernel.
+content of ``compressible_substep.py`` only; the stamp here also covers ``eigenvalues.py`` and
+this file, so an edit of either recompiles. numba writes a cache file to a temporary name and
+renames it: processes compiling at once each compile, and one of their identical files stays; a
+kernel loaded from the cache is used only if it reproduces the interpreter's result on a probe
+(:func:`trusted`). ``NUMBA_DISABLE_JIT=1`` gives the interpreter's kernel.
 """
 
 from __future__ import annotations
@@ -130,7 +130,7 @@ def warm_up() -> float:
 
 
 def _sources_stamp() -> str:
-    """A hash of the kernel's other sources (numba's stamp covers ``arrowhead.py`` only)."""
+    """A hash of the kernel's other sources (numba's stamp covers ``compressible_substep.py``)."""
     digest = hashlib.sha256()
     for path in (Path(secular.__file__), Path(__file__)):
         try:
