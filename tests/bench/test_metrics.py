@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.metrics import Findings, compute_metrics, judge, stuck_encoder
-from bench.reference import Reference
-from bench.rigfile import load_bounds, rig_path
-from bench.scenario import BUILTIN_DIR, Expect, load_scenario
+from bench.run.metrics import Findings, compute_metrics, judge, stuck_encoder
+from bench.scenario.load import BUILTIN_DIR, Expect, load_scenario
+from bench.scenario.reference import Reference
+from bench.scenario.rigfile import load_bounds, rig_path
 from protocol.errors import ConfigError
 
 
