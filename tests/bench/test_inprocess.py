@@ -41,6 +41,7 @@ force_kN = 300.0
 [expect]
 settle_time_s_max = 4.0
 final_error_mm_max = 5.0
+settle_dwell_s = 1.0
 """,
     "inprocess.toml",
 )

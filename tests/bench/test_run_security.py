@@ -189,3 +189,90 @@ def test_only_a_run_without_a_mesh_of_its_own_listens_for_another_bench(
     assert listened == [shared]  # the zenoh run's own mesh started its nodes at once
     assert own.summary["security"]["alone_on_bus"] == ALONE_OWN_MESH
     assert threads.summary["security"]["alone_on_bus"] == ALONE_LISTENED
+
+
+RAW_ATTACKER = r"""
+import sys, time, zenoh
+from protocol import codec
+from protocol.interfaces.zenoh import mesh as mesh_mod
+from protocol.interfaces.zenoh.config import Auth, build_config
+from protocol.interfaces.zenoh.wire import encode_frame
+channel, count = sys.argv[1], int(sys.argv[2])
+deadline = time.monotonic() + 120
+while (found := mesh_mod.load(channel)) is None:
+    assert time.monotonic() < deadline, "no run appeared"
+    time.sleep(0.005)
+cfg = build_config(mode="client", listen=[], connect=[found.endpoint], config_path=None,
+                   auth=Auth(found.tool.user, found.tool.password))
+tx = codec.Transmitter()
+with zenoh.open(cfg) as s:
+    zid = str(s.zid())
+    wild = f"shield_hil/can/{channel[:-2]}$*"
+    keys = {"ThrustCmd": f"{wild}/controller/{zid}", "BenchSync": f"{wild}/bench/{zid}",
+            "RigFeedback": f"{wild}/rig/{zid}"}
+    print("JOINED", flush=True)
+    sys.stdin.readline()
+    for i in range(count):
+        frames = {
+            "ThrustCmd": tx.message("ThrustCmd", {"ThrustEnable": 1, "Step": i % 65536,
+                                                  "ThrustPressure": 31.5, "GroupMask": 15}),
+            "BenchSync": tx.message("BenchSync", {"RunMode": "Lockstep", "SyncCommand": "Stop",
+                                                  "Step": i, "Period": 80.0}),
+            "RigFeedback": tx.message("RigFeedback", {"Step": i % 65536, "EncoderPosition": 205.0,
+                                                      "RigState": "Running", "ThrustActive": 1,
+                                                      "EndStopRetracted": 0, "EndStopExtended": 0}),
+        }
+        for name, frame in frames.items():
+            s.put(keys[name], encode_frame(frame, 0.0))
+        time.sleep(0.001)
+print("SENT", flush=True)
+"""
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"], ids=["lockstep", "wall-clock"])
+def test_a_wildcard_key_is_nobodys_and_makes_the_run_an_error(tmp_path: Path, mode: str) -> None:
+    """A raw zenoh session with the tool credential publishes forged ThrustCmd, BenchSync Stop
+    and RigFeedback under ``<channel minus two>$*/<role>/<zid>`` (a key a subscriber matches):
+    the plant does not move for it, the run ends ``error`` (never the DUT's ``fail``) and the
+    summary names the forged frames by the key they came on."""
+    channel = f"wild_{uuid.uuid4().hex[:8]}"
+    scenario = tmp_path / "short.toml"  # 10 s: time to settle with its dwell, short on the wall
+    exp1 = load_scenario("exp1")
+    short = dataclasses.replace(exp1, duration_s=10.0, speeds=exp1.speeds[:1])
+    scenario.write_text(short.to_toml())
+    attacker = subprocess.Popen(
+        [sys.executable, "-c", RAW_ATTACKER, channel, "400"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
+    cmd = [sys.executable, "-m", "bench", "run", str(scenario), "--bus", f"zenoh:{channel}"]
+    cmd += ["--out", str(tmp_path / "run"), "--controller", "lugre-tuned", "--no-rrd"]
+    cmd += ["--no-report", "--mode", mode]
+    bench = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV
+    )
+    try:
+        assert attacker.stdout is not None and attacker.stdin is not None
+        assert attacker.stdout.readline().split() == ["JOINED"], attacker.communicate()
+        attacker.stdin.write("GO\n")
+        attacker.stdin.flush()
+        assert attacker.stdout.readline().startswith("SENT"), attacker.communicate()
+        out, _ = bench.communicate(timeout=300)
+    finally:
+        for proc in (attacker, bench):
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert (summary["outcome"], bench.returncode) == ("error", 3), out
+    foreign = summary["security"]["foreign_frames"]
+    assert {"ThrustCmd", "BenchSync", "RigFeedback"} <= set(foreign), foreign
+    sources = summary["security"]["foreign_sources"]
+    assert any(f"{channel[:-2]}$*/controller/" in s for s in sources["ThrustCmd"]), sources
+    assert summary["steps"] == 126  # no forged Stop ended it early
+    m = summary["metrics"]  # the forged feedback did not make the bench judge a forged track
+    assert m["settle_time_s"] is not None and m["settle_time_s"] < 5.0, m
+    assert m["peak_thrust_kN"] <= 801.6
