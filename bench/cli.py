@@ -1,4 +1,5 @@
-"""The ``bench`` command: ``run``, ``scenarios``, ``runs``, ``campaign``, ``rig``, ``controller``.
+"""The ``bench`` command: ``run``, ``scenarios``, ``runs``, ``campaign``, ``rig``, ``controller``,
+``fmu export``.
 
 Exit codes: 0 pass, 1 fail (the controller's fault), 2 a usage or configuration error (the message
 says what is wrong and what is valid), 3 error (the run is invalid, not the controller's fault).
@@ -43,7 +44,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "--controller",
         default="lugre",
         help="lugre | baseline | lugre-limited | baseline-limited | lugre-tuned | pid | "
-        "module:Class | external (default: lugre)",
+        "module:Class | fmu:PATH.fmu (a co-simulation FMU, docs/fmi.md) | external "
+        "(default: lugre)",
     )
     p.add_argument(
         "--rig",
@@ -237,6 +239,54 @@ def _do_node(name: str, rest: list[str], level: str | None) -> int:
         return int(exit_.code or 0) if isinstance(exit_.code, int | None) else EXIT_USAGE
 
 
+def _add_fmu(sub: argparse._SubParsersAction) -> None:
+    from controller.cli import LAW_NAMES
+
+    p = sub.add_parser(
+        "fmu",
+        help="export a control law or the emulated rig as an FMU (docs/fmi.md)",
+        description="Functional Mock-up Units (FMI 2.0 co-simulation) for the engineers' tools.",
+    )
+    fmu_sub = p.add_subparsers(dest="fmu_command", required=True, metavar="COMMAND")
+    e = fmu_sub.add_parser(
+        "export",
+        help="write a law or the rig as a co-simulation FMU",
+        description="Export one of the project's laws (with its datasheet) or the emulated rig "
+        "(plant, valves, sensors) as an FMI 2.0 co-simulation FMU (pythonfmu).",
+    )
+    what = e.add_mutually_exclusive_group(required=True)
+    what.add_argument("--controller", help=f"{' | '.join(LAW_NAMES)} | module:Class")
+    what.add_argument("--rig", help="lab | machine | lab-hydraulic | machine-hydraulic | FILE")
+    e.add_argument("--datasheet", help="with --controller: lab | machine | FILE (default: lab)")
+    e.add_argument("--gains", help="with --controller: TOML file replacing the law's table")
+    e.add_argument("-o", "--out", required=True, help="the FMU to write (*.fmu)")
+    e.set_defaults(func=_do_fmu_export)
+
+
+def _do_fmu_export(args: argparse.Namespace) -> int:
+    if args.rig is not None:
+        for option in ("datasheet", "gains"):
+            if getattr(args, option) is not None:
+                raise ConfigError(f"--{option}: only with --controller, not with --rig")
+        from rig_emulator.cli import export_fmu as export_rig
+
+        rig = export_rig(args.rig, args.out)
+        print(f"fmu: {rig.path} (model {rig.model_identifier}: rig {args.rig})")
+        return EXIT_PASS
+    from controller.cli import export_fmu as export_law
+    from protocol.files import toml_lines
+
+    datasheet = args.datasheet or "lab"
+    law = export_law(args.controller, datasheet, args.out, args.gains)
+    print(f"fmu: {law.path} (model {law.model_identifier}: law {args.controller} on {datasheet})")
+    print(
+        f"run it as --controller fmu:{law.path}; the [fmu] table of the datasheet that runs it "
+        "as the native law runs:"
+    )
+    print("\n".join(toml_lines(law.fmu_table, "fmu")))
+    return EXIT_PASS
+
+
 # -- common options: version, logging ------------------------------------------------------------
 
 
@@ -299,6 +349,7 @@ def build_parser() -> OneLineParser:
     _add_campaign(sub)
     _add_node(sub, "rig", "rig_emulator", "rig emulator")
     _add_node(sub, "controller", "controller", "controller")
+    _add_fmu(sub)
     from bench.record import export
     from bench.report import compare, reproduce
     from bench.report import run_report as report

@@ -8,8 +8,9 @@ emulator's rig file. A user's law (``module:Class``) or a co-simulation FMU (``f
 docs/fmi.md) runs in its own process (:mod:`controller.sandbox`). ``build(argv)`` makes the node
 without opening a bus (the caller ends a user's law host with ``node.close()``); ``main(argv)``
 builds, opens the bus and serves the node with :func:`protocol.node.serve`; the bench may call it
-in a thread. Exit codes: 0 after a clean stop, 2 for a bad option or configuration (one line on
-stderr naming it), 1 for a failure while running (a user's law that dies while starting).
+in a thread; ``export_fmu(...)`` writes a law as an FMU (``bench fmu export``). Exit codes: 0
+after a clean stop, 2 for a bad option or configuration (one line on stderr naming it), 1 for a
+failure while running (a user's law that dies while starting).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from protocol.errors import ConfigError, HilError
 from protocol.node import DIAG_EVERY_MAX
 
 if TYPE_CHECKING:
+    from controller.fmu_export import ExportedLaw
     from controller.node import ControllerNode
 
 LOG = logging.getLogger("controller")
@@ -203,3 +205,19 @@ def resolved_configuration(law: str, datasheet: str) -> dict[str, object]:
     """What ``--law LAW --datasheet DATASHEET`` runs with once its table is resolved (a run's trace;
     :func:`controller.registry.describe`). :raises ConfigError: as the node would."""
     return describe(law, load_config(datasheet))
+
+
+def export_fmu(
+    law: str, datasheet: str, out_path: str | Path, gains_file: str | Path | None = None
+) -> ExportedLaw:
+    """Export law ``law`` (a built-in name or ``module:Class``) on ``datasheet`` as the
+    co-simulation FMU ``out_path`` (``bench fmu export --controller``;
+    :func:`controller.fmu_export.export_law_fmu`), with ``--gains FILE``'s table if given.
+
+    :raises ConfigError: an unknown law or datasheet, a bad gains file, a bad output path,
+        pythonfmu missing (one line each; exit 2).
+    """
+    from controller.fmu_export import export_law_fmu
+
+    gains = read_gains(gains_file) if gains_file else None
+    return export_law_fmu(law, datasheet, out_path, gains=gains)

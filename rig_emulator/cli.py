@@ -6,6 +6,7 @@ the node and its bus spec, for a caller that moves frames itself. ``main(argv)``
 bus through :func:`protocol.bus.open_bus`, serves the node with :func:`protocol.node.serve` until
 SIGINT/SIGTERM (or a BenchSync Stop with ``--exit-on-stop``), shuts the bus down and prints why it
 ended. The bench may call ``main([...])`` in a thread (no signal handlers there).
+``export_fmu(rig, out)`` writes the rig's plant and sensors as an FMU (``bench fmu export``).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import sys
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from protocol.argparsing import SEED, OneLineParser, bounded_int, finite_float
@@ -25,6 +27,7 @@ from protocol.node import DIAG_EVERY_MAX, signal_range
 if TYPE_CHECKING:
     import argparse
 
+    from rig_emulator.fmu_export import ExportedRig
     from rig_emulator.node import RigNode
 
 EXIT_OK = 0
@@ -253,3 +256,16 @@ def main(
     if node.last_rejected:
         print(f"rig_emulator: last rejected frame: {node.last_rejected}", file=sys.stderr)
     return status
+
+
+def export_fmu(rig: str, out_path: str | Path) -> ExportedRig:
+    """Export rig ``rig`` (``lab``, ``machine``, ``lab-hydraulic``, ``machine-hydraulic`` or a
+    rig file) as the co-simulation FMU ``out_path`` (``bench fmu export --rig``;
+    :func:`rig_emulator.fmu_export.export_rig_fmu`).
+
+    :raises ConfigError: an unknown or invalid rig, a bad output path, pythonfmu missing (one
+        line each; exit 2).
+    """
+    from rig_emulator.fmu_export import export_rig_fmu
+
+    return export_rig_fmu(rig, out_path)
