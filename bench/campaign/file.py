@@ -26,7 +26,7 @@ DEFAULT_CELL_TIMEOUT_S = 1800.0
 #: Longest wall-clock limit of one cell (as ``--cell-timeout-s``).
 CELL_TIMEOUT_MAX_S = 1e7
 _WORD = re.compile(r"[A-Za-z0-9_.-]+")
-_CONTROLLER = re.compile(r"[A-Za-z0-9_.-]+(:[A-Za-z_][A-Za-z0-9_]*)?")
+_CONTROLLER = re.compile(r"[A-Za-z0-9_.-]+(:[A-Za-z_][A-Za-z0-9_]*)?|fmu:\S.*\.fmu")
 _TOP_KEYS = (
     "name",
     "description",

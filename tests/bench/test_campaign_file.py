@@ -218,6 +218,18 @@ def test_cells_whose_folder_names_would_clash_are_refused() -> None:
         expand(parse_campaign(text))
 
 
+def test_an_fmu_controller_is_named_by_its_path() -> None:
+    text = 'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid", "fmu:laws/pi law.fmu"]\n'
+    cells = expand(parse_campaign(text))
+    assert [c.controller for c in cells] == ["pid", "fmu:laws/pi law.fmu"]  # run as it is
+    assert cells[1].cell_id == "exp1__fmu_laws_pi_law.fmu__nominal__seed0"
+    for bad in ("fmu:law.zip", "fmu:", "fmu: law.fmu", "fmu:laws/"):
+        with pytest.raises(
+            ConfigError, match=r"^<campaign>:3: controllers\[0\]: .* is not a controller name"
+        ):
+            parse_campaign(f'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["{bad}"]\n')
+
+
 def test_campaign_faults_reach_every_cell_scenario(tmp_path: Path) -> None:
     (tmp_path / "t.toml").write_text(scenario_toml("t"))
     path = tmp_path / "c.toml"
