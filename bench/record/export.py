@@ -22,7 +22,9 @@ Columns (units in the names):
 * The DUT's own word (``ControllerDiag``), prefixed ``dut_``; the emulator's truth
   (``RigTruth``), prefixed ``truth_`` (absent on a real rig: all NaN).
 
-``bench export RUN [--format csv|parquet] [-o FILE]`` writes these columns, one row per step.
+``bench export RUN [--format csv|parquet] [-o FILE]`` writes these columns, one row per step;
+``--format mf4|blf|asc`` writes the raw bus (and, in MF4, its decoded signals) for the
+automotive tools instead (:mod:`bench.record.can_logs`).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from pathlib import Path
 import can
 import numpy as np
 
+from bench.record.can_logs import LOG_FORMATS, write_bus_log
 from bench.scenario import node_inputs
 from bench.scenario.load import Scenario, load_scenario
 from protocol import codec
@@ -86,7 +89,7 @@ FIRST = (
     "thrust_kN",
     "thrust_pressure_MPa",
 )
-FORMATS = ("csv", "parquet")
+FORMATS = ("csv", "parquet", *LOG_FORMATS)
 
 
 def run_scenario_of(run_dir: Path) -> Scenario:
@@ -259,17 +262,22 @@ def load_series(run_dir: Path | str) -> dict[str, np.ndarray]:
 
 
 def write_export(run_dir: Path | str, out: Path | str | None = None, fmt: str = "csv") -> Path:
-    """Write the series of ``run_dir`` as CSV or Parquet; returns the file written.
+    """Write the series of ``run_dir`` as CSV or Parquet, or its CAN log as MF4, BLF or ASC
+    (:func:`bench.record.can_logs.write_bus_log`); returns the file written.
 
-    :param out: the file (default: ``series.csv`` / ``series.parquet`` in the run folder).
+    :param out: the file (default: ``series.csv`` / ``series.parquet``, ``can.mf4`` ... in the
+        run folder).
     :raises ConfigError: unknown format, not a run folder, a file that cannot be written.
     """
     if fmt not in FORMATS:
         raise ConfigError(f"--format {fmt!r} is not one of {', '.join(FORMATS)}")
-    series = load_series(run_dir)
-    path = Path(out) if out is not None else Path(run_dir) / f"series.{fmt}"
+    name = f"can.{fmt}" if fmt in LOG_FORMATS else f"series.{fmt}"
+    path = Path(out) if out is not None else Path(run_dir) / name
     if path.is_dir():
         raise ConfigError(f"-o {path}: is a folder; give a file name")
+    if fmt in LOG_FORMATS:
+        return write_bus_log(Path(run_dir), _log_messages, path, fmt)
+    series = load_series(run_dir)
     try:
         return _write(series, path, fmt)
     except OSError as err:  # a folder that is not there, a file, no permission, a full disk
@@ -307,18 +315,25 @@ def _write(series: dict[str, np.ndarray], path: Path, fmt: str) -> Path:
 
 
 def add_cli(sub: argparse._SubParsersAction) -> None:
-    """``bench export RUN [--format csv|parquet] [-o FILE]``."""
+    """``bench export RUN [--format csv|parquet|mf4|blf|asc] [-o FILE]``."""
     p = sub.add_parser(
         "export",
-        help="write a run's per-step series as CSV or Parquet",
+        help="write a run's per-step series as CSV or Parquet, or its CAN log as MF4, BLF, ASC",
         description="Decode RUN's can.log with the project's codec and write one "
         "row per step: step, t_s, reference_mm, position_mm, error_mm, thrust_kN, "
         "thrust_pressure_MPa, pressures, the DUT's diagnostics, the emulator's "
-        "truth.",
+        "truth. Or write every frame of can.log for the automotive tools: mf4 (ASAM MDF 4: the "
+        "raw bus and its signals decoded with the DBC's units), blf or asc (Vector); a "
+        "lockstep run's stamps are its simulated time.",
     )
     p.add_argument("run", type=Path, help="run folder")
     p.add_argument("--format", default="csv", choices=FORMATS, help="default csv")
-    p.add_argument("-o", "--out", type=Path, help="file (default: series.<format> in the run)")
+    p.add_argument(
+        "-o",
+        "--out",
+        type=Path,
+        help="file (default: series.<format>, or can.<format> for a log, in the run)",
+    )
     p.set_defaults(func=_do_export)
 
 
