@@ -22,7 +22,7 @@ trigger block starts at the epoch.
 
 python-can's own ``MF4Writer`` is not used for the raw bus: it stamps each frame relative to the
 wall clock when the file was opened (a simulated time becomes -1.8e9 s) and appends frame by
-frame (7 s for exp1's 13 527 frames; one group at once here takes 0.3 s).
+frame (7 s for exp1's 13 527 frames; this export, reading can.log included, takes 0.6 s).
 """
 
 from __future__ import annotations
