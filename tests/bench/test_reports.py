@@ -228,12 +228,15 @@ def test_compare_lugre_against_lugre_tuned_names_what_differs(runs, tmp_path, ca
     out = tmp_path / "cmp"
     code = main(["compare", str(runs["tuned"]), str(runs["lugre"]), "-o", str(out)])
     text = capsys.readouterr().out
-    assert code == 1  # the paper's lab law is far worse than the tuned one
+    assert code == 1  # the paper's law settles 3.8 s later and ends 0.12 mm off: worse
     assert "final_error_mm" in text and "WORSE" in text
     assert re.search(r"Controller: frame \d+ \(step \d+\) ThrustCmd: .*ThrustPressure", text)
     _check_html(out / "report.html")
-    # the other way round nothing got worse
-    assert main(["compare", str(runs["lugre"]), str(runs["tuned"]), "--no-report"]) == 0
+    # the other way round only the tuned law's few steps at u_max (0.27 %) are worse
+    assert main(["compare", str(runs["lugre"]), str(runs["tuned"]), "--no-report"]) == 1
+    back = capsys.readouterr().out
+    assert "worse beyond the tolerance: saturated_fraction" in back, back
+    assert "final_error_mm" in back and "settle_time_s" in back
 
 
 def test_compare_tolerance(runs, capsys) -> None:

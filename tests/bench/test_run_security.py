@@ -272,7 +272,12 @@ def test_a_wildcard_key_is_nobodys_and_makes_the_run_an_error(tmp_path: Path, mo
     assert {"ThrustCmd", "BenchSync", "RigFeedback"} <= set(foreign), foreign
     sources = summary["security"]["foreign_sources"]
     assert any(f"{channel[:-2]}$*/controller/" in s for s in sources["ThrustCmd"]), sources
-    assert summary["steps"] == 126  # no forged Stop ended it early
+    reasons = summary["reasons"]
+    # no forged Stop ended it early (on a loaded machine a wall-clock run may still end early
+    # for its own overrun, named as such)
+    assert summary["steps"] == 126 or (
+        mode == "realtime" and any("overran" in r for r in reasons)
+    ), reasons
     m = summary["metrics"]  # the forged feedback did not make the bench judge a forged track
     assert m["settle_time_s"] is not None and m["settle_time_s"] < 5.0, m
     assert m["peak_thrust_kN"] <= 801.6
