@@ -195,7 +195,7 @@ def _do_scenarios(args: argparse.Namespace) -> int:
 
 
 def _add_campaign(sub: argparse._SubParsersAction) -> None:
-    from bench.campaign.command import add_arguments
+    from bench.campaign.options import add_arguments  # light: Dask comes with the command
 
     p = sub.add_parser(
         "campaign",
@@ -299,11 +299,11 @@ def build_parser() -> OneLineParser:
     _add_campaign(sub)
     _add_node(sub, "rig", "rig_emulator", "rig emulator")
     _add_node(sub, "controller", "controller", "controller")
-    from bench.record import export
+    from bench.record import export, rebuild
     from bench.report import compare, reproduce
     from bench.report import run_report as report
 
-    for module in (export, report, compare, reproduce):
+    for module in (export, rebuild, report, compare, reproduce):
         module.add_cli(sub)
     for name, command_parser in sub.choices.items():
         if name not in NODE_COMMANDS:  # the nodes parse their own --log-level

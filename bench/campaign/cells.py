@@ -16,14 +16,22 @@ import json
 import re
 import zlib
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from bench.campaign.file import Campaign, Perturbation
 from bench.scenario.load import Scenario, load_scenario, with_faults
-from bench.scenario.node_inputs import check_rig_text, rig_document, rig_is_shipped, rig_source
+from bench.scenario.node_inputs import (
+    check_rig_text,
+    configs_dir,
+    controller_datasheet,
+    rig_document,
+    rig_is_shipped,
+    rig_source,
+)
 from bench.scenario.perturb import apply_factors, perturbable_keys, rig_to_toml
 from protocol.errors import ConfigError
 
@@ -41,10 +49,19 @@ class CellSpec:
     factors: tuple[tuple[str, float], ...]
     bus: str
     mode: str
-    rrd: bool
+    #: ``all``: the run records its rerun file; ``failed``/``none``: it does not (the campaign
+    #: rebuilds the evidence of the worst and failed cells afterwards, ``failed`` only)
+    rrd: str
     timeout_s: float
-    #: files the scenario names by relative path (a user's rig file), written next to it
+    #: files the scenario names by relative path (a user's rig file, a controller datasheet),
+    #: written next to it
     files: tuple[tuple[str, str], ...] = ()
+    #: the client's package version and DBC hash: a worker with others refuses the cell
+    expect: dict[str, str] = field(default_factory=dict, compare=False)
+
+    @property
+    def records_rrd(self) -> bool:
+        return self.rrd == "all"
 
     @property
     def fingerprint(self) -> str:
@@ -109,13 +126,24 @@ def _cell_scenario(
             "name", f"on the rig of {scenario.name}: {err}", index, f"perturb[{index}]"
         ) from err
     cell = replace(cell, rig_perturb=perturb)
-    if rig_is_shipped(scenario):
-        return cell, ()
-    # a rig file of the user's travels with the cell: the worker may be another machine
-    return replace(cell, rig="rig.toml"), (("rig.toml", rig_to_toml(rig_doc)),)
+    files: list[tuple[str, str]] = []
+    # a file of the user's travels with the cell: the worker may be another machine
+    if scenario.controller_datasheet:
+        sheet = Path(controller_datasheet(scenario))
+        if sheet.parent != configs_dir():
+            cell = replace(cell, controller_datasheet="controller.toml")
+            files.append(("controller.toml", sheet.read_text(encoding="utf-8")))
+    if not rig_is_shipped(scenario):
+        cell = replace(cell, rig="rig.toml")
+        files.append(("rig.toml", rig_to_toml(rig_doc)))
+    return cell, tuple(files)
 
 
-def expand(campaign: Campaign, cell_timeout_s: float | None = None) -> list[CellSpec]:
+def expand(
+    campaign: Campaign,
+    cell_timeout_s: float | None = None,
+    expect: Mapping[str, str] | None = None,
+) -> list[CellSpec]:
     """Every cell of ``campaign``, in matrix order (scenario, controller, plant, seed).
 
     :raises ConfigError: an unknown scenario, a factor on a key the scenario's rig lacks, or a
@@ -182,6 +210,7 @@ def expand(campaign: Campaign, cell_timeout_s: float | None = None) -> list[Cell
                             rrd=campaign.rrd,
                             timeout_s=timeout_s,
                             files=files,
+                            expect=dict(expect or {}),
                         )
                     )
     seen: set[str] = set()

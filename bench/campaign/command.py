@@ -1,41 +1,49 @@
 """``bench campaign``: a run matrix fanned out on Dask, collected into one table and report.
 
-Without ``--scheduler`` a ``distributed.LocalCluster`` on 127.0.0.1 (no dashboard) runs one
-single-threaded worker process per core; with ``--scheduler tcp://HOST:PORT`` the cells go to an
-existing cluster. Each cell is one ordinary ``bench run`` subprocess on a worker
-(:mod:`bench.campaign.cell`), whose run folder comes back as zip bytes and lands in
-``DIR/runs/<cell>/``. A worker that dies mid-cell has its cell re-run elsewhere by Dask; a cell
-whose worker keeps dying, that hangs past its timeout, or whose run errors is one row with its
-outcome. Exit code: 0 every cell passed, 1 some failed, 3 some could not run.
+Without ``--scheduler`` a ``distributed.LocalCluster`` on 127.0.0.1 (TLS with certificates made
+for the campaign, no HTTP) runs one single-threaded worker process per core; with ``--scheduler
+tls://HOST:PORT`` (or ``tcp://``) the cells go to an existing cluster. Each worker runs its
+cells in warm host processes (:mod:`bench.campaign.host`) through the runner of ``bench run``;
+a cell's run folder comes back as zip bytes and lands in ``DIR/runs/<cell>/``. After the cells,
+the failed ones (and, when something failed, the worst) get their evidence made on the workers
+in parallel: ``run.rrd`` rebuilt from ``can.log`` (``rrd = "failed"``) and ``report.html``. A
+worker that dies mid-cell has its cell re-run elsewhere by Dask; a cell whose worker keeps
+dying, that hangs past its timeout, or whose run errors is one row with its outcome. One
+campaign at a time writes a folder (a lock on ``DIR/.campaign.lock``). Exit code: 0 every cell
+passed, 1 some failed, 2 bad file or options, 3 some could not run.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import importlib.util
 import json
-import re
+import os
 import shutil
 import sys
 import time
 from collections import Counter
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Sequence
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from bench.campaign.bundle import make_bundle
 from bench.campaign.cells import CellSpec, expand
 from bench.campaign.dask_fanout import (
-    WORKER_WAIT_MAX_S,
-    WORKER_WAIT_S,
     ClusterUnavailableError,
     Progress,
     collect,
     cores,
     dask_client,
+    rebuild,
 )
-from bench.campaign.file import CELL_TIMEOUT_MAX_S, Campaign, load_campaign
+from bench.campaign.file import Campaign, load_campaign
+from bench.campaign.host import identity
+from bench.campaign.options import CampaignOptions
+from bench.campaign.report import evidence_cells, write_report
 from bench.campaign.results import (
     Row,
     completed_row,
@@ -48,43 +56,54 @@ from bench.record.folder import output_folder
 from protocol.errors import ConfigError
 
 EXIT_UNAVAILABLE = 3
-_ADDRESS = re.compile(r"(tcp|tls)://[^\s/:]+:\d{1,5}")
+LOCK_FILE = ".campaign.lock"
+EVIDENCE_TIMEOUT_S = 600.0
+
+__all__ = ["CampaignOptions", "main", "run_campaign"]
 
 
-@dataclass(frozen=True)
-class CampaignOptions:
-    """The ``bench campaign`` options."""
-
-    out: Path
-    scheduler: str | None = None
-    workers: int | None = None
-    cell_timeout_s: float | None = None
-    resume: bool = False
-    progress: bool = True
-    worker_wait_s: float = WORKER_WAIT_S
-
-    def __post_init__(self) -> None:
-        if self.scheduler is not None and not _ADDRESS.fullmatch(self.scheduler):
-            raise ConfigError(f"--scheduler {self.scheduler!r}: expected tcp://HOST:PORT")
-        if self.workers is not None and not 1 <= self.workers <= 1024:
-            raise ConfigError(f"--workers {self.workers}: valid: 1 to 1024")
-        if self.cell_timeout_s is not None and not 0 < self.cell_timeout_s < CELL_TIMEOUT_MAX_S:
+@contextlib.contextmanager
+def folder_lock(out: Path) -> Iterator[None]:
+    """Hold ``out/.campaign.lock`` (``flock``: a campaign that died holds nothing); ConfigError
+    in one line when a live campaign holds it."""
+    path = out / LOCK_FILE
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
             raise ConfigError(
-                f"--cell-timeout-s {self.cell_timeout_s}: valid: > 0 and < {CELL_TIMEOUT_MAX_S:g}"
-            )
-        if not 0 < self.worker_wait_s <= WORKER_WAIT_MAX_S:
-            raise ConfigError(
-                f"--worker-wait-s {self.worker_wait_s}: valid: > 0 and <= {WORKER_WAIT_MAX_S:g}"
-            )
+                f"--out {out}: another campaign (pid {holder}) is writing to this folder; "
+                "wait for it or give another --out"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _previous_info(out: Path) -> dict[str, Any] | None:
+    try:
+        info = json.loads((out / "campaign.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return info if isinstance(info, dict) else None
 
 
 def run_campaign(
     campaign: Campaign, cells: Sequence[CellSpec], options: CampaignOptions
 ) -> tuple[list[Row], int, dict[str, Any]]:
     """Run every cell not already complete (with ``resume``); write the results; exit code."""
-    from bench.campaign.report import write_report
-
     out = output_folder(options.out)
+    with folder_lock(out):
+        return _run_locked(campaign, cells, options, out)
+
+
+def _run_locked(
+    campaign: Campaign, cells: Sequence[CellSpec], options: CampaignOptions, out: Path
+) -> tuple[list[Row], int, dict[str, Any]]:
     source = Path(campaign.source)
     if source.is_file() and source.resolve() != (out / "campaign.toml").resolve():
         shutil.copyfile(source, out / "campaign.toml")
@@ -94,33 +113,56 @@ def run_campaign(
         if options.resume and (row := completed_row(out, c)) is not None
     }
     todo = [c for c in cells if c.cell_id not in resumed]
+    previous = _previous_info(out) if resumed else None
+    if not todo and previous is not None and (out / "report.html").is_file():
+        rows = [resumed[c.cell_id] for c in cells]  # nothing to do: what is there stands
+        return rows, exit_code(rows), {**previous, "resumed": len(resumed), "ran": 0}
+    expect = identity()
+    bundle = make_bundle(campaign.controllers, [Path.cwd(), campaign.base_dir])
     bar = Progress(len(cells), list(resumed.values()), campaign.name, options.progress)
     started = time.perf_counter()
+    evidence_s = 0.0
+    fresh: dict[str, Row] = {}
+    problems: dict[str, str] = {}
     try:
         if todo:
-            with dask_client(options.scheduler, options.workers, options.worker_wait_s) as client:
-                fresh = collect(client, todo, out, bar, options.worker_wait_s)
+            with dask_client(options, out, expect) as client:
+                fresh = collect(client, todo, out, bar, options.worker_wait_s, bundle)
                 for spec in todo:  # attempts are known only now: keep them in cell.json too
                     update_record(out, spec, fresh[spec.cell_id])
-        else:
-            fresh = {}
+                bar.close()
+                rows = [resumed.get(c.cell_id) or fresh[c.cell_id] for c in cells]
+                jobs = [
+                    (str(r["cell"]), out / str(r["run_folder"]), campaign.rrd == "failed")
+                    for r in evidence_cells(rows, out)
+                ]
+                if jobs:
+                    begun = time.perf_counter()
+                    problems = rebuild(client, jobs, EVIDENCE_TIMEOUT_S)
+                    evidence_s = time.perf_counter() - begun
     finally:
         bar.close()
     rows = [resumed.get(c.cell_id) or fresh[c.cell_id] for c in cells]
     write_tables(rows, out)
     write_junit(rows, out, campaign.name)
     code = exit_code(rows)
-    info = {
+    info: dict[str, Any] = {
         "name": campaign.name,
         "cells": len(cells),
         "resumed": len(resumed),
         "ran": len(todo),
         "wall_s": round(time.perf_counter() - started, 3),
+        "evidence_s": round(evidence_s, 3),
+        "evidence_problems": problems,
         "scheduler": options.scheduler or "LocalCluster",
         "workers": options.workers or (cores() if options.scheduler is None else None),
+        "rrd": campaign.rrd,
         "outcomes": dict(Counter(str(r["outcome"]) for r in rows)),
         "exit_code": code,
+        **expect,
     }
+    if previous is not None:  # the figures of the run that made the cells kept
+        info["earlier"] = {k: previous.get(k) for k in ("ran", "wall_s", "scheduler")}
     (out / "campaign.json").write_text(json.dumps(info, indent=2) + "\n")
     write_report(rows, out, campaign, info)
     return rows, code, info
@@ -130,40 +172,9 @@ def run_campaign(
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", type=Path, help="campaign TOML (see docs/campaigns.md)")
-    p.add_argument("--out", type=Path, help="campaign folder (default: a new one under campaigns/)")
-    p.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="tcp://HOST:PORT of an existing Dask scheduler (default: a LocalCluster on 127.0.0.1)",
-    )
-    p.add_argument(
-        "--workers",
-        type=int,
-        metavar="N",
-        help="LocalCluster: worker processes (default: one per core); with "
-        "--scheduler: wait for N workers before starting",
-    )
-    p.add_argument(
-        "--cell-timeout-s",
-        type=float,
-        metavar="S",
-        help="wall-clock limit of one cell (default: the file's cell_timeout_s)",
-    )
-    p.add_argument(
-        "--worker-wait-s",
-        type=float,
-        default=WORKER_WAIT_S,
-        metavar="S",
-        help="how long pending cells wait with no Dask worker connected (and, with --scheduler, "
-        f"for --workers at the start) before they are errors (default {WORKER_WAIT_S:g})",
-    )
-    p.add_argument(
-        "--resume",
-        action="store_true",
-        help="skip cells whose run folder in --out is complete (pass or fail)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    from bench.campaign.options import add_arguments as add
+
+    add(p)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -188,8 +199,12 @@ def main(args: argparse.Namespace) -> int:
         resume=args.resume,
         progress=not args.quiet,
         worker_wait_s=args.worker_wait_s,
+        tls_ca_file=args.tls_ca_file,
+        tls_cert=args.tls_cert,
+        tls_key=args.tls_key,
+        dashboard=args.dashboard,
     )
-    cells = expand(campaign, options.cell_timeout_s)
+    cells = expand(campaign, options.cell_timeout_s, identity())
     where = options.scheduler or f"a LocalCluster of {options.workers or cores()} worker(s)"
     print(f"bench: campaign {campaign.name}: {len(cells)} cells on {where}", flush=True)
     try:

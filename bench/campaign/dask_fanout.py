@@ -1,10 +1,15 @@
 """Fanning campaign cells out on Dask: the cluster, the submission, the progress, the rows.
 
-Without a scheduler address a ``distributed.LocalCluster`` on 127.0.0.1 (no dashboard) runs one
-single-threaded worker process per core; with one, the cells go to that cluster. Every cell comes
-back as one row whatever happens to it: a worker that dies mid-cell has its cell re-run by Dask
-elsewhere (and counted in ``attempts``), a cell whose workers keep dying, that was cancelled, or
-whose task raised is an ``error`` row with the reason.
+Without a scheduler address a ``distributed.LocalCluster`` on 127.0.0.1 runs one single-threaded
+worker process per core; its scheduler, nannies and workers speak TLS with certificates made for
+this campaign (``Security.temporary()``: held in memory, so only this campaign's processes can
+connect) and serve no HTTP unless ``--dashboard`` (then the scheduler's, on 127.0.0.1). With an
+address the cells go to that cluster: ``tls://`` with the given or configured certificates,
+``tcp://`` with a warning that whoever reaches it can run code. Dask's own log lines go to
+``dask.log`` in the campaign folder. Every cell comes back as one row whatever happens to it: a
+worker that dies mid-cell has its cell re-run by Dask elsewhere (and counted in ``attempts``), a
+cell whose workers keep dying, that was cancelled, or whose task raised is an ``error`` row with
+the reason.
 """
 
 from __future__ import annotations
@@ -23,16 +28,29 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from bench.campaign.cell import EVENT_TOPIC, CellOutput, run_cell
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from bench.campaign.cell import (
+    EVENT_TOPIC,
+    CellOutput,
+    EvidenceOutput,
+    rebuild_evidence,
+    run_cell,
+    warm_up,
+    worker_identity,
+)
 from bench.campaign.cells import CellSpec
+from bench.campaign.options import WORKER_WAIT_S, CampaignOptions
 from bench.campaign.results import NOT_RUN, Row, error_row, make_row, write_cell_folder
-from protocol.errors import ClusterUnavailableError
+from protocol.errors import ClusterUnavailableError, ConfigError
 
 CONNECT_TIMEOUT_S = 30.0
-#: default of ``--worker-wait-s``: pending cells and no worker for this long, the rest cannot run
-WORKER_WAIT_S = 120.0
-WORKER_WAIT_MAX_S = 86400.0
 POLL_S = 0.5
+DASK_LOG = "dask.log"
+TCP_WARNING = (
+    "bench: warning: {address} is a tcp:// scheduler: whoever reaches it can run code as its "
+    "workers' users; use tls:// (docs/campaigns.md)"
+)
 
 
 def cores() -> int:
@@ -42,45 +60,153 @@ def cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+class _QuietWorker(WorkerPlugin):  # type: ignore[misc]
+    """A worker plugin: no HTTP server on the worker (``dask worker`` always starts one), and
+    its log lines into the campaign's log file when it is on this machine."""
+
+    name = "bench-quiet-worker"
+
+    def __init__(self, log_path: str | None) -> None:
+        self.log_path = log_path
+
+    def setup(self, worker: Any) -> None:
+        server = getattr(worker, "http_server", None)
+        if server is not None:
+            with contextlib.suppress(Exception):
+                server.stop()
+        if self.log_path:
+            _log_to_file(self.log_path)
+
+    def teardown(self, worker: Any) -> None:
+        pass
+
+
+def _log_to_file(path: str) -> None:
+    """Dask's loggers into ``path`` instead of the terminal."""
+    handler = logging.FileHandler(path, encoding="utf-8")
+    handler.setFormatter(
+        logging.Formatter("%(asctime)s %(process)d %(name)s %(levelname)s %(message)s")
+    )
+    for name in ("distributed", "dask"):
+        logger = logging.getLogger(name)
+        for old in list(logger.handlers):
+            if isinstance(old, logging.StreamHandler) and not isinstance(old, logging.FileHandler):
+                logger.removeHandler(old)
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+        logger.propagate = False
+
+
+def _tls_security(options: CampaignOptions) -> Any:
+    """The client's TLS settings for ``--scheduler tls://``: the options, else Dask's config;
+    ConfigError in one line when neither names a CA and a certificate."""
+    import dask
+    from distributed.security import Security
+
+    ca = options.tls_ca_file or dask.config.get("distributed.comm.tls.ca-file", None)
+    cert = options.tls_cert or dask.config.get("distributed.comm.tls.client.cert", None)
+    key = options.tls_key or dask.config.get("distributed.comm.tls.client.key", None)
+    missing = [flag for flag, v in (("--tls-ca-file", ca), ("--tls-cert", cert)) if not v]
+    if missing:
+        raise ConfigError(
+            f"--scheduler {options.scheduler}: a tls:// scheduler needs {' and '.join(missing)} "
+            "(or distributed.comm.tls.ca-file / .client.cert in Dask's config)"
+        )
+    try:
+        return Security(
+            tls_ca_file=str(ca),
+            tls_client_cert=str(cert),
+            tls_client_key=str(key) if key else None,
+            require_encryption=True,
+        )
+    except (OSError, ValueError, TypeError) as err:
+        raise ConfigError(f"--scheduler {options.scheduler}: TLS files: {err}") from err
+
+
+def check_workers(client: Any, expect: dict[str, str]) -> None:
+    """Every worker runs the client's package version and DBC; ConfigError naming the first
+    that does not."""
+    try:
+        found = client.run(worker_identity)
+    except Exception as err:  # a worker without the package cannot even answer
+        raise ConfigError(
+            f"a Dask worker cannot run the bench: {type(err).__name__}: {err}"
+        ) from err
+    for address, have in sorted(found.items()):
+        for key, what in (("version", "shield-hil"), ("dbc_sha256", "DBC sha256")):
+            if have.get(key) != expect.get(key):
+                raise ConfigError(
+                    f"the Dask worker {address} has {what} {have.get(key)}, this client "
+                    f"{expect.get(key)}: install the client's version on every worker"
+                )
+
+
 @contextmanager
-def dask_client(
-    scheduler: str | None, workers: int | None, worker_wait_s: float = WORKER_WAIT_S
-) -> Iterator[Any]:
-    """A Dask client: on a new loopback ``LocalCluster``, or on the cluster at ``scheduler``
-    (which must have ``workers`` connected within ``worker_wait_s``)."""
+def dask_client(options: CampaignOptions, out: Path, expect: dict[str, str]) -> Iterator[Any]:
+    """A Dask client: on a new loopback ``LocalCluster`` (TLS, no HTTP), or on the cluster at
+    ``--scheduler`` (which must have ``--workers`` connected within ``--worker-wait-s``); every
+    worker checked against ``expect`` and warming up its cell hosts."""
+    import warnings
+
     import dask
     from distributed import Client, LocalCluster
+    from distributed.security import Security
 
-    if scheduler is None:
-        with (
-            dask.config.set({"distributed.scheduler.allowed-failures": 2}),
-            LocalCluster(
-                n_workers=workers or cores(),
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address=None,
-                memory_limit=0,
-                silence_logs=logging.ERROR,
-            ) as cluster,
-            Client(cluster) as client,
-        ):
-            yield client
-        return
-    try:
-        client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
-    except (OSError, TimeoutError) as err:
-        raise ClusterUnavailableError(
-            f"cannot reach the Dask scheduler at {scheduler} within {CONNECT_TIMEOUT_S:g} s: {err}"
-        ) from err
-    with client:
-        try:
-            client.wait_for_workers(workers or 1, timeout=worker_wait_s)
-        except TimeoutError as err:
-            raise ClusterUnavailableError(
-                f"the Dask cluster at {scheduler} has fewer than "
-                f"{workers or 1} worker(s) after {worker_wait_s:g} s (--worker-wait-s)"
-            ) from err
+    log_path = out / DASK_LOG
+    _log_to_file(str(log_path))
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(warnings.catch_warnings())
+        warnings.simplefilter("ignore")  # Dask's port and version notes: in dask.log instead
+        logging.captureWarnings(True)
+        stack.callback(logging.captureWarnings, False)
+        if options.scheduler is None:
+            security = Security.temporary()
+            stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": 2}))
+            cluster = stack.enter_context(
+                LocalCluster(
+                    n_workers=options.workers or cores(),
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    protocol="tls",
+                    security=security,
+                    dashboard_address="127.0.0.1:0",
+                    scheduler_kwargs={"dashboard": options.dashboard},
+                    memory_limit=0,
+                    silence_logs=logging.ERROR,
+                )
+            )
+            if not options.dashboard:
+                cluster.scheduler.http_server.stop()
+            client = stack.enter_context(Client(cluster, security=security))
+            plugin = _QuietWorker(str(log_path))
+        else:
+            security = None
+            if options.scheduler.startswith("tls://"):
+                security = _tls_security(options)
+            else:
+                print(TCP_WARNING.format(address=options.scheduler), file=sys.stderr, flush=True)
+            try:
+                client = stack.enter_context(
+                    Client(options.scheduler, timeout=CONNECT_TIMEOUT_S, security=security)
+                )
+            except (OSError, TimeoutError) as err:
+                raise ClusterUnavailableError(
+                    f"cannot reach the Dask scheduler at {options.scheduler} within "
+                    f"{CONNECT_TIMEOUT_S:g} s: {err}"
+                ) from err
+            try:
+                client.wait_for_workers(options.workers or 1, timeout=options.worker_wait_s)
+            except TimeoutError as err:
+                raise ClusterUnavailableError(
+                    f"the Dask cluster at {options.scheduler} has fewer than "
+                    f"{options.workers or 1} worker(s) after {options.worker_wait_s:g} s "
+                    "(--worker-wait-s)"
+                ) from err
+            plugin = _QuietWorker(None)
+        client.register_plugin(plugin)
+        check_workers(client, expect)
+        client.run(warm_up, 1)
         yield client
 
 
@@ -172,6 +298,7 @@ def collect(
     out: Path,
     bar: Progress,
     worker_wait_s: float = WORKER_WAIT_S,
+    bundle: bytes | None = None,
 ) -> dict[str, Row]:
     """Run ``todo``, unpack each cell's folder as it comes back; a row per cell, whatever happens.
 
@@ -194,6 +321,8 @@ def collect(
                 starts[str(msg.get("key"))] += 1
 
     client.subscribe_topic(EVENT_TOPIC, on_event)
+    # the cells' shipped modules: sent to each worker once, not with every cell
+    shipped = client.scatter(bundle, broadcast=True, hash=True) if bundle else None
     waiting = list(todo)
     in_flight: dict[str, tuple[Any, CellSpec]] = {}
     keys: dict[str, str] = {}
@@ -208,7 +337,7 @@ def collect(
             while waiting and len(in_flight) < max(1, threads):
                 spec = waiting.pop(0)
                 key = f"bench-cell-{spec.cell_id}-{uuid.uuid4().hex[:8]}"
-                future = client.submit(run_cell, spec, pure=False, key=key)
+                future = client.submit(run_cell, spec, shipped, pure=False, key=key)
                 in_flight[future.key] = (future, spec)
                 pending.add(future)
             batch = pending.next_batch(block=False)
@@ -278,3 +407,40 @@ def _count_attempts(
         attempts = max(starts[key], logged[key])
         if attempts:
             rows[cell_id]["attempts"] = attempts
+
+
+def rebuild(
+    client: Any, jobs: Sequence[tuple[str, Path, bool]], timeout_s: float
+) -> dict[str, str]:
+    """The evidence of finished cells, on the workers in parallel: ``(cell, run folder, rrd?)``
+    each gets ``run.rrd`` rebuilt from its ``can.log`` (when asked) and its ``report.html``;
+    the files come back into the folder. The cells whose evidence could not be made, and why."""
+    import io
+    import zipfile
+
+    from distributed import as_completed
+
+    from bench.campaign.cell import zip_folder
+
+    futures: dict[str, tuple[str, Path]] = {}
+    submitted = []
+    for cell_id, folder, rrd in jobs:
+        data = zip_folder(folder, skip=("run.rrd",))
+        key = f"bench-evidence-{cell_id}-{uuid.uuid4().hex[:8]}"
+        future = client.submit(
+            rebuild_evidence, cell_id, data, rrd, True, timeout_s, pure=False, key=key
+        )
+        futures[future.key] = (cell_id, folder)
+        submitted.append(future)
+    problems: dict[str, str] = {}
+    for future, result in as_completed(submitted, with_results=True, raise_errors=False):
+        cell_id, folder = futures[future.key]
+        if not isinstance(result, EvidenceOutput):
+            problems[cell_id] = f"the worker could not rebuild it: {result!r}"[:300]
+            continue
+        with zipfile.ZipFile(io.BytesIO(result.files_zip)) as zf:
+            zf.extractall(folder)
+        if result.exit_code != 0:
+            lines = result.log_tail.strip().splitlines()
+            problems[cell_id] = lines[-1] if lines else f"exit code {result.exit_code}"
+    return problems

@@ -22,6 +22,9 @@ from protocol.tables import short
 
 BUSES = ("virtual", "zenoh")
 MODES = ("lockstep", "realtime")
+#: which runs get a rerun recording: every one while it runs, or rebuilt afterwards from the
+#: CAN log for the failed and worst ones only, or none
+RRD_MODES = ("all", "failed", "none")
 DEFAULT_CELL_TIMEOUT_S = 1800.0
 #: Longest wall-clock limit of one cell (as ``--cell-timeout-s``).
 CELL_TIMEOUT_MAX_S = 1e7
@@ -73,7 +76,7 @@ class Campaign:
     perturbations: tuple[Perturbation, ...] = (Perturbation("nominal"),)
     faults: dict[str, Any] = field(default_factory=dict)
     draw_seed: int = 0
-    rrd: bool = True
+    rrd: str = "all"
     cell_timeout_s: float = DEFAULT_CELL_TIMEOUT_S
     source: str = "<campaign>"
 
@@ -174,9 +177,11 @@ def parse_campaign(text: str, origin: str = "<campaign>") -> Campaign:
     draw_seed = data.get("draw_seed", 0)
     if isinstance(draw_seed, bool) or not isinstance(draw_seed, int) or draw_seed < 0:
         raise chk.error("draw_seed", f"{short(draw_seed)} must be an integer >= 0")
-    rrd = data.get("rrd", True)
-    if not isinstance(rrd, bool):
-        raise chk.error("rrd", f"{short(rrd)} must be true or false")
+    rrd = data.get("rrd", "all")
+    if isinstance(rrd, bool):  # the older form: true = every run, false = none
+        rrd = "all" if rrd else "none"
+    if rrd not in RRD_MODES:
+        raise chk.error("rrd", f"{short(rrd)} is not one of {list(RRD_MODES)}")
     timeout = data.get("cell_timeout_s", DEFAULT_CELL_TIMEOUT_S)
     if (
         isinstance(timeout, bool)

@@ -47,25 +47,30 @@ def _run_link(out: Path, row: Row) -> str:
     return str(row["run_folder"])
 
 
-def _report_worst_runs(rows: Sequence[Row], out: Path) -> None:
-    """The single-run report (``bench report``) of each of the worst runs that left a run folder;
-    the other cells link to their ``summary.json`` (a report costs seconds a run)."""
-    from bench.report.run_report import write_report_safely
-
-    for row in worst_runs(rows):
-        folder = out / str(row["run_folder"])
-        if (folder / "summary.json").is_file() and not (folder / "report.html").is_file():
-            write_report_safely(folder)
-
-
 def _rank(row: Row) -> tuple[int, float]:
     value = next((row.get(m) for m in _RANK_BY if row.get(m) is not None), None)
     return _SEVERITY.get(str(row["outcome"]), 3), float(value) if value is not None else math.inf
 
 
 def worst_runs(rows: Sequence[Row], n: int = WORST) -> list[Row]:
-    """Could not run first, then failed, then the largest error."""
+    """Could not run first, then failed, then the largest error; none when every cell passed
+    (then no run is worse than its limits, and the table of every cell ranks them)."""
+    if all(r["outcome"] == "pass" for r in rows):
+        return []
     return sorted(rows, key=_rank, reverse=True)[:n]
+
+
+def evidence_cells(rows: Sequence[Row], out: Path) -> list[Row]:
+    """The cells whose evidence (``run.rrd``, ``report.html``) is made after the cells: every
+    one that did not pass, and the worst, each with a run folder holding a ``can.log``."""
+    chosen = {str(r["cell"]): r for r in rows if r["outcome"] != "pass"}
+    chosen.update((str(r["cell"]), r) for r in worst_runs(rows))
+    return [
+        r
+        for r in chosen.values()
+        if (out / str(r["run_folder"]) / "can.log").is_file()
+        and not (out / str(r["run_folder"]) / "report.html").is_file()
+    ]
 
 
 def _pass_matrix(rows: Sequence[Row], campaign: Campaign) -> str:
@@ -187,13 +192,32 @@ def _fmt(value: Any) -> str:
     return ""
 
 
+def _ran(info: Mapping[str, Any]) -> str:
+    """How the cells ran: now, and (resumed) earlier."""
+    where = html.escape(str(info["scheduler"]))
+    now = f"{info['ran']} cells ran on {where} in {info['wall_s']:.1f} s"
+    if not info.get("resumed"):
+        return now + "."
+    earlier = info.get("earlier") or {}
+    before = f"{info['resumed']} were complete from an earlier run"
+    if isinstance(earlier.get("wall_s"), int | float):
+        before += f" ({earlier.get('ran')} cells in {earlier['wall_s']:.1f} s)"
+    return f"{now}; {before}."
+
+
+def _worst(rows: Sequence[Row], out: Path, shown: Sequence[str]) -> str:
+    worst = worst_runs(rows)
+    if not worst:
+        return ""
+    return f"<h2>Worst runs</h2>\n{_row_table(worst, out, shown)}"
+
+
 def write_report(
     rows: Sequence[Row], out: Path, campaign: Campaign, info: Mapping[str, Any]
 ) -> Path:
     """Write ``out/report.html`` (and its PNGs under ``out/figures/``); return its path."""
     figures = out / FIGURES
     figures.mkdir(exist_ok=True)
-    _report_worst_runs(rows, out)
     metrics = metric_names(rows)
     images = []
     for metric in metrics:
@@ -209,14 +233,12 @@ def write_report(
 <p>{html.escape(campaign.description)}</p>
 <p>{len(rows)} cells: {outcomes}. Exit code {info["exit_code"]}. Bus {html.escape(campaign.bus)},
 mode {html.escape(campaign.mode)}, seeds {list(campaign.seeds)}, Monte-Carlo draw seed
-{campaign.draw_seed}. Ran on {html.escape(str(info["scheduler"]))} in {info["wall_s"]:.1f} s
-({info["ran"]} cells run, {info["resumed"]} complete from before). Table:
+{campaign.draw_seed}. {_ran(info)} Table:
 <a href="results.csv">results.csv</a>, <a href="results.parquet">results.parquet</a>,
 <a href="junit.xml">junit.xml</a>.</p>
 <h2>Pass rate</h2>
 {_pass_matrix(rows, campaign)}
-<h2>Worst runs</h2>
-{_row_table(worst_runs(rows), out, shown)}
+{_worst(rows, out, shown)}
 <h2>Metric distributions</h2>
 {"".join(images) or "<p>No run produced metrics.</p>"}
 <h2>Every cell</h2>

@@ -35,6 +35,8 @@ TEXT_COLUMNS = (
     "outcome",
     "reasons",
     "worker",
+    "version",
+    "dbc_sha256",
     "bus",
     "mode",
     "run_folder",
@@ -55,6 +57,8 @@ FIXED_COLUMNS = (
     "run_wall_s",
     "attempts",
     "worker",
+    "version",
+    "dbc_sha256",
     "bus",
     "mode",
     "run_folder",
@@ -172,6 +176,8 @@ def make_row(spec: CellSpec, output: CellOutput, attempts: int | None) -> Row:
         run_wall_s=_number(run_wall),
         attempts=attempts,
         worker=output.worker,
+        version=output.identity.get("version"),
+        dbc_sha256=output.identity.get("dbc_sha256"),
     )
     row.update(metrics)
     return row
@@ -293,6 +299,8 @@ def write_cell_folder(
             zf.extractall(part)
     if note:
         (part / LOG_NAME).write_text(note + "\n", encoding="utf-8")
+    final = runs / spec.cell_id
+    _name_client_folder(part / "summary.json", final, row)
     (part / CELL_FILE).write_text(
         json.dumps(
             {
@@ -306,10 +314,26 @@ def write_cell_folder(
         )
         + "\n"
     )
-    final = runs / spec.cell_id
     if final.exists():
         shutil.rmtree(final)
     part.rename(final)
+
+
+def _name_client_folder(path: Path, final: Path, row: Row) -> None:
+    """The summary names where its run folder is on the client (and, under ``campaign``, the
+    worker's scratch folder it was written in, the worker, its version and DBC hash)."""
+    summary = read_json(path)
+    if summary is None:
+        return
+    summary["campaign"] = {
+        "cell": row["cell"],
+        "worker": row.get("worker"),
+        "worker_folder": summary.get("folder"),
+        "version": row.get("version"),
+        "dbc_sha256": row.get("dbc_sha256"),
+    }
+    summary["folder"] = str(final.resolve())
+    path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
 
 
 def completed_row(out: Path, spec: CellSpec) -> Row | None:
