@@ -232,6 +232,13 @@ def warm_host(folder: Path) -> Iterator[CellHost]:
             _POOL.notify_all()
 
 
+def _import_figures() -> None:
+    """matplotlib, for the campaign report's figures drawn here after the cells."""
+    with contextlib.suppress(Exception):
+        import matplotlib.backends.backend_agg
+        import matplotlib.figure  # noqa: F401
+
+
 def warm_up(hosts: int = 1) -> int:
     """Start ``hosts`` warm hosts on this worker in the background (``client.run``), so that the
     first cells find them ready; returns at once with how many it started."""
@@ -248,6 +255,7 @@ def warm_up(hosts: int = 1) -> int:
                 _IDLE.append(host)
             _POOL.notify_all()
 
+    threading.Thread(target=_import_figures, name="bench-figures-import", daemon=True).start()
     with _POOL:
         wanted = max(0, hosts - len(_IDLE) - _STARTING[0])
         _STARTING[0] += wanted

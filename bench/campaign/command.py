@@ -26,6 +26,7 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -38,12 +39,13 @@ from bench.campaign.dask_fanout import (
     collect,
     cores,
     dask_client,
+    figures,
     rebuild,
 )
 from bench.campaign.file import Campaign, load_campaign
 from bench.campaign.host import identity
 from bench.campaign.options import CampaignOptions
-from bench.campaign.report import evidence_cells, write_report
+from bench.campaign.report import evidence_cells, figure_metrics, write_report
 from bench.campaign.results import (
     Row,
     completed_row,
@@ -124,6 +126,7 @@ def _run_locked(
     evidence_s = 0.0
     fresh: dict[str, Row] = {}
     problems: dict[str, str] = {}
+    pngs: dict[str, bytes | None] | None = None
     try:
         if todo:
             with dask_client(options, out, expect) as client:
@@ -136,10 +139,13 @@ def _run_locked(
                     (str(r["cell"]), out / str(r["run_folder"]), campaign.rrd == "failed")
                     for r in evidence_cells(rows, out)
                 ]
-                if jobs:
-                    begun = time.perf_counter()
-                    problems = rebuild(client, jobs, EVIDENCE_TIMEOUT_S)
-                    evidence_s = time.perf_counter() - begun
+                begun = time.perf_counter()
+                metrics = figure_metrics(rows)
+                with ThreadPoolExecutor(1) as pool:  # both on the workers at once
+                    drawn = pool.submit(figures, client, rows, metrics)
+                    problems = rebuild(client, jobs, EVIDENCE_TIMEOUT_S) if jobs else {}
+                    pngs = drawn.result()
+                evidence_s = time.perf_counter() - begun
     finally:
         bar.close()
     rows = [resumed.get(c.cell_id) or fresh[c.cell_id] for c in cells]
@@ -164,7 +170,7 @@ def _run_locked(
     if previous is not None:  # the figures of the run that made the cells kept
         info["earlier"] = {k: previous.get(k) for k in ("ran", "wall_s", "scheduler")}
     (out / "campaign.json").write_text(json.dumps(info, indent=2) + "\n")
-    write_report(rows, out, campaign, info)
+    write_report(rows, out, campaign, info, pngs)
     return rows, code, info
 
 

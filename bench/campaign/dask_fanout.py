@@ -47,6 +47,7 @@ from protocol.errors import ClusterUnavailableError, ConfigError
 CONNECT_TIMEOUT_S = 30.0
 POLL_S = 0.5
 DASK_LOG = "dask.log"
+EVIDENCE_FIGURES_S = 600.0  # liveness guard of the report's figures on the workers
 TCP_WARNING = (
     "bench: warning: {address} is a tcp:// scheduler: whoever reaches it can run code as its "
     "workers' users; use tls:// (docs/campaigns.md)"
@@ -204,9 +205,9 @@ def dask_client(options: CampaignOptions, out: Path, expect: dict[str, str]) -> 
                     "(--worker-wait-s)"
                 ) from err
             plugin = _QuietWorker(None)
+        client.run(warm_up, 1)  # the hosts import the bench meanwhile
         client.register_plugin(plugin)
         check_workers(client, expect)
-        client.run(warm_up, 1)
         yield client
 
 
@@ -444,3 +445,21 @@ def rebuild(
             lines = result.log_tail.strip().splitlines()
             problems[cell_id] = lines[-1] if lines else f"exit code {result.exit_code}"
     return problems
+
+
+def figures(client: Any, rows: Sequence[Row], metrics: Sequence[str]) -> dict[str, bytes | None]:
+    """The campaign report's figures, drawn on the workers in parallel."""
+    from distributed import wait
+
+    from bench.campaign.report import figure_png
+
+    if not metrics:
+        return {}
+    data = client.scatter(list(rows), broadcast=False)
+    futures = {m: client.submit(figure_png, data, m, pure=False) for m in metrics}
+    wait(list(futures.values()), timeout=EVIDENCE_FIGURES_S)
+    out: dict[str, bytes | None] = {}
+    for metric, future in futures.items():
+        if future.status == "finished":
+            out[metric] = future.result()
+    return out

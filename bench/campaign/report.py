@@ -17,6 +17,7 @@ from bench.campaign.file import Campaign
 from bench.campaign.results import FIXED_COLUMNS, NOT_RUN, Row
 
 WORST = 10
+FIGURE_METRICS = ("final_error_mm", "max_error_mm", "settle_time_s", "peak_thrust_kN")
 FIGURES = "figures"
 _SEVERITY = {"error": 3, "config-error": 3, "fail": 2, "pass": 0}
 # the metric that ranks runs of equal outcome, first one present
@@ -114,7 +115,28 @@ def _values(rows: Sequence[Row], metric: str, **where: str) -> list[float]:
     ]
 
 
-def _figure(rows: Sequence[Row], metric: str, path: Path) -> bool:
+def figure_metrics(rows: Sequence[Row]) -> list[str]:
+    """The metrics that get a distribution plot: the verdict's main ones, when they vary (each
+    plot costs most of a second to draw; every metric is in the tables)."""
+    present = set(metric_names(rows))
+    return [m for m in FIGURE_METRICS if m in present and varies(rows, m)]
+
+
+def varies(rows: Sequence[Row], metric: str) -> bool:
+    """True when ``metric`` takes more than one value (a constant one gets no plot of noise)."""
+    values = _values(rows, metric)
+    return len(values) > 1 and max(values) - min(values) > 1e-9 * max(1.0, abs(max(values)))
+
+
+def figure_png(rows: Sequence[Row], metric: str) -> bytes | None:
+    """The PNG of :func:`_figure` as bytes (made on a Dask worker), None when it has no data."""
+    import io
+
+    buffer = io.BytesIO()
+    return buffer.getvalue() if _figure(rows, metric, buffer) else None
+
+
+def _figure(rows: Sequence[Row], metric: str, path: Any) -> bool:
     """Box plots of ``metric`` per perturbation (groups) and controller (boxes, points on top),
     one panel per scenario (scenarios differ in scale); False when no run has the metric."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -165,7 +187,7 @@ def _figure(rows: Sequence[Row], metric: str, path: Path) -> bool:
         ax.legend(unique.values(), unique.keys(), fontsize="small")
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, format="png")
     return True
 
 
@@ -213,16 +235,23 @@ def _worst(rows: Sequence[Row], out: Path, shown: Sequence[str]) -> str:
 
 
 def write_report(
-    rows: Sequence[Row], out: Path, campaign: Campaign, info: Mapping[str, Any]
+    rows: Sequence[Row],
+    out: Path,
+    campaign: Campaign,
+    info: Mapping[str, Any],
+    pngs: Mapping[str, bytes | None] | None = None,
 ) -> Path:
-    """Write ``out/report.html`` (and its PNGs under ``out/figures/``); return its path."""
+    """Write ``out/report.html`` and its PNGs under ``out/figures/`` (``pngs``: figures already
+    made, by metric, e.g. on the workers; the others are drawn here); return its path."""
     figures = out / FIGURES
     figures.mkdir(exist_ok=True)
     metrics = metric_names(rows)
     images = []
-    for metric in metrics:
+    for metric in figure_metrics(rows):
         png = figures / f"{metric}.png"
-        if _figure(rows, metric, png):
+        data = pngs[metric] if pngs is not None and metric in pngs else figure_png(rows, metric)
+        if data:
+            png.write_bytes(data)
             images.append(f'<img src="{FIGURES}/{png.name}" alt="{html.escape(metric)}">')
     outcomes = ", ".join(f"{n} {html.escape(k)}" for k, n in sorted(info["outcomes"].items()))
     shown = metrics[:4]
