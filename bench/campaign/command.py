@@ -41,6 +41,7 @@ from bench.campaign.dask_fanout import (
     dask_client,
     figures,
     rebuild,
+    tls_security,
 )
 from bench.campaign.file import Campaign, load_campaign
 from bench.campaign.host import identity
@@ -210,6 +211,8 @@ def main(args: argparse.Namespace) -> int:
         tls_key=args.tls_key,
         dashboard=args.dashboard,
     )
+    if (options.scheduler or "").startswith("tls://"):
+        tls_security(options)  # the certificates are named, before anything starts
     cells = expand(campaign, options.cell_timeout_s, identity())
     where = options.scheduler or f"a LocalCluster of {options.workers or cores()} worker(s)"
     print(f"bench: campaign {campaign.name}: {len(cells)} cells on {where}", flush=True)

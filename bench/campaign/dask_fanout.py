@@ -98,7 +98,7 @@ def _log_to_file(path: str) -> None:
         logger.propagate = False
 
 
-def _tls_security(options: CampaignOptions) -> Any:
+def tls_security(options: CampaignOptions) -> Any:
     """The client's TLS settings for ``--scheduler tls://``: the options, else Dask's config;
     ConfigError in one line when neither names a CA and a certificate."""
     import dask
@@ -184,7 +184,7 @@ def dask_client(options: CampaignOptions, out: Path, expect: dict[str, str]) -> 
         else:
             security = None
             if options.scheduler.startswith("tls://"):
-                security = _tls_security(options)
+                security = tls_security(options)
             else:
                 print(TCP_WARNING.format(address=options.scheduler), file=sys.stderr, flush=True)
             try:
@@ -205,6 +205,8 @@ def dask_client(options: CampaignOptions, out: Path, expect: dict[str, str]) -> 
                     "(--worker-wait-s)"
                 ) from err
             plugin = _QuietWorker(None)
+        with log_path.open("a", encoding="utf-8") as log:  # where the cluster is, for its users
+            log.write(f"bench campaign: scheduler at {client.scheduler.address}\n")
         client.run(warm_up, 1)  # the hosts import the bench meanwhile
         client.register_plugin(plugin)
         check_workers(client, expect)
@@ -220,6 +222,7 @@ class Progress:
 
         self.counts = Counter(str(r["outcome"]) for r in done)
         self.total, self.finished = total, len(done)
+        self.enabled = enabled
         self.lines = enabled and not sys.stderr.isatty()
         self.bar = tqdm(
             total=total,
@@ -252,7 +255,7 @@ class Progress:
                 file=sys.stderr,
                 flush=True,
             )
-        elif reasons:
+        elif reasons and self.enabled:
             self.bar.write(f"  {row['cell']}: {row['outcome']}{reasons}", file=sys.stderr)
         self._show()
 
@@ -286,6 +289,10 @@ def _handle(result: Any, spec: CellSpec, out: Path) -> Row:
     row = error_row(spec, reason)
     write_cell_folder(out, spec, row, None, note=reason)
     return row
+
+
+def _same(data: bytes) -> bytes:
+    return data
 
 
 def _threads(client: Any) -> int:
@@ -322,8 +329,13 @@ def collect(
                 starts[str(msg.get("key"))] += 1
 
     client.subscribe_topic(EVENT_TOPIC, on_event)
-    # the cells' shipped modules: sent to each worker once, not with every cell
-    shipped = client.scatter(bundle, broadcast=True, hash=True) if bundle else None
+    # the cells' shipped modules: a task of their own, not scattered data, so that Dask makes
+    # them again when the worker holding them dies; each worker fetches them once
+    shipped = (
+        client.submit(_same, bundle, key=f"bench-bundle-{uuid.uuid4().hex}", pure=False)
+        if bundle
+        else None
+    )
     waiting = list(todo)
     in_flight: dict[str, tuple[Any, CellSpec]] = {}
     keys: dict[str, str] = {}
@@ -352,7 +364,8 @@ def collect(
                 continue
             if not in_flight:  # no worker to give a cell to
                 time.sleep(POLL_S)
-            with contextlib.suppress(TimeoutError):  # returns as soon as one cell is done
+            # returns as soon as one cell is done (a cancelled one too: as_completed reports it)
+            with contextlib.suppress(TimeoutError, CancelledError):
                 wait(
                     [f for f, _ in in_flight.values()],
                     timeout=POLL_S,

@@ -21,7 +21,6 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from bench.campaign.report import WORST
 from tests.bench.campaign_support import bench, write_matrix_campaign
 from tests.support import REPO, env
 
@@ -78,11 +77,10 @@ def test_local_cluster_gives_16_rows_junit_and_report(local: tuple[Path, Path]) 
     assert len(suite.findall("testcase")) == 16
     report = (out / "report.html").read_text()
     assert "Pass rate" in report and report.count("2/2 100%") == 8
-    # the cells that are not among the worst link to their summary
-    assert len(re.findall(r'href="runs/[^"]+/summary\.json"', report)) >= 16 - WORST
-    # the worst runs get their single-run report; every linked report exists
-    linked = re.findall(r'href="(runs/[^"]+/report\.html)"', report)
-    assert linked and all((out / link).is_file() for link in linked)
+    # every cell passed: no worst runs, no single-run reports made; each cell links its summary
+    assert "Worst runs" not in report
+    assert len(re.findall(r'href="runs/[^"]+/summary\.json"', report)) == 16
+    assert not list(out.glob("runs/*/report.html"))
     pngs = sorted((out / "figures").glob("*.png"))
     assert {p.stem for p in pngs} >= {"final_error_mm", "max_error_mm"}
     assert all(p.read_bytes()[:8] == PNG_MAGIC for p in pngs)
@@ -137,10 +135,9 @@ def _worker_address(log: Path) -> str:
     return match.group(1)
 
 
-def _cell_of(cmdline: str) -> str:
-    """The cell id (its first 40 characters) of a cell's ``bench run`` command line."""
-    scenario = Path(cmdline.split(" run ", 1)[1].split()[0])
-    return scenario.parent.name.removeprefix("bench-cell-").rsplit("-", 1)[0]
+def _cell_of(scratch: Path) -> str:
+    """The cell id (its first 40 characters) of a cell's scratch folder on its worker."""
+    return scratch.name.removeprefix("bench-cell-").rsplit("-", 1)[0]
 
 
 def _until_listening(port: str, proc: subprocess.Popen[bytes]) -> None:
@@ -178,39 +175,47 @@ def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[b
                 proc.wait()
 
 
-def _cells_started(
-    worker: subprocess.Popen[bytes], campaign: subprocess.Popen[bytes], n: int
-) -> list[int]:
-    """The pids of the first ``n`` cell processes (``bench run``) ``worker`` starts, as soon as it
-    has started them (fewer if the campaign ends or 240 s pass first)."""
-    seen: list[int] = []
+def _cells_started(folder: Path, campaign: subprocess.Popen[bytes], n: int) -> list[Path]:
+    """The scratch folders of the first ``n`` cells the worker whose ``--local-directory`` is
+    ``folder`` starts, as soon as it has started them (fewer if the campaign ends or 240 s pass
+    first)."""
+    seen: list[Path] = []
     deadline = time.monotonic() + 240
     while len(seen) < n and time.monotonic() < deadline and campaign.poll() is None:
-        for pid in _children(worker.pid):
-            if pid not in seen and " bench run " in _cmdline(pid):
-                seen.append(pid)
+        for path in folder.rglob("bench-cell-*"):
+            if path not in seen:
+                seen.append(path)
         time.sleep(0.05)
     return seen[:n]
 
 
+def _hosts(worker: subprocess.Popen[bytes]) -> list[int]:
+    """The warm cell hosts the worker started."""
+    return [pid for pid in _children(worker.pid) if "bench.campaign.host" in _cmdline(pid)]
+
+
 def _kill_in_cell(
-    worker: subprocess.Popen[bytes], campaign: subprocess.Popen[bytes], n: int, timeout_s: float
-) -> tuple[str, list[tuple[int, str]]]:
-    """SIGKILL ``worker`` while it runs its ``n``-th cell: the campaign's output once it ended, and
-    the (pid, command line) of each cell process it had started, read before the kill (they die
-    with it). The campaign is killed if it is still running when this returns."""
+    worker: subprocess.Popen[bytes],
+    folder: Path,
+    campaign: subprocess.Popen[bytes],
+    n: int,
+    timeout_s: float,
+) -> tuple[str, list[Path], list[int]]:
+    """SIGKILL ``worker`` while it runs its ``n``-th cell: the campaign's output once it ended,
+    the scratch folders of the cells it had started, and its host processes, read before the
+    kill. The campaign is killed if it is still running when this returns."""
     try:
-        seen = _cells_started(worker, campaign, n)
+        seen = _cells_started(folder, campaign, n)
         assert len(seen) == n, f"the worker never ran {n} cell(s)"
-        started = [(pid, _cmdline(pid)) for pid in seen]
-        os.kill(worker.pid, signal.SIGKILL)  # mid-cell: its bench run is still going
+        hosts = _hosts(worker)
+        os.kill(worker.pid, signal.SIGKILL)  # mid-cell: its host is running the cell
         worker.wait(timeout=30)
         output, _ = campaign.communicate(timeout=timeout_s)
     finally:
         if campaign.poll() is None:
             campaign.kill()
             campaign.wait()
-    return output.decode(errors="replace"), started
+    return output.decode(errors="replace"), seen, hosts
 
 
 def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
@@ -265,16 +270,17 @@ def test_scheduler_and_workers_as_processes_survive_a_killed_worker(
             env=env(),
             cwd=REPO,
         )
-        text, started = _kill_in_cell(victim, campaign, 2, 400)  # during its second cell
-        cell_pid, cmdline = started[1]
-        killed_cell = _cell_of(cmdline)
+        # during its second cell
+        text, started, hosts = _kill_in_cell(victim, tmp_path / "w1", campaign, 2, 400)
+        killed_cell = _cell_of(started[1])
         assert campaign.returncode == 0, text
         assert "8 cells: 8 pass" in text
-        # the killed worker's cell process died with it (no orphan run)
+        # the killed worker's warm host, mid-cell, died with it (no orphan run)
+        assert hosts
         deadline = time.monotonic() + 30
-        while Path(f"/proc/{cell_pid}").exists() and time.monotonic() < deadline:
+        while any(Path(f"/proc/{p}").exists() for p in hosts) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert not Path(f"/proc/{cell_pid}").exists()
+        assert not any(Path(f"/proc/{p}").exists() for p in hosts)
     rows = _table(out)
     assert sorted(rows) == sorted(c for c in _table(local_out) if c.startswith("tiny_a__"))
     assert {r["outcome"] for r in rows.values()} == {"pass"}
@@ -332,7 +338,7 @@ def test_cells_with_no_worker_left_become_errors_after_worker_wait_s(
                 env=env(),
                 cwd=REPO,
             )
-            text, _ = _kill_in_cell(victim, campaign, 1, 300)
+            text, _, _ = _kill_in_cell(victim, tmp_path / "w", campaign, 1, 300)
     assert campaign.returncode == 3, text
     rows = _table(out)
     assert len(rows) == 16

@@ -250,8 +250,32 @@ def test_the_command_says_one_line_and_exits_2(tmp_path: Path) -> None:
     done = bench("campaign", str(path), "--scheduler", "127.0.0.1:8786", timeout_s=120)
     assert done.returncode == 2
     assert done.stderr.strip() == (
-        "bench: error: --scheduler '127.0.0.1:8786': expected tcp://HOST:PORT"
+        "bench: error: --scheduler '127.0.0.1:8786': expected tcp://HOST:PORT or tls://HOST:PORT"
     )
+    # a tls:// scheduler without certificates: one line, before any connection is tried
+    done = bench("campaign", str(path), "--scheduler", "tls://127.0.0.1:9", timeout_s=120)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip() == (
+        "bench: error: --scheduler tls://127.0.0.1:9: a tls:// scheduler needs --tls-ca-file "
+        "and --tls-cert (or distributed.comm.tls.ca-file / .client.cert in Dask's config)"
+    )
+    done = bench(
+        "campaign", str(path), "--scheduler", "tls://127.0.0.1:9", "--tls-cert", "nosuch.pem"
+    )
+    assert done.returncode == 2
+    assert done.stderr.strip() == "bench: error: --tls-cert nosuch.pem: no such file"
     done = bench("campaign", str(path), "--worker-wait-s", "0", timeout_s=120)
     assert done.returncode == 2
     assert done.stderr.strip() == "bench: error: --worker-wait-s 0.0: valid: > 0 and <= 86400"
+
+
+def test_rrd_is_all_failed_or_none_and_the_older_booleans_still_read() -> None:
+    head = 'name = "x"\nscenarios = ["exp1"]\ncontrollers = ["pid"]\n'
+    assert parse_campaign(head).rrd == "all"
+    for value, mode in (("true", "all"), ("false", "none"), ('"failed"', "failed")):
+        assert parse_campaign(head + f"rrd = {value}\n").rrd == mode
+    cells = expand(parse_campaign(head + 'rrd = "failed"\n'))
+    assert {(c.rrd, c.records_rrd) for c in cells} == {("failed", False)}
+    with pytest.raises(ConfigError) as err:
+        parse_campaign(head + 'rrd = "some"\n', "c.toml")
+    assert str(err.value) == "c.toml:4: rrd: 'some' is not one of ['all', 'failed', 'none']"
