@@ -1,164 +1,158 @@
-"""Campaign throughput: cells per minute with 1 and 2 Dask workers, and the engine's overhead.
+"""Campaign throughput: the whole ``bench campaign`` command against ``xargs -P2`` of ``bench run``.
 
-    python benchmarks/campaign.py [--cells 8] [--duration-s 1.6] [--repeat 3]
+    python benchmarks/campaign.py [--repeat 3] [--workers 2]
 
-Method (every figure beside a baseline measured in this same run):
-- the cells: a short lab-rig scenario (``--duration-s`` of simulated time, lockstep, virtual
-  bus, no rerun recording) x the ``pid`` and ``lugre`` controllers x seeds, ``--cells`` in all;
-- baseline, a plain loop: the same cells one after another in this process, each through the
-  same worker function (:func:`bench.campaign.cell.run_cell`: one ``bench run`` subprocess,
-  its run folder zipped), no Dask;
-- the engine: ``bench campaign``'s :func:`bench.campaign.command.run_campaign` on a fresh
-  ``LocalCluster`` of 1 and then 2 workers, wall time from the call to the last file written
-  (cluster start, every cell, unpacking, results.parquet/csv, junit.xml, report.html);
-- the engine's overhead: engine with 1 worker against the loop, in total and per cell, split
-  into the start and stop of an empty LocalCluster of 1 worker and the writing of the table,
-  JUnit file and report (each measured alone), and the rest.
-The three measurements are interleaved, ``--repeat`` rounds, and the medians reported (every
-round is printed too). The machine may be shared: the load average is printed.
+Method (every figure beside a baseline measured in this same run, rounds interleaved, medians):
+- the cells: ``examples/campaigns/paper-matrix.toml``, 16 cells (exp1 and exp2 x lugre and
+  pid x two seeds x the nominal plant and half its viscous friction), lockstep on ``virtual``,
+  ``rrd = "failed"``;
+- the engine: the whole command, ``python -m bench campaign FILE --out DIR --workers N --quiet``,
+  wall time from its start to its exit (cluster start and stop, every cell, the evidence of the
+  failed cells, results.parquet/csv, junit.xml, report.html), with 2 workers and with 1;
+- the baseline: the same 16 cells as 16 ``bench run SCENARIO --controller C --seed S --no-rrd
+  --no-report --quiet`` commands (each cell's resolved scenario in a file, the plant's factors in
+  its ``[rig.perturb]``) run by ``xargs -P2``: no recording and no report, so the baseline does
+  less than the campaign;
+- a single run: ``bench run exp1 --bus virtual --no-report --no-rrd --quiet``, wall time of the
+  process, and the same with the recording (``--no-report`` only).
+The machine may be shared: the load average is printed at the start and the end.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import statistics
+import subprocess
 import sys
 import tempfile
-import textwrap
 import time
 from pathlib import Path
 
-os.environ["CI"] = "1"
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+EXAMPLE = ROOT / "examples" / "campaigns" / "paper-matrix.toml"
+TARGETS = {"cells_per_min": 150.0, "vs_xargs": 3.0, "two_vs_one": 1.8, "run_s": 1.0}
 
 
-def _campaign_file(folder: Path, cells: int, duration_s: float) -> Path:
-    (folder / "short.toml").write_text(
-        textwrap.dedent(f"""\
-        name = "short"
-        description = "benchmark cell"
-        rig = "lab"
-        duration_s = {duration_s}
-        [start]
-        position_mm = 199.5
-        [trajectory]
-        start_mm = 200.0
-        [[trajectory.speed]]
-        at_s = 0.0
-        mm_per_s = 1.0
-        [[load]]
-        at_s = 0.0
-        force_kN = 300.0
-        """)
+def _env() -> dict[str, str]:
+    environ = dict(os.environ, CI="1")
+    environ["PYTHONPATH"] = os.pathsep.join(
+        [str(ROOT), *([environ["PYTHONPATH"]] if environ.get("PYTHONPATH") else [])]
     )
-    seeds = list(range(max(1, (cells + 1) // 2)))
-    path = folder / "bench.toml"
-    path.write_text(
-        textwrap.dedent(f"""\
-        name = "throughput"
-        scenarios = ["short.toml"]
-        controllers = ["pid", "lugre"]
-        seeds = {seeds}
-        rrd = false
-        """)
+    return environ
+
+
+def _wall(cmd: list[str] | str, *, shell: bool = False) -> float:
+    started = time.perf_counter()
+    done = subprocess.run(
+        cmd,
+        shell=shell,
+        env=_env(),
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        check=False,
     )
+    wall = time.perf_counter() - started
+    if done.returncode not in (0, 1):
+        raise SystemExit(f"{cmd if isinstance(cmd, str) else shlex.join(cmd)}: {done.stderr}")
+    return wall
+
+
+def _xargs_commands(folder: Path) -> Path:
+    """One ``bench run`` line per cell of the example campaign, for ``xargs -P2``."""
+    from bench.campaign.cells import expand
+    from bench.campaign.file import load_campaign
+
+    lines = []
+    for i, cell in enumerate(expand(load_campaign(EXAMPLE))):
+        scenario = folder / f"cell{i:02d}.toml"
+        scenario.write_text(cell.scenario.to_toml())
+        args = [sys.executable, "-m", "bench", "run", str(scenario), "--controller"]
+        args += [cell.controller, "--seed", str(cell.seed), "--no-rrd", "--no-report", "--quiet"]
+        args += ["--out", str(folder / "xargs" / f"cell{i:02d}"), "--overwrite"]
+        lines.append(shlex.join(args))
+    path = folder / "commands.txt"
+    path.write_text("\n".join(lines) + "\n")
     return path
 
 
 def main() -> int:
-    from bench.campaign.cell import run_cell
-    from bench.campaign.cells import expand
-    from bench.campaign.command import CampaignOptions, run_campaign
-    from bench.campaign.file import load_campaign
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cells", type=int, default=8, help="cells per measurement (even)")
-    parser.add_argument(
-        "--duration-s", type=float, default=1.6, help="simulated time of each cell (lockstep)"
-    )
     parser.add_argument("--repeat", type=int, default=3, help="interleaved rounds (median)")
+    parser.add_argument("--workers", type=int, default=2, help="workers of the fast engine run")
     args = parser.parse_args()
+    cells = 16
+    print(
+        f"{cells} cells of {EXAMPLE.relative_to(ROOT)}; {os.cpu_count()} cores, "
+        f"load average {os.getloadavg()[0]:.1f} at start"
+    )
+    walls: dict[str, list[float]] = {k: [] for k in ("many", "one", "xargs", "run", "run_rrd")}
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
         folder = Path(tmp)
-        campaign = load_campaign(_campaign_file(folder, args.cells, args.duration_s))
-        cells = expand(campaign)[: args.cells]
-        n = len(cells)
-        print(
-            f"{n} cells: {campaign.scenarios[0]} ({args.duration_s} s simulated, "
-            f"{round(args.duration_s / 0.08)} steps, lockstep, virtual, no rrd) x pid, lugre; "
-            f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start"
-        )
-
-        from distributed import Client, LocalCluster
-
-        from bench.campaign.report import write_report
-        from bench.campaign.results import write_junit, write_tables
-
-        walls: dict[str, list[float]] = {k: [] for k in ("loop", "1", "2", "cluster", "results")}
-        failed: list[str] = []
-        for _ in range(args.repeat):  # interleaved: a change of the machine's load hits all
-            started = time.perf_counter()
-            outputs = [run_cell(cell) for cell in cells]
-            walls["loop"].append(time.perf_counter() - started)
-            failed += [o.cell_id for o in outputs if o.exit_code != 0]
-
-            started = time.perf_counter()
-            with (
-                LocalCluster(
-                    n_workers=1, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
-                ) as cluster,
-                Client(cluster),
-            ):
-                pass
-            walls["cluster"].append(time.perf_counter() - started)
-
-            for workers in (1, 2):
-                out = folder / f"out{workers}"
-                options = CampaignOptions(out=out, workers=workers, progress=False)
-                started = time.perf_counter()
-                rows, _, info = run_campaign(campaign, cells, options)
-                walls[str(workers)].append(time.perf_counter() - started)
-                failed += [str(r["cell"]) for r in rows if r["outcome"] != "pass"]
-
-            # the part of the overhead that is writing the table, JUnit file and report again
-            started = time.perf_counter()
-            write_tables(rows, out)
-            write_junit(rows, out, campaign.name)
-            write_report(rows, out, campaign, info)
-            walls["results"].append(time.perf_counter() - started)
-        print(f"load average {os.getloadavg()[0]:.1f} at the end")
-
+        commands = _xargs_commands(folder)
+        bench = [sys.executable, "-m", "bench"]
+        for r in range(args.repeat):  # interleaved: a change of the machine's load hits all
+            for key, workers in (("many", args.workers), ("one", 1)):
+                out = folder / f"campaign-{key}-{r}"
+                walls[key].append(
+                    _wall(
+                        [*bench, "campaign", str(EXAMPLE), "--out", str(out)]
+                        + ["--workers", str(workers), "--quiet"]  # noqa: RUF005
+                    )
+                )
+            walls["xargs"].append(
+                _wall(f"xargs -P2 -L1 < {shlex.quote(str(commands))}", shell=True)
+            )
+            for key, extra in (("run", ["--no-rrd"]), ("run_rrd", [])):
+                out = folder / f"run-{key}-{r}"
+                walls[key].append(
+                    _wall(
+                        [*bench, "run", "exp1", "--bus", "virtual", "--no-report", "--quiet"]
+                        + [*extra, "--out", str(out)]  # noqa: RUF005
+                    )
+                )
+    print(f"load average {os.getloadavg()[0]:.1f} at the end")
     med = {key: statistics.median(values) for key, values in walls.items()}
-    loop_s, cluster_s, results_s = med["loop"], med["cluster"], med["results"]
-    engine = {1: med["1"], 2: med["2"]}
 
     def per_min(seconds: float) -> float:
-        return 60.0 * n / seconds
+        return 60.0 * cells / seconds
 
-    print()
-    rounds = ", ".join(f"{k} {[round(v, 1) for v in vs]}" for k, vs in walls.items())
-    print(f"median of {args.repeat} interleaved rounds; every round, s: {rounds}")
-    print("| case | wall s | cells/min | vs loop |")
-    print("|---|---|---|---|")
-    print(f"| plain loop (baseline) | {loop_s:.1f} | {per_min(loop_s):.1f} | 1.00x |")
-    for workers, wall in engine.items():
-        print(
-            f"| bench campaign, {workers} worker{'s' if workers > 1 else ''} | {wall:.1f} | "
-            f"{per_min(wall):.1f} | {loop_s / wall:.2f}x |"
-        )
-    overhead = engine[1] - loop_s
-    print()
-    rest = overhead - cluster_s - results_s
+    rounds = ", ".join(f"{k} {[round(v, 2) for v in vs]}" for k, vs in walls.items())
+    print(f"\nmedian of {args.repeat} interleaved rounds; every round, s: {rounds}\n")
+    print("| case | wall s | cells/min |")
+    print("|---|---|---|")
     print(
-        f"engine overhead, 1 worker vs loop: {overhead:+.1f} s in total "
-        f"({100 * overhead / loop_s:+.0f} %), {overhead / n:+.2f} s per cell; of which "
-        f"LocalCluster start+stop {cluster_s:.1f} s, results+junit+report {results_s:.1f} s, "
-        f"the rest (Dask hand-off, unpacking) {rest:+.1f} s = {rest / n:+.2f} s per cell"
+        f"| xargs -P2 of bench run (baseline) | {med['xargs']:.1f} | {per_min(med['xargs']):.0f} |"
     )
-    print(f"2 workers vs 1: {engine[1] / engine[2]:.2f}x on {os.cpu_count()} cores")
-    if failed:
-        print(f"cells that did not pass (figures still valid for throughput): {failed}")
+    print(
+        f"| bench campaign, {args.workers} workers, whole command | {med['many']:.1f} | "
+        f"{per_min(med['many']):.0f} |"
+    )
+    print(
+        f"| bench campaign, 1 worker, whole command | {med['one']:.1f} | "
+        f"{per_min(med['one']):.0f} |"
+    )
+    vs_xargs, two_vs_one = med["xargs"] / med["many"], med["one"] / med["many"]
+    print()
+    checks = [
+        (f"campaign, {args.workers} workers", f"{per_min(med['many']):.0f} cells/min",
+         per_min(med["many"]) >= TARGETS["cells_per_min"], ">= 150"),
+        ("campaign vs xargs -P2", f"{vs_xargs:.2f}x", vs_xargs >= TARGETS["vs_xargs"], ">= 3x"),
+        (f"{args.workers} workers vs 1", f"{two_vs_one:.2f}x", two_vs_one >= TARGETS["two_vs_one"],
+         ">= 1.8x"),
+        ("bench run exp1 --no-rrd --no-report", f"{med['run']:.2f} s",
+         med["run"] < TARGETS["run_s"], "< 1 s"),
+    ]  # fmt: skip
+    for what, value, met, target in checks:
+        print(f"- {what}: {value} (target {target}: {'met' if met else 'NOT met'})")
+    print(
+        f"- bench run exp1 with the recording: {med['run_rrd']:.2f} s "
+        f"(+{med['run_rrd'] - med['run']:.2f} s for rerun's import and the file)"
+    )
     return 0
 
 

@@ -118,8 +118,10 @@ def test_failed_cells_get_their_recording_and_report_rebuilt(tmp_path: Path) -> 
     done = bench("campaign", str(path), "--out", str(out), "--workers", "2", "--quiet")
     assert done.returncode == 1, done.stdout + done.stderr
     passed, failed = out / "runs/tiny__pid__nominal__seed0", out / "runs/tight__pid__nominal__seed0"
-    # the cells ran without a recording; the failed one got it and its report afterwards
-    assert not (passed / "run.rrd").exists()
+    # the cells ran without a recording; the failed one got it and its report afterwards (and
+    # so did the passed one, here among the worst: there are only two)
+    for folder in (passed, failed):
+        assert "run.rrd" not in json.loads((folder / "summary.json").read_text())["files"]
     assert (failed / "run.rrd").stat().st_size > 0 and (failed / "report.html").is_file()
     info = json.loads((out / "campaign.json").read_text())
     assert info["evidence_problems"] == {}
@@ -177,7 +179,8 @@ def test_bench_run_imports_neither_the_campaign_nor_rerun_unless_it_records(tmp_
     assert done.returncode in (0, 1), done.stderr[-2000:]
     modules = {line.split("|")[-1].strip() for line in done.stderr.splitlines() if "|" in line}
     assert "bench.run.runner" in modules  # the import log is the one of the run
-    heavy = {m for m in modules if m.split(".")[0] in ("rerun", "distributed", "dask", "asammdf")}
+    heavy = {m for m in modules if m.split(".")[0] in ("rerun", "distributed", "dask", "pandas")}
+    heavy |= {m for m in modules if m.startswith("asammdf.")}  # python-can's MF4, refused
     assert not heavy, sorted(heavy)[:10]
     assert {m for m in modules if m.startswith("bench.campaign")} <= {
         "bench.campaign",
