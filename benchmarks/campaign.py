@@ -100,8 +100,10 @@ def main() -> int:
                 out = folder / f"campaign-{key}-{r}"
                 walls[key].append(
                     _wall(
-                        [*bench, "campaign", str(EXAMPLE), "--out", str(out)]
-                        + ["--workers", str(workers), "--quiet"]  # noqa: RUF005
+                        [
+                            *(*bench, "campaign", str(EXAMPLE), "--out", str(out)),
+                            *("--workers", str(workers), "--quiet"),
+                        ]
                     )
                 )
             walls["xargs"].append(
@@ -111,8 +113,10 @@ def main() -> int:
                 out = folder / f"run-{key}-{r}"
                 walls[key].append(
                     _wall(
-                        [*bench, "run", "exp1", "--bus", "virtual", "--no-report", "--quiet"]
-                        + [*extra, "--out", str(out)]  # noqa: RUF005
+                        [
+                            *(*bench, "run", "exp1", "--bus", "virtual", "--no-report"),
+                            *("--quiet", *extra, "--out", str(out)),
+                        ]
                     )
                 )
     print(f"load average {os.getloadavg()[0]:.1f} at the end")
