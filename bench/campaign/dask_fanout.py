@@ -61,7 +61,7 @@ def cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-class _QuietWorker(WorkerPlugin):  # type: ignore[misc]
+class _QuietWorker(WorkerPlugin):
     """A worker plugin: no HTTP server on the worker (``dask worker`` always starts one), and
     its log lines into the campaign's log file when it is on this machine."""
 

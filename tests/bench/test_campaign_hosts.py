@@ -98,11 +98,24 @@ def _venv_with_wheel(tmp: Path) -> Path:
     return venv
 
 
-def _worker_env() -> dict[str, str]:
-    """No checkout on the path: the dependencies only (a PYTHONPATH folder runs no .pth file,
-    so this interpreter's editable install of the package is not seen)."""
+def _dependencies(tmp: Path) -> Path:
+    """A folder of this interpreter's installed packages without the project itself (links):
+    the venv's workers see the dependencies, and the package and its metadata only from the
+    wheel (a PYTHONPATH folder runs no .pth file, so no editable install is seen either)."""
+    deps = tmp / "deps"
+    deps.mkdir(exist_ok=True)
+    for entry in Path(sysconfig.get_paths()["purelib"]).iterdir():
+        if entry.name.lower().startswith(("shield_hil", "__editable__", "shield-hil")):
+            continue
+        if not (deps / entry.name).exists():
+            (deps / entry.name).symlink_to(entry)
+    return deps
+
+
+def _worker_env(tmp: Path) -> dict[str, str]:
+    """No checkout on the path, the dependencies only."""
     environ = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    environ["PYTHONPATH"] = sysconfig.get_paths()["purelib"]
+    environ["PYTHONPATH"] = str(_dependencies(tmp))
     environ["CI"] = "1"
     return environ
 
@@ -137,10 +150,13 @@ def test_workers_in_another_venv_and_folders_run_cells_that_carry_their_files(
     venv = _venv_with_wheel(tmp_path)
     python = str(venv / "bin" / "python")
     where = subprocess.run(
-        [python, "-c", "import bench, sys; print(bench.__file__)"],
-        capture_output=True, text=True, env=_worker_env(), cwd=tmp_path, timeout=60, check=True,
+        [python, "-c", "import bench; from importlib import metadata as m\n"
+         "print(bench.__file__, m.distribution('shield-hil')._path)"],
+        capture_output=True, text=True, env=_worker_env(tmp_path), cwd=tmp_path, timeout=60,
+        check=True,
     )  # fmt: skip
-    assert where.stdout.strip().startswith(str(venv)), where.stdout  # the wheel, not a checkout
+    code, meta = where.stdout.split()
+    assert code.startswith(str(venv)) and meta.startswith(str(venv)), where.stdout  # the wheel
     tls = _certificates(tmp_path)
     flags = ["--tls-ca-file", str(tls["ca"]), "--tls-cert", str(tls["cert"])]
     flags += ["--tls-key", str(tls["key"])]
@@ -180,7 +196,7 @@ def test_workers_in_another_venv_and_folders_run_cells_that_carry_their_files(
         """)
     )
     out = tmp_path / "out"
-    with _started([(scheduler, tmp_path / "scheduler"), *workers], _worker_env()):
+    with _started([(scheduler, tmp_path / "scheduler"), *workers], _worker_env(tmp_path)):
         done = bench(
             "campaign", str(path), "--out", str(out), "--scheduler", address,
             "--workers", "2", "--worker-wait-s", "120", "--quiet", *flags,
@@ -202,20 +218,15 @@ def test_workers_in_another_venv_and_folders_run_cells_that_carry_their_files(
     law = rows["mine__studylaw_ThirdThrust__nominal__seed1"]
     assert law["peak_thrust_kN"] is not None
     # and a worker of another version is refused before the first cell, in one line
-    stale = subprocess.run(
-        [python, "-c", "import bench.record.provenance as p; print(p.__file__)"],
-        capture_output=True, text=True, env=_worker_env(), timeout=60, check=True,
-    ).stdout.strip()  # fmt: skip
     metadata = next((venv / "lib").glob("python*/site-packages/shield_hil-*.dist-info/METADATA"))
     metadata.write_text(
         metadata.read_text().replace(f"Version: {package_version()}", "Version: 0.0.1")
     )
-    assert stale.startswith(str(venv))
     port = _free_port()
     address = f"tls://127.0.0.1:{port}"
     scheduler[scheduler.index("--port") + 1] = str(port)
     workers = [([*cmd[:2], cmd[2], "worker", address, *cmd[5:]], cwd) for cmd, cwd in workers[:1]]
-    with _started([(scheduler, tmp_path / "scheduler2"), *workers], _worker_env()):
+    with _started([(scheduler, tmp_path / "scheduler2"), *workers], _worker_env(tmp_path)):
         refused = bench(
             "campaign", str(path), "--out", str(tmp_path / "out2"), "--scheduler", address,
             "--worker-wait-s", "120", "--quiet", *flags, timeout_s=300,
