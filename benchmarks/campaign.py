@@ -107,7 +107,10 @@ def main() -> int:
                     )
                 )
             walls["xargs"].append(
-                _wall(f"xargs -P2 -L1 < {shlex.quote(str(commands))}", shell=True)
+                _wall(
+                    f"xargs -P2 -d '\\n' -I{{}} sh -c {{}} < {shlex.quote(str(commands))}",
+                    shell=True,
+                )
             )
             for key, extra in (("run", ["--no-rrd"]), ("run_rrd", [])):
                 out = folder / f"run-{key}-{r}"
