@@ -82,6 +82,13 @@ class _QuietWorker(WorkerPlugin):
         pass
 
 
+def _stop_http(dask_scheduler: Any) -> None:
+    """No HTTP server on the scheduler (Dask starts one whatever the dashboard option)."""
+    server = getattr(dask_scheduler, "http_server", None)
+    if server is not None:
+        server.stop()
+
+
 def _log_to_file(path: str) -> None:
     """Dask's loggers into ``path`` instead of the terminal."""
     handler = logging.FileHandler(path, encoding="utf-8")
@@ -177,9 +184,9 @@ def dask_client(options: CampaignOptions, out: Path, expect: dict[str, str]) -> 
                     silence_logs=logging.ERROR,
                 )
             )
-            if not options.dashboard:
-                cluster.scheduler.http_server.stop()
             client = stack.enter_context(Client(cluster, security=security))
+            if not options.dashboard:  # on the scheduler's own event loop
+                client.run_on_scheduler(_stop_http)
             plugin = _QuietWorker(str(log_path))
         else:
             security = None
@@ -205,11 +212,11 @@ def dask_client(options: CampaignOptions, out: Path, expect: dict[str, str]) -> 
                     "(--worker-wait-s)"
                 ) from err
             plugin = _QuietWorker(None)
-        with log_path.open("a", encoding="utf-8") as log:  # where the cluster is, for its users
-            log.write(f"bench campaign: scheduler at {client.scheduler.address}\n")
         client.run(warm_up, 1)  # the hosts import the bench meanwhile
         client.register_plugin(plugin)
         check_workers(client, expect)
+        with log_path.open("a", encoding="utf-8") as log:  # where the cluster is, for its users
+            log.write(f"bench campaign: scheduler at {client.scheduler.address}\n")
         yield client
 
 
