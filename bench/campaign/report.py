@@ -17,6 +17,7 @@ from bench.campaign.file import Campaign
 from bench.campaign.results import FIXED_COLUMNS, NOT_RUN, Row
 
 WORST = 10
+FIGURE_METRICS = ("final_error_mm", "max_error_mm", "settle_time_s", "peak_thrust_kN")
 FIGURES = "figures"
 _SEVERITY = {"error": 3, "config-error": 3, "fail": 2, "pass": 0}
 # the metric that ranks runs of equal outcome, first one present
@@ -47,25 +48,30 @@ def _run_link(out: Path, row: Row) -> str:
     return str(row["run_folder"])
 
 
-def _report_worst_runs(rows: Sequence[Row], out: Path) -> None:
-    """The single-run report (``bench report``) of each of the worst runs that left a run folder;
-    the other cells link to their ``summary.json`` (a report costs seconds a run)."""
-    from bench.report.run_report import write_report_safely
-
-    for row in worst_runs(rows):
-        folder = out / str(row["run_folder"])
-        if (folder / "summary.json").is_file() and not (folder / "report.html").is_file():
-            write_report_safely(folder)
-
-
 def _rank(row: Row) -> tuple[int, float]:
     value = next((row.get(m) for m in _RANK_BY if row.get(m) is not None), None)
     return _SEVERITY.get(str(row["outcome"]), 3), float(value) if value is not None else math.inf
 
 
 def worst_runs(rows: Sequence[Row], n: int = WORST) -> list[Row]:
-    """Could not run first, then failed, then the largest error."""
+    """Could not run first, then failed, then the largest error; none when every cell passed
+    (then no run is worse than its limits, and the table of every cell ranks them)."""
+    if all(r["outcome"] == "pass" for r in rows):
+        return []
     return sorted(rows, key=_rank, reverse=True)[:n]
+
+
+def evidence_cells(rows: Sequence[Row], out: Path) -> list[Row]:
+    """The cells whose evidence (``run.rrd``, ``report.html``) is made after the cells: every
+    one that did not pass, and the worst, each with a run folder holding a ``can.log``."""
+    chosen = {str(r["cell"]): r for r in rows if r["outcome"] != "pass"}
+    chosen.update((str(r["cell"]), r) for r in worst_runs(rows))
+    return [
+        r
+        for r in chosen.values()
+        if (out / str(r["run_folder"]) / "can.log").is_file()
+        and not (out / str(r["run_folder"]) / "report.html").is_file()
+    ]
 
 
 def _pass_matrix(rows: Sequence[Row], campaign: Campaign) -> str:
@@ -109,7 +115,28 @@ def _values(rows: Sequence[Row], metric: str, **where: str) -> list[float]:
     ]
 
 
-def _figure(rows: Sequence[Row], metric: str, path: Path) -> bool:
+def figure_metrics(rows: Sequence[Row]) -> list[str]:
+    """The metrics that get a distribution plot: the verdict's main ones, when they vary (each
+    plot costs most of a second to draw; every metric is in the tables)."""
+    present = set(metric_names(rows))
+    return [m for m in FIGURE_METRICS if m in present and varies(rows, m)]
+
+
+def varies(rows: Sequence[Row], metric: str) -> bool:
+    """True when ``metric`` takes more than one value (a constant one gets no plot of noise)."""
+    values = _values(rows, metric)
+    return len(values) > 1 and max(values) - min(values) > 1e-9 * max(1.0, abs(max(values)))
+
+
+def figure_png(rows: Sequence[Row], metric: str) -> bytes | None:
+    """The PNG of :func:`_figure` as bytes (made on a Dask worker), None when it has no data."""
+    import io
+
+    buffer = io.BytesIO()
+    return buffer.getvalue() if _figure(rows, metric, buffer) else None
+
+
+def _figure(rows: Sequence[Row], metric: str, path: Any) -> bool:
     """Box plots of ``metric`` per perturbation (groups) and controller (boxes, points on top),
     one panel per scenario (scenarios differ in scale); False when no run has the metric."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -160,7 +187,7 @@ def _figure(rows: Sequence[Row], metric: str, path: Path) -> bool:
         ax.legend(unique.values(), unique.keys(), fontsize="small")
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, format="png")
     return True
 
 
@@ -187,18 +214,44 @@ def _fmt(value: Any) -> str:
     return ""
 
 
+def _ran(info: Mapping[str, Any]) -> str:
+    """How the cells ran: now, and (resumed) earlier."""
+    where = html.escape(str(info["scheduler"]))
+    now = f"{info['ran']} cells ran on {where} in {info['wall_s']:.1f} s"
+    if not info.get("resumed"):
+        return now + "."
+    earlier = info.get("earlier") or {}
+    before = f"{info['resumed']} were complete from an earlier run"
+    if isinstance(earlier.get("wall_s"), int | float):
+        before += f" ({earlier.get('ran')} cells in {earlier['wall_s']:.1f} s)"
+    return f"{now}; {before}."
+
+
+def _worst(rows: Sequence[Row], out: Path, shown: Sequence[str]) -> str:
+    worst = worst_runs(rows)
+    if not worst:
+        return ""
+    return f"<h2>Worst runs</h2>\n{_row_table(worst, out, shown)}"
+
+
 def write_report(
-    rows: Sequence[Row], out: Path, campaign: Campaign, info: Mapping[str, Any]
+    rows: Sequence[Row],
+    out: Path,
+    campaign: Campaign,
+    info: Mapping[str, Any],
+    pngs: Mapping[str, bytes | None] | None = None,
 ) -> Path:
-    """Write ``out/report.html`` (and its PNGs under ``out/figures/``); return its path."""
+    """Write ``out/report.html`` and its PNGs under ``out/figures/`` (``pngs``: figures already
+    made, by metric, e.g. on the workers; the others are drawn here); return its path."""
     figures = out / FIGURES
     figures.mkdir(exist_ok=True)
-    _report_worst_runs(rows, out)
     metrics = metric_names(rows)
     images = []
-    for metric in metrics:
+    for metric in figure_metrics(rows):
         png = figures / f"{metric}.png"
-        if _figure(rows, metric, png):
+        data = pngs[metric] if pngs is not None and metric in pngs else figure_png(rows, metric)
+        if data:
+            png.write_bytes(data)
             images.append(f'<img src="{FIGURES}/{png.name}" alt="{html.escape(metric)}">')
     outcomes = ", ".join(f"{n} {html.escape(k)}" for k, n in sorted(info["outcomes"].items()))
     shown = metrics[:4]
@@ -209,14 +262,12 @@ def write_report(
 <p>{html.escape(campaign.description)}</p>
 <p>{len(rows)} cells: {outcomes}. Exit code {info["exit_code"]}. Bus {html.escape(campaign.bus)},
 mode {html.escape(campaign.mode)}, seeds {list(campaign.seeds)}, Monte-Carlo draw seed
-{campaign.draw_seed}. Ran on {html.escape(str(info["scheduler"]))} in {info["wall_s"]:.1f} s
-({info["ran"]} cells run, {info["resumed"]} complete from before). Table:
+{campaign.draw_seed}. {_ran(info)} Table:
 <a href="results.csv">results.csv</a>, <a href="results.parquet">results.parquet</a>,
 <a href="junit.xml">junit.xml</a>.</p>
 <h2>Pass rate</h2>
 {_pass_matrix(rows, campaign)}
-<h2>Worst runs</h2>
-{_row_table(worst_runs(rows), out, shown)}
+{_worst(rows, out, shown)}
 <h2>Metric distributions</h2>
 {"".join(images) or "<p>No run produced metrics.</p>"}
 <h2>Every cell</h2>
