@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import can
@@ -22,7 +24,26 @@ from tests import support
 DB = codec.load()
 #: how close a read-back stamp must be: the format's own resolution, can.log's 1 us at most
 RESOLUTION_S = {"blf": 1e-9 + 1e-12, "asc": 1e-6, "mf4": 1e-6}
-READERS = {"blf": can.BLFReader, "asc": can.ASCReader, "mf4": can.io.MF4Reader}
+READERS = {"blf": can.BLFReader, "asc": can.ASCReader}
+#: python-can's MF4 reader, in a process of its own: inside the bench's processes python-can's
+#: import of asammdf is refused (bench/__init__.py), in a plain python-can process it is not
+MF4_READER = """
+import json, sys, can
+with can.io.MF4Reader(sys.argv[1]) as reader:
+    print(json.dumps([dict(arbitration_id=m.arbitration_id, data=bytes(m.data).hex(),
+        is_rx=m.is_rx, channel=m.channel, dlc=m.dlc, timestamp=m.timestamp,
+        is_extended_id=m.is_extended_id, is_remote_frame=m.is_remote_frame,
+        is_error_frame=m.is_error_frame, is_fd=m.is_fd) for m in reader]))
+"""
+
+
+def _python_can_mf4(path: Path) -> list[can.Message]:
+    done = subprocess.run(
+        [sys.executable, "-c", MF4_READER, str(path)],
+        capture_output=True, text=True, check=True, env=support.env(), cwd=path.parent,
+    )  # fmt: skip
+    rows = json.loads(done.stdout)
+    return [can.Message(**{**r, "data": bytes.fromhex(r["data"])}) for r in rows]
 
 
 @pytest.fixture(scope="module")
@@ -46,8 +67,11 @@ def _key(msg: can.Message) -> tuple[object, ...]:
 def _read(fmt: str, path: Path) -> tuple[list[can.Message], float]:
     """The frames of ``path`` by python-can's reader of ``fmt``, and the offset of its stamps
     (python-can's MF4 reader adds the header's start time)."""
-    with READERS[fmt](str(path)) as reader:
-        frames = list(reader)
+    if fmt == "mf4":
+        frames = _python_can_mf4(path)
+    else:
+        with READERS[fmt](str(path)) as reader:
+            frames = list(reader)
     offset = MDF(path).header.start_time.timestamp() if fmt == "mf4" else 0.0
     return frames, offset
 
