@@ -101,6 +101,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--faults", type=Path, help="TOML with a [faults] table, merged over the scenario's own"
     )
+    from bench.run.options import add_realtime_arguments
+
+    add_realtime_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument(
         "--no-report",
@@ -134,6 +137,8 @@ def _do_run(args: argparse.Namespace) -> int:
         startup_timeout_s=args.startup_timeout_s,
         overwrite=args.overwrite,
         progress=not args.quiet and sys.stderr.isatty(),
+        rt=args.rt,
+        cpus=args.cpus,
     )
     print(
         f"bench: running {scenario.name} with {options.controller} on {options.bus} "

@@ -27,6 +27,7 @@ from controller.config import CONFIGS_DIR, RigConfig, load_config
 from controller.estimators import ESTIMATORS
 from controller.loop import ControlLoop
 from controller.registry import BUILTIN, build_loop, describe, read_gains
+from protocol import realtime
 from protocol.argparsing import OneLineParser, bounded_int
 from protocol.errors import ConfigError, HilError
 from protocol.node import DIAG_EVERY_MAX
@@ -77,6 +78,7 @@ def parser(prog: str = "python -m controller") -> OneLineParser:
     p.add_argument(
         "--exit-on-stop", action="store_true", help="return when the bench sends BenchSync Stop"
     )
+    realtime.add_arguments(p, "controller")
     p.add_argument(
         "--check",
         action="store_true",
@@ -170,6 +172,11 @@ def _serve(
     from protocol.bus import open_bus  # the bus machinery only for a run
     from protocol.node import serve
 
+    try:  # before the bus: zenoh's threads inherit the policy
+        rt = realtime.apply_for_node(args)
+    except ConfigError as err:
+        print(f"controller: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
     try:
         bus = open_bus(args.bus, arm=args.arm, role="controller")
     except HilError as err:
@@ -180,7 +187,9 @@ def _serve(
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
     LOG.info("law %s on %s (%s), bus %s", args.law, config.name, config.source, args.bus)
     try:
-        why = serve(bus, node, stop, exit_on_stop=args.exit_on_stop)
+        why = serve(
+            bus, node, stop, exit_on_stop=args.exit_on_stop, gc_pacer=realtime.pacer_for(rt)
+        )
         LOG.info("controller ends: %s", why)
         if node.last_error:
             print(f"controller: {node.state} ({node.reason}): {node.last_error}", file=sys.stderr)

@@ -14,11 +14,13 @@ import functools
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Protocol
 
 import can
 
 from protocol import codec
+from protocol.realtime import GcPacer
 
 #: The reason :func:`serve` returns when a BenchSync Stop ended it (``exit_on_stop``).
 STOPPED_BY_BENCH = "BenchSync Stop received (--exit-on-stop)"
@@ -59,6 +61,7 @@ def serve(
     *,
     exit_on_stop: bool = False,
     poll_s: float = 0.02,
+    gc_pacer: GcPacer | None = None,
 ) -> str:
     """Move frames between ``bus`` and ``node`` until ``stop_event`` is set, or a BenchSync Stop
     arrives with ``exit_on_stop``. Returns why it ended. It never sleeps on the wall clock: it
@@ -68,6 +71,9 @@ def serve(
     On a bus with ``pending()`` and ``send_batch()`` (the ``zenoh`` interface) the frames already
     received are handled together (at most :data:`DRAIN_FRAMES`) and the answers go out in their
     order as one batch; on any other bus each answer is sent as it comes.
+
+    With ``gc_pacer`` (a node under ``--rt``) the garbage collector runs only when a wait for a
+    frame timed out (the slack between steps; :class:`protocol.realtime.GcPacer`).
     """
     pending = getattr(bus, "pending", None)
     send_batch = getattr(bus, "send_batch", None)
@@ -80,8 +86,32 @@ def serve(
                 bus.send(m)
 
     emit(node.on_idle(time.monotonic()))
+    if gc_pacer is not None:
+        gc_pacer.start()
+    try:
+        return _serve_loop(bus, node, stop_event, emit, pending, exit_on_stop, poll_s, gc_pacer)
+    finally:
+        if gc_pacer is not None:
+            gc_pacer.stop()
+
+
+def _serve_loop(
+    bus: can.BusABC,
+    node: Node,
+    stop_event: threading.Event,
+    emit: Callable[[list[can.Message]], None],
+    pending: Callable[[], int] | None,
+    exit_on_stop: bool,
+    poll_s: float,
+    gc_pacer: GcPacer | None,
+) -> str:
     while not stop_event.is_set():
         msg = bus.recv(timeout=poll_s)
+        if gc_pacer is not None:
+            if msg is None:
+                gc_pacer.slack(poll_s)
+            else:
+                gc_pacer.frame()
         out: list[can.Message] = []
         for _ in range(DRAIN_FRAMES):
             now = time.monotonic()

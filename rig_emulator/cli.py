@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import TYPE_CHECKING
 
+from protocol import realtime
 from protocol.argparsing import SEED, OneLineParser, bounded_int, finite_float
 from protocol.errors import ConfigError, HilError
 from protocol.node import DIAG_EVERY_MAX, signal_range
@@ -119,6 +120,7 @@ def build_parser(prog: str = "python -m rig_emulator") -> OneLineParser:
         help="allow sending on a real CAN interface (without it a real bus is "
         "receive-only; virtual and zenoh need no arming)",
     )
+    realtime.add_arguments(parser, "rig")
     parser.add_argument(
         "--check",
         action="store_true",
@@ -223,6 +225,11 @@ def main(
 
     stop = stop_event or threading.Event()
     why: list[str] = []
+    try:  # before the bus: zenoh's threads inherit the policy
+        rt = realtime.apply_for_node(args)
+    except ConfigError as err:
+        print(f"rig_emulator: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
     try:
         bus = open_bus(args.bus, arm=args.arm, role="rig")
     except HilError as err:
@@ -231,7 +238,9 @@ def main(
     status = EXIT_OK
     try:
         with _signals(stop, why):
-            reason = serve(bus, node, stop, exit_on_stop=args.exit_on_stop)
+            reason = serve(
+                bus, node, stop, exit_on_stop=args.exit_on_stop, gc_pacer=realtime.pacer_for(rt)
+            )
         if why:
             reason = why[0]
     except HilError as err:

@@ -264,6 +264,9 @@ class RerunRecording:
         self._opener.start()
 
     def _open(self, recording_id: str, run_name: str) -> None:
+        from protocol.realtime import lower_this_thread
+
+        lower_this_thread()  # rerun's threads (and its file writes) start from this one
         try:
             import rerun as rr
 

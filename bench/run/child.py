@@ -20,6 +20,9 @@ _PR_SET_PDEATHSIG = 1
 
 def main(argv: list[str]) -> None:
     parent, module, *rest = argv
+    if hasattr(os, "sched_setscheduler"):  # a bench under --rt: start-up is not the node's step
+        with contextlib.suppress(OSError):  # (the node takes its own priority, --rt)
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     if sys.platform == "linux":
         # SIGKILL, not SIGTERM: with its bench gone a node has nobody to report to, and a clean
         # zenoh shutdown whose peers vanished was seen to hang (an orphan)

@@ -110,10 +110,7 @@ def judge_run(
     outcome, reasons = judge(metrics, s.expect, findings)
     sections = {
         "frames": frames_section(loop.sent, loop.received, recorder, loop.clock.missed_steps),
-        "timing": {
-            "command_latency_ms": stats(loop.clock.latency_ms.values()),
-            "sync_jitter_ms": stats(loop.clock.jitter_ms.values()),
-        },
+        "timing": timing_section(loop),
         "security": security,
         "safety": safety_section(ev.safe_stop_step, ev.safe_stop_reason, s.period_s),
         "dut": {
@@ -125,3 +122,19 @@ def judge_run(
         "notes": list(loop.notes),
     }
     return metrics.as_dict(), outcome, reasons, sections
+
+
+def timing_section(loop: BenchLoop) -> dict[str, Any]:
+    """Command latency and sync jitter (p50 / p99 / max), every step that missed its deadline
+    (:mod:`bench.run.wall_loop`), the stalls, the scheduling policy each party ran under and
+    what the garbage collector did (realtime; in lockstep the wall clock decides nothing)."""
+    pacer = getattr(loop, "gc_pacer", None)
+    return {
+        "command_latency_ms": stats(loop.clock.latency_ms.values()),
+        "sync_jitter_ms": stats(loop.clock.jitter_ms.values()),
+        "missed_deadlines": getattr(loop, "deadline_missed", 0),
+        "missed_deadline_steps": list(getattr(loop, "deadline_misses", [])),
+        "stalls": list(getattr(loop, "stalls", [])),
+        "policy": getattr(loop, "policy", None),
+        "gc": None if pacer is None else pacer.as_dict(),
+    }

@@ -18,6 +18,7 @@ from typing import Any
 
 from bench.run import nodes as nodes_mod
 from bench.run.inprocess import Switchboard, SyncNode
+from bench.run.options import realtime_profile
 from bench.run.sync_nodes import BUILDERS
 from bench.scenario import node_inputs
 from bench.scenario.load import Scenario, faults_to_toml
@@ -110,6 +111,10 @@ def plans(
             diag_every=o.diag_every,
         )
         out.append(("controller", "controller", args))
+    profile = realtime_profile(scenario, o)
+    if profile is not None:  # each node at its role's priority (protocol.realtime)
+        for name, _, args in out:
+            args += profile.for_role(name).node_args()
     for name, module, args in out:
         main = importlib.import_module(f"{module}.cli").main
         try:

@@ -1,13 +1,18 @@
-"""The ``bench run`` options: :class:`RunOptions`, checked when made (one ConfigError line)."""
+"""The ``bench run`` options: :class:`RunOptions`, checked when made (one ConfigError line), and
+the realtime profile a run asks for (:func:`realtime_profile`: ``--rt``/``--cpus`` or the
+scenario's ``[realtime]`` table)."""
 
 from __future__ import annotations
 
+import argparse
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from controller.cli import LAW_NAMES
 from protocol import bus as bus_mod
+from protocol import realtime
 from protocol.errors import ConfigError
 from protocol.node import check_every
 
@@ -37,6 +42,9 @@ class RunOptions:
     #: lockstep on ``virtual`` with the nodes in threads instead of the synchronous switchboard
     #: (what the in-process bus did before it; the baseline of benchmarks/bench_run.py)
     node_threads: bool = False
+    #: ``--rt``: the bench and its nodes under SCHED_FIFO (:mod:`protocol.realtime`); ``--cpus``
+    rt: bool = False
+    cpus: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -64,8 +72,51 @@ class RunOptions:
                 f"--latency-s {self.command_latency_s!r}: expected seconds in [0, 10]"
             )
         check_every("--diag-every", self.diag_every)
+        realtime.check_cpus(self.cpus)
         if bus_mod.is_real_interface(self.bus) and not self.arm:  # also rejects a bad spec
             raise ConfigError(
                 f"--bus {self.bus} is a real CAN interface: nothing is sent to it without --arm "
                 "(pass --arm once the rig is ready; in pytest, --hil-arm)"
             )
+
+
+def realtime_profile(scenario: Any, options: RunOptions) -> realtime.RealtimeProfile | None:
+    """The bench's profile (the nodes get theirs by role, :meth:`RealtimeProfile.for_role`):
+    ``--rt`` or the scenario's ``[realtime] rt = true``, on ``--cpus`` or the scenario's cores.
+
+    :raises ConfigError: ``--rt`` in lockstep (a run that computes as fast as it can would
+    starve the machine at a real-time priority), or the privilege is missing (one line naming
+    what, and how to grant it)."""
+    rt = options.rt or bool(getattr(scenario, "rt", False))
+    cpus = options.cpus or tuple(getattr(scenario, "rt_cpus", ()))
+    if not rt:
+        if cpus:
+            raise ConfigError("--cpus is part of the realtime profile: give --rt with it")
+        return None
+    if options.mode != "realtime":
+        raise ConfigError(
+            "--rt is for --mode realtime: a lockstep run computes as fast as it can, and "
+            "under a real-time priority it would starve every other process of the machine"
+        )
+    realtime.check(realtime.BENCH_PRIORITY)
+    return realtime.RealtimeProfile(realtime.BENCH_PRIORITY, realtime.check_cpus(cpus))
+
+
+def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
+    """``bench run --rt`` and ``--cpus``."""
+    parser.add_argument(
+        "--rt",
+        action="store_true",
+        help="realtime mode under a real-time policy: the bench's clock at SCHED_FIFO "
+        f"{realtime.BENCH_PRIORITY}, the rig at {realtime.RIG_PRIORITY}, the controller at "
+        f"{realtime.CONTROLLER_PRIORITY}, memory locked, the garbage collector only between "
+        "steps; without the privilege one line and exit 2 (docs/hil.md 'Running against the "
+        "real rig')",
+    )
+    parser.add_argument(
+        "--cpus",
+        type=realtime.cpus_type,
+        default=(),
+        metavar="LIST",
+        help="run the bench and its nodes on these cores, e.g. 1 or 0-1 (default: every core)",
+    )

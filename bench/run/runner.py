@@ -42,7 +42,7 @@ from bench.run.metrics import SETTLE_BAND_MM, SITE_TOLERANCE_MM
 from bench.run.options import CONTROLLERS as CONTROLLERS  # re-exported, as RunOptions
 from bench.run.options import MODES as MODES
 from bench.run.options import RIGS as RIGS
-from bench.run.options import RunOptions
+from bench.run.options import RunOptions, realtime_profile
 from bench.run.results import RunResult
 from bench.run.sync_loop import SyncLoop
 from bench.run.wall_loop import WallClockLoop
@@ -50,7 +50,7 @@ from bench.scenario.fault_tables import check_faults
 from bench.scenario.load import Scenario
 from bench.scenario.rigfile import load_bounds
 from protocol import bus as bus_mod
-from protocol import codec
+from protocol import codec, realtime
 from protocol.errors import ConfigError
 
 LOG = logging.getLogger(__name__)
@@ -95,6 +95,8 @@ class BenchRun:
     def __init__(self, scenario: Scenario, options: RunOptions) -> None:
         self.scenario = scenario
         self.options = options
+        self.rt_profile = realtime_profile(scenario, options)  # refused here: nothing made yet
+        self.rt_applied: realtime.Applied | None = None
         self.provenance = provenance()  # started_at, command, version, commit, DBC sha256
         self.run_id = folder_mod.new_run_id()
         self.bus_spec = folder_mod.resolve_bus(options.bus, self.run_id)
@@ -194,7 +196,8 @@ class BenchRun:
         self.summary_file.reserve(with_outcome(run_results.summary_base(self), "running", []))
         with _stop_signals_raise():
             try:
-                self._run()
+                with realtime.applied(self.rt_profile) as self.rt_applied:
+                    self._run()  # its zenoh and rerun threads inherit the profile
             except RunAbortError as err:
                 self.problems.append((err.outcome, err.reason))
             except ConfigError as err:
@@ -292,6 +295,7 @@ class BenchRun:
                 on_step=self._progress,
                 channel=channel,
             )
+            self.loop.rt = self.rt_applied
         self.loop.ev.diag_every = self.loop.heartbeat_every = o.diag_every
         if self.mesh is None:  # before anything is sent or started
             self.loop.listen_for_other_bench()

@@ -13,12 +13,57 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Any
 
 from bench.run.loop import LISTEN_S, BenchLoop, RunAbortError
+from protocol import realtime
+
+#: a sync later than this fraction of the period missed its deadline (timing.missed_deadlines)
+SYNC_DEADLINE_FRACTION = 0.1
+#: a node not heard for this many periods of a realtime run has stalled (the controller's own
+#: staleness rule: three periods)
+STALL_PERIODS = 3
+#: at most this many missed deadlines are listed one by one (all are counted)
+MISSES_LISTED = 200
 
 
 class WallClockLoop(BenchLoop):
     """Drives one run whose nodes answer in their own time (processes, threads, a real rig)."""
+
+    #: the realtime profile in force for this thread (set by the runner under ``--rt``)
+    rt: realtime.Applied | None = None
+
+    def run(self) -> int:
+        self.deadline_misses: list[dict[str, Any]] = []
+        self.deadline_missed = 0
+        self._silent: dict[str, tuple[int, float]] = {}  # node -> (step noticed, last heard)
+        self.stalls: list[dict[str, Any]] = []
+        self.policy = self._policy_in_force()
+        self.gc_pacer = (
+            realtime.GcPacer() if self.rt is not None and self.mode == "realtime" else None
+        )
+        if self.gc_pacer is not None:
+            self.gc_pacer.start()
+        try:
+            return super().run()
+        finally:
+            if self.gc_pacer is not None:
+                self.gc_pacer.stop()
+            self._end_stalls()
+
+    def _policy_in_force(self) -> dict[str, Any]:
+        """What the kernel says each party runs under (the bench's thread, each node)."""
+        out: dict[str, Any] = {"bench": realtime.in_force(0)}
+        if self.rt is not None:
+            out["bench"]["memory_locked"] = self.rt.memory_locked
+            if self.rt.memory_note:
+                out["bench"]["memory_note"] = self.rt.memory_note
+        for node in self.nodes:
+            thread = getattr(node, "_thread", None)
+            tid = node.pid or (thread.native_id if thread is not None else None)
+            if tid is not None:
+                out[node.name] = realtime.in_force(tid)
+        return out
 
     def _step(self, k: int) -> None:
         hold = getattr(self.bus, "hold", None)
@@ -81,11 +126,71 @@ class WallClockLoop(BenchLoop):
     # -- waiting for a step -------------------------------------------------------------------
 
     def _wait_realtime(self, k: int, end: float) -> None:
-        # the command first; then the recorder's batch in the slack of the period
+        # the command first; then the recorder's batch and the collector in the slack
         self.pump(end, lambda: self.ev.last_thrust_step >= k)
+        if self.ev.last_thrust_step < k:
+            self._missed(k, "command", "no ThrustCmd within its period")
+        late_ms = self.clock.jitter_ms.get(k, 0.0)
+        if late_ms > SYNC_DEADLINE_FRACTION * self.scenario.period_s * 1e3:
+            self._missed(k, "sync", f"BenchSync {late_ms:.3f} ms late")
         self.recorder.step_done(k)
+        if self.gc_pacer is not None:
+            self.gc_pacer.slack(end - time.perf_counter())
         self.pump(end)
+        self._watch_stalls(k)
         self._check_silence()
+
+    def _missed(self, k: int, what: str, text: str) -> None:
+        self.deadline_missed += 1
+        if len(self.deadline_misses) < MISSES_LISTED:
+            self.deadline_misses.append({"step": k, "what": what, "detail": text})
+
+    def _watch_stalls(self, k: int) -> None:
+        """A node silent for :data:`STALL_PERIODS` periods is noted; when it is heard again (or
+        the run ends) its stall is named (:meth:`_stall_ended`)."""
+        now = time.perf_counter()
+        limit_s = STALL_PERIODS * self.scenario.period_s
+        for node in ("rig", "controller"):
+            heard = self.ev.heard_at.get(node)
+            if heard is None or self.dead(node):
+                continue
+            if now - heard > limit_s:
+                self._silent.setdefault(node, (k, heard))
+            elif node in self._silent:
+                self._stall_ended(node, heard)
+
+    def _stall_ended(self, node: str, heard_again: float | None) -> None:
+        noticed, last = self._silent.pop(node)
+        t0 = self.clock.t0
+        period = self.scenario.period_s
+        first = max(0, int((last - t0) / period) + 1)
+        until = "the end of the run" if heard_again is None else f"{heard_again - last:.2f} s"
+        stall = {
+            "node": node,
+            "from_step": first,
+            "noticed_at_step": noticed,
+            "silent_s": None if heard_again is None else round(heard_again - last, 3),
+        }
+        self.stalls.append(stall)
+        if node != "rig":
+            return  # a silent controller is the DUT's failure (judged on what it did not send)
+        together = "controller" in self._silent and self._silent["controller"][0] <= noticed + 1
+        who = (
+            "the rig and the controller were both silent (the bus, or both nodes, stalled)"
+            if together
+            else "the rig was silent (stopped, hung, or its link)"
+        )
+        text = (
+            f"{who} from step {first} (t = {first * period:.2f} s) for {until}: "
+            "the realtime run is invalid, not the controller's failure"
+        )
+        self.problems.append(("error", text))
+        self.recorder.event(noticed, text, "ERROR")
+
+    def _end_stalls(self) -> None:
+        for node in sorted(self._silent, key=lambda n: n != "rig"):
+            if node in self._silent and not self.dead(node):  # a death is named already
+                self._stall_ended(node, None)
 
     def _wait_lockstep(self, k: int) -> None:
         """Until step ``k`` is over. Liveness only: a waiting peer silent for ``peer_timeout_s``

@@ -69,6 +69,9 @@ class Scenario:
     source: str = ""
     controller_datasheet: str | None = None
     rig_perturb: dict[str, float] = field(default_factory=dict)
+    #: ``[realtime]``: run under the realtime profile (as ``--rt``), on these cores (``cpus``)
+    rt: bool = False
+    rt_cpus: tuple[int, ...] = ()
 
     @property
     def steps(self) -> int:
@@ -142,6 +145,8 @@ class Scenario:
         doc["expect"] = {key: value for key, value in expect.items() if value is not None}
         if self.faults:
             doc["faults"] = self.faults
+        if self.rt or self.rt_cpus:
+            doc["realtime"] = {"rt": self.rt, "cpus": list(self.rt_cpus)}
         return toml_document(doc)
 
 

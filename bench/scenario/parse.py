@@ -80,6 +80,7 @@ _TOP_KEYS = {
     "load",
     "expect",
     "faults",
+    "realtime",
 }
 
 
@@ -233,6 +234,25 @@ def _expect(src: Source, data: dict[str, Any]) -> Expect:
     return Expect(**expect_values)
 
 
+def _realtime(src: Source, data: dict[str, Any]) -> tuple[bool, tuple[int, ...]]:
+    """``[realtime]``: ``rt`` (true: the realtime profile, as ``--rt``) and ``cpus`` (cores)."""
+    table = as_table(
+        src, data.get("realtime", {}), "realtime", "give a [realtime] table with rt and cpus", None
+    )
+    check_keys(src, table, {"rt", "cpus"}, "realtime", "realtime")
+    rt = table.get("rt", False)
+    if not isinstance(rt, bool):
+        raise src.error("realtime.rt", f"{short(rt)} must be true or false", "realtime")
+    cpus = table.get("cpus", [])
+    if not isinstance(cpus, list) or not all(
+        isinstance(c, int) and not isinstance(c, bool) and 0 <= c < 4096 for c in cpus
+    ):
+        raise src.error(
+            "realtime.cpus", f"{short(cpus)} must be a list of core numbers, e.g. [1]", "realtime"
+        )
+    return rt, tuple(cpus)
+
+
 def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     """Validate scenario TOML ``text``; ``origin`` names it in error messages.
 
@@ -315,6 +335,7 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     if not isinstance(faults, dict):
         raise src.error("faults", f"{short(faults)} is not a table; give a [faults] table")
     _check_faults(src, faults)
+    rt, rt_cpus = _realtime(src, data)
     return Scenario(
         name=name,
         description=description,
@@ -330,4 +351,6 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
         source=origin,
         controller_datasheet=controller_datasheet,
         rig_perturb=rig_perturb,
+        rt=rt,
+        rt_cpus=rt_cpus,
     )
