@@ -24,12 +24,21 @@ buffer of its message (and multiplexer group); every ``flush_every`` steps of th
 in realtime, 1000 in lockstep) each buffered signal is sent as one column (``rr.send_columns``),
 not one ``rr.log`` per scalar. Entity paths are those of :func:`bench.record.viz.entity`.
 
+File I/O and the rerun stream leave the step's path in realtime: a :class:`Writer` runs them in
+a thread of its own, at the default scheduling policy (below a bench under ``--rt``), fed through a
+bounded queue that the bench never waits on. A full queue drops the item, counts it by kind
+(``summary.json`` ``frames.writer``) and the run names it; a write that failed raises at the next
+step. In lockstep the writer runs each item at once, in the bench's thread (no wall clock to
+keep).
+
 Length: the CAN log and the recorder share one frame's hot path (log, decode, step, rows); split
 apart, every frame would pay one more call.
 """
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -44,6 +53,7 @@ import numpy as np
 from bench.record.viz import RerunRecording, derived, entity
 from protocol import codec
 from protocol.dbc import nearest_step
+from protocol.realtime import lower_this_thread
 
 STEP_BY_SENDER_MESSAGE = {"Rig": "RigFeedback", "Controller": "ThrustCmd"}
 # what the metrics and the summary need per step; everything else goes to rerun only, so that the
@@ -63,6 +73,77 @@ LOG_CHANNEL = "can0"
 # lockstep run (hundreds of steps a second) batches more; a crash loses at most one batch
 REALTIME_FLUSH_EVERY = 100
 LOCKSTEP_FLUSH_EVERY = 1000
+#: items (a CAN log batch, a rerun column, an event) the writer's queue holds at most
+WRITER_QUEUE_MAX = 4096
+
+
+class Writer:
+    """Runs the recording's file and stream I/O: at once (``threaded=False``) or in a thread of
+    its own at the default policy, through a bounded queue never waited on (:meth:`submit`)."""
+
+    def __init__(self, *, threaded: bool, maxsize: int = WRITER_QUEUE_MAX) -> None:
+        self.threaded = threaded
+        self.dropped: dict[str, int] = defaultdict(int)  # kind -> items lost to a full queue
+        self.done = 0
+        self.error: BaseException | None = None  # the first write that failed
+        self._queue: queue.Queue[tuple[str, Callable[..., Any], tuple[Any, ...]] | None] = (
+            queue.Queue(maxsize)
+        )
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(target=self._work, name="recorder-writer", daemon=True)
+            self._thread.start()
+
+    def submit(self, kind: str, fn: Callable[..., Any], *args: Any, wait: bool = False) -> None:
+        """Run ``fn(*args)``: in the writer's thread when threaded. Never blocks unless ``wait``
+        (only off the step's path): a full queue drops it and counts it under ``kind``."""
+        if not self.threaded:
+            fn(*args)
+            self.done += 1
+            return
+        if self._thread is None:  # closed: what comes after close runs here
+            fn(*args)
+            return
+        try:
+            self._queue.put((kind, fn, args), block=wait)
+        except queue.Full:
+            self.dropped[kind] += 1
+
+    def _work(self) -> None:
+        lower_this_thread()  # created by a real-time thread: its I/O must not compete
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            kind, fn, args = item
+            try:
+                fn(*args)
+                self.done += 1
+            except BaseException as err:  # raised at the next step (check) or at close
+                if self.error is None:
+                    self.error = err
+
+    def check(self) -> None:
+        """:raises: what a write in the writer's thread raised (e.g. ``OSError``: disk full)."""
+        if self.error is not None:
+            error, self.error = self.error, None
+            raise error
+
+    def close(self) -> None:
+        """Every queued item written, the thread ended; raises a write's error."""
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+        self.check()
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "threaded": self.threaded,
+            "written": self.done,
+            "dropped": dict(self.dropped),
+            "queue_max": self._queue.maxsize,
+        }
 
 
 class CanLog:
@@ -72,9 +153,15 @@ class CanLog:
     """
 
     def __init__(
-        self, path: Path, *, flush_interval_s: float = 0.1, channel: str = LOG_CHANNEL
+        self,
+        path: Path,
+        *,
+        flush_interval_s: float = 0.1,
+        channel: str = LOG_CHANNEL,
+        writer: Writer | None = None,
     ) -> None:
         self.path = Path(path)
+        self.writer = writer or Writer(threaded=False)
         self._writer = can.CanutilsLogWriter(self.path, channel=channel)
         self._write = self._writer.on_message_received
         self._file = self._writer.file
@@ -97,13 +184,22 @@ class CanLog:
         every frame that shares them (a lockstep step's frames share its time)."""
         stamp = msg.timestamp if timestamp_s is None else timestamp_s
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
-            self._write_pending()  # python-can's writer writes to the file at once: keep order
-            saved = msg.timestamp, msg.channel
-            msg.timestamp, msg.channel = stamp, self.channel
-            try:
-                self._write(msg)  # python-can's writer knows every other kind of frame
-            finally:
-                msg.timestamp, msg.channel = saved
+            self._hand_over()  # python-can's writer writes to the file at once: keep order
+            copy = can.Message(
+                timestamp=stamp,
+                arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id,
+                is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame,
+                is_fd=msg.is_fd,
+                is_rx=msg.is_rx,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator,
+                dlc=msg.dlc,
+                data=bytes(msg.data),
+                channel=self.channel,
+            )
+            self.writer.submit("can.log", self._write, copy)  # it knows every other kind
         else:  # a classic data frame, as python-can's candump writer formats it
             if stamp != self._stamp or not stamp:  # equal floats print alike, but -0.0 and 0.0
                 self._stamp = stamp
@@ -121,22 +217,29 @@ class CanLog:
             self.flush()
             self._last_flush = now
 
-    def _write_pending(self) -> None:
+    def _hand_over(self) -> None:
+        """The pending lines to the writer (one item: the text of the batch)."""
         if self._pending:
-            self._file.write("".join(self._pending))
+            text = "".join(self._pending)
             self._pending.clear()
+            self.writer.submit("can.log", self._file.write, text)
 
-    def flush(self) -> None:
+    def _flush_file(self) -> None:
         file = getattr(self._writer, "file", None)
         if file is not None:
-            self._write_pending()
             file.flush()
+
+    def flush(self) -> None:
+        """Every line so far to the file and flushed (by the writer: at once, or queued)."""
+        if getattr(self._writer, "file", None) is not None:
+            self._hand_over()
+            self.writer.submit("can.log", self._flush_file)
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
-            self._write_pending()
-            self._writer.stop()
+            self._hand_over()
+            self.writer.submit("can.log", self._writer.stop, wait=True)
 
 
 _BY_STEP, _SYNC, _BENCH, _DIAG, _SENDER = range(5)  # how a plan finds a frame's step
@@ -188,7 +291,8 @@ class Recorder:
         self.db = db or codec.load()
         self.period_s = period_s
         self.simulated_time = simulated_time
-        self.can_log = CanLog(self.folder / "can.log")
+        self.writer = Writer(threaded=not simulated_time)  # realtime: off the step's path
+        self.can_log = CanLog(self.folder / "can.log", writer=self.writer)
         self.rerun = (
             RerunRecording(
                 self.folder / "run.rrd",
@@ -319,27 +423,35 @@ class Recorder:
                     column if numbers is None else [numbers[v] for v in column],
                     dtype=np.float64,
                 )
-                self.rerun.columns(path, steps, times, values)
+                self.writer.submit("rerun", self.rerun.columns, path, steps, times, values)
             plan.steps.clear()
             plan.rows.clear()
 
     def derived(self, name: str, step: int, value: float) -> None:
         """A series the bench computes itself (error, reference, latency)."""
         self.series[f"derived.{name}"][step] = value
-        if self.rerun is not None:
-            self.rerun.scalar(derived(name), step, step * self.period_s, value)
+        if self.rerun is not None:  # after the steps (the judgement): it may wait
+            rerun = self.rerun
+            self.writer.submit(
+                "rerun", rerun.scalar, derived(name), step, step * self.period_s, value, wait=True
+            )
 
     def event(self, step: int, text: str, level: str = "WARN") -> None:
         if self.rerun is not None:
-            self.rerun.event("/bench/events", step, step * self.period_s, text, level)
+            self.writer.submit(
+                "rerun", self.rerun.event, "/bench/events", step, step * self.period_s, text, level
+            )
 
     def step_done(self, step: int) -> None:
-        """End of step ``step``: every ``flush_every`` steps the buffered rows go to rerun."""
+        """End of step ``step``: every ``flush_every`` steps the buffered rows go to rerun.
+
+        :raises: what a write of the writer's thread raised since (e.g. ``OSError``)."""
+        self.writer.check()
         if self.rerun is not None:
             if step - self._rows_sent_step >= self.rerun.flush_every:
                 self._send_rows()  # before the recording's own flush at the same step
                 self._rows_sent_step = step
-            self.rerun.step_done(step)
+            self.writer.submit("rerun", self.rerun.step_done, step)
 
     # -- results ------------------------------------------------------------------------------
 
@@ -353,6 +465,9 @@ class Recorder:
 
     def close(self) -> None:
         self.can_log.close()
-        if self.rerun is not None:
-            self._send_rows()
-            self.rerun.close()
+        try:
+            if self.rerun is not None:
+                self._send_rows()
+                self.writer.submit("rerun", self.rerun.close, wait=True)
+        finally:
+            self.writer.close()

@@ -52,6 +52,7 @@ def frames_section(sent: int, received: int, recorder: Any, missed_steps: int) -
         "by_message": dict(recorder.frames_by_message),
         "dropped": {"bench": rx.as_dict(), **node_drops},
         "missed_steps": missed_steps,
+        "writer": recorder.writer.as_dict(),
     }
 
 

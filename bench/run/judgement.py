@@ -88,6 +88,14 @@ def judge_run(
                 f"the bench's receive queue overflowed: {security['shed_frames']} frames shed",
             )
         )
+    for kind, count in sorted(recorder.writer.dropped.items()):
+        found.append(
+            (
+                "error",
+                f"the recorder's queue was full: {count} {kind} items not written "
+                "(the recording is incomplete; its writer thread was starved)",
+            )
+        )
     if last_step >= 0 and ev.last_feedback_step < 0 and not found:
         found.append(("error", "no rig feedback arrived"))
     thrust = {k: float(v) for k, v in enumerate(series["thrust_kN"]) if math.isfinite(v)}
