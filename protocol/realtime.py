@@ -409,6 +409,20 @@ def in_force(tid: int = 0) -> dict[str, Any]:
     }
 
 
+def thread_policies(pid: int) -> dict[str, int]:
+    """How many threads of process ``pid`` run under each policy (``"SCHED_FIFO 55": 9``): the
+    proof that a process's zenoh and rerun threads inherited (or left) its policy."""
+    counts: dict[str, int] = {}
+    with contextlib.suppress(OSError):
+        for name in os.listdir(f"/proc/{pid}/task"):
+            now = in_force(int(name))
+            if now["policy"] is None:
+                continue
+            key = f"{now['policy']} {now['priority']}"
+            counts[key] = counts.get(key, 0) + 1
+    return dict(sorted(counts.items()))
+
+
 # -- the garbage collector ----------------------------------------------------------------------
 
 #: Slack a step must have left to collect in it (a young collection takes well under 1 ms).

@@ -11,6 +11,7 @@ same order, one sample on the wire instead of four.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from typing import Any
@@ -54,6 +55,7 @@ class WallClockLoop(BenchLoop):
     def _policy_in_force(self) -> dict[str, Any]:
         """What the kernel says each party runs under (the bench's thread, each node)."""
         out: dict[str, Any] = {"bench": realtime.in_force(0)}
+        out["bench"]["threads"] = realtime.thread_policies(os.getpid())
         if self.rt is not None:
             out["bench"]["memory_locked"] = self.rt.memory_locked
             if self.rt.memory_note:
@@ -63,6 +65,8 @@ class WallClockLoop(BenchLoop):
             tid = node.pid or (thread.native_id if thread is not None else None)
             if tid is not None:
                 out[node.name] = realtime.in_force(tid)
+            if node.pid is not None:
+                out[node.name]["threads"] = realtime.thread_policies(node.pid)
         return out
 
     def _step(self, k: int) -> None:
