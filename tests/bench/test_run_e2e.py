@@ -13,7 +13,7 @@ import pytest
 from bench.pytest_plugin import decoded, read_frames
 from bench.run.runner import ALONE_OWN_MESH, RunOptions, run_scenario
 from bench.scenario.load import load_scenario, with_faults
-from protocol import codec
+from protocol import codec, realtime
 from tests import support
 from tests.support import CommandForks
 
@@ -125,13 +125,19 @@ def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> No
     compared only if neither it nor the ``MEMORY_STEPS`` before it had a sync or a command more
     than ``LATENCY_BAND_MS`` off (a loaded machine delays some; on a quiet one every step is)."""
     scenario = replace(load_scenario("exp1"), duration_s=8.0)
+    rt = realtime.missing_privilege() is None  # under --rt where granted: it must not skip
     real = run_scenario(
         scenario,
         RunOptions(
-            out=tmp_path / "real", mode="realtime", record_rrd=False, controller="lugre-tuned"
+            out=tmp_path / "real",
+            mode="realtime",
+            record_rrd=False,
+            controller="lugre-tuned",
+            rt=rt,
         ),
     )
     if real.outcome == "error":  # the bench itself says its realtime run is invalid
+        assert not rt, f"under --rt the realtime reference is invalid: {real.summary['reasons']}"
         pytest.skip(f"no realtime reference on this machine now: {real.summary['reasons']}")
     latency_s = real.summary["timing"]["command_latency_ms"]["p50"] * 1e-3
     lock = run_scenario(
@@ -168,6 +174,7 @@ def test_lockstep_and_realtime_agree_within_encoder_counts(tmp_path: Path) -> No
         if k * 0.08 >= 3.0 and not disturbed & set(range(k - MEMORY_STEPS, k + 1))
     ]
     if len(settled) < 10:  # of 63 settled steps (0.8 s)
+        assert not rt, f"under --rt the reference kept its latency on {len(settled)} steps"
         pytest.skip(f"the realtime reference kept its latency on {len(settled)} settled steps")
     assert sorted(diffs)[len(diffs) // 2] <= 1.0 + 1e-6, diffs
     assert max(settled) <= 4.0 + 1e-6, f"lockstep and realtime differ by {max(settled)} counts"
