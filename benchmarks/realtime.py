@@ -66,8 +66,7 @@ def run_case(
 ) -> dict[str, Any]:
     env = {**os.environ, "CI": "1", "PYTHONPATH": str(REPO)}
     loops = [
-        subprocess.Popen([sys.executable, "-c", BUSY], preexec_fn=_busy_limits)
-        for _ in range(busy)
+        subprocess.Popen([sys.executable, "-c", BUSY], preexec_fn=_busy_limits) for _ in range(busy)
     ]
     load_before = os.getloadavg()[0]
     try:

@@ -115,7 +115,7 @@ class Writer:
             item = self._queue.get()
             if item is None:
                 return
-            kind, fn, args = item
+            _kind, fn, args = item
             try:
                 fn(*args)
                 self.done += 1

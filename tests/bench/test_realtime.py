@@ -145,7 +145,7 @@ def test_the_scenario_realtime_table_is_checked_and_kept() -> None:
         realtime_profile(scenario, RunOptions())  # the key asks for --rt: lockstep refuses it
 
 
-# -- the profile in force ---------------------------------------------------------------------------
+# -- the profile in force ---------------------------------------------------------------------
 
 
 @needs_rt
@@ -216,7 +216,7 @@ def test_rt_puts_the_bench_above_its_nodes_and_their_zenoh_threads_inherit(
     assert timing["missed_deadline_steps"] == [] or timing["missed_deadlines"] > 0
 
 
-# -- nothing blocking on the step's path ------------------------------------------------------------
+# -- nothing blocking on the step's path ------------------------------------------------------
 
 
 _WATCH: dict[str, Any] = {"thread": None, "in_step": False, "events": []}
@@ -225,11 +225,7 @@ _BLOCKING = ("open", "socket.connect", "socket.sendto", "socket.sendmsg", "socke
 
 def _audit(event: str, args: tuple[Any, ...]) -> None:
     watch = _WATCH
-    if (
-        watch["in_step"]
-        and event in _BLOCKING
-        and threading.get_ident() == watch["thread"]
-    ):
+    if watch["in_step"] and event in _BLOCKING and threading.get_ident() == watch["thread"]:
         watch["events"].append((event, repr(args)[:120]))
 
 
