@@ -80,6 +80,9 @@ class Evidence:
         self.dut_fault: str | None = None
         self.rig_fault: str | None = None
         self.foreign_bench = False
+        #: the bench sent BenchSync Stop: the run is over, and a controller's fault reported
+        #: after it (the rig, stopped first, sends no more feedback) judges nobody
+        self.stopped = False
         self.events: list[tuple[int, str, str]] = []  # (step, text, level) for the recording
         self._outbox: deque[tuple[int, bytes, int | None]] = deque()
         self._table: dict[str, Callable[[dict[str, Any], float], None]] = {
@@ -211,7 +214,7 @@ class Evidence:
     def _heartbeat_ctl(self, sig: dict[str, Any], now_s: float) -> None:
         self.peers["controller"] = str(sig["NodeState"])
         self.peer_reason["controller"] = str(sig["Reason"])
-        if sig["NodeState"] == "Fault" and self.dut_fault is None:
+        if sig["NodeState"] == "Fault" and self.dut_fault is None and not self.stopped:
             self.dut_fault = f"the controller latched Fault ({sig['Reason']}) at step {self.step}"
             self.events.append((self.step, self.dut_fault, "ERROR"))
 

@@ -196,8 +196,9 @@ class BenchRun:
         self.summary_file.reserve(with_outcome(run_results.summary_base(self), "running", []))
         with _stop_signals_raise():
             try:
-                with realtime.applied(self.rt_profile) as self.rt_applied:
-                    self._run()  # its zenoh and rerun threads inherit the profile
+                if self.rt_profile is not None:  # its zenoh and rerun threads inherit it
+                    self.rt_applied = realtime.apply(self.rt_profile)
+                self._run()
             except RunAbortError as err:
                 self.problems.append((err.outcome, err.reason))
             except ConfigError as err:
@@ -218,7 +219,9 @@ class BenchRun:
                     ("error", f"bench internal error: {type(err).__name__}: {err}")
                 )
             finally:
-                self._finish()
+                self._finish()  # the stop under the profile still: the nodes keep theirs
+                if self.rt_applied is not None:
+                    realtime.undo(self.rt_applied)
             summary = run_results.final_summary(self, time.perf_counter() - started)
             with contextlib.suppress(OSError):
                 self.summary_file.write(summary)

@@ -243,6 +243,7 @@ class WallClockLoop(BenchLoop):
 
     def stop(self) -> None:
         """BenchSync Stop, then let the nodes exit (they do on Stop)."""
+        self.ev.stopped = True
         self._send_stop()
         deadline = time.perf_counter() + 3.0
         while time.perf_counter() < deadline and any(n.poll() is None for n in self.nodes):
