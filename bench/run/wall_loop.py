@@ -39,6 +39,7 @@ class WallClockLoop(BenchLoop):
         self.deadline_missed = 0
         self._silent: dict[str, tuple[int, float]] = {}  # node -> (step noticed, last heard)
         self.stalls: list[dict[str, Any]] = []
+        self._watched_at = self._awake_since = time.perf_counter()
         self.policy = self._policy_in_force()
         self.gc_pacer = (
             realtime.GcPacer() if self.rt is not None and self.mode == "realtime" else None
@@ -154,11 +155,15 @@ class WallClockLoop(BenchLoop):
         the run ends) its stall is named (:meth:`_stall_ended`)."""
         now = time.perf_counter()
         limit_s = STALL_PERIODS * self.scenario.period_s
+        if now - self._watched_at > limit_s:  # the bench itself did not run (its overrun is
+            self._awake_since = now  # named by the sync jitter): nobody else was silent
+            self._silent.clear()
+        self._watched_at = now
         for node in ("rig", "controller"):
             heard = self.ev.heard_at.get(node)
             if heard is None or self.dead(node):
                 continue
-            if now - heard > limit_s:
+            if now - max(heard, self._awake_since) > limit_s:
                 self._silent.setdefault(node, (k, heard))
             elif node in self._silent:
                 self._stall_ended(node, heard)

@@ -341,6 +341,7 @@ def _node(children: list[psutil.Process], module: str) -> psutil.Process:
     [
         ("rig", "rig_emulator", "error", "the rig was silent"),
         ("controller", "controller", "fail", None),  # the DUT did not answer: its failure
+        ("bench", "bench", "error", "the bench overran"),  # the clock itself stalled
     ],
 )
 def test_a_stopped_node_in_realtime_is_blamed_on_who_stopped(
@@ -355,7 +356,7 @@ def test_a_stopped_node_in_realtime_is_blamed_on_who_stopped(
     proc = None
     try:
         children = support.wait_under_way(bench, out, size=20_000)
-        proc = _node(children, module)
+        proc = psutil.Process(bench.pid) if module == "bench" else _node(children, module)
         proc.send_signal(signal.SIGSTOP)
         time.sleep(3.0)  # the fault: three seconds stopped
         proc.send_signal(signal.SIGCONT)
@@ -371,9 +372,13 @@ def test_a_stopped_node_in_realtime_is_blamed_on_who_stopped(
     assert s["outcome"] == outcome, s["reasons"]
     assert bench.returncode == {"error": 3, "fail": 1}[outcome], stdout + stderr
     stalls = [x for x in s["timing"]["stalls"] if x["node"] == stopped]
-    assert stalls and (stalls[0]["silent_s"] is None or stalls[0]["silent_s"] >= 2.0), s["timing"]
+    if stopped != "bench":  # the bench is who listens: it names its own stall as an overrun
+        assert stalls and (stalls[0]["silent_s"] is None or stalls[0]["silent_s"] >= 2.0), s
     if named is not None:
         assert any(named in r for r in s["reasons"]), s["reasons"]
         assert not any("the controller" in r and "Fault" in r for r in s["reasons"])
+        assert not any("silent" in r for r in s["reasons"] if stopped == "bench"), s[
+            "reasons"
+        ]  # the nodes went on: a stalled bench blames neither of them
     else:
         assert not any("the rig was silent" in r for r in s["reasons"]), s["reasons"]
