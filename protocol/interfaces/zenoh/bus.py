@@ -85,6 +85,9 @@ _IGNORED_PYTHON_CAN_KEYS: Final = frozenset(
     {"single_handle", "bitrate", "fd", "data_bitrate", "timing", "state", "auto_reset"}
 )
 
+#: a bus's zenoh entities, in the order they are undeclared
+_ENTITIES: Final = ("_token", "_roster", "_presence_sub", "_subscriber", "_publisher")
+
 _OPEN_BUSES: weakref.WeakSet[ZenohBus] = weakref.WeakSet()
 
 
@@ -179,26 +182,74 @@ class ZenohBus(can.BusABC):
             timeout_s=parse_number(open_timeout_s, "open_timeout_s", 0.0, 600.0),
             node=None if node in (None, "") else str(node).lower(),
         )
+        self._opener = opener
         self._session, self.mode = opener.open(connect, listen, mode_name)
+        self._rx = Inbox(queue_size, name, None, self.key)
+        self._follower: mesh_mod.Follower | None = None
+        self._take(opener)
+        self._declare()
+        self._presence.settle(self._session, MESH_SETTLE_TIMEOUT_S)
+        if opener.joined is not None:  # on the descriptor's mesh: follow the channel
+            self._follower = mesh_mod.Follower(opener.joined, self._follow)
+        _OPEN_BUSES.add(self)
+        super().__init__(channel=name, can_filters=can_filters, **kwargs)
+
+    def _take(self, opener: Opener) -> None:
+        """Adopt what ``opener`` opened: user, endpoints, sender binding, presence."""
+        assert self._session is not None
         self.user = opener.user
         self.listen_endpoints, self.connect_endpoints = opener.listen, opener.connect
         owners = opener.owners
         nodes = None if owners is None else {n for n, _ in owners.values()} | mesh_mod.USERS
-        binding = SenderBinding(name, owners or {}, nodes)
+        # the receive queue's sender check, and who else is on the channel
+        self._rx.rebind(SenderBinding(self.channel_name, owners or {}, nodes))
         self._made_mesh = opener.made_mesh
         self.zid = str(self._session.zid())
-        # the receive queue with its sender check, and who else is on the channel
-        self._rx = Inbox(queue_size, name, binding, self.key)
-        self._presence = Presence(name, self.zid, self.key)
-        self._declare()
-        self._presence.settle(self._session, MESH_SETTLE_TIMEOUT_S)
+        self._presence = Presence(self.channel_name, self.zid, self.key)
         self.channel_info = (
             f"zenoh {self.mode} {self.key} as {self.user} "
             f"listen={','.join(self.listen_endpoints) or '-'} "
             f"connect={','.join(self.connect_endpoints) or '-'}"
         )
-        _OPEN_BUSES.add(self)
-        super().__init__(channel=name, can_filters=can_filters, **kwargs)
+
+    def _follow(self) -> mesh_mod.Mesh | None:
+        """The channel's descriptor names another mesh (a run took the channel, or its mesh
+        went): open a session on the mesh it names now (an ad-hoc one if none), move every
+        entity there and close the old session. The mesh it is on now; None if shut down."""
+        old = self._opener
+        opener = Opener(
+            channel=old.channel,
+            key=old.key,
+            config_path=old.config_path,
+            allow_remote=old.allow_remote,
+            timeout_s=old.timeout_s,
+            node=old.node,
+        )
+        session, mode = opener.open_mesh()
+        entities = [getattr(self, e) for e in _ENTITIES]
+        with self._send_cv:
+            if self._session is None:  # shut down meanwhile
+                with contextlib.suppress(zenoh.ZError):
+                    session.close()  # type: ignore[no-untyped-call]
+                if opener.made_mesh is not None:
+                    mesh_mod.withdraw(opener.made_mesh)
+                return None
+            previous, made = self._session, self._made_mesh
+            self._session, self.mode, self._opener = session, mode, opener
+            self._take(opener)
+            self._declare()
+            # a send that took the old publisher finishes before its session closes
+            self._send_cv.wait_for(lambda: self._in_flight == 0, SHUTDOWN_SEND_WAIT_S)
+        for entity in entities:
+            with contextlib.suppress(zenoh.ZError, AttributeError):
+                entity.undeclare()
+        with contextlib.suppress(zenoh.ZError):
+            previous.close()  # type: ignore[no-untyped-call]
+        if made is not None:
+            mesh_mod.withdraw(made)  # only if the descriptor still names it
+        self._presence.settle(session, MESH_SETTLE_TIMEOUT_S)
+        LOG.info("%s: moved to the channel's mesh: %s", self.key, self.channel_info)
+        return opener.joined
 
     def _declare(self) -> None:
         session = self._session
@@ -348,6 +399,8 @@ class ZenohBus(can.BusABC):
                 self.flush()
         self._held = None
         super().shutdown()
+        if self._follower is not None:
+            self._follower.stop()
         with self._send_cv:
             session, self._session = self._session, None
             if session is None:
@@ -356,7 +409,7 @@ class ZenohBus(can.BusABC):
             # process ("FATAL: exception not rethrown"); let in-flight sends finish first.
             self._send_cv.wait_for(lambda: self._in_flight == 0, SHUTDOWN_SEND_WAIT_S)
         _OPEN_BUSES.discard(self)
-        for entity in ("_token", "_roster", "_presence_sub", "_subscriber", "_publisher"):
+        for entity in _ENTITIES:
             with contextlib.suppress(zenoh.ZError, AttributeError):
                 getattr(self, entity).undeclare()
         self._close_session(session)

@@ -50,6 +50,10 @@ class Inbox:
         self._shed = 0
         self._put_lock = threading.Lock()
 
+    def rebind(self, binding: SenderBinding | None) -> None:
+        """Check senders against ``binding`` from now on (the bus moved to another mesh)."""
+        self._binding = binding
+
     def qsize(self) -> int:
         """Samples waiting now."""
         return self._queue.qsize()

@@ -17,6 +17,11 @@ A bench run makes its mesh with :class:`RunMesh` before it starts its nodes: the
 is the hub, and each node it starts gets its credential through an inherited pipe (never argv,
 never the environment, never a file), read once by the node's bus (:func:`node_secret`).
 Without a bench, the first bus to open a channel makes an ad-hoc mesh (tool credential only).
+A run takes a channel over from an ad-hoc mesh (a listener started first); only another run's
+mesh refuses it. Every bus that joined (or made) a mesh from the descriptor follows the channel
+(:class:`Follower`): when a run takes the channel, or its hub goes, the bus moves to the mesh the
+descriptor names then (making an ad-hoc one again when there is none), so a logger started before
+a run hears it, and the next run too.
 """
 
 from __future__ import annotations
@@ -31,7 +36,8 @@ import secrets
 import socket
 import stat
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -47,6 +53,8 @@ TOOL_USER: Final = "tool"
 HUB_USER: Final = "bench"
 #: the users of every bench mesh besides its roster's nodes
 USERS: Final = frozenset({HUB_USER, TOOL_USER})
+#: how often a bus on a descriptor's mesh checks that the channel still names that mesh
+FOLLOW_PERIOD_S: Final = 0.1
 
 
 @dataclass(frozen=True)
@@ -65,6 +73,17 @@ class Mesh:
     tool: Credential
     roles: Mapping[str, Credential] = field(default_factory=dict)
     owners: Mapping[int, tuple[str, str]] | None = None
+
+    @property
+    def of_run(self) -> bool:
+        """A bench run's mesh (it has a roster and owners); else an ad-hoc one."""
+        return self.owners is not None
+
+    def same_hub(self, other: Mesh | None) -> bool:
+        return other is not None and (other.endpoint, other.hub_pid) == (
+            self.endpoint,
+            self.hub_pid,
+        )
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -278,11 +297,20 @@ def load(channel: str) -> Mesh | None:
 
 
 def publish(mesh: Mesh) -> None:
-    """Write the descriptor (0600); fails if a live mesh of the channel exists."""
-    if load(mesh.channel) is not None:
+    """Write the descriptor (0600). A run's mesh replaces an ad-hoc one (its buses follow,
+    :class:`Follower`); any other live mesh of the channel refuses it."""
+    current = load(mesh.channel)
+    if current is not None and (current.of_run or not mesh.of_run):
+        what = "a run" if current.of_run else "a bus"
         raise ConfigError(
-            f"zenoh channel {mesh.channel!r} is already in use by a run of this "
-            f"user ({descriptor_path(mesh.channel)}); pick another channel"
+            f"zenoh channel {mesh.channel!r} is already in use by {what} of this user "
+            f"(pid {current.hub_pid}, {descriptor_path(mesh.channel)}); pick another channel"
+        )
+    if current is not None:
+        LOG.info(
+            "zenoh channel %r: the run takes over the ad-hoc mesh of pid %d; its buses follow",
+            mesh.channel,
+            current.hub_pid,
         )
     path = descriptor_path(mesh.channel)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".zenoh-")  # mode 0600
@@ -301,6 +329,68 @@ def withdraw(mesh: Mesh) -> None:
             and current.hub_pid == mesh.hub_pid
         ):
             descriptor_path(mesh.channel).unlink(missing_ok=True)
+
+
+class Follower:
+    """Follows a channel for a bus on a descriptor's mesh: ``on_move()`` is called (from a
+    daemon thread) when the descriptor no longer names ``mesh`` (a run took the channel over,
+    the run ended, or the hub died), until :meth:`stop`. ``on_move`` returns the mesh the bus is
+    on then, or None when the bus is shut down; if it raises, the next check tries again."""
+
+    def __init__(
+        self,
+        mesh: Mesh,
+        on_move: Callable[[], Mesh | None],
+        period_s: float = FOLLOW_PERIOD_S,
+    ) -> None:
+        self.mesh = mesh
+        self._on_move = on_move
+        self._period_s = period_s
+        self._stop = threading.Event()
+        self._seen = self._stamp()
+        self._thread = threading.Thread(
+            target=self._run, name=f"zenoh-follow-{mesh.channel}", daemon=True
+        )
+        self._thread.start()
+
+    def _stamp(self) -> tuple[int, int] | None:
+        try:
+            info = os.stat(descriptor_path(self.mesh.channel))
+        except OSError:
+            return None
+        return info.st_ino, info.st_mtime_ns
+
+    def moved(self) -> bool:
+        """The channel's descriptor names another mesh than this bus's (or none)."""
+        stamp = self._stamp()
+        if stamp is not None and stamp == self._seen and _alive(self.mesh.hub_pid):
+            return False
+        with channel_lock(self.mesh.channel):
+            current = _safe_load(self.mesh.channel)
+        self._seen = self._stamp()
+        return not self.mesh.same_hub(current)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period_s):
+            try:
+                if not self.moved():
+                    continue
+                LOG.info("zenoh channel %r: its mesh changed; following it", self.mesh.channel)
+                moved_to = self._on_move()
+            except Exception:  # never let the thread die: the next check tries again
+                LOG.warning(
+                    "zenoh channel %r: could not follow its mesh", self.mesh.channel, exc_info=True
+                )
+                continue
+            if moved_to is None:
+                return  # the bus is shut down
+            self.mesh = moved_to
+            self._seen = self._stamp()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
 
 
 def free_loopback_endpoint() -> str:

@@ -40,7 +40,9 @@ def users_file(users: dict[str, str]) -> int:
 
 class Opener:
     """Opens one bus's session; afterwards its attributes say how (``mode``, ``user``,
-    ``listen``, ``connect``, ``owners`` of a bench mesh, ``made_mesh`` if it made one)."""
+    ``listen``, ``connect``, ``owners`` of a bench mesh, ``made_mesh`` if it made one, ``joined``:
+    the descriptor's mesh it is on, which the bus follows; None for the bench's hub, a node the
+    bench started and an endpoint given by hand)."""
 
     def __init__(
         self,
@@ -59,6 +61,7 @@ class Opener:
         self.connect: list[str] = []
         self.owners: Mapping[int, tuple[str, str]] | None = None
         self.made_mesh: mesh_mod.Mesh | None = None
+        self.joined: mesh_mod.Mesh | None = None
 
     def open(self, connect: object, listen: object, mode: str) -> tuple[zenoh.Session, str]:
         """``(session, "router" | "client")``."""
@@ -180,7 +183,10 @@ class Opener:
         with mesh_mod.channel_lock(name):
             found = mesh_mod.load(name)
             if found is None:
-                return self._make_adhoc_mesh(), "router"
+                session = self._make_adhoc_mesh()
+                self.joined = self.made_mesh
+                return session, "router"
+        self.joined = found
         credential = found.roles.get(self.node or "", found.tool)
         if credential is not found.tool:  # an external node of a bench run
             self.owners = found.owners
