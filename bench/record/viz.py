@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.scenario.settling import SETTLE_BAND_MM
+from bench.scenario.settling import SETTLE_BAND_MM, SETTLE_DWELL_S
 
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
@@ -73,10 +73,18 @@ def tolerance(name: str, side: str) -> str:
     return f"{TOLERANCE_ROOT}/{name}/{side}"
 
 
+#: ``(view name, legend corner, ((entity path, legend label, colour role), ...), zoomed)``
+ViewSpec = tuple[str, str, tuple[tuple[str, str, str], ...], bool]
+
+
 def _series_view(
-    name: str, *series: tuple[str, str, str], axis_y: rrb.ScalarAxis | None = None
+    name: str,
+    *series: tuple[str, str, str],
+    axis_y: rrb.ScalarAxis | None = None,
+    corner: str = "LeftTop",
 ) -> rrb.TimeSeriesView:
-    """A time series view of ``(entity path, legend label, colour role)``, one colour a label."""
+    """A time series view of ``(entity path, legend label, colour role)``, one colour a label;
+    its legend in ``corner`` (where the data of that view seldom is)."""
     label_of: dict[Rgb, str] = {}
     role_of: dict[str, str] = {}
     import rerun as rr
@@ -98,90 +106,163 @@ def _series_view(
         contents=[path for path, _, _ in series],
         overrides=overrides,
         axis_y=axis_y,
-        plot_legend=rrb.PlotLegend(visible=True),
+        plot_legend=rrb.PlotLegend(corner=getattr(rrb.Corner2D, corner), visible=True),
     )
 
 
-def generate_blueprint() -> rrb.Blueprint:
+def view_specs() -> tuple[tuple[str, tuple[ViewSpec, ...]], ...]:
+    """The plots of the blueprint, by tab: ``((tab name, views), ...)``."""
+    rig, ctl, bench = "rig", "controller", "bench"
+    bands = (
+        (tolerance("settle", "upper"), "settle band", "settle_band"),
+        (tolerance("settle", "lower"), "settle band", "settle_band"),
+    )
+    tracking: tuple[ViewSpec, ...] = (
+        (
+            "Tracking error e = x - r(t), with the site tolerance (mm)",
+            "RightBottom",
+            (
+                (derived("error_mm"), "error (bench)", "bench"),
+                (entity(ctl, "ControllerDiag", "PositionError"), "error (controller)", "commanded"),
+                (tolerance("site", "upper"), "site tolerance", "final_band"),
+                (tolerance("site", "lower"), "site tolerance", "final_band"),
+            ),
+            False,
+        ),
+        (
+            "Tracking error, zoomed, with tolerance bands (mm)",
+            "RightBottom",
+            (
+                (derived("error_mm"), "error (bench)", "bench"),
+                *bands,
+                (tolerance("final", "upper"), "final-error tolerance", "final_band"),
+                (tolerance("final", "lower"), "final-error tolerance", "final_band"),
+            ),
+            True,
+        ),
+        (
+            "Thrust force (kN)",
+            "RightBottom",
+            (
+                (
+                    entity(ctl, "ControllerDiag", "ThrustForce"),
+                    "commanded (controller)",
+                    "commanded",
+                ),
+                (entity(rig, "RigTruth", "ThrustForce"), "true (rig)", "truth"),
+            ),
+            False,
+        ),
+        (
+            "Displacement vs desired (mm)",
+            "LeftTop",
+            (
+                (entity(rig, "RigFeedback", "EncoderPosition"), "encoder position", "measured"),
+                (
+                    entity(ctl, "ControllerDiag", "DesiredPosition"),
+                    "desired (controller)",
+                    "commanded",
+                ),
+                (derived("reference_mm"), "operator reference", "reference"),
+            ),
+            False,
+        ),
+    )
+    plant: tuple[ViewSpec, ...] = (
+        (
+            "Pressures: commanded and measured (MPa)",
+            "RightBottom",
+            (
+                (entity(ctl, "ThrustCmd", "ThrustPressure"), "thrust, commanded", "commanded"),
+                (entity(rig, "RigPressures", "ThrustPressure"), "thrust, measured", "measured"),
+                (entity(rig, "RigPressures", "LoadPressure"), "load, measured", "measured2"),
+            ),
+            False,
+        ),
+        (
+            "Friction: estimate vs truth (kN)",
+            "RightBottom",
+            (
+                (entity(ctl, "ControllerDiag", "FrictionEstimate"), "estimate", "estimate"),
+                (entity(rig, "RigTruth", "FrictionForce"), "true (rig)", "truth"),
+            ),
+            False,
+        ),
+        (
+            "Load: commanded, estimate, truth (kN)",
+            "RightBottom",
+            (
+                (entity(bench, "LoadCmd", "LoadForce"), "commanded (bench)", "commanded"),
+                (entity(ctl, "ControllerDiag", "LoadEstimate"), "estimate", "estimate"),
+                (entity(rig, "RigTruth", "LoadForce"), "true (rig)", "truth"),
+            ),
+            False,
+        ),
+        (
+            "Bristle state: estimate vs truth (µm)",
+            "RightBottom",
+            (
+                (entity(ctl, "ControllerDiag", "BristleEstimate"), "estimate", "estimate"),
+                (entity(rig, "RigTruth", "BristleDeflection"), "true (rig)", "truth"),
+            ),
+            False,
+        ),
+        (
+            "Speed (mm/s)",
+            "RightBottom",
+            (
+                (entity(ctl, "ControllerDiag", "DesiredSpeed"), "desired", "commanded"),
+                (entity(ctl, "ControllerDiag", "VelocityEstimate"), "estimate", "estimate"),
+                (entity(rig, "RigTruth", "TrueVelocity"), "true (rig)", "truth"),
+            ),
+            False,
+        ),
+        (
+            "Latency and jitter (ms)",
+            "LeftTop",
+            (
+                (derived("command_latency_ms"), "command latency", "bench"),
+                (derived("sync_jitter_ms"), "sync jitter", "reference"),
+            ),
+            False,
+        ),
+    )
+    return (("Tracking and thrust", tracking), ("Pressures, estimates, speed, timing", plant))
+
+
+def generate_blueprint(present: set[str] | None = None) -> rrb.Blueprint:
     """The layout a control engineer opens first.
 
     Top: the verdict with its metrics and scenario (markdown, ``/bench/summary``) beside the
-    run's events (``/bench/events``). Below: tracking, the error zoomed onto the tolerance bands
-    (``/bench/tolerance/...``), forces, commanded and measured pressures, friction, load, bristle
-    state, speed and timing. Every series in a view has its own colour and legend label.
+    run's events (``/bench/events``: the story of :mod:`bench.record.story` and what the run
+    logged). Below, two tabs of four to six plots each (tall enough for several ticks): first the
+    tracking error against the site tolerance, the error zoomed onto the settle band, thrust and
+    displacement; then pressures, friction, load, bristle state, speed and timing. Every series
+    in a view has its own colour and legend label.
+
+    :param present: the entity paths that hold data; a view with none of them is left out (the
+        latency view of a lockstep run). None: every view (the layout before the run).
     """
-    rig, ctl, bench = "rig", "controller", "bench"
     import rerun.blueprint as rrb
 
     zoom = rrb.ScalarAxis(range=(-ERROR_ZOOM_MM, ERROR_ZOOM_MM), zoom_lock=False)
-    plots = rrb.Grid(
-        _series_view(
-            "Displacement vs desired (mm)",
-            (entity(rig, "RigFeedback", "EncoderPosition"), "encoder position", "measured"),
-            (entity(ctl, "ControllerDiag", "DesiredPosition"), "desired (controller)", "commanded"),
-            (derived("reference_mm"), "operator reference", "reference"),
-        ),
-        _series_view(
-            "Tracking error e = x - x_d (mm)",
-            (derived("error_mm"), "error (bench)", "bench"),
-            (entity(ctl, "ControllerDiag", "PositionError"), "error (controller)", "commanded"),
-        ),
-        _series_view(
-            "Tracking error, zoomed, with tolerance bands (mm)",
-            (derived("error_mm"), "error (bench)", "bench"),
-            (tolerance("settle", "upper"), "settle band", "settle_band"),
-            (tolerance("settle", "lower"), "settle band", "settle_band"),
-            (tolerance("final", "upper"), "final-error tolerance", "final_band"),
-            (tolerance("final", "lower"), "final-error tolerance", "final_band"),
-            axis_y=zoom,
-        ),
-        _series_view(
-            "Thrust force (kN)",
-            (entity(ctl, "ControllerDiag", "ThrustForce"), "commanded (controller)", "commanded"),
-            (entity(rig, "RigTruth", "ThrustForce"), "true (rig)", "truth"),
-        ),
-        _series_view(
-            "Pressures: commanded and measured (MPa)",
-            (entity(ctl, "ThrustCmd", "ThrustPressure"), "thrust, commanded", "commanded"),
-            (entity(rig, "RigPressures", "ThrustPressure"), "thrust, measured", "measured"),
-            (entity(rig, "RigPressures", "LoadPressure"), "load, measured", "measured2"),
-        ),
-        _series_view(
-            "Friction: estimate vs truth (kN)",
-            (entity(ctl, "ControllerDiag", "FrictionEstimate"), "estimate", "estimate"),
-            (entity(rig, "RigTruth", "FrictionForce"), "true (rig)", "truth"),
-        ),
-        _series_view(
-            "Load: commanded, estimate, truth (kN)",
-            (entity(bench, "LoadCmd", "LoadForce"), "commanded (bench)", "commanded"),
-            (entity(ctl, "ControllerDiag", "LoadEstimate"), "estimate", "estimate"),
-            (entity(rig, "RigTruth", "LoadForce"), "true (rig)", "truth"),
-        ),
-        _series_view(
-            "Bristle state: estimate vs truth (um)",
-            (entity(ctl, "ControllerDiag", "BristleEstimate"), "estimate", "estimate"),
-            (entity(rig, "RigTruth", "BristleDeflection"), "true (rig)", "truth"),
-        ),
-        _series_view(
-            "Speed (mm/s)",
-            (entity(ctl, "ControllerDiag", "DesiredSpeed"), "desired", "commanded"),
-            (entity(ctl, "ControllerDiag", "VelocityEstimate"), "estimate", "estimate"),
-            (entity(rig, "RigTruth", "TrueVelocity"), "true (rig)", "truth"),
-        ),
-        _series_view(
-            "Latency and jitter (ms)",
-            (derived("command_latency_ms"), "command latency", "bench"),
-            (derived("sync_jitter_ms"), "sync jitter", "reference"),
-        ),
-        grid_columns=3,
-    )
+    tabs = []
+    for tab, specs in view_specs():
+        views = [
+            _series_view(name, *series, axis_y=zoom if zoomed else None, corner=corner)
+            for name, corner, series, zoomed in specs
+            if present is None
+            or any(p in present for p, _, _ in series if not p.startswith(TOLERANCE_ROOT))
+        ]
+        if views:
+            tabs.append(rrb.Grid(*views, grid_columns=2, name=tab))
     header = rrb.Horizontal(
         rrb.TextDocumentView(name="Verdict", origin=SUMMARY_ENTITY),
         rrb.TextLogView(name="Events", origin=EVENTS_ENTITY),
-        column_shares=[1, 2],
+        column_shares=[2, 3],
     )
     return rrb.Blueprint(
-        rrb.Vertical(header, plots, row_shares=[1, 4]),
+        rrb.Vertical(header, rrb.Tabs(*tabs), row_shares=[1, 3]),
         rrb.TimePanel(timeline=TIME_TIMELINE),
         collapse_panels=True,
     )
@@ -256,6 +337,7 @@ class RerunRecording:
         )
         self._last_flush_step = 0
         self._closed = False
+        self.present: set[str] = set()  # entity paths that got a finite value
         self._stream: tuple[Any, Any] | None = None  # (the rerun module, the recording stream)
         self._open_error: BaseException | None = None
         self._opener = threading.Thread(
@@ -306,6 +388,8 @@ class RerunRecording:
     ) -> None:
         """Rows already batched: one ``send_columns`` for the whole column (every scalar the
         recording writes goes through here)."""
+        if path not in self.present and np.isfinite(values).any():
+            self.present.add(path)
         self._rec.send_columns(
             path,
             indexes=[
@@ -322,12 +406,52 @@ class RerunRecording:
         self._rec.log(path, self._rr.TextLog(text, level=level))
 
     def log_summary(self, summary: Mapping[str, Any]) -> None:
-        """The verdict panel: ``summary`` (as in ``summary.json``) as markdown, static."""
+        """The end of the run: the verdict panel (``summary`` as in ``summary.json``, markdown,
+        static), the run's story in the events panel (:func:`bench.record.story.run_story` of
+        the ``series.npz`` and ``scenario.toml`` beside the recording), and the blueprint again
+        without the views that got no data."""
         text = summary_markdown(summary)
         rr = self._rr
         self._rec.log(
             SUMMARY_ENTITY, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True
         )
+        for ev in self.story(summary):
+            self.event(
+                EVENTS_ENTITY, round(ev.t_s / self._period_s(summary)), ev.t_s, ev.text, ev.level
+            )
+        self.flush()
+        self._rec.send_blueprint(generate_blueprint(self.present | self._rows_with_data()))
+
+    def _rows_with_data(self) -> set[str]:
+        return {p for p, (_, _, v) in self._rows.items() if np.isfinite(v).any()}
+
+    @staticmethod
+    def _period_s(summary: Mapping[str, Any]) -> float:
+        period = summary.get("period_s")
+        return float(period) if isinstance(period, int | float) and period > 0 else 1.0
+
+    def story(self, summary: Mapping[str, Any]) -> list[Any]:
+        """The events of the run from the files beside the recording (none if unreadable)."""
+        from bench.record.story import run_story
+
+        folder = self.path.parent
+        try:
+            with np.load(folder / "series.npz") as data:
+                series = {k: data[k] for k in data.files}
+        except (OSError, ValueError):
+            series = {}
+        faults: Mapping[str, Any] = {}
+        dwell_s = SETTLE_DWELL_S
+        try:
+            from bench.record.export import run_scenario_of
+
+            scenario = run_scenario_of(folder)
+            faults, dwell_s = scenario.faults, scenario.expect.settle_dwell_s
+        except Exception:  # a summary of a run refused early: no scenario.toml
+            pass
+        if not series:
+            return []
+        return run_story(series, summary, faults, dwell_s)
 
     def log_tolerance_bands(
         self, bands_mm: Mapping[str, float | None], last_step: int, period_s: float

@@ -1,5 +1,7 @@
-"""The report's HTML: one self-contained page with the verdict, metrics and scenario tables of
-the runs and their figures (PNG files beside it)."""
+"""The report's HTML: one self-contained page (PNG figures beside it) that answers "did it pass,
+and why" in its first screen: a verdict banner with the reasons, then every metric beside its
+limit, its margin and pass/fail (the judged ones first), then the figures, the scenario and the
+run's particulars."""
 
 from __future__ import annotations
 
@@ -7,14 +9,26 @@ import html
 from collections.abc import Sequence
 
 from bench.record.run_data import Run
+from bench.report.measures import Measurement, measurements, with_unit
 from bench.scenario.load import Scenario
 
-STYLE = """body{font-family:sans-serif;max-width:1100px;margin:1em auto;color:#222}
-table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #ccc;padding:2px 6px;
-font-size:13px;text-align:left}th{background:#f3f3f3}.pass{color:#080}.fail{color:#b00}
+STYLE = """body{font-family:sans-serif;max-width:1200px;margin:0.6em auto;color:#222;
+padding:0 0.6em}h1{font-size:1.35em;margin:0.2em 0}h2{font-size:1.1em;margin:0.9em 0 0.3em}
+table{border-collapse:collapse;margin:0.4em 0}td,th{border:1px solid #ccc;padding:2px 6px;
+font-size:13px;text-align:left}th{background:#f3f3f3}td.num{text-align:right;
+font-variant-numeric:tabular-nums}.pass{color:#080}.fail{color:#b00}
 .error,.config-error{color:#a60}img{max-width:100%}
 td.yes{background:#dff3df;color:#060;font-weight:bold}td.partly{background:#fff1cc;color:#850;
-font-weight:bold}td.no{background:#f8dcdc;color:#a00;font-weight:bold}"""
+font-weight:bold}td.no{background:#f8dcdc;color:#a00;font-weight:bold}
+.verdict{border-radius:6px;padding:0.5em 0.9em;margin:0.4em 0 0.6em;border:2px solid}
+.verdict.pass{background:#e3f5e3;border-color:#3a3;color:#143d14}
+.verdict.fail{background:#fbe3e3;border-color:#c33;color:#5a1010}
+.verdict.error,.verdict.config-error,.verdict.unknown{background:#fff1d6;border-color:#c80;
+color:#5a3a00}.verdict .word{font-size:1.6em;font-weight:bold;margin-right:0.6em}
+.verdict ul{margin:0.3em 0 0 1.2em;padding:0}.verdict li{margin:0.1em 0}
+.verdict .what{font-size:0.95em}tr.unjudged td{color:#666}
+td.ok{background:#e3f5e3;color:#060;font-weight:bold}
+td.bad{background:#fbe3e3;color:#a00;font-weight:bold}"""
 
 
 def esc(value: object) -> str:
@@ -67,34 +81,138 @@ def scenario_rows(s: Scenario) -> list[tuple[str, str]]:
     ]
 
 
-def runs_html(runs: Sequence[Run]) -> str:
-    """Verdict, metrics and scenario tables of ``runs``."""
-    verdicts = [
-        (
-            esc(r.label),
-            f'<span class="{esc(r.outcome)}">{esc(r.outcome)}</span>',
-            esc("; ".join(r.reasons) or "—"),
-            esc(r.summary.get("bus", "?")),
-            esc(r.summary.get("mode", "?")),
-            esc(r.summary.get("seed", "?")),
-            esc(r.folder.name),
-        )
-        for r in runs
-    ]
-    parts = [
-        "<h2>Verdict</h2>",
-        table(["run", "outcome", "reasons", "bus", "mode", "seed", "folder"], verdicts, raw=True),
-    ]
-    names: list[str] = []
-    for r in runs:
-        names += [k for k in r.metrics if k not in names]
-    parts.append("<h2>Metrics</h2>")
-    parts.append(
-        table(
-            ["metric", *[r.label for r in runs]],
-            [[n, *[fmt(r.metrics.get(n)) for r in runs]] for n in names],
-        )
+OUTCOME_WORDS = {
+    "pass": "PASS",
+    "fail": "FAIL",
+    "error": "ERROR: the run is invalid",
+    "config-error": "CONFIGURATION ERROR",
+}
+
+
+def _css(outcome: str) -> str:
+    return outcome if outcome in OUTCOME_WORDS else "unknown"
+
+
+def _what(r: Run) -> str:
+    s = r.summary
+    return (
+        f"{esc(r.scenario.name)} with {esc(s.get('controller', '?'))}, "
+        f"{esc(s.get('mode', '?'))} on {esc(s.get('bus', '?'))}, seed {esc(s.get('seed', '?'))}"
     )
+
+
+def verdict_banner(r: Run, measured: Sequence[Measurement]) -> str:
+    """The outcome in large, what ran, and why: the reasons, or for a pass the judged metrics
+    that passed with their margins."""
+    outcome = _css(r.outcome)
+    word = OUTCOME_WORDS.get(r.outcome, esc(r.outcome.upper()))
+    if r.reasons:
+        why = "".join(f"<li>{esc(text)}</li>" for text in r.reasons)
+    else:
+        judged = [m for m in measured if m.passed]
+        why = (
+            "".join(
+                f"<li>{esc(m.info.label)} {esc(with_unit(m.value, m.info.unit))} within "
+                f"{esc(with_unit(m.limit, m.info.unit))}</li>"
+                for m in judged
+            )
+            or "<li>no limit was exceeded</li>"
+        )
+    return (
+        f'<div class="verdict {outcome}" id="verdict"><span class="word">{word}</span>'
+        f'<span class="what">{_what(r)}</span><ul>{why}</ul></div>'
+    )
+
+
+def _result(m: Measurement) -> tuple[str, str]:
+    """``(css class, text)`` of a measurement's result cell."""
+    if m.passed is None:
+        return "", "not judged"
+    return ("ok", "pass") if m.passed else ("bad", "FAIL")
+
+
+def measurements_table(measured: Sequence[Measurement]) -> str:
+    """Each metric beside its limit, its margin (limit - value) and pass/fail."""
+    rows = []
+    for m in measured:
+        css, text = _result(m)
+        value = esc(with_unit(m.value, m.info.unit))
+        limit = "" if m.limit is None else "≤ " + esc(with_unit(m.limit, m.info.unit))
+        margin = "" if m.margin is None else esc(with_unit(m.margin, m.info.unit))
+        rows.append(
+            f'<tr class="{"unjudged" if m.passed is None else ""}">'
+            f'<td title="{esc(m.info.name)}">{esc(m.info.label)}</td><td class="num">{value}</td>'
+            f'<td class="num">{limit}</td><td class="num">{margin}</td>'
+            f'<td class="{css}">{text}</td></tr>'
+        )
+    head = "".join(f"<th>{h}</th>" for h in ("metric", "value", "limit", "margin", "result"))
+    return f'<table class="measurements"><tr>{head}</tr>{"".join(rows)}</table>'
+
+
+def _measured(r: Run) -> list[Measurement]:
+    return measurements(
+        r.metrics, r.scenario.expect, r.summary.get("mode") == "realtime", r.scenario.period_s
+    )
+
+
+def overlay_table(runs: Sequence[Run]) -> str:
+    """Several runs: a row per metric, a cell per run with its value, limit and result."""
+    per_run = [{m.info.name: m for m in _measured(r)} for r in runs]
+    names: list[str] = []
+    for r, measured in zip(runs, per_run, strict=True):
+        del r
+        names += [n for n in measured if n not in names]
+    judged = [n for n in names if any(m.get(n) and m[n].passed is not None for m in per_run)]
+    names = judged + [n for n in names if n not in judged]
+    rows = []
+    for n in names:
+        cells = []
+        label = ""
+        for measured in per_run:
+            m = measured.get(n)
+            if m is None:
+                cells.append("<td></td>")
+                continue
+            label = m.info.label
+            css, text = _result(m)
+            limit = f" ≤ {with_unit(m.limit, m.info.unit)}" if m.limit is not None else ""
+            verdict = f" {text}" if m.passed is not None else ""
+            cells.append(
+                f'<td class="num {css}">{esc(with_unit(m.value, m.info.unit))}'
+                f"{esc(limit)}{esc(verdict)}</td>"
+            )
+        rows.append(f'<tr><td title="{esc(n)}">{esc(label)}</td>{"".join(cells)}</tr>')
+    head = "".join(f"<th>{esc(r.label)}<br>{esc(r.folder.name)}</th>" for r in runs)
+    return f'<table class="measurements"><tr><th>metric</th>{head}</tr>{"".join(rows)}</table>'
+
+
+def overlay_banner(runs: Sequence[Run]) -> str:
+    """Several runs: the worst outcome in large, a line per run with its outcome and reasons."""
+    rank = {"pass": 0, "fail": 1, "error": 2, "config-error": 3}
+    worst = max(runs, key=lambda r: rank.get(r.outcome, 4)).outcome
+    passed = sum(r.outcome == "pass" for r in runs)
+    items = "".join(
+        f'<li><b class="{_css(r.outcome)}">{esc(r.outcome)}</b> {esc(r.label)} '
+        f"({esc(r.folder.name)})"
+        + (f": {esc('; '.join(r.reasons))}" if r.reasons else "")
+        + "</li>"
+        for r in runs
+    )
+    return (
+        f'<div class="verdict {_css(worst)}" id="verdict"><span class="word">'
+        f"{passed} of {len(runs)} passed</span><ul>{items}</ul></div>"
+    )
+
+
+def runs_html(runs: Sequence[Run], figures: Sequence[tuple[str, str]] = ()) -> str:
+    """The verdict banner, the measurements against their limits, the figures, the scenarios
+    and the runs' particulars."""
+    if len(runs) == 1:
+        measured = _measured(runs[0])
+        parts = [verdict_banner(runs[0], measured), measurements_table(measured)]
+    else:
+        parts = [overlay_banner(runs), overlay_table(runs)]
+    parts.append(figures_html(figures))
     seen: set[str] = set()
     for r in runs:
         key = r.scenario.to_toml()
@@ -103,6 +221,21 @@ def runs_html(runs: Sequence[Run]) -> str:
         seen.add(key)
         parts.append(f"<h2>Scenario {esc(r.scenario.name)}</h2>")
         parts.append(table(["key", "value"], scenario_rows(r.scenario)))
+    particulars = [
+        (
+            esc(r.label),
+            f'<span class="{_css(r.outcome)}">{esc(r.outcome)}</span>',
+            esc(r.summary.get("bus", "?")),
+            esc(r.summary.get("mode", "?")),
+            esc(r.summary.get("seed", "?")),
+            esc(r.summary.get("started_at", "?")),
+            esc(r.folder.name),
+        )
+        for r in runs
+    ]
+    parts.append("<h2>Runs</h2>")
+    header = ["run", "outcome", "bus", "mode", "seed", "started (UTC)", "folder"]
+    parts.append(table(header, particulars, raw=True))
     return "\n".join(parts)
 
 

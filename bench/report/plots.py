@@ -1,10 +1,13 @@
 """The report's figures: PNGs of one run or several overlaid, against the simulated time.
 
 Everything is plotted against t_k = k T, so that a run in realtime and one in lockstep look the
-same. Displacement against the bench's reference; tracking error (the whole run, and zoomed after
-settling with the 2 mm site tolerance and the scenario's thresholds drawn); thrust with its
-bounds; pressures; the DUT's friction, load and bristle estimates against the emulator's truth;
-speed. Matplotlib draws on its Agg canvas (no display, no pyplot state).
+same. The figures that explain a verdict come first: the tracking error against its bands (the
+whole run, and zoomed after settling with the settle band, the 2 mm site tolerance and the
+scenario's thresholds that fall inside the axis), then the thrust against its bounds with the
+time at a bound shaded; then displacement against the bench's reference, pressures, the DUT's
+friction, load and bristle estimates against the emulator's truth, and speed. Legends sit right
+of the axes, never on the data; units are SI symbols. Matplotlib draws on its Agg canvas (no
+display, no pyplot state).
 """
 
 from __future__ import annotations
@@ -21,10 +24,10 @@ from bench.scenario.settling import SETTLE_BAND_MM, SITE_TOLERANCE_MM, settle_in
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2")
 
 
-WIDTH_IN = 10.0
-# the margins, in inches, around the axes: the y label and its ticks on the left, the title on
-# top, the x label and its ticks below, both between two rows
-LEFT_IN, RIGHT_IN, TOP_IN, BOTTOM_IN, GAP_IN = 0.9, 0.15, 0.35, 0.55, 0.75
+WIDTH_IN = 12.0
+# the margins, in inches, around the axes: the y label and its ticks on the left, the legend on
+# the right, the title on top, the x label and its ticks below, both between two rows
+LEFT_IN, RIGHT_IN, TOP_IN, BOTTOM_IN, GAP_IN = 0.9, 2.7, 0.35, 0.55, 0.75
 
 
 def figure(rows: int, height: float = 2.6) -> Any:
@@ -62,8 +65,8 @@ def finish(ax: Any, ylabel: str, title: str | None = None) -> None:
     ax.grid(True, alpha=0.3)
     if title:
         ax.set_title(title, fontsize=10)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7, loc="best")
+    if ax.get_legend_handles_labels()[0]:  # right of the axes: never on the data
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
 
 
 def settle_time_s(run: Run) -> float | None:
@@ -77,6 +80,19 @@ def settle_time_s(run: Run) -> float | None:
     return None if idx is None else float(t[np.isfinite(e)][idx])
 
 
+def worst_after_first_settle(run: Run) -> tuple[float, float] | None:
+    """``(t, e)`` of the largest |e| after |e| first came inside the settle band (None: never
+    inside)."""
+    t, e = run.series["t_s"], run.series["error_mm"]
+    ok = np.isfinite(e)
+    t, e = t[ok], e[ok]
+    inside = np.flatnonzero(np.abs(e) < SETTLE_BAND_MM)
+    if inside.size == 0:
+        return None
+    k = int(inside[0] + np.argmax(np.abs(e[inside[0] :])))
+    return float(t[k]), float(e[k])
+
+
 def fig_displacement(runs: Sequence[Run], ax: Any) -> None:
     for i, run in enumerate(runs):
         c = COLOURS[i % len(COLOURS)]
@@ -87,42 +103,80 @@ def fig_displacement(runs: Sequence[Run], ax: Any) -> None:
 
 
 def fig_error(runs: Sequence[Run], ax: Any, zoom: bool) -> None:
-    settle: list[float] = []
+    settled: dict[str, float] = {}
     for i, run in enumerate(runs):
         plot(ax, run, "error_mm", COLOURS[i % len(COLOURS)], run.label, linewidth=1)
         s = settle_time_s(run)
         if s is not None:
-            settle.append(s)
+            settled[run.label] = s
     if not zoom:
-        finish(ax, "error (mm)", "tracking error e = encoder - r(t)")
+        for value, style, name in (
+            (SITE_TOLERANCE_MM, "-", f"site tolerance ±{SITE_TOLERANCE_MM:g} mm"),
+            (SETTLE_BAND_MM, "--", f"settle band ±{SETTLE_BAND_MM:g} mm"),
+        ):
+            ax.axhline(value, color="grey", linestyle=style, linewidth=0.8, label=name)
+            ax.axhline(-value, color="grey", linestyle=style, linewidth=0.8)
+        for i, run in enumerate(runs):
+            c = COLOURS[i % len(COLOURS)]
+            worst = worst_after_first_settle(run)
+            if worst is not None:  # the point the 2 mm site tolerance is judged on
+                t_w, e_w = worst
+                ax.plot(
+                    [t_w],
+                    [e_w],
+                    "o",
+                    color=c,
+                    markersize=6,
+                    fillstyle="none",
+                    label=f"{run.label}: worst |e| {abs(e_w):.3g} mm",
+                )
+            if run.label in settled:
+                ax.axvline(
+                    settled[run.label],
+                    color=c,
+                    linestyle=":",
+                    linewidth=1,
+                    label=f"{run.label}: settled {settled[run.label]:.2f} s",
+                )
+        finish(ax, "error e (mm)", "tracking error e = encoder - r(t), the whole run")
         return
-    start = min(settle) if settle else 0.0
+    start = min(settled.values()) if settled else 0.0
     t_end = max(float(r.series["t_s"][-1]) for r in runs) if runs else 1.0
     ax.set_xlim(start, max(t_end, start + 1e-3))
-    lines = {"site tolerance 2 mm": SITE_TOLERANCE_MM, "settle band 0.5 mm": SETTLE_BAND_MM}
+    after = [np.abs(r.series["error_mm"][r.series["t_s"] >= start]) for r in runs]
+    peak = max((float(np.nanmax(a)) for a in after if np.isfinite(a).any()), default=1.0)
+    lines = {
+        f"settle band ±{SETTLE_BAND_MM:g} mm": SETTLE_BAND_MM,
+        f"site tolerance ±{SITE_TOLERANCE_MM:g} mm": SITE_TOLERANCE_MM,
+    }
     expect = runs[0].scenario.expect
-    for name, value in (
-        ("final_error_mm_max", expect.final_error_mm_max),
-        ("max_error_after_settle_mm_max", expect.max_error_after_settle_mm_max),
-        ("rms_error_mm_max", expect.rms_error_mm_max),
+    for name, limit in (
+        ("final error limit", expect.final_error_mm_max),
+        ("max |e| after settling limit", expect.max_error_after_settle_mm_max),
+        ("RMS error limit", expect.rms_error_mm_max),
     ):
-        if value is not None:
-            lines[f"{name} = {value} mm"] = float(value)
-    styles = ("-", "--", ":", "-.", (0, (5, 1)))
-    for j, (name, value) in enumerate(lines.items()):
+        if limit is not None:
+            lines[f"{name} {limit:g} mm"] = float(limit)
+    # the axis shows the data and the tightest band; a band beyond it is not drawn or listed
+    lim = max(min(peak, 2.5 * SITE_TOLERANCE_MM), min(lines.values())) * 1.15
+    styles = ("--", "-", ":", "-.", (0, (5, 1)))
+    for j, (name, value) in enumerate(sorted(lines.items(), key=lambda kv: kv[1])):
+        if value > lim:
+            continue
         ls = styles[j % len(styles)]
         ax.axhline(value, color="grey", linestyle=ls, linewidth=1, label=name)
         ax.axhline(-value, color="grey", linestyle=ls, linewidth=1)
-    after = [np.abs(r.series["error_mm"][r.series["t_s"] >= start]) for r in runs]
-    peak = max((float(np.nanmax(a)) for a in after if np.isfinite(a).any()), default=1.0)
-    lim = max(min(peak * 1.2, 2.5 * SITE_TOLERANCE_MM), 0.01)
     ax.set_ylim(-lim, lim)
-    title = (
-        f"tracking error after settling (from {start:.2f} s)"
-        if settle
-        else "tracking error against its bands (never settled)"
-    )
-    finish(ax, "error (mm)", title)
+    never = [r.label for r in runs if r.label not in settled]
+    if not settled:
+        title = "tracking error against its bands (never settled)"
+    elif len(runs) == 1:
+        title = f"tracking error after settling (settled at {start:.2f} s)"
+    else:
+        title = f"tracking error from {start:.2f} s, when the first run settled"
+        if never:
+            title += f" ({', '.join(never)} never settled)"
+    finish(ax, "error e (mm)", title)
 
 
 def fig_thrust(runs: Sequence[Run], ax: Any) -> None:
@@ -132,7 +186,21 @@ def fig_thrust(runs: Sequence[Run], ax: Any) -> None:
     for run in runs[:1]:
         plot(ax, run, "thrust_max_kN", "black", "bounds of Assumption 1", linestyle=":")
         plot(ax, run, "thrust_min_kN", "black", "", linestyle=":")
-    finish(ax, "thrust (kN)", "thrust with its bounds")
+        sat = run.series.get("saturation")
+        if sat is not None and np.nansum(np.abs(sat)) > 0:
+            at_bound = np.nan_to_num(sat) != 0
+            ax.fill_between(
+                run.series["t_s"],
+                0,
+                1,
+                where=at_bound,
+                transform=ax.get_xaxis_transform(),
+                color="#ff7f0e",
+                alpha=0.15,
+                linewidth=0,
+                label=f"{run.label}: at a bound",
+            )
+    finish(ax, "thrust F (kN)", "thrust against its bounds")
 
 
 def fig_pressures(runs: Sequence[Run], axes: Sequence[Any]) -> None:
@@ -151,7 +219,7 @@ def fig_estimates(runs: Sequence[Run], axes: Sequence[Any]) -> None:
     pairs = (
         ("dut_load_estimate_kN", "truth_load_kN", "load (kN)"),
         ("dut_friction_estimate_kN", "truth_friction_kN", "friction (kN)"),
-        ("dut_bristle_estimate_um", "truth_bristle_um", "bristle z (um)"),
+        ("dut_bristle_estimate_um", "truth_bristle_um", "bristle z (µm)"),
     )
     for ax, (est, truth, unit) in zip(axes, pairs, strict=True):
         for i, run in enumerate(runs):
@@ -204,18 +272,19 @@ def save(fig: Any, out_dir: Path, name: str) -> str:
 
 
 def write_figures(runs: Sequence[Run], out_dir: Path, prefix: str = "") -> list[tuple[str, str]]:
-    """The standard figures of ``runs`` as PNGs in ``out_dir``: [(title, file name)]."""
+    """The standard figures of ``runs`` as PNGs in ``out_dir``: [(title, file name)], those that
+    explain a verdict (error, thrust) first."""
     out: list[tuple[str, str]] = []
-    fig, (ax,) = figure(1, 3.4)
-    fig_displacement(runs, ax)
-    out.append(("Displacement", save(fig, out_dir, f"{prefix}displacement.png")))
     fig, axes = figure(2, 3.0)
     fig_error(runs, axes[0], zoom=False)
     fig_error(runs, axes[1], zoom=True)
-    out.append(("Tracking error", save(fig, out_dir, f"{prefix}error.png")))
+    out.append(("Tracking error against its bands", save(fig, out_dir, f"{prefix}error.png")))
     fig, (ax,) = figure(1, 3.2)
     fig_thrust(runs, ax)
-    out.append(("Thrust", save(fig, out_dir, f"{prefix}thrust.png")))
+    out.append(("Thrust against its bounds", save(fig, out_dir, f"{prefix}thrust.png")))
+    fig, (ax,) = figure(1, 3.4)
+    fig_displacement(runs, ax)
+    out.append(("Displacement", save(fig, out_dir, f"{prefix}displacement.png")))
     fig, axes = figure(2, 2.4)
     fig_pressures(runs, axes)
     out.append(("Pressures", save(fig, out_dir, f"{prefix}pressures.png")))

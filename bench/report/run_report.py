@@ -51,7 +51,7 @@ def write_report(run_dirs: Sequence[Path], out_dir: Path) -> Path:
     figures = write_figures(runs, out_dir, prefix)
     title = "Run " + runs[0].label if len(runs) == 1 else f"{len(runs)} runs overlaid"
     path = out_dir / "report.html"
-    path.write_text(page(title, runs_html(runs) + "\n" + figures_html(figures)), encoding="utf-8")
+    path.write_text(page(title, runs_html(runs, figures)), encoding="utf-8")
     return path
 
 
