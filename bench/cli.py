@@ -249,7 +249,7 @@ def _add_log_options(parser: argparse.ArgumentParser, *, top: bool) -> None:
         "--verbose",
         action="count",
         default=0 if top else unset,
-        help="more log output on stderr: -v info, -vv debug",
+        help="more log output on stderr: -v info, -vv debug, -vvv the libraries' debug too",
     )
     group.add_argument(
         "--log-level",
@@ -266,7 +266,26 @@ def _log_level(args: argparse.Namespace) -> str | None:
     if getattr(args, "log_level", None):
         return str(args.log_level)
     verbose = getattr(args, "verbose", 0) or 0
-    return None if verbose == 0 else "INFO" if verbose == 1 else "DEBUG"
+    return None if verbose == 0 else "INFO" if verbose == 1 else "DEBUG"  # -vvv: setup_logging
+
+
+#: the project's own loggers; every other (matplotlib, numba, PIL, asyncio, distributed, ...)
+#: stays at WARNING below -vvv
+OWN_LOGGERS = ("bench", "protocol", "rig_emulator", "controller")
+
+
+def setup_logging(level: str | None, verbose: int) -> None:
+    """stderr logging: the project's loggers at ``level`` (default WARNING), the libraries' at
+    WARNING unless -vvv (then everything at DEBUG)."""
+    own = level or "WARNING"
+    everything = verbose >= 3
+    logging.basicConfig(
+        level="DEBUG" if everything else "WARNING",
+        stream=sys.stderr,
+        format="%(name)s %(levelname)s %(message)s",
+    )
+    for name in OWN_LOGGERS:
+        logging.getLogger(name).setLevel("DEBUG" if everything else own)
 
 
 def _node_log_options(rest: list[str], level: str | None) -> list[str]:
@@ -321,11 +340,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     if args.command not in NODE_COMMANDS:  # a node sets up its own logging
-        logging.basicConfig(
-            level=_log_level(args) or "WARNING",
-            stream=sys.stderr,
-            format="%(name)s %(levelname)s %(message)s",
-        )
+        setup_logging(_log_level(args), getattr(args, "verbose", 0) or 0)
     try:
         return int(args.func(args))
     except BrokenPipeError:  # the reader went away (bench runs | head): not an error

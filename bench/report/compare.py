@@ -1,13 +1,16 @@
 """``bench compare RUN_A RUN_B``: did a controller change make things better or worse?
 
-* The metrics of both runs side by side with their differences (B - A). A metric where lower is
-  better (:data:`LOWER_IS_BETTER`) got *worse* when B exceeds A by more than the tolerance:
+* The metrics of both runs side by side with their differences (B - A). Every metric has a
+  direction (:data:`bench.report.measures.METRICS`: lower or higher is better, or either, for the
+  final position, where a change is only a difference). B is *worse* when it moved the wrong way
+  by more than the tolerance, *better* when it moved the right way by more:
   ``--tolerance 0.05`` (relative to |A|, default 5 %) and/or ``--tolerance NAME=VALUE`` (absolute,
   in the metric's unit) for one metric. A metric that A reached and B never reached (``null``,
   e.g. a settle time) is worse whatever the tolerance.
 * The CAN streams' first divergence, per sender (bench, rig, controller; heartbeats aside): the
   first accepted frame whose payload differs, with its step, message and the signals that differ.
-* An overlay report (:func:`bench.report.run_report.write_report` of both runs).
+* An overlay report (:func:`bench.report.run_report.write_report` of both runs), written next to
+  the runs (``compare-<A>-vs-<B>/`` in A's parent folder) or where ``-o`` says.
 
 Exit code 0 when no metric got worse beyond the tolerance, 1 otherwise, 2 on bad input.
 """
@@ -24,23 +27,9 @@ from pathlib import Path
 from typing import Any
 
 from bench.record.export import Frame, frames
+from bench.report.measures import info
 from protocol.errors import ConfigError
 
-LOWER_IS_BETTER = frozenset(
-    {
-        "settle_time_s",
-        "final_error_mm",
-        "rms_error_mm",
-        "max_error_mm",
-        "max_error_after_settle_mm",
-        "saturated_fraction",
-        "bound_switches",
-        "reference_offset_mm_max",
-        "dut_reference_offset_mm_max",
-        "site_tolerance_time_s",
-        "missed_steps",
-    }
-)
 SENDERS = ("Bench", "Rig", "Controller")
 DEFAULT_TOLERANCE = 0.05
 
@@ -54,9 +43,13 @@ class Tolerance:
 
     def allows(self, name: str, a: float, b: float) -> bool:
         """True when B is not worse than A beyond the tolerance (lower is better)."""
+        return b - a <= self.slack(name, a)
+
+    def slack(self, name: str, a: float) -> float:
+        """How far B may move from A before it counts."""
         if name in self.absolute:
-            return b - a <= self.absolute[name]
-        return b - a <= self.relative * abs(a) + 1e-12
+            return self.absolute[name]
+        return self.relative * abs(a) + 1e-12
 
 
 def parse_tolerance(values: Sequence[str] | None) -> Tolerance:
@@ -91,6 +84,7 @@ class MetricRow:
     difference: float | None
     worse: bool
     differs: bool
+    better: bool = False
 
 
 def compare_metrics(
@@ -102,13 +96,17 @@ def compare_metrics(
         va, vb = a.get(name), b.get(name)
         numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in (va, vb))
         diff = float(vb) - float(va) if numeric else None  # type: ignore[arg-type]
-        worse = False
-        if name in LOWER_IS_BETTER:
-            if numeric:
-                worse = not tolerance.allows(name, float(va), float(vb))  # type: ignore[arg-type]
-            else:
-                worse = isinstance(va, int | float) and vb is None
-        rows.append(MetricRow(name, va, vb, diff, worse, va != vb))
+        worse = better = False
+        direction = info(name).better
+        if numeric and direction != "either":
+            moved = float(vb) - float(va)  # type: ignore[arg-type]
+            towards_worse = moved if direction == "lower" else -moved
+            slack = tolerance.slack(name, float(va))  # type: ignore[arg-type]
+            worse, better = towards_worse > slack, -towards_worse > slack
+        elif direction != "either":  # reached in one run only (a settle time)
+            worse = isinstance(va, int | float) and vb is None
+            better = va is None and isinstance(vb, int | float)
+        rows.append(MetricRow(name, va, vb, diff, worse, va != vb, better))
     return rows
 
 
@@ -242,7 +240,9 @@ def render(c: Comparison, run_a: Path, run_b: Path) -> str:
         f"{'metric':30s} {'A':>14s} {'B':>14s} {'B - A':>14s}",
     ]
     for r in c.metrics:
-        mark = "  WORSE" if r.worse else ("  differs" if r.differs else "")
+        mark = (
+            "  WORSE" if r.worse else "  better" if r.better else "  differs" if r.differs else ""
+        )
         lines.append(
             f"{r.name:30s} {_fmt(r.a):>14s} {_fmt(r.b):>14s} {_fmt(r.difference):>14s}{mark}"
         )
@@ -257,6 +257,8 @@ def render(c: Comparison, run_a: Path, run_b: Path) -> str:
     else:
         lines.append(f"metrics that differ: {', '.join(c.differing) or 'none'}")
         lines.append(f"worse beyond the tolerance: {', '.join(c.worse) or 'none'}")
+        better = [r.name for r in c.metrics if r.better]
+        lines.append(f"better beyond the tolerance: {', '.join(better) or 'none'}")
     if c.report is not None:
         lines.append(f"report: {c.report}")
     return "\n".join(lines)
@@ -281,19 +283,24 @@ def add_cli(sub: argparse._SubParsersAction) -> None:
         "absolute for one metric; repeatable",
     )
     p.add_argument(
-        "-o", "--out", type=Path, help="folder of the overlay report (default: compare/<A>_vs_<B>)"
+        "-o",
+        "--out",
+        type=Path,
+        help="folder of the overlay report (default: compare-<A>-vs-<B>/ beside run A)",
     )
     p.add_argument("--no-report", action="store_true", help="no overlay report")
     p.set_defaults(func=_do_compare)
 
 
+def default_out(run_a: Path, run_b: Path) -> Path:
+    """Where the overlay report goes without ``-o``: beside run A, never the current folder."""
+    a, b = Path(run_a).resolve(), Path(run_b).resolve()
+    return a.parent / f"compare-{a.name}-vs-{b.name}"
+
+
 def _do_compare(args: argparse.Namespace) -> int:
     tolerance = parse_tolerance(args.tolerance)
-    out = (
-        None
-        if args.no_report
-        else (args.out or Path("compare") / f"{args.run_a.name}_vs_{args.run_b.name}")
-    )
+    out = None if args.no_report else (args.out or default_out(args.run_a, args.run_b))
     c = compare_runs(args.run_a, args.run_b, tolerance, out)
     print(render(c, args.run_a, args.run_b))
     return 1 if c.worse else 0

@@ -7,6 +7,7 @@ folder and is the ``bench report`` command.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,8 @@ from bench.record.run_data import Run, read_run
 from bench.report.page import esc, figures_html, fmt, page, runs_html, scenario_rows, table
 from bench.report.plots import COLOURS, SETTLE_BAND_MM, SITE_TOLERANCE_MM, write_figures
 from protocol.errors import ConfigError
+
+LOG = logging.getLogger(__name__)
 
 __all__ = [
     "COLOURS",
@@ -52,6 +55,7 @@ def write_report(run_dirs: Sequence[Path], out_dir: Path) -> Path:
     title = "Run " + runs[0].label if len(runs) == 1 else f"{len(runs)} runs overlaid"
     path = out_dir / "report.html"
     path.write_text(page(title, runs_html(runs, figures)), encoding="utf-8")
+    LOG.info("report written: %s (%d figures)", path, len(figures))
     return path
 
 

@@ -179,4 +179,5 @@ def final_summary(run: BenchRun, wall_s: float) -> dict[str, Any]:
             run.recorder.close()
         folder_mod.trim_partial_line(run.folder / "can.log")
     summary["files"] = sorted(p.name for p in run.folder.iterdir() if p.suffix != ".tmp")
+    LOG.info("files written in %s: %s", run.folder, ", ".join(summary["files"]))
     return summary

@@ -189,6 +189,17 @@ class BenchRun:
         started = time.perf_counter()
         # the inputs first: a bad one is one ConfigError line (exit 2) before any node starts
         rig_file = self._write_inputs()
+        LOG.info(
+            "start-up: %s with %s, %s on %s, seed %s, %d steps of %g ms; folder %s",
+            self.scenario.name,
+            o.controller,
+            o.mode,
+            self.bus_spec,
+            o.seed,
+            self.scenario.steps,
+            self.scenario.period_s * 1e3,
+            self.folder,
+        )
         self.bounds = load_bounds(rig_file)
         self.nodes = self._make_nodes(rig_file)
         self.summary_file.reserve(with_outcome(run_results.summary_base(self), "running", []))
@@ -236,6 +247,8 @@ class BenchRun:
             )
         except ConfigError as err:  # the channel is taken: the run already there goes on
             raise RunAbortError("error", f"another run is on the bus: {err}") from err
+        if self.mesh is not None:
+            LOG.info("mesh: %s, hub %s (this process)", self.bus_spec, self.mesh.mesh.endpoint)
         if self.board is not None:
             self.board.open()
             self.bus = bench_bus(self.board, self._node_bus("bench"))
@@ -307,13 +320,16 @@ class BenchRun:
                 node.env, fd = self.mesh.child_secret(node.name)
                 node.pass_fds = (fd,)
             node.start()
+            LOG.info("node %s started (%s)", node.name, type(node).__name__)
             if fd is not None:
                 os.close(fd)
         self.loop.wait_for_peers({"rig", "controller"}, o.startup_timeout_s, self._preflight)
         if self.recorder.rerun is not None:  # opened meanwhile; failing to, the run ends here
             self.recorder.rerun.wait_open()
+        LOG.info("nodes answered: rig and controller are up; stepping")
         loop_started, cpu_started = time.perf_counter(), time.process_time()
         self.last_step = self.loop.run()
+        LOG.info("last step %d sent and answered", self.last_step)
         if o.mode == "realtime":
             self.loop.wait_last_answers()
         self.loop_wall_s = time.perf_counter() - loop_started
@@ -321,6 +337,10 @@ class BenchRun:
 
     def _progress(self, k: int) -> None:
         self.last_step = k
+        if k and k % max(1, self.scenario.steps // 4) == 0:  # step milestones at -v
+            LOG.info(
+                "step %d of %d (t = %.2f s)", k, self.scenario.steps, k * self.scenario.period_s
+            )
         if not self.options.progress or k % 6 or self.loop is None:
             return
         s = self.scenario
