@@ -287,9 +287,15 @@ def _write(series: dict[str, np.ndarray], path: Path, fmt: str) -> Path:
                 "--format csv needs nothing"
             ) from err
 
-        table = pa.table({k: (v.astype(np.int64) if k == "step" else v) for k, v in series.items()})
+        table = pa.table(
+            {
+                k: (v.astype(np.int64) if k == "step" else np.round(v, column_decimals(k)))
+                for k, v in series.items()
+            }
+        )
         pq.write_table(table, path)
         return path
+    digits = [column_decimals(k) for k in series]
     with path.open("w", newline="", encoding="utf-8") as file:
         writer = csv.writer(file)
         writer.writerow(series)
@@ -299,11 +305,33 @@ def _write(series: dict[str, np.ndarray], path: Path, fmt: str) -> Path:
                 [
                     ""
                     if not np.isfinite(c[i])
-                    else (str(int(c[i])) if j == 0 else repr(float(c[i])))
+                    else (str(int(c[i])) if j == 0 else repr(round(float(c[i]), digits[j])))
                     for j, c in enumerate(columns)
                 ]
             )
     return path
+
+
+#: decimals of a column computed from others (reference, error, thrust): below a nanometre,
+#: a micronewton, a nanosecond, where only float noise lives
+DERIVED_DECIMALS = 9
+
+
+def column_decimals(column: str) -> int:
+    """Decimals a column is exported with: a DBC signal's resolution (its scale: 0.005 mm of
+    the encoder gives 3), else :data:`DERIVED_DECIMALS`. ``205.04000000000002`` is written
+    ``205.04``."""
+    from decimal import Decimal
+
+    source = next((key for key, col in COLUMNS.items() if col == column), None)
+    if source is None:
+        return DERIVED_DECIMALS
+    try:
+        scale = float(codec.load().message(source[0]).get_signal_by_name(source[1]).scale)
+    except (KeyError, AttributeError):
+        return DERIVED_DECIMALS
+    exponent = Decimal(repr(scale)).normalize().as_tuple().exponent
+    return max(0, -int(exponent))
 
 
 def add_cli(sub: argparse._SubParsersAction) -> None:

@@ -1,4 +1,6 @@
-"""``bench runs [DIR]``: the past runs under DIR, newest first, one line each.
+"""``bench runs [DIR ...]``: the past runs under each DIR (default ``recordings/``), newest first,
+one line each. Runs written with ``--out`` elsewhere are listed by naming their folder or a folder
+above them: ``bench runs recordings /tmp/my-runs``.
 
 A run is a folder holding a ``summary.json``. Each line shows when the run started, its scenario,
 controller and outcome, the settle time and the final error. Summaries are read defensively: a
@@ -36,9 +38,9 @@ class RunRow:
     final_error_mm: float | None
     folder: Path
 
-    def cells(self, root: Path) -> tuple[str, ...]:
+    def cells(self, root: Path | None) -> tuple[str, ...]:
         try:
-            where = str(self.folder.relative_to(root))
+            where = str(self.folder if root is None else self.folder.relative_to(root))
         except ValueError:
             where = str(self.folder)
         return (
@@ -107,8 +109,9 @@ def find_runs(root: Path) -> list[RunRow]:
     return sorted(rows, key=lambda row: (row.started, str(row.folder)), reverse=True)
 
 
-def format_table(rows: Iterable[RunRow], root: Path) -> str:
-    """The rows as aligned columns under a header."""
+def format_table(rows: Iterable[RunRow], root: Path | None) -> str:
+    """The rows as aligned columns under a header; folders relative to ``root`` (None: as
+    found, for runs under several folders)."""
     lines = [COLUMNS, *(row.cells(root) for row in rows)]
     widths = [max(len(line[i]) for line in lines) for i in range(len(COLUMNS))]
     return "\n".join(
@@ -123,12 +126,13 @@ def add_parser(sub: Any, parents: Sequence[argparse.ArgumentParser] = ()) -> Non
         "runs",
         parents=list(parents),
         help="list past runs, newest first",
-        description="List the runs under DIR (every folder holding a summary.json), newest "
-        "first: start time, scenario, controller, outcome, settle time, final error.",
+        description="List the runs under each DIR (every folder holding a summary.json), "
+        "newest first: start time, scenario, controller, outcome, settle time, final error. "
+        "Name the --out folders of runs written elsewhere.",
     )
     p.add_argument(
-        "dir", nargs="?", type=Path, default=DEFAULT_DIR, metavar="DIR",
-        help="where the run folders are (default: recordings)",
+        "dirs", nargs="*", type=Path, default=[DEFAULT_DIR], metavar="DIR",
+        help="where the run folders are, one or more (default: recordings)",
     )  # fmt: skip
     p.add_argument(
         "-n", "--limit", type=int, default=None, metavar="N", help="show only the newest N runs"
@@ -138,14 +142,22 @@ def add_parser(sub: Any, parents: Sequence[argparse.ArgumentParser] = ()) -> Non
 
 def run(args: argparse.Namespace) -> int:
     """``bench runs``: print the table; a ConfigError (exit 2) for a bad DIR or N."""
-    root: Path = args.dir
-    if not root.is_dir():
-        raise ConfigError(f"runs: DIR {str(root)!r} is not a folder (give one holding run folders)")
+    roots: list[Path] = list(args.dirs) or [DEFAULT_DIR]
+    for root in roots:
+        if not root.is_dir():
+            raise ConfigError(
+                f"runs: DIR {str(root)!r} is not a folder (give one holding run folders)"
+            )
     if args.limit is not None and args.limit < 1:
         raise ConfigError(f"runs: --limit {args.limit} is out of range (at least 1)")
-    rows = find_runs(root)[: args.limit]
+    found: dict[Path, RunRow] = {}
+    for root in roots:
+        for row in find_runs(root):
+            found.setdefault(row.folder.resolve(), row)  # a run under two DIRs: once
+    rows = sorted(found.values(), key=lambda r: (r.started, str(r.folder)), reverse=True)
+    rows = rows[: args.limit]
     if not rows:
-        print(f"no runs under {root}")
+        print(f"no runs under {', '.join(str(r) for r in roots)}")
         return 0
-    print(format_table(rows, root))
+    print(format_table(rows, roots[0] if len(roots) == 1 else None))
     return 0
