@@ -277,15 +277,15 @@ OWN_LOGGERS = ("bench", "protocol", "rig_emulator", "controller")
 def setup_logging(level: str | None, verbose: int) -> None:
     """stderr logging: the project's loggers at ``level`` (default WARNING), the libraries' at
     WARNING unless -vvv (then everything at DEBUG)."""
-    own = level or "WARNING"
     everything = verbose >= 3
     logging.basicConfig(
         level="DEBUG" if everything else "WARNING",
         stream=sys.stderr,
         format="%(name)s %(levelname)s %(message)s",
     )
+    own = "DEBUG" if everything else level  # None: as the root logger says
     for name in OWN_LOGGERS:
-        logging.getLogger(name).setLevel("DEBUG" if everything else own)
+        logging.getLogger(name).setLevel(own or logging.NOTSET)
 
 
 def _node_log_options(rest: list[str], level: str | None) -> list[str]:

@@ -338,6 +338,7 @@ class RerunRecording:
         self._last_flush_step = 0
         self._closed = False
         self.present: set[str] = set()  # entity paths that got a finite value
+        self._summarised = False
         self._stream: tuple[Any, Any] | None = None  # (the rerun module, the recording stream)
         self._open_error: BaseException | None = None
         self._opener = threading.Thread(
@@ -407,9 +408,9 @@ class RerunRecording:
 
     def log_summary(self, summary: Mapping[str, Any]) -> None:
         """The end of the run: the verdict panel (``summary`` as in ``summary.json``, markdown,
-        static), the run's story in the events panel (:func:`bench.record.story.run_story` of
-        the ``series.npz`` and ``scenario.toml`` beside the recording), and the blueprint again
-        without the views that got no data."""
+        static) and the run's story in the events panel (:func:`bench.record.story.run_story`
+        of the ``series.npz`` and ``scenario.toml`` beside the recording). :meth:`close` then
+        sends the blueprint again without the views that got no data."""
         text = summary_markdown(summary)
         rr = self._rr
         self._rec.log(
@@ -419,11 +420,7 @@ class RerunRecording:
             self.event(
                 EVENTS_ENTITY, round(ev.t_s / self._period_s(summary)), ev.t_s, ev.text, ev.level
             )
-        self.flush()
-        self._rec.send_blueprint(generate_blueprint(self.present | self._rows_with_data()))
-
-    def _rows_with_data(self) -> set[str]:
-        return {p for p, (_, _, v) in self._rows.items() if np.isfinite(v).any()}
+        self._summarised = True
 
     @staticmethod
     def _period_s(summary: Mapping[str, Any]) -> float:
@@ -486,9 +483,12 @@ class RerunRecording:
         self._rec.flush()
 
     def close(self) -> None:
-        """Send what is buffered and finish the file (writes the footer)."""
+        """Send what is buffered (after :meth:`log_summary`: the blueprint again, with only
+        the views that got data) and finish the file (writes the footer)."""
         if self._closed:
             return
         self._closed = True
         self.flush()
+        if self._summarised:  # the run's end: the layout without the views that got no data
+            self._rec.send_blueprint(generate_blueprint(self.present))
         self._rec.disconnect()

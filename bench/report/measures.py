@@ -24,7 +24,8 @@ Better = Literal["lower", "higher", "either"]
 @dataclass(frozen=True)
 class MetricInfo:
     """``better``: ``lower`` or ``higher`` is better; ``either``: a change is a difference,
-    neither better nor worse (the final position: the errors say how good it is)."""
+    neither better nor worse (the final position and the peak thrust: the errors and the time
+    at a bound say how good they are)."""
 
     name: str
     label: str
@@ -43,7 +44,7 @@ METRICS: Final[Mapping[str, MetricInfo]] = {
         MetricInfo(
             "max_error_after_first_settle_mm", "max |e| after it first settled", "mm", "lower"
         ),
-        MetricInfo("peak_thrust_kN", "peak thrust", "kN", "lower"),
+        MetricInfo("peak_thrust_kN", "peak thrust", "kN", "either"),
         MetricInfo("saturated_fraction", "time at a thrust bound", "", "lower"),
         MetricInfo("bound_switches", "switches between thrust bounds", "", "lower"),
         MetricInfo("final_position_mm", "final position", "mm", "either"),

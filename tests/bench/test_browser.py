@@ -156,7 +156,10 @@ def pages(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     from bench.record.run_data import read_run
     from bench.report.reproduce import write_reproduction
 
-    cells = {("exp1", "lugre"): read_run(runs["pass"]), ("exp2", "baseline"): read_run(runs["fail"])}
+    cells = {
+        ("exp1", "lugre"): read_run(runs["pass"]),
+        ("exp2", "baseline"): read_run(runs["fail"]),
+    }
     reproduction = write_reproduction(cells, root / "reproduction")
     return {
         "run-pass": runs["pass"] / "report.html",

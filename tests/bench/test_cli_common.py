@@ -41,13 +41,20 @@ def test_every_command_takes_verbose_and_log_level(command: str) -> None:
     assert parser.parse_args(["-v", command, *extra]).verbose == 1
 
 
-def test_log_level_sets_the_root_logger(monkeypatch: pytest.MonkeyPatch) -> None:
-    levels: list[object] = []
-    monkeypatch.setattr(logging, "basicConfig", lambda **kw: levels.append(kw["level"]))
-    assert main(["-v", "scenarios"]) == 0
-    assert main(["scenarios", "--log-level", "error"]) == 0
-    assert main(["scenarios"]) == 0
-    assert levels == ["INFO", "ERROR", "WARNING"]
+def test_log_level_sets_the_projects_loggers_and_keeps_libraries_quiet(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    roots: list[object] = []
+    monkeypatch.setattr(logging, "basicConfig", lambda **kw: roots.append(kw["level"]))
+    seen = []
+    for argv in (["-v", "scenarios"], ["scenarios", "--log-level", "error"], ["scenarios"]):
+        assert main(argv) == 0
+        seen.append(logging.getLogger("bench").level)
+    assert seen == [logging.INFO, logging.ERROR, logging.NOTSET]  # NOTSET: the root's WARNING
+    assert roots == ["WARNING"] * 3  # matplotlib, numba, distributed... below -vvv: warnings
+    assert main(["-vvv", "scenarios"]) == 0
+    assert roots[-1] == "DEBUG" and logging.getLogger("bench").level == logging.DEBUG
+    logging.getLogger("bench").setLevel(logging.NOTSET)
 
 
 def test_a_bad_log_level_is_one_usage_error() -> None:

@@ -118,14 +118,38 @@ def test_export_csv_and_parquet_round_trip(runs, tmp_path) -> None:
     ]
     assert len(rows) == len(s["step"])
     for k in (0, 100, 750):
-        assert float(rows[k]["error_mm"]) == s["error_mm"][k]
+        assert float(rows[k]["error_mm"]) == pytest.approx(s["error_mm"][k], abs=1e-9)
+        assert float(rows[k]["position_mm"]) == s["position_mm"][k]
         assert int(rows[k]["step"]) == k
     import pyarrow.parquet as pq
 
     pq_path = write_export(runs["tuned"], tmp_path / "s.parquet", "parquet")
     table = pq.read_table(pq_path)
-    np.testing.assert_array_equal(table.column("error_mm").to_numpy(), s["error_mm"])
+    np.testing.assert_allclose(table.column("error_mm").to_numpy(), s["error_mm"], atol=1e-9)
     assert table.column("step").type.bit_width == 64
+
+
+def test_export_rounds_each_column_to_its_resolution(runs, tmp_path) -> None:
+    """No float noise (``205.04000000000002``): a DBC signal at its scale's decimals (the
+    encoder's 0.005 mm: 3), a derived column (the reference) to 1e-9."""
+    from bench.record.export import column_decimals
+    from protocol import codec
+
+    db = codec.load()
+    assert column_decimals("position_mm") == 3
+    assert db.message("RigFeedback").get_signal_by_name("EncoderPosition").scale == 0.005
+    assert column_decimals("thrust_pressure_MPa") == 3
+    assert column_decimals("reference_mm") == 9
+    path = tmp_path / "s.csv"
+    assert main(["export", str(runs["tuned"]), "-o", str(path)]) == 0
+    text = path.read_text()
+    assert not re.search(r"\d\.\d*(0000000|9999999)\d", text), "float noise in the export"
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    for row in rows:
+        for column in ("position_mm", "thrust_pressure_MPa"):
+            decimals = row[column].partition(".")[2]
+            assert len(decimals) <= 3, (column, row[column])
 
 
 def test_export_rejects_bad_input_with_exit_2(runs, tmp_path, capsys) -> None:
@@ -196,8 +220,12 @@ def test_bench_run_writes_a_report_unless_told_not_to(runs) -> None:
     images = _check_html(html)
     assert len(images) == 6
     text = html.read_text()
-    for word in ("Verdict", "Metrics", "Scenario exp1", "final_error_mm", "lugre-tuned"):
+    for word in ("Scenario exp1", "final error", "lugre-tuned", 'id="verdict"'):
         assert word in text
+    # the verdict and the measurements come before any figure; the error and thrust first
+    assert text.index('id="verdict"') < text.index("measurements") < text.index("<img")
+    assert images[:2] == ["report_error.png", "report_thrust.png"]
+    assert " um" not in text and "(um)" not in text
     assert not (runs["tuned_again"] / "report.html").exists()
 
 
@@ -232,8 +260,15 @@ def test_compare_lugre_against_lugre_tuned_names_what_differs(runs, tmp_path, ca
     assert "final_error_mm" in text and "WORSE" in text
     assert re.search(r"Controller: frame \d+ \(step \d+\) ThrustCmd: .*ThrustPressure", text)
     _check_html(out / "report.html")
-    # the other way round nothing got worse
-    assert main(["compare", str(runs["lugre"]), str(runs["tuned"]), "--no-report"]) == 0
+    # the other way round the errors and the settle time got better; only the time at a thrust
+    # bound grew (0 -> 0.27 %), worse by its direction unless a tolerance allows it
+    capsys.readouterr()
+    assert main(["compare", str(runs["lugre"]), str(runs["tuned"]), "--no-report"]) == 1
+    text = capsys.readouterr().out
+    assert "worse beyond the tolerance: saturated_fraction" in text
+    assert re.search(r"settle_time_s .* better", text)
+    argv = ["compare", str(runs["lugre"]), str(runs["tuned"]), "--no-report"]
+    assert main([*argv, "--tolerance", "saturated_fraction=0.01"]) == 0
 
 
 def test_compare_tolerance(runs, capsys) -> None:
@@ -257,7 +292,7 @@ def test_compare_tolerance(runs, capsys) -> None:
     assert not rows["final_error_mm"].worse  # within the absolute 0.5 mm
     assert rows["rms_error_mm"].worse  # 20 % > 10 %
     assert rows["settle_time_s"].worse  # never settled any more
-    assert not rows["peak_thrust_kN"].worse and rows["peak_thrust_kN"].differs
+    assert not rows["peak_thrust_kN"].worse and rows["peak_thrust_kN"].differs  # either way
     assert main(["compare", str(runs["tuned"]), str(runs["lugre"]), "--tolerance", "x=-1"]) == 2
     assert "--tolerance" in capsys.readouterr().err
 
@@ -288,3 +323,78 @@ def test_reproduce_writes_the_paper_layout_the_claims_and_the_unknowns(tmp_path)
             assert f'href="runs/exp1_{law}/{name}"' in page
             assert (tmp_path / "rep" / "runs" / f"exp1_{law}" / name).is_file()
     assert "0.0000" not in page  # figures at the sensor's resolution
+
+
+def test_every_metric_has_a_direction_and_worse_is_said_where_it_is_worse(capsys) -> None:
+    from dataclasses import fields
+
+    from bench.report.compare import Tolerance, compare_metrics
+    from bench.report.measures import METRICS
+    from bench.run.metrics import Metrics
+
+    assert {f.name for f in fields(Metrics)} <= set(METRICS)
+    rows = {
+        r.name: r
+        for r in compare_metrics(
+            {"max_error_after_first_settle_mm": 0.445, "settle_time_s": 9.0},
+            {"max_error_after_first_settle_mm": 80.45, "settle_time_s": 5.0},
+            Tolerance(),
+        )
+    }
+    assert rows["max_error_after_first_settle_mm"].worse
+    assert rows["settle_time_s"].better and not rows["settle_time_s"].worse
+
+
+def test_compare_writes_beside_the_runs_never_in_the_current_folder(
+    runs, tmp_path, monkeypatch, capsys
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    code = main(["compare", str(runs["lugre"]), str(runs["tuned"])])
+    assert code in (0, 1)
+    assert list(tmp_path.iterdir()) == []  # nothing in the current folder
+    beside = runs["lugre"].parent / "compare-lugre-vs-tuned" / "report.html"
+    assert beside.is_file()
+    assert f"report: {beside}" in capsys.readouterr().out
+
+
+def test_the_measurements_carry_limit_margin_and_result() -> None:
+    from bench.report.measures import measurements
+    from bench.scenario.model import Expect
+
+    measured = measurements(
+        {"settle_time_s": 33.12, "final_error_mm": 0.003, "max_error_after_first_settle_mm": 2.425,
+         "rms_error_mm": 0.1, "final_position_mm": 250.0},
+        Expect(settle_time_s_max=20.0, final_error_mm_max=0.2),
+        realtime=False,
+        period_s=0.08,
+    )  # fmt: skip
+    by = {m.info.name: m for m in measured}
+    assert [m.passed for m in measured[:3]] == [False, False, True]  # failed first
+    assert by["settle_time_s"].margin == pytest.approx(-13.12)
+    assert by["max_error_after_first_settle_mm"].limit == 2.0  # the site tolerance
+    assert by["rms_error_mm"].passed is None and by["rms_error_mm"].limit is None
+
+
+def test_a_run_that_never_settled_gets_a_true_title(runs, tmp_path) -> None:
+    """The zoomed error's title says "never settled", not "after settling (from 0.00 s)"; a
+    band beyond the axis is not in its legend."""
+    import dataclasses
+
+    from matplotlib.figure import Figure
+
+    from bench.record.run_data import read_run
+    from bench.report.plots import fig_error
+
+    run = read_run(runs["tuned"])
+    never = dataclasses.replace(run, summary={**run.summary, "metrics": {"settle_time_s": None}})
+    ax = Figure().add_subplot()
+    fig_error([never], ax, zoom=True)
+    assert ax.get_title() == "tracking error against its bands (never settled)"
+    ax = Figure().add_subplot()
+    fig_error([run], ax, zoom=True)
+    assert ax.get_title().startswith("tracking error after settling (settled at ")
+    lim = ax.get_ylim()[1]
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert all(float(re.findall(r"([\d.]+) mm", t)[0]) <= lim for t in legend if "mm" in t)
+    anchor = ax.get_legend().get_bbox_to_anchor()
+    assert anchor.x0 >= ax.bbox.x1  # right of the axes: never on the data

@@ -100,3 +100,47 @@ def test_bench_runs_refuses_bad_input_with_one_line(
     assert main(argv) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and message in err[0]
+
+
+def test_bench_runs_lists_runs_under_several_folders_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Runs written with ``--out`` elsewhere: name their folders (or one above them)."""
+    _run(tmp_path / "recordings", "a", OLDER, mtime=1_700_000_000)
+    _run(tmp_path / "elsewhere", "b", CURRENT)
+    _run(tmp_path / "elsewhere", "c", {**CURRENT, "started_at": "2026-12-16T09:00:00Z"})
+    dirs = [
+        str(tmp_path / "recordings"),
+        str(tmp_path / "elsewhere"),
+        str(tmp_path / "elsewhere" / "b"),
+    ]
+    assert main(["runs", *dirs]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.rsplit(" ", 1)[-1] for line in lines[1:]] == [
+        str(tmp_path / "elsewhere" / "c"),
+        str(tmp_path / "elsewhere" / "b"),  # under two of the DIRs: listed once
+        str(tmp_path / "recordings" / "a"),
+    ]
+    assert main(["runs", str(tmp_path / "recordings"), str(tmp_path / "nowhere")]) == 2
+
+
+def test_bench_minus_v_tells_what_the_bench_does(tmp_path: Path) -> None:
+    """-v: start-up, the nodes, step milestones, the files written; no library's chatter (the
+    font lookups of matplotlib) below -vvv."""
+    import subprocess
+    import sys
+
+    from tests.support import env
+
+    argv = ["run", "exp1", "--out", str(tmp_path / "r"), "--no-rrd"]
+    done = subprocess.run(
+        [sys.executable, "-m", "bench", "-vv", *argv], capture_output=True, text=True,
+        env=env(), timeout=300, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    log = [line for line in done.stderr.splitlines() if " INFO " in line or " DEBUG " in line]
+    text = "\n".join(log)
+    for said in ("start-up: exp1 with lugre", "node rig started", "node controller started",
+                 " of 750 (t = ", "files written in", "report written: "):  # fmt: skip
+        assert said in text, (said, text)
+    assert all(line.split(" ", 1)[0].split(".")[0] in ("bench", "protocol") for line in log), log

@@ -61,10 +61,11 @@ def _rows(chunk: Any) -> dict[str, Any]:
     }
 
 
-def stored_views(rrd: Path) -> dict[str, View]:
-    """The views of the blueprint stored in ``rrd``, by view id."""
+def stored_views(rrd: Path, which: int = -1) -> dict[str, View]:
+    """The views of a blueprint stored in ``rrd`` (default the last, the one the viewer opens:
+    the run's end sends it again without the views that got no data), by view id."""
     reader = RrdReader(rrd)
-    (store,) = reader.blueprints()
+    store = reader.blueprints()[which]
     views: dict[str, View] = {}
     for chunk in reader.store(store=store).stream().to_chunks():
         path, row = str(chunk.entity_path), _rows(chunk)
@@ -225,7 +226,29 @@ def test_bench_run_stores_this_blueprint(tmp_path: Path) -> None:
     )  # fmt: skip
     assert done.returncode in (0, 1), done.stderr
     check_blueprint(stored_views(out / "run.rrd"))
+    # the layout made before the run has the latency view; the one sent at its end (lockstep:
+    # no latency measured) does not
+    names_before = {v.name for v in stored_views(out / "run.rrd", 0).values()}
+    names_after = {v.name for v in stored_views(out / "run.rrd").values()}
+    assert "Latency and jitter (ms)" in names_before - names_after
+    assert "Tracking error, zoomed, with tolerance bands (mm)" in names_after
+    # rerun's own tools read the file and find the story in the events panel
+    verify = subprocess.run(
+        ["rerun", "rrd", "verify", str(out / "run.rrd")], capture_output=True, text=True,
+        env=env, timeout=120, check=False,
+    )  # fmt: skip
+    assert verify.returncode == 0, verify.stderr
+    printed = subprocess.run(
+        ["rerun", "rrd", "print", str(out / "run.rrd")], capture_output=True, text=True,
+        env=env, timeout=120, check=False,
+    )  # fmt: skip
+    assert re.search(r"with \d+ rows .* - /bench/events - data columns: \[TextLog", printed.stdout)
+    events = stored_texts(out / "run.rrd", EVENTS_ENTITY)
     summary = json.loads((out / "summary.json").read_text())
+    assert "|e| first inside the 0.5 mm settle band" in events
+    assert f"verdict: {summary['outcome']}" in events
+    for reason in summary["reasons"]:  # each reason of the verdict, at its time
+        assert f"{summary['outcome'].upper()}: {reason}" in events
     (panel,) = stored_texts(out / "run.rrd", "/bench/summary")
     assert summary["outcome"].upper() in panel and summary["scenario"] in panel
     assert all(f"| {name} |" in panel for name in summary["metrics"])  # every metric, by name
@@ -263,3 +286,51 @@ def test_bad_input_and_a_run_without_rrd_never_load_rerun(tmp_path: Path) -> Non
     assert done.stdout.split() == ["2", "False", "11", "False"], done.stdout + done.stderr
     assert (tmp_path / "r" / "can.log").is_file()
     assert not (tmp_path / "r" / "run.rrd").exists()
+
+
+def test_the_story_of_a_failing_run_tells_each_change_at_its_time() -> None:
+    """An error that settles, leaves the site tolerance, comes back; a thrust at its bound; a
+    fault window; a safe-stop; the verdict's reasons at the times they refer to."""
+    import numpy as np
+
+    from bench.record.story import run_story
+
+    t = np.arange(0, 40.0, 0.5)
+    e = np.where(t < 2, -5.0, 0.1)
+    e = np.where((t >= 10) & (t < 12), 3.0, e)  # out of the 2 mm site tolerance from 10 to 12 s
+    sat = np.where((t >= 1) & (t < 2.5), 2.0, 0.0)
+    summary = {
+        "outcome": "fail",
+        "reasons": [
+            "|e| reached 3 mm after it first settled, beyond the 2.0 mm site tolerance",
+            "settle_time_s = 12 s exceeds 10.0 s",
+        ],
+        "metrics": {"settle_time_s": 12.0},
+        "safety": {"safe_stop": True, "at_s": 30.0, "reason": "over-pressure"},
+    }
+    faults = {"rig": {"sensor": [{"kind": "stuck", "from_s": 20.0, "until_s": 25.0}]}}
+    story = [(ev.t_s, ev.text) for ev in run_story({"t_s": t, "error_mm": e, "saturation": sat},
+                                                    summary, faults, 5.0)]  # fmt: skip
+    texts = {text: at for at, text in story}
+    assert texts["|e| first inside the 0.5 mm settle band"] == 2.0
+    assert texts["|e| left the 2 mm site tolerance (peak 3 mm in this excursion)"] == 10.0
+    assert texts["|e| back inside the 2 mm site tolerance"] == 12.0
+    assert texts["settled: |e| < 0.5 mm from here to the end"] == 12.0
+    assert texts["thrust at its upper bound (saturated) for 1.50 s"] == 1.0
+    assert texts["thrust off its upper bound"] == 2.5
+    assert texts["fault injected: faults.rig.sensor[0] (kind = stuck)"] == 20.0
+    assert texts["fault ends: faults.rig.sensor[0]"] == 25.0
+    assert texts["interlock: the rig entered safe-stop (over-pressure)"] == 30.0
+    assert texts[f"FAIL: {summary['reasons'][0]}"] == 10.0  # the worst error after settling
+    assert texts[f"FAIL: {summary['reasons'][1]}"] == 12.0  # the settle time
+    assert [at for at, _ in story] == sorted(at for at, _ in story)
+
+
+def test_a_run_that_never_came_into_the_band_says_so() -> None:
+    import numpy as np
+
+    from bench.record.story import run_story
+
+    t = np.arange(0, 10.0, 0.5)
+    story = [ev.text for ev in run_story({"t_s": t, "error_mm": np.full(t.shape, 4.0)}, {})]
+    assert "|e| never came inside the 0.5 mm band" in story
