@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.scenario.settling import SETTLE_BAND_MM, SETTLE_DWELL_S
+from bench.scenario.settling import SETTLE_BAND_MM, SETTLE_DWELL_S, SITE_TOLERANCE_MM
 
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
@@ -51,6 +51,9 @@ SUMMARY_ENTITY = "/bench/summary"
 TOLERANCE_ROOT = "/bench/tolerance"
 # the zoomed error view spans 1.2 times the settle band (|e| < 0.5 mm) either side of zero
 ERROR_ZOOM_MM = 1.2 * SETTLE_BAND_MM
+# the whole run's error view spans 1.5 times the site tolerance (2 mm) either side of zero: a
+# label every millimetre (a view fitted to a 5 mm start error showed the "0" label alone)
+ERROR_SITE_MM = 1.5 * SITE_TOLERANCE_MM
 
 Rgb = tuple[int, int, int]
 # One colour per role, the same in every view (Okabe-Ito, readable with colour-blindness).
@@ -73,8 +76,10 @@ def tolerance(name: str, side: str) -> str:
     return f"{TOLERANCE_ROOT}/{name}/{side}"
 
 
-#: ``(view name, legend corner, ((entity path, legend label, colour role), ...), zoomed)``
-ViewSpec = tuple[str, str, tuple[tuple[str, str, str], ...], bool]
+TRACKING_TAB = "Tracking error and thrust"
+#: ``(view name, legend corner, ((entity path, legend label, colour role), ...), y half-range)``
+#: (a fixed y range, ± the half-range in mm; None: fitted to the data)
+ViewSpec = tuple[str, str, tuple[tuple[str, str, str], ...], float | None]
 
 
 def _series_view(
@@ -119,17 +124,6 @@ def view_specs() -> tuple[tuple[str, tuple[ViewSpec, ...]], ...]:
     )
     tracking: tuple[ViewSpec, ...] = (
         (
-            "Tracking error e = x - r(t), with the site tolerance (mm)",
-            "RightBottom",
-            (
-                (derived("error_mm"), "error (bench)", "bench"),
-                (entity(ctl, "ControllerDiag", "PositionError"), "error (controller)", "commanded"),
-                (tolerance("site", "upper"), "site tolerance", "final_band"),
-                (tolerance("site", "lower"), "site tolerance", "final_band"),
-            ),
-            False,
-        ),
-        (
             "Tracking error, zoomed, with tolerance bands (mm)",
             "RightBottom",
             (
@@ -138,7 +132,17 @@ def view_specs() -> tuple[tuple[str, tuple[ViewSpec, ...]], ...]:
                 (tolerance("final", "upper"), "final-error tolerance", "final_band"),
                 (tolerance("final", "lower"), "final-error tolerance", "final_band"),
             ),
-            True,
+            ERROR_ZOOM_MM,
+        ),
+        (
+            "Tracking error e = x - r(t), with the site tolerance (mm)",
+            "RightBottom",
+            (
+                (derived("error_mm"), "error (bench)", "bench"),
+                (tolerance("site", "upper"), "site tolerance", "final_band"),
+                (tolerance("site", "lower"), "site tolerance", "final_band"),
+            ),
+            ERROR_SITE_MM,
         ),
         (
             "Thrust force (kN)",
@@ -151,8 +155,10 @@ def view_specs() -> tuple[tuple[str, tuple[ViewSpec, ...]], ...]:
                 ),
                 (entity(rig, "RigTruth", "ThrustForce"), "true (rig)", "truth"),
             ),
-            False,
+            None,
         ),
+    )
+    plant: tuple[ViewSpec, ...] = (
         (
             "Displacement vs desired (mm)",
             "LeftTop",
@@ -165,10 +171,8 @@ def view_specs() -> tuple[tuple[str, tuple[ViewSpec, ...]], ...]:
                 ),
                 (derived("reference_mm"), "operator reference", "reference"),
             ),
-            False,
+            None,
         ),
-    )
-    plant: tuple[ViewSpec, ...] = (
         (
             "Pressures: commanded and measured (MPa)",
             "RightBottom",
@@ -177,7 +181,7 @@ def view_specs() -> tuple[tuple[str, tuple[ViewSpec, ...]], ...]:
                 (entity(rig, "RigPressures", "ThrustPressure"), "thrust, measured", "measured"),
                 (entity(rig, "RigPressures", "LoadPressure"), "load, measured", "measured2"),
             ),
-            False,
+            None,
         ),
         (
             "Friction: estimate vs truth (kN)",
@@ -186,7 +190,7 @@ def view_specs() -> tuple[tuple[str, tuple[ViewSpec, ...]], ...]:
                 (entity(ctl, "ControllerDiag", "FrictionEstimate"), "estimate", "estimate"),
                 (entity(rig, "RigTruth", "FrictionForce"), "true (rig)", "truth"),
             ),
-            False,
+            None,
         ),
         (
             "Load: commanded, estimate, truth (kN)",
@@ -196,7 +200,7 @@ def view_specs() -> tuple[tuple[str, tuple[ViewSpec, ...]], ...]:
                 (entity(ctl, "ControllerDiag", "LoadEstimate"), "estimate", "estimate"),
                 (entity(rig, "RigTruth", "LoadForce"), "true (rig)", "truth"),
             ),
-            False,
+            None,
         ),
         (
             "Bristle state: estimate vs truth (µm)",
@@ -205,7 +209,7 @@ def view_specs() -> tuple[tuple[str, tuple[ViewSpec, ...]], ...]:
                 (entity(ctl, "ControllerDiag", "BristleEstimate"), "estimate", "estimate"),
                 (entity(rig, "RigTruth", "BristleDeflection"), "true (rig)", "truth"),
             ),
-            False,
+            None,
         ),
         (
             "Speed (mm/s)",
@@ -215,7 +219,7 @@ def view_specs() -> tuple[tuple[str, tuple[ViewSpec, ...]], ...]:
                 (entity(ctl, "ControllerDiag", "VelocityEstimate"), "estimate", "estimate"),
                 (entity(rig, "RigTruth", "TrueVelocity"), "true (rig)", "truth"),
             ),
-            False,
+            None,
         ),
         (
             "Latency and jitter (ms)",
@@ -224,10 +228,10 @@ def view_specs() -> tuple[tuple[str, tuple[ViewSpec, ...]], ...]:
                 (derived("command_latency_ms"), "command latency", "bench"),
                 (derived("sync_jitter_ms"), "sync jitter", "reference"),
             ),
-            False,
+            None,
         ),
     )
-    return (("Tracking and thrust", tracking), ("Pressures, estimates, speed, timing", plant))
+    return ((TRACKING_TAB, tracking), ("Displacement, pressures, estimates, speed, timing", plant))
 
 
 def generate_blueprint(present: set[str] | None = None) -> rrb.Blueprint:
@@ -235,9 +239,10 @@ def generate_blueprint(present: set[str] | None = None) -> rrb.Blueprint:
 
     Top: the verdict with its metrics and scenario (markdown, ``/bench/summary``) beside the
     run's events (``/bench/events``: the story of :mod:`bench.record.story` and what the run
-    logged). Below, two tabs of four to six plots each (tall enough for several ticks): first the
-    tracking error against the site tolerance, the error zoomed onto the settle band, thrust and
-    displacement; then pressures, friction, load, bristle state, speed and timing. Every series
+    logged). Below, two tabs of plots (tall enough for several ticks): first the error zoomed
+    onto the settle band across the top, the whole run's error against the site tolerance and the
+    thrust below it; then displacement, pressures, friction, load, bristle state, speed and
+    timing. Every series
     in a view has its own colour and legend label.
 
     :param present: the entity paths that hold data; a view with none of them is left out (the
@@ -245,16 +250,29 @@ def generate_blueprint(present: set[str] | None = None) -> rrb.Blueprint:
     """
     import rerun.blueprint as rrb
 
-    zoom = rrb.ScalarAxis(range=(-ERROR_ZOOM_MM, ERROR_ZOOM_MM), zoom_lock=False)
-    tabs = []
+    tabs: list[rrb.Container] = []
     for tab, specs in view_specs():
         views = [
-            _series_view(name, *series, axis_y=zoom if zoomed else None, corner=corner)
-            for name, corner, series, zoomed in specs
+            _series_view(
+                name,
+                *series,
+                axis_y=None
+                if half is None
+                else rrb.ScalarAxis(range=(-half, half), zoom_lock=False),
+                corner=corner,
+            )
+            for name, corner, series, half in specs
             if present is None
             or any(p in present for p, _, _ in series if not p.startswith(TOLERANCE_ROOT))
         ]
-        if views:
+        if not views:
+            continue
+        if tab == TRACKING_TAB and len(views) == 3:
+            # the zoomed error across the top, tall enough for a tick every 0.1 mm; below it the
+            # whole run's error against the site tolerance beside the thrust
+            zoomed, *rest = views
+            tabs.append(rrb.Vertical(zoomed, rrb.Horizontal(*rest), row_shares=[3, 2], name=tab))
+        else:
             tabs.append(rrb.Grid(*views, grid_columns=2, name=tab))
     header = rrb.Horizontal(
         rrb.TextDocumentView(name="Verdict", origin=SUMMARY_ENTITY),

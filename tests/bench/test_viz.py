@@ -62,10 +62,15 @@ def _rows(chunk: Any) -> dict[str, Any]:
 
 
 def stored_views(rrd: Path, which: int = -1) -> dict[str, View]:
-    """The views of a blueprint stored in ``rrd`` (default the last, the one the viewer opens:
-    the run's end sends it again without the views that got no data), by view id."""
+    """The views of a blueprint stored in ``rrd``, by view id: ``which`` -1 the one the viewer
+    opens (the run's end sends the layout again without the views that got no data: the one
+    with the fewest views), 0 the layout made before the run."""
     reader = RrdReader(rrd)
-    store = reader.blueprints()[which]
+    layouts = [_views(reader, store) for store in reader.blueprints()]
+    return sorted(layouts, key=len, reverse=True)[which]
+
+
+def _views(reader: RrdReader, store: Any) -> dict[str, View]:
     views: dict[str, View] = {}
     for chunk in reader.store(store=store).stream().to_chunks():
         path, row = str(chunk.entity_path), _rows(chunk)
@@ -131,7 +136,11 @@ def check_blueprint(views: dict[str, View]) -> None:
     )
     assert commanded == _rgba(COLOURS["commanded"]) and measured == _rgba(COLOURS["measured"])
 
-    zoomed = [v for v in series if v.y_range is not None and derived("error_mm") in v.contents]
+    zoomed = [
+        v
+        for v in series
+        if v.y_range is not None and v.y_range[1] < 1.0 and derived("error_mm") in v.contents
+    ]
     assert len(zoomed) == 1, "no zoomed error view"
     low, high = zoomed[0].y_range or (0.0, 0.0)
     assert low == pytest.approx(-ERROR_ZOOM_MM) and high == pytest.approx(ERROR_ZOOM_MM)
