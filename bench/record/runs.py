@@ -1,6 +1,6 @@
 """``bench runs [DIR ...]``: the past runs under each DIR (default ``recordings/``), newest first,
 one line each. Runs written with ``--out`` elsewhere are listed by naming their folder or a folder
-above them: ``bench runs recordings /tmp/my-runs``.
+above them: ``bench runs recordings ../my-runs``.
 
 A run is a folder holding a ``summary.json``. Each line shows when the run started, its scenario,
 controller and outcome, the settle time and the final error. Summaries are read defensively: a

@@ -62,7 +62,8 @@ def test_exp1_over_zenoh_three_processes_leaves_a_consistent_run(tmp_path: Path)
     from rerun.chunk import RrdReader
 
     reader = RrdReader(str(out / "run.rrd"))  # the blueprint travels inside the recording
-    assert [b.application_id for b in reader.blueprints()] == ["shield_hil_bench"]
+    # the opening layout, and at the end the same without the views this run gave no data
+    assert [b.application_id for b in reader.blueprints()] == ["shield_hil_bench"] * 2
     assert [r.application_id for r in reader.recordings()] == ["shield_hil_bench"]
     positions = [float(f["EncoderPosition"]) for f in decoded(out, "RigFeedback")]
     assert positions[-1] == pytest.approx(summary["metrics"]["final_position_mm"], abs=1e-9)
