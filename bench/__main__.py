@@ -2,6 +2,10 @@
 
 import sys
 
-from bench.cli import main
+try:
+    from bench.cli import main
+except KeyboardInterrupt:  # Ctrl-C while the command starts: one line, no traceback
+    print("bench: error: interrupted (SIGINT) while starting", file=sys.stderr)
+    sys.exit(3)
 
 sys.exit(main())

@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from protocol.argparsing import SEED, OneLineParser, bounded_int, finite_float
@@ -101,6 +103,13 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--faults", type=Path, help="TOML with a [faults] table, merged over the scenario's own"
     )
+    p.add_argument(
+        "--max-steps",
+        type=bounded_int(1, 2**32),
+        default=None,
+        metavar="N",
+        help="refuse a scenario of more than N steps (default 1080000: a day at 80 ms)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument(
         "--no-report",
@@ -134,6 +143,7 @@ def _do_run(args: argparse.Namespace) -> int:
         startup_timeout_s=args.startup_timeout_s,
         overwrite=args.overwrite,
         progress=not args.quiet and sys.stderr.isatty(),
+        **({} if args.max_steps is None else {"max_steps": args.max_steps}),
     )
     print(
         f"bench: running {scenario.name} with {options.controller} on {options.bus} "
@@ -156,7 +166,7 @@ def _do_run(args: argparse.Namespace) -> int:
         f"realtime_factor={s.get('realtime_factor')}"
     )
     print(f"folder: {result.folder}")
-    if not args.no_report:
+    if not args.no_report and not s.get("interrupted"):  # interrupted: the user wants out
         from bench.report.run_report import write_report_safely
 
         write_report_safely(result.folder)
@@ -165,8 +175,11 @@ def _do_run(args: argparse.Namespace) -> int:
 
 def _check_run_args(args: argparse.Namespace) -> None:
     """What argparse cannot see: the run folder and a real interface must be usable."""
+    from bench.record.folder import check_path
     from protocol import bus as bus_mod
 
+    if args.out is not None:
+        check_path(args.out)
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         raise ConfigError(f"--out {args.out}: is a file; give a folder (new, or empty)")
     if args.out is not None and not args.out.exists():
@@ -311,7 +324,22 @@ def build_parser() -> OneLineParser:
     return parser
 
 
+def _terminated(signum: int, _frame: object) -> None:
+    """SIGTERM outside a run (a run takes the signals over and writes its outcome)."""
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The ``bench`` command; SIGINT or SIGTERM outside a run is one line and exit 3."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as stop:
+        name = str(stop) or "SIGINT"
+        print(f"bench: error: interrupted ({name}) outside a run", file=sys.stderr)
+        return EXIT_ERROR
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse(argv if argv is not None else sys.argv[1:])
@@ -320,6 +348,10 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"bench: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    if args.command not in (*NODE_COMMANDS, "campaign") and (
+        threading.current_thread() is threading.main_thread()
+    ):  # the nodes and a campaign handle their own signals
+        signal.signal(signal.SIGTERM, _terminated)
     if args.command not in NODE_COMMANDS:  # a node sets up its own logging
         logging.basicConfig(
             level=_log_level(args) or "WARNING",

@@ -47,6 +47,12 @@ EMULATED_INTERFACES: Final = frozenset({"virtual", "zenoh"})
 #: Interfaces the project's network policy forbids (multicast leaves loopback).
 FORBIDDEN_INTERFACES: Final = {"udp_multicast": "it uses IP multicast; use zenoh instead"}
 _SAFE_CHARS: Final = "/:,[]@"
+#: longest channel name of a spec (a zenoh channel names a file of the runtime directory)
+CHANNEL_MAX: Final = 200
+#: options of the factory itself (see the module docstring), on every interface
+FACTORY_OPTIONS: Final = ("faults", "fault_role", "fault_seed")
+#: what python-can's ``virtual`` interface takes besides the channel
+VIRTUAL_OPTIONS: Final = ("rx_queue_size", "preserve_timestamps", "protocol")
 
 
 @dataclass(frozen=True)
@@ -62,6 +68,11 @@ class BusSpec:
             raise ConfigError(f"bus spec interface {self.interface!r}: expected a name")
         if self.channel is not None and ("?" in self.channel or not self.channel):
             raise ConfigError(f"bus spec channel {self.channel!r}: non-empty, without '?'")
+        if self.channel is not None and len(self.channel) > CHANNEL_MAX:
+            raise ConfigError(
+                f"bus spec channel {self.channel[:40]!r}...: {len(self.channel)} characters; "
+                f"valid: 1 to {CHANNEL_MAX}"
+            )
         keys = [key for key, _ in self.options]
         if len(set(keys)) != len(keys):
             raise ConfigError(f"bus spec options {keys}: each key at most once")
@@ -101,6 +112,47 @@ def parse_bus_spec(spec: str) -> BusSpec:
         if not key.isidentifier():
             raise ConfigError(f"bus spec {spec!r}: option name {key!r} is not an identifier")
     return BusSpec(interface=interface, channel=channel_or_none, options=tuple(pairs))
+
+
+def check_bus_spec(spec: str | BusSpec) -> BusSpec:
+    """What can be known of a spec without opening it: ``virtual`` takes only its own options,
+    a ``zenoh`` channel is a name (letters, digits, ``_ . -``) and its endpoints are well formed,
+    with a port in range (:func:`protocol.interfaces.zenoh.config.parse_endpoints`).
+
+    :raises ConfigError: one line naming the bad part and what is valid.
+    """
+    parsed = spec if isinstance(spec, BusSpec) else parse_bus_spec(spec)
+    keys = [key for key, _ in parsed.options]
+    if parsed.interface == "virtual":
+        valid = (*VIRTUAL_OPTIONS, *FACTORY_OPTIONS)
+        unknown = [key for key in keys if key not in valid]
+        if unknown:
+            raise ConfigError(
+                f"bus spec {parsed}: unknown option {unknown[0]!r} of the virtual bus; "
+                f"valid: {', '.join(valid)}"
+            )
+    elif parsed.interface == "zenoh":
+        from protocol.interfaces.zenoh.config import parse_endpoints
+        from protocol.interfaces.zenoh.wire import NAME_RE
+
+        channel = parsed.channel or DEFAULT_CHANNEL
+        if not NAME_RE.match(channel):
+            raise ConfigError(
+                f"bus spec {parsed}: zenoh channel {channel!r} is not a name; use letters, "
+                "digits, '_', '.', '-'"
+            )
+        options = dict(parsed.options)
+        connect = parse_endpoints(options.get("connect"), "connect")
+        listen = options.get("listen")
+        explicit = listen is not None and listen.strip().lower() != "auto"
+        if explicit:
+            parse_endpoints(listen, "listen")
+        if explicit and not connect and "config" not in options:
+            raise ConfigError(
+                f"bus spec {parsed}: listen={listen} without connect= reaches nobody; drop "
+                "listen= (the channel's own mesh) or give connect=tcp/127.0.0.1:PORT"
+            )
+    return parsed
 
 
 def is_real_interface(spec: str | BusSpec) -> bool:
@@ -184,7 +236,7 @@ def open_bus(
     :raises ConfigError: unknown or forbidden interface, bad options.
     :raises NotArmedError: later, from ``send()``, on an unarmed real interface.
     """
-    parsed = spec if isinstance(spec, BusSpec) else parse_bus_spec(spec)
+    parsed = check_bus_spec(spec)
     valid = can.interfaces.VALID_INTERFACES
     if parsed.interface in FORBIDDEN_INTERFACES:
         raise ConfigError(

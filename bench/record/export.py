@@ -175,7 +175,9 @@ def frames(run_dir: Path) -> Iterator[Frame]:
     db = codec.load()
     receiver = codec.Receiver(db, max_counter_jump=codec.COUNTER_MODULO - 2)
     last = {"Bench": 0, "Rig": 0, "Controller": 0}
+    count = 0
     for index, msg in enumerate(_log_messages(path)):
+        count += 1
         decoded = receiver.accept(msg)
         if decoded is None:
             continue
@@ -185,6 +187,12 @@ def frames(run_dir: Path) -> Iterator[Frame]:
         if name == "BenchSync":
             step = int(sig["Step"])
             if sig["SyncCommand"] == "Run":
+                if step < last["Bench"]:  # the bench sends its steps in order, and logs them so
+                    raise ConfigError(
+                        f"{path}: BenchSync step {step} after step {last['Bench']} (frame "
+                        f"{index}): the frames are not in the order they were recorded; the "
+                        "log was shuffled or edited"
+                    )
                 last["Bench"] = step
         elif name == "ControllerDiag":
             step = codec.nearest_step(int(sig["DiagStep"]), last["Controller"], 16)
@@ -195,6 +203,37 @@ def frames(run_dir: Path) -> Iterator[Frame]:
         else:
             step = last.get(sender, last["Bench"])
         yield Frame(index, step, sender, name, dict(sig), decoded.frame_id, bytes(msg.data))
+    if count == 0:
+        raise ConfigError(f"{path}: holds no frame; the run recorded nothing to decode")
+
+
+def check_log_matches_summary(run_dir: Path) -> None:
+    """The run's ``can.log`` is the one its ``summary.json`` counted: as many frames, as many
+    of them accepted by the receiver (E2E CRC, alive counters) as during the run. A run that
+    ended without counting (killed) is not checked.
+
+    :raises ConfigError: one line with both counts: the log was cut, garbled or edited.
+    """
+    from bench.record.summary import read_summary
+
+    try:
+        counted = read_summary(Path(run_dir) / "summary.json").get("frames")
+    except ConfigError:
+        return  # the summary's own readers say what is wrong with it
+    if not isinstance(counted, dict) or not isinstance(counted.get("dropped"), dict):
+        return
+    logged, bench = counted.get("logged"), counted["dropped"].get("bench")
+    accepted = bench.get("accepted") if isinstance(bench, dict) else None
+    if not isinstance(logged, int) or not isinstance(accepted, int):
+        return
+    path = Path(run_dir) / "can.log"
+    total = sum(1 for _ in _log_messages(path))
+    good = sum(1 for _ in frames(run_dir))
+    if (total, good) != (logged, accepted):
+        raise ConfigError(
+            f"{path}: holds {total} frames, {good} of them valid; the run logged {logged}, "
+            f"{accepted} valid (summary.json): the log was cut, garbled or edited"
+        )
 
 
 def decode_log(run_dir: Path) -> dict[str, dict[int, float]]:
@@ -266,6 +305,7 @@ def write_export(run_dir: Path | str, out: Path | str | None = None, fmt: str = 
     """
     if fmt not in FORMATS:
         raise ConfigError(f"--format {fmt!r} is not one of {', '.join(FORMATS)}")
+    check_log_matches_summary(Path(run_dir))
     series = load_series(run_dir)
     path = Path(out) if out is not None else Path(run_dir) / f"series.{fmt}"
     if path.is_dir():

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -11,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from bench.record.export import load_series, run_scenario_of
+from bench.record.summary import check_summary, read_summary
 from bench.scenario.load import Scenario
 from protocol.errors import ConfigError
 
@@ -51,10 +51,5 @@ def read_run(folder: Path | str) -> Run:
     path = folder / "summary.json"
     if not path.is_file():
         raise ConfigError(f"{folder}: not a run folder (no summary.json)")
-    try:
-        summary = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ConfigError(f"{path}: cannot read: {err}") from err
-    if not isinstance(summary, dict):
-        raise ConfigError(f"{path}: expected a JSON object")
+    summary = check_summary(read_summary(path), path)
     return Run(folder, summary, run_scenario_of(folder), load_series(folder))

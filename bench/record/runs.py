@@ -3,13 +3,14 @@
 A run is a folder holding a ``summary.json``. Each line shows when the run started, its scenario,
 controller and outcome, the settle time and the final error. Summaries are read defensively: a
 missing key shows as ``-``, a summary that cannot be read still gets a line saying so, and both
-the current keys (``outcome``, ``metrics``) and the older ones (``verdict``) are understood.
+the current keys (``outcome``, ``metrics``) and the older ones (``verdict``) are understood. A run
+whose summary still says ``running`` while no process holds its folder's lock (the bench was
+killed, or the machine went down) shows as ``died``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -17,9 +18,13 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from bench.record.folder import is_held
+from bench.record.summary import RUNNING, read_summary
 from protocol.errors import ConfigError
 
 SUMMARY = "summary.json"
+#: the outcome shown for a run whose summary says ``running`` but whose folder nobody holds
+DIED = "died"
 DEFAULT_DIR = Path("recordings")
 COLUMNS = ("started (UTC)", "scenario", "controller", "outcome", "settle s", "final mm", "folder")
 
@@ -82,19 +87,22 @@ def _started(summary: Mapping[str, Any], path: Path) -> datetime:
 def read_run(path: Path) -> RunRow:
     """The row of the run whose ``summary.json`` is ``path``; never raises on a bad summary."""
     try:
-        summary = json.loads(path.read_text())
-        if not isinstance(summary, dict):
-            raise ValueError("not a JSON object")
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        reason = "unreadable" if isinstance(err, OSError | UnicodeDecodeError) else "not JSON"
+        summary = read_summary(path)
+    except ConfigError as err:
+        reason = (
+            "unreadable" if isinstance(err.__cause__, OSError | UnicodeDecodeError) else "not JSON"
+        )
         return RunRow(_started({}, path), "-", "-", f"({reason} summary)", None, None, path.parent)
     metrics = summary.get("metrics")
     metrics = metrics if isinstance(metrics, dict) else {}
+    outcome = _text(summary.get("outcome", summary.get("verdict")))
+    if outcome == RUNNING and is_held(path.parent) is False:  # nobody holds its folder
+        outcome = DIED
     return RunRow(
         started=_started(summary, path),
         scenario=_text(summary.get("scenario")),
         controller=_text(summary.get("controller")),
-        outcome=_text(summary.get("outcome", summary.get("verdict"))),
+        outcome=outcome,
         settle_time_s=_finite(metrics.get("settle_time_s")),
         final_error_mm=_finite(metrics.get("final_error_mm")),
         folder=path.parent,

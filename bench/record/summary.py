@@ -8,10 +8,73 @@ Top-level keys every reader may rely on: ``outcome`` (``pass``, ``fail``, ``conf
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from protocol.errors import ConfigError
+
+RUNNING = "running"
+OUTCOMES = ("pass", "fail", "config-error", "error", RUNNING)
+
+
+def read_summary(path: Path | str) -> dict[str, Any]:
+    """A ``summary.json``, read: a JSON object.
+
+    :raises ConfigError: one line: missing, unreadable, not JSON, nested beyond what the JSON
+        reader takes, or not an object (the cause is the OSError when the file was unreadable).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError as err:
+        raise ConfigError(f"{path.parent}: not a run folder (no summary.json)") from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: cannot read: {err}") from err
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"{path}: not JSON: {err}") from err
+    except RecursionError:
+        raise ConfigError(f"{path}: nested too deep to be a run's summary") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def check_summary(data: dict[str, Any], path: Path | str) -> dict[str, Any]:
+    """``data`` if it has the shape every reader relies on (see the module docstring):
+    ``metrics`` a table of numbers or null, ``outcome`` one of :data:`OUTCOMES`, ``reasons`` a
+    list of text.
+
+    :raises ConfigError: the first key that is not so, with what was found.
+    """
+    metrics = data.get("metrics", {})
+    if not isinstance(metrics, dict):
+        raise ConfigError(f"{path}: metrics: {_short(metrics)} is not a table of numbers")
+    for name, value in metrics.items():
+        if value is not None and (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not math.isfinite(value)
+        ):
+            raise ConfigError(f"{path}: metrics.{name}: {_short(value)} is not a number or null")
+    outcome = data.get("outcome", data.get("verdict"))
+    if outcome is not None and outcome not in OUTCOMES:
+        raise ConfigError(f"{path}: outcome: {_short(outcome)} is not one of {list(OUTCOMES)}")
+    reasons = data.get("reasons", data.get("failures", []))
+    if not isinstance(reasons, list) or not all(isinstance(r, str) for r in reasons):
+        raise ConfigError(f"{path}: reasons: {_short(reasons)} is not a list of text")
+    return data
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def stats(values: Iterable[float]) -> dict[str, float | int | None]:

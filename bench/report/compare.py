@@ -15,7 +15,6 @@ Exit code 0 when no metric got worse beyond the tolerance, 1 otherwise, 2 on bad
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -24,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.record.export import Frame, frames
+from bench.record.summary import check_summary, read_summary
 from protocol.errors import ConfigError
 
 LOWER_IS_BETTER = frozenset(
@@ -75,6 +75,11 @@ def parse_tolerance(values: Sequence[str] | None) -> Tolerance:
             raise ConfigError(
                 f"--tolerance {text!r}: expected a number >= 0 (relative, e.g. "
                 "0.05) or NAME=VALUE (absolute, e.g. final_error_mm=0.002)"
+            )
+        if sep and name not in LOWER_IS_BETTER:
+            raise ConfigError(
+                f"--tolerance {text!r}: {name!r} is not a metric compare judges; valid: "
+                f"{', '.join(sorted(LOWER_IS_BETTER))}"
             )
         if sep:
             absolute[name] = value
@@ -178,15 +183,11 @@ def first_divergences(run_a: Path, run_b: Path) -> list[Divergence]:
 
 
 def _summary(run: Path) -> dict[str, Any]:
+    """A run's summary, of the shape compare relies on (a malformed one is bad input, exit 2)."""
     path = Path(run) / "summary.json"
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise ConfigError(f"{run}: not a run folder (no summary.json)") from err
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ConfigError(f"{path}: cannot read: {err}") from err
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a JSON object")
+    data = check_summary(read_summary(path), path)
+    if "metrics" not in data:
+        raise ConfigError(f"{path}: has no metrics table; not a run's summary")
     return data
 
 

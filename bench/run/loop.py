@@ -349,6 +349,8 @@ class BenchLoop:
 
     def _send_stop(self) -> None:
         self.stopping = True
+        if self.sent == 0 and self.ev.foreign_bench:
+            return  # refused before sending anything: a Stop would end the other bench's run
         for _ in range(2):
             self.send(
                 "BenchSync",

@@ -14,6 +14,10 @@ from protocol.node import check_every
 CONTROLLERS = LAW_NAMES  # the controller's built-in law names
 MODES = ("lockstep", "realtime")
 RIGS = ("emulated", "external")
+#: Most steps one run may take (``--max-steps``): a day of simulated time at the default period
+#: of 80 ms. A scenario beyond it is refused before anything runs (docs/scenarios.md "Limits").
+MAX_STEPS = 1_080_000
+MAX_STEPS_LIMIT = 2**32  # what --max-steps itself accepts
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,7 @@ class RunOptions:
     #: lockstep on ``virtual`` with the nodes in threads instead of the synchronous switchboard
     #: (what the in-process bus did before it; the baseline of benchmarks/bench_run.py)
     node_threads: bool = False
+    max_steps: int = MAX_STEPS
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -64,8 +69,36 @@ class RunOptions:
                 f"--latency-s {self.command_latency_s!r}: expected seconds in [0, 10]"
             )
         check_every("--diag-every", self.diag_every)
+        if (
+            isinstance(self.max_steps, bool)
+            or not isinstance(self.max_steps, int)
+            or not 1 <= self.max_steps <= MAX_STEPS_LIMIT
+        ):
+            raise ConfigError(
+                f"--max-steps {self.max_steps!r}: expected an integer in [1, {MAX_STEPS_LIMIT}]"
+            )
+        if bus_mod.parse_bus_spec(self.bus).interface == "virtual":
+            outside = [
+                f"--{name} external"
+                for name in ("controller", "rig")
+                if getattr(self, name) == "external"
+            ]
+            if outside:
+                raise ConfigError(
+                    f"{' and '.join(outside)} on --bus {self.bus}: nothing outside this process "
+                    "can join a virtual bus; use --bus zenoh:<channel> (or a real interface)"
+                )
         if bus_mod.is_real_interface(self.bus) and not self.arm:  # also rejects a bad spec
             raise ConfigError(
                 f"--bus {self.bus} is a real CAN interface: nothing is sent to it without --arm "
                 "(pass --arm once the rig is ready; in pytest, --hil-arm)"
+            )
+
+    def check_steps(self, steps: int, period_s: float) -> None:
+        """:raises ConfigError: a scenario of more than :attr:`max_steps` steps (one line)."""
+        if steps > self.max_steps:
+            raise ConfigError(
+                f"the scenario takes {steps} steps (duration_s / period_s, period {period_s:g} s): "
+                f"more than --max-steps {self.max_steps} (default {MAX_STEPS}, a day at 80 ms); "
+                "shorten it, or pass --max-steps to run it anyway"
             )

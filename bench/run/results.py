@@ -178,5 +178,7 @@ def final_summary(run: BenchRun, wall_s: float) -> dict[str, Any]:
         with contextlib.suppress(Exception):
             run.recorder.close()
         folder_mod.trim_partial_line(run.folder / "can.log")
-    summary["files"] = sorted(p.name for p in run.folder.iterdir() if p.suffix != ".tmp")
+    summary["files"] = sorted(
+        p.name for p in run.folder.iterdir() if p.suffix != ".tmp" and p.name != folder_mod.LOCK
+    )
     return summary

@@ -78,10 +78,11 @@ def _stop_signals_raise() -> Iterator[None]:
     def handler(signum: int, _frame: object) -> None:
         if not fired:  # once: the clean-up after it must not be interrupted again
             fired.append(signum)
-            raise Terminated()
+            raise KeyboardInterrupt() if signum == signal.SIGINT else Terminated()
+        LOG.warning("signal %d while the run ends: the outcome is being written", signum)
 
     old = signal.signal(signal.SIGTERM, handler)
-    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    old_int = signal.signal(signal.SIGINT, handler)
     try:
         yield
     finally:
@@ -98,10 +99,17 @@ class BenchRun:
         self.provenance = provenance()  # started_at, command, version, commit, DBC sha256
         self.run_id = folder_mod.new_run_id()
         self.bus_spec = folder_mod.resolve_bus(options.bus, self.run_id)
+        bus_mod.check_bus_spec(self.bus_spec)
         if scenario.faults:
             check_faults(scenario.faults, scenario.source or "faults")
+        options.check_steps(scenario.steps, scenario.period_s)
+        self.lock = folder_mod.FolderLock(Path("."))  # held from here to the end of the run
         self.folder = folder_mod.run_folder(
-            scenario.name, options.controller, options.out, overwrite=options.overwrite
+            scenario.name,
+            options.controller,
+            options.out,
+            overwrite=options.overwrite,
+            lock=self.lock,
         )
         self.summary_file = folder_mod.SummaryFile(self.folder)
         self.db = codec.load()
@@ -185,35 +193,36 @@ class BenchRun:
     # -- the run ------------------------------------------------------------------------------
 
     def execute(self) -> RunResult:
+        """The run; every way it ends leaves an outcome in ``summary.json`` (the lock on the
+        folder is released last). A bad input found before anything started is a ConfigError
+        (exit 2, no summary): no run took place."""
+        try:
+            return self._execute()
+        finally:
+            self.lock.release()
+
+    def _execute(self) -> RunResult:
         o = self.options
         started = time.perf_counter()
-        # the inputs first: a bad one is one ConfigError line (exit 2) before any node starts
-        rig_file = self._write_inputs()
-        self.bounds = load_bounds(rig_file)
-        self.nodes = self._make_nodes(rig_file)
-        self.summary_file.reserve(with_outcome(run_results.summary_base(self), "running", []))
         with _stop_signals_raise():
             try:
-                self._run()
-            except RunAbortError as err:
-                self.problems.append((err.outcome, err.reason))
-            except ConfigError as err:
-                self.problems.append(("config-error", str(err)))
-            except KeyboardInterrupt:
-                self.interrupted = True
-                self.problems.append(
-                    ("error", f"interrupted by the user (SIGINT) at step {self._step_now()}")
-                )
-            except Terminated:
-                self.interrupted = True
-                self.problems.append(("error", f"terminated (SIGTERM) at step {self._step_now()}"))
-            except OSError as err:
-                self.problems.append(("error", f"the bench cannot write the run: {err}"))
-            except Exception as err:  # a bug of the bench: the run is invalid, and says why
-                LOG.error("bench internal error\n%s", traceback.format_exc())
-                self.problems.append(
-                    ("error", f"bench internal error: {type(err).__name__}: {err}")
-                )
+                self._reserve_summary()
+                # the inputs first: a bad one is one ConfigError line (exit 2) before any node
+                rig_file = self._write_inputs()
+                self.bounds = load_bounds(rig_file)
+                self.nodes = self._make_nodes(rig_file)
+            except ConfigError:
+                with contextlib.suppress(OSError):
+                    self.summary_file.path.unlink()
+                raise
+            except BaseException as err:  # SIGINT, SIGTERM or a full disk before the start
+                self._note_problem(err)
+            else:
+                try:
+                    self.summary_file.reserve(self._running_summary())
+                    self._run()
+                except BaseException as err:
+                    self._note_problem(err)
             finally:
                 self._finish()
             summary = run_results.final_summary(self, time.perf_counter() - started)
@@ -222,6 +231,44 @@ class BenchRun:
         if o.progress:
             print(file=sys.stderr)
         return RunResult(self.folder, summary)
+
+    def _running_summary(self) -> dict[str, Any]:
+        """summary.json while the run is under way: ``running``, and who runs it (``pid`` and
+        its start time: ``bench runs`` tells a live run from a dead one)."""
+        return {
+            **with_outcome(run_results.summary_base(self), "running", []),
+            "pid": os.getpid(),
+        }
+
+    def _reserve_summary(self) -> None:
+        """``running`` in summary.json from the start (the inputs are not written yet)."""
+        self.summary_file.reserve(self._running_summary())
+
+    def _note_problem(self, err: BaseException) -> None:
+        """How the run ended early, as one reason (a bug of the bench: with its traceback in
+        the log). Anything else than these propagates (SystemExit, GeneratorExit)."""
+        if isinstance(err, RunAbortError):
+            self.problems.append((err.outcome, err.reason))
+        elif isinstance(err, ConfigError):
+            self.problems.append(("config-error", str(err)))
+        elif isinstance(err, KeyboardInterrupt):
+            self.interrupted = True
+            self.problems.append(("error", f"interrupted by the user (SIGINT) {self._when()}"))
+        elif isinstance(err, Terminated):
+            self.interrupted = True
+            self.problems.append(("error", f"terminated (SIGTERM) {self._when()}"))
+        elif isinstance(err, OSError):
+            self.problems.append(("error", f"the bench cannot write the run: {err}"))
+        elif isinstance(err, Exception):  # a bug of the bench: the run is invalid, and says why
+            LOG.error("bench internal error\n%s", traceback.format_exc())
+            self.problems.append(("error", f"bench internal error: {type(err).__name__}: {err}"))
+        else:
+            raise err
+
+    def _when(self) -> str:
+        if self.loop is None or not self.loop.sent:
+            return "before the run started"
+        return f"at step {self._step_now()}"
 
     def _step_now(self) -> int:
         return self.loop.ev.step if self.loop is not None else 0

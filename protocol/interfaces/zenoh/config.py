@@ -89,7 +89,31 @@ def parse_endpoints(value: object, key: str) -> list[str]:
                 f"zenoh bus option {key}: endpoint {endpoint!r} is not 'proto/address', "
                 "e.g. 'tcp/127.0.0.1:7458'"
             )
+        check_port(endpoint, key)
     return endpoints
+
+
+#: link protocols whose address is ``host:port``
+_PORT_PROTOCOLS: Final = frozenset({"tcp", "udp", "tls", "quic", "ws"})
+
+
+def check_port(endpoint: str, key: str) -> None:
+    """The port of a ``host:port`` endpoint: an integer in 1..65535 (``listen``: 0 too, a free
+    port the system picks).
+
+    :raises ConfigError: no port, or one out of range (zenoh would retry it until it times out).
+    """
+    proto, _, rest = endpoint.partition("/")
+    if proto not in _PORT_PROTOCOLS:
+        return
+    address = re.split(r"[?#]", rest, maxsplit=1)[0]
+    port = address.rsplit("]", 1)[-1].rpartition(":")[2] if ":" in address else ""
+    lowest = 0 if key == "listen" else 1
+    if not port.isdigit() or not lowest <= int(port) <= 65535:
+        raise ConfigError(
+            f"zenoh bus option {key}: endpoint {endpoint!r} has port {port or 'none'!r}; "
+            f"valid: an integer {lowest}..65535, e.g. 'tcp/127.0.0.1:7458'"
+        )
 
 
 def endpoint_host(endpoint: str) -> str | None:
