@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 from controller.config import CONFIGS_DIR, RigConfig, load_config
 from controller.estimators import ESTIMATORS
 from controller.loop import ControlLoop
-from controller.registry import BUILTIN, build_loop, describe, read_gains
+from controller.registry import BUILTIN, build_loop, check_datasheet, describe, read_gains
 from protocol.argparsing import OneLineParser, bounded_int
 from protocol.errors import ConfigError, HilError
 from protocol.node import DIAG_EVERY_MAX
@@ -101,6 +101,8 @@ def _build(
     """
     args = parser(prog).parse(list(argv) if argv is not None else None)
     config = load_config(args.datasheet)
+    if args.check:  # every law of the datasheet, not only the one asked for
+        check_datasheet(config)
     gains = read_gains(args.gains) if args.gains else None
     loop = build_loop(args.law, config, gains=gains, velocity=args.velocity)
     from controller.node import ControllerNode

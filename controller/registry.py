@@ -40,6 +40,10 @@ BUILTIN: dict[str, type[Any]] = {
     "pid": PidLaw,
 }
 _REQUIRED = ("from_config", "initial_state", "step")
+#: Largest magnitude of any finite number in a law's table or its resolved parameters: twelve
+#: orders beyond the largest gain the shipped datasheets resolve to (1.5e18, the machine's
+#: limited J-adaptation); beyond it the law's products overflow a float within a few steps.
+GAIN_ABS_MAX = 1e30
 _DOTTED = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 
@@ -110,11 +114,16 @@ def build_loop(
         table = dict(config.fmu) if fmu else config.law_table(spec)
     if spec in BUILTIN and not table and gains is None:
         raise ConfigError(f"{config.source}: has no [laws.{spec}] table")
-    for key, value in table.items():  # a TOML integer beyond any float names itself
-        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 2**64:
+    for key, value in _numbers(table):  # a TOML integer beyond any float names itself
+        if isinstance(value, int) and abs(value) > 2**64:
             raise ConfigError(
                 f"law {spec!r} on {config.source}: {key}: an integer of "
                 f"{len(str(abs(value)))} digits is out of range"
+            )
+        if math.isfinite(value) and abs(value) > GAIN_ABS_MAX:
+            raise ConfigError(
+                f"law {spec!r} on {config.source}: {key}: {value!r} is out of range; valid: "
+                f"a number of magnitude at most {GAIN_ABS_MAX:g}"
             )
     table_velocity = table.pop("velocity", None)
     try:
@@ -143,12 +152,54 @@ def build_loop(
         raise ConfigError(f"law {spec!r} on {config.source}: {err}") from err
     except (TypeError, ValueError, OverflowError) as err:
         raise ConfigError(f"law {spec!r} on {config.source}: bad gains: {err}") from err
+    for key, value in _numbers(_plain(getattr(law, "params", None)) or {}):
+        if math.isfinite(value) and abs(value) > GAIN_ABS_MAX:
+            raise ConfigError(
+                f"law {spec!r} on {config.source}: {key} resolves to {value!r} (from the "
+                f"table's values); valid: a magnitude of at most {GAIN_ABS_MAX:g}"
+            )
     if not getattr(law, "name", None) or spec in BUILTIN:
         try:
             law.name = spec
         except AttributeError:
             pass
     return ControlLoop(law, estimator, plant, config.thrust_area_m2, config.trajectory)
+
+
+def _numbers(table: Mapping[str, Any], prefix: str = "") -> list[tuple[str, float]]:
+    """Every number of ``table`` (and of its sub-tables, e.g. ``velocity``), keyed by its path."""
+    out: list[tuple[str, float]] = []
+    for key, value in table.items():
+        if isinstance(value, Mapping):
+            out += _numbers(value, f"{prefix}{key}.")
+        elif isinstance(value, int | float) and not isinstance(value, bool):
+            out.append((f"{prefix}{key}", value))
+    return out
+
+
+def check_datasheet(config: RigConfig) -> None:
+    """Every law table of the datasheet, checked as a run would: each built-in law built on it,
+    and every number of a user's law's table finite and in range (its code is not started).
+
+    :raises ConfigError: the first table that is not, naming the law and the key.
+    """
+    for name in config.laws:
+        if name in BUILTIN:
+            build_loop(name, config)
+            continue
+        for key, value in _numbers(config.law_table(name)):
+            if (isinstance(value, int) and abs(value) > 2**64) or not (
+                math.isfinite(value) and abs(value) <= GAIN_ABS_MAX
+            ):
+                raise ConfigError(
+                    f"law {name!r} on {config.source}: {key}: {short_number(value)} is out of "
+                    f"range; valid: a finite number of magnitude at most {GAIN_ABS_MAX:g}"
+                )
+
+
+def short_number(value: float) -> str:
+    text = repr(value)
+    return text if len(text) <= 30 else f"an integer of {len(str(abs(int(value))))} digits"
 
 
 def _plain(value: Any) -> Any:

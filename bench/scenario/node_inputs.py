@@ -73,9 +73,52 @@ def write_rig_file(scenario: Scenario, folder: Path) -> Path:
     header = f"The emulated rig of this run: {source.name}" + (
         f", perturbed by the scenario's [rig.perturb]: {factors}" if factors else ""
     )
+    check_fits_rig(scenario, doc, scenario.rig)
     path = folder / "rig.toml"
     path.write_text(rig_to_toml(doc, header))
     return path
+
+
+def check_fits_rig(scenario: Scenario, rig_doc: dict[str, Any], rig_name: str) -> None:
+    """The scenario asks what the rig can do: its start and the reference's start inside the
+    stroke, every soil load inside the load cylinders' range (a value beyond it would end as the
+    DUT's fail: an encoder at the end stop, a load the rig cannot make). Keys the rig file lacks
+    are left to the emulator's own check.
+
+    :raises ConfigError: one line naming the scenario key, the value and the rig's range.
+    """
+    where = scenario.source or scenario.name
+    stroke, load = rig_doc.get("stroke"), rig_doc.get("load")
+    try:
+        lo_mm = float(stroke["stroke_min_m"]) * 1e3  # type: ignore[index]
+        hi_mm = float(stroke["stroke_max_m"]) * 1e3  # type: ignore[index]
+    except (KeyError, TypeError, ValueError):
+        lo_mm = hi_mm = None
+    if lo_mm is not None and hi_mm is not None:
+        positions = [
+            ("start.position_mm", scenario.start_position_mm),
+            ("trajectory.start_mm", scenario.trajectory_start_mm),
+        ] + [
+            (f"load[{i}].from_mm", change.from_mm)
+            for i, change in enumerate(scenario.loads)
+            if change.from_mm is not None
+        ]
+        for key, value in positions:
+            if not lo_mm <= value <= hi_mm:
+                raise ConfigError(
+                    f"{where}: {key}: {value:g} mm is outside the stroke of rig {rig_name!r}; "
+                    f"valid: [{lo_mm:g}, {hi_mm:g}] mm"
+                )
+    try:
+        max_kN = float(load["load_area_m2"]) * float(load["load_pressure_max_Pa"]) * 1e-3  # type: ignore[index]
+    except (KeyError, TypeError, ValueError):
+        return
+    for i, change in enumerate(scenario.loads):
+        if not 0.0 <= change.force_kN <= max_kN * (1 + 1e-9):
+            raise ConfigError(
+                f"{where}: load[{i}].force_kN: {change.force_kN:g} kN is beyond what the load "
+                f"cylinders of rig {rig_name!r} can make; valid: [0, {max_kN:.1f}] kN"
+            )
 
 
 def controller_datasheet(scenario: Scenario) -> str:
