@@ -40,9 +40,12 @@ _TOP_KEYS = (
     "cell_timeout_s",
     "perturb",
     "faults",
+    "max_cells",
 )
 _PERTURB_KEYS = ("name", "draws")
 MAX_DRAWS = 100000
+#: Most runs a campaign may expand to unless its file sets ``max_cells`` (docs/campaigns.md).
+MAX_CELLS = 10000
 
 
 @dataclass(frozen=True)
@@ -191,6 +194,8 @@ def parse_campaign(text: str, origin: str = "<campaign>") -> Campaign:
     if not isinstance(faults, dict):
         raise chk.error("faults", "must be a table [faults]")
     check_faults(faults, origin)
+    perturbations = _perturbations(chk, data.get("perturb"))
+    _check_size(chk, data, (scenarios, controllers, seeds_raw), perturbations)
     return Campaign(
         name=name,
         description=description,
@@ -199,7 +204,7 @@ def parse_campaign(text: str, origin: str = "<campaign>") -> Campaign:
         seeds=tuple(seeds_raw),
         bus=bus,
         mode=mode,
-        perturbations=_perturbations(chk, data.get("perturb")),
+        perturbations=perturbations,
         faults=faults,
         draw_seed=draw_seed,
         rrd=rrd,
@@ -207,6 +212,24 @@ def parse_campaign(text: str, origin: str = "<campaign>") -> Campaign:
         source=origin,
         text=text,
     )
+
+
+def _check_size(
+    chk: _Checker, data: dict[str, Any], axes: tuple[Any, ...], perturbations: Any
+) -> None:
+    """Refuse, before anything is expanded, a matrix of more than ``max_cells`` runs."""
+    limit = data.get("max_cells", MAX_CELLS)
+    if isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= 10**9:
+        raise chk.error("max_cells", f"{short(limit)} must be an integer in [1, 1000000000]")
+    plants = sum(p.draws or 1 for p in perturbations)
+    cells = len(axes[0]) * len(axes[1]) * len(axes[2]) * plants
+    if cells > limit:
+        raise chk.error(
+            "max_cells" if "max_cells" in data else "perturb",
+            f"the campaign expands to {cells} runs ({len(axes[0])} scenarios x {len(axes[1])} "
+            f"controllers x {len(axes[2])} seeds x {plants} plants): more than max_cells = "
+            f"{limit}; set max_cells in the file to run it",
+        )
 
 
 def _perturbations(chk: _Checker, raw: Any) -> tuple[Perturbation, ...]:

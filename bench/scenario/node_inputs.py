@@ -89,6 +89,8 @@ def check_fits_rig(scenario: Scenario, rig_doc: dict[str, Any], rig_name: str) -
     """
     where = scenario.source or scenario.name
     stroke, load = rig_doc.get("stroke"), rig_doc.get("load")
+    lo_mm: float | None
+    hi_mm: float | None
     try:
         lo_mm = float(stroke["stroke_min_m"]) * 1e3  # type: ignore[index]
         hi_mm = float(stroke["stroke_max_m"]) * 1e3  # type: ignore[index]
