@@ -120,6 +120,21 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_run(args: argparse.Namespace) -> int:
+    """``bench run``; SIGINT or SIGTERM before the run takes the signals over is still an
+    outcome: ``error`` in ``--out``'s summary.json (when given and free), exit 3."""
+    try:
+        return _run(args)
+    except KeyboardInterrupt as stop:
+        from bench.record.folder import write_interrupted
+
+        reason = f"interrupted by the user ({str(stop) or 'SIGINT'}) before the run started"
+        if args.out is not None:
+            write_interrupted(args.out, reason, scenario=args.scenario, controller=args.controller)
+        print(f"bench: error: {reason}", file=sys.stderr)
+        return EXIT_ERROR
+
+
+def _run(args: argparse.Namespace) -> int:
     from bench.run.runner import RunOptions, run_scenario
     from bench.scenario.fault_tables import load_faults_file
     from bench.scenario.load import load_scenario, with_faults
@@ -329,8 +344,19 @@ def _terminated(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
+def stop_signals_interrupt() -> None:
+    """From the first line: SIGINT raises KeyboardInterrupt even when the parent ignored it (a
+    script's background job), SIGTERM too (named); a run takes both over while it runs."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, _terminated)
+
+
 def main(argv: list[str] | None = None) -> int:
     """The ``bench`` command; SIGINT or SIGTERM outside a run is one line and exit 3."""
+    words = sys.argv[1:] if argv is None else argv
+    if "campaign" not in words and not NODE_COMMANDS.keys() & set(words):
+        stop_signals_interrupt()  # a campaign and the nodes handle their own signals
     try:
         return _main(argv)
     except KeyboardInterrupt as stop:
@@ -348,10 +374,6 @@ def _main(argv: list[str] | None) -> int:
     except ConfigError as err:
         print(f"bench: error: {err}", file=sys.stderr)
         return EXIT_USAGE
-    if args.command not in (*NODE_COMMANDS, "campaign") and (
-        threading.current_thread() is threading.main_thread()
-    ):  # the nodes and a campaign handle their own signals
-        signal.signal(signal.SIGTERM, _terminated)
     if args.command not in NODE_COMMANDS:  # a node sets up its own logging
         logging.basicConfig(
             level=_log_level(args) or "WARNING",

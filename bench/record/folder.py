@@ -22,7 +22,6 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from protocol import bus as bus_mod
 from protocol.errors import ConfigError
 
 RECORDINGS = Path("recordings")
@@ -38,6 +37,8 @@ NAME_MAX_BYTES = 255
 
 def resolve_bus(spec: str, run_id: str) -> str:
     """The bus of the run: ``virtual`` and ``zenoh`` without a channel get one unique to it."""
+    from protocol import bus as bus_mod  # python-can: only when a run is made (a fast start-up)
+
     parsed = bus_mod.parse_bus_spec(spec)  # fills in the default channel when none is named
     named = ":" in spec.partition("?")[0]
     if parsed.interface in ("virtual", "zenoh") and not named:
@@ -212,6 +213,22 @@ def run_folder(
             lock.path = folder / LOCK
             lock.acquire()
     return output_folder(folder)
+
+
+def write_interrupted(out: Path | str, reason: str, **info: Any) -> None:
+    """``summary.json`` of a run interrupted before it began, into ``out`` when that folder is
+    free (no run in it, nobody holding it); nothing otherwise. Never raises."""
+    from bench.record.summary import with_outcome
+
+    folder = Path(out)
+    with contextlib.suppress(OSError, ConfigError):
+        check_path(folder)
+        if folder.exists() and any((folder / name).exists() for name in RUN_FILES):
+            return
+        folder.mkdir(parents=True, exist_ok=True)
+        with FolderLock(folder):
+            data = with_outcome({**info, "metrics": {}, "interrupted": True}, "error", [reason])
+            (folder / SUMMARY).write_text(_dumps(data))
 
 
 class SummaryFile:

@@ -14,8 +14,6 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from protocol.errors import ConfigError
 
 RUNNING = "running"
@@ -78,6 +76,8 @@ def _short(value: object) -> str:
 
 
 def stats(values: Iterable[float]) -> dict[str, float | int | None]:
+    import numpy as np  # only when a run is judged: the summary is read at start-up too
+
     arr = np.asarray(list(values), dtype=float)
     if arr.size == 0:
         return {"p50": None, "p99": None, "max": None, "n": 0}
