@@ -181,7 +181,9 @@ def _run(args: argparse.Namespace) -> int:
         f"realtime_factor={s.get('realtime_factor')}"
     )
     print(f"folder: {result.folder}")
-    if not args.no_report and not s.get("interrupted"):  # interrupted: the user wants out
+    recorded = (s.get("frames") or {}).get("logged")
+    if not args.no_report and recorded and not s.get("interrupted"):  # else: nothing to show,
+        # or the user wants out
         from bench.report.run_report import write_report_safely
 
         write_report_safely(result.folder)

@@ -279,8 +279,13 @@ class SummaryFile:
         except OSError:
             with contextlib.suppress(OSError):
                 tmp.unlink()
-            with open(self.path, "w", encoding="utf-8") as f:
-                f.write(_dumps(essential(data)))
+            try:
+                with open(self.path, "w", encoding="utf-8") as f:
+                    f.write(_dumps(essential(data)))
+            except OSError:  # not even that: no half summary that says nothing
+                with contextlib.suppress(OSError):
+                    self.path.unlink()
+                raise
 
 
 def essential(data: dict[str, Any]) -> dict[str, Any]:

@@ -170,7 +170,7 @@ def final_summary(run: BenchRun, wall_s: float) -> dict[str, Any]:
             "interrupted": run.interrupted,
         }
     )
-    summary = with_outcome(summary, outcome, reasons)
+    summary = with_outcome(summary, outcome, list(dict.fromkeys(reasons)))  # each reason once
     if run.recorder is not None:
         if run.recorder.rerun is not None:  # the viewer's verdict panel
             with contextlib.suppress(Exception):
