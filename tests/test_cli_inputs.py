@@ -229,3 +229,221 @@ def test_bench_run_random_options_end_in_one_line(
     argv = [x for pair in options for x in pair]
     # --out on a file last: whatever the options, nothing runs, and the answer is one line
     _one_line(forks.run("bench", "run", "exp1", *argv, "--out", a_file))
+
+
+# -- the inputs that ended in a traceback, a wrong exit code, a false pass or hours of running ----
+
+LAB = (Path(__file__).resolve().parents[1] / "controller" / "configs" / "lab.toml").read_text()
+
+
+def _datasheet(tmp_path: Path, law: str, key: str, value: str) -> str:
+    """The lab datasheet with ``key = value`` in the table of ``law``."""
+    start = LAB.index(f"[laws.{law}]")
+    at = LAB.index(f"\n{key} = ", start) + 1
+    end = LAB.index("\n", at)
+    path = tmp_path / f"{law}_{key}.toml"
+    path.write_text(LAB[:at] + f"{key} = {value}" + LAB[end:])
+    return str(path)
+
+
+def _gains(tmp_path: Path, **values: float) -> str:
+    table = {"k1_per_s": 1.5, "k2_per_s": 3.0, "lambda1": 1000.0, "lambda2": 1000.0}
+    table |= {"lambda3": 1000.0, "lambda4": 200.0, **values}
+    path = tmp_path / "gains.toml"
+    path.write_text("".join(f"{k} = {v!r}\n" for k, v in table.items()))
+    return str(path)
+
+
+RUN_INPUTS = [  # (scenario edit, extra args, what the one line must say); all exit 2 at once
+    (lambda t: t, ["--out", "x" * 300], "a folder name of 300 bytes is too long (at most 255)"),
+    (lambda t: t, ["--bus", "zenoh?connect=tcp/127.0.0.1:99999"], "has port '99999'; valid"),
+    (lambda t: t, ["--bus", "zenoh?connect=tcp/127.0.0.1:0"], "has port '0'; valid: an integer"),
+    (lambda t: t, ["--bus", "zenoh?listen=none"], "listen=none without connect= reaches nobody"),
+    (lambda t: t, ["--bus", "zenoh:" + "c" * 5002], "5002 characters; valid: 1 to 200"),
+    (lambda t: t, ["--bus", "virtual:" + "c" * 5002], "5002 characters; valid: 1 to 200"),
+    (lambda t: t, ["--bus", "zenoh:a/b"], "zenoh channel 'a/b' is not a name"),
+    (lambda t: t, ["--bus", "virtual:x?foo=1"], "unknown option 'foo' of the virtual bus"),
+    (lambda t: t, ["--controller", "external"], "--controller external on --bus virtual"),
+    (lambda t: t, ["--rig", "external"], "--rig external on --bus virtual: nothing outside"),
+    (
+        lambda t: t.replace("start_mm = 205.0", "start_mm = 40000"),
+        [],
+        "trajectory.start_mm: 40000 mm is outside the stroke of rig 'lab'; valid: [0, 500] mm",
+    ),
+    (
+        lambda t: t + "[[load]]\nat_s = 0.0\nforce_kN = 5000.0\n",
+        [],
+        "load[0].force_kN: 5000 kN is beyond what the load cylinders of rig 'lab' can make",
+    ),
+    (
+        lambda t: t.replace("duration_s = 1.0", "duration_s = 86400\nperiod_s = 0.001"),
+        [],
+        "takes 86400000 steps (duration_s / period_s, period 0.001 s): more than --max-steps",
+    ),
+]
+
+
+@pytest.mark.parametrize(("edit", "args", "says"), RUN_INPUTS)
+def test_bench_run_input_refused_up_front(
+    forks: CommandForks, tmp_path: Path, edit, args: list[str], says: str
+) -> None:
+    path = _scenario(tmp_path, edit(SHORT))
+    argv = ["--out", str(tmp_path / "run"), "--no-rrd", *args]  # a later --out wins
+    proc = forks.run("bench", "run", path, *argv, cwd=tmp_path)
+    assert says in _one_line(proc)
+    assert not (tmp_path / "run" / "summary.json").exists()  # refused before any run
+
+
+def test_max_steps_is_configurable(forks: CommandForks, tmp_path: Path) -> None:
+    path = _scenario(tmp_path, SHORT)  # 12 steps of 80 ms
+    proc = forks.run("bench", "run", path, "--max-steps", "11", "--out", str(tmp_path / "r"))
+    assert "takes 12 steps" in _one_line(proc) and "more than --max-steps 11" in _one_line(proc)
+    argv = ["--max-steps", "12", "--out", str(tmp_path / "ok"), "--no-rrd", "--no-report"]
+    assert forks.run("bench", "run", path, *argv).returncode in (0, 1)  # it ran, and was judged
+
+
+def test_controller_check_checks_every_gain_of_every_law(
+    forks: CommandForks, tmp_path: Path
+) -> None:
+    nan_pid = _datasheet(tmp_path, "pid", "kp_N_per_m", "nan")
+    huge_lugre = _datasheet(tmp_path, "lugre", "k1_per_s", "1e308")
+    cases = [  # (argv, what the line must say)
+        (["--law", "lugre", "--datasheet", nan_pid], "law 'pid'"),
+        (["--law", "lugre", "--datasheet", nan_pid, "--gains", _gains(tmp_path)], "law 'pid'"),
+        (["--law", "lugre", "--datasheet", huge_lugre], "k1_per_s: 1e+308 is out of range"),
+        (["--law", "lugre", "--gains", _gains(tmp_path, k1_per_s=1e308)], "1e+308 is out of"),
+    ]
+    for argv, says in cases:
+        line = _one_line(forks.run("bench", "controller", *argv, "--check"))
+        assert says in line, (argv, line)
+    assert forks.run("bench", "controller", "--law", "pid", "--check").returncode == 0
+
+
+def test_a_campaign_of_a_million_cells_is_refused_before_it_expands(
+    forks: CommandForks, tmp_path: Path
+) -> None:
+    text = (
+        'name = "big"\nscenarios = ["exp1"]\ncontrollers = ["lugre"]\nseeds = '
+        f'{list(range(10))}\n[[perturb]]\nname = "mc"\ndraws = 100000\n'
+        '"rig.mass_kg" = [0.8, 1.2]\n'
+    )
+    path = _scenario(tmp_path, text, "big.toml")
+    line = _one_line(forks.run("bench", "campaign", path, "--out", str(tmp_path / "c")))
+    assert "expands to 1000000 runs" in line and "max_cells = 10000" in line
+    limit = _scenario(tmp_path, text.replace('name = "big"', 'name = "big"\nmax_cells = 0'))
+    assert "max_cells: 0 must be an integer" in _one_line(
+        forks.run("bench", "campaign", limit, "--out", str(tmp_path / "c"))
+    )
+
+
+@pytest.fixture(scope="module")
+def a_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One short lockstep run (passed), for the commands that read run folders."""
+    tmp = tmp_path_factory.mktemp("a_run")
+    scenario = tmp / "s.toml"
+    scenario.write_text(SHORT)
+    out = tmp / "run"
+    proc = run_module("bench", "run", str(scenario), "--out", str(out), "--no-rrd", "--no-report")
+    assert proc.returncode in (0, 1), proc.stderr
+    return out
+
+
+def _copy(run: Path, tmp_path: Path, name: str) -> Path:
+    import shutil
+
+    target = tmp_path / name
+    shutil.copytree(run, target, ignore=shutil.ignore_patterns(".lock"))
+    return target
+
+
+def _edit_log(folder: Path, edit) -> None:
+    lines = (folder / "can.log").read_text().splitlines(keepends=True)
+    (folder / "can.log").write_text("".join(edit(lines)))
+
+
+def _garble(lines: list[str]) -> list[str]:
+    """Every 5th frame with one data nibble changed (still a valid candump line)."""
+    out = []
+    for i, line in enumerate(lines):
+        head, _, rest = line.partition("#")
+        if i % 5 == 0 and rest:
+            nibble = "0" if rest[0] != "0" else "F"
+            line = f"{head}#{nibble}{rest[1:]}"
+        out.append(line)
+    return out
+
+
+def _shuffle(lines: list[str]) -> list[str]:
+    import random
+
+    out = list(lines)
+    random.Random(3).shuffle(out)
+    return out
+
+
+def _summary_edit(folder: Path, text: str) -> None:
+    (folder / "summary.json").write_text(text)
+
+
+DEEP = '{"metrics": ' + "[" * 100000 + "]" * 100000 + "}"
+READ_INPUTS = [  # (command, how the copy of the run is spoiled, what the one line must say)
+    ("export", lambda f: _edit_log(f, lambda _: []), "holds no frame"),
+    ("export", lambda f: _edit_log(f, _shuffle), "not in the order they were recorded"),
+    ("export", lambda f: _edit_log(f, _garble), "the log was cut, garbled or edited"),
+    ("report", lambda f: _edit_log(f, lambda _: []), "holds no frame"),
+    ("report", lambda f: _summary_edit(f, DEEP), "nested too deep"),
+    ("compare", lambda f: _summary_edit(f, DEEP), "nested too deep"),
+    ("compare", lambda f: _summary_edit(f, '{"metrics": "oops"}'), "metrics: 'oops' is not"),
+    (
+        "compare",
+        lambda f: _summary_edit(f, '{"outcome": "pass", "metrics": {"final_error_mm": "x"}}'),
+        "metrics.final_error_mm: 'x' is not a number or null",
+    ),
+    ("compare", lambda f: _summary_edit(f, '{"outcome": "pass"}'), "has no metrics table"),
+]
+
+
+@pytest.mark.parametrize(("command", "spoil", "says"), READ_INPUTS)
+def test_a_spoiled_run_folder_is_one_line(
+    forks: CommandForks, a_run: Path, tmp_path: Path, command: str, spoil, says: str
+) -> None:
+    bad = _copy(a_run, tmp_path, "bad")
+    spoil(bad)
+    argv = {
+        "export": ["export", str(bad), "-o", str(tmp_path / "x.csv")],
+        "report": ["report", str(bad), "-o", str(tmp_path / "rep")],
+        "compare": ["compare", str(a_run), str(bad), "--no-report"],
+    }[command]
+    assert says in _one_line(forks.run("bench", *argv))
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_an_untouched_run_folder_exports_and_compares(
+    forks: CommandForks, a_run: Path, tmp_path: Path
+) -> None:
+    copy = _copy(a_run, tmp_path, "copy")
+    assert forks.run("bench", "export", str(copy), "-o", str(tmp_path / "x.csv")).returncode == 0
+    assert len((tmp_path / "x.csv").read_text().splitlines()) > 10
+    same = forks.run("bench", "compare", str(a_run), str(copy), "--no-report")
+    assert same.returncode == 0, same.stderr
+
+
+def test_compare_refuses_a_tolerance_of_no_metric(forks: CommandForks, a_run: Path) -> None:
+    proc = forks.run("bench", "compare", str(a_run), str(a_run), "--tolerance", "nosuch=1")
+    line = _one_line(proc)
+    assert "'nosuch' is not a metric compare judges; valid:" in line and "final_error_mm" in line
+    ok = forks.run("bench", "compare", str(a_run), str(a_run), "--tolerance", "final_error_mm=1")
+    assert ok.returncode == 0
+
+
+def test_runs_lists_a_deeply_nested_summary_as_one_line(
+    forks: CommandForks, a_run: Path, tmp_path: Path
+) -> None:
+    root = tmp_path / "runs"
+    root.mkdir()
+    _summary_edit(_copy(a_run, root, "deep"), DEEP)
+    _copy(a_run, root, "good")
+    proc = forks.bench("runs", str(root))
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    rows = {line.split()[-1]: line for line in proc.stdout.splitlines()[1:]}
+    assert "(not JSON summary)" in rows["deep"] and "pass" in rows["good"], proc.stdout
