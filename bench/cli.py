@@ -181,7 +181,9 @@ def _run(args: argparse.Namespace) -> int:
         f"realtime_factor={s.get('realtime_factor')}"
     )
     print(f"folder: {result.folder}")
-    recorded = (s.get("frames") or {}).get("logged")
+    log = result.folder / "can.log"
+    recorded = log.is_file() and log.stat().st_size > 0
+    recorded &= not any(r.startswith("the bench cannot write") for r in s["reasons"])
     if not args.no_report and recorded and not s.get("interrupted"):  # else: nothing to show,
         # or the user wants out
         from bench.report.run_report import write_report_safely

@@ -389,8 +389,10 @@ class BenchRun:
                 self.loop.stop()
         except KeyboardInterrupt:
             self.interrupted = True
-        except Exception as err:  # the bus may be what failed
-            LOG.warning("stopping the run: %s", err)
+        except Exception as err:  # the bus (or the disk) may be what failed: said once already
+            LOG.log(
+                logging.DEBUG if self.problems else logging.WARNING, "stopping the run: %s", err
+            )
         finally:
             nodes_mod.wait_all(self.nodes, 2.0)
             self.exit_codes = {n.name: n.poll() for n in self.nodes}

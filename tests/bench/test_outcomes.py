@@ -201,10 +201,12 @@ def test_a_silent_peer_at_start_up_is_an_error_naming_it(tmp_path: Path) -> None
     proc = support.bench(
         "run",
         "exp1",
+        "--bus",
+        f"zenoh:silent_{uuid.uuid4().hex[:8]}",
         "--controller",
         "external",
         "--startup-timeout-s",
-        "2",
+        "30",
         "--out",
         str(tmp_path / "run"),
         "--quiet",
@@ -214,7 +216,7 @@ def test_a_silent_peer_at_start_up_is_an_error_naming_it(tmp_path: Path) -> None
     assert proc.returncode == 3, proc.stdout + proc.stderr
     reasons = summary(tmp_path / "run")["reasons"]
     assert reasons == [
-        "start-up: still missing a heartbeat of the controller after 2 s (--startup-timeout-s)"
+        "start-up: still missing a heartbeat of the controller after 30 s (--startup-timeout-s)"
     ]
 
 
@@ -272,3 +274,155 @@ def test_an_external_rig_away_from_the_start_position_is_refused_before_step_0(
     assert log_reads(tmp_path / "run") > 0
     commands = [f["SyncCommand"] for f in decoded(tmp_path / "run", "BenchSync")]
     assert commands and set(commands) == {"Stop"}  # step 0 never went out
+
+
+def _wait_for(path: Path, proc: subprocess.Popen[str]) -> None:
+    """Until ``path`` exists (liveness bound only; the process must not have ended)."""
+    deadline = time.monotonic() + 120
+    while not path.exists():
+        assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
+        time.sleep(0.01)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("moment", ["folder made", "inputs written", "under way"])
+def test_a_stop_signal_at_any_moment_is_an_error_outcome(
+    tmp_path: Path, sig: signal.Signals, moment: str
+) -> None:
+    """Started as a script's background job (SIGINT ignored), stopped at three moments: the run
+    folder just made, its inputs written (before any node), the step loop under way."""
+    out = tmp_path / "run"
+    bench = support.popen_bench(
+        "run", "exp1", "--bus", f"zenoh:sig_{uuid.uuid4().hex[:8]}", "--out", str(out),
+        "--quiet", "--no-rrd", sigint_ignored=True,
+    )  # fmt: skip
+    try:
+        if moment == "under way":
+            wait_under_way(bench, out, size=5_000)
+        else:
+            _wait_for(out / (".lock" if moment == "folder made" else "rig.toml"), bench)
+        bench.send_signal(sig)
+        _, stderr = bench.communicate(timeout=120)
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+            bench.communicate()
+    assert bench.returncode == 3 and "Traceback" not in stderr, stderr
+    s = summary(out)
+    assert s["outcome"] == "error" and any(sig.name in r for r in s["reasons"]), s["reasons"]
+
+
+@pytest.mark.slow
+def test_a_live_run_holds_its_folder_and_a_killed_one_shows_as_died(
+    forks: CommandForks, tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    bench, children = support.realtime_run_under_way(out)
+    try:
+        before = (out / "scenario.toml").read_text()
+        refused = forks.bench("run", "sim3", "--out", str(out), "--overwrite", "--no-rrd")
+        assert refused.returncode == 2, refused.stderr
+        lines = [line for line in refused.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and "a run is still running in it" in lines[0], lines
+        assert f"pid {bench.pid}" in lines[0]
+        assert (out / "scenario.toml").read_text() == before  # nothing of it was touched
+        listed = forks.bench("runs", str(tmp_path))
+        assert " running " in listed.stdout, listed.stdout
+        bench.kill()  # SIGKILL: no clean-up of any kind
+        bench.communicate()
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+            bench.communicate()
+        psutil.wait_procs(children, timeout=30)
+    assert summary(out)["outcome"] == "running"  # what the dead run left
+    listed = forks.bench("runs", str(tmp_path))
+    assert " died " in listed.stdout and " running " not in listed.stdout, listed.stdout
+    assert log_reads(out) > 100
+    verify = subprocess.run(  # the recording has no footer (never closed), its data loads
+        ["rerun", "rrd", "verify", "--check-footers", "false", str(out / "run.rrd")],
+        capture_output=True, text=True, env=support.env(), timeout=120, check=False,
+    )  # fmt: skip
+    assert verify.returncode == 0, verify.stderr
+    again = forks.bench("run", "exp1", "--out", str(out), "--overwrite", "--no-rrd", "--quiet")
+    assert again.returncode == 0, again.stderr  # a dead run does not hold its folder
+
+
+def _tmpfs(path: Path, size: str) -> None:
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a small tmpfs needs root")
+    path.mkdir()
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+        capture_output=True,
+        text=True,
+    )
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+
+
+def _fill(disk: Path, leave_kib: int) -> None:
+    """Fill ``disk`` up to ``leave_kib`` KiB free."""
+    free = shutil.disk_usage(disk).free - leave_kib * 1024
+    with open(disk / "filler", "wb") as f:
+        while free > 0:
+            try:
+                free -= f.write(b"\0" * min(free, 1 << 20))
+                f.flush()
+            except OSError:
+                break
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("leave_kib", [0, 64])
+def test_a_disk_full_before_the_start_is_an_error_without_a_traceback(
+    tmp_path: Path, leave_kib: int
+) -> None:
+    """Full to the last block: nothing can be written, the one line says why; 64 KiB left: the
+    summary says so too."""
+    disk = tmp_path / "disk"
+    _tmpfs(disk, "1m")
+    try:
+        _fill(disk, leave_kib)
+        proc = support.bench("run", "exp1", "--out", str(disk / "run"), "--quiet", "--no-rrd")
+        assert proc.returncode == 3, proc.stdout + proc.stderr
+        assert "Traceback" not in proc.stderr
+        bench_lines = [line for line in proc.stderr.splitlines() if line.startswith("bench")]
+        assert bench_lines == [
+            "bench: error: the bench cannot write the run: [Errno 28] No space left on device"
+        ], proc.stderr
+        if leave_kib:
+            s = summary(disk / "run")
+            assert s["outcome"] == "error" and len(s["reasons"]) == 1, s
+            assert "No space left on device" in s["reasons"][0]
+        else:  # no half-written summary that says nothing
+            assert not (disk / "run" / "summary.json").exists()
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)
+
+
+@pytest.mark.slow
+def test_a_second_bench_on_a_shared_endpoint_is_refused_and_the_first_goes_on(
+    tmp_path: Path,
+) -> None:
+    port = mesh_mod.free_loopback_endpoint().rsplit(":", 1)[1]
+    bus = f"zenoh:shared_{uuid.uuid4().hex[:8]}?connect=tcp/127.0.0.1:{port}"
+    first = support.popen_bench(  # realtime: a minute on the bus, whatever the machine's load
+        "run", "exp1", "--bus", bus, "--controller", "lugre-tuned", "--mode", "realtime",
+        "--out", str(tmp_path / "first"), "--quiet", "--no-rrd",
+    )  # fmt: skip
+    try:
+        wait_under_way(first, tmp_path / "first", size=5_000)
+        second = support.bench(
+            "run", "exp1", "--bus", bus, "--out", str(tmp_path / "second"), "--quiet", "--no-rrd"
+        )
+        stdout, stderr = first.communicate(timeout=300)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.communicate()
+    assert second.returncode == 3, second.stdout + second.stderr
+    assert "another bench is running on the bus" in second.stderr
+    assert first.returncode == 0, stdout + stderr
+    assert summary(tmp_path / "first")["outcome"] == "pass"  # not ended by the second's Stop
