@@ -80,8 +80,8 @@ def write_rig_file(scenario: Scenario, folder: Path) -> Path:
 
 
 def check_fits_rig(scenario: Scenario, rig_doc: dict[str, Any], rig_name: str) -> None:
-    """The scenario asks what the rig can do: its start and the reference's start inside the
-    stroke, every soil load inside the load cylinders' range (a value beyond it would end as the
+    """The scenario asks what the rig can do: the reference's start inside the stroke, every
+    soil load inside the load cylinders' range (a value beyond it would end as the
     DUT's fail: an encoder at the end stop, a load the rig cannot make). Keys the rig file lacks
     are left to the emulator's own check.
 
@@ -97,8 +97,7 @@ def check_fits_rig(scenario: Scenario, rig_doc: dict[str, Any], rig_name: str) -
     except (KeyError, TypeError, ValueError):
         lo_mm = hi_mm = None
     if lo_mm is not None and hi_mm is not None:
-        positions = [
-            ("start.position_mm", scenario.start_position_mm),
+        positions = [  # start.position_mm: the emulator's own --start-position-mm check
             ("trajectory.start_mm", scenario.trajectory_start_mm),
         ] + [
             (f"load[{i}].from_mm", change.from_mm)
