@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from protocol.argparsing import SEED, OneLineParser, bounded_int, finite_float
@@ -106,6 +108,13 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     from bench.run.options import add_realtime_arguments
 
     add_realtime_arguments(p)
+    p.add_argument(
+        "--max-steps",
+        type=bounded_int(1, 2**32),
+        default=None,
+        metavar="N",
+        help="refuse a scenario of more than N steps (default 1080000: a day at 80 ms)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument(
         "--no-report",
@@ -116,6 +125,21 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_run(args: argparse.Namespace) -> int:
+    """``bench run``; SIGINT or SIGTERM before the run takes the signals over is still an
+    outcome: ``error`` in ``--out``'s summary.json (when given and free), exit 3."""
+    try:
+        return _run(args)
+    except KeyboardInterrupt as stop:
+        from bench.record.folder import write_interrupted
+
+        reason = f"interrupted by the user ({str(stop) or 'SIGINT'}) before the run started"
+        if args.out is not None:
+            write_interrupted(args.out, reason, scenario=args.scenario, controller=args.controller)
+        print(f"bench: error: {reason}", file=sys.stderr)
+        return EXIT_ERROR
+
+
+def _run(args: argparse.Namespace) -> int:
     from bench.run.runner import RunOptions, run_scenario
     from bench.scenario.fault_tables import load_faults_file
     from bench.scenario.load import load_scenario, with_faults
@@ -141,6 +165,7 @@ def _do_run(args: argparse.Namespace) -> int:
         progress=not args.quiet and sys.stderr.isatty(),
         rt=args.rt,
         cpus=args.cpus,
+        **({} if args.max_steps is None else {"max_steps": args.max_steps}),
     )
     print(
         f"bench: running {scenario.name} with {options.controller} on {options.bus} "
@@ -163,7 +188,11 @@ def _do_run(args: argparse.Namespace) -> int:
         f"realtime_factor={s.get('realtime_factor')}"
     )
     print(f"folder: {result.folder}")
-    if not args.no_report:
+    log = result.folder / "can.log"
+    recorded = log.is_file() and log.stat().st_size > 0
+    recorded &= not any(r.startswith("the bench cannot write") for r in s["reasons"])
+    if not args.no_report and recorded and not s.get("interrupted"):  # else: nothing to show,
+        # or the user wants out
         from bench.report.run_report import write_report_safely
 
         write_report_safely(result.folder)
@@ -172,8 +201,11 @@ def _do_run(args: argparse.Namespace) -> int:
 
 def _check_run_args(args: argparse.Namespace) -> None:
     """What argparse cannot see: the run folder and a real interface must be usable."""
+    from bench.record.folder import check_path
     from protocol import bus as bus_mod
 
+    if args.out is not None:
+        check_path(args.out)
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         raise ConfigError(f"--out {args.out}: is a file; give a folder (new, or empty)")
     if args.out is not None and not args.out.exists():
@@ -386,7 +418,33 @@ def build_parser() -> OneLineParser:
     return parser
 
 
+def _terminated(signum: int, _frame: object) -> None:
+    """SIGTERM outside a run (a run takes the signals over and writes its outcome)."""
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def stop_signals_interrupt() -> None:
+    """From the first line: SIGINT raises KeyboardInterrupt even when the parent ignored it (a
+    script's background job), SIGTERM too (named); a run takes both over while it runs."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, _terminated)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The ``bench`` command; SIGINT or SIGTERM outside a run is one line and exit 3."""
+    words = sys.argv[1:] if argv is None else argv
+    if "campaign" not in words and not NODE_COMMANDS.keys() & set(words):
+        stop_signals_interrupt()  # a campaign and the nodes handle their own signals
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as stop:
+        name = str(stop) or "SIGINT"
+        print(f"bench: error: interrupted ({name}) outside a run", file=sys.stderr)
+        return EXIT_ERROR
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse(argv if argv is not None else sys.argv[1:])

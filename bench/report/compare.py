@@ -18,7 +18,6 @@ Exit code 0 when no metric got worse beyond the tolerance, 1 otherwise, 2 on bad
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -27,7 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from bench.record.export import Frame, frames
-from bench.report.measures import info
+from bench.record.summary import check_summary, read_summary
+from bench.report.measures import METRICS, info
 from protocol.errors import ConfigError
 
 SENDERS = ("Bench", "Rig", "Controller")
@@ -68,6 +68,12 @@ def parse_tolerance(values: Sequence[str] | None) -> Tolerance:
             raise ConfigError(
                 f"--tolerance {text!r}: expected a number >= 0 (relative, e.g. "
                 "0.05) or NAME=VALUE (absolute, e.g. final_error_mm=0.002)"
+            )
+        judged = sorted(k for k, m in METRICS.items() if m.better != "either")
+        if sep and name not in judged:
+            raise ConfigError(
+                f"--tolerance {text!r}: {name!r} is not a metric compare judges; valid: "
+                f"{', '.join(judged)}"
             )
         if sep:
             absolute[name] = value
@@ -176,15 +182,11 @@ def first_divergences(run_a: Path, run_b: Path) -> list[Divergence]:
 
 
 def _summary(run: Path) -> dict[str, Any]:
+    """A run's summary, of the shape compare relies on (a malformed one is bad input, exit 2)."""
     path = Path(run) / "summary.json"
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise ConfigError(f"{run}: not a run folder (no summary.json)") from err
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ConfigError(f"{path}: cannot read: {err}") from err
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a JSON object")
+    data = check_summary(read_summary(path), path)
+    if "metrics" not in data:
+        raise ConfigError(f"{path}: has no metrics table; not a run's summary")
     return data
 
 

@@ -170,7 +170,7 @@ def final_summary(run: BenchRun, wall_s: float) -> dict[str, Any]:
             "interrupted": run.interrupted,
         }
     )
-    summary = with_outcome(summary, outcome, reasons)
+    summary = with_outcome(summary, outcome, list(dict.fromkeys(reasons)))  # each reason once
     if run.recorder is not None:
         if run.recorder.rerun is not None:  # the viewer's verdict panel
             with contextlib.suppress(Exception):
@@ -178,6 +178,8 @@ def final_summary(run: BenchRun, wall_s: float) -> dict[str, Any]:
         with contextlib.suppress(Exception):
             run.recorder.close()
         folder_mod.trim_partial_line(run.folder / "can.log")
-    summary["files"] = sorted(p.name for p in run.folder.iterdir() if p.suffix != ".tmp")
+    summary["files"] = sorted(
+        p.name for p in run.folder.iterdir() if p.suffix != ".tmp" and p.name != folder_mod.LOCK
+    )
     LOG.info("files written in %s: %s", run.folder, ", ".join(summary["files"]))
     return summary
