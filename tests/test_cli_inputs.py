@@ -432,7 +432,9 @@ def test_compare_refuses_a_tolerance_of_no_metric(forks: CommandForks, a_run: Pa
     proc = forks.run("bench", "compare", str(a_run), str(a_run), "--tolerance", "nosuch=1")
     line = _one_line(proc)
     assert "'nosuch' is not a metric compare judges; valid:" in line and "final_error_mm" in line
-    ok = forks.run("bench", "compare", str(a_run), str(a_run), "--tolerance", "final_error_mm=1")
+    ok = forks.run(
+        "bench", "compare", str(a_run), str(a_run), "--tolerance", "final_error_mm=1", "--no-report"
+    )
     assert ok.returncode == 0
 
 
