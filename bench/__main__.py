@@ -12,7 +12,7 @@ if {"run", "report", "compare", "export", "runs"} & set(sys.argv[1:2]):
     signal.signal(signal.SIGINT, signal.default_int_handler)  # even if the parent ignored it
     signal.signal(signal.SIGTERM, _terminated)  # bench.cli.main names it in the outcome
 try:
-    from bench.cli import main
+    from bench.cli import entry
 except KeyboardInterrupt as stop:  # while the command starts: one line, no traceback
     reason = f"interrupted by the user ({str(stop) or 'SIGINT'}) before the run started"
     args = sys.argv[1:]
@@ -26,4 +26,4 @@ except KeyboardInterrupt as stop:  # while the command starts: one line, no trac
     print(f"bench: error: {reason}", file=sys.stderr)
     sys.exit(3)
 
-sys.exit(main())
+sys.exit(entry())

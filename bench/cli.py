@@ -444,6 +444,20 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_ERROR
 
 
+def entry() -> int:
+    """The ``bench`` process: :func:`main`, then, once rerun was used, the process ends at once.
+    Every recording is finished by then (:meth:`bench.record.viz.RerunRecording.close`), but
+    rerun's own shutdown at the interpreter's exit waits for good on a file sink that failed
+    (a full disk), after the outcome and the summary were written."""
+    code = main()
+    if "rerun" in sys.modules:
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
 def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
@@ -469,4 +483,4 @@ def _main(argv: list[str] | None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

@@ -32,6 +32,12 @@ if TYPE_CHECKING:
     from rerun.encodings import EntityPathLike
 
 APPLICATION_ID = "shield_hil_bench"
+#: how long a flush of the recording may take before the file counts as unwritable (a full disk:
+#: rerun's file sink then waits for good, also in its own shutdown at the interpreter's exit)
+FLUSH_TIMEOUT_S = 30.0
+#: set once a recording could not be flushed: the process must not wait for rerun at its exit
+#: (:func:`bench.cli.entry` ends it at once, after its outcome is written)
+SINK_STUCK = threading.Event()
 STEP_TIMELINE = "step"
 TIME_TIMELINE = "time"
 
@@ -385,7 +391,12 @@ class RerunRecording:
     def _opened(self) -> tuple[Any, Any]:
         """(rerun, the recording stream), once the opening thread is done."""
         if self._stream is None:
-            self._opener.join()
+            self._opener.join(FLUSH_TIMEOUT_S)
+            if self._opener.is_alive():  # rerun's file sink waits for good (a full disk)
+                SINK_STUCK.set()
+                raise OSError(
+                    f"the rerun recording {self.path} did not open within {FLUSH_TIMEOUT_S:g} s"
+                )
             if self._open_error is not None:
                 raise self._open_error
             assert self._stream is not None
@@ -501,7 +512,17 @@ class RerunRecording:
             steps.clear()
             times.clear()
             values.clear()
-        self._rec.flush()
+        self._flush_sink()
+
+    def _flush_sink(self) -> None:
+        """Everything sent written to the file, or :class:`OSError` (within the time limit)."""
+        if SINK_STUCK.is_set():
+            raise OSError(f"the rerun recording {self.path} cannot be written")
+        try:
+            self._rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except RuntimeError as err:  # rerun's "Flush timed out": its file sink failed
+            SINK_STUCK.set()
+            raise OSError(f"the rerun recording {self.path} cannot be written: {err}") from err
 
     def close(self) -> None:
         """Send what is buffered (after :meth:`log_summary`: the blueprint again, with only
@@ -512,4 +533,5 @@ class RerunRecording:
         self.flush()
         if self._summarised:  # the run's end: the layout without the views that got no data
             self._rec.send_blueprint(generate_blueprint(self.present))
+            self._flush_sink()
         self._rec.disconnect()

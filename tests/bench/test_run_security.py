@@ -256,7 +256,13 @@ def test_a_wildcard_key_is_nobodys_and_makes_the_run_an_error(tmp_path: Path, mo
     )
     try:
         assert attacker.stdout is not None and attacker.stdin is not None
-        assert attacker.stdout.readline().split() == ["JOINED"], attacker.communicate()
+        joined = attacker.stdout.readline().split()
+        if joined != ["JOINED"]:
+            bench.kill()
+            pytest.fail(
+                f"the attacker never joined: {attacker.communicate()}; "
+                f"the bench: {bench.communicate()}"
+            )
         attacker.stdin.write("GO\n")
         attacker.stdin.flush()
         assert attacker.stdout.readline().startswith("SENT"), attacker.communicate()
