@@ -16,13 +16,19 @@ TEST_SENTENCE = "Set up and run the tests"
 ZENOH_HIL = "CI=1 python3 -m pytest tests/hil --hil-bus zenoh"
 
 
+def block_after(readme: str, sentence: str) -> str:
+    """The first fenced block after ``sentence`` in README."""
+    at = readme.find(sentence)
+    assert at >= 0, f"README has no {sentence!r} sentence"
+    block = re.search(r"```(?:bash|sh)?\n(.*?)```", readme[at:], re.S)
+    assert block, f"no fenced block after {sentence!r}"
+    return block.group(1)
+
+
 def readme_test_command(readme: str) -> str:
     """The one command in the fenced block after README's "Set up and run the tests" sentence."""
-    at = readme.find(TEST_SENTENCE)
-    assert at >= 0, f"README has no {TEST_SENTENCE!r} sentence"
-    block = re.search(r"```(?:bash|sh)?\n(.*?)```", readme[at:], re.S)
-    assert block, "no fenced block after the test sentence"
-    lines = [line for line in block.group(1).splitlines() if line.strip()]
+    text = block_after(readme, TEST_SENTENCE)
+    lines = [line for line in text.splitlines() if line.strip()]
     assert len(lines) == 1, f"the test block should hold one command, it holds {lines}"
     return lines[0].strip()
 
@@ -69,21 +75,14 @@ MAIN_SENTENCE = "Set up on a fresh machine and run the main job"
 
 def readme_main_command(readme: str) -> str:
     """The bench command of the main job (after its ``pip install ... &&``)."""
-    at = readme.find(MAIN_SENTENCE)
-    assert at >= 0, f"README has no {MAIN_SENTENCE!r} sentence"
-    block = re.search(r"```(?:bash|sh)?\n(.*?)```", readme[at:], re.S)
-    assert block, "no fenced block after the main-job sentence"
-    return block.group(1).strip().split("&&")[-1].strip()
+    return block_after(readme, MAIN_SENTENCE).strip().split("&&")[-1].strip()
 
 
 def using_it_runs(readme: str) -> list[tuple[str, int]]:
     """``(command, exit code)`` of each ``bench run`` line of "Using it" that states its exit code
     and runs in one process (the virtual bus, lockstep)."""
-    section = readme[readme.index("## Using it") :]
-    block = re.search(r"```(?:bash|sh)?\n(.*?)```", section, re.S)
-    assert block
     out = []
-    for line in block.group(1).splitlines():
+    for line in block_after(readme, "## Using it").splitlines():
         command, _, comment = line.partition("#")
         said = re.search(r"exit (\d)", comment)
         if command.startswith("bench run") and said and "--bus" not in command:

@@ -84,6 +84,19 @@ def _bench(channel: str, out: Path) -> subprocess.Popen[str]:
     )
 
 
+def _attacker(script: str, channel: str, count: int) -> subprocess.Popen[str]:
+    """An attacker process of this user on ``channel``: it reports JOINED, waits for a line on
+    stdin, sends ``count`` rounds of forged frames and reports SENT."""
+    return subprocess.Popen(
+        [sys.executable, "-c", script, channel, str(count)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
+
+
 def _rig_stream(folder: Path) -> dict[str, list[bytes]]:
     ids = {DB.frame_id(name): name for name in RIG_FRAMES}
     out: dict[str, list[bytes]] = {name: [] for name in RIG_FRAMES}
@@ -117,14 +130,7 @@ def test_a_same_user_process_cannot_change_the_plant_and_is_named(tmp_path: Path
     assert clean.summary["security"]["alone_on_bus"] == ALONE_LISTENED  # in-process: it listened
 
     channel = f"attacked_{uuid.uuid4().hex[:8]}"
-    attacker = subprocess.Popen(
-        [sys.executable, "-c", ATTACKER, channel, "20000"],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=ENV,
-    )
+    attacker = _attacker(ATTACKER, channel, 20000)
     bench = _bench(channel, tmp_path / "attacked")
     try:
         assert attacker.stdout is not None and attacker.stdin is not None
@@ -198,6 +204,7 @@ from protocol.interfaces.zenoh import mesh as mesh_mod
 from protocol.interfaces.zenoh.config import Auth, build_config
 from protocol.interfaces.zenoh.wire import encode_frame
 channel, count = sys.argv[1], int(sys.argv[2])
+print("WAITING", flush=True)  # imported: the run may start (it may be over before an import)
 deadline = time.monotonic() + 120
 while (found := mesh_mod.load(channel)) is None:
     assert time.monotonic() < deadline, "no run appeared"
@@ -240,14 +247,9 @@ def test_a_wildcard_key_is_nobodys_and_makes_the_run_an_error(tmp_path: Path, mo
     exp1 = load_scenario("exp1")
     short = dataclasses.replace(exp1, duration_s=10.0, speeds=exp1.speeds[:1])
     scenario.write_text(short.to_toml())
-    attacker = subprocess.Popen(
-        [sys.executable, "-c", RAW_ATTACKER, channel, "400"],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=ENV,
-    )
+    attacker = _attacker(RAW_ATTACKER, channel, 400)
+    assert attacker.stdout is not None
+    assert attacker.stdout.readline().split() == ["WAITING"], attacker.communicate()
     cmd = [sys.executable, "-m", "bench", "run", str(scenario), "--bus", f"zenoh:{channel}"]
     cmd += ["--out", str(tmp_path / "run"), "--controller", "lugre-tuned", "--no-rrd"]
     cmd += ["--no-report", "--mode", mode]
