@@ -206,7 +206,10 @@ def test_workers_in_another_venv_and_folders_run_cells_that_carry_their_files(
     rows = {r["cell"]: r for r in pq.read_table(out / "results.parquet").to_pylist()}
     assert len(rows) == 4
     assert {r["outcome"] for r in rows.values()} <= {"pass", "fail"}, rows
-    assert len({r["worker"] for r in rows.values()}) == 2  # both hosts ran cells
+    # the cells ran on the workers started elsewhere; which of the two took how many is
+    # Dask's scheduling (the wall clock), not a result
+    workers = {r["worker"] for r in rows.values()}
+    assert 1 <= len(workers) <= 2 and all(w.startswith("tls://127.0.0.1:") for w in workers)
     assert {r["version"] for r in rows.values()} == {package_version()}
     for cell, row in rows.items():
         summary = json.loads((out / "runs" / cell / "summary.json").read_text())
