@@ -208,8 +208,8 @@ def test_workers_in_another_venv_and_folders_run_cells_that_carry_their_files(
     assert {r["outcome"] for r in rows.values()} <= {"pass", "fail"}, rows
     # the cells ran on the workers started elsewhere; which of the two took how many is
     # Dask's scheduling (the wall clock), not a result
-    workers = {r["worker"] for r in rows.values()}
-    assert 1 <= len(workers) <= 2 and all(w.startswith("tls://127.0.0.1:") for w in workers)
+    ran_on = {r["worker"] for r in rows.values()}
+    assert 1 <= len(ran_on) <= 2 and all(w.startswith("tls://127.0.0.1:") for w in ran_on)
     assert {r["version"] for r in rows.values()} == {package_version()}
     for cell, row in rows.items():
         summary = json.loads((out / "runs" / cell / "summary.json").read_text())
