@@ -1,6 +1,6 @@
 """Soak test (not in CI): a long realtime run over zenoh; lost frames, worst timing, memory growth.
 
-    python benchmarks/soak.py [--minutes 10] [--out DIR] [--sample-s 10]
+    python benchmarks/soak.py [--minutes 10] [--out DIR] [--sample-s 10] [--rt] [--busy N]
 
 Method: a scenario is built from exp1 with ``duration_s = 60 * minutes`` and, after exp1's first
 30 s at 1 mm/s, a repeating speed profile of 30 s at 0.5 mm/s then 30 s at 0.1 mm/s (a
@@ -13,7 +13,11 @@ children (rig emulator, controller) every ``--sample-s`` seconds. Reported: fram
 bench's receiver, the nodes' heartbeats, per-step messages received vs steps run, missed steps),
 the worst command latency and sync jitter, RSS at start / after warm-up / at end, and a verdict
 on memory growth: < 10 % from the end of warm-up (``min(60 s, duration / 4)``) to the end. The
-baseline is the same processes' memory at warm-up, measured in this run.
+baseline is the same processes' memory at warm-up, measured in this run. ``--rt`` runs the bench
+under its realtime profile (docs/hil.md, "Running against the real rig"); ``--busy N`` loads the
+machine with N busy-loop processes (default policy, bounded by RLIMIT_CPU, ended by their pid)
+for the whole run, as the realtime benchmark does. The run's missed deadlines and the policy in
+force come from its ``summary.json``.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import argparse
 import dataclasses
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -41,6 +46,12 @@ CYCLE = ((30.0, 0.5), (30.0, 0.1))  # (seconds, mm/s), repeated after exp1's fir
 STROKE_MARGIN_MM = 25.0
 TARGET_GROWTH_PCT = 10.0
 PER_STEP = ("RigFeedback", "RigPressures", "ThrustCmd", "BenchSync", "LoadCmd")
+BUSY = "while True: pass"
+
+
+def _busy_limits(cpu_s: int) -> None:
+    resource.setrlimit(resource.RLIMIT_CPU, (cpu_s, cpu_s))  # a loop left behind dies by itself
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # never real-time
 
 
 def soak_scenario(minutes: float) -> Scenario:
@@ -79,9 +90,9 @@ def _role(proc: psutil.Process, bench_pid: int) -> str:
         cmd = " ".join(proc.cmdline())
     except psutil.Error:
         return "?"
-    if "rig_emulator" in cmd:
+    if "rig_emulator" in cmd:  # python -m bench.run.child BENCH_PID rig_emulator ...
         return "rig"
-    if "-m controller" in cmd:
+    if " controller" in cmd:
         return "controller"
     return f"pid{proc.pid}"
 
@@ -104,7 +115,9 @@ def sample(bench: psutil.Process) -> dict[str, float]:
 Samples = list[tuple[float, dict[str, float]]]
 
 
-def run(minutes: float, out: Path, sample_s: float) -> tuple[dict[str, Any], Samples]:
+def run(
+    minutes: float, out: Path, sample_s: float, *, rt: bool = False, busy: int = 0
+) -> tuple[dict[str, Any], Samples]:
     scenario = soak_scenario(minutes)
     out.mkdir(parents=True, exist_ok=True)
     toml = out / f"{scenario.name}.toml"
@@ -124,14 +137,35 @@ def run(minutes: float, out: Path, sample_s: float) -> tuple[dict[str, Any], Sam
         "--out",
         str(run_dir),
         "--quiet",
+        "--no-report",  # the soak measures the run; the report is a separate job
+        *(["--rt"] if rt else []),
     ]
     print(
         f"soak: {scenario.description}; {scenario.steps + 1} steps, realtime over zenoh:{channel}"
+        f"{', --rt' if rt else ''}; {busy} busy-loop processes"
     )
     print(f"  {' '.join(argv[1:])}", flush=True)
     env = {**os.environ, "CI": "1"}
-    samples: Samples = []
+    cpu_s = int(60 * minutes) + 120
+    loops = [
+        subprocess.Popen([sys.executable, "-c", BUSY], preexec_fn=lambda: _busy_limits(cpu_s))
+        for _ in range(busy)
+    ]
     t_start = time.monotonic()
+    try:
+        summary, samples = _watch(argv, env, out, t_start, sample_s)
+    finally:
+        for loop in loops:  # ours, by pid
+            loop.kill()
+            loop.wait()
+    return summary, samples
+
+
+def _watch(
+    argv: list[str], env: dict[str, str], out: Path, t_start: float, sample_s: float
+) -> tuple[dict[str, Any], Samples]:
+    samples: Samples = []
+    run_dir = out / "run"
     with open(out / "bench.out", "wb") as log:
         proc = subprocess.Popen(
             argv,
@@ -187,7 +221,13 @@ def report(summary: dict[str, Any], samples: Samples, duration_s: float) -> bool
         f"  safe-stop {safety['safe_stop']} {safety['reason'] or ''}; final position "
         f"{summary['metrics'].get('final_position_mm', 'n/a')}"
     )
-    lat, jit = summary["timing"]["command_latency_ms"], summary["timing"]["sync_jitter_ms"]
+    timing = summary["timing"]
+    lat, jit = timing["command_latency_ms"], timing["sync_jitter_ms"]
+    policy = (timing.get("policy") or {}).get("bench") or {}
+    print(
+        f"  scheduling (bench): {policy.get('policy', 'n/a')} {policy.get('priority', '')}; "
+        f"missed deadlines {timing.get('missed_deadlines')}"
+    )
     print(
         f"  command latency ms: p50 {lat['p50']}, p99 {lat['p99']}, max {lat['max']} (n {lat['n']})"
     )
@@ -220,12 +260,14 @@ def report(summary: dict[str, Any], samples: Samples, duration_s: float) -> bool
             f"  {role:11s} {start:8.1f} {warm:8.1f} {end:8.1f} "
             f"{max(v for _, v in series):8.1f} {growth:+7.1f}%  {'MET' if good else 'NOT MET'}"
         )
+    missed = timing.get("missed_deadlines") or 0
     lost = rx["frames_lost"] + fr["missed_steps"] + sum(max(0, d) for d in short.values())
     print(
         f"soak verdict: memory {'MET' if ok else 'NOT MET'}; "
-        f"{'no' if lost == 0 else lost} frames lost / steps missed"
+        f"{'no' if lost == 0 else lost} frames lost / steps missed; "
+        f"{'no' if missed == 0 else missed} missed deadlines; verdict {summary['verdict']}"
     )
-    return ok and lost == 0
+    return ok and lost == 0 and missed == 0 and summary["verdict"] == "pass"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -233,14 +275,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--minutes", type=float, default=10.0, help="run length (default 10)")
     parser.add_argument("--sample-s", type=float, default=10.0, help="RSS sampling period")
     parser.add_argument("--out", type=Path, help="folder to keep (default: a temporary one)")
+    parser.add_argument("--rt", action="store_true", help="run the bench with --rt")
+    parser.add_argument("--busy", type=int, default=0, help="busy-loop processes (default 0)")
     args = parser.parse_args(argv)
     if args.minutes <= 0.5:
         parser.error("--minutes must be > 0.5 (exp1's first 30 s are at 1 mm/s)")
     if args.out is not None:
-        summary, samples = run(args.minutes, args.out, args.sample_s)
+        summary, samples = run(args.minutes, args.out, args.sample_s, rt=args.rt, busy=args.busy)
         return 0 if report(summary, samples, 60.0 * args.minutes) else 1
     with tempfile.TemporaryDirectory(prefix="soak_") as tmp:
-        summary, samples = run(args.minutes, Path(tmp), args.sample_s)
+        summary, samples = run(args.minutes, Path(tmp), args.sample_s, rt=args.rt, busy=args.busy)
         return 0 if report(summary, samples, 60.0 * args.minutes) else 1
 
 
