@@ -37,6 +37,7 @@ apart, every frame would pay one more call.
 
 from __future__ import annotations
 
+import functools
 import queue
 import threading
 import time
@@ -50,6 +51,7 @@ from typing import Any
 import can
 import numpy as np
 
+from bench.record.columns import StepColumn
 from bench.record.viz import RerunRecording, derived, entity
 from protocol import codec
 from protocol.dbc import nearest_step
@@ -286,6 +288,7 @@ class Recorder:
         rrd: bool = True,
         db: codec.ProtocolDatabase | None = None,
         simulated_time: bool = False,
+        steps: int = 0,
     ) -> None:
         self.folder = Path(folder)
         self.db = db or codec.load()
@@ -304,7 +307,8 @@ class Recorder:
             else None
         )
         self.receiver = codec.Receiver(self.db, max_counter_jump=codec.COUNTER_MODULO - 2)
-        self.series: dict[str, dict[int, float]] = defaultdict(dict)
+        #: "Message.Signal" or "derived.name" -> its values by step, sized for ``steps``
+        self.series: dict[str, StepColumn] = defaultdict(functools.partial(StepColumn, steps))
         self.last: dict[str, float] = {}  # last value of the heartbeats' counters
         self._sender_step: dict[str, int] = {}
         self.current_step = 0
@@ -457,11 +461,8 @@ class Recorder:
 
     def array(self, key: str, steps: int) -> np.ndarray:
         """Series ``key`` ("Message.Signal" or "derived.name") at steps 0..steps; NaN if absent."""
-        out = np.full(steps + 1, np.nan)
-        for step, value in self.series.get(key, {}).items():
-            if 0 <= step <= steps:
-                out[step] = value
-        return out
+        column = self.series.get(key)
+        return column.array(steps) if column is not None else np.full(steps + 1, np.nan)
 
     def close(self) -> None:
         self.can_log.close()

@@ -23,6 +23,7 @@ from typing import Any
 
 import can
 
+from bench.record.columns import StepColumn, StepRecords
 from protocol import codec
 
 NEVER = math.inf
@@ -44,33 +45,46 @@ _SATURATION = {"None": 0, "Lower": 1, "Upper": 2}  # ControllerDiag.ThrustSatura
 
 @dataclass
 class StepData:
-    """Per step, what the bench measured (dicts keyed by step: a lost frame leaves a hole)."""
+    """Per step, what the bench measured (columns keyed by step: a lost frame leaves a hole;
+    :mod:`bench.record.columns` keeps them in arrays sized for the run's ``steps``)."""
 
-    position_mm: dict[int, float] = field(default_factory=dict)
-    thrust_active: dict[int, int] = field(default_factory=dict)
-    end_stop: dict[int, bool] = field(default_factory=dict)
-    command: dict[int, tuple[int, float, int]] = field(default_factory=dict)  # enable, MPa, mask
-    gauge_thrust_MPa: dict[int, float] = field(default_factory=dict)
-    load_kN: dict[int, float] = field(default_factory=dict)  # what the bench commanded
-    dut_desired_mm: dict[int, float] = field(default_factory=dict)
-    dut_saturation: dict[int, float] = field(default_factory=dict)
+    steps: int = 0
+    position_mm: StepColumn = field(init=False)
+    thrust_active: StepColumn = field(init=False)  # 0 / 1
+    end_stop: StepColumn = field(init=False)  # 0 / 1
+    command: StepRecords = field(init=False)  # (enable 0 / 1, MPa, group mask)
+    gauge_thrust_MPa: StepColumn = field(init=False)
+    load_kN: StepColumn = field(init=False)  # what the bench commanded
+    dut_desired_mm: StepColumn = field(init=False)
+    dut_saturation: StepColumn = field(init=False)
+
+    def __post_init__(self) -> None:
+        n = self.steps
+        self.position_mm = StepColumn(n)
+        self.thrust_active = StepColumn(n)
+        self.end_stop = StepColumn(n)
+        self.command = StepRecords(3, n)
+        self.gauge_thrust_MPa = StepColumn(n)
+        self.load_kN = StepColumn(n)
+        self.dut_desired_mm = StepColumn(n)
+        self.dut_saturation = StepColumn(n)
 
 
 class Evidence:
     """Consumes decoded frames; the loop asks it whether a step is over."""
 
-    def __init__(self, diag_every: int = 1) -> None:
+    def __init__(self, diag_every: int = 1, steps: int = 0) -> None:
         self.step = 0  # the step being run
         self.diag_every = diag_every  # the controller sends ControllerDiag when k % this == 0
-        self.data = StepData()
+        self.data = StepData(steps)
         self.rig_done = -1
         self.controller_done = -1
         self.rig_gone = False
         self.controller_gone = False
-        self.sync_sent: dict[int, bool] = {}  # True: back from the bus; False: proven lost
+        self.sync_sent = StepColumn(steps)  # 1: back from the bus; 0: proven lost
         self.last_feedback_step = -1
         self.last_thrust_step = -1
-        self.thrust_at: dict[int, float] = {}  # wall time a ThrustCmd arrived (latency)
+        self.thrust_at = StepColumn(steps)  # wall time a ThrustCmd arrived (latency)
         self.peers: dict[str, str] = {}  # node -> last NodeState
         self.peer_reason: dict[str, str] = {}
         self.heard_at: dict[str, float] = {}  # node -> wall time of its last frame
@@ -111,7 +125,7 @@ class Evidence:
             if fid == msg.arbitration_id and data == msg.data:
                 outbox.popleft()
                 if sync is not None:
-                    self.sync_sent.setdefault(sync, True)
+                    self.sync_sent.setdefault(sync, 1.0)
                 return
         key = (msg.arbitration_id, bytes(msg.data))
         for i, (fid, data, _) in enumerate(self._outbox):
@@ -119,10 +133,10 @@ class Evidence:
                 for _ in range(i):  # everything sent before it and not back: lost
                     _, _, lost_sync = self._outbox.popleft()
                     if lost_sync is not None:
-                        self.sync_sent.setdefault(lost_sync, False)
+                        self.sync_sent.setdefault(lost_sync, 0.0)
                 _, _, sync = self._outbox.popleft()
                 if sync is not None:
-                    self.sync_sent.setdefault(sync, True)
+                    self.sync_sent.setdefault(sync, 1.0)
                 return
         # not found: a duplicate or a corrupted copy of an own frame; proves nothing
 
@@ -156,7 +170,7 @@ class Evidence:
         d = self.data
         d.position_mm[k] = float(sig["EncoderPosition"])
         d.thrust_active[k] = int(sig["ThrustActive"])
-        d.end_stop[k] = bool(int(sig["EndStopRetracted"]) or int(sig["EndStopExtended"]))
+        d.end_stop[k] = float(bool(int(sig["EndStopRetracted"]) or int(sig["EndStopExtended"])))
         self.last_feedback_step = max(self.last_feedback_step, k)
         if sig["RigState"] == "SafeStop" and self.safe_stop_step is None:
             self.safe_stop_step = k
@@ -229,7 +243,8 @@ class Evidence:
 
     def sync_fate(self, k: int) -> bool | None:
         """True: BenchSync(k) went out; False: proven lost; None: not known yet."""
-        return self.sync_sent.get(k)
+        fate = self.sync_sent.get(k)
+        return None if fate is None else fate == 1.0
 
     def step_over(self, k: int) -> bool:
         """Lockstep: every answer to step ``k`` arrived or is proven lost (or cannot come)."""

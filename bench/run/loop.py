@@ -30,6 +30,7 @@ from typing import Any
 
 import can
 
+from bench.record.columns import StepColumn
 from bench.record.recorder import Recorder
 from bench.run import nodes as nodes_mod
 from bench.run.evidence import Evidence
@@ -54,9 +55,9 @@ class RunAbortError(Exception):
 class Clock:
     """Timing figures of the run (wall clock: reported, never deciding a lockstep result)."""
 
-    sync_sent_at: dict[int, float] = field(default_factory=dict)
-    latency_ms: dict[int, float] = field(default_factory=dict)
-    jitter_ms: dict[int, float] = field(default_factory=dict)
+    sync_sent_at: StepColumn = field(default_factory=StepColumn)
+    latency_ms: StepColumn = field(default_factory=StepColumn)
+    jitter_ms: StepColumn = field(default_factory=StepColumn)
     missed_steps: int = 0
     t0: float = 0.0
 
@@ -85,8 +86,12 @@ class BenchLoop:
         self.peer_timeout_s = peer_timeout_s
         self.on_step = on_step
         self.tx = codec.Transmitter(recorder.db)
-        self.ev = Evidence()
-        self.clock = Clock()
+        self.ev = Evidence(steps=scenario.steps)
+        self.clock = Clock(
+            sync_sent_at=StepColumn(scenario.steps),
+            latency_ms=StepColumn(scenario.steps),
+            jitter_ms=StepColumn(scenario.steps),
+        )
         self.channel = channel
         self.deaths: list[nodes_mod.Death] = []
         self.problems: list[tuple[str, str]] = []  # (outcome, reason)

@@ -9,6 +9,7 @@ from the bench's), never the outcome. Every figure is rounded to what the sensor
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -252,11 +253,11 @@ def _worst(reasons: list[tuple[str, str]]) -> tuple[str, list[str]]:
 
 
 def stuck_encoder(
-    position_mm: dict[int, float],
-    active: dict[int, int],
-    end_stop: dict[int, bool],
-    thrust_kN: dict[int, float],
-    load_kN: dict[int, float],
+    position_mm: Mapping[int, float],
+    active: Mapping[int, float],
+    end_stop: Mapping[int, float],
+    thrust_kN: Mapping[int, float],
+    load_kN: Mapping[int, float],
     stiction_kN: float,
     window: int = 12,
     margin: float = 1.2,

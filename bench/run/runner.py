@@ -317,6 +317,7 @@ class BenchRun:
             rrd=o.record_rrd,
             db=self.db,
             simulated_time=o.mode == "lockstep",
+            steps=s.steps,
         )
         if self.recorder.rerun is not None:  # the zoomed error view's bands, before any step
             self.recorder.rerun.log_tolerance_bands(

@@ -12,10 +12,12 @@ reports as its trajectory: compared, never judged), ``command_latency_ms``, ``sy
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
+from bench.record.columns import StepColumn
 from bench.run.evidence import StepData
 from bench.scenario.load import Scenario
 from bench.scenario.rigfile import RigBounds
@@ -23,7 +25,9 @@ from bench.scenario.rigfile import RigBounds
 SERIES_FILE = "series.npz"
 
 
-def _column(values: dict[int, float], n: int) -> np.ndarray:
+def _column(values: Mapping[int, float], n: int) -> np.ndarray:
+    if isinstance(values, StepColumn):
+        return values.array(n - 1)
     out = np.full(n, np.nan)
     for k, v in values.items():
         if 0 <= k < n:
@@ -36,8 +40,8 @@ def build(
     data: StepData,
     bounds: RigBounds,
     last_step: int,
-    latency_ms: dict[int, float],
-    jitter_ms: dict[int, float],
+    latency_ms: Mapping[int, float],
+    jitter_ms: Mapping[int, float],
 ) -> dict[str, np.ndarray]:
     """Every column for steps 0..``last_step``."""
     n = max(last_step, 0) + 1
@@ -47,7 +51,7 @@ def build(
     position = _column(data.position_mm, n)
     pressure = {k: p for k, (enable, p, _) in data.command.items() if enable}
     thrust = {
-        k: bounds.thrust_kN(p, mask) for k, (enable, p, mask) in data.command.items() if enable
+        k: bounds.thrust_kN(p, int(mask)) for k, (enable, p, mask) in data.command.items() if enable
     }
     saturation = {k: float(bounds.saturation(p)) for k, p in pressure.items()}
     return {
