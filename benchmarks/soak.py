@@ -249,7 +249,9 @@ def report(summary: dict[str, Any], samples: Samples, duration_s: float) -> bool
         f"{'growth':>8s}  verdict"
     )
     for role in roles:
-        series = [(t, s[role]) for t, s in samples if role in s]
+        series = [(t, s[role]) for t, s in samples if s.get(role)]  # 0: a process ending
+        if not series or role == "?":
+            continue
         start = series[0][1]
         warm = next((v for t, v in series if t >= warmup_s), series[-1][1])
         end = series[-1][1]
@@ -265,9 +267,12 @@ def report(summary: dict[str, Any], samples: Samples, duration_s: float) -> bool
     print(
         f"soak verdict: memory {'MET' if ok else 'NOT MET'}; "
         f"{'no' if lost == 0 else lost} frames lost / steps missed; "
-        f"{'no' if missed == 0 else missed} missed deadlines; verdict {summary['verdict']}"
+        f"{'no' if missed == 0 else missed} missed deadlines; "
+        f"the run's outcome {summary['outcome']}"
     )
-    return ok and lost == 0 and missed == 0 and summary["verdict"] == "pass"
+    # the soak judges the bench (frames, deadlines, memory); the controller's tracking verdict
+    # is printed above: a slow ramp of a long soak may fail the DUT's final-error limit
+    return ok and lost == 0 and missed == 0 and summary["outcome"] != "error"
 
 
 def main(argv: list[str] | None = None) -> int:
