@@ -6,7 +6,10 @@ What :func:`apply` does to the calling thread (and, in a process's main thread, 
 - ``SCHED_FIFO`` at a documented priority: the clock master above the nodes
   (:data:`BENCH_PRIORITY` > :data:`RIG_PRIORITY` > :data:`CONTROLLER_PRIORITY`). Threads started
   afterwards inherit it, so the profile is applied before any zenoh session or rerun stream is
-  opened; a thread that writes files lowers itself again (:func:`lower_this_thread`).
+  opened; a thread that writes files lowers itself again (:func:`lower_this_thread`), a writer
+  thread of the bench to nice :data:`WRITER_NICE` (see there);
+- the interpreter's switch interval (:data:`SWITCH_INTERVAL_S`): how long a step's thread waits
+  for the interpreter's lock (GIL) that a writer thread holds;
 - optional CPU affinity (``--cpus``), inherited the same way;
 - a guard: ``RLIMIT_RTTIME`` (:data:`RTTIME_SOFT_S`, :data:`RTTIME_HARD_S`), so that a real-time
   thread that computes without ever blocking is stopped by the kernel instead of starving the
@@ -54,6 +57,16 @@ ROLE_PRIORITY = {"bench": BENCH_PRIORITY, "rig": RIG_PRIORITY, "controller": CON
 #: soft limit, SIGKILL at the hard one). A step of the bench or a node is well under 10 ms.
 RTTIME_SOFT_S = 1.0
 RTTIME_HARD_S = 2.0
+#: A writer thread of a real-time process (the recorder's CAN log and rerun stream) runs
+#: SCHED_OTHER, so it never runs ahead of a step; at nice -20 an ordinary process of the machine
+#: (a busy loop at nice 0) almost never preempts it, because a writer preempted while it holds
+#: the GIL stalls the step's thread that wants the lock next: a 30-minute soak under two busy
+#: loops had BenchSync 8-28 ms late 16 times, each at a flush of the rerun rows.
+WRITER_NICE = -20
+#: The interpreter's switch interval under the profile (default 5 ms): a thread that wants the
+#: GIL asks its holder to drop it after this long, so a step waits at most about this for a
+#: writer thread in the middle of its Python work.
+SWITCH_INTERVAL_S = 0.0005
 RT_RUNTIME_FILE = Path("/proc/sys/kernel/sched_rt_runtime_us")
 CAP_SYS_NICE = 23
 CAP_IPC_LOCK = 14
@@ -105,10 +118,13 @@ class Applied:
     rttime_limit_s: float | None = None
     previous: tuple[int, int, tuple[int, ...]] = field(default=(0, 0, ()), repr=False)
     previous_rttime: tuple[int, int] | None = field(default=None, repr=False)
+    switch_interval_s: float | None = None
+    previous_switch_interval_s: float | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out.pop("previous")
+        out.pop("previous_switch_interval_s")
         out["cpus"] = list(self.cpus)
         return out
 
@@ -325,7 +341,9 @@ def apply(profile: RealtimeProfile) -> Applied:
     main = threading.current_thread() is threading.main_thread()
     rttime: float | None = None
     old_rttime = None
+    switch: tuple[float | None, float | None] = (None, None)
     if main:
+        switch = (SWITCH_INTERVAL_S, sys.getswitchinterval())
         old_rttime = resource.getrlimit(resource.RLIMIT_RTTIME)
         resource.setrlimit(
             resource.RLIMIT_RTTIME, (int(RTTIME_SOFT_S * 1e6), int(RTTIME_HARD_S * 1e6))
@@ -339,14 +357,17 @@ def apply(profile: RealtimeProfile) -> Applied:
         raise ConfigError(
             f"--rt: SCHED_FIFO priority {profile.priority} refused ({err.strerror}); {GRANT}"
         ) from None
+    if switch[0] is not None:
+        sys.setswitchinterval(switch[0])
     locked, note = (False, "not asked")
     if profile.lock_memory and main:
         locked, note = _lock_memory()
     elif profile.lock_memory:
         note = "locked, if at all, by the process's main thread"
     return Applied(
-        "SCHED_FIFO", profile.priority, usable_cpus(), locked, note, rttime, previous, old_rttime
-    )
+        "SCHED_FIFO", profile.priority, usable_cpus(), locked, note, rttime, previous, old_rttime,
+        *switch,
+    )  # fmt: skip
 
 
 def undo(applied: Applied) -> None:
@@ -361,6 +382,8 @@ def undo(applied: Applied) -> None:
     if applied.previous_rttime is not None:
         with contextlib.suppress(OSError, ValueError):
             resource.setrlimit(resource.RLIMIT_RTTIME, applied.previous_rttime)
+    if applied.previous_switch_interval_s is not None:
+        sys.setswitchinterval(applied.previous_switch_interval_s)
 
 
 @contextlib.contextmanager
@@ -376,14 +399,17 @@ def applied(profile: RealtimeProfile | None) -> Iterator[Applied | None]:
         undo(done)
 
 
-def lower_this_thread() -> None:
-    """The calling thread back to SCHED_OTHER (a writer thread of a real-time process: its
-    file I/O must never compete with the steps)."""
+def lower_this_thread(*, writer: bool = False) -> None:
+    """The calling thread back to SCHED_OTHER (a thread of a real-time process that writes
+    files: its I/O must never compete with the steps); with ``writer``, at nice
+    :data:`WRITER_NICE` (the thread that holds the GIL between the steps' own work)."""
     if not hasattr(os, "sched_getscheduler"):
         return
     with contextlib.suppress(OSError):
         if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            if writer:
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WRITER_NICE)
 
 
 _POLICY_NAMES = {

@@ -112,7 +112,7 @@ class Writer:
             self.dropped[kind] += 1
 
     def _work(self) -> None:
-        lower_this_thread()  # created by a real-time thread: its I/O must not compete
+        lower_this_thread(writer=True)  # made by a real-time thread: its I/O must not compete
         while True:
             item = self._queue.get()
             if item is None:
