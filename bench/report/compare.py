@@ -1,9 +1,9 @@
 """``bench compare RUN_A RUN_B``: did a controller change make things better or worse?
 
 * The metrics of both runs side by side with their differences (B - A). Every metric has a
-  direction (:data:`bench.report.measures.METRICS`: lower or higher is better, or either, for the
-  final position, where a change is only a difference). B is *worse* when it moved the wrong way
-  by more than the tolerance, *better* when it moved the right way by more:
+  direction (:data:`bench.scenario.metric_info.METRICS`: lower or higher is better, or either,
+  for the final position, where a change is only a difference). B is *worse* when it moved the
+  wrong way by more than the tolerance, *better* when it moved the right way by more:
   ``--tolerance 0.05`` (relative to |A|, default 5 %) and/or ``--tolerance NAME=VALUE`` (absolute,
   in the metric's unit) for one metric. A metric that A reached and B never reached (``null``,
   e.g. a settle time) is worse whatever the tolerance.
@@ -27,7 +27,7 @@ from typing import Any
 
 from bench.record.export import Frame, frames
 from bench.record.summary import check_summary, read_summary
-from bench.report.measures import METRICS, info
+from bench.scenario.metric_info import METRICS, info
 from protocol.errors import ConfigError
 
 SENDERS = ("Bench", "Rig", "Controller")

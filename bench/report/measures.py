@@ -1,11 +1,9 @@
-"""What each metric of a run means to a reader: its name in words, its SI unit, which way is
-better, and the limit a run is judged against (as OpenHTF shows a measurement: value, limit,
-margin, pass or fail).
+"""Each metric of a run beside its limit, its margin and pass or fail (as OpenHTF shows a
+measurement: value, limit, margin, pass or fail).
 
-The limits are those of the bench's judgement (``docs/hil.md``, "Outcomes"): the scenario's
-``[expect]`` thresholds, the 2 mm site tolerance after the error first settled (unless the run
-is expected to safe-stop), and in realtime the sync jitter (default one period) and the command
-latency.
+What a metric is (its name in words, its unit, its direction) and the limit a run is judged
+against come from :mod:`bench.scenario.metric_info`, the one table the judge reads too; this
+module only sets the run's values against them.
 """
 
 from __future__ import annotations
@@ -13,61 +11,10 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Final, Literal
+from typing import Any
 
+from bench.scenario.metric_info import SITE_TOLERANCE_METRIC, MetricInfo, info, limits
 from bench.scenario.model import Expect
-from bench.scenario.settling import SITE_TOLERANCE_MM
-
-Better = Literal["lower", "higher", "either"]
-
-
-@dataclass(frozen=True)
-class MetricInfo:
-    """``better``: ``lower`` or ``higher`` is better; ``either``: a change is a difference,
-    neither better nor worse (the final position and the peak thrust: the errors and the time
-    at a bound say how good they are)."""
-
-    name: str
-    label: str
-    unit: str
-    better: Better
-
-
-METRICS: Final[Mapping[str, MetricInfo]] = {
-    m.name: m
-    for m in (
-        MetricInfo("settle_time_s", "settle time", "s", "lower"),
-        MetricInfo("final_error_mm", "final error |e|", "mm", "lower"),
-        MetricInfo("rms_error_mm", "RMS error", "mm", "lower"),
-        MetricInfo("max_error_mm", "max |e|", "mm", "lower"),
-        MetricInfo("max_error_after_settle_mm", "max |e| after settling", "mm", "lower"),
-        MetricInfo(
-            "max_error_after_first_settle_mm", "max |e| after it first settled", "mm", "lower"
-        ),
-        MetricInfo("peak_thrust_kN", "peak thrust", "kN", "either"),
-        MetricInfo("saturated_fraction", "time at a thrust bound", "", "lower"),
-        MetricInfo("bound_switches", "switches between thrust bounds", "", "lower"),
-        MetricInfo("final_position_mm", "final position", "mm", "either"),
-        MetricInfo("dut_reference_offset_mm_max", "DUT's reference off the bench's", "mm", "lower"),
-        MetricInfo("reference_offset_mm_max", "reference offset", "mm", "lower"),
-        MetricInfo("site_tolerance_time_s", "time beyond the site tolerance", "s", "lower"),
-        MetricInfo("command_latency_ms_p99", "command latency p99", "ms", "lower"),
-        MetricInfo("sync_jitter_ms_max", "max sync jitter", "ms", "lower"),
-        MetricInfo("missed_steps", "missed steps", "", "lower"),
-    )
-}
-
-_UNITS: Final = (("_mm_per_s", "mm/s"), ("_kN", "kN"), ("_mm", "mm"), ("_ms", "ms"), ("_s", "s"))
-
-
-def info(name: str) -> MetricInfo:
-    """The metric's description; one not listed gets its unit from its name's suffix and is
-    lower-is-better when it is an error, a time or a count of bad things."""
-    if name in METRICS:
-        return METRICS[name]
-    stem = name.removesuffix("_max").removesuffix("_p99")
-    unit = next((u for suffix, u in _UNITS if stem.endswith(suffix)), "")
-    return MetricInfo(name, name.replace("_", " "), unit, "either")
 
 
 def with_unit(value: float | None, unit: str) -> str:
@@ -95,28 +42,6 @@ class Measurement:
         return self.limit - self.value
 
 
-def limits(expect: Expect, realtime: bool, period_s: float) -> dict[str, float]:
-    """The upper limit of each judged metric of a run with ``expect``."""
-    out: dict[str, float] = {}
-    for name, limit in (
-        ("settle_time_s", expect.settle_time_s_max),
-        ("final_error_mm", expect.final_error_mm_max),
-        ("max_error_after_settle_mm", expect.max_error_after_settle_mm_max),
-        ("rms_error_mm", expect.rms_error_mm_max),
-        ("saturated_fraction", expect.saturated_fraction_max),
-    ):
-        if limit is not None:
-            out[name] = float(limit)
-    if not expect.safe_stop:
-        out["max_error_after_first_settle_mm"] = SITE_TOLERANCE_MM
-    if realtime:
-        jitter = expect.sync_jitter_ms_max
-        out["sync_jitter_ms_max"] = period_s * 1e3 if jitter is None else float(jitter)
-        if expect.command_latency_ms_p99_max is not None:
-            out["command_latency_ms_p99"] = float(expect.command_latency_ms_p99_max)
-    return out
-
-
 def measurements(
     metrics: Mapping[str, Any], expect: Expect, realtime: bool, period_s: float
 ) -> list[Measurement]:
@@ -129,11 +54,11 @@ def measurements(
         value = float(raw) if isinstance(raw, int | float) and not isinstance(raw, bool) else None
         if value is not None and not math.isfinite(value):
             value = None
-        limit = bounds.get(name)
+        limit = None if bounds.get(name) is None else float(bounds[name])
         passed: bool | None = None
         if limit is not None:
             if value is None:
-                passed = None if name == "max_error_after_first_settle_mm" else False
+                passed = None if name == SITE_TOLERANCE_METRIC else False
             else:
                 passed = value <= limit
         out.append(Measurement(info(name), value, limit, passed))

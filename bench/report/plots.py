@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from bench.record.run_data import Run
+from bench.scenario.metric_info import EXPECT_LIMITS, info
 from bench.scenario.settling import SETTLE_BAND_MM, SITE_TOLERANCE_MM, settle_index
 
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2")
@@ -150,13 +151,10 @@ def fig_error(runs: Sequence[Run], ax: Any, zoom: bool) -> None:
         f"site tolerance ±{SITE_TOLERANCE_MM:g} mm": SITE_TOLERANCE_MM,
     }
     expect = runs[0].scenario.expect
-    for name, limit in (
-        ("final error limit", expect.final_error_mm_max),
-        ("max |e| after settling limit", expect.max_error_after_settle_mm_max),
-        ("RMS error limit", expect.rms_error_mm_max),
-    ):
-        if limit is not None:
-            lines[f"{name} {limit:g} mm"] = float(limit)
+    for name, key in EXPECT_LIMITS:  # the scenario's limits on |e| (in mm)
+        limit = getattr(expect, key)
+        if limit is not None and info(name).unit == "mm":
+            lines[f"{info(name).label} limit {limit:g} mm"] = float(limit)
     # the axis shows the data and the tightest band; a band beyond it is not drawn or listed
     lim = max(min(peak, 2.5 * SITE_TOLERANCE_MM), min(lines.values())) * 1.15
     styles = ("--", "-", ":", "-.", (0, (5, 1)))

@@ -15,6 +15,14 @@ from typing import Any
 import numpy as np
 
 from bench.scenario.load import Expect
+from bench.scenario.metric_info import (
+    EXPECT_LIMITS,
+    JITTER_METRIC,
+    LATENCY_METRIC,
+    SITE_TOLERANCE_METRIC,
+    info,
+    limits,
+)
 from bench.scenario.settling import (
     SETTLE_BAND_MM,
     SETTLE_DWELL_S,
@@ -174,19 +182,20 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
     Without ``[expect]`` a run still fails on a safe-stop, a latched controller fault, a dead
     controller, a sensor fault, or |e| beyond the 2 mm site tolerance after it first settled.
     In realtime a sync later than the bench's limit (``sync_jitter_ms_max``, default one period)
-    is the bench's overrun: ``error``, and the timing expectations are then not judged.
+    is the bench's overrun: ``error``, and the timing expectations are then not judged. The
+    limits are :func:`bench.scenario.metric_info.limits`, the ones the reports show.
     """
     reasons: list[tuple[str, str]] = list(findings.problems)
+    bounds = limits(expect, findings.realtime, findings.period_s)
     if findings.realtime:
-        limit = expect.sync_jitter_ms_max
-        limit = findings.period_s * 1e3 if limit is None else limit
+        limit = bounds[JITTER_METRIC]
         jitter = metrics.sync_jitter_ms_max
         if jitter is not None and jitter > limit:
             reasons.append(
                 (
                     "error",
                     f"the bench overran: a sync went out {jitter:.4g} ms late, "
-                    f"beyond its limit {limit:g} ms (sync_jitter_ms_max); the realtime "
+                    f"beyond its limit {limit:g} ms ({JITTER_METRIC}); the realtime "
                     "run is invalid",
                 )
             )
@@ -196,7 +205,8 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
     def fail(text: str) -> None:
         reasons.append(("fail", text))
 
-    def check(name: str, value: float | None, limit: float | None, unit: str) -> None:
+    def check(name: str) -> None:
+        limit, value, unit = bounds.get(name), getattr(metrics, name), info(name).unit
         if limit is None:
             return
         if value is None:
@@ -204,16 +214,8 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
         elif value > limit:
             fail(f"{name} = {value:.4g} {unit} exceeds {limit} {unit}")
 
-    check("settle_time_s", metrics.settle_time_s, expect.settle_time_s_max, "s")
-    check("final_error_mm", metrics.final_error_mm, expect.final_error_mm_max, "mm")
-    check(
-        "max_error_after_settle_mm",
-        metrics.max_error_after_settle_mm,
-        expect.max_error_after_settle_mm_max,
-        "mm",
-    )
-    check("rms_error_mm", metrics.rms_error_mm, expect.rms_error_mm_max, "mm")
-    check("saturated_fraction", metrics.saturated_fraction, expect.saturated_fraction_max, "")
+    for name, _key in EXPECT_LIMITS:
+        check(name)
     if findings.safe_stop and not expect.safe_stop:
         fail("the rig entered safe-stop")
     if expect.safe_stop and not findings.safe_stop:
@@ -222,24 +224,20 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
         fail(findings.dut_fault)
     if findings.sensor_fault:
         fail(findings.sensor_fault)
-    if not expect.safe_stop and not findings.safe_stop:
+    site = bounds.get(SITE_TOLERANCE_METRIC)  # none when the run is expected to safe-stop
+    if site is not None and not findings.safe_stop:
         if metrics.max_error_after_first_settle_mm is None and metrics.max_error_mm is not None:
             fail(f"the error never came inside the {SETTLE_BAND_MM} mm settle band")
         elif (
             metrics.max_error_after_first_settle_mm is not None
-            and metrics.max_error_after_first_settle_mm > SITE_TOLERANCE_MM
+            and metrics.max_error_after_first_settle_mm > site
         ):
             fail(
                 f"|e| reached {metrics.max_error_after_first_settle_mm:.4g} mm after it first "
-                f"settled, beyond the {SITE_TOLERANCE_MM} mm site tolerance"
+                f"settled, beyond the {site} mm site tolerance"
             )
     if findings.realtime:
-        check(
-            "command_latency_ms_p99",
-            metrics.command_latency_ms_p99,
-            expect.command_latency_ms_p99_max,
-            "ms",
-        )
+        check(LATENCY_METRIC)
     return _worst(reasons)
 
 

@@ -329,8 +329,8 @@ def test_every_metric_has_a_direction_and_worse_is_said_where_it_is_worse(capsys
     from dataclasses import fields
 
     from bench.report.compare import Tolerance, compare_metrics
-    from bench.report.measures import METRICS
     from bench.run.metrics import Metrics
+    from bench.scenario.metric_info import METRICS
 
     assert {f.name for f in fields(Metrics)} <= set(METRICS)
     rows = {
@@ -373,6 +373,44 @@ def test_the_measurements_carry_limit_margin_and_result() -> None:
     assert by["settle_time_s"].margin == pytest.approx(-13.12)
     assert by["max_error_after_first_settle_mm"].limit == 2.0  # the site tolerance
     assert by["rms_error_mm"].passed is None and by["rms_error_mm"].limit is None
+
+
+@pytest.mark.parametrize("realtime", [False, True])
+@pytest.mark.parametrize(
+    "expect",
+    [
+        {},
+        {"settle_time_s_max": 10.0, "final_error_mm_max": 0.5},
+        {"rms_error_mm_max": 0.05, "saturated_fraction_max": 0.1},
+        {"max_error_after_settle_mm_max": 0.3, "command_latency_ms_p99_max": 20.0},
+        {"final_error_mm_max": 0.2, "safe_stop": True},
+    ],
+)
+def test_the_report_fails_what_the_judge_fails_by_the_same_limits(
+    expect: dict, realtime: bool
+) -> None:
+    """The measurements table and the verdict read one table of limits: a metric is FAIL in the
+    report exactly when the judge names it among its reasons, against the same limit."""
+    from bench.report.measures import measurements
+    from bench.run.metrics import Findings, Metrics, judge
+    from bench.scenario.metric_info import METRICS, SITE_TOLERANCE_METRIC
+    from bench.scenario.model import Expect
+
+    metrics = Metrics(
+        settle_time_s=12.0, final_error_mm=0.3, rms_error_mm=0.1, max_error_mm=3.0,
+        max_error_after_settle_mm=0.4, max_error_after_first_settle_mm=2.5, peak_thrust_kN=90.0,
+        saturated_fraction=0.2, bound_switches=1, final_position_mm=250.0,
+        dut_reference_offset_mm_max=0.0, command_latency_ms_p99=30.0, sync_jitter_ms_max=5.0,
+    )  # fmt: skip
+    _, reasons = judge(metrics, Expect(**expect), Findings(realtime=realtime, period_s=0.08))
+    named = {n for n in METRICS for r in reasons if r.startswith(f"{n} ")}
+    if any("site tolerance" in r for r in reasons):
+        named.add(SITE_TOLERANCE_METRIC)
+    measured = measurements(metrics.as_dict(), Expect(**expect), realtime, 0.08)
+    assert {m.info.name for m in measured if m.passed is False} == named
+    for m in measured:
+        if m.limit is not None and m.info.name in named and m.info.name != SITE_TOLERANCE_METRIC:
+            assert any(f"exceeds {m.limit} " in r for r in reasons), (m, reasons)
 
 
 def test_a_run_that_never_settled_gets_a_true_title(runs, tmp_path) -> None:
