@@ -1,31 +1,41 @@
-"""The campaign report: ``report.html`` with the pass-rate matrix, metric distributions per
+"""The campaign report: ``report.html`` that answers "did it pass, and why" in its first screen
+(the verdict banner of every page: how many cells passed, and each cell that failed or could not
+run with its reasons, linked to its run), then the pass-rate matrix, metric distributions per
 controller and perturbation (matplotlib PNGs, Agg, no display), the worst runs and every cell.
 
 Each run is linked to its own ``report.html`` when the run left one, else to its
-``summary.json``; this page does not redo the report of a single run.
+``summary.json``; this page does not redo the report of a single run. A metric is named to the
+reader by :mod:`bench.scenario.metric_info` (``final error / mm``), the table the judge reads.
 """
 
 from __future__ import annotations
 
 import html
 import math
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from bench.campaign.file import Campaign
-from bench.campaign.results import FIXED_COLUMNS, NOT_RUN, Row
+from bench.campaign.results import FIXED_COLUMNS, NOT_RUN, REASON_SEPARATOR, Row
+from bench.report.page import banner, page, worst_outcome
+from bench.scenario.metric_info import info as describe
 
 WORST = 10
+#: cells that did not pass named one by one in the banner; beyond, how many more
+BANNER_CELLS = 8
 FIGURE_METRICS = ("final_error_mm", "max_error_mm", "settle_time_s", "peak_thrust_kN")
 FIGURES = "figures"
 _SEVERITY = {"error": 3, "config-error": 3, "fail": 2, "pass": 0}
 # the metric that ranks runs of equal outcome, first one present
 _RANK_BY = ("max_error_mm", "final_error_mm", "rms_error_mm")
-_CSS = """body{font-family:sans-serif;margin:2em;max-width:80em}table{border-collapse:collapse;
-margin:1em 0}td,th{border:1px solid #bbb;padding:.25em .6em;text-align:right}th{background:#eee}
-td.l,th.l{text-align:left}.pass{color:#1a7f37}.fail{color:#b35900}.error,.config-error{
-color:#c00}img{max-width:100%;border:1px solid #ddd;margin:.5em 0}"""
+#: the banner's word for the campaign's worst outcome
+_WORDS = {"pass": "PASS", "fail": "FAIL", "error": "ERROR", "config-error": "ERROR"}
+#: a figure's size (inches) and resolution: the axes grow with the boxes, the legend has a
+#: column of its own right of them, as wide as its longest label
+_AXES_MIN_IN, _BOX_IN, _PANEL_IN, _DPI = 4.2, 0.7, 2.8, 90
+_LEGEND_MIN_IN, _LEGEND_PAD_IN, _LEGEND_CHAR_IN = 1.4, 0.55, 0.065
 
 
 def metric_names(rows: Sequence[Row]) -> list[str]:
@@ -93,16 +103,14 @@ def _pass_matrix(rows: Sequence[Row], campaign: Campaign) -> str:
             shade = f"hsl({int(120 * share)},60%,85%)"
             extra = f" ({not_run} could not run)" if not_run else ""
             cells.append(
-                f'<td style="background:{shade}">{passed}/{len(sel)} {100 * share:.0f}%{extra}</td>'
+                f'<td class="num" style="background:{shade}">{passed}/{len(sel)} '
+                f"{100 * share:.0f}%{extra}</td>"
             )
         body.append(
-            f'<tr><td class="l">{html.escape(scenario)}</td><td class="l">'
-            f"{html.escape(perturb)}</td>{''.join(cells)}</tr>"
+            f"<tr><td>{html.escape(scenario)}</td><td>{html.escape(perturb)}</td>"
+            f"{''.join(cells)}</tr>"
         )
-    return (
-        f'<table><tr><th class="l">scenario</th><th class="l">perturbation</th>{head}'
-        f"</tr>{''.join(body)}</table>"
-    )
+    return f"<table><tr><th>scenario</th><th>perturbation</th>{head}</tr>{''.join(body)}</table>"
 
 
 def _values(rows: Sequence[Row], metric: str, **where: str) -> list[float]:
@@ -136,11 +144,50 @@ def figure_png(rows: Sequence[Row], metric: str) -> bytes | None:
     return buffer.getvalue() if _figure(rows, metric, buffer) else None
 
 
+def _points(rows: Sequence[Row], metric: str, **where: str) -> list[tuple[float, bool]]:
+    """``(value, passed)`` of each run of ``where`` with a finite ``metric``."""
+    return [
+        (float(r[metric]), r["outcome"] == "pass")
+        for r in rows
+        if all(r[key] == value for key, value in where.items())
+        and isinstance(r.get(metric), int | float)
+        and math.isfinite(r[metric])
+    ]
+
+
+def fit_title(ax: Any, text: str, renderer: Any) -> None:
+    """``text`` as ``ax``'s title, wrapped onto more lines until it lies inside its figure (it
+    is centred on the axes, which need not be centred on the figure)."""
+    title = ax.set_title(text, fontsize=10)
+    frame = ax.figure.bbox
+    chars = len(text)
+    while chars > 12:
+        box = title.get_window_extent(renderer)
+        if box.x0 >= frame.x0 and box.x1 <= frame.x1:
+            return
+        centre = (box.x0 + box.x1) / 2
+        room = 2 * min(centre - frame.x0, frame.x1 - centre) * 0.96
+        chars = max(12, int(chars * min(0.9, room / box.width)))
+        title.set_text(textwrap.fill(text, chars))
+
+
 def _figure(rows: Sequence[Row], metric: str, path: Any) -> bool:
-    """Box plots of ``metric`` per perturbation (groups) and controller (boxes, points on top),
-    one panel per scenario (scenarios differ in scale); False when no run has the metric."""
+    """:func:`box_figure` saved as PNG to ``path``; False when no run has the metric."""
+    fig = box_figure(rows, metric)
+    if fig is None:
+        return False
+    fig.savefig(path, dpi=_DPI, format="png")
+    return True
+
+
+def box_figure(rows: Sequence[Row], metric: str) -> Any:
+    """Box plots of ``metric`` per perturbation (groups) and controller (boxes, points on top,
+    a cell that did not pass as a cross), one panel per scenario (scenarios differ in scale),
+    the metric in words with its unit on the y axis, the legend right of the panels (never on
+    the data), each title wrapped to fit; None when no run has the metric."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
 
     scenarios = [
         s
@@ -148,24 +195,28 @@ def _figure(rows: Sequence[Row], metric: str, path: Any) -> bool:
         if _values(rows, metric, scenario=s)
     ]
     if not scenarios:
-        return False
+        return None
+    about = describe(metric)
     perturbs = list(dict.fromkeys(str(r["perturb"]) for r in rows))
     controllers = list(dict.fromkeys(str(r["controller"]) for r in rows))
     width = 0.8 / len(controllers)
-    fig = Figure(
-        figsize=(max(5.0, 0.8 * len(perturbs) * len(controllers)), 0.6 + 2.8 * len(scenarios))
-    )
-    FigureCanvasAgg(fig)
+    axes_in = max(_AXES_MIN_IN, _BOX_IN * len(perturbs) * len(controllers))
+    longest = max(len(label) for label in [*controllers, "did not pass"])
+    legend_in = max(_LEGEND_MIN_IN, _LEGEND_PAD_IN + _LEGEND_CHAR_IN * longest)
+    fig = Figure(figsize=(axes_in + legend_in, 0.6 + _PANEL_IN * len(scenarios)), dpi=_DPI)
+    renderer = FigureCanvasAgg(fig).get_renderer()
     axes = fig.subplots(len(scenarios), 1, squeeze=False)[:, 0]
+    failed_seen = False
     for ax, scenario in zip(axes, scenarios, strict=True):
         for j, controller in enumerate(controllers):
             colour = f"C{j % 10}"
             for i, perturb in enumerate(perturbs):
-                values = _values(
+                points = _points(
                     rows, metric, scenario=scenario, perturb=perturb, controller=controller
                 )
-                if not values:
+                if not points:
                     continue
+                values = [v for v, _ in points]
                 x = i - 0.4 + width * (j + 0.5)
                 ax.boxplot(
                     [values],
@@ -176,36 +227,70 @@ def _figure(rows: Sequence[Row], metric: str, path: Any) -> bool:
                     boxprops={"facecolor": colour, "alpha": 0.35},
                     medianprops={"color": colour},
                 )
-                spread = [x + width * 0.3 * ((k * 0.618) % 1 - 0.5) for k in range(len(values))]
-                ax.plot(spread, values, "o", color=colour, markersize=3, label=controller)
+                for k, (value, passed) in enumerate(points):
+                    spread = x + width * 0.3 * ((k * 0.618) % 1 - 0.5)
+                    failed_seen |= not passed
+                    ax.plot(
+                        spread,
+                        value,
+                        "o" if passed else "X",
+                        color=colour,
+                        markersize=3 if passed else 7,
+                        markeredgecolor=colour if passed else "black",
+                    )
         ax.set_xticks(range(len(perturbs)), perturbs, rotation=20 if len(perturbs) > 4 else 0)
         ax.set_xlim(-0.6, len(perturbs) - 0.4)
-        ax.set_ylabel(metric)
-        ax.set_title(f"{scenario}: {metric} per perturbation and controller", fontsize="medium")
-        handles, labels = ax.get_legend_handles_labels()
-        unique = dict(zip(labels, handles, strict=True))
-        ax.legend(unique.values(), unique.keys(), fontsize="small")
+        ax.set_ylabel(about.axis)
         ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90, format="png")
-    return True
+    handles = [
+        Line2D([], [], marker="o", linestyle="", color=f"C{j % 10}", label=c)
+        for j, c in enumerate(controllers)
+    ]
+    if failed_seen:
+        handles.append(
+            Line2D(
+                [], [], marker="X", linestyle="", color="grey", markeredgecolor="black",
+                markersize=7, label="did not pass",
+            )
+        )  # fmt: skip
+    axes[0].legend(
+        handles=handles,
+        fontsize="small",
+        loc="upper left",
+        bbox_to_anchor=(1.02, 1.0),
+        borderaxespad=0.0,
+    )
+    for _ in range(2):  # the layout makes room for the wrapped titles, which fit the layout
+        for ax, scenario in zip(axes, scenarios, strict=True):
+            fit_title(ax, f"{scenario}: {about.label} per perturbation and controller", renderer)
+        fig.tight_layout()
+    return fig
 
 
-def _row_table(rows: Sequence[Row], out: Path, metrics: Sequence[str]) -> str:
-    head = "".join(f"<th>{html.escape(m)}</th>" for m in metrics)
+def _metric_head(metric: str) -> str:
+    return f'<th title="{html.escape(metric)}">{html.escape(describe(metric).axis)}</th>'
+
+
+def _row_table(rows: Sequence[Row], out: Path, metrics: Sequence[str], id_: str = "") -> str:
+    head = "".join(_metric_head(m) for m in metrics)
     lines = []
     for row in rows:
         outcome = html.escape(str(row["outcome"]))
-        values = "".join(f"<td>{_fmt(row.get(m))}</td>" for m in metrics)
+        values = "".join(f'<td class="num">{_fmt(row.get(m))}</td>' for m in metrics)
         lines.append(
-            f'<tr><td class="l"><a href="{html.escape(_run_link(out, row))}">'
-            f'{html.escape(str(row["cell"]))}</a></td><td class="l {outcome}">{outcome}</td>'
-            f'{values}<td class="l">{html.escape(str(row.get("reasons") or ""))}</td></tr>'
+            f'<tr><td><a href="{html.escape(_run_link(out, row))}">'
+            f'{html.escape(str(row["cell"]))}</a></td><td class="{outcome}">{outcome}</td>'
+            f"{values}<td>{html.escape(_reasons(row))}</td></tr>"
         )
+    anchor = f' id="{id_}"' if id_ else ""
     return (
-        f'<table><tr><th class="l">cell</th><th class="l">outcome</th>{head}'
-        f'<th class="l">reasons</th></tr>{"".join(lines)}</table>'
+        f"<table{anchor}><tr><th>cell</th><th>outcome</th>{head}"
+        f"<th>reasons</th></tr>{''.join(lines)}</table>"
     )
+
+
+def _reasons(row: Row) -> str:
+    return "; ".join(str(row.get("reasons") or "").split(REASON_SEPARATOR))
 
 
 def _fmt(value: Any) -> str:
@@ -214,17 +299,53 @@ def _fmt(value: Any) -> str:
     return ""
 
 
-def _ran(info: Mapping[str, Any]) -> str:
+def _ran(run: Mapping[str, Any]) -> str:
     """How the cells ran: now, and (resumed) earlier."""
-    where = html.escape(str(info["scheduler"]))
-    now = f"{info['ran']} cells ran on {where} in {info['wall_s']:.1f} s"
-    if not info.get("resumed"):
-        return now + "."
-    earlier = info.get("earlier") or {}
-    before = f"{info['resumed']} were complete from an earlier run"
+    where = html.escape(str(run["scheduler"]))
+    earlier = run.get("earlier") or {}
+    before = f"{run['resumed']} were complete from an earlier run"
     if isinstance(earlier.get("wall_s"), int | float):
         before += f" ({earlier.get('ran')} cells in {earlier['wall_s']:.1f} s)"
-    return f"{now}; {before}."
+    if not run["ran"]:
+        return f"No cell ran now: {before}."
+    now = f"{run['ran']} cells ran on {where} in {run['wall_s']:.1f} s"
+    return f"{now}; {before}." if run.get("resumed") else now + "."
+
+
+def _cell_line(row: Row, out: Path) -> str:
+    outcome = html.escape(str(row["outcome"]))
+    reasons = _reasons(row)
+    return (
+        f'<b class="{outcome}">{outcome}</b> <a href="{html.escape(_run_link(out, row))}">'
+        f"{html.escape(str(row['cell']))}</a>" + (f": {html.escape(reasons)}" if reasons else "")
+    )
+
+
+def verdict(rows: Sequence[Row], out: Path, campaign: Campaign) -> str:
+    """The banner: the worst outcome in large, how many cells passed, failed and could not run,
+    and each cell that did not pass (could not run first, then the worst failed) with its
+    reasons, linked to its run (the first :data:`BANNER_CELLS`, then how many more)."""
+    passed = sum(r["outcome"] == "pass" for r in rows)
+    failed = sum(r["outcome"] == "fail" for r in rows)
+    not_run = sum(r["outcome"] in NOT_RUN for r in rows)
+    worst = worst_outcome(str(r["outcome"]) for r in rows)
+    counts = [f"{passed} of {len(rows)} cells passed"]
+    counts += [f"{failed} failed"] if failed else []
+    counts += [f"{not_run} could not run"] if not_run else []
+    what = (
+        f"{', '.join(counts)} — campaign {html.escape(campaign.name)}, "
+        f"{html.escape(campaign.mode)} on {html.escape(campaign.bus)}"
+    )
+    bad = sorted((r for r in rows if r["outcome"] != "pass"), key=_rank, reverse=True)
+    items = [_cell_line(r, out) for r in bad[:BANNER_CELLS]]
+    if len(bad) > BANNER_CELLS:
+        items.append(
+            f'… and {len(bad) - BANNER_CELLS} more that did not pass: <a href="#cells">every '
+            "cell</a>"
+        )
+    if not bad:
+        items = ["every cell is within its limits"]
+    return banner(worst, _WORDS.get(worst, worst.upper()), items, what)
 
 
 def _worst(rows: Sequence[Row], out: Path, shown: Sequence[str]) -> str:
@@ -252,13 +373,11 @@ def write_report(
         data = pngs[metric] if pngs is not None and metric in pngs else figure_png(rows, metric)
         if data:
             png.write_bytes(data)
-            images.append(f'<img src="{FIGURES}/{png.name}" alt="{html.escape(metric)}">')
+            alt = html.escape(describe(metric).axis)
+            images.append(f'<img src="{FIGURES}/{png.name}" alt="{alt}">')
     outcomes = ", ".join(f"{n} {html.escape(k)}" for k, n in sorted(info["outcomes"].items()))
     shown = metrics[:4]
-    page = f"""<!DOCTYPE html>
-<html><head><meta charset="utf-8"><title>campaign {html.escape(campaign.name)}</title>
-<style>{_CSS}</style></head><body>
-<h1>Campaign {html.escape(campaign.name)}</h1>
+    body = f"""{verdict(rows, out, campaign)}
 <p>{html.escape(campaign.description)}</p>
 <p>{len(rows)} cells: {outcomes}. Exit code {info["exit_code"]}. Bus {html.escape(campaign.bus)},
 mode {html.escape(campaign.mode)}, seeds {list(campaign.seeds)}, Monte-Carlo draw seed
@@ -269,11 +388,9 @@ mode {html.escape(campaign.mode)}, seeds {list(campaign.seeds)}, Monte-Carlo dra
 {_pass_matrix(rows, campaign)}
 {_worst(rows, out, shown)}
 <h2>Metric distributions</h2>
-{"".join(images) or "<p>No run produced metrics.</p>"}
+{"".join(images) or "<p>No figure: none of the main metrics varies between the cells.</p>"}
 <h2>Every cell</h2>
-{_row_table(rows, out, shown)}
-</body></html>
-"""
+{_row_table(rows, out, shown, "cells")}"""
     path = out / "report.html"
-    path.write_text(page, encoding="utf-8")
+    path.write_text(page(f"Campaign {campaign.name}", body), encoding="utf-8")
     return path

@@ -6,7 +6,7 @@ run's particulars."""
 from __future__ import annotations
 
 import html
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 from bench.record.run_data import Run
 from bench.report.measures import Measurement, measurements, with_unit
@@ -101,27 +101,38 @@ def _what(r: Run) -> str:
     )
 
 
+def worst_outcome(outcomes: Iterable[str]) -> str:
+    """The worst of several outcomes: an invalid run above a failed one above a pass."""
+    rank = {"pass": 0, "fail": 1, "error": 2, "config-error": 3}
+    return max(outcomes, key=lambda o: rank.get(o, 4), default="pass")
+
+
+def banner(outcome: str, word: str, items: Sequence[str], what: str = "") -> str:
+    """The verdict banner every page opens with (``id="verdict"``): ``word`` in large (PASS,
+    FAIL, "1 of 2 passed"), coloured by ``outcome``, ``what`` beside it and ``items`` below, a
+    line each: the reasons. ``what`` and ``items`` are HTML (escaped by the caller)."""
+    beside = f'<span class="what">{what}</span>' if what else ""
+    lines = "".join(f"<li>{item}</li>" for item in items)
+    return (
+        f'<div class="verdict {_css(outcome)}" id="verdict"><span class="word">{esc(word)}'
+        f"</span>{beside}<ul>{lines}</ul></div>"
+    )
+
+
 def verdict_banner(r: Run, measured: Sequence[Measurement]) -> str:
     """The outcome in large, what ran, and why: the reasons, or for a pass the judged metrics
     that passed with their margins."""
-    outcome = _css(r.outcome)
-    word = OUTCOME_WORDS.get(r.outcome, esc(r.outcome.upper()))
+    word = OUTCOME_WORDS.get(r.outcome, r.outcome.upper())
     if r.reasons:
-        why = "".join(f"<li>{esc(text)}</li>" for text in r.reasons)
+        why = [esc(text) for text in r.reasons]
     else:
-        judged = [m for m in measured if m.passed]
-        why = (
-            "".join(
-                f"<li>{esc(m.info.label)} {esc(with_unit(m.value, m.info.unit))} within "
-                f"{esc(with_unit(m.limit, m.info.unit))}</li>"
-                for m in judged
-            )
-            or "<li>no limit was exceeded</li>"
-        )
-    return (
-        f'<div class="verdict {outcome}" id="verdict"><span class="word">{word}</span>'
-        f'<span class="what">{_what(r)}</span><ul>{why}</ul></div>'
-    )
+        why = [
+            f"{esc(m.info.label)} {esc(with_unit(m.value, m.info.unit))} within "
+            f"{esc(with_unit(m.limit, m.info.unit))}"
+            for m in measured
+            if m.passed
+        ] or ["no limit was exceeded"]
+    return banner(r.outcome, word, why, _what(r))
 
 
 def _result(m: Measurement) -> tuple[str, str]:
@@ -187,21 +198,14 @@ def overlay_table(runs: Sequence[Run]) -> str:
 
 
 def overlay_banner(runs: Sequence[Run]) -> str:
-    """Several runs: the worst outcome in large, a line per run with its outcome and reasons."""
-    rank = {"pass": 0, "fail": 1, "error": 2, "config-error": 3}
-    worst = max(runs, key=lambda r: rank.get(r.outcome, 4)).outcome
+    """Several runs: how many passed in large, a line per run with its outcome and reasons."""
     passed = sum(r.outcome == "pass" for r in runs)
-    items = "".join(
-        f'<li><b class="{_css(r.outcome)}">{esc(r.outcome)}</b> {esc(r.label)} '
-        f"({esc(r.folder.name)})"
-        + (f": {esc('; '.join(r.reasons))}" if r.reasons else "")
-        + "</li>"
+    items = [
+        f'<b class="{_css(r.outcome)}">{esc(r.outcome)}</b> {esc(r.label)} '
+        f"({esc(r.folder.name)})" + (f": {esc('; '.join(r.reasons))}" if r.reasons else "")
         for r in runs
-    )
-    return (
-        f'<div class="verdict {_css(worst)}" id="verdict"><span class="word">'
-        f"{passed} of {len(runs)} passed</span><ul>{items}</ul></div>"
-    )
+    ]
+    return banner(worst_outcome(r.outcome for r in runs), f"{passed} of {len(runs)} passed", items)
 
 
 def runs_html(runs: Sequence[Run], figures: Sequence[tuple[str, str]] = ()) -> str:
