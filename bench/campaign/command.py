@@ -107,9 +107,6 @@ def run_campaign(
 def _run_locked(
     campaign: Campaign, cells: Sequence[CellSpec], options: CampaignOptions, out: Path
 ) -> tuple[list[Row], int, dict[str, Any]]:
-    source = Path(campaign.source)
-    if source.is_file() and source.resolve() != (out / "campaign.toml").resolve():
-        shutil.copyfile(source, out / "campaign.toml")
     resumed = {
         c.cell_id: row
         for c in cells
@@ -120,6 +117,9 @@ def _run_locked(
     if not todo and previous is not None and (out / "report.html").is_file():
         rows = [resumed[c.cell_id] for c in cells]  # nothing to do: what is there stands
         return rows, exit_code(rows), {**previous, "resumed": len(resumed), "ran": 0}
+    source = Path(campaign.source)
+    if source.is_file() and source.resolve() != (out / "campaign.toml").resolve():
+        shutil.copyfile(source, out / "campaign.toml")
     expect = identity()
     bundle = make_bundle(campaign.controllers, [Path.cwd(), campaign.base_dir])
     bar = Progress(len(cells), list(resumed.values()), campaign.name, options.progress)
@@ -169,7 +169,8 @@ def _run_locked(
         **expect,
     }
     if previous is not None:  # the figures of the run that made the cells kept
-        info["earlier"] = {k: previous.get(k) for k in ("ran", "wall_s", "scheduler")}
+        made = previous.get("earlier") if not previous.get("ran") else None
+        info["earlier"] = made or {k: previous.get(k) for k in ("ran", "wall_s", "scheduler")}
     (out / "campaign.json").write_text(json.dumps(info, indent=2) + "\n")
     write_report(rows, out, campaign, info, pngs)
     return rows, code, info

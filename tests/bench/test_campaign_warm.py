@@ -240,7 +240,16 @@ def test_a_second_campaign_into_a_live_folder_is_refused_and_a_dead_one_holds_no
     assert done.returncode == 0, done.stdout + done.stderr
 
 
-def test_resume_with_nothing_to_run_keeps_the_report(tmp_path: Path) -> None:
+def _files(folder: Path) -> dict[str, tuple[bytes, int]]:
+    """Every file under ``folder`` but the lock (its holder's pid): its bytes and its mtime."""
+    return {
+        str(f.relative_to(folder)): (f.read_bytes(), f.stat().st_mtime_ns)
+        for f in sorted(folder.rglob("*"))
+        if f.is_file() and f.name != LOCK_FILE
+    }
+
+
+def test_resume_with_nothing_to_run_leaves_the_folder_as_it_is(tmp_path: Path) -> None:
     (tmp_path / "tiny.toml").write_text(scenario_toml("tiny"))
     path = tmp_path / "c.toml"
     path.write_text('name = "c"\nscenarios = ["tiny.toml"]\ncontrollers = ["pid"]\nrrd = false\n')
@@ -250,11 +259,23 @@ def test_resume_with_nothing_to_run_keeps_the_report(tmp_path: Path) -> None:
     report = (out / "report.html").read_text()
     assert "1 cells ran on LocalCluster in" in report
     assert "Worst runs" not in report  # every cell passed
+    before = _files(out)
     again = bench("campaign", str(path), "--out", str(out), "--resume", "--quiet")
     assert again.returncode == 0, again.stderr
     assert "(1 complete in --out, not run again)" in again.stdout
-    assert (out / "report.html").read_text() == report
-    assert "0 cells run" not in report
+    assert _files(out) == before  # not a byte, not a time stamp changed
+    # without its report the folder gets one, which says that nothing ran now and what did
+    (out / "report.html").unlink()
+    for _ in range(2):  # and says it again when resumed once more
+        again = bench("campaign", str(path), "--out", str(out), "--resume", "--quiet")
+        assert again.returncode == 0, again.stderr
+        rewritten = (out / "report.html").read_text()
+        assert "0 cells ran" not in rewritten
+        found = re.search(r"No cell ran now: 1 were complete from an earlier run \(1 cells in "
+                          r"([\d.]+) s\)\.", rewritten)  # fmt: skip
+        assert found and float(found.group(1)) > 0, rewritten
+        assert 'id="verdict"' in rewritten and "1 of 1 cells passed" in rewritten
+        (out / "report.html").unlink()
 
 
 # -- the cluster's security -------------------------------------------------------------------
