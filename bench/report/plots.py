@@ -26,6 +26,7 @@ COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e
 
 
 WIDTH_IN = 12.0
+DPI = 90
 # the margins, in inches, around the axes: the y label and its ticks on the left, the legend on
 # the right, the title on top, the x label and its ticks below, both between two rows
 LEFT_IN, RIGHT_IN, TOP_IN, BOTTOM_IN, GAP_IN = 0.9, 2.7, 0.35, 0.55, 0.75
@@ -265,8 +266,30 @@ def fig_speed(runs: Sequence[Run], ax: Any) -> None:
 def save(fig: Any, out_dir: Path, name: str) -> str:
     for ax in fig.axes:
         ax.set_xlabel("simulated time t (s)")
-    fig.savefig(out_dir / name, dpi=90)
+    fit_legends(fig)
+    fig.savefig(out_dir / name, dpi=DPI)
     return name
+
+
+def fit_legends(fig: Any) -> None:
+    """Widen ``fig`` on the right until every legend (right of its axes) lies inside it; the
+    axes keep their place and size in inches. A long run label (a controller ``module:Class``)
+    would otherwise be cut at the figure's edge."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    if not legends:
+        return
+    fig.set_dpi(DPI)
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    right_px = max(legend.get_window_extent(renderer).x1 for legend in legends)
+    width_in, height_in = fig.get_size_inches()
+    over_in = (right_px - fig.bbox.x1) / DPI
+    if over_in <= 0:
+        return
+    grown_in = width_in + over_in + 0.1
+    fig.set_size_inches(grown_in, height_in)
+    fig.subplots_adjust(left=LEFT_IN / grown_in, right=(width_in - RIGHT_IN) / grown_in)
 
 
 def write_figures(runs: Sequence[Run], out_dir: Path, prefix: str = "") -> list[tuple[str, str]]:

@@ -436,3 +436,28 @@ def test_a_run_that_never_settled_gets_a_true_title(runs, tmp_path) -> None:
     assert all(float(re.findall(r"([\d.]+) mm", t)[0]) <= lim for t in legend if "mm" in t)
     anchor = ax.get_legend().get_bbox_to_anchor()
     assert anchor.x0 >= ax.bbox.x1  # right of the axes: never on the data
+
+
+@pytest.mark.parametrize("controller", ["lugre-tuned", "site_laws.north_drive:GainScheduledLuGre"])
+def test_every_legend_of_a_run_report_lies_inside_its_figure(runs, tmp_path, controller) -> None:
+    """A run of a controller with a long name (a user's ``module:Class``) gets a figure wide
+    enough for its legend; the axes keep their size."""
+    import dataclasses
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from bench.record.run_data import read_run
+    from bench.report.plots import DPI, fig_thrust, figure, save
+
+    run = read_run(runs["tuned"])
+    run = dataclasses.replace(run, summary={**run.summary, "controller": controller})
+    fig, (ax,) = figure(1, 3.2)
+    fig_thrust([run, run], ax)
+    axes_in = ax.get_position().width * fig.get_figwidth()
+    save(fig, tmp_path, "thrust.png")
+    fig.set_dpi(DPI)  # as saved
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    legend = ax.get_legend().get_window_extent(renderer)
+    assert fig.bbox.x0 <= legend.x0 and legend.x1 <= fig.bbox.x1
+    assert not legend.overlaps(ax.get_window_extent(renderer))  # right of the data
+    assert ax.get_position().width * fig.get_figwidth() == pytest.approx(axes_in)
