@@ -1,15 +1,22 @@
 """Every HTML page the bench writes, opened in a real browser (headless Chromium, driven through
 chromedriver's W3C WebDriver protocol on loopback): the verdict is in the first 1280x800
-viewport and every image has loaded. Skipped, saying why, where no browser is installed."""
+viewport and every image has loaded. Skipped, saying why, where no browser is installed.
+
+The pages: a passing and a failing run, their overlay, a reproduction page, and the report of a
+small campaign (three cells, one of them on a plant stuck in its friction, which fails). With
+``BENCH_SCREENSHOTS=DIR`` each page is kept there as ``<page>.png`` (the first screen) and
+``<page>-full.png`` (the whole page), for a person to look at."""
 
 from __future__ import annotations
 
 import base64
+import importlib.util
 import json
 import os
 import shutil
 import socket
 import subprocess
+import textwrap
 import time
 import urllib.request
 from collections.abc import Iterator
@@ -19,6 +26,7 @@ from typing import Any
 import pytest
 
 from bench.cli import main
+from tests.bench.campaign_support import bench, scenario_toml
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")
@@ -35,7 +43,29 @@ VERDICT = {
     "run": "#verdict",
     "overlay": "#verdict",
     "reproduction": "body > p",
+    "campaign": "#verdict",
 }
+PAGES = ["run-pass", "run-fail", "overlay", "reproduction", "campaign"]
+#: the campaign of the campaign page: one plant passes, a softer one passes, one stuck in its
+#: friction fails (the rig barely moves: the error grows past the site tolerance)
+CAMPAIGN = """\
+name = "look"
+description = "a nominal plant, a softer one and a machine stuck in its friction"
+scenarios = ["short.toml"]
+controllers = ["pid"]
+rrd = "none"
+cell_timeout_s = 300
+[[perturb]]
+name = "nominal"
+[[perturb]]
+name = "soft-friction"
+"friction.sigma2_N_s_per_m" = 0.5
+[[perturb]]
+name = "stuck"
+"friction.stiction_force_N" = 1000
+"friction.coulomb_force_N" = 1000
+"""
+FAILING_CELL = "short__pid__stuck__seed0"
 
 _CHECK = """
 const verdict = document.querySelector(arguments[0]);
@@ -122,6 +152,17 @@ class Browser:
     def screenshot(self, path: Path) -> None:
         path.write_bytes(base64.b64decode(self.call("GET", "/screenshot")))
 
+    def full_screenshot(self, path: Path) -> None:
+        """The whole page: the window grown to the page's height for the shot, then back."""
+        rect = self.call("GET", "/window/rect")
+        inner = self.script("return [window.innerHeight, document.documentElement.scrollHeight];")
+        grown = rect["height"] + max(0, inner[1] - inner[0])
+        self.call("POST", "/window/rect", {"width": rect["width"], "height": grown})
+        try:
+            self.screenshot(path)
+        finally:
+            self.call("POST", "/window/rect", {"width": rect["width"], "height": rect["height"]})
+
     def close(self) -> None:
         try:
             self._call("DELETE", f"/session/{self.session}")
@@ -139,10 +180,27 @@ def browser() -> Iterator[Browser]:
         b.close()
 
 
+def _campaign(root: Path) -> Path | None:
+    """``bench campaign`` of :data:`CAMPAIGN`, as a user types it; None without Dask."""
+    if any(importlib.util.find_spec(m) is None for m in ("distributed", "pyarrow")):
+        return None
+    folder = root / "campaign"
+    folder.mkdir()
+    (folder / "short.toml").write_text(
+        scenario_toml("short", duration_s=4.0, final_error_mm_max=0.5)
+    )
+    (folder / "look.toml").write_text(textwrap.dedent(CAMPAIGN))
+    out = folder / "out"
+    done = bench("campaign", str(folder / "look.toml"), "--out", str(out), "--workers", "1")
+    assert done.returncode == 1, done.stdout + done.stderr  # one cell fails: the DUT's fault
+    assert "3 cells: 2 pass, 1 fail" in done.stdout, done.stdout
+    return out / "report.html"
+
+
 @pytest.fixture(scope="module")
-def pages(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """A passing and a failing run (each with its report), their overlay, and a reproduction
-    page of those two runs."""
+def pages(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path | None]:
+    """A passing and a failing run (each with its report), their overlay, a reproduction page
+    of those two runs, and a small campaign's report."""
     root = tmp_path_factory.mktemp("pages")
     runs = {}
     for name, argv in (
@@ -166,18 +224,23 @@ def pages(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "run-fail": runs["fail"] / "report.html",
         "overlay": root / "overlay" / "report.html",
         "reproduction": reproduction,
+        "campaign": _campaign(root),
     }
 
 
-@pytest.mark.parametrize("page", ["run-pass", "run-fail", "overlay", "reproduction"])
+@pytest.mark.parametrize("page", PAGES)
 def test_the_verdict_is_in_the_first_screen_and_every_image_loads(
-    browser: Browser, pages: dict[str, Path], page: str, tmp_path: Path
+    browser: Browser, pages: dict[str, Path | None], page: str, tmp_path: Path
 ) -> None:
     path = pages[page]
+    if path is None:
+        pytest.skip("no campaign: bench campaign needs distributed and pyarrow")
     browser.open(path.resolve().as_uri())
     found = browser.script(_CHECK, VERDICT[page.split("-")[0]])
-    shots = os.environ.get("BENCH_SCREENSHOTS")
-    browser.screenshot(Path(shots) / f"{page}.png" if shots else tmp_path / f"{page}.png")
+    shots = Path(os.environ["BENCH_SCREENSHOTS"]) if os.environ.get("BENCH_SCREENSHOTS") else None
+    browser.screenshot((shots or tmp_path) / f"{page}.png")
+    if shots is not None:
+        browser.full_screenshot(shots / f"{page}-full.png")
     assert found["viewport"] == list(VIEWPORT), found["viewport"]
     assert found["verdict"], f"{path.name}: no verdict element"
     assert 0 <= found["top"] and found["bottom"] <= VIEWPORT[1], found
@@ -194,6 +257,20 @@ def test_the_verdict_is_in_the_first_screen_and_every_image_loads(
             "return t ? [t.getBoundingClientRect().top, t.rows.length] : null;"
         )
         assert table is not None and table[0] < VIEWPORT[1] and table[1] > 3, table
+    if page == "campaign":
+        assert found["verdict"].startswith("FAIL"), found["verdict"]
+        assert "2 of 3 cells passed, 1 failed" in found["verdict"], found["verdict"]
+        # the failed cell, its reason and the link to its own report, in the banner
+        links = browser.script(
+            "return Array.from(document.querySelectorAll('#verdict a'))"
+            ".map(a => [a.textContent, a.getAttribute('href')]);"
+        )
+        assert links == [[FAILING_CELL, f"runs/{FAILING_CELL}/report.html"]], links
+        assert (path.parent / links[0][1]).is_file()
+        assert "final_error_mm = " in found["verdict"] and "exceeds 0.5 mm" in found["verdict"]
+        # the figures name their metric in words with its unit
+        alts = browser.script("return Array.from(document.images).map(i => i.alt);")
+        assert "final error / mm" in alts, alts
 
 
 def test_a_broken_image_is_seen(browser: Browser, tmp_path: Path) -> None:
