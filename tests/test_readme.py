@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -112,3 +114,61 @@ def test_the_readmes_commands_end_as_it_says(tmp_path: Path) -> None:
             check=False,
         )
         assert done.returncode == code, f"{command}: exit {done.returncode}\n{done.stdout[-800:]}"
+
+
+def using_it_commands(readme: str) -> list[tuple[list[str], str]]:
+    """``(argv after "bench", comment)`` of each ``bench`` line of "Using it"."""
+    out = []
+    for line in block_after(readme, "## Using it").splitlines():
+        command, _, comment = line.partition("#")
+        if command.startswith("bench "):
+            out.append((shlex.split(command)[1:], comment.strip()))
+    return out
+
+
+def test_every_command_of_using_it_is_one_bench_takes_with_options_it_has() -> None:
+    """Each ``bench`` line of "Using it" parses with bench's own parser (the command exists and
+    takes those options), and every command bench has is shown there."""
+    from bench.cli import build_parser
+    from protocol.errors import ConfigError
+
+    commands = using_it_commands((REPO / "README.md").read_text())
+    assert len(commands) >= 10, commands
+    for argv, _ in commands:
+        parser = build_parser()
+        try:
+            parser.parse(argv)
+        except SystemExit as done:  # --version
+            assert done.code in (0, None), argv
+        except ConfigError as err:
+            pytest.fail(f"README's `bench {' '.join(argv)}`: {err}")
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    shown = {argv[0] for argv, _ in commands} | {
+        argv[1] for argv, _ in commands if argv[0].startswith("-") and len(argv) > 1
+    }
+    missing = set(sub.choices) - shown - {"controller"}  # said beside `bench rig`
+    assert not missing, f"README's 'Using it' shows no `bench {sorted(missing)}`"
+    assert any("bench controller" in comment for _, comment in commands)
+
+
+def test_using_it_counts_and_names_the_built_in_scenarios() -> None:
+    from bench.scenario.load import builtin_names
+
+    names = builtin_names()
+    comment = next(c for argv, c in using_it_commands((REPO / "README.md").read_text())
+                   if argv == ["scenarios"])  # fmt: skip
+    words = {5: "five", 6: "six", 7: "seven", 8: "eight", 9: "nine", 10: "ten"}
+    assert f"the {words.get(len(names), len(names))} built-in scenarios" in comment, comment
+    assert all(re.search(rf"\b{re.escape(n)}\b", comment) for n in names), (names, comment)
+
+
+def test_the_compare_line_says_where_the_report_goes(tmp_path: Path, monkeypatch) -> None:
+    from bench.report.compare import default_out
+
+    line = next(c for argv, c in using_it_commands((REPO / "README.md").read_text())
+                if argv[:1] == ["compare"])  # fmt: skip
+    said = re.search(r"report in (\S+?)/?$", line)
+    assert said, line
+    monkeypatch.chdir(tmp_path)
+    out = default_out(Path("recordings/A"), Path("recordings/B"))
+    assert out == tmp_path / said.group(1)
