@@ -227,17 +227,19 @@ def box_figure(rows: Sequence[Row], metric: str) -> Any:
                     boxprops={"facecolor": colour, "alpha": 0.35},
                     medianprops={"color": colour},
                 )
-                for k, (value, passed) in enumerate(points):
-                    spread = x + width * 0.3 * ((k * 0.618) % 1 - 0.5)
-                    failed_seen |= not passed
-                    ax.plot(
-                        spread,
-                        value,
-                        "o" if passed else "X",
-                        color=colour,
-                        markersize=3 if passed else 7,
-                        markeredgecolor=colour if passed else "black",
-                    )
+                spread = [x + width * 0.3 * ((k * 0.618) % 1 - 0.5) for k in range(len(points))]
+                for passed, marker, size, edge in ((True, "o", 3, colour), (False, "X", 7, "k")):
+                    at = [k for k, (_, ok) in enumerate(points) if ok is passed]
+                    if at:
+                        ax.plot(
+                            [spread[k] for k in at],
+                            [values[k] for k in at],
+                            marker,
+                            color=colour,
+                            markersize=size,
+                            markeredgecolor=edge,
+                        )
+                failed_seen |= not all(ok for _, ok in points)
         ax.set_xticks(range(len(perturbs)), perturbs, rotation=20 if len(perturbs) > 4 else 0)
         ax.set_xlim(-0.6, len(perturbs) - 0.4)
         ax.set_ylabel(about.axis)
