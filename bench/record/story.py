@@ -147,9 +147,11 @@ def fault_events(faults: Mapping[str, Any], end_s: float) -> list[Event]:
     return out
 
 
-_SETTLE_REASON = re.compile(r"^settle_time_s\b")
+# a limit's reason names its metric last, "... exceeds its limit 20.0 s (settle_time_s)"; a run
+# folder written before that named it first, "settle_time_s = 33.1 s exceeds 20.0 s"
+_SETTLE_REASON = re.compile(r"^settle_time_s\b|\bsettle_time_s\)$")
 _FIRST_SETTLE_REASON = re.compile(r"after it first\s+settled")
-_FINAL_REASON = re.compile(r"^final_error_mm\b")
+_FINAL_REASON = re.compile(r"^final_error_mm\b|\bfinal_error_mm\)$")
 
 
 def reason_time(reason: str, t: np.ndarray, e: np.ndarray, metrics: Mapping[str, Any]) -> float:

@@ -207,13 +207,16 @@ def judge(metrics: Metrics, expect: Expect, findings: Findings) -> tuple[str, li
         reasons.append(("fail", text))
 
     def check(name: str) -> None:
-        limit, value, unit = bounds.get(name), getattr(metrics, name), info(name).unit
+        limit, value, what = bounds.get(name), getattr(metrics, name), info(name)
         if limit is None:
             return
-        if value is None:
-            fail(f"{name} never reached (limit {limit} {unit})")
+        if value is None:  # the key names the scenario's [expect] limit it is judged by
+            fail(f"{what.label} never reached (limit {limit} {what.unit}; {name})")
         elif value > limit:
-            fail(f"{name} = {value:.4g} {unit} exceeds {limit} {unit}")
+            fail(
+                f"{what.label} {value:.4g} {what.unit} exceeds its limit {limit} {what.unit} "
+                f"({name})"
+            )
 
     for name, _key in EXPECT_LIMITS:
         check(name)

@@ -267,7 +267,7 @@ def test_the_verdict_is_in_the_first_screen_and_every_image_loads(
         )
         assert links == [[FAILING_CELL, f"runs/{FAILING_CELL}/report.html"]], links
         assert (path.parent / links[0][1]).is_file()
-        assert "final_error_mm = " in found["verdict"] and "exceeds 0.5 mm" in found["verdict"]
+        assert "exceeds its limit 0.5 mm (final_error_mm)" in found["verdict"]
         # the figures name their metric in words with its unit
         alts = browser.script("return Array.from(document.images).map(i => i.alt);")
         assert "final error / mm" in alts, alts

@@ -66,8 +66,8 @@ ROWS = [
         "c",
         "fail",
         perturb="stuck",
-        reasons="final_error_mm = 2.006 mm exceeds 0.5 mm | |e| reached 3.9 mm after it first "
-        "settled, beyond the 2.0 mm site tolerance",
+        reasons="final error 2.006 mm exceeds its limit 0.5 mm (final_error_mm) | "
+        "|e| reached 3.9 mm after it first settled, beyond the 2.0 mm site tolerance",
         final_error_mm=2.006,
     ),
 ]
@@ -157,7 +157,7 @@ def test_the_banner_says_how_many_passed_and_names_each_failed_cell_with_its_rea
     text = html.unescape(re.sub(r"<[^>]+>", " ", banner))
     assert "FAIL" in text and "2 of 3 cells passed, 1 failed" in text
     assert '<a href="runs/c/report.html">c</a>' in banner  # linked to the cell's own report
-    assert "final_error_mm = 2.006 mm exceeds 0.5 mm; |e| reached 3.9 mm" in text
+    assert "final error 2.006 mm exceeds its limit 0.5 mm (final_error_mm); |e| reached" in text
     assert ">a<" not in banner and ">b<" not in banner  # the passed cells are not listed
     assert 'class="verdict fail"' in page
     assert '<th title="final_error_mm">final error / mm</th>' in page

@@ -118,7 +118,7 @@ def test_outcomes_rank_and_safe_stop() -> None:
         Findings(safe_stop=True, problems=(("fail", "the controller process died"),)),
     )
     assert outcome == "fail" and reasons[0] == "the controller process died"
-    assert any("final_error_mm = 0.1 mm exceeds 0.05 mm" in f for f in reasons)
+    assert "final error 0.1 mm exceeds its limit 0.05 mm (final_error_mm)" in reasons
     assert "the rig entered safe-stop" in reasons
     assert judge(m, Expect(safe_stop=True), Findings(safe_stop=True))[0] == "pass"
     invalid = judge(

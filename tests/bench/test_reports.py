@@ -410,7 +410,7 @@ def test_the_report_fails_what_the_judge_fails_by_the_same_limits(
     assert {m.info.name for m in measured if m.passed is False} == named
     for m in measured:
         if m.limit is not None and m.info.name in named and m.info.name != SITE_TOLERANCE_METRIC:
-            assert any(f"exceeds {m.limit} " in r for r in reasons), (m, reasons)
+            assert any(f"exceeds its limit {m.limit} " in r for r in reasons), (m, reasons)
 
 
 def test_a_run_that_never_settled_gets_a_true_title(runs, tmp_path) -> None:

@@ -312,7 +312,7 @@ def test_the_story_of_a_failing_run_tells_each_change_at_its_time() -> None:
         "outcome": "fail",
         "reasons": [
             "|e| reached 3 mm after it first settled, beyond the 2.0 mm site tolerance",
-            "settle_time_s = 12 s exceeds 10.0 s",
+            "settling time 12 s exceeds its limit 10.0 s (settle_time_s)",
         ],
         "metrics": {"settle_time_s": 12.0},
         "safety": {"safe_stop": True, "at_s": 30.0, "reason": "over-pressure"},
