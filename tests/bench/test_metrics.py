@@ -53,7 +53,7 @@ def test_settled_needs_the_dwell_left_after_it(
     else:
         assert m.settle_time_s is None and m.max_error_after_settle_mm is None
         outcome, reasons = judge(m, Expect(settle_time_s_max=60.0), Findings())
-        assert outcome == "fail" and "settle_time_s never reached" in reasons[0]
+        assert outcome == "fail" and "settling time never reached" in reasons[0]
 
 
 def test_the_dwell_is_a_scenario_key_and_reaches_the_metrics(tmp_path: Path) -> None:
@@ -82,7 +82,7 @@ def test_never_settled_is_null_and_fails_by_default() -> None:
     m = compute_metrics(t, np.full(t.size, 1.0))
     assert m.settle_time_s is None and m.rms_error_mm is None
     outcome, reasons = judge(m, Expect(settle_time_s_max=5.0), Findings())
-    assert outcome == "fail" and "settle_time_s never reached" in reasons[0]
+    assert outcome == "fail" and "settling time never reached" in reasons[0]
     outcome, reasons = judge(m, Expect(), Findings())  # no [expect]: still a fail
     assert outcome == "fail" and "settle band" in reasons[0]
 
@@ -143,7 +143,7 @@ def test_realtime_overrun_of_the_bench_is_an_error_and_slow_commands_a_fail() ->
         judge(slow, Expect(command_latency_ms_p99_max=40.0), Findings(realtime=True))[0] == "pass"
     )
     outcome, reasons = judge(slow, Expect(command_latency_ms_p99_max=20.0), Findings(realtime=True))
-    assert outcome == "fail" and "command_latency_ms_p99 = 30 ms" in reasons[0]
+    assert outcome == "fail" and "command latency p99 30 ms exceeds its limit" in reasons[0]
     strict = judge(slow, Expect(sync_jitter_ms_max=1.0), Findings(realtime=True))
     assert strict[0] == "error"
 

@@ -403,7 +403,7 @@ def test_the_report_fails_what_the_judge_fails_by_the_same_limits(
         dut_reference_offset_mm_max=0.0, command_latency_ms_p99=30.0, sync_jitter_ms_max=5.0,
     )  # fmt: skip
     _, reasons = judge(metrics, Expect(**expect), Findings(realtime=realtime, period_s=0.08))
-    named = {n for n in METRICS for r in reasons if r.startswith(f"{n} ")}
+    named = {n for n in METRICS for r in reasons if r.endswith((f"({n})", f"; {n})"))}
     if any("site tolerance" in r for r in reasons):
         named.add(SITE_TOLERANCE_METRIC)
     measured = measurements(metrics.as_dict(), Expect(**expect), realtime, 0.08)
