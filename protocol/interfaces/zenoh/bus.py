@@ -78,6 +78,7 @@ _OPTIONS: Final = (
     "rx_queue_size",
     "node",
     "batch",
+    "lowlatency",
     "can_filters",
 )
 #: Options python-can itself injects (``can.cli``, ``can.rc``, config files); meaningless here.
@@ -134,6 +135,10 @@ class ZenohBus(can.BusABC):
         mesh that expects it as an external node, the bus joins with that node's credential.
     :param batch: ``False``: :meth:`send_batch` and :meth:`hold` send each frame as its own
         sample (as python-can's ``send`` alone would; a baseline for benchmarks).
+    :param lowlatency: zenoh's low-latency transport on this session's links
+        (:data:`~protocol.interfaces.zenoh.config.LOWLATENCY`: no transmit thread, no QoS, so
+        ``express`` and the priority no longer apply); a link whose other side does not ask
+        for it opens without it. The bench's realtime profile (``--rt``) sets it.
     :raises ConfigError: a bad option, or an endpoint off loopback without ``allow_remote``.
     :raises BusError: the zenoh session could not be opened (e.g. refused credentials).
     """
@@ -152,6 +157,7 @@ class ZenohBus(can.BusABC):
         rx_queue_size: object = 8192,
         node: object = None,
         batch: object = True,
+        lowlatency: object = False,
         can_filters: can.typechecking.CanFilters | None = None,
         **kwargs: Any,
     ) -> None:
@@ -181,7 +187,9 @@ class ZenohBus(can.BusABC):
             allow_remote=parse_bool(allow_remote, "allow_remote"),
             timeout_s=parse_number(open_timeout_s, "open_timeout_s", 0.0, 600.0),
             node=None if node in (None, "") else str(node).lower(),
+            lowlatency=parse_bool(lowlatency, "lowlatency"),
         )
+        self.lowlatency = opener.lowlatency
         self._opener = opener
         self._session, self.mode = opener.open(connect, listen, mode_name)
         self._rx = Inbox(queue_size, name, None, self.key)
@@ -224,6 +232,7 @@ class ZenohBus(can.BusABC):
             allow_remote=old.allow_remote,
             timeout_s=old.timeout_s,
             node=old.node,
+            lowlatency=old.lowlatency,
         )
         session, mode = opener.open_mesh()
         entities = [getattr(self, e) for e in _ENTITIES]

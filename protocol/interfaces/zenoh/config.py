@@ -25,6 +25,11 @@ _LOCAL_NO_HOST_PROTOCOLS: Final = frozenset({"unixsock-stream"})
 #: link protocols a session may use when it must stay on this host
 LOCAL_PROTOCOLS: Final = ("tcp", "tls", "unixsock-stream")
 RETRY: Final = {"period_init_ms": 100, "period_max_ms": 250, "period_increase_factor": 2}
+#: the keys of zenoh's low-latency unicast transport (bus option ``lowlatency``): a send is
+#: written to the link by the sending thread, a received message handed on by the reading one,
+#: with no transmit queue and no transmit thread in between. It needs QoS off (zenoh refuses
+#: it otherwise); both sides of a link must ask for it, else the link opens without it.
+LOWLATENCY: Final = {"transport/unicast/lowlatency": True, "transport/unicast/qos/enabled": False}
 
 
 def parse_bool(value: object, key: str) -> bool:
@@ -233,8 +238,10 @@ def build_config(
     allow_remote: bool = False,
     auth: Auth | None = None,
     access_control: Mapping[str, object] | None = None,
+    lowlatency: bool = False,
 ) -> zenoh.Config:
-    """A zenoh configuration: the user's file (if any) with our safety keys applied on top."""
+    """A zenoh configuration: the user's file (if any) with our safety keys applied on top
+    (and, with ``lowlatency``, the keys of :data:`LOWLATENCY`)."""
     cfg = load_file(config_path) if config_path else zenoh.Config()
     _insert(cfg, "mode", mode)
     _insert(cfg, "scouting/multicast/enabled", False)  # never, whatever the file says
@@ -250,4 +257,7 @@ def build_config(
         _insert(cfg, "transport/auth/usrpwd", auth.as_json())
     if access_control is not None:
         _insert(cfg, "access_control", dict(access_control))
+    if lowlatency:
+        for key, value in LOWLATENCY.items():
+            _insert(cfg, key, value)
     return cfg

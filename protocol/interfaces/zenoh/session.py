@@ -53,8 +53,10 @@ class Opener:
         allow_remote: bool,
         timeout_s: float,
         node: str | None,
+        lowlatency: bool = False,
     ) -> None:
         self.channel, self.key, self.config_path = channel, key, config_path
+        self.lowlatency = lowlatency
         self.allow_remote, self.timeout_s, self.node = allow_remote, timeout_s, node
         self.user = mesh_mod.TOOL_USER
         self.listen: list[str] = []
@@ -126,6 +128,7 @@ class Opener:
                 allow_remote=self.allow_remote,
                 auth=auth,
                 access_control=acl,
+                lowlatency=self.lowlatency,
             )
             try:
                 session = zenoh.open(cfg)
