@@ -199,7 +199,7 @@ def expand(
                     cells.append(
                         CellSpec(
                             cell_id=_slug(f"{scenario.name}__{controller}__{label}__seed{seed}"),
-                            scenario=cell_scenario,
+                            scenario=campaign.cell_scenario(cell_scenario),
                             controller=controller,
                             seed=seed,
                             perturb=p.name,

@@ -9,13 +9,14 @@ Every error names the key and, where it is in the file, its line.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from bench.run.options import CONTROLLERS
 from bench.scenario.fault_tables import check_faults
 from bench.scenario.perturb import parse_factors
+from protocol import realtime
 from protocol.errors import ConfigError
 from protocol.files import parse_toml, read_text, where
 from protocol.tables import short
@@ -44,6 +45,7 @@ _TOP_KEYS = (
     "perturb",
     "faults",
     "max_cells",
+    "rt",
 )
 _PERTURB_KEYS = ("name", "draws")
 MAX_DRAWS = 100000
@@ -81,6 +83,8 @@ class Campaign:
     draw_seed: int = 0
     rrd: str = "all"
     cell_timeout_s: float = DEFAULT_CELL_TIMEOUT_S
+    #: ``rt = true``: every cell under the realtime profile, as ``bench run --rt``
+    rt: bool = False
     source: str = "<campaign>"
 
     text: str = field(default="", repr=False, compare=False)
@@ -90,6 +94,11 @@ class Campaign:
         """Scenario paths are relative to the campaign file's folder."""
         source = Path(self.source)
         return source.parent if source.is_file() else Path.cwd()
+
+    def cell_scenario(self, scenario: Any) -> Any:
+        """A cell's scenario: with ``rt = true``, under the realtime profile (its
+        ``[realtime] rt``, which the cell's run reads as ``--rt``)."""
+        return replace(scenario, rt=True) if self.rt else scenario
 
     def error(
         self, key: str, message: str, index: int | None = None, label: str | None = None
@@ -177,6 +186,7 @@ def parse_campaign(text: str, origin: str = "<campaign>") -> Campaign:
     mode = data.get("mode", "lockstep")
     if mode not in MODES:
         raise chk.error("mode", f"{short(mode)} is not one of {list(MODES)}")
+    rt = _realtime_key(chk, data.get("rt", False), mode)
     draw_seed = data.get("draw_seed", 0)
     if isinstance(draw_seed, bool) or not isinstance(draw_seed, int) or draw_seed < 0:
         raise chk.error("draw_seed", f"{short(draw_seed)} must be an integer >= 0")
@@ -214,9 +224,25 @@ def parse_campaign(text: str, origin: str = "<campaign>") -> Campaign:
         draw_seed=draw_seed,
         rrd=rrd,
         cell_timeout_s=float(timeout),
+        rt=rt,
         source=origin,
         text=text,
     )
+
+
+def _realtime_key(chk: _Checker, rt: Any, mode: str) -> bool:
+    """``rt``: a bool, only with ``mode = "realtime"``, and refused in one line (as ``--rt``)
+    where this process may not take the real-time policy."""
+    if not isinstance(rt, bool):
+        raise chk.error("rt", f"{short(rt)} must be true or false")
+    if not rt:
+        return False
+    if mode != "realtime":
+        raise chk.error("rt", f'the realtime profile is for mode = "realtime", not {short(mode)}')
+    why = realtime.missing_privilege(realtime.BENCH_PRIORITY)
+    if why is not None:
+        raise chk.error("rt", why)
+    return True
 
 
 def _check_size(
