@@ -71,6 +71,7 @@ class Evidence:
         self.last_feedback_step = -1
         self.last_thrust_step = -1
         self.thrust_at: dict[int, float] = {}  # wall time a ThrustCmd arrived (latency)
+        self.feedback_at: dict[int, float] = {}  # wall time a RigFeedback first arrived
         self.peers: dict[str, str] = {}  # node -> last NodeState
         self.peer_reason: dict[str, str] = {}
         self.heard_at: dict[str, float] = {}  # node -> wall time of its last frame
@@ -157,6 +158,7 @@ class Evidence:
         d.position_mm[k] = float(sig["EncoderPosition"])
         d.thrust_active[k] = int(sig["ThrustActive"])
         d.end_stop[k] = bool(int(sig["EndStopRetracted"]) or int(sig["EndStopExtended"]))
+        self.feedback_at.setdefault(k, now_s)
         self.last_feedback_step = max(self.last_feedback_step, k)
         if sig["RigState"] == "SafeStop" and self.safe_stop_step is None:
             self.safe_stop_step = k

@@ -139,6 +139,8 @@ def timing_section(loop: BenchLoop) -> dict[str, Any]:
     pacer = getattr(loop, "gc_pacer", None)
     return {
         "command_latency_ms": stats(loop.clock.latency_ms.values()),
+        "rig_response_ms": stats(loop.clock.rig_response_ms.values()),
+        "controller_response_ms": stats(loop.clock.controller_response_ms.values()),
         "sync_jitter_ms": stats(loop.clock.jitter_ms.values()),
         "missed_deadlines": getattr(loop, "deadline_missed", 0),
         "missed_deadline_steps": list(getattr(loop, "deadline_misses", [])),

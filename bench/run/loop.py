@@ -56,6 +56,11 @@ class Clock:
 
     sync_sent_at: dict[int, float] = field(default_factory=dict)
     latency_ms: dict[int, float] = field(default_factory=dict)
+    #: the command latency's two parts, as the bench sees them: BenchSync(k) sent to
+    #: RigFeedback(k) received (the rig's response), and RigFeedback(k) received to ThrustCmd(k)
+    #: received (the controller's response, the hub to the controller and back included)
+    rig_response_ms: dict[int, float] = field(default_factory=dict)
+    controller_response_ms: dict[int, float] = field(default_factory=dict)
     jitter_ms: dict[int, float] = field(default_factory=dict)
     missed_steps: int = 0
     t0: float = 0.0
@@ -266,13 +271,26 @@ class BenchLoop:
             self._wait_lockstep(k)
             self.recorder.step_done(k)
         self.check_nodes()
-        if k in ev.thrust_at and k in self.clock.sync_sent_at:
-            self.clock.latency_ms[k] = (ev.thrust_at[k] - self.clock.sync_sent_at[k]) * 1e3
+        self._latencies(k)
         if k not in ev.data.command:
             self.clock.missed_steps += 1
         for step, text, level in ev.events:
             self.recorder.event(step, text, level)
         ev.events.clear()
+
+    def _latencies(self, k: int) -> None:
+        """The command latency of step ``k`` and its two parts (a part whose frame did not
+        come is left out)."""
+        clock, ev = self.clock, self.ev
+        sent = clock.sync_sent_at.get(k)
+        feedback = ev.feedback_at.get(k)
+        thrust = ev.thrust_at.get(k)
+        if thrust is not None and sent is not None:
+            clock.latency_ms[k] = (thrust - sent) * 1e3
+        if feedback is not None and sent is not None:
+            clock.rig_response_ms[k] = (feedback - sent) * 1e3
+        if thrust is not None and feedback is not None and thrust >= feedback:
+            clock.controller_response_ms[k] = (thrust - feedback) * 1e3
 
     # -- how the bench waits (bench.run.wall_loop: the wall clock; bench.run.sync_loop: in-process)
 

@@ -108,7 +108,12 @@ class SyncLoop(BenchLoop):
 
     def _step(self, k: int) -> None:
         super()._step(k)
-        self.clock.latency_ms.pop(k, None)  # no wall clock here: no command latency to report
+        for figures in (  # no wall clock here: no command latency to report
+            self.clock.latency_ms,
+            self.clock.rig_response_ms,
+            self.clock.controller_response_ms,
+        ):
+            figures.pop(k, None)
 
     def _wait_lockstep(self, k: int) -> None:
         """Until step ``k`` is over; see the module docstring for the idle rounds."""
