@@ -17,6 +17,10 @@ What :func:`apply` does to the calling thread (and, in a process's main thread, 
   its next allocation);
 - the garbage collector: :class:`GcPacer` freezes what start-up allocated, keeps the collector
   off inside a step and collects in the slack between steps.
+- zenoh's runtime (:data:`ZENOH_RUNTIME`, its ``ZENOH_RUNTIME`` variable, unless the
+  environment sets one): one receiving worker thread instead of two, so that a frame on its way
+  wakes fewer threads. zenoh reads it when a process opens its first session: a node inherits it
+  from the bench, and :func:`apply` comes before any session.
 
 Without the privilege :func:`missing_privilege` is one line naming what is missing and how to
 grant it; :func:`apply` raises it as a :class:`protocol.errors.ConfigError` (exit 2), never a
@@ -54,6 +58,11 @@ ROLE_PRIORITY = {"bench": BENCH_PRIORITY, "rig": RIG_PRIORITY, "controller": CON
 #: soft limit, SIGKILL at the hard one). A step of the bench or a node is well under 10 ms.
 RTTIME_SOFT_S = 1.0
 RTTIME_HARD_S = 2.0
+#: zenoh's runtime under the profile (RON, zenoh's ``ZENOH_RUNTIME``): one worker thread for the
+#: receiving side (zenoh's default is two). Measured in ``benchmarks/realtime.py`` against the
+#: default, alternated: the command latency's p50 and p99 a quarter of a millisecond shorter.
+ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
+ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
 RT_RUNTIME_FILE = Path("/proc/sys/kernel/sched_rt_runtime_us")
 CAP_SYS_NICE = 23
 CAP_IPC_LOCK = 14
@@ -103,12 +112,18 @@ class Applied:
     memory_locked: bool
     memory_note: str = ""
     rttime_limit_s: float | None = None
+    #: zenoh's runtime in this process's environment (``ZENOH_RUNTIME``)
+    zenoh_runtime: str | None = None
     previous: tuple[int, int, tuple[int, ...]] = field(default=(0, 0, ()), repr=False)
     previous_rttime: tuple[int, int] | None = field(default=None, repr=False)
+    #: the profile set ``ZENOH_RUNTIME`` (it was not in the environment): undo removes it
+    set_zenoh_runtime: bool = field(default=False, repr=False)
 
     def as_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out.pop("previous")
+        out.pop("previous_rttime")
+        out.pop("set_zenoh_runtime")
         out["cpus"] = list(self.cpus)
         return out
 
@@ -339,13 +354,24 @@ def apply(profile: RealtimeProfile) -> Applied:
         raise ConfigError(
             f"--rt: SCHED_FIFO priority {profile.priority} refused ({err.strerror}); {GRANT}"
         ) from None
+    set_runtime = ZENOH_RUNTIME_ENV not in os.environ  # the environment's own one is kept
+    runtime = os.environ.setdefault(ZENOH_RUNTIME_ENV, ZENOH_RUNTIME)
     locked, note = (False, "not asked")
     if profile.lock_memory and main:
         locked, note = _lock_memory()
     elif profile.lock_memory:
         note = "locked, if at all, by the process's main thread"
     return Applied(
-        "SCHED_FIFO", profile.priority, usable_cpus(), locked, note, rttime, previous, old_rttime
+        "SCHED_FIFO",
+        profile.priority,
+        usable_cpus(),
+        locked,
+        note,
+        rttime,
+        runtime,
+        previous,
+        old_rttime,
+        set_runtime,
     )
 
 
@@ -361,6 +387,8 @@ def undo(applied: Applied) -> None:
     if applied.previous_rttime is not None:
         with contextlib.suppress(OSError, ValueError):
             resource.setrlimit(resource.RLIMIT_RTTIME, applied.previous_rttime)
+    if applied.set_zenoh_runtime:  # zenoh keeps the runtime it made; the environment is restored
+        os.environ.pop(ZENOH_RUNTIME_ENV, None)
 
 
 @contextlib.contextmanager
@@ -420,6 +448,19 @@ def thread_policies(pid: int) -> dict[str, int]:
                 continue
             key = f"{now['policy']} {now['priority']}"
             counts[key] = counts.get(key, 0) + 1
+    return dict(sorted(counts.items()))
+
+
+def thread_names(pid: int) -> dict[str, int]:
+    """How many threads of process ``pid`` bear each name, less its number (``"rx": 1`` for
+    zenoh's ``rx-0``): the proof of what zenoh's runtime ran with."""
+    counts: dict[str, int] = {}
+    with contextlib.suppress(OSError):
+        for name in os.listdir(f"/proc/{pid}/task"):
+            with contextlib.suppress(OSError):
+                comm = Path(f"/proc/{pid}/task/{name}/comm").read_text().strip()
+                base = comm.rsplit("-", 1)[0] if comm.rsplit("-", 1)[-1].isdigit() else comm
+                counts[base] = counts.get(base, 0) + 1
     return dict(sorted(counts.items()))
 
 

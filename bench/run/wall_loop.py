@@ -57,7 +57,9 @@ class WallClockLoop(BenchLoop):
         """What the kernel says each party runs under (the bench's thread, each node)."""
         out: dict[str, Any] = {"bench": realtime.in_force(0)}
         out["bench"]["threads"] = realtime.thread_policies(os.getpid())
+        out["bench"]["thread_names"] = realtime.thread_names(os.getpid())
         if self.rt is not None:
+            out["bench"]["zenoh_runtime"] = self.rt.zenoh_runtime
             out["bench"]["memory_locked"] = self.rt.memory_locked
             if self.rt.memory_note:
                 out["bench"]["memory_note"] = self.rt.memory_note
@@ -68,6 +70,7 @@ class WallClockLoop(BenchLoop):
                 out[node.name] = realtime.in_force(tid)
             if node.pid is not None:
                 out[node.name]["threads"] = realtime.thread_policies(node.pid)
+                out[node.name]["thread_names"] = realtime.thread_names(node.pid)
         return out
 
     def _step(self, k: int) -> None:

@@ -35,6 +35,9 @@ from tests import support
 PRIVILEGED = realtime.missing_privilege() is None
 needs_rt = pytest.mark.skipif(not PRIVILEGED, reason=f"{realtime.missing_privilege()}")
 SETPRIV = shutil.which("setpriv")
+#: the realtime runs of these tests run under the profile where it is granted: a loaded
+#: machine (other work, busy loops) then neither skips nor fails them
+RT = ("--rt",) if PRIVILEGED else ()
 
 
 def _unprivileged() -> None:
@@ -158,8 +161,13 @@ def test_applied_is_undone_and_a_thread_it_starts_inherits_it() -> None:
         seen["lowered"] = realtime.in_force(0)
 
     before = realtime.in_force(0)
+    env_before = os.environ.get(realtime.ZENOH_RUNTIME_ENV)
     with realtime.applied(realtime.RealtimeProfile(realtime.CONTROLLER_PRIORITY)) as done:
         assert done is not None and done.policy == "SCHED_FIFO"
+        # zenoh's runtime for the sessions to come: the profile's, unless the environment's
+        expected_runtime = env_before or realtime.ZENOH_RUNTIME
+        assert os.environ[realtime.ZENOH_RUNTIME_ENV] == expected_runtime
+        assert done.zenoh_runtime == expected_runtime
         assert realtime.in_force(0)["policy"] == "SCHED_FIFO"
         assert resource.getrlimit(resource.RLIMIT_RTTIME)[1] == int(realtime.RTTIME_HARD_S * 1e6)
         thread = threading.Thread(target=child)  # sleeps at once: never busy at RT priority
@@ -169,6 +177,7 @@ def test_applied_is_undone_and_a_thread_it_starts_inherits_it() -> None:
     assert seen["inherited"]["priority"] == realtime.CONTROLLER_PRIORITY
     assert seen["lowered"]["policy"] == "SCHED_OTHER"
     assert realtime.in_force(0) == before
+    assert os.environ.get(realtime.ZENOH_RUNTIME_ENV) == env_before  # restored
 
 
 def _scenario_file(tmp_path: Path, name: str, duration_s: float) -> Path:
@@ -210,7 +219,18 @@ def test_rt_puts_the_bench_above_its_nodes_and_their_zenoh_threads_inherit(
         assert policy[party]["priority"] == priority, policy
         # zenoh's threads (opened after the profile) run at the party's priority
         assert policy[party]["threads"].get(f"SCHED_FIFO {priority}", 0) >= 4, policy[party]
+        # zenoh's runtime of the profile: one receiving worker thread (zenoh's default is two)
+        assert policy[party]["thread_names"].get("rx") == 1, policy[party]
+    assert policy["bench"]["zenoh_runtime"] == realtime.ZENOH_RUNTIME
     assert policy["bench"]["memory_locked"] is True
+    # the latency's two parts, as the bench saw them: each step had both, and each part is
+    # shorter than the whole
+    latency, rig, controller = (
+        timing[key] for key in ("command_latency_ms", "rig_response_ms", "controller_response_ms")
+    )
+    assert rig["n"] == controller["n"] == latency["n"] > 0, timing
+    assert 0 < rig["p50"] < latency["p50"] and 0 < controller["p50"] < latency["p50"], timing
+    assert rig["max"] <= latency["max"] and controller["max"] <= latency["max"], timing
     gc = timing["gc"]
     assert gc is not None and sum(gc["collections"]) > 0  # collected, in the slack
     assert timing["missed_deadline_steps"] == [] or timing["missed_deadlines"] > 0
@@ -284,8 +304,9 @@ def test_the_realtime_step_path_opens_no_file_and_writes_none(
     tmp_path: Path, step_watch: dict[str, Any]
 ) -> None:
     scenario = replace(load_scenario("exp1"), duration_s=2.4)
-    result = run_scenario(
-        scenario, RunOptions(out=tmp_path / "run", mode="realtime", record_rrd=True)
+    result = run_scenario(  # under --rt where granted: a loaded machine must not fail it
+        scenario,
+        RunOptions(out=tmp_path / "run", mode="realtime", record_rrd=True, rt=PRIVILEGED),
     )
     assert result.summary["steps"] == 31, result.summary["reasons"]
     bench_thread = _WATCH["thread"] if _WATCH["thread"] else threading.get_ident()
@@ -351,7 +372,7 @@ def test_a_stopped_node_in_realtime_is_blamed_on_who_stopped(
     bench = support.popen_bench(
         "run", str(_scenario_file(tmp_path, f"stop_{stopped}", 14.0)), "--mode", "realtime",
         "--bus", f"zenoh:stop_{uuid.uuid4().hex[:8]}", "--out", str(out), "--quiet",
-        "--no-report", "--no-rrd",
+        "--no-report", "--no-rrd", *RT,
     )  # fmt: skip
     proc = None
     try:
