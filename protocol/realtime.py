@@ -60,7 +60,8 @@ RTTIME_SOFT_S = 1.0
 RTTIME_HARD_S = 2.0
 #: zenoh's runtime under the profile (RON, zenoh's ``ZENOH_RUNTIME``): one worker thread for the
 #: receiving side (zenoh's default is two). Measured in ``benchmarks/realtime.py`` against the
-#: default, alternated: the command latency's p50 and p99 a quarter of a millisecond shorter.
+#: default, alternated: the command latency's p50 and p99 a quarter of a millisecond shorter at a
+#: load average of 2-4, within the spread at 4-5 (docs/benchmarks.md).
 ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
 ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
 RT_RUNTIME_FILE = Path("/proc/sys/kernel/sched_rt_runtime_us")
