@@ -16,6 +16,7 @@ import psutil
 import pytest
 
 from bench.pytest_plugin import decoded
+from protocol import realtime
 from protocol.interfaces.zenoh import mesh as mesh_mod
 from tests import support
 from tests.support import CommandForks, log_reads, rrd_verifies, summary, wait_under_way
@@ -411,6 +412,7 @@ def test_a_second_bench_on_a_shared_endpoint_is_refused_and_the_first_goes_on(
     first = support.popen_bench(  # realtime: a minute on the bus, whatever the machine's load
         "run", "exp1", "--bus", bus, "--controller", "lugre-tuned", "--mode", "realtime",
         "--out", str(tmp_path / "first"), "--quiet", "--no-rrd",
+        *(("--rt",) if realtime.missing_privilege() is None else ()),  # a loaded machine: --rt
     )  # fmt: skip
     try:
         wait_under_way(first, tmp_path / "first", size=5_000)
