@@ -8,6 +8,7 @@ says what is wrong and what is valid), 3 error (the run is invalid, not the cont
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import os
 import signal
@@ -17,7 +18,6 @@ from pathlib import Path
 
 from protocol.argparsing import SEED, OneLineParser, bounded_int, finite_float
 from protocol.errors import ConfigError, HilError
-from protocol.node import DIAG_EVERY_MAX
 
 EXIT_PASS, EXIT_FAIL, EXIT_USAGE, EXIT_ERROR = 0, 1, 2, 3
 # argparse prints these as they are: plain text, no reStructuredText markup
@@ -32,9 +32,20 @@ EPILOG = (
 )
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 NODE_COMMANDS = {"rig": "rig_emulator", "controller": "controller"}
+#: the commands whose parser (``add_cli``) lives in the module that runs them
+MODULE_COMMANDS = {
+    "export": "bench.record.export",
+    "record": "bench.record.rebuild",
+    "report": "bench.report.run_report",
+    "compare": "bench.report.compare",
+    "reproduce": "bench.report.reproduce",
+}
+COMMANDS = ("run", "scenarios", "runs", "campaign", "rig", "controller", "fmu", *MODULE_COMMANDS)
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
+    from protocol.node import DIAG_EVERY_MAX
+
     p = sub.add_parser(
         "run",
         help="run a scenario against the rig and judge it",
@@ -392,30 +403,57 @@ def _version() -> str:
     return f"bench (shield-hil) {package_version()}"
 
 
-def build_parser() -> OneLineParser:
-    from bench.record import runs
+def command_of(argv: list[str]) -> str | None:
+    """The command ``argv`` names (its first word that is not one of bench's own options), or
+    None when it names none or asks bench itself for ``--help``; ``""`` for ``--version`` (no
+    command's parser needed)."""
+    words = iter(argv)
+    for word in words:
+        if word in ("-h", "--help"):
+            return None
+        if word == "--version":
+            return ""
+        if word == "--log-level":  # its value follows
+            next(words, None)
+        elif not word.startswith("-"):
+            return word if word in COMMANDS else None
+    return None
 
+
+def build_parser(only: str | None = None) -> OneLineParser:
+    """The ``bench`` parser: every command's, or (``only``) just that command's (none for
+    ``""``), so that a command imports no other command's modules (each parses the same either
+    way)."""
     parser = OneLineParser(prog="bench", description=DESCRIPTION, epilog=EPILOG)
     parser.add_argument("--version", action="version", version=_version())
     _add_log_options(parser, top=True)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    _add_run(sub)
-    _add_scenarios(sub)
-    runs.add_parser(sub)
-    _add_campaign(sub)
-    _add_node(sub, "rig", "rig_emulator", "rig emulator")
-    _add_node(sub, "controller", "controller", "controller")
-    _add_fmu(sub)
-    from bench.record import export, rebuild
-    from bench.report import compare, reproduce
-    from bench.report import run_report as report
-
-    for module in (export, rebuild, report, compare, reproduce):
-        module.add_cli(sub)
+    builders = {
+        "run": _add_run,
+        "scenarios": _add_scenarios,
+        "runs": _add_runs,
+        "campaign": _add_campaign,
+        "rig": lambda s: _add_node(s, "rig", "rig_emulator", "rig emulator"),
+        "controller": lambda s: _add_node(s, "controller", "controller", "controller"),
+        "fmu": _add_fmu,
+    }
+    for name in COMMANDS:
+        if only is not None and name != only:
+            continue
+        if name in MODULE_COMMANDS:
+            importlib.import_module(MODULE_COMMANDS[name]).add_cli(sub)
+        else:
+            builders[name](sub)
     for name, command_parser in sub.choices.items():
         if name not in NODE_COMMANDS:  # the nodes parse their own --log-level
             _add_log_options(command_parser, top=False)
     return parser
+
+
+def _add_runs(sub: argparse._SubParsersAction) -> None:
+    from bench.record import runs
+
+    runs.add_parser(sub)
 
 
 def _terminated(signum: int, _frame: object) -> None:
@@ -459,9 +497,10 @@ def entry() -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = build_parser()
+    words = argv if argv is not None else sys.argv[1:]
+    parser = build_parser(command_of(words))
     try:
-        args = parser.parse(argv if argv is not None else sys.argv[1:])
+        args = parser.parse(words)
     except SystemExit as exit_:  # --help
         return EXIT_USAGE if exit_.code not in (0, None) else EXIT_PASS
     except ConfigError as err:

@@ -20,8 +20,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from bench.campaign.file import Campaign, Perturbation
 from bench.scenario.load import Scenario, load_scenario, with_faults
 from bench.scenario.node_inputs import (
@@ -92,6 +90,8 @@ def draw_plants(perturbation: Perturbation, draw_seed: int) -> list[dict[str, fl
     """
     if perturbation.draws is None:
         return [dict(perturbation.factors)]
+    import numpy as np  # here: a worker unpickling a cell does not draw
+
     rng = np.random.default_rng([draw_seed, zlib.crc32(perturbation.name.encode())])
     plants = []
     for _ in range(perturbation.draws):

@@ -13,8 +13,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bench.run.options import CONTROLLERS
-from bench.scenario.fault_tables import check_faults
 from bench.scenario.perturb import parse_factors
 from protocol.errors import ConfigError
 from protocol.files import parse_toml, read_text, where
@@ -154,6 +152,10 @@ def parse_campaign(text: str, origin: str = "<campaign>") -> Campaign:
         data, "scenarios", re.compile(r"\S(.*\S)?"), "a built-in scenario name or a TOML path"
     )
     controllers = chk.names(data, "controllers", _CONTROLLER, "a controller name or module:Class")
+    # imported here: a worker unpickling a cell needs none of the bus, DBC and laws they bring
+    from bench.run.options import CONTROLLERS
+    from bench.scenario.fault_tables import check_faults
+
     for i, controller in enumerate(controllers):  # a module:Class is imported by its cells
         if ":" not in controller and controller not in CONTROLLERS:
             raise chk.error(

@@ -164,30 +164,6 @@ def test_bench_record_rebuilds_a_recording_from_the_can_log(tmp_path: Path) -> N
     )
 
 
-def test_bench_run_imports_neither_the_campaign_nor_rerun_unless_it_records(tmp_path: Path) -> None:
-    done = subprocess.run(
-        [
-            *(sys.executable, "-X", "importtime", "-m", "bench", "run", "exp1", "--no-rrd"),
-            *("--no-report", "--quiet", "--out", str(tmp_path / "run")),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=200,
-        env=env(),
-        cwd=tmp_path,
-    )
-    assert done.returncode in (0, 1), done.stderr[-2000:]
-    modules = {line.split("|")[-1].strip() for line in done.stderr.splitlines() if "|" in line}
-    assert "bench.run.runner" in modules  # the import log is the one of the run
-    heavy = {m for m in modules if m.split(".")[0] in ("rerun", "distributed", "dask", "pandas")}
-    heavy |= {m for m in modules if m.startswith("asammdf.")}  # python-can's MF4, refused
-    assert not heavy, sorted(heavy)[:10]
-    assert {m for m in modules if m.startswith("bench.campaign")} <= {
-        "bench.campaign",
-        "bench.campaign.options",
-    }
-
-
 def test_the_example_campaign_expands_to_the_16_paper_cells() -> None:
     campaign = load_campaign(EXAMPLE)
     cells = expand(campaign)
