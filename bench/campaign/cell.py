@@ -60,6 +60,7 @@ class CellOutput:
     log_tail: str
     folder_zip: bytes
     identity: dict[str, str] = field(default_factory=dict)  # the worker's version, DBC hash
+    cpu_s: float | None = None  # CPU time of the run in its host (None: the host died)
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,7 @@ class HostResult:
     exit_code: int | None  # the run's exit code, or minus the signal that killed the host
     timed_out: bool
     pid: int | None
+    cpu_s: float | None = None  # the request's CPU time in the host, when it answered
 
 
 def _scratch_dir() -> Path:
@@ -170,7 +172,8 @@ class CellHost:
             except (EOFError, OSError):
                 return self._died(timed_out=False)
             self.rss_bytes = int(reply.get("rss_bytes") or 0)
-            return HostResult(int(reply["exit_code"]), False, self.pid)
+            cpu = reply.get("cpu_s")
+            return HostResult(int(reply["exit_code"]), False, self.pid, cpu)
         _kill_group(self.pid, signal.SIGINT)  # the run writes its summary and returns
         code: int | None = None
         if self.conn.poll(STOP_GRACE_S):
@@ -232,16 +235,10 @@ def warm_host(folder: Path) -> Iterator[CellHost]:
             _POOL.notify_all()
 
 
-def _import_figures() -> None:
-    """matplotlib, for the campaign report's figures drawn here after the cells."""
-    with contextlib.suppress(Exception):
-        import matplotlib.backends.backend_agg
-        import matplotlib.figure  # noqa: F401
-
-
 def warm_up(hosts: int = 1) -> int:
-    """Start ``hosts`` warm hosts on this worker in the background (``client.run``), so that the
-    first cells find them ready; returns at once with how many it started."""
+    """Start ``hosts`` warm hosts on this worker in the background (the campaign's worker
+    plugin calls it as the worker starts), so that the first cells find them ready; returns at
+    once with how many it started."""
     folder = _scratch_dir()
 
     def start() -> None:
@@ -255,7 +252,6 @@ def warm_up(hosts: int = 1) -> int:
                 _IDLE.append(host)
             _POOL.notify_all()
 
-    threading.Thread(target=_import_figures, name="bench-figures-import", daemon=True).start()
     with _POOL:
         wanted = max(0, hosts - len(_IDLE) - _STARTING[0])
         _STARTING[0] += wanted
@@ -387,6 +383,7 @@ def run_cell(spec: CellSpec, bundle: bytes | None = None) -> CellOutput:
             log_tail=log_tail,
             folder_zip=zip_folder(run_dir),
             identity=identity,
+            cpu_s=result.cpu_s,
         )
     finally:
         shutil.rmtree(work, ignore_errors=True)

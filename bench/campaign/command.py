@@ -23,10 +23,10 @@ import json
 import os
 import shutil
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -34,23 +34,24 @@ from typing import Any
 from bench.campaign.bundle import make_bundle
 from bench.campaign.cells import CellSpec, expand
 from bench.campaign.dask_fanout import (
+    Cluster,
     ClusterUnavailableError,
     Progress,
     collect,
     cores,
-    dask_client,
-    figures,
     rebuild,
     tls_security,
 )
 from bench.campaign.file import Campaign, load_campaign
 from bench.campaign.host import identity
 from bench.campaign.options import CampaignOptions
-from bench.campaign.report import evidence_cells, figure_metrics, write_report
+from bench.campaign.phases import Phases, cpu_s
+from bench.campaign.report import evidence_cells, write_report
 from bench.campaign.results import (
     Row,
     completed_row,
     exit_code,
+    import_table_writers,
     update_record,
     write_junit,
     write_tables,
@@ -95,17 +96,28 @@ def _previous_info(out: Path) -> dict[str, Any] | None:
     return info if isinstance(info, dict) else None
 
 
+def _prefetch_table_writers() -> None:
+    threading.Thread(target=import_table_writers, name="bench-table-imports", daemon=True).start()
+
+
 def run_campaign(
-    campaign: Campaign, cells: Sequence[CellSpec], options: CampaignOptions
+    campaign: Campaign,
+    cells: Sequence[CellSpec],
+    options: CampaignOptions,
+    phases: Phases | None = None,
 ) -> tuple[list[Row], int, dict[str, Any]]:
     """Run every cell not already complete (with ``resume``); write the results; exit code."""
     out = output_folder(options.out)
     with folder_lock(out):
-        return _run_locked(campaign, cells, options, out)
+        return _run_locked(campaign, cells, options, out, phases or Phases())
 
 
 def _run_locked(
-    campaign: Campaign, cells: Sequence[CellSpec], options: CampaignOptions, out: Path
+    campaign: Campaign,
+    cells: Sequence[CellSpec],
+    options: CampaignOptions,
+    out: Path,
+    phases: Phases,
 ) -> tuple[list[Row], int, dict[str, Any]]:
     source = Path(campaign.source)
     if source.is_file() and source.resolve() != (out / "campaign.toml").resolve():
@@ -127,11 +139,19 @@ def _run_locked(
     evidence_s = 0.0
     fresh: dict[str, Row] = {}
     problems: dict[str, str] = {}
-    pngs: dict[str, bytes | None] | None = None
+    cluster: Cluster | None = None
+    phases.mark("prepared_s")
     try:
-        if todo:
-            with dask_client(options, out, expect) as client:
-                fresh = collect(client, todo, out, bar, options.worker_wait_s, bundle)
+        try:
+            if todo:
+                cluster = Cluster(options, out, expect)
+                phases.mark("cluster_s")
+                client = cluster.client
+                fresh = collect(
+                    *(client, todo, out, bar, options.worker_wait_s, bundle, phases),
+                    last_submitted=_prefetch_table_writers,
+                )
+                phases.mark("cells_s")
                 for spec in todo:  # attempts are known only now: keep them in cell.json too
                     update_record(out, spec, fresh[spec.cell_id])
                 bar.close()
@@ -141,37 +161,48 @@ def _run_locked(
                     for r in evidence_cells(rows, out)
                 ]
                 begun = time.perf_counter()
-                metrics = figure_metrics(rows)
-                with ThreadPoolExecutor(1) as pool:  # both on the workers at once
-                    drawn = pool.submit(figures, client, rows, metrics)
-                    problems = rebuild(client, jobs, EVIDENCE_TIMEOUT_S) if jobs else {}
-                    pngs = drawn.result()
+                problems = rebuild(client, jobs, EVIDENCE_TIMEOUT_S) if jobs else {}
                 evidence_s = time.perf_counter() - begun
+                phases.mark("evidence_s")
+        finally:
+            bar.close()
+            if cluster is not None:  # its workers end while the tables and report are written
+                cluster.close_in_background()
+        rows = [resumed.get(c.cell_id) or fresh[c.cell_id] for c in cells]
+        write_tables(rows, out)
+        write_junit(rows, out, campaign.name)
+        phases.mark("tables_s")
+        code = exit_code(rows)
+        info: dict[str, Any] = {
+            "name": campaign.name,
+            "cells": len(cells),
+            "resumed": len(resumed),
+            "ran": len(todo),
+            "wall_s": round(time.perf_counter() - started, 3),
+            "evidence_s": round(evidence_s, 3),
+            "evidence_problems": problems,
+            "scheduler": options.scheduler or "LocalCluster",
+            "workers": options.workers or (cores() if options.scheduler is None else None),
+            "rrd": campaign.rrd,
+            "outcomes": dict(Counter(str(r["outcome"]) for r in rows)),
+            "exit_code": code,
+            **expect,
+        }
+        if previous is not None:  # the figures of the run that made the cells kept
+            info["earlier"] = {k: previous.get(k) for k in ("ran", "wall_s", "scheduler")}
+        write_report(rows, out, campaign, info)
+        phases.mark("report_s")
     finally:
-        bar.close()
-    rows = [resumed.get(c.cell_id) or fresh[c.cell_id] for c in cells]
-    write_tables(rows, out)
-    write_junit(rows, out, campaign.name)
-    code = exit_code(rows)
-    info: dict[str, Any] = {
-        "name": campaign.name,
-        "cells": len(cells),
-        "resumed": len(resumed),
-        "ran": len(todo),
-        "wall_s": round(time.perf_counter() - started, 3),
-        "evidence_s": round(evidence_s, 3),
-        "evidence_problems": problems,
-        "scheduler": options.scheduler or "LocalCluster",
-        "workers": options.workers or (cores() if options.scheduler is None else None),
-        "rrd": campaign.rrd,
-        "outcomes": dict(Counter(str(r["outcome"]) for r in rows)),
-        "exit_code": code,
-        **expect,
+        if cluster is not None:
+            cluster.close()
+            phases.mark("closed_s")
+    info["phases"] = dict(phases.marks)  # seconds since the process started
+    info["cpu_s"] = {
+        "client": round(cpu_s(), 3),  # with the LocalCluster's scheduler and nannies
+        "client_by_phase": dict(phases.cpu_marks),
+        "cells": round(sum(float(r.get("cpu_s") or 0.0) for r in fresh.values()), 3),
     }
-    if previous is not None:  # the figures of the run that made the cells kept
-        info["earlier"] = {k: previous.get(k) for k in ("ran", "wall_s", "scheduler")}
     (out / "campaign.json").write_text(json.dumps(info, indent=2) + "\n")
-    write_report(rows, out, campaign, info, pngs)
     return rows, code, info
 
 
@@ -194,6 +225,8 @@ def main(args: argparse.Namespace) -> int:
         )
     if args.resume and args.out is None:
         raise ConfigError("--resume needs --out DIR (the campaign folder to resume)")
+    phases = Phases()
+    phases.mark("started_s")  # the interpreter and the imports of bench campaign
     campaign = load_campaign(args.file)
     out = args.out or Path("campaigns") / (
         f"{datetime.now().strftime('%Y%m%d-%H%M%S')}_{campaign.name}"
@@ -214,10 +247,11 @@ def main(args: argparse.Namespace) -> int:
     if (options.scheduler or "").startswith("tls://"):
         tls_security(options)  # the certificates are named, before anything starts
     cells = expand(campaign, options.cell_timeout_s, identity())
+    phases.mark("expanded_s")
     where = options.scheduler or f"a LocalCluster of {options.workers or cores()} worker(s)"
     print(f"bench: campaign {campaign.name}: {len(cells)} cells on {where}", flush=True)
     try:
-        rows, code, info = run_campaign(campaign, cells, options)
+        rows, code, info = run_campaign(campaign, cells, options, phases)
     except ClusterUnavailableError as err:
         print(f"bench: error: {err}", file=sys.stderr)
         return EXIT_UNAVAILABLE

@@ -22,7 +22,7 @@ import threading
 import time
 import uuid
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import CancelledError
 from contextlib import contextmanager
 from pathlib import Path
@@ -41,13 +41,14 @@ from bench.campaign.cell import (
 )
 from bench.campaign.cells import CellSpec
 from bench.campaign.options import WORKER_WAIT_S, CampaignOptions
+from bench.campaign.phases import Phases
 from bench.campaign.results import NOT_RUN, Row, error_row, make_row, write_cell_folder
 from protocol.errors import ClusterUnavailableError, ConfigError
 
 CONNECT_TIMEOUT_S = 30.0
 POLL_S = 0.5
+HANDOVER_S = 0.05  # a finished cell's output reaches as_completed from its thread within this
 DASK_LOG = "dask.log"
-EVIDENCE_FIGURES_S = 600.0  # liveness guard of the report's figures on the workers
 TCP_WARNING = (
     "bench: warning: {address} is a tcp:// scheduler: whoever reaches it can run code as its "
     "workers' users; use tls:// (docs/campaigns.md)"
@@ -61,11 +62,13 @@ def cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-class _QuietWorker(WorkerPlugin):
-    """A worker plugin: no HTTP server on the worker (``dask worker`` always starts one), and
-    its log lines into the campaign's log file when it is on this machine."""
+class CampaignWorker(WorkerPlugin):
+    """A worker plugin, set up as the worker starts (a LocalCluster's, before it registers) or
+    joins the campaign (a cluster's): no HTTP server on the worker (``dask worker`` always
+    starts one), its log lines into the campaign's log file when it is on this machine, and its
+    first warm cell host starting at once, so that its imports overlap the cluster's start."""
 
-    name = "bench-quiet-worker"
+    name = "bench-campaign-worker"
 
     def __init__(self, log_path: str | None) -> None:
         self.log_path = log_path
@@ -77,6 +80,7 @@ class _QuietWorker(WorkerPlugin):
                 server.stop()
         if self.log_path:
             _log_to_file(self.log_path)
+        warm_up(1)
 
     def teardown(self, worker: Any) -> None:
         pass
@@ -149,20 +153,32 @@ def check_workers(client: Any, expect: dict[str, str]) -> None:
                 )
 
 
-@contextmanager
-def dask_client(options: CampaignOptions, out: Path, expect: dict[str, str]) -> Iterator[Any]:
+class Cluster:
     """A Dask client: on a new loopback ``LocalCluster`` (TLS, no HTTP), or on the cluster at
     ``--scheduler`` (which must have ``--workers`` connected within ``--worker-wait-s``); every
-    worker checked against ``expect`` and warming up its cell hosts."""
-    import warnings
+    worker checked against ``expect`` and warming up its cell hosts. :meth:`close` ends it (a
+    LocalCluster's workers and their hosts with it); :meth:`close_in_background` lets the
+    client write its tables meanwhile."""
 
-    import dask
-    from distributed import Client, LocalCluster
-    from distributed.security import Security
+    def __init__(self, options: CampaignOptions, out: Path, expect: dict[str, str]) -> None:
+        self._stack = contextlib.ExitStack()
+        try:
+            self.client = self._start(options, out, expect)
+        except BaseException:
+            self._stack.close()
+            raise
+        self._closer: threading.Thread | None = None
 
-    log_path = out / DASK_LOG
-    _log_to_file(str(log_path))
-    with contextlib.ExitStack() as stack:
+    def _start(self, options: CampaignOptions, out: Path, expect: dict[str, str]) -> Any:
+        import warnings
+
+        import dask
+        from distributed import Client, LocalCluster
+        from distributed.security import Security
+
+        stack = self._stack
+        log_path = out / DASK_LOG
+        _log_to_file(str(log_path))
         stack.enter_context(warnings.catch_warnings())
         warnings.simplefilter("ignore")  # Dask's port and version notes: in dask.log instead
         logging.captureWarnings(True)
@@ -170,24 +186,26 @@ def dask_client(options: CampaignOptions, out: Path, expect: dict[str, str]) -> 
         if options.scheduler is None:
             security = Security.temporary()
             stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": 2}))
-            cluster = stack.enter_context(
-                LocalCluster(
-                    n_workers=options.workers or cores(),
-                    threads_per_worker=1,
-                    processes=True,
-                    host="127.0.0.1",
-                    protocol="tls",
-                    security=security,
-                    dashboard_address="127.0.0.1:0",
-                    scheduler_kwargs={"dashboard": options.dashboard},
-                    memory_limit=0,
-                    silence_logs=logging.ERROR,
-                )
+            cluster = LocalCluster(
+                n_workers=options.workers or cores(),
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                protocol="tls",
+                security=security,
+                dashboard_address="127.0.0.1:0",
+                scheduler_kwargs={"dashboard": options.dashboard},
+                memory_limit=0,
+                silence_logs=logging.ERROR,
+                # set up in each worker process before it registers (and again in a worker
+                # its nanny restarts): its warm host starts while the cluster comes up
+                plugins={CampaignWorker(str(log_path))},
             )
-            client = stack.enter_context(Client(cluster, security=security))
+            stack.callback(cluster.close)
+            client = Client(cluster, security=security)
+            stack.callback(client.close)
             if not options.dashboard:  # on the scheduler's own event loop
                 client.run_on_scheduler(_stop_http)
-            plugin = _QuietWorker(str(log_path))
         else:
             security = None
             if options.scheduler.startswith("tls://"):
@@ -195,14 +213,17 @@ def dask_client(options: CampaignOptions, out: Path, expect: dict[str, str]) -> 
             else:
                 print(TCP_WARNING.format(address=options.scheduler), file=sys.stderr, flush=True)
             try:
-                client = stack.enter_context(
-                    Client(options.scheduler, timeout=CONNECT_TIMEOUT_S, security=security)
+                client = Client(
+                    options.scheduler,
+                    timeout=CONNECT_TIMEOUT_S,
+                    security=security,
                 )
             except (OSError, TimeoutError) as err:
                 raise ClusterUnavailableError(
                     f"cannot reach the Dask scheduler at {options.scheduler} within "
                     f"{CONNECT_TIMEOUT_S:g} s: {err}"
                 ) from err
+            stack.callback(client.close)
             try:
                 client.wait_for_workers(options.workers or 1, timeout=options.worker_wait_s)
             except TimeoutError as err:
@@ -211,13 +232,37 @@ def dask_client(options: CampaignOptions, out: Path, expect: dict[str, str]) -> 
                     f"{options.workers or 1} worker(s) after {options.worker_wait_s:g} s "
                     "(--worker-wait-s)"
                 ) from err
-            plugin = _QuietWorker(None)
-        client.run(warm_up, 1)  # the hosts import the bench meanwhile
-        client.register_plugin(plugin)
+            client.register_plugin(CampaignWorker(None))  # also on workers that join later
         check_workers(client, expect)
         with log_path.open("a", encoding="utf-8") as log:  # where the cluster is, for its users
-            log.write(f"bench campaign: scheduler at {client.scheduler.address}\n")
-        yield client
+            address = getattr(client.scheduler, "address", None)
+            log.write(f"bench campaign: scheduler at {address}\n")
+        return client
+
+    def close_in_background(self) -> None:
+        """Start closing (:meth:`close` waits for it)."""
+        if self._closer is None:
+            self._closer = threading.Thread(
+                target=self._stack.close, name="bench-cluster-close", daemon=True
+            )
+            self._closer.start()
+
+    def close(self) -> None:
+        """Close the client and, a LocalCluster, its workers; return once they are gone."""
+        if self._closer is None:
+            self._stack.close()
+        else:
+            self._closer.join()
+
+
+@contextmanager
+def dask_client(options: CampaignOptions, out: Path, expect: dict[str, str]) -> Iterator[Any]:
+    """A :class:`Cluster`'s client for a ``with`` block."""
+    cluster = Cluster(options, out, expect)
+    try:
+        yield cluster.client
+    finally:
+        cluster.close()
 
 
 class Progress:
@@ -298,6 +343,16 @@ def _handle(result: Any, spec: CellSpec, out: Path) -> Row:
     return row
 
 
+def _drain(pending: Any, within_s: float) -> list[Any]:
+    """What ``pending`` (an ``as_completed``) has ready, polled for at most ``within_s``."""
+    deadline = time.monotonic() + within_s
+    while True:
+        batch: list[Any] = pending.next_batch(block=False)
+        if batch or time.monotonic() >= deadline:
+            return batch
+        time.sleep(0.002)
+
+
 def _same(data: bytes) -> bytes:
     return data
 
@@ -314,11 +369,14 @@ def collect(
     bar: Progress,
     worker_wait_s: float = WORKER_WAIT_S,
     bundle: bytes | None = None,
+    phases: Phases | None = None,
+    last_submitted: Callable[[], None] | None = None,
 ) -> dict[str, Row]:
     """Run ``todo``, unpack each cell's folder as it comes back; a row per cell, whatever happens.
 
     A liveness guard only: pending cells with no worker connected for ``worker_wait_s`` are
-    ``error`` rows saying so.
+    ``error`` rows saying so. ``last_submitted`` is called once the last cell is submitted (the
+    client has time on its hands until the end).
 
     At most one cell per connected worker thread is submitted at a time: Dask counts a worker's
     death against every task assigned to it, queued ones too, so a cell that kills its worker
@@ -333,6 +391,8 @@ def collect(
         msg = event[1]
         if isinstance(msg, dict) and msg.get("event") == "start":
             with lock:
+                if phases is not None and not starts:
+                    phases.at_epoch("first_cell_started_s", float(event[0]))
                 starts[str(msg.get("key"))] += 1
 
     client.subscribe_topic(EVENT_TOPIC, on_event)
@@ -348,37 +408,49 @@ def collect(
     keys: dict[str, str] = {}
     # with results: the client fetches each output as soon as it is done, so a worker that dies
     # later cannot take a finished cell with it (Dask recomputes data lost before that)
-    pending = as_completed([], with_results=True)
+    pending = as_completed([], with_results=True, loop=client.loop)
     rows: dict[str, Row] = {}
     last_worker = time.monotonic()
+
+    def submit(threads: int) -> None:
+        while waiting and len(in_flight) < max(1, threads):
+            spec = waiting.pop(0)
+            key = f"bench-cell-{spec.cell_id}-{uuid.uuid4().hex[:8]}"
+            future = client.submit(run_cell, spec, shipped, pure=False, key=key)
+            in_flight[future.key] = (future, spec)
+            pending.add(future)
+            if not waiting and last_submitted is not None:
+                last_submitted()
+
     try:
         while waiting or in_flight:
             threads = _threads(client)
-            while waiting and len(in_flight) < max(1, threads):
-                spec = waiting.pop(0)
-                key = f"bench-cell-{spec.cell_id}-{uuid.uuid4().hex[:8]}"
-                future = client.submit(run_cell, spec, shipped, pure=False, key=key)
-                in_flight[future.key] = (future, spec)
-                pending.add(future)
+            submit(threads)
             batch = pending.next_batch(block=False)
+            if not batch:
+                if not in_flight:  # no worker to give a cell to
+                    time.sleep(POLL_S)
+                # returns as soon as one cell is done (a cancelled one too: as_completed
+                # reports it, from its own thread, once it has fetched the output)
+                with contextlib.suppress(TimeoutError, CancelledError):
+                    wait(
+                        [f for f, _ in in_flight.values()],
+                        timeout=POLL_S,
+                        return_when="FIRST_COMPLETED",
+                    )
+                batch = _drain(pending, HANDOVER_S if in_flight else 0.0)
+            done = []
             for future, result in batch:
                 _, spec = in_flight.pop(future.key)
-                rows[spec.cell_id] = row = _handle(result, spec, out)
                 keys[spec.cell_id] = future.key
                 future.release()
+                done.append((spec, result))
+            submit(threads)  # the threads these cells freed get the next ones at once
+            for spec, result in done:  # then their folders are unpacked, meanwhile
+                rows[spec.cell_id] = row = _handle(result, spec, out)
+                if phases is not None and len(rows) == 1:
+                    phases.mark("first_row_s")
                 bar.done(row)
-            if batch:
-                continue
-            if not in_flight:  # no worker to give a cell to
-                time.sleep(POLL_S)
-            # returns as soon as one cell is done (a cancelled one too: as_completed reports it)
-            with contextlib.suppress(TimeoutError, CancelledError):
-                wait(
-                    [f for f, _ in in_flight.values()],
-                    timeout=POLL_S,
-                    return_when="FIRST_COMPLETED",
-                )
-            time.sleep(0.02)  # as_completed hands the done cell over from its own thread
             with lock:
                 bar.set_running(sum(starts[key] > 0 for key in in_flight))
             if threads:
@@ -454,7 +526,9 @@ def rebuild(
         futures[future.key] = (cell_id, folder)
         submitted.append(future)
     problems: dict[str, str] = {}
-    for future, result in as_completed(submitted, with_results=True, raise_errors=False):
+    for future, result in as_completed(
+        submitted, with_results=True, raise_errors=False, loop=client.loop
+    ):
         cell_id, folder = futures[future.key]
         if not isinstance(result, EvidenceOutput):
             problems[cell_id] = f"the worker could not rebuild it: {result!r}"[:300]
@@ -465,21 +539,3 @@ def rebuild(
             lines = result.log_tail.strip().splitlines()
             problems[cell_id] = lines[-1] if lines else f"exit code {result.exit_code}"
     return problems
-
-
-def figures(client: Any, rows: Sequence[Row], metrics: Sequence[str]) -> dict[str, bytes | None]:
-    """The campaign report's figures, drawn on the workers in parallel."""
-    from distributed import wait
-
-    from bench.campaign.report import figure_png
-
-    if not metrics:
-        return {}
-    data = client.scatter(list(rows), broadcast=False)
-    futures = {m: client.submit(figure_png, data, m, pure=False) for m in metrics}
-    wait(list(futures.values()), timeout=EVIDENCE_FIGURES_S)
-    out: dict[str, bytes | None] = {}
-    for metric, future in futures.items():
-        if future.status == "finished":
-            out[metric] = future.result()
-    return out

@@ -16,7 +16,8 @@ A request is a dict with ``kind``:
 - ``evidence``: rebuild a finished run's ``run.rrd`` from its ``can.log`` (``bench record``) and
   write its ``report.html`` (``bench report``).
 
-Every reply carries the host's resident memory, by which the worker replaces a host that grows.
+Every reply carries the host's resident memory, by which the worker replaces a host that grows,
+and the request's wall and CPU time.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import os
+import resource
 import signal
 import sys
 import threading
@@ -41,7 +43,10 @@ PRELOAD = (
     "bench.scenario.load",
     "bench.record.provenance",
     "controller.cli",
+    "controller.node",
     "rig_emulator.cli",
+    "rig_emulator.node",
+    "numpy.random",
 )
 
 
@@ -173,9 +178,15 @@ def evidence_request(req: dict[str, Any]) -> int:
     return code
 
 
+def cpu_s() -> float:
+    """CPU time of this host and of the processes it waited for (a zenoh cell's nodes)."""
+    usage = (resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    return sum(u.ru_utime + u.ru_stime for u in usage)
+
+
 def handle(req: dict[str, Any]) -> dict[str, Any]:
     argv = list(sys.argv)
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), cpu_s()
     with _output_to(req["log"]), _user_code(req.get("paths", ())):
         sys.argv = list(req.get("argv") or argv)
         try:
@@ -185,7 +196,12 @@ def handle(req: dict[str, Any]) -> dict[str, Any]:
             code = 3
         finally:
             sys.argv = argv
-    return {"exit_code": code, "rss_bytes": rss_bytes(), "wall_s": time.perf_counter() - started}
+    return {
+        "exit_code": code,
+        "rss_bytes": rss_bytes(),
+        "wall_s": time.perf_counter() - started,
+        "cpu_s": cpu_s() - cpu,
+    }
 
 
 def main(argv: Sequence[str]) -> int:

@@ -1,5 +1,6 @@
 """The campaign report: ``report.html`` with the pass-rate matrix, metric distributions per
-controller and perturbation (matplotlib PNGs, Agg, no display), the worst runs and every cell.
+controller and perturbation (SVG box plots, :mod:`bench.campaign.boxplot`), the worst runs and
+every cell.
 
 Each run is linked to its own ``report.html`` when the run left one, else to its
 ``summary.json``; this page does not redo the report of a single run.
@@ -13,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from bench.campaign.boxplot import Panel, svg
 from bench.campaign.file import Campaign
 from bench.campaign.results import FIXED_COLUMNS, NOT_RUN, Row
 
@@ -116,8 +118,8 @@ def _values(rows: Sequence[Row], metric: str, **where: str) -> list[float]:
 
 
 def figure_metrics(rows: Sequence[Row]) -> list[str]:
-    """The metrics that get a distribution plot: the verdict's main ones, when they vary (each
-    plot costs most of a second to draw; every metric is in the tables)."""
+    """The metrics that get a distribution plot: the verdict's main ones, when they vary (every
+    metric is in the tables)."""
     present = set(metric_names(rows))
     return [m for m in FIGURE_METRICS if m in present and varies(rows, m)]
 
@@ -128,67 +130,33 @@ def varies(rows: Sequence[Row], metric: str) -> bool:
     return len(values) > 1 and max(values) - min(values) > 1e-9 * max(1.0, abs(max(values)))
 
 
-def figure_png(rows: Sequence[Row], metric: str) -> bytes | None:
-    """The PNG of :func:`_figure` as bytes (made on a Dask worker), None when it has no data."""
-    import io
-
-    buffer = io.BytesIO()
-    return buffer.getvalue() if _figure(rows, metric, buffer) else None
-
-
-def _figure(rows: Sequence[Row], metric: str, path: Any) -> bool:
+def figure_svg(rows: Sequence[Row], metric: str) -> str | None:
     """Box plots of ``metric`` per perturbation (groups) and controller (boxes, points on top),
-    one panel per scenario (scenarios differ in scale); False when no run has the metric."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
+    one panel per scenario (scenarios differ in scale), as an SVG document; None when no run
+    has the metric."""
     scenarios = [
         s
         for s in dict.fromkeys(str(r["scenario"]) for r in rows)
         if _values(rows, metric, scenario=s)
     ]
     if not scenarios:
-        return False
+        return None
     perturbs = list(dict.fromkeys(str(r["perturb"]) for r in rows))
     controllers = list(dict.fromkeys(str(r["controller"]) for r in rows))
-    width = 0.8 / len(controllers)
-    fig = Figure(
-        figsize=(max(5.0, 0.8 * len(perturbs) * len(controllers)), 0.6 + 2.8 * len(scenarios))
-    )
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(len(scenarios), 1, squeeze=False)[:, 0]
-    for ax, scenario in zip(axes, scenarios, strict=True):
-        for j, controller in enumerate(controllers):
-            colour = f"C{j % 10}"
-            for i, perturb in enumerate(perturbs):
-                values = _values(
-                    rows, metric, scenario=scenario, perturb=perturb, controller=controller
-                )
-                if not values:
-                    continue
-                x = i - 0.4 + width * (j + 0.5)
-                ax.boxplot(
-                    [values],
-                    positions=[x],
-                    widths=width * 0.8,
-                    showfliers=False,
-                    patch_artist=True,
-                    boxprops={"facecolor": colour, "alpha": 0.35},
-                    medianprops={"color": colour},
-                )
-                spread = [x + width * 0.3 * ((k * 0.618) % 1 - 0.5) for k in range(len(values))]
-                ax.plot(spread, values, "o", color=colour, markersize=3, label=controller)
-        ax.set_xticks(range(len(perturbs)), perturbs, rotation=20 if len(perturbs) > 4 else 0)
-        ax.set_xlim(-0.6, len(perturbs) - 0.4)
-        ax.set_ylabel(metric)
-        ax.set_title(f"{scenario}: {metric} per perturbation and controller", fontsize="medium")
-        handles, labels = ax.get_legend_handles_labels()
-        unique = dict(zip(labels, handles, strict=True))
-        ax.legend(unique.values(), unique.keys(), fontsize="small")
-        ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90, format="png")
-    return True
+    panels = [
+        Panel(
+            scenario,
+            {
+                p: {
+                    c: _values(rows, metric, scenario=scenario, perturb=p, controller=c)
+                    for c in controllers
+                }
+                for p in perturbs
+            },
+        )
+        for scenario in scenarios
+    ]
+    return svg(metric, panels, controllers)
 
 
 def _row_table(rows: Sequence[Row], out: Path, metrics: Sequence[str]) -> str:
@@ -235,24 +203,24 @@ def _worst(rows: Sequence[Row], out: Path, shown: Sequence[str]) -> str:
 
 
 def write_report(
-    rows: Sequence[Row],
-    out: Path,
-    campaign: Campaign,
-    info: Mapping[str, Any],
-    pngs: Mapping[str, bytes | None] | None = None,
+    rows: Sequence[Row], out: Path, campaign: Campaign, info: Mapping[str, Any]
 ) -> Path:
-    """Write ``out/report.html`` and its PNGs under ``out/figures/`` (``pngs``: figures already
-    made, by metric, e.g. on the workers; the others are drawn here); return its path."""
+    """Write ``out/report.html`` and its figures, ``out/figures/<metric>.svg`` (a figure of an
+    earlier report that this one does not show is removed); return the page's path."""
     figures = out / FIGURES
     figures.mkdir(exist_ok=True)
     metrics = metric_names(rows)
-    images = []
+    images, written = [], set()
     for metric in figure_metrics(rows):
-        png = figures / f"{metric}.png"
-        data = pngs[metric] if pngs is not None and metric in pngs else figure_png(rows, metric)
-        if data:
-            png.write_bytes(data)
-            images.append(f'<img src="{FIGURES}/{png.name}" alt="{html.escape(metric)}">')
+        drawing = figure_svg(rows, metric)
+        if drawing:
+            path = figures / f"{metric}.svg"
+            path.write_text(drawing, encoding="utf-8")
+            written.add(path.name)
+            images.append(f'<img src="{FIGURES}/{path.name}" alt="{html.escape(metric)}">')
+    for stale in figures.iterdir():
+        if stale.suffix in (".png", ".svg") and stale.name not in written:
+            stale.unlink()
     outcomes = ", ".join(f"{n} {html.escape(k)}" for k, n in sorted(info["outcomes"].items()))
     shown = metrics[:4]
     page = f"""<!DOCTYPE html>

@@ -42,7 +42,7 @@ TEXT_COLUMNS = (
     "run_folder",
 )
 INT_COLUMNS = ("seed", "draw", "exit_code", "attempts")
-FLOAT_COLUMNS = ("wall_s", "run_wall_s")
+FLOAT_COLUMNS = ("wall_s", "run_wall_s", "cpu_s")
 FIXED_COLUMNS = (
     "cell",
     "scenario",
@@ -55,6 +55,7 @@ FIXED_COLUMNS = (
     "exit_code",
     "wall_s",
     "run_wall_s",
+    "cpu_s",
     "attempts",
     "worker",
     "version",
@@ -174,6 +175,7 @@ def make_row(spec: CellSpec, output: CellOutput, attempts: int | None) -> Row:
         exit_code=output.exit_code,
         wall_s=round(output.wall_s, 3),
         run_wall_s=_number(run_wall),
+        cpu_s=None if output.cpu_s is None else round(output.cpu_s, 3),
         attempts=attempts,
         worker=output.worker,
         version=output.identity.get("version"),
@@ -214,6 +216,16 @@ def _filled(rows: Sequence[Row], names: Sequence[str]) -> list[Row]:
         {name: row.get(name, 1.0 if name.startswith("factor.") else None) for name in names}
         for row in rows
     ]
+
+
+def import_table_writers() -> None:
+    """Import what :func:`write_tables` needs: pyarrow's Parquet writer, and pandas, which
+    pyarrow imports (when it is installed) at its first array; half a second, worth spending in
+    a thread while the last cells run."""
+    import pyarrow as pa
+    import pyarrow.parquet
+
+    pa.array([0.0])
 
 
 def write_tables(rows: Sequence[Row], out: Path) -> tuple[Path, Path]:

@@ -27,7 +27,6 @@ from tests.support import REPO, env
 # slow: 16 + 1 + 8 cells, each a bench run; one xdist worker, so the matrix runs once
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("campaign_matrix")]
 
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 METRICS = ("final_error_mm", "max_error_mm", "peak_thrust_kN", "final_position_mm")
 
 
@@ -81,10 +80,14 @@ def test_local_cluster_gives_16_rows_junit_and_report(local: tuple[Path, Path]) 
     assert "Worst runs" not in report
     assert len(re.findall(r'href="runs/[^"]+/summary\.json"', report)) == 16
     assert not list(out.glob("runs/*/report.html"))
-    pngs = sorted((out / "figures").glob("*.png"))
-    assert {p.stem for p in pngs} >= {"final_error_mm", "max_error_mm"}
-    assert all(p.read_bytes()[:8] == PNG_MAGIC for p in pngs)
-    assert all(f'src="figures/{p.name}"' in report for p in pngs)
+    svgs = sorted((out / "figures").glob("*.svg"))
+    assert {p.stem for p in svgs} >= {"final_error_mm", "max_error_mm"}
+    for drawing in svgs:  # a box per controller and perturbation in each scenario's panel
+        root = ET.fromstring(drawing.read_text())
+        assert root.tag == "{http://www.w3.org/2000/svg}svg"
+        assert len(root.findall("{http://www.w3.org/2000/svg}rect")) == 1 + 2 * (1 + 2 * 2)
+        assert f'src="figures/{drawing.name}"' in report
+    assert not list((out / "figures").glob("*.png"))
     assert len((out / "results.csv").read_text().splitlines()) == 17
 
 
@@ -175,17 +178,26 @@ def _processes(*cmds: list[str], logs: Path) -> Iterator[list[subprocess.Popen[b
                 proc.wait()
 
 
+def _running(scratch: Path) -> bool:
+    """The cell of this scratch folder is in its run (its host has said so in the cell's log)."""
+    with contextlib.suppress(OSError):
+        return "bench: running" in (scratch / "campaign-cell.log").read_text(errors="replace")
+    return False
+
+
 def _cells_started(folder: Path, campaign: subprocess.Popen[bytes], n: int) -> list[Path]:
     """The scratch folders of the first ``n`` cells the worker whose ``--local-directory`` is
-    ``folder`` starts, as soon as it has started them (fewer if the campaign ends or 240 s pass
-    first)."""
+    ``folder`` starts, as soon as the ``n``-th is running, so that the worker has sent its start
+    to the scheduler (fewer if the campaign ends or 240 s pass first)."""
     seen: list[Path] = []
     deadline = time.monotonic() + 240
-    while len(seen) < n and time.monotonic() < deadline and campaign.poll() is None:
+    while time.monotonic() < deadline and campaign.poll() is None:
         for path in folder.rglob("bench-cell-*"):
             if path not in seen:
                 seen.append(path)
-        time.sleep(0.05)
+        if len(seen) >= n and (_running(seen[n - 1]) or not seen[n - 1].exists()):
+            break  # running (or already over: then as soon as possible)
+        time.sleep(0.02)
     return seen[:n]
 
 
