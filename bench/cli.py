@@ -483,12 +483,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def entry() -> int:
-    """The ``bench`` process: :func:`main`, then, once rerun was used, the process ends at once.
-    Every recording is finished by then (:meth:`bench.record.viz.RerunRecording.close`), but
-    rerun's own shutdown at the interpreter's exit waits for good on a file sink that failed
-    (a full disk), after the outcome and the summary were written."""
+    """The ``bench`` process: :func:`main`, then, once rerun or Dask was used, the process ends
+    at once. Every recording is finished by then (:meth:`bench.record.viz.RerunRecording.close`),
+    but rerun's own shutdown at the interpreter's exit waits for good on a file sink that failed
+    (a full disk), after the outcome and the summary were written; a campaign has closed its
+    cluster and written its folder, and the interpreter's own shutdown of Dask's modules and
+    threads would add half a second to it."""
     code = main()
-    if "rerun" in sys.modules:
+    if "rerun" in sys.modules or "distributed" in sys.modules:
         logging.shutdown()
         sys.stdout.flush()
         sys.stderr.flush()
