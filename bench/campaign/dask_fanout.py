@@ -49,6 +49,17 @@ CONNECT_TIMEOUT_S = 30.0
 POLL_S = 0.5
 HANDOVER_S = 0.05  # a finished cell's output reaches as_completed from its thread within this
 DASK_LOG = "dask.log"
+#: the LocalCluster's configuration (its workers get it from their nannies): two more tries of a
+#: cell whose worker died, and less of the sampling a cell does not need: no profiler in the
+#: workers (a stack sample of the running cell every 10 ms), the system monitor every 5 s
+#: instead of 0.5 s, the event loops' liveness tick every 0.5 s instead of 20 ms (together a
+#: third of a worker's CPU time beside its cells)
+LOCAL_CONFIG = {
+    "distributed.scheduler.allowed-failures": 2,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.tick.interval": "500ms",
+}
 TCP_WARNING = (
     "bench: warning: {address} is a tcp:// scheduler: whoever reaches it can run code as its "
     "workers' users; use tls:// (docs/campaigns.md)"
@@ -185,7 +196,7 @@ class Cluster:
         stack.callback(logging.captureWarnings, False)
         if options.scheduler is None:
             security = Security.temporary()
-            stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": 2}))
+            stack.enter_context(dask.config.set(LOCAL_CONFIG))
             cluster = LocalCluster(
                 n_workers=options.workers or cores(),
                 threads_per_worker=1,
@@ -422,9 +433,11 @@ def collect(
             if not waiting and last_submitted is not None:
                 last_submitted()
 
+    threads, counted = _threads(client), time.monotonic()
     try:
         while waiting or in_flight:
-            threads = _threads(client)
+            if time.monotonic() - counted >= POLL_S:  # a round trip to the scheduler
+                threads, counted = _threads(client), time.monotonic()
             submit(threads)
             batch = pending.next_batch(block=False)
             if not batch:
