@@ -38,8 +38,9 @@ class CrashLaw:
 
 
 class KillWorkerLaw(CrashLaw):
-    """Building it SIGKILLs the Dask worker process that runs this cell (an ancestor started by
-    multiprocessing's spawn or ``dask worker``): every worker that tries the cell dies."""
+    """Building it SIGKILLs the Dask worker process that runs this cell (the nearest ancestor
+    made by multiprocessing's fork server or spawn, or ``dask worker``): every worker that
+    tries the cell dies."""
 
     name = "kill-worker"
 
@@ -49,7 +50,8 @@ class KillWorkerLaw(CrashLaw):
 
         for ancestor in psutil.Process().parents():
             cmdline = " ".join(ancestor.cmdline())
-            if "multiprocessing.spawn" in cmdline or "dask worker" in cmdline:
+            markers = ("multiprocessing.forkserver", "multiprocessing.spawn", "dask worker")
+            if any(marker in cmdline for marker in markers):
                 ancestor.kill()
                 break
         os.killpg(os.getpgid(0), signal.SIGKILL)
