@@ -48,6 +48,7 @@ import subprocess
 import sys
 import tempfile
 import textwrap
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -75,12 +76,48 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+class _TreeCpu:
+    """CPU time of every process under ``pid`` (sampled every 0.1 s, the last sample of each
+    process kept: a process that a campaign leaves to exit on its own is waited for by nobody,
+    so the kernel's count of waited-for children misses it)."""
+
+    def __init__(self, pid: int) -> None:
+        import psutil
+
+        self.root = psutil.Process(pid)
+        self.seen: dict[int, float] = {}
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        import psutil
+
+        while not self.stop.wait(0.1):
+            try:
+                procs = [self.root, *self.root.children(recursive=True)]
+            except psutil.Error:
+                continue
+            for proc in procs:
+                try:
+                    times = proc.cpu_times()
+                except psutil.Error:
+                    continue
+                self.seen[proc.pid] = times.user + times.system
+
+    def total_s(self) -> float:
+        self.stop.set()
+        self.thread.join()
+        return sum(self.seen.values())
+
+
 def _timed(
     cmd: list[str] | str, environ: dict[str, str], *, shell: bool = False
 ) -> tuple[float, float]:
-    """Wall and CPU time (the processes waited for) of ``cmd``."""
+    """Wall and CPU time of ``cmd``: the CPU of every process it started, the larger of the
+    kernel's count of waited-for children and a sample of its process tree."""
     cpu0, started = _children_cpu_s(), time.perf_counter()
-    done = subprocess.run(
+    proc = subprocess.Popen(
         cmd,
         shell=shell,
         env=environ,
@@ -88,11 +125,13 @@ def _timed(
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
-        check=False,
     )
-    wall, cpu = time.perf_counter() - started, _children_cpu_s() - cpu0
-    if done.returncode not in (0, 1):
-        raise SystemExit(f"{cmd if isinstance(cmd, str) else shlex.join(cmd)}: {done.stderr}")
+    tree = _TreeCpu(proc.pid)
+    _, stderr = proc.communicate()
+    wall = time.perf_counter() - started
+    cpu = max(_children_cpu_s() - cpu0, tree.total_s())
+    if proc.returncode not in (0, 1):
+        raise SystemExit(f"{cmd if isinstance(cmd, str) else shlex.join(cmd)}: {stderr}")
     return wall, cpu
 
 
@@ -161,7 +200,7 @@ def throughput(args: argparse.Namespace) -> int:
 
     rounds = ", ".join(f"{k} {[round(v, 2) for v in vs]}" for k, vs in walls.items())
     print(f"\nmedian of {args.repeat} interleaved rounds; every round, wall s: {rounds}\n")
-    print("| case | wall s | CPU s (processes waited for) | cells/min |")
+    print("| case | wall s | CPU s (every process) | cells/min |")
     print("|---|---|---|---|")
     for key, what in (
         ("xargs", "xargs -P2 of bench run (baseline)"),
