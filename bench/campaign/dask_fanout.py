@@ -451,6 +451,7 @@ def collect(
             if not waiting and last_submitted is not None:
                 last_submitted()
 
+    done: list[tuple[CellSpec, Any]] = []  # fetched, not yet unpacked
     threads, counted = _threads(client), time.monotonic()
     try:
         while waiting or in_flight:
@@ -470,15 +471,16 @@ def collect(
                         return_when="FIRST_COMPLETED",
                     )
                 batch = _drain(pending, HANDOVER_S if in_flight else 0.0)
-            done = []
             for future, result in batch:
                 _, spec = in_flight.pop(future.key)
                 keys[spec.cell_id] = future.key
                 future.release()
                 done.append((spec, result))
             submit(threads)  # the threads these cells freed get the next ones at once
-            for spec, result in done:  # then their folders are unpacked, meanwhile
+            while done:  # then their folders are unpacked, meanwhile
+                spec, result = done[0]
                 rows[spec.cell_id] = row = _handle(result, spec, out)
+                done.pop(0)
                 if phases is not None and len(rows) == 1:
                     phases.mark("first_row_s")
                 bar.done(row)
@@ -493,6 +495,10 @@ def collect(
                 )
                 _give_up(in_flight, waiting, rows, out, bar, reason)
     except KeyboardInterrupt:
+        for spec, result in done:  # finished before the interrupt: their outputs stand
+            if spec.cell_id not in rows:
+                rows[spec.cell_id] = row = _handle(result, spec, out)
+                bar.done(row)
         _give_up(in_flight, waiting, rows, out, bar, "not run: the campaign was interrupted")
     _count_attempts(client, rows, keys, starts)
     return rows
