@@ -260,6 +260,10 @@ def _add_campaign(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_campaign(args: argparse.Namespace) -> int:
+    if args.scheduler is None:  # a LocalCluster: its workers' fork server imports meanwhile
+        from bench.campaign import forkserver
+
+        forkserver.start()
     from bench.campaign.command import main as campaign_main
 
     return campaign_main(args)

@@ -30,6 +30,7 @@ from typing import Any
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from bench.campaign import forkserver
 from bench.campaign.cell import (
     EVENT_TOPIC,
     CellOutput,
@@ -59,11 +60,10 @@ LOCAL_CONFIG = {
     "distributed.worker.profile.enabled": False,
     "distributed.admin.system-monitor.interval": "5s",
     "distributed.admin.tick.interval": "500ms",
-    # the workers are forked from one process that imported Dask and this module once (below)
+    # the workers are forked from one process that imported Dask and this module once
+    # (bench.campaign.forkserver)
     "distributed.worker.multiprocessing-method": "forkserver",
 }
-#: what the LocalCluster's fork server imports before it forks a worker
-FORKSERVER_PRELOAD = ("distributed", "distributed.nanny", "bench.campaign.dask_fanout")
 TCP_WARNING = (
     "bench: warning: {address} is a tcp:// scheduler: whoever reaches it can run code as its "
     "workers' users; use tls:// (docs/campaigns.md)"
@@ -99,19 +99,6 @@ class CampaignWorker(WorkerPlugin):
 
     def teardown(self, worker: Any) -> None:
         pass
-
-
-def _fork_workers() -> None:
-    """The LocalCluster's workers forked from multiprocessing's fork server (a fresh process with
-    no thread, that imported :data:`FORKSERVER_PRELOAD` once), not each spawned to import Dask
-    anew: a worker then starts in a fraction of the CPU time. Dask's own preload list (its
-    optional packages, pandas among them) is replaced: a worker needs none of them."""
-    import multiprocessing
-
-    from distributed.utils import get_mp_context
-
-    get_mp_context()  # sets Dask's preload list once per process; ours replaces it
-    multiprocessing.get_context("forkserver").set_forkserver_preload(list(FORKSERVER_PRELOAD))
 
 
 def _stop_http(dask_scheduler: Any) -> None:
@@ -214,7 +201,7 @@ class Cluster:
         if options.scheduler is None:
             security = Security.temporary()
             stack.enter_context(dask.config.set(LOCAL_CONFIG))
-            _fork_workers()
+            forkserver.configure()
             cluster = LocalCluster(
                 n_workers=options.workers or cores(),
                 threads_per_worker=1,
