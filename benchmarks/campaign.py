@@ -19,16 +19,17 @@ Method (every figure beside a baseline measured in this same run, rounds interle
 - a single run: ``bench run exp1 --bus virtual --no-report --no-rrd --quiet``, wall and CPU time
   of the process, the same with the recording (``--no-report`` only), ``python -c "import
   rerun"`` (what the recording costs at least) and ``python -c pass`` (the interpreter's start).
-- every process runs with its bytecode cached in a folder of this benchmark (as an installed
-  package has it, whatever ``PYTHONDONTWRITEBYTECODE`` says), filled by one untimed round first.
+- every process runs with its bytecode cached (as an installed package has it, whatever
+  ``PYTHONDONTWRITEBYTECODE`` says) in ``PYTHONPYCACHEPREFIX`` or a folder of this benchmark,
+  filled by one untimed round first (``--no-warm-up``: none, the cache is filled already).
 
 ``--monte-carlo N``: one campaign of N lab cells (exp1, 60 s simulated, lugre) whose plant is
 drawn per cell (``draws = N``: mass and three friction values each within a range around the lab
 rig), ``rrd = "failed"``, the whole command with its report, with ``--workers``; the resident
 memory (psutil) of the client, of the fork server of its workers, and of every worker and
-cell host sampled every 0.5 s: at its
-start, once warm (a tenth of the cells done, at most 50), at the end, its peak, and the growth
-from warm to end; wall time and cells/min.
+cell host sampled every 0.5 s: at its start, once warm (a tenth of the cells done, at most 50),
+at a quarter, half, three quarters and all of the cells, its peak, and the growth from warm to
+three quarters; wall time and cells/min.
 
 The machine may be shared: the load average is printed at the start and the end. Exit 1 when a
 target is not met.
@@ -63,7 +64,10 @@ MIB = 2**20
 
 
 def _env(pycache: Path) -> dict[str, str]:
-    environ = dict(os.environ, CI="1", PYTHONPYCACHEPREFIX=str(pycache))
+    """CI=1, this tree first on PYTHONPATH, the bytecode cached in ``PYTHONPYCACHEPREFIX`` when
+    it is set, else in ``pycache``."""
+    environ = dict(os.environ, CI="1")
+    environ.setdefault("PYTHONPYCACHEPREFIX", str(pycache))
     environ.pop("PYTHONDONTWRITEBYTECODE", None)
     environ["PYTHONPATH"] = os.pathsep.join(
         [str(ROOT), *([environ["PYTHONPATH"]] if environ.get("PYTHONPATH") else [])]
@@ -182,7 +186,8 @@ def throughput(args: argparse.Namespace) -> int:
         folder = Path(tmp)
         environ = _env(folder / "pycache")
         commands = _xargs_commands(folder)
-        for r in range(-1, args.repeat):  # round -1 fills the bytecode cache, untimed
+        first = 0 if args.no_warm_up else -1
+        for r in range(first, args.repeat):  # round -1 fills the bytecode cache, untimed
             for key, cmd in _cases(folder, args.workers, commands, r).items():
                 wall, cpu = _timed(cmd, environ, shell=isinstance(cmd, str))
                 if r >= 0:
@@ -363,33 +368,35 @@ def monte_carlo(args: argparse.Namespace) -> int:
             f"(median {statistics.median(cell_cpu):.3f} per cell)"
         )
         print(
-            f"\nresident memory, MiB (warm: at {warm_at} cells done; cells done: once every "
-            "run folder is back, before the tables and the report; last: the last sample)\n"
+            f"\nresident memory, MiB, at the start, once warm ({warm_at} cells done), at a "
+            "quarter, half, three quarters and all of the cells back (the client imports the "
+            "table writers as the last cell is submitted), at the last sample, and its peak; "
+            "growth: from warm to three quarters\n"
         )
-        print("| process | pid | start | warm | cells done | last | peak | growth warm to done |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("| process | pid | start | warm | 1/4 | 1/2 | 3/4 | all | last | peak | growth |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         growths: dict[str, float] = {}
         for (role, pid), samples in sorted(series.items()):
             samples = [(d, r) for d, r in samples if r > 0]  # an exiting process reads 0
             if not samples:
                 continue
             rss = [r for _, r in samples]
-            warm_rss = next((r for d, r in samples if d >= warm_at), rss[-1])
-            done_rss = next((r for d, r in samples if d >= cells), rss[-1])
-            growth = (done_rss - warm_rss) / MIB
+
+            def at(done: float, samples: list[tuple[int, int]] = samples) -> int:
+                return next((r for d, r in samples if d >= done), samples[-1][1])
+
+            marks = [at(warm_at), *(at(cells * q) for q in (0.25, 0.5, 0.75, 1.0))]
+            growth = (marks[3] - marks[0]) / MIB
             growths[role] = max(growths.get(role, -1e9), growth)
-            print(
-                f"| {role} | {pid} | {rss[0] / MIB:.0f} | {warm_rss / MIB:.0f} | "
-                f"{done_rss / MIB:.0f} | {rss[-1] / MIB:.0f} | {max(rss) / MIB:.0f} | "
-                f"{growth:+.1f} |"
-            )
+            cols = " | ".join(f"{m / MIB:.0f}" for m in [rss[0], *marks, rss[-1], max(rss)])
+            print(f"| {role} | {pid} | {cols} | {growth:+.1f} |")
         met = wall < MC_TARGET_S
         scope = "" if cells >= 1000 else f" (the target is for 1000 cells; {cells} ran)"
         print(
             f"\n- {cells} cells in {wall:.1f} s, report included (target for 1000 cells: "
             f"< {MC_TARGET_S:.0f} s: {'MET' if met else 'NOT MET'}{scope})"
         )
-        print(f"- largest growth from warm to cells done, MiB: {growths}")
+        print(f"- largest growth from warm to three quarters of the cells, MiB: {growths}")
         if keep:
             print(f"- the campaign folder: {out}")
         return 0 if met else 1
@@ -404,6 +411,11 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2, help="workers of the fast engine run")
     parser.add_argument(
         "--monte-carlo", type=int, metavar="N", help="instead: one Monte-Carlo campaign of N cells"
+    )
+    parser.add_argument(
+        "--no-warm-up",
+        action="store_true",
+        help="no untimed first round (the bytecode cache of PYTHONPYCACHEPREFIX is filled)",
     )
     parser.add_argument(
         "--out", help="--monte-carlo: keep the campaign in this folder (default: a temporary one)"
