@@ -1,7 +1,8 @@
 """The campaign report: ``report.html`` that answers "did it pass, and why" in its first screen
 (the verdict banner of every page: how many cells passed, and each cell that failed or could not
 run with its reasons, linked to its run), then the pass-rate matrix, metric distributions per
-controller and perturbation (matplotlib PNGs, Agg, no display), the worst runs and every cell.
+controller and perturbation (SVG box plots, :mod:`bench.campaign.boxplot`), the worst runs and
+every cell.
 
 Each run is linked to its own ``report.html`` when the run left one, else to its
 ``summary.json``; this page does not redo the report of a single run. A metric is named to the
@@ -12,11 +13,11 @@ from __future__ import annotations
 
 import html
 import math
-import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from bench.campaign.boxplot import Panel, svg
 from bench.campaign.file import Campaign
 from bench.campaign.results import FIXED_COLUMNS, NOT_RUN, REASON_SEPARATOR, Row
 from bench.report.page import banner, page, worst_outcome
@@ -32,10 +33,6 @@ _SEVERITY = {"error": 3, "config-error": 3, "fail": 2, "pass": 0}
 _RANK_BY = ("max_error_mm", "final_error_mm", "rms_error_mm")
 #: the banner's word for the campaign's worst outcome
 _WORDS = {"pass": "PASS", "fail": "FAIL", "error": "ERROR", "config-error": "ERROR"}
-#: a figure's size (inches) and resolution: the axes grow with the boxes, the legend has a
-#: column of its own right of them, as wide as its longest label
-_AXES_MIN_IN, _BOX_IN, _PANEL_IN, _DPI = 4.2, 0.7, 2.8, 90
-_LEGEND_MIN_IN, _LEGEND_PAD_IN, _LEGEND_CHAR_IN = 1.4, 0.55, 0.065
 
 
 def metric_names(rows: Sequence[Row]) -> list[str]:
@@ -124,8 +121,8 @@ def _values(rows: Sequence[Row], metric: str, **where: str) -> list[float]:
 
 
 def figure_metrics(rows: Sequence[Row]) -> list[str]:
-    """The metrics that get a distribution plot: the verdict's main ones, when they vary (each
-    plot costs most of a second to draw; every metric is in the tables)."""
+    """The metrics that get a distribution plot: the verdict's main ones, when they vary (every
+    metric is in the tables)."""
     present = set(metric_names(rows))
     return [m for m in FIGURE_METRICS if m in present and varies(rows, m)]
 
@@ -136,59 +133,10 @@ def varies(rows: Sequence[Row], metric: str) -> bool:
     return len(values) > 1 and max(values) - min(values) > 1e-9 * max(1.0, abs(max(values)))
 
 
-def figure_png(rows: Sequence[Row], metric: str) -> bytes | None:
-    """The PNG of :func:`_figure` as bytes (made on a Dask worker), None when it has no data."""
-    import io
-
-    buffer = io.BytesIO()
-    return buffer.getvalue() if _figure(rows, metric, buffer) else None
-
-
-def _points(rows: Sequence[Row], metric: str, **where: str) -> list[tuple[float, bool]]:
-    """``(value, passed)`` of each run of ``where`` with a finite ``metric``."""
-    return [
-        (float(r[metric]), r["outcome"] == "pass")
-        for r in rows
-        if all(r[key] == value for key, value in where.items())
-        and isinstance(r.get(metric), int | float)
-        and math.isfinite(r[metric])
-    ]
-
-
-def fit_title(ax: Any, text: str, renderer: Any) -> None:
-    """``text`` as ``ax``'s title, wrapped onto more lines until it lies inside its figure (it
-    is centred on the axes, which need not be centred on the figure)."""
-    title = ax.set_title(text, fontsize=10)
-    frame = ax.figure.bbox
-    chars = len(text)
-    while chars > 12:
-        box = title.get_window_extent(renderer)
-        if box.x0 >= frame.x0 and box.x1 <= frame.x1:
-            return
-        centre = (box.x0 + box.x1) / 2
-        room = 2 * min(centre - frame.x0, frame.x1 - centre) * 0.96
-        chars = max(12, int(chars * min(0.9, room / box.width)))
-        title.set_text(textwrap.fill(text, chars))
-
-
-def _figure(rows: Sequence[Row], metric: str, path: Any) -> bool:
-    """:func:`box_figure` saved as PNG to ``path``; False when no run has the metric."""
-    fig = box_figure(rows, metric)
-    if fig is None:
-        return False
-    fig.savefig(path, dpi=_DPI, format="png")
-    return True
-
-
-def box_figure(rows: Sequence[Row], metric: str) -> Any:
-    """Box plots of ``metric`` per perturbation (groups) and controller (boxes, points on top,
-    a cell that did not pass as a cross), one panel per scenario (scenarios differ in scale),
-    the metric in words with its unit on the y axis, the legend right of the panels (never on
-    the data), each title wrapped to fit; None when no run has the metric."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from matplotlib.lines import Line2D
-
+def figure_svg(rows: Sequence[Row], metric: str) -> str | None:
+    """Box plots of ``metric`` per perturbation (groups) and controller (boxes, points on top),
+    one panel per scenario (scenarios differ in scale), as an SVG document; None when no run
+    has the metric."""
     scenarios = [
         s
         for s in dict.fromkeys(str(r["scenario"]) for r in rows)
@@ -199,74 +147,40 @@ def box_figure(rows: Sequence[Row], metric: str) -> Any:
     about = describe(metric)
     perturbs = list(dict.fromkeys(str(r["perturb"]) for r in rows))
     controllers = list(dict.fromkeys(str(r["controller"]) for r in rows))
-    width = 0.8 / len(controllers)
-    axes_in = max(_AXES_MIN_IN, _BOX_IN * len(perturbs) * len(controllers))
-    longest = max(len(label) for label in [*controllers, "did not pass"])
-    legend_in = max(_LEGEND_MIN_IN, _LEGEND_PAD_IN + _LEGEND_CHAR_IN * longest)
-    fig = Figure(figsize=(axes_in + legend_in, 0.6 + _PANEL_IN * len(scenarios)), dpi=_DPI)
-    renderer = FigureCanvasAgg(fig).get_renderer()
-    axes = fig.subplots(len(scenarios), 1, squeeze=False)[:, 0]
-    failed_seen = False
-    for ax, scenario in zip(axes, scenarios, strict=True):
-        for j, controller in enumerate(controllers):
-            colour = f"C{j % 10}"
-            for i, perturb in enumerate(perturbs):
-                points = _points(
-                    rows, metric, scenario=scenario, perturb=perturb, controller=controller
-                )
-                if not points:
-                    continue
-                values = [v for v, _ in points]
-                x = i - 0.4 + width * (j + 0.5)
-                ax.boxplot(
-                    [values],
-                    positions=[x],
-                    widths=width * 0.8,
-                    showfliers=False,
-                    patch_artist=True,
-                    boxprops={"facecolor": colour, "alpha": 0.35},
-                    medianprops={"color": colour},
-                )
-                spread = [x + width * 0.3 * ((k * 0.618) % 1 - 0.5) for k in range(len(points))]
-                for passed, marker, size, edge in ((True, "o", 3, colour), (False, "X", 7, "k")):
-                    at = [k for k, (_, ok) in enumerate(points) if ok is passed]
-                    if at:
-                        ax.plot(
-                            [spread[k] for k in at],
-                            [values[k] for k in at],
-                            marker,
-                            color=colour,
-                            markersize=size,
-                            markeredgecolor=edge,
-                        )
-                failed_seen |= not all(ok for _, ok in points)
-        ax.set_xticks(range(len(perturbs)), perturbs, rotation=20 if len(perturbs) > 4 else 0)
-        ax.set_xlim(-0.6, len(perturbs) - 0.4)
-        ax.set_ylabel(about.axis)
-        ax.grid(axis="y", alpha=0.3)
-    handles = [
-        Line2D([], [], marker="o", linestyle="", color=f"C{j % 10}", label=c)
-        for j, c in enumerate(controllers)
-    ]
-    if failed_seen:
-        handles.append(
-            Line2D(
-                [], [], marker="X", linestyle="", color="grey", markeredgecolor="black",
-                markersize=7, label="did not pass",
+    panels = []
+    for scenario in scenarios:
+        points = {
+            p: {
+                c: _points(rows, metric, scenario=scenario, perturb=p, controller=c)
+                for c in controllers
+            }
+            for p in perturbs
+        }
+        panels.append(
+            Panel(
+                scenario,
+                {
+                    p: {c: [v for v, _ in pts] for c, pts in by_c.items()}
+                    for p, by_c in points.items()
+                },
+                {
+                    p: {c: [ok for _, ok in pts] for c, pts in by_c.items()}
+                    for p, by_c in points.items()
+                },
             )
-        )  # fmt: skip
-    axes[0].legend(
-        handles=handles,
-        fontsize="small",
-        loc="upper left",
-        bbox_to_anchor=(1.02, 1.0),
-        borderaxespad=0.0,
-    )
-    for _ in range(2):  # the layout makes room for the wrapped titles, which fit the layout
-        for ax, scenario in zip(axes, scenarios, strict=True):
-            fit_title(ax, f"{scenario}: {about.label} per perturbation and controller", renderer)
-        fig.tight_layout()
-    return fig
+        )
+    return svg(about.label, about.axis, panels, controllers)
+
+
+def _points(rows: Sequence[Row], metric: str, **where: str) -> list[tuple[float, bool]]:
+    """``(value, passed)`` of each run of ``where`` with a finite ``metric``."""
+    return [
+        (float(r[metric]), r.get("outcome", "pass") == "pass")
+        for r in rows
+        if all(r[key] == value for key, value in where.items())
+        and isinstance(r.get(metric), int | float)
+        and math.isfinite(r[metric])
+    ]
 
 
 def _metric_head(metric: str) -> str:
@@ -358,25 +272,26 @@ def _worst(rows: Sequence[Row], out: Path, shown: Sequence[str]) -> str:
 
 
 def write_report(
-    rows: Sequence[Row],
-    out: Path,
-    campaign: Campaign,
-    info: Mapping[str, Any],
-    pngs: Mapping[str, bytes | None] | None = None,
+    rows: Sequence[Row], out: Path, campaign: Campaign, info: Mapping[str, Any]
 ) -> Path:
-    """Write ``out/report.html`` and its PNGs under ``out/figures/`` (``pngs``: figures already
-    made, by metric, e.g. on the workers; the others are drawn here); return its path."""
+    """Write ``out/report.html`` and its figures, ``out/figures/<metric>.svg`` (a figure of an
+    earlier report that this one does not show is removed); return the page's path."""
     figures = out / FIGURES
     figures.mkdir(exist_ok=True)
     metrics = metric_names(rows)
-    images = []
+    images, written = [], set()
     for metric in figure_metrics(rows):
-        png = figures / f"{metric}.png"
-        data = pngs[metric] if pngs is not None and metric in pngs else figure_png(rows, metric)
-        if data:
-            png.write_bytes(data)
-            alt = html.escape(describe(metric).axis)
-            images.append(f'<img src="{FIGURES}/{png.name}" alt="{alt}">')
+        drawing = figure_svg(rows, metric)
+        if drawing:
+            path = figures / f"{metric}.svg"
+            path.write_text(drawing, encoding="utf-8")
+            written.add(path.name)
+            images.append(
+                f'<img src="{FIGURES}/{path.name}" alt="{html.escape(describe(metric).axis)}">'
+            )
+    for stale in figures.iterdir():
+        if stale.suffix in (".png", ".svg") and stale.name not in written:
+            stale.unlink()
     outcomes = ", ".join(f"{n} {html.escape(k)}" for k, n in sorted(info["outcomes"].items()))
     shown = metrics[:4]
     body = f"""{verdict(rows, out, campaign)}

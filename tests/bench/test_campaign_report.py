@@ -10,14 +10,16 @@ import html
 import re
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree
 
 import pytest
 
+from bench.campaign.boxplot import TITLE_CHAR_PX
 from bench.campaign.file import parse_campaign
 from bench.campaign.report import (
     BANNER_CELLS,
-    box_figure,
     figure_metrics,
+    figure_svg,
     verdict,
     write_report,
 )
@@ -73,39 +75,40 @@ ROWS = [
 ]
 
 
-def _inside(inner: Any, outer: Any) -> bool:
-    return (
-        inner.x0 >= outer.x0 - 0.5
-        and inner.x1 <= outer.x1 + 0.5
-        and inner.y0 >= outer.y0 - 0.5
-        and inner.y1 <= outer.y1 + 0.5
-    )
+SVG = "{http://www.w3.org/2000/svg}"
 
 
-def _check_figure(fig: Any) -> None:
-    """Every title and tick label inside the figure; the legend inside it and on no axes."""
-    renderer = fig.canvas.get_renderer()
-    axes = fig.axes
-    for ax in axes:
-        title = ax.title
-        assert title.get_text()
-        assert _inside(title.get_window_extent(renderer), fig.bbox), title.get_text()
-        for label in [*ax.get_xticklabels(), ax.yaxis.label]:
-            assert _inside(label.get_window_extent(renderer), fig.bbox), label.get_text()
-    legend = axes[0].get_legend()
-    assert legend is not None
-    box = legend.get_window_extent(renderer)
-    assert _inside(box, fig.bbox)
-    assert not any(box.overlaps(ax.get_window_extent(renderer)) for ax in axes)
+def _svg(rows: list[dict[str, Any]], metric: str) -> ElementTree.Element:
+    drawing = figure_svg(rows, metric)
+    assert drawing is not None
+    return ElementTree.fromstring(drawing)
+
+
+def _texts(root: ElementTree.Element, cls: str) -> list[str]:
+    return ["".join(e.itertext()) for e in root.iter(f"{SVG}text") if e.get("class") == cls]
+
+
+def _check_figure(root: ElementTree.Element) -> None:
+    """Every title line fits the figure's width (at the widest a character of its font is);
+    the legend lies below the axes of its panel, never on the data."""
+    width = float(root.get("width", "0"))
+    for title in (e for e in root.iter(f"{SVG}text") if e.get("class") == "title"):
+        lines = [s.text or "" for s in title.iter(f"{SVG}tspan")]
+        assert lines and all(len(line) * TITLE_CHAR_PX <= width for line in lines), lines
+    axes = [e for e in root.iter(f"{SVG}rect") if e.get("class") == "axes"]
+    bottoms = [float(a.get("y", "0")) + float(a.get("height", "0")) for a in axes]
+    for group in (g for g in root.iter(f"{SVG}g") if g.get("class") == "legend"):
+        y = float(next(group.iter(f"{SVG}text")).get("y", "0"))
+        assert any(0 < y - bottom < 60 for bottom in bottoms), (y, bottoms)
 
 
 def test_the_y_axis_names_the_metric_in_words_with_its_si_unit() -> None:
-    fig = box_figure(ROWS, "final_error_mm")
-    assert [ax.get_ylabel() for ax in fig.axes] == ["final error / mm"]
-    assert fig.axes[0].get_title() == "tiny: final error per perturbation and controller"
-    _check_figure(fig)
-    settle = box_figure([row("a", settle_time_s=5.5), row("b", settle_time_s=9.0)], "settle_time_s")
-    assert settle.axes[0].get_ylabel() == "settling time / s"
+    root = _svg(ROWS, "final_error_mm")
+    assert _texts(root, "ylabel") == ["final error / mm"]
+    assert _texts(root, "title") == ["tiny: final error per perturbation and controller"]
+    _check_figure(root)
+    settle = _svg([row("a", settle_time_s=5.5), row("b", settle_time_s=9.0)], "settle_time_s")
+    assert _texts(settle, "ylabel") == ["settling time / s"]
     # every metric a run measures has words and a unit of its own (or none: a count, a share)
     assert info("peak_thrust_kN").axis == "peak thrust / kN"
     assert info("bound_switches").axis == "switches between thrust bounds"
@@ -119,20 +122,28 @@ def test_a_long_title_is_wrapped_inside_the_figure_and_the_legend_stays_off_the_
         for c, v in (("pid", 0.1), ("lugre-tuned-for-the-machine", 0.3))
         for p in ("nominal", "soft")
     ] + [row("other", scenario="exp2", final_error_mm=0.5)]
-    fig = box_figure(rows, "final_error_mm")
-    assert len(fig.axes) == 2  # a panel per scenario
-    title = fig.axes[0].get_title()
-    assert "\n" in title  # wrapped, a word too long for a line broken
+    root = _svg(rows, "final_error_mm")
+    titles = [e for e in root.iter(f"{SVG}text") if e.get("class") == "title"]
+    assert len(titles) == 2  # a panel per scenario
+    lines = [s.text or "" for s in titles[0].iter(f"{SVG}tspan")]
+    assert len(lines) > 1  # wrapped, a word too long for a line broken
     said = f"{name}: final error per perturbation and controller"
-    assert re.sub(r"\s", "", title) == re.sub(r"\s", "", said)
-    _check_figure(fig)
+    assert re.sub(r"\s", "", "".join(lines)) == re.sub(r"\s", "", said)
+    _check_figure(root)
 
 
 def test_a_cell_that_did_not_pass_is_marked_and_said_in_the_legend() -> None:
-    legend = [t.get_text() for t in box_figure(ROWS, "final_error_mm").axes[0].get_legend().texts]
+    root = _svg(ROWS, "final_error_mm")
+    legend = [
+        "".join(next(g.iter(f"{SVG}text")).itertext())
+        for g in root.iter(f"{SVG}g")
+        if g.get("class") == "legend"
+    ]
     assert legend == ["pid", "did not pass"]
-    passed = box_figure(ROWS[:2], "final_error_mm").axes[0].get_legend()
-    assert [t.get_text() for t in passed.texts] == ["pid"]
+    crosses = [e for e in root.iter(f"{SVG}path") if e.get("class") == "failed"]
+    assert len(crosses) == 2  # the failed cell's point and the legend's mark
+    passed = _svg(ROWS[:2], "final_error_mm")
+    assert not [e for e in passed.iter(f"{SVG}path") if e.get("class") == "failed"]
 
 
 def test_a_constant_metric_gets_no_figure() -> None:
@@ -161,7 +172,7 @@ def test_the_banner_says_how_many_passed_and_names_each_failed_cell_with_its_rea
     assert ">a<" not in banner and ">b<" not in banner  # the passed cells are not listed
     assert 'class="verdict fail"' in page
     assert '<th title="final_error_mm">final error / mm</th>' in page
-    assert '<img src="figures/final_error_mm.png" alt="final error / mm">' in page
+    assert '<img src="figures/final_error_mm.svg" alt="final error / mm">' in page
 
 
 def test_the_banner_puts_cells_that_could_not_run_first_and_counts_the_rest() -> None:
