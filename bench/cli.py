@@ -41,6 +41,9 @@ MODULE_COMMANDS = {
     "reproduce": "bench.report.reproduce",
 }
 COMMANDS = ("run", "scenarios", "runs", "campaign", "rig", "controller", "fmu", *MODULE_COMMANDS)
+#: set by :func:`entry`: this process is the ``bench`` command and ends with it (a test calling
+#: :func:`main` is not: a campaign then starts no process that would outlive it)
+_WHOLE_PROCESS = [False]
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
@@ -260,7 +263,7 @@ def _add_campaign(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_campaign(args: argparse.Namespace) -> int:
-    if args.scheduler is None:  # a LocalCluster: its workers' fork server imports meanwhile
+    if args.scheduler is None and _WHOLE_PROCESS[0]:  # its workers' fork server imports meanwhile
         from bench.campaign import forkserver
 
         forkserver.start()
@@ -487,12 +490,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def entry() -> int:
-    """The ``bench`` process: :func:`main`, then, once rerun or Dask was used, the process ends
-    at once. Every recording is finished by then (:meth:`bench.record.viz.RerunRecording.close`),
-    but rerun's own shutdown at the interpreter's exit waits for good on a file sink that failed
-    (a full disk), after the outcome and the summary were written; a campaign has closed its
-    cluster and written its folder, and the interpreter's own shutdown of Dask's modules and
-    threads would add half a second to it."""
+    """The ``bench`` process: :func:`main` (knowing that this process is the command's own, see
+    :data:`_WHOLE_PROCESS`), then, once rerun or Dask was used, the process ends at once. Every
+    recording is finished by then (:meth:`bench.record.viz.RerunRecording.close`), but rerun's
+    own shutdown at the interpreter's exit waits for good on a file sink that failed (a full
+    disk), after the outcome and the summary were written; a campaign has closed its cluster
+    and written its folder, and the interpreter's own shutdown of Dask's modules and threads
+    would add half a second to it."""
+    _WHOLE_PROCESS[0] = True
     code = main()
     if "rerun" in sys.modules or "distributed" in sys.modules:
         logging.shutdown()

@@ -60,9 +60,6 @@ LOCAL_CONFIG = {
     "distributed.worker.profile.enabled": False,
     "distributed.admin.system-monitor.interval": "5s",
     "distributed.admin.tick.interval": "500ms",
-    # the workers are forked from one process that imported Dask and this module once
-    # (bench.campaign.forkserver)
-    "distributed.worker.multiprocessing-method": "forkserver",
 }
 TCP_WARNING = (
     "bench: warning: {address} is a tcp:// scheduler: whoever reaches it can run code as its "
@@ -201,7 +198,10 @@ class Cluster:
         if options.scheduler is None:
             security = Security.temporary()
             stack.enter_context(dask.config.set(LOCAL_CONFIG))
-            forkserver.configure()
+            if forkserver.started():  # the workers are forks of one process that imported Dask
+                method = {"distributed.worker.multiprocessing-method": "forkserver"}
+                stack.enter_context(dask.config.set(method))
+                forkserver.configure()
             cluster = LocalCluster(
                 n_workers=options.workers or cores(),
                 threads_per_worker=1,
